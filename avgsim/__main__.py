@@ -1,0 +1,3 @@
+from avgsim.cli import main
+
+main()

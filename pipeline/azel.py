@@ -1,0 +1,249 @@
+"""Imager X, Y to sensor azimuth and elevation (seed 002, eqs 3-5), and back.
+
+Eq 3 removes the image plane's offset and small roll misalignment, eq 4 applies the
+distortion correction (f, g), eq 5 turns corrected pixels into azimuth and elevation. The
+equations are implemented exactly as printed; docs/conventions.md spells out what they imply
+(the sensor-frame direction of a pixel is proportional to (FL, -Y_C, -X_C): a mirrored
+image).
+"""
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from avgsim.validation import check_finite
+
+__all__ = [
+    "Correction",
+    "IdentityCorrection",
+    "ImagerCalibration",
+    "RadialCorrection",
+    "azel_from_v_sensor",
+    "azel_to_xy",
+    "v_sensor_from_azel",
+    "xy_to_azel",
+]
+
+
+class Correction(ABC):
+    """A distortion correction of eq 4: ``(X_M, Y_M) -> (X_C, Y_C)`` in pixels, and back.
+
+    Subclasses implement both directions on broadcasting arrays; ``invert(*apply(x, y))``
+    must return ``(x, y)``. Plug one into :class:`ImagerCalibration`.
+    """
+
+    @abstractmethod
+    def apply(self, x_m, y_m):
+        """Corrected pixel coordinates (X_C, Y_C) of measured ones (X_M, Y_M)."""
+
+    @abstractmethod
+    def invert(self, x_c, y_c):
+        """Measured pixel coordinates (X_M, Y_M) whose correction is (X_C, Y_C)."""
+
+
+class IdentityCorrection(Correction):
+    """No distortion correction: X_C = X_M, Y_C = Y_M."""
+
+    def apply(self, x_m, y_m):
+        return np.asarray(x_m, np.float64), np.asarray(y_m, np.float64)
+
+    def invert(self, x_c, y_c):
+        return np.asarray(x_c, np.float64), np.asarray(y_c, np.float64)
+
+    def __eq__(self, other):
+        return type(other) is IdentityCorrection
+
+    def __hash__(self):
+        return hash(IdentityCorrection)
+
+    def __repr__(self):
+        return "IdentityCorrection()"
+
+
+@dataclass(frozen=True)
+class RadialCorrection(Correction):
+    """Polynomial radial correction about the optical centre.
+
+    ``(X_C, Y_C) = (X_M, Y_M) * (1 + k1 rho^2 + k2 rho^4 + k3 rho^6)`` with
+    ``rho^2 = (X_M^2 + Y_M^2) / scale^2``. The inverse is solved by Newton's method on rho; a
+    point where the polynomial is not invertible (it folds over) maps to NaN.
+
+    Parameters
+    ----------
+    k1, k2, k3 : float
+        Radial coefficients, dimensionless.
+    scale : float
+        Normalising radius, pixels (the focal length is the usual choice).
+    """
+
+    k1: float
+    k2: float = 0.0
+    k3: float = 0.0
+    scale: float = 3643.0
+
+    def __post_init__(self):
+        for name in ("k1", "k2", "k3"):
+            check_finite("RadialCorrection", name, getattr(self, name))
+        check_finite("RadialCorrection", "scale", self.scale, positive=True)
+
+    def _factor(self, rho2):
+        return 1.0 + rho2 * (self.k1 + rho2 * (self.k2 + rho2 * self.k3))
+
+    def apply(self, x_m, y_m):
+        x_m = np.asarray(x_m, np.float64)
+        y_m = np.asarray(y_m, np.float64)
+        s = self._factor((x_m * x_m + y_m * y_m) / self.scale**2)
+        return x_m * s, y_m * s
+
+    def invert(self, x_c, y_c):
+        x_c = np.asarray(x_c, np.float64)
+        y_c = np.asarray(y_c, np.float64)
+        rho_c = np.hypot(x_c, y_c) / self.scale
+        rho = rho_c.copy()
+        for _ in range(50):
+            r2 = rho * rho
+            g = rho * self._factor(r2) - rho_c
+            dg = 1.0 + r2 * (3.0 * self.k1 + r2 * (5.0 * self.k2 + r2 * 7.0 * self.k3))
+            rho = rho - g / dg
+        r2 = rho * rho
+        dg = 1.0 + r2 * (3.0 * self.k1 + r2 * (5.0 * self.k2 + r2 * 7.0 * self.k3))
+        ok = (np.abs(rho * self._factor(r2) - rho_c) <= 1e-13 * (1.0 + rho_c)) & (dg > 0)
+        s = np.where(rho_c > 0, rho / np.where(rho_c > 0, rho_c, 1.0), 1.0)
+        s = np.where(ok, s, np.nan)
+        return x_c * s, y_c * s
+
+
+@dataclass(frozen=True)
+class ImagerCalibration:
+    """The imager calibration that eqs 3-5 use (part of the ILOAD).
+
+    Parameters
+    ----------
+    fl : float
+        Focal length FL, pixels.
+    x0, y0 : float
+        Optical centre (X_0, Y_0), imager pixels (docs/conventions.md: pixel (0, 0) is centred
+        at (0, 0), so the centre of a 1024-pixel axis is 511.5).
+    theta : float
+        Small image-plane roll misalignment, radians.
+    correction : Correction
+        Eq 4's distortion correction (f, g); identity by default.
+
+    The defaults describe an illustrative AVGS-like imager: 1024x1024 pixels and a 16 degree
+    field of view, FL = 512 / tan(8 deg) = 3643 px (the real AVGS values are not public).
+    """
+
+    fl: float = 3643.0
+    x0: float = 511.5
+    y0: float = 511.5
+    theta: float = 0.0
+    correction: Correction = field(default_factory=IdentityCorrection)
+
+    def __post_init__(self):
+        check_finite("ImagerCalibration", "fl", self.fl, positive=True)
+        for name in ("x0", "y0", "theta"):
+            check_finite("ImagerCalibration", name, getattr(self, name))
+        if not isinstance(self.correction, Correction):
+            raise TypeError(
+                f"ImagerCalibration(): correction is {type(self.correction).__name__}; expected "
+                f"a Correction (e.g. IdentityCorrection() or RadialCorrection(k1=...))"
+            )
+
+
+def xy_to_azel(x, y, calibration):
+    """Azimuth and elevation of imager pixel coordinates (seed 002, eqs 3-5).
+
+    Parameters
+    ----------
+    x, y : array_like, broadcasting
+        Imager coordinates, pixels (X along a row, Y the row index).
+    calibration : ImagerCalibration
+
+    Returns
+    -------
+    az, el : ndarray
+        Azimuth and elevation in the sensor frame, radians (docs/conventions.md).
+
+    Examples
+    --------
+    >>> cal = ImagerCalibration(fl=1000.0, x0=0.0, y0=0.0)
+    >>> az, el = xy_to_azel(0.0, -1000.0, cal)        # Y_C = -FL: 45 degrees of azimuth
+    >>> float(np.degrees(az)), float(el)
+    (45.0, 0.0)
+    """
+    c = calibration
+    dx = np.asarray(x, np.float64) - c.x0
+    dy = np.asarray(y, np.float64) - c.y0
+    cos_t, sin_t = np.cos(c.theta), np.sin(c.theta)
+    x_m = cos_t * dx - sin_t * dy  # eq 3
+    y_m = sin_t * dx + cos_t * dy
+    x_c, y_c = c.correction.apply(x_m, y_m)  # eq 4
+    az = np.arctan2(-y_c, c.fl)  # eq 5 (FL > 0, so this is atan(-Y_C / FL))
+    el = np.arctan2(x_c, np.hypot(y_c, c.fl))
+    return az, el
+
+
+def azel_to_xy(az, el, calibration):
+    """Imager pixel coordinates of an azimuth and elevation: the inverse of eqs 3-5.
+
+    Parameters
+    ----------
+    az, el : array_like, broadcasting
+        Sensor-frame azimuth and elevation, radians, each inside (-pi/2, pi/2).
+    calibration : ImagerCalibration
+
+    Returns
+    -------
+    x, y : ndarray
+        Imager coordinates, pixels.
+    """
+    c = calibration
+    az = np.asarray(az, np.float64)
+    el = np.asarray(el, np.float64)
+    y_c = -c.fl * np.tan(az)  # eq 5 solved for Y_C, then X_C
+    x_c = np.tan(el) * np.hypot(y_c, c.fl)
+    x_m, y_m = c.correction.invert(x_c, y_c)  # eq 4 undone
+    cos_t, sin_t = np.cos(c.theta), np.sin(c.theta)
+    x = cos_t * x_m + sin_t * y_m + c.x0  # eq 3 undone (its matrix is a rotation)
+    y = -sin_t * x_m + cos_t * y_m + c.y0
+    return x, y
+
+
+def v_sensor_from_azel(az, el):
+    """Unit sensor-frame direction of an azimuth and elevation (seed 002, eq 13).
+
+    Parameters
+    ----------
+    az, el : array_like, broadcasting
+        Radians.
+
+    Returns
+    -------
+    v_sensor : (..., 3) ndarray
+        ``(cos El cos Az, cos El sin Az, -sin El)``: +X boresight, +Y positive azimuth,
+        +Z down.
+    """
+    az = np.asarray(az, np.float64)
+    el = np.asarray(el, np.float64)
+    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)], axis=-1)
+
+
+def azel_from_v_sensor(v_sensor):
+    """Azimuth and elevation of sensor-frame directions (seed 002, eq 23).
+
+    Parameters
+    ----------
+    v_sensor : (..., 3) array_like
+        Directions or points in the sensor frame, any length.
+
+    Returns
+    -------
+    az, el : ndarray
+        ``az = atan2(v_y, v_x)``, ``el = asin(-v_z / |v|)``, radians.
+    """
+    v = np.asarray(v_sensor, np.float64)
+    if v.shape[-1:] != (3,):
+        raise ValueError(f"azel_from_v_sensor(): v_sensor has shape {v.shape}; expected (..., 3)")
+    norm = np.linalg.norm(v, axis=-1)
+    return np.arctan2(v[..., 1], v[..., 0]), np.arcsin(-v[..., 2] / norm)

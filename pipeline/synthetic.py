@@ -1,0 +1,113 @@
+"""Synthetic frame pairs for exercising the flight pipeline without a renderer.
+
+Spots are pixel-integrated circular Gaussians (the exact integral of the Gaussian over each
+pixel's square, via the error function), so a spot's true centre is known to machine
+precision. This is a test and demo source, not a sensor model: the physical imager lives in
+``avgsim.optics``.
+"""
+
+import numpy as np
+from scipy.special import erf
+
+from avgsim.validation import check_finite, check_integer
+
+__all__ = ["gaussian_spots", "synthetic_frame_pair"]
+
+
+def _pixel_integrals(centre, sigma, lo, hi):
+    """Fraction of a 1-D Gaussian falling in each pixel lo..hi (pixel i spans i +/- 0.5)."""
+    edges = (np.arange(lo, hi + 2) - 0.5 - centre) / (np.sqrt(2.0) * sigma)
+    return 0.5 * np.diff(erf(edges))
+
+
+def gaussian_spots(shape, x, y, *, sigma, total):
+    """Image of pixel-integrated Gaussian spots.
+
+    Parameters
+    ----------
+    shape : (rows, cols)
+    x, y : (n,) array_like
+        Spot centres, imager pixels (docs/conventions.md).
+    sigma : float or (n,) array_like
+        Gaussian standard deviation, pixels.
+    total : float or (n,) array_like
+        Integrated signal of each spot over the whole plane, DN; the part that falls outside
+        the frame is lost, as it would be on a real imager.
+
+    Returns
+    -------
+    image : (rows, cols) float64 ndarray
+
+    Examples
+    --------
+    >>> img = gaussian_spots((32, 32), [15.3], [16.0], sigma=1.5, total=1000.0)
+    >>> round(float(img.sum()), 6), round(float((img.sum(0) * np.arange(32)).sum() / 1000), 6)
+    (1000.0, 15.3)
+    """
+    rows = check_integer("gaussian_spots", "shape[0]", shape[0], low=1)
+    cols = check_integer("gaussian_spots", "shape[1]", shape[1], low=1)
+    x = np.atleast_1d(check_finite("gaussian_spots", "x", x))
+    y = np.atleast_1d(check_finite("gaussian_spots", "y", y))
+    sigma = np.broadcast_to(check_finite("gaussian_spots", "sigma", sigma, positive=True), x.shape)
+    total = np.broadcast_to(check_finite("gaussian_spots", "total", total), x.shape)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(
+            f"gaussian_spots(): x has shape {x.shape} and y {y.shape}; "
+            f"expected two equal 1-D arrays"
+        )
+    image = np.zeros((rows, cols))
+    for cx, cy, s, a in zip(x, y, sigma, total, strict=True):
+        half = int(np.ceil(8.0 * s)) + 1
+        x0, x1 = max(int(np.floor(cx)) - half, 0), min(int(np.ceil(cx)) + half, cols - 1)
+        y0, y1 = max(int(np.floor(cy)) - half, 0), min(int(np.ceil(cy)) + half, rows - 1)
+        if x0 > x1 or y0 > y1:
+            continue
+        gx = _pixel_integrals(cx, s, x0, x1)
+        gy = _pixel_integrals(cy, s, y0, y1)
+        image[y0 : y1 + 1, x0 : x1 + 1] += a * np.outer(gy, gx)
+    return image
+
+
+def synthetic_frame_pair(signal, *, common=None, offset=2.0, noise_dn=0.0, seed=None):
+    """An 8-bit foreground/background pair whose difference holds ``signal``.
+
+    Parameters
+    ----------
+    signal : (rows, cols) array_like
+        What only the foreground sees (the retro-reflected 850 nm return), DN.
+    common : (rows, cols) array_like, optional
+        What both exposures see alike (sunlit structure, hot pixels), DN.
+    offset : float
+        Dark level of both frames, DN.
+    noise_dn : float
+        Standard deviation of independent Gaussian noise added to each frame, DN.
+    seed : int or numpy.random.Generator, optional
+        The noise source; the same seed gives the same frames.
+
+    Returns
+    -------
+    fg, bg : (rows, cols) uint8 ndarray
+        Rounded and clipped to 0-255 as an 8-bit ADC would.
+    """
+    signal = check_finite("synthetic_frame_pair", "signal", signal)
+    if signal.ndim != 2:
+        raise ValueError(
+            f"synthetic_frame_pair(): signal has shape {signal.shape}; expected a 2-D image"
+        )
+    base = np.full(signal.shape, float(offset))
+    if common is not None:
+        common = check_finite("synthetic_frame_pair", "common", common)
+        if common.shape != signal.shape:
+            raise ValueError(
+                f"synthetic_frame_pair(): common has shape {common.shape} but signal has "
+                f"{signal.shape}; expected equal shapes"
+            )
+        base = base + common
+    rng = np.random.default_rng(seed)
+    fg = base + signal
+    bg = base.copy()
+    if noise_dn > 0:
+        fg += rng.normal(0.0, noise_dn, fg.shape)
+        bg += rng.normal(0.0, noise_dn, bg.shape)
+    to_dn = lambda a: np.clip(np.rint(a), 0, 255).astype(np.uint8)  # noqa: E731
+    return to_dn(fg), to_dn(bg)
