@@ -7,11 +7,12 @@ precision. This is a test and demo source, not a sensor model: the physical imag
 """
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from scipy.special import erf
 
 from avgsim.validation import check_finite, check_integer
 
-__all__ = ["gaussian_spots", "synthetic_frame_pair"]
+__all__ = ["gaussian_spots", "random_poses", "synthetic_frame_pair"]
 
 
 def _pixel_integrals(centre, sigma, lo, hi):
@@ -111,3 +112,42 @@ def synthetic_frame_pair(signal, *, common=None, offset=2.0, noise_dn=0.0, seed=
         bg += rng.normal(0.0, noise_dn, bg.shape)
     to_dn = lambda a: np.clip(np.rint(a), 0, 255).astype(np.uint8)  # noqa: E731
     return to_dn(fg), to_dn(bg)
+
+
+_DEG = np.pi / 180.0
+
+
+def random_poses(n, *, range_m=(1.0, 300.0), max_tilt=40 * _DEG, fov_half=8 * _DEG, seed=None):
+    """Random target poses in front of the sensor, for tests and benchmarks.
+
+    The target origin lies in a cone of half-angle ``fov_half`` about the boresight at a
+    range drawn log-uniformly from ``range_m``; the tilt (angle between the target's -X face
+    normal and the direction back to the sensor) is uniform in [0, max_tilt] about a random
+    axis; the roll about the line of sight is uniform.
+
+    Returns
+    -------
+    R_sensor_target : (n, 3, 3) ndarray
+    t_sensor : (n, 3) ndarray
+        Metres.
+    """
+    rng = np.random.default_rng(seed)
+    lo, hi = range_m
+    r = np.exp(rng.uniform(np.log(lo), np.log(hi), n))
+    # Direction within the cone (uniform over the cap's solid angle).
+    cos_c = rng.uniform(np.cos(fov_half), 1.0, n)
+    phi = rng.uniform(0.0, 2.0 * np.pi, n)
+    sin_c = np.sqrt(1.0 - cos_c**2)
+    los = np.stack([cos_c, sin_c * np.cos(phi), sin_c * np.sin(phi)], axis=-1)
+    t = r[:, None] * los
+    # Target +X along the line of sight (facing the sensor), rolled, then tilted.
+    roll = Rotation.from_euler("x", rng.uniform(-np.pi, np.pi, (n, 1)))
+    axis = np.cross([1.0, 0.0, 0.0], los)  # rotates +X onto the line of sight
+    norm = np.linalg.norm(axis, axis=-1, keepdims=True)
+    axis = np.where(norm > 0, axis / np.where(norm > 0, norm, 1.0), [0.0, 0.0, 1.0])
+    align = Rotation.from_rotvec(axis * np.arccos(np.clip(los[:, :1], -1.0, 1.0)))
+    tilt_axis = np.cross(los, rng.normal(size=(n, 3)))
+    tilt_axis /= np.linalg.norm(tilt_axis, axis=-1, keepdims=True)
+    tilt = Rotation.from_rotvec(tilt_axis * rng.uniform(0.0, max_tilt, n)[:, None])
+    R = (tilt * align * roll).as_matrix()
+    return R, t

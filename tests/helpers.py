@@ -80,3 +80,36 @@ def spots_as_dict(spots):
         )
         for s in spots
     }
+
+
+# The OpenCV camera frame (x right, y down, z forward) from the sensor frame (x forward,
+# y right, z down): p_cv = M_CV_SENSOR @ p_sensor.
+M_CV_SENSOR = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+
+
+def opencv_p3p(u, p_target, flags=None):
+    """All P3P roots from cv2.solveP3P for unit sensor-frame directions u (3, 3).
+
+    Returns a list of (R_sensor_target, t_sensor).
+    """
+    import cv2
+
+    flags = cv2.SOLVEPNP_AP3P if flags is None else flags
+    v = u @ M_CV_SENSOR.T
+    image = (v[:, :2] / v[:, 2:]).reshape(3, 1, 2)
+    _, rvecs, tvecs = cv2.solveP3P(
+        np.ascontiguousarray(p_target, np.float64).reshape(3, 1, 3), image, np.eye(3), None, flags
+    )
+    out = []
+    for r, t in zip(rvecs, tvecs, strict=True):
+        R_cv = cv2.Rodrigues(r)[0]
+        out.append((M_CV_SENSOR.T @ R_cv, M_CV_SENSOR.T @ t.ravel()))
+    return out
+
+
+def azel_of(R, t, p):
+    """Exact azimuth/elevation (..., n, 2) of reflectors p (n, 3) at poses R, t."""
+    from avgsim.pipeline import predict_azel
+
+    az, el = predict_azel(R[..., None, :, :], t[..., None, :], p)
+    return np.stack([az, el], axis=-1)

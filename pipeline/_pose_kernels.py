@@ -1,0 +1,208 @@
+"""Compiled per-problem kernels of the inverse perspective (numba).
+
+The public wrappers in ``pose.py`` validate and broadcast; these loop over problems and
+candidate roots with scalar arithmetic, so no temporaries of batch size are made.
+"""
+
+import numba
+import numpy as np
+
+__all__ = []
+
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+@numba.njit(**_JIT)
+def _frame(p0, p1, p2, E):
+    """Columns e1, e2, e3 of the triad of (p1 - p0, (p1 - p0) x (p2 - p0)) into E."""
+    a0, a1, a2 = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+    b0, b1, b2 = p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]
+    na = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    e10, e11, e12 = a0 / na, a1 / na, a2 / na
+    n0, n1, n2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    nn = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    e30, e31, e32 = n0 / nn, n1 / nn, n2 / nn
+    e20 = e31 * e12 - e32 * e11
+    e21 = e32 * e10 - e30 * e12
+    e22 = e30 * e11 - e31 * e10
+    E[0, 0], E[1, 0], E[2, 0] = e10, e11, e12
+    E[0, 1], E[1, 1], E[2, 1] = e20, e21, e22
+    E[0, 2], E[1, 2], E[2, 2] = e30, e31, e32
+
+
+@numba.njit(**_JIT)
+def candidate_poses(u, p, cand, valid, face, pk, ak, use_check, R_out, t_out, tol, score):
+    """Pose (eqs 17-20, 22) and root-choice score of every candidate root.
+
+    Eq 20 as printed inverts [r12 r13 r23], which is singular (r23 = r13 - r12). For the
+    congruent triangles that eq 16's roots give, the triad of (r12, r12 x r13) built in both
+    frames yields the one rotation exactly and orthonormal by construction:
+    T = E_sensor E_target^T.
+
+    ``score`` is minus the Spot Tolerance Angle (eqs 24-26) with a check spot, else the
+    cosine between the target's face normal and the direction back to the sensor.
+    """
+    n, K = valid.shape
+    Es = np.empty((3, 3))
+    Et = np.empty((3, 3))
+    P = np.empty((3, 3))
+    for i in range(n):
+        _frame(p[i, 0], p[i, 1], p[i, 2], Et)
+        for k in range(K):
+            if not valid[i, k]:
+                score[i, k] = -np.inf
+                tol[i, k] = np.nan
+                continue
+            for j in range(3):
+                for c in range(3):
+                    P[j, c] = cand[i, k, j] * u[i, j, c]
+            _frame(P[0], P[1], P[2], Es)
+            for r in range(3):
+                for c in range(3):
+                    R_out[i, k, r, c] = (
+                        Es[r, 0] * Et[c, 0] + Es[r, 1] * Et[c, 1] + Es[r, 2] * Et[c, 2]
+                    )
+            for r in range(3):  # eq 22: R = R_1 - T r_1
+                t_out[i, k, r] = P[0, r] - (
+                    R_out[i, k, r, 0] * p[i, 0, 0]
+                    + R_out[i, k, r, 1] * p[i, 0, 1]
+                    + R_out[i, k, r, 2] * p[i, 0, 2]
+                )
+            if use_check:
+                q0 = t_out[i, k, 0]
+                q1 = t_out[i, k, 1]
+                q2 = t_out[i, k, 2]
+                for c in range(3):  # eq 24
+                    q0 += R_out[i, k, 0, c] * pk[i, c]
+                    q1 += R_out[i, k, 1, c] * pk[i, c]
+                    q2 += R_out[i, k, 2, c] * pk[i, c]
+                az = np.arctan2(q1, q0)  # eq 25, with the reflector's own range
+                el = np.arcsin(-q2 / np.sqrt(q0 * q0 + q1 * q1 + q2 * q2))
+                d_az = ak[i, 0] - az
+                d_az = (d_az + np.pi) % (2.0 * np.pi) - np.pi
+                tol[i, k] = np.sqrt(d_az * d_az + (ak[i, 1] - el) ** 2)  # eq 26
+                score[i, k] = -tol[i, k]
+            else:
+                c0 = (P[0, 0] + P[1, 0] + P[2, 0]) / 3.0
+                c1 = (P[0, 1] + P[1, 1] + P[2, 1]) / 3.0
+                c2 = (P[0, 2] + P[1, 2] + P[2, 2]) / 3.0
+                nc = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+                f = 0.0
+                for r in range(3):
+                    nr = R_out[i, k, r, 0] * face[0] + R_out[i, k, r, 1] * face[1]
+                    nr += R_out[i, k, r, 2] * face[2]
+                    f -= nr * (c0, c1, c2)[r] / nc
+                score[i, k] = f
+                tol[i, k] = np.nan
+
+
+@numba.njit(**_JIT)
+def geometry(az_el, p, est, ak, pk, min_chord2, min_spread, w, d2, status):
+    """Unit directions (eq 13), squared chords and distances, and the status of each problem.
+
+    ``status``: 4 (bad input) for non-finite values or a range estimate <= 0 (``est`` and the
+    check arrays may have zero rows when unused), 3 (degenerate) for coincident spots or
+    reflectors, or coplanar rays (|det(u1, u2, u3)| / max chord^2 < ``min_spread``), else 0.
+    """
+    n = az_el.shape[0]
+    u = np.empty((n, 3, 3))
+    for i in range(n):
+        finite = True
+        for j in range(3):
+            az = az_el[i, j, 0]
+            el = az_el[i, j, 1]
+            finite &= np.isfinite(az) and np.isfinite(el)
+            for c in range(3):
+                finite &= np.isfinite(p[i, j, c])
+            u[i, j, 0] = np.cos(el) * np.cos(az)
+            u[i, j, 1] = np.cos(el) * np.sin(az)
+            u[i, j, 2] = -np.sin(el)
+        if est.shape[0]:
+            finite &= np.isfinite(est[i]) and est[i] > 0.0
+        if ak.shape[0]:
+            finite &= np.isfinite(ak[i, 0]) and np.isfinite(ak[i, 1])
+            finite &= np.isfinite(pk[i, 0]) and np.isfinite(pk[i, 1]) and np.isfinite(pk[i, 2])
+        if not finite:
+            status[i] = 4
+            continue
+        wmin = np.inf
+        wmax = 0.0
+        dmin = np.inf
+        for m, (a, b) in enumerate(((0, 1), (0, 2), (1, 2))):
+            s = 0.0
+            t = 0.0
+            for c in range(3):
+                s += (u[i, b, c] - u[i, a, c]) ** 2
+                t += (p[i, b, c] - p[i, a, c]) ** 2
+            w[i, m] = s
+            d2[i, m] = t
+            wmin = min(wmin, s)
+            wmax = max(wmax, s)
+            dmin = min(dmin, t)
+        det = (
+            u[i, 0, 0] * (u[i, 1, 1] * u[i, 2, 2] - u[i, 1, 2] * u[i, 2, 1])
+            - u[i, 0, 1] * (u[i, 1, 0] * u[i, 2, 2] - u[i, 1, 2] * u[i, 2, 0])
+            + u[i, 0, 2] * (u[i, 1, 0] * u[i, 2, 1] - u[i, 1, 1] * u[i, 2, 0])
+        )
+        if wmin < min_chord2 or dmin <= 0.0 or not abs(det) >= min_spread * wmax:
+            status[i] = 3
+        else:
+            status[i] = 0
+    return u
+
+
+@numba.njit(**_JIT)
+def mirror_seed(u, R, out):
+    """Depths reflected about their mean along the mean ray (see p3p.mirror_seed)."""
+    for i in range(u.shape[0]):
+        a0 = u[i, 0, 0] + u[i, 1, 0] + u[i, 2, 0]
+        a1 = u[i, 0, 1] + u[i, 1, 1] + u[i, 2, 1]
+        a2 = u[i, 0, 2] + u[i, 1, 2] + u[i, 2, 2]
+        na = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        cos = np.empty(3)
+        mean = 0.0
+        for j in range(3):
+            cos[j] = (u[i, j, 0] * a0 + u[i, j, 1] * a1 + u[i, j, 2] * a2) / na
+            mean += R[i, j] * cos[j] / 3.0
+        for j in range(3):
+            out[i, j] = (2.0 * mean - R[i, j] * cos[j]) / cos[j]
+
+
+@numba.njit(**_JIT)
+def quaternion_eq21(R, q):
+    """Eq 21 quaternions of rotation matrices by Shepperd's method (JGCD 1, 1978).
+
+    Takes the square root of the largest of 1 + trace, 1 + 2 T11 - trace, ... so that no
+    division is by a small number: exact for every rotation, 180 degrees included. The sign
+    convention is eq 21's (q1 with the sign of T23 - T32), q4 >= 0.
+    """
+    for i in range(R.shape[0]):
+        t00, t11, t22 = R[i, 0, 0], R[i, 1, 1], R[i, 2, 2]
+        tr = t00 + t11 + t22
+        d23 = R[i, 1, 2] - R[i, 2, 1]
+        d31 = R[i, 2, 0] - R[i, 0, 2]
+        d12 = R[i, 0, 1] - R[i, 1, 0]
+        s12 = R[i, 0, 1] + R[i, 1, 0]
+        s13 = R[i, 0, 2] + R[i, 2, 0]
+        s23 = R[i, 1, 2] + R[i, 2, 1]
+        big = max(tr, t00, t11, t22)
+        if big == tr:
+            q4 = 0.5 * np.sqrt(1.0 + tr)
+            f = 0.25 / q4
+            q1, q2, q3 = d23 * f, d31 * f, d12 * f
+        elif big == t00:
+            q1 = 0.5 * np.sqrt(1.0 + 2.0 * t00 - tr)
+            f = 0.25 / q1
+            q2, q3, q4 = s12 * f, s13 * f, d23 * f
+        elif big == t11:
+            q2 = 0.5 * np.sqrt(1.0 + 2.0 * t11 - tr)
+            f = 0.25 / q2
+            q1, q3, q4 = s12 * f, s23 * f, d31 * f
+        else:
+            q3 = 0.5 * np.sqrt(1.0 + 2.0 * t22 - tr)
+            f = 0.25 / q3
+            q1, q2, q4 = s13 * f, s23 * f, d12 * f
+        if q4 < 0.0:
+            q1, q2, q3, q4 = -q1, -q2, -q3, -q4
+        norm = np.sqrt(q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4)
+        q[i, 0], q[i, 1], q[i, 2], q[i, 3] = q1 / norm, q2 / norm, q3 / norm, q4 / norm

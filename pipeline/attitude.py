@@ -1,0 +1,132 @@
+"""Attitude representations of the target-to-sensor rotation (seed 002, eq 21 and PYR).
+
+``R_sensor_target`` (seed 002's T) maps target-frame vectors into the sensor frame:
+``p_sensor = R_sensor_target @ p_target + t_sensor`` (eqs 22, 24).
+
+Quaternion (eq 21)
+    ``q = (q1, q2, q3, q4)``, vector part first, scalar last, with ``q4 >= 0``. Eq 21's
+    signs (``q1`` has the sign of ``T23 - T32``) make ``T`` Shuster's attitude matrix of q,
+    ``T = (q4^2 - |q_v|^2) I + 2 q_v q_v^T - 2 q4 [q_v x]``: q is the conjugate of the
+    Hamilton quaternion of T. Eq 21 as printed divides by ``|T23 - T32|`` (zero for any
+    rotation about a single axis, and the square roots lose every digit near 180 degrees);
+    :func:`quaternion_from_matrix` uses Shepperd's method instead (compiled: it sits in the
+    pose solver's hot path, where scipy's conversion cost more than the whole Newton solve),
+    and is tested against scipy.
+
+Euler angles
+    The classic pitch-yaw-roll sequence: pitch about Y, then yaw about the new Z, then roll
+    about the newest X (intrinsic), so ``R_sensor_target = Ry(pitch) @ Rz(yaw) @ Rx(roll)``.
+    Yaw = +/-90 degrees is the gimbal-lock case; there pitch and roll share one degree of
+    freedom and roll is reported as 0.
+"""
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from avgsim.pipeline import _pose_kernels
+
+__all__ = [
+    "euler_pyr_from_matrix",
+    "matrix_from_euler_pyr",
+    "matrix_from_quaternion",
+    "quaternion_from_matrix",
+]
+
+
+def _check_matrices(func, R):
+    R = np.asarray(R, np.float64)
+    if R.shape[-2:] != (3, 3):
+        raise ValueError(f"{func}(): R has shape {R.shape}; expected (..., 3, 3)")
+    return R
+
+
+def quaternion_from_matrix(R_sensor_target):
+    """Eq 21 quaternion of target-to-sensor rotation matrices, computed robustly.
+
+    Parameters
+    ----------
+    R_sensor_target : (..., 3, 3) array_like
+        Rotation matrices.
+
+    Returns
+    -------
+    q : (..., 4) ndarray
+        ``(q1, q2, q3, q4)`` in eq 21's convention, ``q4 >= 0``.
+
+    Examples
+    --------
+    >>> R = matrix_from_euler_pyr(0.0, 0.0, 0.5)          # roll about X
+    >>> np.round(quaternion_from_matrix(R), 6).tolist()
+    [-0.247404, 0.0, 0.0, 0.968912]
+    """
+    R = _check_matrices("quaternion_from_matrix", R_sensor_target)
+    shape = R.shape[:-2]
+    flat = np.ascontiguousarray(R.reshape(-1, 3, 3))
+    q = np.empty((flat.shape[0], 4))
+    _pose_kernels.quaternion_eq21(flat, q)
+    return q.reshape(*shape, 4)
+
+
+def matrix_from_quaternion(q):
+    """Rotation matrices of eq 21 quaternions (the inverse of :func:`quaternion_from_matrix`).
+
+    Parameters
+    ----------
+    q : (..., 4) array_like
+        ``(q1, q2, q3, q4)``; normalised here.
+
+    Returns
+    -------
+    R_sensor_target : (..., 3, 3) ndarray
+    """
+    q = np.asarray(q, np.float64)
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"matrix_from_quaternion(): q has shape {q.shape}; expected (..., 4)")
+    shape = q.shape[:-1]
+    h = q.reshape(-1, 4).copy()
+    h[:, :3] *= -1.0
+    return Rotation.from_quat(h).as_matrix().reshape(*shape, 3, 3)
+
+
+def matrix_from_euler_pyr(pitch, yaw, roll):
+    """``R_sensor_target = Ry(pitch) @ Rz(yaw) @ Rx(roll)`` for angles in radians.
+
+    Parameters
+    ----------
+    pitch, yaw, roll : array_like, broadcasting
+        Radians.
+
+    Returns
+    -------
+    R_sensor_target : (..., 3, 3) ndarray
+    """
+    p, y, r = np.broadcast_arrays(
+        np.asarray(pitch, np.float64), np.asarray(yaw, np.float64), np.asarray(roll, np.float64)
+    )
+    angles = np.stack([p.ravel(), y.ravel(), r.ravel()], axis=-1)
+    return Rotation.from_euler("YZX", angles).as_matrix().reshape(*p.shape, 3, 3)
+
+
+def euler_pyr_from_matrix(R_sensor_target):
+    """Pitch, yaw, roll (radians) of rotation matrices: :func:`matrix_from_euler_pyr` inverted.
+
+    Returns
+    -------
+    pitch, yaw, roll : ndarray
+        ``pitch, roll`` in (-pi, pi], ``yaw`` in [-pi/2, pi/2].
+    """
+    R = _check_matrices("euler_pyr_from_matrix", R_sensor_target)
+    shape = R.shape[:-2]
+    # R = Ry(p) Rz(y) Rx(r):  R[1, 0] = sin(y); R[1, 1] = cos(y) cos(r); R[1, 2] = -cos(y) sin(r);
+    #                         R[0, 0] = cos(p) cos(y); R[2, 0] = -sin(p) cos(y)
+    m = R.reshape(-1, 3, 3)
+    yaw = np.arctan2(m[:, 1, 0], np.hypot(m[:, 0, 0], m[:, 2, 0]))
+    pitch = np.arctan2(-m[:, 2, 0], m[:, 0, 0])
+    roll = np.arctan2(-m[:, 1, 2], m[:, 1, 1])
+    # Gimbal lock (cos yaw ~ 0): only pitch + roll (or pitch - roll) is defined; report roll 0.
+    lock = np.hypot(m[:, 0, 0], m[:, 2, 0]) < 1e-12
+    if np.any(lock):
+        # With roll = 0: R[2, 2] = cos(p), R[0, 2] = sin(p)
+        pitch = np.where(lock, np.arctan2(m[:, 0, 2], m[:, 2, 2]), pitch)
+        roll = np.where(lock, 0.0, roll)
+    return pitch.reshape(shape), yaw.reshape(shape), roll.reshape(shape)

@@ -1,0 +1,86 @@
+"""Quaternion (eq 21) and Euler PYR conversions against scipy.spatial.transform."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from avgsim.pipeline import (
+    euler_pyr_from_matrix,
+    matrix_from_euler_pyr,
+    matrix_from_quaternion,
+    quaternion_from_matrix,
+)
+
+
+def eq21_as_printed(T):
+    """Seed 002 eq 21, literally."""
+    return np.array(
+        [
+            (T[1, 2] - T[2, 1])
+            * np.sqrt(1 + T[0, 0] - T[1, 1] - T[2, 2])
+            / (2 * abs(T[1, 2] - T[2, 1])),
+            (T[2, 0] - T[0, 2])
+            * np.sqrt(1 - T[0, 0] + T[1, 1] - T[2, 2])
+            / (2 * abs(T[2, 0] - T[0, 2])),
+            (T[0, 1] - T[1, 0])
+            * np.sqrt(1 - T[0, 0] - T[1, 1] + T[2, 2])
+            / (2 * abs(T[0, 1] - T[1, 0])),
+            0.5 * np.sqrt(1 + T[0, 0] + T[1, 1] + T[2, 2]),
+        ]
+    )
+
+
+def test_quaternion_matches_eq21_and_scipy_conjugate(rng):
+    R = Rotation.random(500, random_state=1).as_matrix()
+    q = quaternion_from_matrix(R)
+    assert np.all(q[:, 3] >= 0)
+    for Ri, qi in zip(R[:50], q[:50], strict=True):
+        np.testing.assert_allclose(qi, eq21_as_printed(Ri), atol=1e-12)
+    # Eq 21's quaternion is the conjugate of scipy's (Hamilton) quaternion of T.
+    h = Rotation.from_matrix(R).as_quat()
+    h = h * np.where(h[:, 3:] < 0, -1, 1)
+    np.testing.assert_allclose(q, h * [-1, -1, -1, 1], atol=1e-12)
+    np.testing.assert_allclose(matrix_from_quaternion(q), R, atol=1e-12)
+
+
+@pytest.mark.parametrize("axis", [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1], [0.3, -0.2, 0.9]])
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 0.5, np.pi - 1e-9, np.pi])
+def test_quaternion_is_robust_where_eq21_divides_by_zero(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    R = Rotation.from_rotvec(axis * angle).as_matrix()
+    q = quaternion_from_matrix(R)
+    assert np.all(np.isfinite(q)) and np.linalg.norm(q) == pytest.approx(1.0, abs=1e-15)
+    np.testing.assert_allclose(matrix_from_quaternion(q), R, atol=1e-14)
+    # The angle is recovered to full precision, 180 degrees included (a rotation vector
+    # would lose ~1e-5 rad there).
+    assert 2 * np.arctan2(np.linalg.norm(q[:3]), q[3]) == pytest.approx(angle, abs=2e-15)
+
+
+def test_euler_pyr_is_y_then_z_then_x_intrinsic(rng):
+    angles = rng.uniform(
+        [-np.pi, -np.pi / 2 + 1e-3, -np.pi], [np.pi, np.pi / 2 - 1e-3, np.pi], (300, 3)
+    )
+    R = matrix_from_euler_pyr(*angles.T)
+    np.testing.assert_allclose(R, Rotation.from_euler("YZX", angles).as_matrix(), atol=1e-14)
+    Ry = Rotation.from_euler("y", angles[:, :1]).as_matrix()
+    Rz = Rotation.from_euler("z", angles[:, 1:2]).as_matrix()
+    Rx = Rotation.from_euler("x", angles[:, 2:]).as_matrix()
+    np.testing.assert_allclose(R, Ry @ Rz @ Rx, atol=1e-14)
+    back = np.stack(euler_pyr_from_matrix(R), -1)
+    np.testing.assert_allclose(back, angles, atol=1e-9)
+    np.testing.assert_allclose(back, Rotation.from_matrix(R).as_euler("YZX"), atol=1e-9)
+
+
+@pytest.mark.parametrize("yaw", [np.pi / 2, -np.pi / 2])
+def test_euler_gimbal_lock_reconstructs_the_matrix(yaw):
+    R = matrix_from_euler_pyr(0.4, yaw, -0.3)
+    p, y, r = euler_pyr_from_matrix(R)
+    assert y == pytest.approx(yaw, abs=1e-9) and r == 0.0
+    np.testing.assert_allclose(matrix_from_euler_pyr(p, y, r), R, atol=1e-12)
+
+
+def test_shape_errors():
+    with pytest.raises(ValueError, match=r"quaternion_from_matrix\(\): R has shape \(3, 2\)"):
+        quaternion_from_matrix(np.zeros((3, 2)))
+    with pytest.raises(ValueError, match=r"expected \(\.\.\., 4\)"):
+        matrix_from_quaternion(np.zeros(3))
