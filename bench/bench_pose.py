@@ -74,10 +74,13 @@ def main(n=100_000, n_calls=3000):
     args = (ae[:, TRIPLE], p3)
 
     def timed(**kw):
-        inverse_perspective(*(a[:1000] if i == 0 else a for i, a in enumerate(args)),
-                            **{k: (v[:1000] if k == "range_estimate" else v) for k, v in kw.items()
-                               if k != "check"},
-                            check=(check[0][:1000], check[1]))  # warm-up and compile
+        inverse_perspective(
+            *(a[:1000] if i == 0 else a for i, a in enumerate(args)),
+            **{
+                k: (v[:1000] if k == "range_estimate" else v) for k, v in kw.items() if k != "check"
+            },
+            check=(check[0][:1000], check[1]),
+        )  # warm-up and compile
         t0 = time.perf_counter()
         sol = inverse_perspective(*args, **kw)
         return (time.perf_counter() - t0) / n, sol
@@ -125,7 +128,9 @@ def main(n=100_000, n_calls=3000):
     rng_m = np.linalg.norm(tt, axis=-1)
     print()
     print("RMS error / RMS Cramer-Rao bound per range band (rotation | translation), 0.05 px noise")
-    print(f"{'band m':<10}{'n':>7}{'3-spot':>15}{'refined':>15}{'SQPNP+LM':>15}{'SQPNP refused':>15}")
+    print(
+        f"{'band m':<10}{'n':>7}{'3-spot':>15}{'refined':>15}{'SQPNP+LM':>15}{'SQPNP refused':>15}"
+    )
     rows = {}
     for lo, hi in BANDS:
         idx = np.flatnonzero((rng_m >= lo) & (rng_m < hi))
@@ -149,30 +154,36 @@ def main(n=100_000, n_calls=3000):
             tcv = np.stack([M_CV_SENSOR.T @ r[1] for r in res if r is not None])
             good = np.asarray(good)
             er = np.sqrt(np.mean(rot_err(Rcv, R[good]) ** 2)) / np.sqrt(
-                np.mean(bound.sigma_rotation[good] ** 2))
+                np.mean(bound.sigma_rotation[good] ** 2)
+            )
             et = np.sqrt(np.mean(np.sum((tcv - tt[good]) ** 2, -1))) / np.sqrt(
-                np.mean(bound.sigma_translation[good] ** 2))
+                np.mean(bound.sigma_translation[good] ** 2)
+            )
             scv = f"{er:6.2f} | {et:5.2f}"
         else:
             scv = "   all refused"
         rows[(lo, hi)] = (s3, sr, refused)
-        print(f"{lo:>3}-{hi:<6}{len(idx):>7}{s3[0]:>8.2f} | {s3[1]:<5.2f}{sr[0]:>8.2f} | {sr[1]:<5.2f}"
-              f"{scv:>15}{refused:>15.1%}")
+        print(
+            f"{lo:>3}-{hi:<6}{len(idx):>7}{s3[0]:>8.2f} | {s3[1]:<5.2f}{sr[0]:>8.2f} | {sr[1]:<5.2f}"
+            f"{scv:>15}{refused:>15.1%}"
+        )
 
     # Seed 000's fixed point: where it converges.
     print()
     print("Seed 000 fixed point (max 200 iterations), converged | true root | median iterations")
     fx_ok = fixed.status == PoseStatus.OK
-    fx_true = fx_ok & (rot_err(np.where(fx_ok[:, None, None], fixed.R_sensor_target, np.eye(3)), R)
-                       < 1e-3)
+    fx_true = fx_ok & (
+        rot_err(np.where(fx_ok[:, None, None], fixed.R_sensor_target, np.eye(3)), R) < 1e-3
+    )
     dart = load_target("dart_lrt")
     Rd, td = random_poses(20000, range_m=(5.0, 300.0), seed=3)
     azd, eld = predict_azel(Rd[:, None], td[:, None], dart.p_target)
     fd = inverse_perspective(np.stack([azd, eld], -1), dart.p_target, method="fixed_point",
                              max_iter=200)  # fmt: skip
     fd_ok = fd.status == PoseStatus.OK
-    fd_true = fd_ok & (rot_err(np.where(fd_ok[:, None, None], fd.R_sensor_target, np.eye(3)), Rd)
-                       < 1e-6)
+    fd_true = fd_ok & (
+        rot_err(np.where(fd_ok[:, None, None], fd.R_sensor_target, np.eye(3)), Rd) < 1e-6
+    )
     rd = np.linalg.norm(td, axis=-1)
     for label, ok_, true_, it_, r_ in [
         ("OE LRT 4-1-2 (noisy)", fx_ok, fx_true, fixed.iterations, rng_m),
@@ -183,7 +194,10 @@ def main(n=100_000, n_calls=3000):
             sel = (r_ >= lo) & (r_ < hi)
             med = np.median(it_[sel & ok_]) if np.any(sel & ok_) else np.nan
             cells.append(f"{ok_[sel].mean():4.0%} {true_[sel].mean():4.0%} {med:4.0f}")
-        print(f"{label:<22}" + "  ".join(f"{lo}-{hi}: {c}" for (lo, hi), c in zip(BANDS, cells, strict=True)))
+        print(
+            f"{label:<22}"
+            + "  ".join(f"{lo}-{hi}: {c}" for (lo, hi), c in zip(BANDS, cells, strict=True))
+        )
     return {"newton_us": t_newton * 1e6, "closed_us": t_closed * 1e6, "rows": rows}
 
 
