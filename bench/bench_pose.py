@@ -164,8 +164,8 @@ def main(n=100_000, n_calls=3000):
             scv = "   all refused"
         rows[(lo, hi)] = (s3, sr, refused)
         print(
-            f"{lo:>3}-{hi:<6}{len(idx):>7}{s3[0]:>8.2f} | {s3[1]:<5.2f}{sr[0]:>8.2f} | {sr[1]:<5.2f}"
-            f"{scv:>15}{refused:>15.1%}"
+            f"{lo:>3}-{hi:<6}{len(idx):>7}{s3[0]:>8.2f} | {s3[1]:<5.2f}"
+            f"{sr[0]:>8.2f} | {sr[1]:<5.2f}{scv:>15}{refused:>15.1%}"
         )
 
     # Seed 000's fixed point: where it converges.
