@@ -100,8 +100,9 @@ def main(n=100_000, n_calls=3000):
 
     def sqpnp(q):
         try:
-            ok, rvec, tvec = cv2.solvePnP(obj4, q.reshape(4, 1, 2), K, None,
-                                          flags=cv2.SOLVEPNP_SQPNP)  # fmt: skip
+            ok, rvec, tvec = cv2.solvePnP(
+                obj4, q.reshape(4, 1, 2), K, None, flags=cv2.SOLVEPNP_SQPNP
+            )
         except cv2.error:
             return None
         if not ok:
@@ -178,8 +179,9 @@ def main(n=100_000, n_calls=3000):
     dart = load_target("dart_lrt")
     Rd, td = random_poses(20000, range_m=(5.0, 300.0), seed=3)
     azd, eld = predict_azel(Rd[:, None], td[:, None], dart.p_target)
-    fd = inverse_perspective(np.stack([azd, eld], -1), dart.p_target, method="fixed_point",
-                             max_iter=200)  # fmt: skip
+    fd = inverse_perspective(
+        np.stack([azd, eld], -1), dart.p_target, method="fixed_point", max_iter=200
+    )
     fd_ok = fd.status == PoseStatus.OK
     fd_true = fd_ok & (
         rot_err(np.where(fd_ok[:, None, None], fd.R_sensor_target, np.eye(3)), Rd) < 1e-6

@@ -98,9 +98,18 @@ def _newton_one(w12, w13, w23, e12, e13, e23, R1, R2, R3, max_iter, rtol):
 def _newton_batch(w, d2, seed, max_iter, rtol, R, iterations):
     for n in range(w.shape[0]):
         r1, r2, r3, k = _newton_one(
-            w[n, 0], w[n, 1], w[n, 2], d2[n, 0], d2[n, 1], d2[n, 2],
-            seed[n, 0], seed[n, 1], seed[n, 2], max_iter, rtol,
-        )  # fmt: skip
+            w[n, 0],
+            w[n, 1],
+            w[n, 2],
+            d2[n, 0],
+            d2[n, 1],
+            d2[n, 2],
+            seed[n, 0],
+            seed[n, 1],
+            seed[n, 2],
+            max_iter,
+            rtol,
+        )
         R[n, 0] = r1
         R[n, 1] = r2
         R[n, 2] = r3

@@ -301,9 +301,19 @@ def inverse_perspective(
         tol_k = np.empty((m, K))
         score = np.empty((m, K))
         _pose_kernels.candidate_poses(
-            ug[rows], pg[rows], np.ascontiguousarray(cand), valid, face, pk[rows], ak[rows],
-            check is not None, Rk, tk, tol_k, score,
-        )  # fmt: skip
+            ug[rows],
+            pg[rows],
+            np.ascontiguousarray(cand),
+            valid,
+            face,
+            pk[rows],
+            ak[rows],
+            check is not None,
+            Rk,
+            tk,
+            tol_k,
+            score,
+        )
         best = np.argmax(score, axis=1)
         i = np.arange(m)
         return Rk[i, best], tk[i, best], tol_k[i, best], score, best
@@ -338,8 +348,9 @@ def inverse_perspective(
 
     status_g = np.where(n_roots == 0, fail, PoseStatus.OK)
     if check is None and valid.shape[1] > 1:
-        status_g = np.where((status_g == PoseStatus.OK) & (facing_roots > 1),
-                            PoseStatus.AMBIGUOUS, status_g)  # fmt: skip
+        status_g = np.where(
+            (status_g == PoseStatus.OK) & (facing_roots > 1), PoseStatus.AMBIGUOUS, status_g
+        )
     status[good] = status_g
 
     def scatter(values, fill=np.nan):

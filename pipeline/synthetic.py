@@ -12,7 +12,7 @@ from scipy.special import erf
 
 from avgsim.validation import check_finite, check_integer
 
-__all__ = ["gaussian_spots", "random_poses", "synthetic_frame_pair"]
+__all__ = ["SpotFrameSource", "gaussian_spots", "random_poses", "synthetic_frame_pair"]
 
 
 def _pixel_integrals(centre, sigma, lo, hi):
@@ -151,3 +151,95 @@ def random_poses(n, *, range_m=(1.0, 300.0), max_tilt=40 * _DEG, fov_half=8 * _D
     tilt = Rotation.from_rotvec(tilt_axis * rng.uniform(0.0, max_tilt, n)[:, None])
     R = (tilt * align * roll).as_matrix()
     return R, t
+
+
+class SpotFrameSource:
+    """A frame source for the flight sensor: targets drawn as Gaussian spots, not rendered.
+
+    Projects every reflector of the ILOAD's SRT and LRT at the pose ``pose(time)`` through
+    the inverse of eqs 3-5 and draws a pixel-integrated Gaussian spot of fixed total for
+    each one inside the frame, plus noise. Laser powers and exposure are ignored: this tests
+    the logic, not the radiometry.
+
+    Parameters
+    ----------
+    iload : Iload
+    pose : callable
+        ``pose(time) -> (R_sensor_target (3, 3), t_sensor (3,))``.
+    sigma_px, total_dn : float
+        Spot width (pixels) and integrated signal (DN).
+    noise_dn, offset_dn : float
+        Frame noise and dark level, DN.
+    extras : callable, optional
+        ``extras(time, rng) -> (x, y, total, fg_only)`` arrays of additional spots (sun
+        glints, hot pixels, the other target's reflections...). ``fg_only`` spots appear in
+        the foreground only, so differencing keeps them.
+    hidden : callable, optional
+        ``hidden(time) -> set`` of (role, index) reflectors not drawn (occlusion).
+    seed : int
+    """
+
+    def __init__(
+        self,
+        iload,
+        pose,
+        *,
+        sigma_px=1.2,
+        total_dn=1500.0,
+        noise_dn=1.0,
+        offset_dn=3.0,
+        extras=None,
+        hidden=None,
+        seed=0,
+    ):
+        from avgsim.pipeline.azel import azel_to_xy
+        from avgsim.pipeline.pose import predict_azel
+
+        self._azel_to_xy, self._predict = azel_to_xy, predict_azel
+        self.iload, self.pose = iload, pose
+        self.sigma_px, self.total_dn = sigma_px, total_dn
+        self.noise_dn, self.offset_dn = noise_dn, offset_dn
+        self.extras, self.hidden = extras, hidden
+        self.rng = np.random.default_rng(seed)
+
+    def reflector_pixels(self, time):
+        """Imager (x, y) of every reflector, ``{"srt": (n, 2), "lrt": (n, 2)}``."""
+        R, t = self.pose(time)
+        out = {}
+        for role in ("srt", "lrt"):
+            target = getattr(self.iload, role)
+            az, el = self._predict(R, t, target.p_target)
+            x, y = self._azel_to_xy(az, el, self.iload.imager)
+            out[role] = np.column_stack([x, y])
+        return out
+
+    def __call__(self, request):
+        shape = (self.iload.rows, self.iload.cols)
+        xs, ys, totals, fg_only = [], [], [], []
+        hidden = self.hidden(request.time) if self.hidden else set()
+        for role, xy in self.reflector_pixels(request.time).items():
+            for k, (x, y) in enumerate(xy):
+                if (role, k) not in hidden:
+                    xs.append(x)
+                    ys.append(y)
+                    totals.append(self.total_dn)
+                    fg_only.append(True)
+        if self.extras is not None:
+            ex, ey, et, ef = self.extras(request.time, self.rng)
+            xs += list(ex)
+            ys += list(ey)
+            totals += list(et)
+            fg_only += list(ef)
+        xs, ys, totals, fg_only = map(np.asarray, (xs, ys, totals, fg_only))
+        inside = (xs > -10) & (xs < shape[1] + 10) & (ys > -10) & (ys < shape[0] + 10)
+        fgo = inside & fg_only.astype(bool)
+        both = inside & ~fg_only.astype(bool)
+        signal = gaussian_spots(shape, xs[fgo], ys[fgo], sigma=self.sigma_px, total=totals[fgo])
+        common = (
+            gaussian_spots(shape, xs[both], ys[both], sigma=self.sigma_px, total=totals[both])
+            if both.any()
+            else None
+        )
+        return synthetic_frame_pair(
+            signal, common=common, offset=self.offset_dn, noise_dn=self.noise_dn, seed=self.rng
+        )

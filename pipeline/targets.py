@@ -96,6 +96,30 @@ class Target:
             best = max(best, np.linalg.norm(np.cross(base, p[k] - p[i])) / np.linalg.norm(base))
         return best
 
+    def __eq__(self, other):
+        if not isinstance(other, Target):
+            return NotImplemented
+        return (
+            self.name == other.name
+            and np.array_equal(self.p_target, other.p_target)
+            and self.roles == other.roles
+            and self.names == other.names
+            and self.reflector_diameter == other.reflector_diameter
+            and self.description == other.description
+        )
+
+    __hash__ = None
+
+    def to_dict(self):
+        """Plain-data form (as in targets.toml)."""
+        return {
+            "description": self.description,
+            "reflector_diameter": float(self.reflector_diameter),
+            "names": list(self.names),
+            "roles": list(self.roles),
+            "p_target": self.p_target.tolist(),
+        }
+
     @property
     def n_reflectors(self):
         return self.p_target.shape[0]

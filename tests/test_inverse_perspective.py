@@ -135,8 +135,9 @@ def test_seed_000_claims_checked_numerically():
     Rc, valid = ranges_closed_form(w, d2)
     assert valid.sum() == 4
     seeds = np.exp(np.random.default_rng(8).normal(0, 1, (5000, 3))) * np.nanmean(Rc)
-    Rn, _, conv = ranges_newton(np.broadcast_to(w, seeds.shape), d2, seeds, restarts=False,
-                                max_iter=200)  # fmt: skip
+    Rn, _, conv = ranges_newton(
+        np.broadcast_to(w, seeds.shape), d2, seeds, restarts=False, max_iter=200
+    )
     brute = np.unique(np.round(Rn[conv], 6), axis=0)
     assert len(brute) == 4
     np.testing.assert_allclose(np.sort(Rc[valid], axis=0), np.sort(brute, axis=0), rtol=1e-5)
@@ -185,8 +186,12 @@ def test_spot_tolerance_angle_of_a_perturbed_check_spot():
     R, tt = random_poses(50, range_m=(20, 100), seed=14)
     ae = azel_of(R, tt, t.p_target)
     offset = np.array([3e-5, -4e-5])  # moves only the check spot: eq 26 gives |offset|
-    sol = inverse_perspective(ae[:, [3, 0, 1]], t.p_target[[3, 0, 1]], method="closed_form",
-                              check=(ae[:, 2] + offset, t.p_target[2]))  # fmt: skip
+    sol = inverse_perspective(
+        ae[:, [3, 0, 1]],
+        t.p_target[[3, 0, 1]],
+        method="closed_form",
+        check=(ae[:, 2] + offset, t.p_target[2]),
+    )
     np.testing.assert_allclose(sol.tolerance_angle, 5e-5, rtol=1e-6)
 
 
@@ -194,8 +199,12 @@ def test_outputs_follow_eqs_22_and_23():
     t = load_target("oe_srt")
     R, tt = random_poses(20, range_m=(2, 20), seed=15)
     ae = azel_of(R, tt, t.p_target)
-    sol = inverse_perspective(ae[:, [0, 1, 3]], t.p_target[[0, 1, 3]], method="closed_form",
-                              check=(ae[:, 2], t.p_target[2]))  # fmt: skip
+    sol = inverse_perspective(
+        ae[:, [0, 1, 3]],
+        t.p_target[[0, 1, 3]],
+        method="closed_form",
+        check=(ae[:, 2], t.p_target[2]),
+    )
     np.testing.assert_allclose(sol.range, np.linalg.norm(tt, axis=-1), rtol=1e-12)
     np.testing.assert_allclose(sol.azimuth, np.arctan2(tt[:, 1], tt[:, 0]), atol=1e-12)
     np.testing.assert_allclose(sol.elevation, np.arcsin(-tt[:, 2] / sol.range), atol=1e-12)
@@ -248,13 +257,20 @@ def test_batches_broadcast_and_equal_single_solves(shape, seed):
     R, tt = random_poses(n, range_m=(10, 200), seed=seed)
     ae = azel_of(R, tt, t.p_target).reshape(shape + (4, 2))
     est = np.linalg.norm(tt, axis=-1).reshape(shape)
-    sol = inverse_perspective(ae[..., [3, 0, 1], :], t.p_target[[3, 0, 1]], range_estimate=est,
-                              check=(ae[..., 2, :], t.p_target[2]))  # fmt: skip
+    sol = inverse_perspective(
+        ae[..., [3, 0, 1], :],
+        t.p_target[[3, 0, 1]],
+        range_estimate=est,
+        check=(ae[..., 2, :], t.p_target[2]),
+    )
     assert sol.R_sensor_target.shape == shape + (3, 3)
     assert sol.quaternion.shape == shape + (4,) and sol.status.shape == shape
     flat = ae.reshape(-1, 4, 2)
     for k in range(n):
-        one = inverse_perspective(flat[k, [3, 0, 1]], t.p_target[[3, 0, 1]],
-                                  range_estimate=est.reshape(-1)[k],
-                                  check=(flat[k, 2], t.p_target[2]))  # fmt: skip
+        one = inverse_perspective(
+            flat[k, [3, 0, 1]],
+            t.p_target[[3, 0, 1]],
+            range_estimate=est.reshape(-1)[k],
+            check=(flat[k, 2], t.p_target[2]),
+        )
         np.testing.assert_allclose(one.t_sensor, sol.t_sensor.reshape(-1, 3)[k], rtol=1e-12)

@@ -33,9 +33,12 @@ def test_refined_pose_reaches_the_cramer_rao_bound(range_m, rng):
     R, tt = random_poses(1, range_m=(range_m, range_m * 1.0001), seed=int(range_m))
     M = 1500
     ae = noisy(np.repeat(azel_of(R, tt, t.p_target), M, 0), SIGMA, rng)
-    sol = inverse_perspective(ae[:, [3, 0, 1]], t.p_target[[3, 0, 1]],
-                              range_estimate=np.full(M, range_m),
-                              check=(ae[:, 2], t.p_target[2]))  # fmt: skip
+    sol = inverse_perspective(
+        ae[:, [3, 0, 1]],
+        t.p_target[[3, 0, 1]],
+        range_estimate=np.full(M, range_m),
+        check=(ae[:, 2], t.p_target[2]),
+    )
     ref = refine_pose(ae, t.p_target, sol.R_sensor_target, sol.t_sensor, sigma=SIGMA)
     bound = pose_crlb(R[0], tt[0], t.p_target, SIGMA)
     assert ref.converged.all() and np.all(ref.n_used == 4)
@@ -46,8 +49,12 @@ def test_refined_pose_reaches_the_cramer_rao_bound(range_m, rng):
     rot3 = np.sqrt(np.mean(rotation_error(sol.R_sensor_target, R) ** 2))
     assert rot3 > 1.0 * rot
     # The covariance refine_pose reports is the bound evaluated at its estimate.
-    np.testing.assert_allclose(np.median(ref.covariance, axis=0), bound.covariance,
-                               rtol=0.05, atol=1e-3 * np.abs(bound.covariance).max())  # fmt: skip
+    np.testing.assert_allclose(
+        np.median(ref.covariance, axis=0),
+        bound.covariance,
+        rtol=0.05,
+        atol=1e-3 * np.abs(bound.covariance).max(),
+    )
 
 
 def test_crlb_equals_finite_difference_fisher_information():

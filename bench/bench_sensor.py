@@ -1,0 +1,110 @@
+"""Flight sensor cycle times: Track (ROI segments -> spots -> pose) and Acquisition (20 spots).
+
+Frames are made beforehand by SpotFrameSource and replayed (not timed); each cycle's time
+is the sensor's own work on one frame pair, on one core.
+
+    .venv/bin/python bench/bench_sensor.py
+"""
+
+import statistics
+import time
+
+import numpy as np
+
+from avgsim.pipeline import messages as msg
+from avgsim.pipeline.attitude import matrix_from_euler_pyr
+from avgsim.pipeline.iload import default_iload
+from avgsim.pipeline.sensor import Sensor
+from avgsim.pipeline.synthetic import SpotFrameSource
+
+
+def _glints(n):
+    def extras(t, rng):
+        return (
+            rng.uniform(0, 1023, n),
+            rng.uniform(0, 1023, n),
+            rng.uniform(500, 3000, n),
+            np.ones(n, bool),
+        )
+
+    return extras
+
+
+def _recorded(il, source, command, cycles):
+    """Frames a first sensor asks for (the source depends on time only), for replay."""
+    s = Sensor(il)
+    s.command(command)
+    frames = []
+    for _ in range(cycles):
+        fg, bg = source(s.request())
+        s.step(fg, bg)
+        frames.append((fg, bg))
+    return frames
+
+
+def _timed(il, command, frames):
+    """Replay recorded frames into a fresh sensor; per-cycle times and responses."""
+    s = Sensor(il)
+    s.command(command)
+    out = []
+    for fg, bg in frames:
+        t0 = time.perf_counter()
+        responses = s.step(fg, bg)
+        out.append((time.perf_counter() - t0, s.mode, responses))
+    return out
+
+
+def main(cycles=60):
+    il = default_iload()
+    R = matrix_from_euler_pyr(0.08, -0.05, 0.3)
+
+    def pose(t):
+        return R, np.array([50.0 - 0.5 * t, 0.3, -0.2])
+
+    # Frames are made first and replayed, so that the timing is the sensor's alone.
+    # Acquisition with ~20 candidate spots: the reflector spots and 15 glints, the range
+    # estimate 40% off so that the search runs to its end every cycle.
+    acq_cmd = msg.AcquisitionCommand(range_estimate=50.0 / 1.4)
+    frames = _recorded(il, SpotFrameSource(il, pose, extras=_glints(15), seed=1), acq_cmd, 20)
+    _timed(il, acq_cmd, frames[:2])  # compile / load kernels
+    rows = _timed(il, acq_cmd, frames)
+    acq = [dt for dt, _, _ in rows]
+    n_spots = rows[-1][2][0].n_spots
+
+    trk_cmd = msg.AcquisitionCommand(range_estimate=50.0)
+    frames = _recorded(
+        il, SpotFrameSource(il, pose, extras=_glints(12), seed=2), trk_cmd, cycles + 1
+    )
+    rows = _timed(il, trk_cmd, frames)
+    # Track cycles only (a glint on a reflector can cost a cycle of re-acquisition).
+    track = [
+        (dt, out)
+        for (dt, mode, out), (_, before, _) in zip(rows[1:], rows[:-1], strict=True)
+        if before == "track" and mode == "track"
+    ]
+    imaging = [dt for dt, out in track if not out]
+    solving = [dt for dt, out in track if out]
+    med = statistics.median
+    per_cycle = 0.5 * (med(imaging) + med(solving))
+    print("Flight sensor cycles, one core, replayed frames (median over cycles)")
+    print(
+        f"  Acquisition, {n_spots} spots, full 1024x1024 frame: {med(acq) * 1e3:7.3f} ms"
+        f"   (target < 20 ms: {med(acq) / 0.020:.2f} of it)"
+    )
+    print(
+        f"  Track, imaging-only 10 Hz cycle (ROI segments -> spots): {med(imaging) * 1e3:7.3f} ms"
+    )
+    print(f"  Track, 10 Hz cycle with pattern check and pose:     {med(solving) * 1e3:7.3f} ms")
+    print(
+        f"  Track, mean per 10 Hz cycle:                        {per_cycle * 1e3:7.3f} ms"
+        f"   (target < 1 ms: {per_cycle / 0.001:.2f} of it)"
+    )
+    return {
+        "acquisition_s": med(acq),
+        "track_imaging_s": med(imaging),
+        "track_solving_s": med(solving),
+    }
+
+
+if __name__ == "__main__":
+    main()

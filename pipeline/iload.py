@@ -1,0 +1,528 @@
+"""The ILOAD: the sensor's uploadable initial-load table (seed 002, Orbital Express).
+
+An :class:`Iload` holds the Target Matrices of the SRT and LRT, the Optical Calibration
+Table, the imager calibration (eqs 3-5), the Total Bearing and Angular Velocity (TBAV), the
+range rules, range gate, confidence cycles, maximum spot count and the Track-mode ROI margin.
+
+Two forms: a human-readable TOML file (:meth:`Iload.to_toml`, :meth:`Iload.from_toml`)
+and a little-endian binary image with a CRC-32 for upload (:meth:`Iload.to_bytes`,
+:meth:`Iload.from_bytes`). Loading either validates everything and raises
+:class:`IloadError` listing every problem found, one message each.
+"""
+
+import math
+import os
+import struct
+import tomllib
+import zlib
+from dataclasses import dataclass, field, replace
+from importlib import resources
+
+import numpy as np
+
+from avgsim.pipeline.azel import IdentityCorrection, ImagerCalibration, RadialCorrection
+from avgsim.pipeline.oct import INTERPOLATIONS, OCT_COLUMNS, OpticalCalibrationTable
+from avgsim.pipeline.targets import ROLES, Target
+
+__all__ = ["Iload", "IloadError", "default_iload", "roi_margin_px"]
+
+
+class IloadError(ValueError):
+    """An ILOAD (file, image or object) is invalid; ``problems`` lists every reason."""
+
+    def __init__(self, where, problems):
+        self.problems = list(problems)
+        lines = "\n".join(f"  - {p}" for p in self.problems)
+        super().__init__(f"{where}: invalid ILOAD ({len(self.problems)} problems):\n{lines}")
+
+
+def roi_margin_px(fl_px, tbav_rad_s, cycle_s):
+    """Track-mode ROI margin from the TBAV: how far a spot can move in one imaging cycle.
+
+    ``margin = ceil(sqrt(2) * FL * tan(TBAV * cycle))``: the TBAV bounds the rate on each of
+    azimuth and elevation, so in one cycle a spot moves at most ``FL tan(TBAV dt)`` pixels
+    along each imager axis and ``sqrt(2)`` times that diagonally. Seed 002's 17 pixels at
+    2 deg/s and 10 Hz follow from FL = 3440 px (a 16.9 deg field of view over 1024 pixels);
+    the default 3643 px imager gives 18 (docs/flight-sensor.md).
+
+    Examples
+    --------
+    >>> roi_margin_px(3440.0, np.radians(2.0), 0.1), roi_margin_px(3643.0, np.radians(2.0), 0.1)
+    (17, 18)
+    """
+    return math.ceil(math.sqrt(2.0) * fl_px * math.tan(tbav_rad_s * cycle_s) - 1e-9)
+
+
+# Scalar parameters: name -> (type, unit / meaning). TOML keys and binary order follow this.
+_SCALARS = {
+    "tbav_rad_s": (float, "Total Bearing and Angular Velocity, per axis"),
+    "lrt_only_above_m": (float, "only the LRT is searched above this range estimate"),
+    "srt_only_below_m": (float, "only the SRT is searched below this range estimate"),
+    "srt_preferred_below_m": (float, "SRT range preferred for re-acquisition below this"),
+    "range_gate": (float, "target vectors outside this fraction of the estimate are rejected"),
+    "confidence_cycles": (int, "10 Hz cycles before Pattern Confidence is set"),
+    "max_spots": (int, "spots reported in Spot mode"),
+    "roi_margin_px": (int, "Track-mode ROI margin, pixels"),
+    "max_tilt_rad": (float, "tilt envelope the pattern recognition accepts"),
+    "match_tolerance_rad": (float, "largest Spot Tolerance Angle accepted for a pattern"),
+    "rows": (int, "imager rows"),
+    "cols": (int, "imager columns"),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Iload:
+    """The sensor's initial load. Build with keywords, or load with from_toml / from_bytes.
+
+    All quantities in SI (docs/conventions.md); ``validate()`` runs on construction.
+    """
+
+    name: str
+    srt: Target
+    lrt: Target
+    oct: OpticalCalibrationTable
+    imager: ImagerCalibration = field(default_factory=ImagerCalibration)
+    rows: int = 1024
+    cols: int = 1024
+    tbav_rad_s: float = math.radians(2.0)
+    lrt_only_above_m: float = 30.0
+    srt_only_below_m: float = 8.0
+    srt_preferred_below_m: float = 10.0
+    range_gate: float = 0.25
+    confidence_cycles: int = 5
+    max_spots: int = 20
+    roi_margin_px: int = 18
+    max_tilt_rad: float = math.radians(40.0)
+    match_tolerance_rad: float = 2.0e-4
+
+    def __post_init__(self):
+        problems = self.problems()
+        if problems:
+            raise IloadError(f"Iload({self.name!r})", problems)
+
+    def __eq__(self, other):
+        if not isinstance(other, Iload):
+            return NotImplemented
+        return all(
+            getattr(self, f) == getattr(other, f)
+            for f in ("name", "srt", "lrt", "oct", "imager", *_SCALARS)
+        )
+
+    __hash__ = None
+
+    def problems(self):
+        """Every problem with this ILOAD, one message each (empty when valid)."""
+        out = []
+        for role in ("srt", "lrt"):
+            t = getattr(self, role)
+            if not isinstance(t, Target):
+                out.append(f"{role}: expected a Target, got {type(t).__name__}")
+            elif t.n_reflectors not in (3, 4):
+                out.append(f"{role}: {t.n_reflectors} reflectors; expected 3 or 4")
+        out += _oct_problems(self.oct)
+        if not isinstance(self.imager, ImagerCalibration):
+            out.append(f"imager: expected an ImagerCalibration, got {type(self.imager).__name__}")
+        for name, (typ, meaning) in _SCALARS.items():
+            v = getattr(self, name)
+            if typ is int and (isinstance(v, bool) or not isinstance(v, int | np.integer)):
+                out.append(f"{name}: {v!r} is not an integer ({meaning})")
+            elif not isinstance(v, int | float | np.number) or not math.isfinite(v):
+                out.append(f"{name}: {v!r} is not a finite number ({meaning})")
+            elif v <= 0 and name != "roi_margin_px":
+                out.append(f"{name}: {v!r} must be > 0 ({meaning})")
+            elif v < 0:
+                out.append(f"{name}: {v!r} must be >= 0 ({meaning})")
+        if not out:
+            if self.range_gate >= 1:
+                out.append(f"range_gate: {self.range_gate} must be < 1 (a fraction of the range)")
+            if self.srt_only_below_m > self.lrt_only_above_m:
+                out.append(
+                    f"srt_only_below_m ({self.srt_only_below_m}) is above lrt_only_above_m "
+                    f"({self.lrt_only_above_m}); expected SRT-only below LRT-only"
+                )
+        return out
+
+    def settings(self, range_m):
+        """OCT settings at a range estimate (metres)."""
+        return self.oct.at(range_m)
+
+    def targets_to_search(self, range_m):
+        """Seed 002's range rules: ("lrt",) above 30 m, ("srt",) below 8 m, else both."""
+        if range_m > self.lrt_only_above_m:
+            return ("lrt",)
+        if range_m < self.srt_only_below_m:
+            return ("srt",)
+        return ("srt", "lrt")
+
+    def replace(self, **changes):
+        """A copy with some fields changed (validated)."""
+        return replace(self, **changes)
+
+    # -- TOML ------------------------------------------------------------------------------
+
+    def to_dict(self):
+        correction = self.imager.correction
+        if isinstance(correction, RadialCorrection):
+            corr = {
+                "kind": "radial",
+                "k1": correction.k1,
+                "k2": correction.k2,
+                "k3": correction.k3,
+                "scale": correction.scale,
+            }
+        elif isinstance(correction, IdentityCorrection):
+            corr = {"kind": "identity"}
+        else:
+            raise TypeError(
+                f"Iload.to_dict(): correction {type(correction).__name__} has no ILOAD form; "
+                f"expected IdentityCorrection or RadialCorrection"
+            )
+        oct_ = {"interpolation": self.oct.interpolation, "range_m": self.oct.range_m.tolist()}
+        oct_ |= {k: self.oct.columns[k].tolist() for k in OCT_COLUMNS}
+        if self.oct.interpolation == "piecewise_polynomial":
+            oct_["split_m"] = self.oct.split_m
+            oct_["polynomial"] = {k: self.oct.polynomials[k].tolist() for k in OCT_COLUMNS}
+        return {
+            "name": self.name,
+            "parameters": {k: getattr(self, k) for k in _SCALARS},
+            "imager": {
+                "fl": self.imager.fl,
+                "x0": self.imager.x0,
+                "y0": self.imager.y0,
+                "theta": self.imager.theta,
+                "correction": corr,
+            },
+            "targets": {
+                "srt": self.srt.to_dict() | {"name": self.srt.name},
+                "lrt": self.lrt.to_dict() | {"name": self.lrt.name},
+            },
+            "oct": oct_,
+        }
+
+    def to_toml(self):
+        """The ILOAD as TOML text (every value at full precision)."""
+        return _toml_dumps(self.to_dict())
+
+    @classmethod
+    def from_toml(cls, source):
+        """Load from TOML text or a path; raises IloadError listing every problem."""
+        where = "Iload.from_toml()"
+        text = source
+        if isinstance(source, os.PathLike) or ("=" not in source and "[" not in source):
+            where = f"Iload.from_toml({str(source)!r})"
+            try:
+                with open(source, "rb") as f:
+                    text = f.read().decode("utf-8")
+            except (OSError, UnicodeDecodeError) as e:
+                raise IloadError(where, [f"cannot read the file: {e}"]) from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise IloadError(where, [f"not valid TOML: {e}"]) from None
+        return cls.from_dict(data, where=where)
+
+    @classmethod
+    def from_dict(cls, data, *, where="Iload.from_dict()"):
+        problems = []
+        known = {"name", "parameters", "imager", "targets", "oct"}
+        problems += [f"unknown key {k!r} at the top level" for k in data if k not in known]
+        problems += [f"missing section or key {k!r}" for k in known if k not in data]
+        if problems:
+            raise IloadError(where, problems)
+        params = dict(data["parameters"])
+        for k in params:
+            if k not in _SCALARS:
+                problems.append(f"unknown key {k!r} in [parameters]")
+        kwargs = {k: v for k, v in params.items() if k in _SCALARS}
+        imager, p = _imager_from_dict(data["imager"])
+        problems += p
+        targets = {}
+        for role in ("srt", "lrt"):
+            entry = data["targets"].get(role)
+            if entry is None:
+                problems.append(f"missing [targets.{role}]")
+                continue
+            entry = dict(entry)
+            bad = set(entry) - {
+                "name",
+                "description",
+                "reflector_diameter",
+                "names",
+                "roles",
+                "p_target",
+            }
+            problems += [f"unknown key {k!r} in [targets.{role}]" for k in sorted(bad)]
+            try:
+                targets[role] = Target(
+                    name=entry.pop("name", role), **{k: v for k, v in entry.items() if k not in bad}
+                )
+            except (ValueError, TypeError) as e:
+                problems.append(f"targets.{role}: {e}")
+        oct_, p = _oct_from_dict(data["oct"])
+        problems += p
+        if problems:
+            raise IloadError(where, problems)
+        try:
+            return cls(
+                name=data["name"],
+                srt=targets["srt"],
+                lrt=targets["lrt"],
+                oct=oct_,
+                imager=imager,
+                **kwargs,
+            )
+        except IloadError as e:
+            raise IloadError(where, e.problems) from None
+
+    # -- binary image ----------------------------------------------------------------------
+
+    def to_bytes(self):
+        """The ILOAD as a little-endian binary image ending in a CRC-32 (see _BINARY)."""
+        out = bytearray()
+        name = self.name.encode("utf-8")
+        out += struct.pack("<4sHH", _MAGIC, _VERSION, len(name)) + name
+        out += struct.pack(
+            "<" + "".join("d" if t is float else "q" for t, _ in _SCALARS.values()),
+            *(getattr(self, k) for k in _SCALARS),
+        )
+        corr = self.imager.correction
+        radial = isinstance(corr, RadialCorrection)
+        out += struct.pack(
+            "<4dB4d",
+            self.imager.fl,
+            self.imager.x0,
+            self.imager.y0,
+            self.imager.theta,
+            radial,
+            *((corr.k1, corr.k2, corr.k3, corr.scale) if radial else (0,) * 4),
+        )
+        for t in (self.srt, self.lrt):
+            p = t.p_target
+            out += struct.pack("<B", p.shape[0]) + p.astype("<f8").tobytes()
+            out += struct.pack("<d", t.reflector_diameter)
+            out += bytes(ROLES.index(r) for r in t.roles)
+            labels = "\0".join([t.name, t.description, *t.names]).encode("utf-8")
+            out += struct.pack("<H", len(labels)) + labels
+        o = self.oct
+        poly = o.interpolation == "piecewise_polynomial"
+        out += struct.pack("<BHd", poly, o.range_m.size, o.split_m)
+        out += o.range_m.astype("<f8").tobytes()
+        for k in OCT_COLUMNS:
+            out += o.columns[k].astype("<f8").tobytes()
+        if poly:
+            for k in OCT_COLUMNS:
+                out += o.polynomials[k].astype("<f8").tobytes()
+        out += struct.pack("<I", zlib.crc32(out) & 0xFFFFFFFF)
+        return bytes(out)
+
+    @classmethod
+    def from_bytes(cls, data):
+        """Load a binary image; a bad CRC, wrong magic or truncation raises IloadError."""
+        where = "Iload.from_bytes()"
+        data = bytes(data)
+        if len(data) < 12:
+            raise IloadError(where, [f"image of {len(data)} bytes is truncated"])
+        body, (crc,) = data[:-4], struct.unpack("<I", data[-4:])
+        if body[:4] != _MAGIC:
+            raise IloadError(where, [f"magic is {body[:4]!r}; expected {_MAGIC!r}"])
+        if zlib.crc32(body) & 0xFFFFFFFF != crc:
+            raise IloadError(where, ["CRC-32 mismatch: the image is corrupt or truncated"])
+        try:
+            return _decode_binary(body, where)
+        except (struct.error, IndexError, UnicodeDecodeError, ValueError) as e:
+            if isinstance(e, IloadError):
+                raise
+            raise IloadError(where, [f"malformed image: {e}"]) from None
+
+
+_MAGIC = b"AVIL"
+_VERSION = 1
+
+
+def _decode_binary(body, where):
+    pos = 4
+    version, n_name = struct.unpack_from("<HH", body, pos)
+    pos += 4
+    if version != _VERSION:
+        raise IloadError(where, [f"format version {version}; this software reads {_VERSION}"])
+    name = body[pos : pos + n_name].decode("utf-8")
+    pos += n_name
+    fmt = "<" + "".join("d" if t is float else "q" for t, _ in _SCALARS.values())
+    values = struct.unpack_from(fmt, body, pos)
+    pos += struct.calcsize(fmt)
+    kwargs = {
+        k: (int(v) if t is int else float(v))
+        for (k, (t, _)), v in zip(_SCALARS.items(), values, strict=True)
+    }
+    fl, x0, y0, theta, radial, k1, k2, k3, scale = struct.unpack_from("<4dB4d", body, pos)
+    pos += struct.calcsize("<4dB4d")
+    corr = RadialCorrection(k1, k2, k3, scale) if radial else IdentityCorrection()
+    imager = ImagerCalibration(fl=fl, x0=x0, y0=y0, theta=theta, correction=corr)
+    targets = []
+    for _ in range(2):
+        (n,) = struct.unpack_from("<B", body, pos)
+        pos += 1
+        p = np.frombuffer(body, "<f8", 3 * n, pos).reshape(n, 3).astype(np.float64)
+        pos += 24 * n
+        (diameter,) = struct.unpack_from("<d", body, pos)
+        pos += 8
+        roles = tuple(ROLES[b] for b in body[pos : pos + n])
+        pos += n
+        (n_lab,) = struct.unpack_from("<H", body, pos)
+        pos += 2
+        labels = body[pos : pos + n_lab].decode("utf-8").split("\0")
+        pos += n_lab
+        targets.append(
+            Target(
+                labels[0],
+                p,
+                roles=roles,
+                names=tuple(labels[2:]),
+                reflector_diameter=diameter,
+                description=labels[1],
+            )
+        )
+    poly, n_oct, split = struct.unpack_from("<BHd", body, pos)
+    pos += struct.calcsize("<BHd")
+    rng = np.frombuffer(body, "<f8", n_oct, pos).astype(np.float64)
+    pos += 8 * n_oct
+    cols = {}
+    for k in OCT_COLUMNS:
+        cols[k] = np.frombuffer(body, "<f8", n_oct, pos).astype(np.float64)
+        pos += 8 * n_oct
+    polys = {}
+    if poly:
+        for k in OCT_COLUMNS:
+            polys[k] = np.frombuffer(body, "<f8", 6, pos).reshape(2, 3).astype(np.float64)
+            pos += 48
+    if pos != len(body):
+        raise IloadError(where, [f"{len(body) - pos} unexpected bytes after the OCT"])
+    oct_ = OpticalCalibrationTable(rng, cols, INTERPOLATIONS[poly], polys, split)
+    return Iload(name=name, srt=targets[0], lrt=targets[1], oct=oct_, imager=imager, **kwargs)
+
+
+def _imager_from_dict(d):
+    problems = []
+    d = dict(d)
+    corr = dict(d.pop("correction", {"kind": "identity"}))
+    for k in d:
+        if k not in ("fl", "x0", "y0", "theta"):
+            problems.append(f"unknown key {k!r} in [imager]")
+    kind = corr.pop("kind", "identity")
+    try:
+        if kind == "identity":
+            correction = IdentityCorrection()
+        elif kind == "radial":
+            correction = RadialCorrection(**corr)
+        else:
+            problems.append(f"imager.correction.kind is {kind!r}; expected 'identity' or 'radial'")
+            correction = IdentityCorrection()
+        imager = ImagerCalibration(
+            **{k: v for k, v in d.items() if k in ("fl", "x0", "y0", "theta")},
+            correction=correction,
+        )
+    except (TypeError, ValueError) as e:
+        problems.append(f"imager: {e}")
+        imager = None
+    return imager, problems
+
+
+def _oct_from_dict(d):
+    d = dict(d)
+    problems = []
+    allowed = {"interpolation", "range_m", "split_m", "polynomial", *OCT_COLUMNS}
+    problems += [f"unknown key {k!r} in [oct]" for k in sorted(set(d) - allowed)]
+    missing = [k for k in ("range_m", *OCT_COLUMNS) if k not in d]
+    problems += [f"missing key {k!r} in [oct]" for k in missing]
+    if missing:
+        return None, problems
+    try:
+        oct_ = OpticalCalibrationTable(
+            d["range_m"],
+            {k: d[k] for k in OCT_COLUMNS},
+            d.get("interpolation", "linear"),
+            dict(d.get("polynomial", {})),
+            float(d.get("split_m", 100.0)),
+        )
+    except (TypeError, ValueError) as e:
+        return None, [*problems, f"oct: {e}"]
+    return oct_, problems + _oct_problems(oct_)
+
+
+def _oct_problems(o):
+    if not isinstance(o, OpticalCalibrationTable):
+        return [f"oct: expected an OpticalCalibrationTable, got {type(o).__name__}"]
+    out = []
+    r = o.range_m
+    if o.interpolation not in INTERPOLATIONS:
+        out.append(f"oct.interpolation is {o.interpolation!r}; expected one of {INTERPOLATIONS}")
+    if r.ndim != 1 or r.size < 2:
+        return [*out, f"oct.range_m has shape {r.shape}; expected at least two ranges"]
+    if not np.all(np.isfinite(r)) or np.any(r <= 0):
+        out.append("oct.range_m: ranges must be finite and > 0")
+    if np.any(np.diff(r) <= 0):
+        k = int(np.flatnonzero(np.diff(r) <= 0)[0])
+        out.append(
+            f"oct.range_m is not strictly increasing (entry {k + 1}: {r[k]} then {r[k + 1]})"
+        )
+    for k in OCT_COLUMNS:
+        c = o.columns.get(k)
+        if c is None:
+            out.append(f"oct.{k} is missing")
+            continue
+        if c.shape != r.shape:
+            out.append(f"oct.{k} has {c.size} entries; expected {r.size}, one per range")
+            continue
+        if not np.all(np.isfinite(c)):
+            out.append(f"oct.{k} contains NaN or infinity")
+        elif k in ("fg_power_w", "bg_power_w", "exposure_s") and np.any(c <= 0):
+            out.append(f"oct.{k}: values must be > 0 (got min {c.min()})")
+        elif k == "threshold_dn" and (np.any(c < 0) or np.any(c > 255)):
+            out.append(f"oct.threshold_dn: values must be in 0-255 (got {c.min()}..{c.max()})")
+        elif k.endswith("_min") and np.any(c < 1):
+            out.append(f"oct.{k}: spot sizes must be >= 1 pixel")
+    for t in ("srt", "lrt"):
+        lo, hi = o.columns.get(f"{t}_spot_min"), o.columns.get(f"{t}_spot_max")
+        if lo is not None and hi is not None and lo.shape == hi.shape and np.any(lo > hi):
+            k = int(np.flatnonzero(lo > hi)[0])
+            out.append(f"oct.{t}_spot_min > {t}_spot_max at {r[k]} m ({lo[k]} > {hi[k]})")
+    if o.interpolation == "piecewise_polynomial":
+        for k in OCT_COLUMNS:
+            p = o.polynomials.get(k)
+            if p is None or p.shape != (2, 3) or not np.all(np.isfinite(p)):
+                out.append(f"oct.polynomial.{k}: expected two finite rows of 3 coefficients")
+    return out
+
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | np.integer):
+        return str(int(v))
+    if isinstance(v, float | np.floating):
+        return repr(float(v))
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"no TOML form for {type(v).__name__}")
+
+
+def _toml_dumps(d, prefix=""):
+    lines, tables = [], []
+    for k, v in d.items():
+        if isinstance(v, dict):
+            tables.append((k, v))
+        else:
+            lines.append(f"{k} = {_toml_value(v)}")
+    out = "\n".join(lines)
+    for k, v in tables:
+        name = f"{prefix}{k}"
+        out += f"\n\n[{name}]\n" + _toml_dumps(v, prefix=name + ".")
+    return out.strip() + "\n"
+
+
+def default_iload():
+    """The illustrative Orbital Express-like ILOAD shipped with avgsim (data/iload_oe.toml)."""
+    text = resources.files("avgsim.pipeline").joinpath("data/iload_oe.toml").read_text()
+    return Iload.from_toml(text)

@@ -1,0 +1,415 @@
+"""Commands to the sensor and its responses: typed messages, binary and JSON forms.
+
+Binary packet (little-endian)::
+
+    offset  size  field
+    0       2     sync 0xA5 0x5A
+    2       1     message type (see TYPES)
+    3       4     payload length N, bytes (uint32)
+    7       N     payload: the message's fields in declaration order
+    7+N     4     CRC-32 (zlib) of bytes 2 .. 7+N-1
+
+Field encodings: ``u8 u16 u32 i64`` integers, ``f64`` IEEE doubles, ``bool`` one byte,
+``str`` and ``bytes`` a uint32 length then the bytes (UTF-8 for str), ``f64[k]`` an array of
+rows of k doubles: a uint32 row count then the values row by row. The JSON form is an
+object with ``"type"`` (the class name) and one key per field (arrays as nested lists,
+bytes as base64). ``decode(encode(m)) == m`` and ``from_json(to_json(m)) == m`` for every
+message; a malformed packet raises :class:`MessageError` naming what was wrong.
+"""
+
+import base64
+import json
+import struct
+import zlib
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+__all__ = [
+    "TYPES",
+    "AckResponse",
+    "AcquisitionCommand",
+    "AcquisitionResponse",
+    "DiagnosticCommand",
+    "DiagnosticResponse",
+    "ErrorResponse",
+    "MaintenanceCommand",
+    "Message",
+    "MessageError",
+    "ResetCommand",
+    "SegmentCommand",
+    "SegmentResponse",
+    "SpotCommand",
+    "SpotResponse",
+    "StandbyCommand",
+    "TrackResponse",
+    "UploadChunkCommand",
+    "UploadEndCommand",
+    "decode",
+    "encode",
+    "from_json",
+    "to_json",
+]
+
+SYNC = b"\xa5\x5a"
+_HEADER = struct.Struct("<2sBI")
+
+
+class MessageError(ValueError):
+    """A packet or JSON message that cannot be decoded."""
+
+
+def _f(kind, default=None):
+    """A message field with its wire encoding."""
+    if default is None:
+        return field(metadata={"kind": kind})
+    return field(default_factory=default, metadata={"kind": kind})
+
+
+@dataclass(eq=False)
+class Message:
+    """Base of all commands and responses."""
+
+    TYPE = 0
+
+    def __eq__(self, other):
+        if type(other) is not type(self):
+            return NotImplemented
+        for f in fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+                if not np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True):
+                    return False
+            elif isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b):
+                continue
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None
+
+
+# -- commands (host -> sensor) ----------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class StandbyCommand(Message):
+    """Enter Standby: lasers off, no imaging."""
+
+    TYPE = 0x01
+
+
+@dataclass(eq=False)
+class SpotCommand(Message):
+    """Enter Spot mode with every laser and imager setting given (seed 002)."""
+
+    TYPE = 0x02
+    fg_power: float = _f("f64")  # foreground laser power, W
+    bg_power: float = _f("f64")  # background laser power, W
+    exposure: float = _f("f64")  # s
+    threshold: int = _f("u8")  # Pixel Intensity Threshold, DN
+
+
+@dataclass(eq=False)
+class AcquisitionCommand(Message):
+    """Enter Acquisition mode with a range estimate, metres (settings come from the OCT)."""
+
+    TYPE = 0x03
+    range_estimate: float = _f("f64")
+
+
+@dataclass(eq=False)
+class SegmentCommand(Message):
+    """Enter Segment mode (raw line segments reported), with the Spot-mode settings."""
+
+    TYPE = 0x04
+    fg_power: float = _f("f64")
+    bg_power: float = _f("f64")
+    exposure: float = _f("f64")
+    threshold: int = _f("u8")
+
+
+@dataclass(eq=False)
+class DiagnosticCommand(Message):
+    """Enter Diagnostic mode: imager and processing health each cycle."""
+
+    TYPE = 0x05
+
+
+@dataclass(eq=False)
+class ResetCommand(Message):
+    """Reboot the AP (``scope=0``) or the whole sensor (``scope=1``); activates a staged ILOAD."""
+
+    TYPE = 0x06
+    scope: int = _f("u8")
+
+
+@dataclass(eq=False)
+class MaintenanceCommand(Message):
+    """Enter Maintenance mode to upload a new ILOAD."""
+
+    TYPE = 0x07
+
+
+@dataclass(eq=False)
+class UploadChunkCommand(Message):
+    """One chunk of an ILOAD image, at a byte offset (Maintenance mode only)."""
+
+    TYPE = 0x08
+    offset: int = _f("u32")
+    data: bytes = _f("bytes")
+
+
+@dataclass(eq=False)
+class UploadEndCommand(Message):
+    """End of upload: total length and CRC-32 of the image; verified, then staged."""
+
+    TYPE = 0x09
+    length: int = _f("u32")
+    crc32: int = _f("u32")
+
+
+# -- responses (sensor -> host) -----------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class AckResponse(Message):
+    """A command was accepted."""
+
+    TYPE = 0x81
+    time: float = _f("f64")
+    command: int = _f("u8")  # TYPE of the command
+    mode: str = _f("str")  # mode after the command
+
+
+@dataclass(eq=False)
+class ErrorResponse(Message):
+    """A command was refused, or a packet could not be decoded; nothing changed."""
+
+    TYPE = 0x82
+    time: float = _f("f64")
+    command: int = _f("u8")  # TYPE of the command (0 when it could not be decoded)
+    reason: str = _f("str")
+
+
+#: Columns of SpotResponse.spots.
+SPOT_COLUMNS = ("n_pixels", "sum_i", "x", "y", "azimuth", "elevation")
+
+
+@dataclass(eq=False)
+class SpotResponse(Message):
+    """Spot mode, 5 Hz: up to 20 spots by decreasing size and the cluster centroid."""
+
+    TYPE = 0x83
+    time: float = _f("f64")
+    # SPOT_COLUMNS per spot, and one row of eqs 6-12 for the cluster
+    spots: np.ndarray = _f("f64[6]", lambda: np.zeros((0, 6)))  # noqa: RUF009
+    cluster: np.ndarray = _f("f64[6]", lambda: np.zeros((0, 6)))  # noqa: RUF009
+
+
+@dataclass(eq=False)
+class AcquisitionResponse(Message):
+    """Acquisition mode, 5 Hz: spot and tracking status, no target vectors."""
+
+    TYPE = 0x84
+    time: float = _f("f64")
+    range_estimate: float = _f("f64")
+    n_spots: int = _f("u16")
+    srt_found: bool = _f("bool")
+    lrt_found: bool = _f("bool")
+    srt_status: str = _f("str")
+    lrt_status: str = _f("str")
+
+
+#: Columns of TrackResponse.targets, one row per target (row 0 SRT, row 1 LRT).
+TRACK_COLUMNS = (
+    "found",
+    "confidence",
+    "range",
+    "azimuth",
+    "elevation",
+    "q1",
+    "q2",
+    "q3",
+    "q4",
+    "tolerance_angle",
+    "n_spots",
+)
+
+
+@dataclass(eq=False)
+class TrackResponse(Message):
+    """Track mode, 5 Hz: a 6-DOF target vector per tracked target (TRACK_COLUMNS)."""
+
+    TYPE = 0x85
+    time: float = _f("f64")
+    targets: np.ndarray = _f("f64[11]", lambda: np.zeros((2, 11)))  # noqa: RUF009
+
+
+@dataclass(eq=False)
+class SegmentResponse(Message):
+    """Segment mode: the raw line-segment packets (y, x_start, x_end, sum I, sum XI)."""
+
+    TYPE = 0x86
+    time: float = _f("f64")
+    segments: np.ndarray = _f("f64[5]", lambda: np.zeros((0, 5)))  # noqa: RUF009
+
+
+@dataclass(eq=False)
+class DiagnosticResponse(Message):
+    """Diagnostic mode: imager and processing health."""
+
+    TYPE = 0x87
+    time: float = _f("f64")
+    cycles: int = _f("u32")
+    fg_mean: float = _f("f64")  # mean DN of the foreground frame
+    bg_mean: float = _f("f64")
+    saturated: int = _f("u32")  # pixels at 255 in either frame
+    lit: int = _f("u32")  # lit pixels at the current threshold
+    iload: str = _f("str")  # active ILOAD name
+    iload_crc32: int = _f("u32")
+
+
+TYPES = {
+    cls.TYPE: cls
+    for cls in (
+        StandbyCommand,
+        SpotCommand,
+        AcquisitionCommand,
+        SegmentCommand,
+        DiagnosticCommand,
+        ResetCommand,
+        MaintenanceCommand,
+        UploadChunkCommand,
+        UploadEndCommand,
+        AckResponse,
+        ErrorResponse,
+        SpotResponse,
+        AcquisitionResponse,
+        TrackResponse,
+        SegmentResponse,
+        DiagnosticResponse,
+    )
+}
+_BY_NAME = {cls.__name__: cls for cls in TYPES.values()}
+_SCALAR = {"u8": "<B", "u16": "<H", "u32": "<I", "i64": "<q", "f64": "<d", "bool": "<?"}
+
+
+def encode(message):
+    """The binary packet of a message (see the module docstring)."""
+    if not isinstance(message, Message) or type(message) not in TYPES.values():
+        raise TypeError(f"encode(): {type(message).__name__} is not an avgsim message")
+    out = bytearray()
+    for f in fields(message):
+        kind = f.metadata["kind"]
+        value = getattr(message, f.name)
+        try:
+            if kind in _SCALAR:
+                out += struct.pack(_SCALAR[kind], value)
+            elif kind in ("str", "bytes"):
+                raw = value.encode("utf-8") if kind == "str" else bytes(value)
+                out += struct.pack("<I", len(raw)) + raw
+            else:
+                k = int(kind[4:-1])
+                arr = np.asarray(value, "<f8").reshape(-1, k)
+                out += struct.pack("<I", arr.shape[0]) + arr.tobytes()
+        except (struct.error, ValueError, TypeError) as e:
+            raise ValueError(
+                f"encode(): {type(message).__name__}.{f.name} = {value!r} does not fit {kind}: {e}"
+            ) from None
+    head = _HEADER.pack(SYNC, message.TYPE, len(out))
+    body = head[2:] + out
+    return head + bytes(out) + struct.pack("<I", zlib.crc32(body) & 0xFFFFFFFF)
+
+
+def decode(packet):
+    """The message of a binary packet; raises MessageError for anything malformed."""
+    packet = bytes(packet)
+    if len(packet) < _HEADER.size + 4:
+        raise MessageError(f"decode(): packet of {len(packet)} bytes is shorter than a header")
+    sync, mtype, n = _HEADER.unpack_from(packet)
+    if sync != SYNC:
+        raise MessageError(f"decode(): sync is {sync.hex()}; expected {SYNC.hex()}")
+    if len(packet) != _HEADER.size + n + 4:
+        raise MessageError(
+            f"decode(): packet has {len(packet)} bytes; its header announces {_HEADER.size + n + 4}"
+        )
+    (crc,) = struct.unpack_from("<I", packet, _HEADER.size + n)
+    if zlib.crc32(packet[2 : _HEADER.size + n]) & 0xFFFFFFFF != crc:
+        raise MessageError("decode(): CRC-32 mismatch")
+    cls = TYPES.get(mtype)
+    if cls is None:
+        raise MessageError(f"decode(): unknown message type 0x{mtype:02x}")
+    payload = packet[_HEADER.size : _HEADER.size + n]
+    pos = 0
+    values = {}
+    try:
+        for f in fields(cls):
+            kind = f.metadata["kind"]
+            if kind in _SCALAR:
+                (values[f.name],) = struct.unpack_from(_SCALAR[kind], payload, pos)
+                pos += struct.calcsize(_SCALAR[kind])
+            elif kind in ("str", "bytes"):
+                (m,) = struct.unpack_from("<I", payload, pos)
+                raw = payload[pos + 4 : pos + 4 + m]
+                if len(raw) != m:
+                    raise MessageError(f"decode(): {cls.__name__}.{f.name} is truncated")
+                values[f.name] = raw.decode("utf-8") if kind == "str" else bytes(raw)
+                pos += 4 + m
+            else:
+                k = int(kind[4:-1])
+                (rows,) = struct.unpack_from("<I", payload, pos)
+                size = 8 * k * rows
+                if pos + 4 + size > len(payload):
+                    raise MessageError(f"decode(): {cls.__name__}.{f.name} is truncated")
+                arr = np.frombuffer(payload, "<f8", k * rows, pos + 4).reshape(rows, k)
+                values[f.name] = arr.astype(np.float64)
+                pos += 4 + size
+    except struct.error:
+        raise MessageError(f"decode(): {cls.__name__} payload is truncated") from None
+    except UnicodeDecodeError:
+        raise MessageError(f"decode(): {cls.__name__} has a text field that is not UTF-8") from None
+    if pos != len(payload):
+        raise MessageError(f"decode(): {len(payload) - pos} extra bytes after {cls.__name__}")
+    return cls(**values)
+
+
+def to_json(message):
+    """The JSON form of a message."""
+    out = {"type": type(message).__name__}
+    for f in fields(message):
+        v = getattr(message, f.name)
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        elif isinstance(v, bytes):
+            v = base64.b64encode(v).decode("ascii")
+        out[f.name] = v
+    return json.dumps(out)
+
+
+def from_json(text):
+    """The message of a JSON form; raises MessageError naming what was wrong."""
+    try:
+        data = json.loads(text)
+    except (json.JSONDecodeError, TypeError) as e:
+        raise MessageError(f"from_json(): not JSON: {e}") from None
+    if not isinstance(data, dict) or data.get("type") not in _BY_NAME:
+        raise MessageError(f"from_json(): expected an object with 'type' one of {sorted(_BY_NAME)}")
+    cls = _BY_NAME[data.pop("type")]
+    names = {f.name: f.metadata["kind"] for f in fields(cls)}
+    unknown = set(data) - set(names)
+    missing = set(names) - set(data)
+    if unknown or missing:
+        raise MessageError(
+            f"from_json(): {cls.__name__} has unknown fields {sorted(unknown)} and lacks "
+            f"{sorted(missing)}"
+        )
+    values = {}
+    for name, kind in names.items():
+        v = data[name]
+        if kind == "bytes":
+            v = base64.b64decode(v)
+        elif kind.startswith("f64["):
+            v = np.asarray(v, np.float64).reshape(-1, int(kind[4:-1]))
+        values[name] = v
+    return cls(**values)

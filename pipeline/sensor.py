@@ -1,0 +1,691 @@
+"""The flight sensor: modes, timing, commands and responses (seed 002, section II).
+
+:class:`Sensor` is a state machine driven by commands and by a simulated clock (never the
+wall clock). A host drives it like this::
+
+    sensor = Sensor(iload)
+    sensor.command(AcquisitionCommand(range_estimate=50.0))
+    while (request := sensor.request()) is not None:
+        fg, bg = frame_source(request)          # laser powers, exposure, threshold, ROIs, time
+        for response in sensor.step(fg, bg):
+            ...
+
+Modes and rates (docs/flight-sensor.md): Spot, Acquisition, Segment and Diagnostic image at
+5 Hz; Track images at 10 Hz, averages the spot data of each pair of cycles and reports at
+5 Hz. Track is never commanded: Acquisition enters it on the cycle after a target is found,
+and it falls back to Acquisition on the cycle after neither target is found.
+"""
+
+import zlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from avgsim.pipeline import messages as msg
+from avgsim.pipeline.azel import azel_to_xy, xy_to_azel
+from avgsim.pipeline.iload import Iload, IloadError
+from avgsim.pipeline.pattern import recognise
+from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
+from avgsim.pipeline.segments import line_segments
+from avgsim.pipeline.spots import cluster_centroid, group_spots
+from avgsim.validation import check_frame
+
+__all__ = ["MODES", "ImagingRequest", "Sensor", "SensorError", "merge_rois"]
+
+MODES = ("standby", "spot", "acquisition", "track", "diagnostic", "maintenance", "segment")
+PERIOD = {"spot": 0.2, "acquisition": 0.2, "segment": 0.2, "diagnostic": 0.2, "track": 0.1}
+_OPERATIONAL = {"standby", "spot", "acquisition", "track", "diagnostic", "segment"}
+_ALLOWED = {  # command class -> modes in which it is accepted
+    msg.StandbyCommand: set(MODES),
+    msg.SpotCommand: _OPERATIONAL,
+    msg.AcquisitionCommand: _OPERATIONAL,
+    msg.SegmentCommand: _OPERATIONAL,
+    msg.DiagnosticCommand: _OPERATIONAL,
+    msg.ResetCommand: set(MODES),
+    msg.MaintenanceCommand: {"standby"},
+    msg.UploadChunkCommand: {"maintenance"},
+    msg.UploadEndCommand: {"maintenance"},
+}
+
+
+class SensorError(RuntimeError):
+    """The host used the sensor out of turn (e.g. stepped it while it does not image)."""
+
+
+@dataclass(frozen=True)
+class ImagingRequest:
+    """What the sensor wants the imager to take next.
+
+    Attributes
+    ----------
+    time : float
+        Simulated time of the foreground exposure, s.
+    fg_power, bg_power : float
+        Laser powers, W.
+    exposure : float
+        Exposure time, s.
+    threshold : int
+        Pixel Intensity Threshold, DN.
+    rois : tuple of (x_min, y_min, x_max, y_max) or None
+        Regions of interest (Track), inclusive; None for the full frame.
+    """
+
+    time: float
+    fg_power: float
+    bg_power: float
+    exposure: float
+    threshold: int
+    rois: tuple | None = None
+
+
+def merge_rois(rects, limit=4):
+    """Merge rectangles until they are disjoint and at most ``limit`` (Track's four ROIs).
+
+    Overlapping rectangles are merged first; then, while too many remain, the pair whose
+    bounding rectangle is smallest.
+    """
+    rects = [tuple(int(v) for v in r) for r in rects]
+
+    def union(a, b):
+        return (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+
+    def overlap(a, b):
+        return a[0] <= b[2] + 1 and b[0] <= a[2] + 1 and a[1] <= b[3] + 1 and b[1] <= a[3] + 1
+
+    changed = True
+    while changed:
+        changed = False
+        for i in range(len(rects)):
+            for j in range(i + 1, len(rects)):
+                if overlap(rects[i], rects[j]):
+                    rects[i] = union(rects[i], rects[j])
+                    del rects[j]
+                    changed = True
+                    break
+            if changed:
+                break
+        if not changed and len(rects) > limit:
+            best = None
+            for i in range(len(rects)):
+                for j in range(i + 1, len(rects)):
+                    u = union(rects[i], rects[j])
+                    area = (u[2] - u[0] + 1) * (u[3] - u[1] + 1)
+                    if best is None or area < best[0]:
+                        best = (area, i, j)
+            _, i, j = best
+            rects[i] = union(rects[i], rects[j])
+            del rects[j]
+            changed = True
+    return sorted(rects)
+
+
+@dataclass
+class _Track:
+    """What Track mode remembers about one target between cycles."""
+
+    spots_xy: np.ndarray  # (n, 2) centroid of each reflector's spot, last 10 Hz cycle
+    boxes: np.ndarray  # (n, 4) their bounding rectangles
+    azel: np.ndarray  # (n, 2) last cycle's Az/El, for the rate check
+    range: float  # last solved range, m
+    R: np.ndarray  # last pose, R_sensor_target
+    t: np.ndarray  # and t_sensor, m
+    pending: list = field(default_factory=list)  # Az/El of the first cycle of a pair
+    good_cycles: int = 0  # consecutive 10 Hz cycles with no edge spot and no excess rate
+
+
+class Sensor:
+    """The AVGS flight software over one ILOAD (see the module docstring).
+
+    Parameters
+    ----------
+    iload : Iload
+        The active initial load.
+    """
+
+    def __init__(self, iload):
+        if not isinstance(iload, Iload):
+            raise TypeError(f"Sensor(): iload is {type(iload).__name__}; expected an Iload")
+        self._iload = iload
+        self._staged = None
+        self._time = 0.0
+        self._reset_state()
+
+    def _reset_state(self):
+        self._request = None  # the next cycle's ImagingRequest, once computed
+        self._mode = "standby"
+        self._settings = None  # commanded (Spot/Segment) settings
+        self._range_estimate = None
+        self._tracks = {}
+        self._confident_ranges = {}  # last range tracked with Pattern Confidence, per target
+        self._upload = None
+        self._cycle = 0
+        self._track_phase = 0
+
+    # -- state -------------------------------------------------------------------------
+
+    @property
+    def mode(self):
+        return self._mode
+
+    @property
+    def time(self):
+        """Simulated time, s."""
+        return self._time
+
+    @property
+    def iload(self):
+        """The active ILOAD."""
+        return self._iload
+
+    @property
+    def staged(self):
+        """An uploaded ILOAD waiting for a Reset, or None."""
+        return self._staged
+
+    @property
+    def range_estimate(self):
+        return self._range_estimate
+
+    # -- commands ----------------------------------------------------------------------
+
+    def command(self, command):
+        """Handle a command (a Message, a binary packet or JSON text); return the response.
+
+        A command that is malformed, invalid or not allowed in the current mode gets an
+        ErrorResponse and changes nothing.
+        """
+        if isinstance(command, bytes | bytearray):
+            try:
+                command = msg.decode(command)
+            except msg.MessageError as e:
+                return msg.ErrorResponse(time=self._time, command=0, reason=str(e))
+        elif isinstance(command, str):
+            try:
+                command = msg.from_json(command)
+            except msg.MessageError as e:
+                return msg.ErrorResponse(time=self._time, command=0, reason=str(e))
+        kind = type(command)
+        if kind not in _ALLOWED:
+            return self._error(command, f"{kind.__name__} is not a command")
+        if self._mode not in _ALLOWED[kind]:
+            return self._error(command, f"{kind.__name__} is not allowed in {self._mode} mode")
+        handler = getattr(self, f"_on_{kind.__name__}")
+        self._request = None
+        problem = handler(command)
+        if problem:
+            return self._error(command, problem)
+        return msg.AckResponse(time=self._time, command=command.TYPE, mode=self._mode)
+
+    def _error(self, command, reason):
+        code = getattr(command, "TYPE", 0)
+        return msg.ErrorResponse(time=self._time, command=code, reason=reason)
+
+    @staticmethod
+    def _check_settings(c):
+        if not (
+            np.isfinite(c.fg_power)
+            and c.fg_power > 0
+            and np.isfinite(c.bg_power)
+            and c.bg_power > 0
+        ):
+            return f"laser powers must be > 0 W (got {c.fg_power}, {c.bg_power})"
+        if not (np.isfinite(c.exposure) and c.exposure > 0):
+            return f"exposure must be > 0 s (got {c.exposure})"
+        if not (isinstance(c.threshold, int | np.integer) and 0 <= c.threshold <= 255):
+            return f"threshold must be an integer 0-255 DN (got {c.threshold!r})"
+        return None
+
+    def _on_StandbyCommand(self, c):
+        self._mode = "standby"
+        self._upload = None
+        self._tracks = {}
+
+    def _on_SpotCommand(self, c):
+        problem = self._check_settings(c)
+        if problem:
+            return problem
+        self._settings = (float(c.fg_power), float(c.bg_power), float(c.exposure), int(c.threshold))
+        self._mode, self._tracks = "spot", {}
+
+    def _on_SegmentCommand(self, c):
+        problem = self._on_SpotCommand(c)
+        if problem:
+            return problem
+        self._mode = "segment"
+
+    def _on_AcquisitionCommand(self, c):
+        r = c.range_estimate
+        if not (np.isfinite(r) and r > 0):
+            return f"range estimate must be > 0 m (got {r})"
+        self._range_estimate = float(r)
+        self._mode, self._tracks, self._confident_ranges = "acquisition", {}, {}
+
+    def _on_DiagnosticCommand(self, c):
+        self._mode, self._tracks = "diagnostic", {}
+
+    def _on_ResetCommand(self, c):
+        if c.scope not in (0, 1):
+            return f"reset scope must be 0 (AP) or 1 (sensor), got {c.scope}"
+        if self._staged is not None:
+            self._iload, self._staged = self._staged, None
+        self._reset_state()
+
+    def _on_MaintenanceCommand(self, c):
+        self._mode = "maintenance"
+        self._upload = bytearray()
+
+    def _on_UploadChunkCommand(self, c):
+        if c.offset != len(self._upload):
+            return f"chunk at offset {c.offset}; expected {len(self._upload)} (chunks in order)"
+        self._upload += c.data
+
+    def _on_UploadEndCommand(self, c):
+        image, self._upload = bytes(self._upload), bytearray()
+        if len(image) != c.length:
+            return f"upload has {len(image)} bytes; the end command announces {c.length}"
+        if zlib.crc32(image) & 0xFFFFFFFF != c.crc32:
+            return "upload CRC-32 does not match the end command's; image discarded"
+        try:
+            new = Iload.from_bytes(image)
+        except IloadError as e:
+            return f"uploaded ILOAD rejected: {'; '.join(e.problems)}"
+        new_problems = new.problems()
+        if new_problems:
+            return f"uploaded ILOAD rejected: {'; '.join(new_problems)}"
+        self._staged = new
+
+    # -- imaging -----------------------------------------------------------------------
+
+    def _current_settings(self):
+        if self._mode in ("spot", "segment"):
+            return self._settings
+        if self._mode == "diagnostic":
+            s = self._iload.settings(self._iload.oct.range_m[0])
+        else:
+            s = self._iload.settings(self._range_estimate)
+        return (s.fg_power_w, s.bg_power_w, s.exposure_s, s.threshold_dn)
+
+    def request(self):
+        """The next imaging cycle's settings, or None when the mode does not image."""
+        if self._mode not in PERIOD:
+            return None
+        if self._request is None:
+            self._request = self._make_request()
+        return self._request
+
+    def _make_request(self):
+        fg, bg, exposure, threshold = self._current_settings()
+        rois = None
+        if self._mode == "track":
+            rois = tuple(self._track_rois())
+        return ImagingRequest(self._time, fg, bg, exposure, threshold, rois)
+
+    def _pickup(self):
+        """Untracked targets the range rules want searched, and where their spots must be.
+
+        The SRT and LRT Target Matrices share the target frame, so a tracked target's pose
+        predicts the other's spots: Track mode searches there (a hand-over, closing in).
+        Returns ``{role: (n, 4) boxes}`` of predicted spot rectangles inside the frame.
+        """
+        il = self._iload
+        if not self._tracks:
+            return {}
+        wanted = [r for r in il.targets_to_search(self._range_estimate) if r not in self._tracks]
+        out = {}
+        tr = next(iter(self._tracks.values()))
+        for role in wanted:
+            az, el = predict_azel(tr.R, tr.t, getattr(il, role).p_target)
+            x, y = azel_to_xy(az, el, il.imager)
+            if not np.all((x >= 0) & (x <= il.cols - 1) & (y >= 0) & (y <= il.rows - 1)):
+                continue
+            h = 3
+            out[role] = np.column_stack(
+                [np.floor(x) - h, np.floor(y) - h, np.ceil(x) + h, np.ceil(y) + h]
+            ).astype(int)
+        return out
+
+    def _track_rois(self):
+        il = self._iload
+        m = il.roi_margin_px
+        boxes = [tr.boxes for tr in self._tracks.values()] + list(self._pickup().values())
+        rects = []
+        for box in (b for group in boxes for b in group):
+            rects.append(
+                (
+                    max(box[0] - m, 0),
+                    max(box[1] - m, 0),
+                    min(box[2] + m, il.cols - 1),
+                    min(box[3] + m, il.rows - 1),
+                )
+            )
+        return merge_rois(rects, 4)
+
+    def step(self, fg, bg):
+        """Process one imaging cycle's frame pair; returns the responses it produced.
+
+        Raises SensorError in a mode that does not image, and ValueError/TypeError for
+        frames that are not 8-bit or not the ILOAD's size (nothing changes).
+        """
+        if self._mode not in PERIOD:
+            raise SensorError(
+                f"Sensor.step(): the sensor is in {self._mode} mode, which takes no images; "
+                f"command Spot, Acquisition, Segment or Diagnostic first"
+            )
+        fg = check_frame("Sensor.step", "fg", fg)
+        bg = check_frame("Sensor.step", "bg", bg)
+        shape = (self._iload.rows, self._iload.cols)
+        if fg.shape != shape or bg.shape != shape:
+            raise ValueError(
+                f"Sensor.step(): frames have shapes {fg.shape} and {bg.shape}; the ILOAD's "
+                f"imager is {shape}"
+            )
+        request = self.request()
+        segments = line_segments(fg, bg, request.threshold, rois=request.rois)
+        spots = group_spots(segments)
+        period = PERIOD[self._mode]
+        handler = getattr(self, f"_cycle_{self._mode}")
+        responses = handler(fg, bg, segments, spots, request)
+        self._request = None
+        self._time += period
+        self._cycle += 1
+        return responses
+
+    def _spot_azel(self, spots):
+        return np.stack(
+            xy_to_azel(spots["x_centroid"], spots["y_centroid"], self._iload.imager), -1
+        )
+
+    def _cycle_spot(self, fg, bg, segments, spots, request):
+        top = spots[: self._iload.max_spots]
+        ae = self._spot_azel(top)
+        rows = (
+            np.column_stack(
+                [top["n_pixels"], top["sum_i"], top["x_centroid"], top["y_centroid"], ae]
+            )
+            if top.size
+            else np.zeros((0, 6))
+        )
+        c = cluster_centroid(top)
+        cae = xy_to_azel(c.x_centroid, c.y_centroid, self._iload.imager)
+        cluster = np.array(
+            [
+                [
+                    c.n_pixels,
+                    c.mean_intensity,
+                    c.x_centroid,
+                    c.y_centroid,
+                    float(cae[0]),
+                    float(cae[1]),
+                ]
+            ]
+        )
+        return [msg.SpotResponse(time=self._time, spots=rows, cluster=cluster)]
+
+    def _cycle_segment(self, fg, bg, segments, spots, request):
+        seg = segments.view(np.int64).reshape(-1, 5).astype(np.float64)
+        return [msg.SegmentResponse(time=self._time, segments=seg)]
+
+    def _cycle_diagnostic(self, fg, bg, segments, spots, request):
+        return [
+            msg.DiagnosticResponse(
+                time=self._time,
+                cycles=self._cycle,
+                fg_mean=float(fg.mean()),
+                bg_mean=float(bg.mean()),
+                saturated=int(np.count_nonzero((fg == 255) | (bg == 255))),
+                lit=int(segments["x_end"].sum() - segments["x_start"].sum() + segments.size),
+                iload=self._iload.name,
+                iload_crc32=zlib.crc32(self._iload.to_bytes()) & 0xFFFFFFFF,
+            )
+        ]
+
+    def _recognise(self, role, spots, ae, range_estimate):
+        il = self._iload
+        s = il.settings(range_estimate)
+        target = getattr(il, role)
+        gate = (
+            (s.srt_spot_min, s.srt_spot_max) if role == "srt" else (s.lrt_spot_min, s.lrt_spot_max)
+        )
+        kwargs = {}
+        if role == "srt" and target.n_reflectors == 4:
+            kwargs["triples"] = [(0, 1, 3)]  # seed 002: solve with SRT 1, 2, 4; check 3
+        if role == "lrt":
+            # seed 002: the LRT pattern also needs a spot where the SRT appears
+            kwargs["companion"] = il.srt.p_target
+            kwargs["companion_radius"] = max(
+                5 * il.match_tolerance_rad,
+                float(np.max(np.linalg.norm(il.srt.p_target, axis=-1))) / range_estimate,
+            )
+        return recognise(
+            target,
+            ae,
+            spots["n_pixels"],
+            range_estimate=range_estimate,
+            size_gate=gate,
+            max_tilt=il.max_tilt_rad,
+            range_gate=il.range_gate,
+            match_tolerance=il.match_tolerance_rad,
+            **kwargs,
+        )
+
+    def _cycle_acquisition(self, fg, bg, segments, spots, request):
+        ae = self._spot_azel(spots[: 2 * self._iload.max_spots])
+        cand = spots[: 2 * self._iload.max_spots]
+        found = {}
+        status = {"srt": "not searched", "lrt": "not searched"}
+        for role in self._iload.targets_to_search(self._range_estimate):
+            rec = self._recognise(role, cand, ae, self._range_estimate)
+            status[role] = "found" if rec.found else rec.reason
+            if rec.found:
+                found[role] = rec
+        response = msg.AcquisitionResponse(
+            time=self._time,
+            range_estimate=self._range_estimate,
+            n_spots=int(spots.size),
+            srt_found="srt" in found,
+            lrt_found="lrt" in found,
+            srt_status=status["srt"],
+            lrt_status=status["lrt"],
+        )
+        if found:
+            self._tracks = {}
+            for role, rec in found.items():
+                idx = rec.spot_index
+                s = cand[idx]
+                self._tracks[role] = self._new_track(s, ae[idx], rec)
+            self._mode = "track"  # from the next cycle on
+            self._track_phase = 0
+            self._range_estimate = self._preferred_range(
+                {r: t.range for r, t in self._tracks.items()}
+            )
+        return [response]
+
+    @staticmethod
+    def _new_track(s, ae, rec):
+        return _Track(
+            spots_xy=np.column_stack([s["x_centroid"], s["y_centroid"]]),
+            boxes=np.column_stack([s["x_min"], s["y_min"], s["x_max"], s["y_max"]]),
+            azel=ae,
+            range=rec.range,
+            R=rec.R_sensor_target,
+            t=rec.t_sensor,
+        )
+
+    def _preferred_range(self, ranges):
+        if "srt" in ranges and "lrt" in ranges:
+            srt = ranges["srt"]
+            return srt if srt < self._iload.srt_preferred_below_m else ranges["lrt"]
+        return next(iter(ranges.values()))
+
+    def _cycle_track(self, fg, bg, segments, spots, request):
+        il = self._iload
+        ae_all = self._spot_azel(spots) if spots.size else np.zeros((0, 2))
+        dt = PERIOD["track"]
+        for role, tr in self._tracks.items():
+            target = getattr(il, role)
+            n = target.n_reflectors
+            assigned = np.full(n, -1)
+            taken = np.zeros(spots.size, bool)
+            for k in range(n):
+                if tr.boxes[k][0] < 0 or spots.size == 0:
+                    continue
+                # The spot nearest the reflector's last position, inside its ROI.
+                m = il.roi_margin_px
+                x0, y0, x1, y1 = tr.boxes[k]
+                inside = (
+                    (spots["x_centroid"] >= x0 - m)
+                    & (spots["x_centroid"] <= x1 + m)
+                    & (spots["y_centroid"] >= y0 - m)
+                    & (spots["y_centroid"] <= y1 + m)
+                )
+                inside &= ~taken
+                if not inside.any():
+                    continue
+                d = np.hypot(
+                    spots["x_centroid"] - tr.spots_xy[k, 0], spots["y_centroid"] - tr.spots_xy[k, 1]
+                )
+                d[~inside] = np.inf
+                assigned[k] = int(np.argmin(d))
+                taken[assigned[k]] = True
+            ok = np.all(assigned >= 0)
+            if ok:
+                s = spots[assigned]
+                edge = bool(
+                    np.any(
+                        (s["x_min"] == 0)
+                        | (s["y_min"] == 0)
+                        | (s["x_max"] == il.cols - 1)
+                        | (s["y_max"] == il.rows - 1)
+                    )
+                )
+                ae = ae_all[assigned]
+                rate = np.max(np.abs(ae - tr.azel)) / dt
+                tr.good_cycles = tr.good_cycles + 1 if (not edge and rate <= il.tbav_rad_s) else 0
+                tr.spots_xy = np.column_stack([s["x_centroid"], s["y_centroid"]])
+                tr.boxes = np.column_stack([s["x_min"], s["y_min"], s["x_max"], s["y_max"]])
+                tr.azel = ae
+                tr.pending.append(ae)
+            else:
+                tr.good_cycles = 0
+                tr.pending.append(None)
+        self._track_phase ^= 1
+        if self._track_phase == 1:
+            return []  # the first 10 Hz cycle of a pair: imaging only
+        # Second cycle of the pair: average, solve, report at 5 Hz.
+        rows = np.zeros((2, len(msg.TRACK_COLUMNS)))
+        rows[:, 2:10] = np.nan
+        lost = []
+        for role, tr in self._tracks.items():
+            pair, tr.pending = tr.pending[-2:], []
+            row = rows[0 if role == "srt" else 1]
+            sol = None
+            if len(pair) == 2 and all(a is not None for a in pair):
+                sol = self._solve(role, 0.5 * (pair[0] + pair[1]), tr.range)
+            if sol is None:
+                # The nearest-spot association failed (a glint in the ROI, a lost spot):
+                # run the pattern recognition on this cycle's spots in the ROIs before
+                # declaring the target lost.
+                sol = self._reidentify(role, tr, spots, ae_all)
+            if sol is None:
+                lost.append(role)
+                continue
+            R_st, t_s, q, tol = sol
+            rng = float(np.linalg.norm(t_s))
+            confident = tr.good_cycles >= il.confidence_cycles
+            tr.range, tr.R, tr.t = rng, R_st, t_s
+            if confident:
+                self._confident_ranges[role] = rng
+            az = float(np.arctan2(t_s[1], t_s[0]))
+            el = float(np.arcsin(-t_s[2] / rng))
+            row[:] = [
+                1.0,
+                float(confident),
+                rng,
+                az,
+                el,
+                *q,
+                tol,
+                float(getattr(il, role).n_reflectors),
+            ]
+        pickup = self._pickup()
+        for role in lost:
+            self._tracks.pop(role)
+        # Hand-over: look for an untracked target where the tracked one says it must be.
+        for role, boxes in pickup.items():
+            if role in self._tracks or not self._tracks or spots.size == 0:
+                continue
+            m = il.roi_margin_px
+            near = np.zeros(spots.size, bool)
+            for x0, y0, x1, y1 in boxes:
+                near |= (
+                    (spots["x_centroid"] >= x0 - m)
+                    & (spots["x_centroid"] <= x1 + m)
+                    & (spots["y_centroid"] >= y0 - m)
+                    & (spots["y_centroid"] <= y1 + m)
+                )
+            idx = np.flatnonzero(near)
+            rec = self._recognise(role, spots[idx], ae_all[idx], self._range_estimate)
+            if rec.found:
+                self._tracks[role] = self._new_track(
+                    spots[idx][rec.spot_index], ae_all[idx][rec.spot_index], rec
+                )
+        response = msg.TrackResponse(time=self._time, targets=rows)
+        if not self._tracks:
+            # Neither target found: Acquisition on the next cycle, from the last confident
+            # range (SRT preferred below srt_preferred_below_m).
+            if self._confident_ranges:
+                self._range_estimate = self._preferred_range(self._confident_ranges)
+            self._mode = "acquisition"
+        else:
+            self._range_estimate = self._preferred_range(
+                {r: t.range for r, t in self._tracks.items()}
+            )
+        return [response]
+
+    def _reidentify(self, role, tr, spots, ae_all):
+        """Recognise a tracked target afresh among the spots of this cycle's ROIs."""
+        if spots.size == 0:
+            return None
+        rec = self._recognise(role, spots, ae_all, tr.range)
+        if not rec.found:
+            return None
+        s = spots[rec.spot_index]
+        tr.spots_xy = np.column_stack([s["x_centroid"], s["y_centroid"]])
+        tr.boxes = np.column_stack([s["x_min"], s["y_min"], s["x_max"], s["y_max"]])
+        tr.azel = ae_all[rec.spot_index]
+        tr.good_cycles = 0  # a new identification earns its confidence again
+        sol = self._solve(role, tr.azel, tr.range)
+        return sol
+
+    def _solve(self, role, ae, range_estimate):
+        """Pose of a tracked target from its identified spots (Az/El averaged over a pair)."""
+        il = self._iload
+        target = getattr(il, role)
+        p = target.p_target
+        if target.n_reflectors == 4:
+            # All triples in one batched call; the smallest Spot Tolerance Angle wins.
+            triples = [(0, 1, 3)] if role == "srt" else [(3, 0, 1), (3, 0, 2), (3, 1, 2)]
+            tri = np.array(triples)
+            chk = np.array([next(i for i in range(4) if i not in t) for t in triples])
+            sols = inverse_perspective(
+                ae[tri], p[tri], range_estimate=range_estimate, check=(ae[chk], p[chk])
+            )
+            tol = np.where(sols.status == PoseStatus.OK, sols.tolerance_angle, np.inf)
+            k = int(np.argmin(tol))
+            if not tol[k] <= il.match_tolerance_rad:
+                return None
+            R_st, t_s, q, tol = (
+                sols.R_sensor_target[k],
+                sols.t_sensor[k],
+                sols.quaternion[k],
+                float(tol[k]),
+            )
+        else:
+            sol = inverse_perspective(ae, p, range_estimate=range_estimate)
+            if sol.status != PoseStatus.OK:
+                return None
+            R_st, t_s, q, tol = sol.R_sensor_target, sol.t_sensor, sol.quaternion, float("nan")
+        rng = float(np.linalg.norm(t_s))
+        if abs(rng - range_estimate) > il.range_gate * range_estimate:
+            return None  # seed 002: target vectors outside 25% of the estimate are rejected
+        return R_st, t_s, q, tol

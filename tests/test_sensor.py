@@ -1,0 +1,442 @@
+"""The flight sensor on synthetic frames: modes, transitions, hand-over, faults, ILOAD upload.
+
+Frames come from SpotFrameSource: the targets projected at a known pose and drawn as
+pixel-integrated Gaussian spots plus noise (not the renderer), so every reported pose can be
+checked against the truth.
+"""
+
+import zlib
+
+import numpy as np
+import pytest
+
+from avgsim.pipeline import messages as msg
+from avgsim.pipeline.attitude import matrix_from_euler_pyr
+from avgsim.pipeline.iload import default_iload
+from avgsim.pipeline.sensor import MODES, Sensor, SensorError, merge_rois
+from avgsim.pipeline.synthetic import SpotFrameSource
+
+IL = default_iload()
+R0 = matrix_from_euler_pyr(0.08, -0.05, 0.3)
+
+
+def fixed(r, y=0.3, z=-0.2, R=R0):
+    """A constant pose (target origin at (r, y, z) in the sensor frame)."""
+    return lambda t: (R, np.array([r, y, z]))
+
+
+def run(sensor, source, seconds):
+    """Step the sensor for a span of simulated time; returns (time, mode, response) rows."""
+    out = []
+    end = sensor.time + seconds
+    while sensor.time < end - 1e-9 and sensor.request() is not None:
+        req = sensor.request()
+        fg, bg = source(req)
+        for r in sensor.step(fg, bg):
+            out.append((req.time, sensor.mode, r))
+    return out
+
+
+def tracks(rows):
+    return [(t, r) for t, _, r in rows if isinstance(r, msg.TrackResponse)]
+
+
+def test_acquisition_at_50_m_then_track_with_true_pose():
+    pose = fixed(50.0)
+    s = Sensor(IL)
+    assert s.command(msg.AcquisitionCommand(range_estimate=45.0)).mode == "acquisition"
+    rows = run(s, SpotFrameSource(IL, pose, seed=1), 2.0)
+    acq = [r for _, _, r in rows if isinstance(r, msg.AcquisitionResponse)]
+    assert len(acq) == 1 and acq[0].lrt_found and not acq[0].srt_found
+    assert acq[0].srt_status == "not searched"  # above 30 m only the LRT is searched
+    assert s.mode == "track"
+    tr = tracks(rows)
+    assert len(tr) == 9  # 5 Hz output over the 1.8 s of Track
+    for _, r in tr:
+        lrt = r.targets[1]
+        assert lrt[0] == 1 and abs(lrt[2] - np.linalg.norm(pose(0)[1])) < 0.005 * 50
+        q = lrt[5:9]
+        from avgsim.pipeline.attitude import quaternion_from_matrix
+
+        np.testing.assert_allclose(q, quaternion_from_matrix(R0), atol=np.radians(0.5))
+    # Pattern Confidence after 5 consecutive good 10 Hz cycles, not before.
+    conf = [r.targets[1, 1] for _, r in tr]
+    assert conf[0] == 0 and conf[-1] == 1
+    # Track images at 10 Hz inside ROIs, Acquisition at 5 Hz on the full frame.
+    times = [t for t, _, _ in rows]
+    assert np.isclose(np.diff(times[1:]).min(), 0.2)  # responses at 5 Hz
+
+
+def test_track_requests_rois_at_10_hz():
+    s = Sensor(IL)
+    s.command(msg.AcquisitionCommand(range_estimate=50.0))
+    src = SpotFrameSource(IL, fixed(50.0), seed=2)
+    req = s.request()
+    assert req.rois is None
+    s.step(*src(req))
+    t0 = s.time
+    req = s.request()
+    assert s.mode == "track" and req.rois is not None and 1 <= len(req.rois) <= 4
+    s.step(*src(req))
+    assert np.isclose(s.time - t0, 0.1)
+    px = src.reflector_pixels(req.time)["lrt"]
+    for x, y in px:
+        assert any(x0 <= x <= x1 and y0 <= y <= y1 for x0, y0, x1, y1 in req.rois)
+
+
+def test_loss_of_target_returns_to_acquisition_within_one_cycle():
+    pose = fixed(50.0)
+    gone = {"t": np.inf}
+    everything = {(role, k) for role in ("srt", "lrt") for k in range(4)}
+
+    def hidden(t):
+        return everything if t >= gone["t"] else set()
+
+    s = Sensor(IL)
+    s.command(msg.AcquisitionCommand(range_estimate=50.0))
+    src = SpotFrameSource(IL, pose, hidden=hidden, seed=3)
+    run(s, src, 1.5)
+    assert s.mode == "track"
+    gone["t"] = s.time
+    rows = run(s, src, 0.4)
+    modes = [m for _, m, _ in rows]
+    assert "acquisition" in modes
+    lost = [r for _, _, r in rows if isinstance(r, msg.TrackResponse)][-1]
+    assert lost.targets[1, 0] == 0 and lost.targets[0, 0] == 0
+    # Re-acquisition starts from the last range tracked with Pattern Confidence.
+    assert abs(s.range_estimate - 50.0) < 1.0
+
+
+@pytest.mark.parametrize("factor", [0.7, 1.3])
+def test_range_estimate_30_percent_off_does_not_acquire(factor):
+    """The gate is seed 002's: target vectors more than 25% from the estimate are rejected.
+    Here the true range (50 m) is 30% below or above the estimate."""
+    s = Sensor(IL)
+    s.command(msg.AcquisitionCommand(range_estimate=50.0 / factor))
+    rows = run(s, SpotFrameSource(IL, fixed(50.0), seed=4), 1.0)
+    acq = [r for _, _, r in rows if isinstance(r, msg.AcquisitionResponse)]
+    assert len(acq) == 5 and not any(a.lrt_found or a.srt_found for a in acq)
+    assert s.mode == "acquisition"
+
+
+def glints(n, *, hot=0):
+    """Sun glints (fg-only blobs) and hot pixels (single bright fg-only pixels)."""
+
+    def extras(t, rng):
+        x = rng.uniform(0, 1023, n + hot)
+        y = rng.uniform(0, 1023, n + hot)
+        total = np.concatenate([rng.uniform(500, 5000, n), np.full(hot, 200.0)])
+        return x, y, total, np.ones(n + hot, bool)
+
+    return extras
+
+
+def test_glints_and_hot_pixels_alone_never_make_a_target():
+    hide_all = lambda t: {(r, k) for r in ("srt", "lrt") for k in range(4)}  # noqa: E731
+    for seed in range(5):
+        s = Sensor(IL)
+        s.command(msg.AcquisitionCommand(range_estimate=40.0 + 10 * seed))
+        src = SpotFrameSource(IL, fixed(50.0), extras=glints(18, hot=6), hidden=hide_all, seed=seed)
+        rows = run(s, src, 1.0)
+        assert all(not (r.lrt_found or r.srt_found) for _, _, r in rows)
+
+
+def test_target_is_found_among_glints_and_hot_pixels():
+    s = Sensor(IL)
+    s.command(msg.AcquisitionCommand(range_estimate=55.0))
+    src = SpotFrameSource(IL, fixed(50.0), extras=glints(10, hot=4), seed=7)
+    rows = run(s, src, 1.4)
+    tr = tracks(rows)
+    assert tr and all(abs(r.targets[1, 2] - np.linalg.norm([50, 0.3, -0.2])) < 0.25 for _, r in tr)
+
+
+def test_reflector_on_the_fov_edge_clears_confidence():
+    """A pose that puts LRT spot k on column 0 is tracked but never gets Pattern Confidence;
+    the same pose a few pixels further in does."""
+    base = np.array([50.0, 0.3, -0.2])
+    px = SpotFrameSource(IL, fixed(*base), seed=0).reflector_pixels(0.0)["lrt"]
+    k = int(np.argmin(px[:, 0]))
+
+    def confidence(x_target):
+        # imager x is sensor -Z over the range (docs/conventions.md): move the target in z
+        t = base.copy()
+        for _ in range(4):
+            x = SpotFrameSource(IL, fixed(*t)).reflector_pixels(0.0)["lrt"][k, 0]
+            t[2] += (x - x_target) * t[0] / IL.imager.fl
+        src = SpotFrameSource(IL, fixed(*t), seed=14)
+        assert abs(src.reflector_pixels(0.0)["lrt"][k, 0] - x_target) < 0.05
+        s = Sensor(IL)
+        s.command(msg.AcquisitionCommand(range_estimate=50.0))
+        rows = tracks(run(s, src, 2.0))
+        assert rows and all(r.targets[1, 0] == 1 for _, r in rows)
+        return [r.targets[1, 1] for _, r in rows]
+
+    assert not any(confidence(0.4))  # the spot spills onto column 0: never confident
+    assert confidence(6.0)[-1] == 1
+
+
+def test_srt_lrt_hand_over_closing_from_40_to_5_m():
+    def pose(t):
+        return R0 @ matrix_from_euler_pyr(0.0, 0.0, 0.0), np.array([40.0 - 2.0 * t, 0.45, -0.05])
+
+    s = Sensor(IL)
+    s.command(msg.AcquisitionCommand(range_estimate=38.0))
+    rows = run(s, SpotFrameSource(IL, pose, seed=9), 17.4)
+    tr = tracks(rows)
+    srt_first = next(t for t, r in tr if r.targets[0, 0] == 1)
+    lrt_last = max(t for t, r in tr if r.targets[1, 0] == 1)
+    assert 40 - 2 * srt_first < IL.lrt_only_above_m  # SRT picked up once below 30 m
+    assert 40 - 2 * lrt_last < 10  # LRT kept until it leaves the field of view
+    assert tr[-1][1].targets[0, 0] == 1 and s.mode == "track"  # SRT tracked down to ~5 m
+    for t, r in tr:
+        for row in r.targets[r.targets[:, 0] == 1]:
+            true = np.linalg.norm(pose(t)[1])
+            assert abs(row[2] - true) < 0.02 * true + 0.5  # the pair average lags ~0.2 s
+
+
+def test_every_command_in_every_mode():
+    good = {
+        msg.StandbyCommand: msg.StandbyCommand(),
+        msg.SpotCommand: msg.SpotCommand(fg_power=1.0, bg_power=1.0, exposure=1e-3, threshold=10),
+        msg.AcquisitionCommand: msg.AcquisitionCommand(range_estimate=50.0),
+        msg.SegmentCommand: msg.SegmentCommand(
+            fg_power=1.0, bg_power=1.0, exposure=1e-3, threshold=10
+        ),
+        msg.DiagnosticCommand: msg.DiagnosticCommand(),
+        msg.ResetCommand: msg.ResetCommand(scope=0),
+        msg.MaintenanceCommand: msg.MaintenanceCommand(),
+        msg.UploadChunkCommand: msg.UploadChunkCommand(offset=0, data=b"x"),
+        msg.UploadEndCommand: msg.UploadEndCommand(length=0, crc32=0),
+    }
+    allowed = {
+        "standby": {
+            "Standby",
+            "Spot",
+            "Acquisition",
+            "Segment",
+            "Diagnostic",
+            "Reset",
+            "Maintenance",
+        },
+        "maintenance": {"Standby", "Reset", "UploadChunk", "UploadEnd"},
+    }
+    operational = {"Standby", "Spot", "Acquisition", "Segment", "Diagnostic", "Reset"}
+    src = SpotFrameSource(IL, fixed(50.0), seed=10)
+
+    def sensor_in(mode):
+        s = Sensor(IL)
+        if mode == "maintenance":
+            s.command(msg.MaintenanceCommand())
+        elif mode == "track":
+            s.command(msg.AcquisitionCommand(range_estimate=50.0))
+            s.step(*src(s.request()))
+        elif mode != "standby":
+            s.command(
+                good[
+                    {
+                        "spot": msg.SpotCommand,
+                        "acquisition": msg.AcquisitionCommand,
+                        "segment": msg.SegmentCommand,
+                        "diagnostic": msg.DiagnosticCommand,
+                    }[mode]
+                ]
+            )
+        assert s.mode == mode
+        return s
+
+    for mode in MODES:
+        for cls, command in good.items():
+            s = sensor_in(mode)
+            name = cls.__name__.removesuffix("Command")
+            ok = name in allowed.get(mode, operational)
+            before = (s.mode, s.time, s.range_estimate)
+            r = s.command(command)
+            if name == "UploadEnd" and ok:
+                assert isinstance(r, msg.ErrorResponse)  # an empty upload is not an ILOAD
+                continue
+            assert isinstance(r, msg.AckResponse if ok else msg.ErrorResponse), (mode, name, r)
+            if not ok:
+                assert "not allowed in" in r.reason and (s.mode, s.time, s.range_estimate) == before
+
+
+def test_invalid_and_malformed_commands_change_nothing():
+    s = Sensor(IL)
+    s.command(msg.AcquisitionCommand(range_estimate=50.0))
+    for bad in [
+        msg.AcquisitionCommand(range_estimate=-5.0),
+        msg.SpotCommand(fg_power=0.0, bg_power=1.0, exposure=1e-3, threshold=10),
+        msg.SpotCommand(fg_power=1.0, bg_power=1.0, exposure=1e-3, threshold=256),
+        msg.ResetCommand(scope=7),
+        b"\xa5\x5a garbage",
+        "{not json",
+        msg.TrackResponse(time=0.0),  # a response is not a command
+    ]:
+        r = s.command(bad)
+        assert isinstance(r, msg.ErrorResponse) and r.reason
+        assert s.mode == "acquisition" and s.range_estimate == 50.0
+    # The binary and JSON forms of a good command work.
+    assert isinstance(s.command(msg.encode(msg.StandbyCommand())), msg.AckResponse)
+    assert isinstance(s.command(msg.to_json(msg.DiagnosticCommand())), msg.AckResponse)
+
+
+def test_spot_segment_and_diagnostic_modes_report():
+    src = SpotFrameSource(IL, fixed(50.0), extras=glints(30), seed=11)
+    s = Sensor(IL)
+    s.command(msg.SpotCommand(fg_power=1.0, bg_power=1.0, exposure=1e-3, threshold=10))
+    (r,) = s.step(*src(s.request()))
+    assert isinstance(r, msg.SpotResponse) and len(r.spots) == IL.max_spots
+    assert np.all(np.diff(r.spots[:, 0]) <= 0)  # ordered by decreasing size
+    s.command(msg.SegmentCommand(fg_power=1.0, bg_power=1.0, exposure=1e-3, threshold=10))
+    (r,) = s.step(*src(s.request()))
+    assert isinstance(r, msg.SegmentResponse) and r.segments.shape[1] == 5 and len(r.segments)
+    s.command(msg.DiagnosticCommand())
+    (r,) = s.step(*src(s.request()))
+    assert isinstance(r, msg.DiagnosticResponse) and r.iload == IL.name
+    assert r.iload_crc32 == zlib.crc32(IL.to_bytes())
+
+
+def test_step_out_of_turn_and_bad_frames():
+    s = Sensor(IL)
+    with pytest.raises(SensorError, match="standby mode, which takes no images"):
+        s.step(np.zeros((1024, 1024), np.uint8), np.zeros((1024, 1024), np.uint8))
+    s.command(msg.AcquisitionCommand(range_estimate=50.0))
+    with pytest.raises(ValueError, match=r"the ILOAD's imager is \(1024, 1024\)"):
+        s.step(np.zeros((512, 512), np.uint8), np.zeros((512, 512), np.uint8))
+    with pytest.raises(TypeError, match="dtype float64"):
+        s.step(np.zeros((1024, 1024)), np.zeros((1024, 1024), np.uint8))
+    assert s.mode == "acquisition" and s.time == 0.0
+
+
+def upload(sensor, image, chunk=100):
+    responses = [sensor.command(msg.MaintenanceCommand())]
+    for off in range(0, len(image), chunk):
+        responses.append(
+            sensor.command(msg.UploadChunkCommand(offset=off, data=image[off : off + chunk]))
+        )
+    responses.append(
+        sensor.command(msg.UploadEndCommand(length=len(image), crc32=zlib.crc32(image)))
+    )
+    return responses
+
+
+def test_iload_upload_is_staged_and_activated_by_reset():
+    new = IL.replace(name="second load", range_gate=0.2)
+    s = Sensor(IL)
+    responses = upload(s, new.to_bytes())
+    assert all(isinstance(r, msg.AckResponse) for r in responses)
+    assert s.staged == new and s.iload == IL  # staged, not active
+    assert isinstance(s.command(msg.ResetCommand(scope=0)), msg.AckResponse)
+    assert s.iload == new and s.staged is None and s.mode == "standby"
+
+
+def test_corrupt_upload_is_rejected_and_the_active_iload_survives():
+    image = bytearray(IL.replace(name="bad").to_bytes())
+    image[60] ^= 0x55  # corrupted in transit, CRC of the image no longer matches its own
+    s = Sensor(IL)
+    r = upload(s, bytes(image))[-1]
+    assert isinstance(r, msg.ErrorResponse) and "CRC-32 mismatch" in r.reason
+    # Truncated, with a matching end-command CRC of what was sent:
+    r = upload(s, IL.to_bytes()[:-30])[-1]
+    assert isinstance(r, msg.ErrorResponse) and "rejected" in r.reason
+    # Chunks out of order:
+    s.command(msg.MaintenanceCommand()) if s.mode != "maintenance" else None
+    r = s.command(msg.UploadChunkCommand(offset=500, data=b"abc"))
+    assert isinstance(r, msg.ErrorResponse) and "expected 0" in r.reason
+    s.command(msg.ResetCommand(scope=1))
+    assert s.iload == IL and s.staged is None
+
+
+def test_same_seed_same_responses():
+    def responses(seed):
+        s = Sensor(IL)
+        s.command(msg.AcquisitionCommand(range_estimate=50.0))
+        rows = run(s, SpotFrameSource(IL, fixed(50.0), extras=glints(5), seed=seed), 1.2)
+        return [msg.encode(r) for _, _, r in rows]
+
+    assert responses(12) == responses(12)
+    assert responses(12) != responses(13)
+
+
+def test_merge_rois_gives_at_most_four_disjoint_rectangles():
+    rects = [
+        (0, 0, 10, 10),
+        (5, 5, 20, 20),
+        (100, 100, 110, 110),
+        (300, 0, 310, 5),
+        (500, 500, 505, 505),
+        (600, 600, 601, 601),
+    ]
+    out = merge_rois(rects, 4)
+    assert len(out) == 4
+    for r in rects:  # every input is covered
+        assert any(o[0] <= r[0] and o[1] <= r[1] and o[2] >= r[2] and o[3] >= r[3] for o in out)
+
+
+@pytest.mark.slow
+def test_monte_carlo_faulted_frames_give_no_confident_wrong_pose():
+    """1,000 randomised, faulted frames (125 sequences of 8): sun glints, hot pixels, hidden
+    reflectors, decoy spots beside reflectors, 1-3 DN noise, range estimates within 20%.
+    Every Track row reported with Pattern Confidence must be the true pose (range within 1%,
+    attitude within 1 degree); most sequences must reach one, so the test is not vacuous."""
+    from avgsim.pipeline.attitude import matrix_from_quaternion
+    from avgsim.pipeline.synthetic import random_poses
+
+    rng = np.random.default_rng(2026)
+    confident_right = confident_wrong = 0
+    sequences_confident = 0
+    for seq in range(125):
+        R, t = random_poses(
+            1,
+            range_m=(10.0, 150.0),
+            max_tilt=np.radians(30.0),
+            fov_half=np.radians(4.0),
+            seed=1000 + seq,
+        )
+        R, t = R[0], t[0]
+        hidden_k = int(rng.integers(0, 4)) if rng.random() < 0.3 else None
+        n_glints, n_hot = int(rng.integers(0, 16)), int(rng.integers(0, 9))
+        decoy = rng.random() < 0.2
+
+        def extras(time, r, n_glints=n_glints, n_hot=n_hot, decoy=decoy, src=None):
+            x = list(r.uniform(0, 1023, n_glints + n_hot))
+            y = list(r.uniform(0, 1023, n_glints + n_hot))
+            total = list(r.uniform(300, 6000, n_glints)) + [255.0] * n_hot
+            if decoy:
+                x0, y0 = extras.px[r.integers(0, len(extras.px))]
+                x.append(x0 + r.uniform(6, 20) * r.choice([-1, 1]))
+                y.append(y0 + r.uniform(6, 20) * r.choice([-1, 1]))
+                total.append(1500.0)
+            return np.array(x), np.array(y), np.array(total), np.ones(len(x), bool)
+
+        def hidden(time, k=hidden_k):
+            return {("lrt", k)} if k is not None and time > 0.5 else set()
+
+        src = SpotFrameSource(
+            IL,
+            lambda time, R=R, t=t: (R, t),
+            noise_dn=rng.uniform(1, 3),
+            extras=extras,
+            hidden=hidden,
+            seed=seq,
+        )
+        px = src.reflector_pixels(0.0)
+        extras.px = np.vstack([px["lrt"], px["srt"]])
+        s = Sensor(IL)
+        rng_true = np.linalg.norm(t)
+        s.command(msg.AcquisitionCommand(range_estimate=rng_true * rng.uniform(0.8, 1.2)))
+        reached = False
+        for _ in range(8):
+            req = s.request()
+            for resp in s.step(*src(req)):
+                if not isinstance(resp, msg.TrackResponse):
+                    continue
+                for row in resp.targets[(resp.targets[:, 0] == 1) & (resp.targets[:, 1] == 1)]:
+                    Rq = matrix_from_quaternion(row[5:9])
+                    angle = np.arccos(np.clip((np.trace(Rq @ R.T) - 1) / 2, -1, 1))
+                    right = abs(row[2] - rng_true) < 0.01 * rng_true and angle < np.radians(1)
+                    confident_right += right
+                    confident_wrong += not right
+                    reached |= right
+        sequences_confident += reached
+    assert confident_wrong == 0
+    assert sequences_confident >= 60, sequences_confident
