@@ -23,6 +23,7 @@ from itertools import combinations
 
 import numpy as np
 
+from avgsim.pipeline.attitude import euler_pyr_from_matrix
 from avgsim.pipeline.azel import v_sensor_from_azel
 from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
 
@@ -130,6 +131,7 @@ def recognise(
     range_gate=0.25,
     match_tolerance=2e-4,
     triples=None,
+    max_roll=None,
     companion=None,
     companion_radius=None,
 ):
@@ -158,6 +160,10 @@ def recognise(
         remaining reflector; the smallest tolerance angle wins. Default: every triple with
         the pole reflector (seed 002's LRT rule: 412, 413, 423). The SRT passes
         ``[(0, 1, 3)]`` (solve 1, 2, 4; check 3).
+    max_roll : float, optional
+        Largest accepted |roll| (PYR), radians. A three-reflector target symmetric about its
+        post (DART) looks the same rolled by 180 degrees: only a roll envelope tells the two
+        apart.
     companion : (k, 3) array_like, optional
         Target-frame positions of reflectors that must also appear near their predicted
         place (the SRT for the LRT: seed 002's extra SRT spot). At least one spot, of any
@@ -219,6 +225,11 @@ def recognise(
         good = np.isfinite(tol) & (tol <= match_tolerance)
         good &= np.abs(rng - range_estimate) <= range_gate * range_estimate
         good &= _tilt(R, t) <= max_tilt
+        if max_roll is not None:
+            good &= (
+                np.abs(euler_pyr_from_matrix(np.where(good[:, None, None], R, np.eye(3)))[2])
+                <= max_roll
+            )
     if companion is not None and good.any():
         all_u = v_sensor_from_azel(az_el[:, 0], az_el[:, 1])
         radius = companion_radius if companion_radius is not None else 5 * match_tolerance
@@ -234,9 +245,10 @@ def recognise(
     best = order[0]
     # Ambiguity: another passing assignment with a different pose.
     for k in order[1:]:
-        dR = np.linalg.norm(R[k] - R[best])
-        dt = np.linalg.norm(t[k] - t[best]) / rng[best]
-        if dR > np.radians(1.0) or dt > 0.01:
+        dR = np.linalg.norm(R[k] - R[best])  # ~ rotation angle between the two, radians
+        bearing = np.arccos(np.clip(np.dot(t[k], t[best]) / (rng[k] * rng[best]), -1, 1))
+        dr = abs(rng[k] - rng[best]) / rng[best]
+        if dR > np.radians(1.0) or bearing > 10 * match_tolerance or dr > 0.01:
             return _not_found(n, "ambiguous")
     return Recognition(
         found=True,

@@ -117,13 +117,15 @@ def synthetic_frame_pair(signal, *, common=None, offset=2.0, noise_dn=0.0, seed=
 _DEG = np.pi / 180.0
 
 
-def random_poses(n, *, range_m=(1.0, 300.0), max_tilt=40 * _DEG, fov_half=8 * _DEG, seed=None):
+def random_poses(
+    n, *, range_m=(1.0, 300.0), max_tilt=40 * _DEG, fov_half=8 * _DEG, max_roll=np.pi, seed=None
+):
     """Random target poses in front of the sensor, for tests and benchmarks.
 
     The target origin lies in a cone of half-angle ``fov_half`` about the boresight at a
     range drawn log-uniformly from ``range_m``; the tilt (angle between the target's -X face
     normal and the direction back to the sensor) is uniform in [0, max_tilt] about a random
-    axis; the roll about the line of sight is uniform.
+    axis; the roll about the line of sight is uniform in [-max_roll, max_roll].
 
     Returns
     -------
@@ -141,7 +143,7 @@ def random_poses(n, *, range_m=(1.0, 300.0), max_tilt=40 * _DEG, fov_half=8 * _D
     los = np.stack([cos_c, sin_c * np.cos(phi), sin_c * np.sin(phi)], axis=-1)
     t = r[:, None] * los
     # Target +X along the line of sight (facing the sensor), rolled, then tilted.
-    roll = Rotation.from_euler("x", rng.uniform(-np.pi, np.pi, (n, 1)))
+    roll = Rotation.from_euler("x", rng.uniform(-max_roll, max_roll, (n, 1)))
     axis = np.cross([1.0, 0.0, 0.0], los)  # rotates +X onto the line of sight
     norm = np.linalg.norm(axis, axis=-1, keepdims=True)
     axis = np.where(norm > 0, axis / np.where(norm > 0, norm, 1.0), [0.0, 0.0, 1.0])
