@@ -119,14 +119,10 @@ class AcquisitionCommand(Message):
 
 
 @dataclass(eq=False)
-class SegmentCommand(Message):
+class SegmentCommand(SpotCommand):
     """Enter Segment mode (raw line segments reported), with the Spot-mode settings."""
 
     TYPE = 0x04
-    fg_power: float = _f("f64")
-    bg_power: float = _f("f64")
-    exposure: float = _f("f64")
-    threshold: int = _f("u8")
 
 
 @dataclass(eq=False)

@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-from helpers import azel_of
 
 from avgsim.pipeline import load_target
 from avgsim.pipeline.pattern import pair_separation_bounds, recognise
 from avgsim.pipeline.synthetic import random_poses
+from helpers import azel_of
 
 
 def scene(name, seed, n_clutter, range_m=(20.0, 120.0), noise=1.4e-5, max_roll=np.pi):
@@ -38,7 +38,7 @@ def test_identifies_reflectors_among_clutter(name, n_clutter, at_least):
     dart = name.startswith("dart")
     found = 0
     for seed in range(40):
-        t, R, tt, spots, truth = scene(
+        t, _, tt, spots, truth = scene(
             name,
             seed,
             n_clutter=n_clutter,
@@ -58,7 +58,7 @@ def test_identifies_reflectors_among_clutter(name, n_clutter, at_least):
 
 
 def test_refusals():
-    t, R, tt, spots, truth = scene("oe_lrt", 3, n_clutter=5)
+    t, _, tt, spots, truth = scene("oe_lrt", 3, n_clutter=5)
     r = np.linalg.norm(tt)
     sizes = np.full(len(spots), 10)
     assert recognise(t, spots, sizes, range_estimate=r).found
