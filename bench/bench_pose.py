@@ -73,17 +73,14 @@ def main(n=100_000, n_calls=3000):
     check = (ae[:, CHECK], t.p_target[CHECK])
     args = (ae[:, TRIPLE], p3)
 
-    def timed(**kw):
-        inverse_perspective(
-            *(a[:1000] if i == 0 else a for i, a in enumerate(args)),
-            **{
-                k: (v[:1000] if k == "range_estimate" else v) for k, v in kw.items() if k != "check"
-            },
-            check=(check[0][:1000], check[1]),
-        )  # warm-up and compile
-        t0 = time.perf_counter()
-        sol = inverse_perspective(*args, **kw)
-        return (time.perf_counter() - t0) / n, sol
+    def timed(repeat=3, **kw):
+        """Best of ``repeat`` batched calls (the first also compiles or loads kernels)."""
+        best = np.inf
+        for _ in range(repeat + 1):
+            t0 = time.perf_counter()
+            sol = inverse_perspective(*args, **kw)
+            best = min(best, time.perf_counter() - t0)
+        return best / n, sol
 
     t_newton, flight = timed(range_estimate=est, check=check)
     t_closed, _ = timed(method="closed_form", check=check)

@@ -7,6 +7,8 @@ candidate roots with scalar arithmetic, so no temporaries of batch size are made
 import numba
 import numpy as np
 
+from avgsim.pipeline.p3p import _mirror_one, _newton_one
+
 __all__ = []
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
@@ -31,17 +33,51 @@ def _frame(p0, p1, p2, E):
 
 
 @numba.njit(**_JIT)
-def candidate_poses(u, p, cand, valid, face, pk, ak, use_check, R_out, t_out, tol, score):
-    """Pose (eqs 17-20, 22) and root-choice score of every candidate root.
+def _pose_score(u, p, r, Et, face, pk, ak, use_check, P, Es, R_out, t_out):
+    """Pose of one root and its root-choice score; returns (tolerance angle, score).
 
     Eq 20 as printed inverts [r12 r13 r23], which is singular (r23 = r13 - r12). For the
     congruent triangles that eq 16's roots give, the triad of (r12, r12 x r13) built in both
     frames yields the one rotation exactly and orthonormal by construction:
-    T = E_sensor E_target^T.
+    T = E_sensor E_target^T (``Et`` is the target triad, computed once per problem).
 
-    ``score`` is minus the Spot Tolerance Angle (eqs 24-26) with a check spot, else the
+    The score is minus the Spot Tolerance Angle (eqs 24-26) with a check spot, else the
     cosine between the target's face normal and the direction back to the sensor.
     """
+    for j in range(3):
+        for c in range(3):
+            P[j, c] = r[j] * u[j, c]
+    _frame(P[0], P[1], P[2], Es)
+    for a in range(3):
+        for c in range(3):
+            R_out[a, c] = Es[a, 0] * Et[c, 0] + Es[a, 1] * Et[c, 1] + Es[a, 2] * Et[c, 2]
+    for a in range(3):  # eq 22: R = R_1 - T r_1
+        t_out[a] = P[0, a] - (R_out[a, 0] * p[0, 0] + R_out[a, 1] * p[0, 1] + R_out[a, 2] * p[0, 2])
+    if use_check:
+        q0, q1, q2 = t_out[0], t_out[1], t_out[2]
+        for c in range(3):  # eq 24
+            q0 += R_out[0, c] * pk[c]
+            q1 += R_out[1, c] * pk[c]
+            q2 += R_out[2, c] * pk[c]
+        az = np.arctan2(q1, q0)  # eq 25, with the reflector's own range
+        el = np.arcsin(-q2 / np.sqrt(q0 * q0 + q1 * q1 + q2 * q2))
+        d_az = ak[0] - az
+        d_az = (d_az + np.pi) % (2.0 * np.pi) - np.pi
+        tol = np.sqrt(d_az * d_az + (ak[1] - el) ** 2)  # eq 26
+        return tol, -tol
+    c0 = (P[0, 0] + P[1, 0] + P[2, 0]) / 3.0
+    c1 = (P[0, 1] + P[1, 1] + P[2, 1]) / 3.0
+    c2 = (P[0, 2] + P[1, 2] + P[2, 2]) / 3.0
+    nc = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    n0 = R_out[0, 0] * face[0] + R_out[0, 1] * face[1] + R_out[0, 2] * face[2]
+    n1 = R_out[1, 0] * face[0] + R_out[1, 1] * face[1] + R_out[1, 2] * face[2]
+    n2 = R_out[2, 0] * face[0] + R_out[2, 1] * face[1] + R_out[2, 2] * face[2]
+    return np.nan, -(n0 * c0 + n1 * c1 + n2 * c2) / nc
+
+
+@numba.njit(**_JIT)
+def candidate_poses(u, p, cand, valid, face, pk, ak, use_check, R_out, t_out, tol, score):
+    """Pose (eqs 17-20, 22) and root-choice score of every candidate root (_pose_score)."""
     n, K = valid.shape
     Es = np.empty((3, 3))
     Et = np.empty((3, 3))
@@ -53,47 +89,20 @@ def candidate_poses(u, p, cand, valid, face, pk, ak, use_check, R_out, t_out, to
                 score[i, k] = -np.inf
                 tol[i, k] = np.nan
                 continue
-            for j in range(3):
-                for c in range(3):
-                    P[j, c] = cand[i, k, j] * u[i, j, c]
-            _frame(P[0], P[1], P[2], Es)
-            for r in range(3):
-                for c in range(3):
-                    R_out[i, k, r, c] = (
-                        Es[r, 0] * Et[c, 0] + Es[r, 1] * Et[c, 1] + Es[r, 2] * Et[c, 2]
-                    )
-            for r in range(3):  # eq 22: R = R_1 - T r_1
-                t_out[i, k, r] = P[0, r] - (
-                    R_out[i, k, r, 0] * p[i, 0, 0]
-                    + R_out[i, k, r, 1] * p[i, 0, 1]
-                    + R_out[i, k, r, 2] * p[i, 0, 2]
-                )
-            if use_check:
-                q0 = t_out[i, k, 0]
-                q1 = t_out[i, k, 1]
-                q2 = t_out[i, k, 2]
-                for c in range(3):  # eq 24
-                    q0 += R_out[i, k, 0, c] * pk[i, c]
-                    q1 += R_out[i, k, 1, c] * pk[i, c]
-                    q2 += R_out[i, k, 2, c] * pk[i, c]
-                az = np.arctan2(q1, q0)  # eq 25, with the reflector's own range
-                el = np.arcsin(-q2 / np.sqrt(q0 * q0 + q1 * q1 + q2 * q2))
-                d_az = ak[i, 0] - az
-                d_az = (d_az + np.pi) % (2.0 * np.pi) - np.pi
-                tol[i, k] = np.sqrt(d_az * d_az + (ak[i, 1] - el) ** 2)  # eq 26
-                score[i, k] = -tol[i, k]
-            else:
-                c0 = (P[0, 0] + P[1, 0] + P[2, 0]) / 3.0
-                c1 = (P[0, 1] + P[1, 1] + P[2, 1]) / 3.0
-                c2 = (P[0, 2] + P[1, 2] + P[2, 2]) / 3.0
-                nc = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-                f = 0.0
-                for r in range(3):
-                    nr = R_out[i, k, r, 0] * face[0] + R_out[i, k, r, 1] * face[1]
-                    nr += R_out[i, k, r, 2] * face[2]
-                    f -= nr * (c0, c1, c2)[r] / nc
-                score[i, k] = f
-                tol[i, k] = np.nan
+            tol[i, k], score[i, k] = _pose_score(
+                u[i],
+                p[i],
+                cand[i, k],
+                Et,
+                face,
+                pk[i],
+                ak[i],
+                use_check,
+                P,
+                Es,
+                R_out[i, k],
+                t_out[i, k],
+            )
 
 
 @numba.njit(**_JIT)
@@ -152,23 +161,6 @@ def geometry(az_el, p, est, ak, pk, min_chord2, min_spread, w, d2, status):
 
 
 @numba.njit(**_JIT)
-def mirror_seed(u, R, out):
-    """Depths reflected about their mean along the mean ray (see p3p.mirror_seed)."""
-    for i in range(u.shape[0]):
-        a0 = u[i, 0, 0] + u[i, 1, 0] + u[i, 2, 0]
-        a1 = u[i, 0, 1] + u[i, 1, 1] + u[i, 2, 1]
-        a2 = u[i, 0, 2] + u[i, 1, 2] + u[i, 2, 2]
-        na = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-        cos = np.empty(3)
-        mean = 0.0
-        for j in range(3):
-            cos[j] = (u[i, j, 0] * a0 + u[i, j, 1] * a1 + u[i, j, 2] * a2) / na
-            mean += R[i, j] * cos[j] / 3.0
-        for j in range(3):
-            out[i, j] = (2.0 * mean - R[i, j] * cos[j]) / cos[j]
-
-
-@numba.njit(**_JIT)
 def quaternion_eq21(R, q):
     """Eq 21 quaternions of rotation matrices by Shepperd's method (JGCD 1, 1978).
 
@@ -206,3 +198,112 @@ def quaternion_eq21(R, q):
             q1, q2, q3, q4 = -q1, -q2, -q3, -q4
         norm = np.sqrt(q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4)
         q[i, 0], q[i, 1], q[i, 2], q[i, 3] = q1 / norm, q2 / norm, q3 / norm, q4 / norm
+
+
+@numba.njit(**_JIT)
+def newton_candidates(
+    u,
+    p,
+    w,
+    d2,
+    seed,
+    face,
+    pk,
+    ak,
+    use_check,
+    max_iter,
+    rtol,
+    cand,
+    valid,
+    iters,
+    R_best,
+    t_best,
+    tol_best,
+    best,
+    n_roots,
+    facing,
+):
+    """The flight Newton path for a batch, in one pass (method="newton").
+
+    Per problem: Newton from ``seed``, restarted from the seed moved by half the target's
+    size along each range axis if it cycles; a second Newton from the first root's mirrored
+    depths; the pose and score of each distinct converged root (_pose_score); the best one.
+    Outputs: ``cand`` (n, 2, 3), ``valid`` (n, 2), ``iters`` (n, 2), and for the chosen root
+    ``R_best``, ``t_best``, ``tol_best``, ``best`` (0 or 1), with ``n_roots`` and ``facing``
+    (roots with a positive facing score).
+    """
+    Es = np.empty((3, 3))
+    Et = np.empty((3, 3))
+    P = np.empty((3, 3))
+    R_k = np.empty((2, 3, 3))
+    t_k = np.empty((2, 3))
+    m = np.empty(3)
+    for i in range(u.shape[0]):
+        w12, w13, w23 = w[i, 0], w[i, 1], w[i, 2]
+        e12, e13, e23 = d2[i, 0], d2[i, 1], d2[i, 2]
+        r1, r2, r3, k = _newton_one(
+            w12, w13, w23, e12, e13, e23, seed[i, 0], seed[i, 1], seed[i, 2], max_iter, rtol
+        )
+        spent = k
+        ok = k < max_iter and r1 > 0 and r2 > 0 and r3 > 0
+        if not ok:  # cycling at the branch point: restart from nearby seeds
+            half = 0.5 * np.sqrt(max(e12, e13, e23))
+            for axis in range(3):
+                for sign in (1.0, -1.0):
+                    if ok:
+                        break
+                    s0, s1, s2 = seed[i, 0], seed[i, 1], seed[i, 2]
+                    if axis == 0:
+                        s0 += sign * half
+                    elif axis == 1:
+                        s1 += sign * half
+                    else:
+                        s2 += sign * half
+                    r1, r2, r3, k = _newton_one(
+                        w12, w13, w23, e12, e13, e23, s0, s1, s2, max_iter, rtol
+                    )
+                    spent += k
+                    ok = k < max_iter and r1 > 0 and r2 > 0 and r3 > 0
+        cand[i, 0, 0], cand[i, 0, 1], cand[i, 0, 2] = r1, r2, r3
+        valid[i, 0] = ok
+        iters[i, 0] = spent if ok else max_iter
+        _mirror_one(u[i], cand[i, 0], m)
+        q1, q2, q3, k = _newton_one(w12, w13, w23, e12, e13, e23, m[0], m[1], m[2], max_iter, rtol)
+        ok_b = k < max_iter and q1 > 0 and q2 > 0 and q3 > 0
+        if (
+            ok_b
+            and ok
+            and (
+                abs(q1 - r1) <= 1e-9 * r1
+                and abs(q2 - r2) <= 1e-9 * r2
+                and abs(q3 - r3) <= 1e-9 * r3
+            )
+        ):
+            ok_b = False  # the same root twice
+        cand[i, 1, 0], cand[i, 1, 1], cand[i, 1, 2] = q1, q2, q3
+        valid[i, 1] = ok_b
+        iters[i, 1] = k
+        _frame(p[i, 0], p[i, 1], p[i, 2], Et)
+        best_score = -np.inf
+        best[i] = 0
+        n_roots[i] = 0
+        facing[i] = 0
+        tol_best[i] = np.nan
+        for c in range(2):
+            if not valid[i, c]:
+                continue
+            tol, score = _pose_score(
+                u[i], p[i], cand[i, c], Et, face, pk[i], ak[i], use_check, P, Es, R_k[c], t_k[c]
+            )
+            n_roots[i] += 1
+            facing[i] += score > 0
+            if score > best_score:
+                best_score = score
+                best[i] = c
+                tol_best[i] = tol
+        if n_roots[i] > 0:
+            R_best[i] = R_k[best[i]]
+            t_best[i] = t_k[best[i]]
+        else:
+            R_best[i] = np.nan
+            t_best[i] = np.nan

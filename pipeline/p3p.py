@@ -22,8 +22,6 @@ Pairs are always in the order of eqs 14-16: (1, 2), (1, 3), (2, 3).
 import numba
 import numpy as np
 
-from avgsim.pipeline import _pose_kernels
-
 __all__ = [
     "PAIRS",
     "chords",
@@ -92,6 +90,28 @@ def _newton_one(w12, w13, w23, e12, e13, e23, R1, R2, R3, max_iter, rtol):
         if abs(s1) <= rtol * abs(R1) and abs(s2) <= rtol * abs(R2) and abs(s3) <= rtol * abs(R3):
             return R1, R2, R3, k + 1
     return R1, R2, R3, max_iter
+
+
+@numba.njit(**_JIT)
+def _mirror_one(u, R, out):
+    """Depths of a root reflected about their mean along the mean ray (see mirror_seed)."""
+    a0 = u[0, 0] + u[1, 0] + u[2, 0]
+    a1 = u[0, 1] + u[1, 1] + u[2, 1]
+    a2 = u[0, 2] + u[1, 2] + u[2, 2]
+    na = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    c0 = (u[0, 0] * a0 + u[0, 1] * a1 + u[0, 2] * a2) / na
+    c1 = (u[1, 0] * a0 + u[1, 1] * a1 + u[1, 2] * a2) / na
+    c2 = (u[2, 0] * a0 + u[2, 1] * a1 + u[2, 2] * a2) / na
+    mean = (R[0] * c0 + R[1] * c1 + R[2] * c2) / 3.0
+    out[0] = (2.0 * mean - R[0] * c0) / c0
+    out[1] = (2.0 * mean - R[1] * c1) / c1
+    out[2] = (2.0 * mean - R[2] * c2) / c2
+
+
+@numba.njit(**_JIT)
+def _mirror_batch(u, R, out):
+    for i in range(u.shape[0]):
+        _mirror_one(u[i], R[i], out[i])
 
 
 @numba.njit(**_JIT)
@@ -355,7 +375,7 @@ def mirror_seed(u, R):
     u = np.ascontiguousarray(np.broadcast_to(u, shape + (3, 3)), np.float64).reshape(-1, 3, 3)
     R = np.ascontiguousarray(np.broadcast_to(R, shape + (3,)), np.float64).reshape(-1, 3)
     out = np.empty_like(R)
-    _pose_kernels.mirror_seed(u, R, out)
+    _mirror_batch(u, R, out)
     return out.reshape(shape + (3,))
 
 

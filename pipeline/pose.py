@@ -19,10 +19,8 @@ from avgsim.pipeline import _pose_kernels
 from avgsim.pipeline.attitude import euler_pyr_from_matrix, quaternion_from_matrix
 from avgsim.pipeline.azel import azel_from_v_sensor, v_sensor_from_azel
 from avgsim.pipeline.p3p import (
-    mirror_seed,
     ranges_closed_form,
     ranges_fixed_point,
-    ranges_newton,
     seed_midpoint,
 )
 
@@ -277,12 +275,35 @@ def inverse_perspective(
         else:
             height = np.linalg.norm(pg[:, 0] - 0.5 * (pg[:, 1] + pg[:, 2]), axis=-1)
             start = seed_midpoint(ug, np.sqrt(d2g), height)
-        R_a, it_a, ok_a = ranges_newton(wg, d2g, start, max_iter=max_iter)
-        R_b, it_b, ok_b = ranges_newton(wg, d2g, mirror_seed(ug, R_a), max_iter=max_iter)
-        same = ok_a & ok_b & np.all(np.abs(R_a - R_b) <= 1e-9 * R_a, axis=-1)
-        cand = np.stack([R_a, R_b], axis=1)
-        valid = np.stack([ok_a, ok_b & ~same], axis=1)
-        iters = np.stack([it_a, it_b], axis=1)
+        m = good.size
+        cand = np.empty((m, 2, 3))
+        valid = np.empty((m, 2), bool)
+        iters = np.empty((m, 2), np.int64)
+        R_best, t_best = np.empty((m, 3, 3)), np.empty((m, 3))
+        tol_best, best = np.empty(m), np.empty(m, np.int64)
+        n_roots, facing_roots = np.empty(m, np.int64), np.empty(m, np.int64)
+        _pose_kernels.newton_candidates(
+            ug,
+            pg,
+            wg,
+            d2g,
+            np.ascontiguousarray(start),
+            face,
+            pk,
+            ak,
+            check is not None,
+            int(max_iter),
+            1e-8,
+            cand,
+            valid,
+            iters,
+            R_best,
+            t_best,
+            tol_best,
+            best,
+            n_roots,
+            facing_roots,
+        )
         fail = PoseStatus.NOT_CONVERGED
     elif method == "fixed_point":
         R_a, it_a, ok_a = ranges_fixed_point(wg, np.sqrt(d2g), max_iter=max_iter)
@@ -318,10 +339,10 @@ def inverse_perspective(
         i = np.arange(m)
         return Rk[i, best], tk[i, best], tol_k[i, best], score, best
 
-    everyone = slice(None)
-    R_best, t_best, tol_best, score, best = choose(everyone, cand, valid)
-    n_roots = valid.sum(axis=1)
-    facing_roots = np.sum(valid & (score > 0), axis=1)
+    if method != "newton":
+        R_best, t_best, tol_best, score, best = choose(slice(None), cand, valid)
+        n_roots = valid.sum(axis=1)
+        facing_roots = np.sum(valid & (score > 0), axis=1)
     it_best = iters[np.arange(good.size), best]
     used_fallback = np.zeros(good.size, bool)
     if method == "newton" and fallback:
