@@ -7,12 +7,13 @@ import pkgutil
 import pytest
 
 import avgsim
+import avgsim.optics
 import avgsim.pipeline
 
 MODULES = sorted(
     {
         info.name
-        for pkg in (avgsim, avgsim.pipeline)
+        for pkg in (avgsim, avgsim.optics, avgsim.pipeline)
         for info in pkgutil.iter_modules(pkg.__path__, pkg.__name__ + ".")
         if info.name not in ("avgsim.__main__",)
     }

@@ -1,0 +1,282 @@
+"""The camera model: an mrcal lens model plus the sensor's axes and optics (docs/optics.md).
+
+``CameraModel`` wraps any mrcal LENSMODEL_* (read from or written to a ``.cameramodel`` file,
+so a real calibrated camera can be dropped in) with what the renderer and the imager need:
+the imager-to-sensor axis mapping, pixel pitch, f-number (entrance pupil), focus distance
+and the optics transmittance per band.
+
+Frames. mrcal's camera frame has x right, y down, z forward; avgsim's sensor frame has +X
+forward, +Y toward positive azimuth, +Z down (docs/conventions.md). ``R_camera_sensor``
+maps sensor vectors into the camera frame. The default is the mapping seed 002's eqs 3-5
+imply: a sensor direction is proportional to (FL, -Y_C, -X_C), i.e. camera
+``(x, y, z) = (-Z, -Y, X)`` of the sensor. It is improper (a mirror image, determinant -1);
+a proper mapping (e.g. ``(Y, Z, X)``) may be given instead.
+"""
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    import mrcal
+
+from avgsim.validation import check_finite
+
+__all__ = ["EQ345_CAMERA_FROM_SENSOR", "CameraModel"]
+
+#: Camera (mrcal) axes from sensor axes as eqs 3-5 imply: (x, y, z) = (-Z, -Y, X).
+EQ345_CAMERA_FROM_SENSOR = np.array([[0.0, 0.0, -1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
+
+
+def _concentric_disc(uv):
+    """Shirley-Chiu concentric map of the unit square onto the unit disc, (..., 2)."""
+    a = 2.0 * uv[..., 0] - 1.0
+    b = 2.0 * uv[..., 1] - 1.0
+    first = np.abs(a) > np.abs(b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(first, a, b)
+        phi = np.where(first, (np.pi / 4) * b / a, np.pi / 2 - (np.pi / 4) * a / b)
+    phi = np.where((a == 0) & (b == 0), 0.0, phi)
+    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=-1)
+
+
+@dataclass(frozen=True, eq=False)
+class CameraModel:
+    """Lens model (mrcal), axes and optics of the sensor camera.
+
+    Parameters
+    ----------
+    lensmodel : str
+        An mrcal lens model name, e.g. "LENSMODEL_OPENCV8".
+    intrinsics : (N,) array_like
+        Its intrinsics (fx, fy, cx, cy, distortion...), pixels.
+    imagersize : (int, int)
+        (width, height) in pixels.
+    R_camera_sensor : (3, 3) array_like
+        Orthogonal matrix (proper or improper) from sensor to camera axes.
+    pixel_pitch : float
+        Metres.
+    f_number : float
+        Focal ratio; the entrance pupil diameter is the focal length over it.
+    focus_distance : float
+        Metres, along the boresight.
+    transmittance : dict of float -> float
+        Optics transmittance per band (wavelength, nm).
+    """
+
+    lensmodel: str
+    intrinsics: np.ndarray
+    imagersize: tuple = (1024, 1024)
+    R_camera_sensor: np.ndarray = field(default_factory=lambda: EQ345_CAMERA_FROM_SENSOR.copy())
+    pixel_pitch: float = 5.5e-6
+    f_number: float = 2.8
+    focus_distance: float = 30.0
+    transmittance: dict = field(default_factory=lambda: {808.0: 0.9, 850.0: 0.9})
+
+    def __post_init__(self):
+        where = "CameraModel"
+        try:
+            n = mrcal.lensmodel_num_params(self.lensmodel)
+        except Exception:
+            raise ValueError(
+                f"{where}(): unknown lens model {self.lensmodel!r}; expected an mrcal "
+                f"LENSMODEL_* name such as 'LENSMODEL_OPENCV8' or 'LENSMODEL_PINHOLE'"
+            ) from None
+        intr = check_finite(where, "intrinsics", self.intrinsics)
+        if intr.shape != (n,):
+            raise ValueError(f"{where}(): {self.lensmodel} takes {n} intrinsics; got {intr.shape}")
+        if intr[0] <= 0 or intr[1] <= 0:
+            raise ValueError(f"{where}(): focal lengths fx, fy must be > 0 (got {intr[:2]})")
+        object.__setattr__(self, "intrinsics", intr.copy())
+        w, h = (int(v) for v in self.imagersize)
+        if w <= 0 or h <= 0:
+            raise ValueError(f"{where}(): imagersize is {self.imagersize}; expected positive")
+        object.__setattr__(self, "imagersize", (w, h))
+        R = check_finite(where, "R_camera_sensor", self.R_camera_sensor)
+        if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-12):
+            raise ValueError(f"{where}(): R_camera_sensor must be an orthogonal 3x3 matrix")
+        object.__setattr__(self, "R_camera_sensor", R.copy())
+        for name in ("pixel_pitch", "f_number", "focus_distance"):
+            check_finite(where, name, getattr(self, name), positive=True)
+        for band, t in self.transmittance.items():
+            if not 0 < t <= 1:
+                raise ValueError(f"{where}(): transmittance at {band} nm is {t}; expected (0, 1]")
+
+    # -- construction --------------------------------------------------------------------
+
+    @classmethod
+    def default(cls, **kwargs):
+        """The illustrative AVGS-like camera: 1024x1024, 16 deg field of view, FL 3643 px,
+        OPENCV8 with k1 = -0.05 (1.4 px of barrel distortion at the corners), 5.5 um pixels
+        (a CMV12000-class CMOS), f/2.8 (a 20 mm lens, 7.2 mm pupil), focused at 30 m."""
+        fl = 512.0 / np.tan(np.radians(8.0))
+        intr = np.array([fl, fl, 511.5, 511.5, -0.05, 0, 0, 0, 0, 0, 0, 0])
+        return cls("LENSMODEL_OPENCV8", intr, **kwargs)
+
+    @classmethod
+    def pinhole(cls, fl, cx=511.5, cy=511.5, **kwargs):
+        """A distortion-free camera with focal length ``fl`` pixels."""
+        return cls("LENSMODEL_PINHOLE", np.array([fl, fl, cx, cy], float), **kwargs)
+
+    @classmethod
+    def read(cls, path, **optics):
+        """Lens model and imager size from an mrcal ``.cameramodel`` file; the sensor axes
+        and optics (which mrcal does not store) as keywords, with the defaults above."""
+        try:
+            m = mrcal.cameramodel(str(path))
+        except Exception as e:
+            raise ValueError(
+                f"CameraModel.read(): cannot read {path} as an mrcal cameramodel: {e}"
+            ) from None
+        lensmodel, intr = m.intrinsics()
+        return cls(lensmodel, intr, imagersize=tuple(int(v) for v in m.imagersize()), **optics)
+
+    def write(self, path):
+        """Write the lens model and imager size as an mrcal ``.cameramodel`` file."""
+        m = mrcal.cameramodel(
+            intrinsics=(self.lensmodel, self.intrinsics), imagersize=np.array(self.imagersize)
+        )
+        m.write(str(path))
+
+    # -- geometry ------------------------------------------------------------------------
+
+    @property
+    def fl(self):
+        """Focal length in pixels (fx)."""
+        return float(self.intrinsics[0])
+
+    @property
+    def focal_length(self):
+        """Focal length, metres."""
+        return self.fl * self.pixel_pitch
+
+    @property
+    def pupil_diameter(self):
+        """Entrance pupil diameter, metres."""
+        return self.focal_length / self.f_number
+
+    @property
+    def pupil_area(self):
+        return np.pi * self.pupil_diameter**2 / 4.0
+
+    def project(self, p_sensor):
+        """Pixel coordinates (..., 2) of sensor-frame points or directions (..., 3)."""
+        p = np.asarray(p_sensor, np.float64)
+        if p.shape[-1:] != (3,):
+            raise ValueError(
+                f"CameraModel.project(): p_sensor has shape {p.shape}; expected (..., 3)"
+            )
+        v_cam = p @ self.R_camera_sensor.T
+        return mrcal.project(np.ascontiguousarray(v_cam), self.lensmodel, self.intrinsics)
+
+    def unproject(self, q):
+        """Unit sensor-frame directions (..., 3) of pixel coordinates (..., 2)."""
+        q = np.asarray(q, np.float64)
+        if q.shape[-1:] != (2,):
+            raise ValueError(f"CameraModel.unproject(): q has shape {q.shape}; expected (..., 2)")
+        v_cam = mrcal.unproject(
+            np.ascontiguousarray(q), self.lensmodel, self.intrinsics, normalize=True
+        )
+        return v_cam @ self.R_camera_sensor  # R orthogonal: its inverse is its transpose
+
+    def pixel_solid_angles(self):
+        """Solid angle (sr) of every pixel, (height, width), from the lens model.
+
+        Each pixel's four corners are unprojected; the solid angle is the area of the
+        spherical quadrilateral they span (two triangles, to second order).
+        """
+        w, h = self.imagersize
+        xs = np.arange(w + 1) - 0.5
+        ys = np.arange(h + 1) - 0.5
+        corners = np.stack(np.meshgrid(xs, ys), axis=-1)
+        v = self.unproject(corners)
+        a, b, c, d = v[:-1, :-1], v[:-1, 1:], v[1:, 1:], v[1:, :-1]
+        tri = lambda p, q, r: 0.5 * np.linalg.norm(np.cross(q - p, r - p), axis=-1)  # noqa: E731
+        return tri(a, b, c) + tri(a, c, d)
+
+    def camera_rays(self, q, pupil_uv):
+        """Rays for a thin lens focused at ``focus_distance``: origins and unit directions.
+
+        Parameters
+        ----------
+        q : (..., 2) array_like
+            Pixel positions (integer pixel centres, docs/conventions.md; add sub-pixel
+            offsets for anti-aliasing).
+        pupil_uv : (..., 2) array_like
+            Samples of the unit square, mapped to the entrance pupil (concentric map).
+
+        Returns
+        -------
+        origin_sensor, direction_sensor : (..., 3) ndarray
+            Each ray starts on the pupil and passes through the point of the focus plane
+            (camera z = focus distance) that the pixel's chief ray reaches.
+        """
+        q = np.asarray(q, np.float64)
+        uv = np.asarray(pupil_uv, np.float64)
+        chief = self.unproject(q) @ self.R_camera_sensor.T  # camera frame, unit
+        focus = chief * (self.focus_distance / chief[..., 2:3])
+        disc = _concentric_disc(uv) * (0.5 * self.pupil_diameter)
+        origin = np.concatenate([disc, np.zeros(disc.shape[:-1] + (1,))], axis=-1)
+        origin, focus = np.broadcast_arrays(origin, focus)
+        d = focus - origin
+        d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        return origin @ self.R_camera_sensor, d @ self.R_camera_sensor
+
+    # -- flight corrections ------------------------------------------------------------------
+
+    def ideal_from_measured(self, q):
+        """Eq 4 done exactly by the model: the pixel an ideal (FL-pinhole) camera would have
+        recorded for the ray behind measured pixel ``q``, (..., 2). ``fx`` is FL."""
+        v_cam = mrcal.unproject(
+            np.ascontiguousarray(np.asarray(q, float)), self.lensmodel, self.intrinsics
+        )
+        cx, cy = self.intrinsics[2:4]
+        return np.stack(
+            [
+                cx + self.fl * v_cam[..., 0] / v_cam[..., 2],
+                cy + self.fl * v_cam[..., 1] / v_cam[..., 2],
+            ],
+            -1,
+        )
+
+    def measured_from_ideal(self, q_ideal):
+        """Inverse of :meth:`ideal_from_measured`."""
+        q_ideal = np.asarray(q_ideal, float)
+        cx, cy = self.intrinsics[2:4]
+        v = np.stack(
+            [
+                (q_ideal[..., 0] - cx) / self.fl,
+                (q_ideal[..., 1] - cy) / self.fl,
+                np.ones(q_ideal.shape[:-1]),
+            ],
+            -1,
+        )
+        return mrcal.project(v, self.lensmodel, self.intrinsics)
+
+    def fit_radial_correction(self, n=41):
+        """Least-squares polynomial radial correction (eq 4) matching the lens model.
+
+        Fits ``ideal = measured * (1 + k1 rho^2 + k2 rho^4 + k3 rho^6)``, ``rho`` the
+        measured radius over FL, on an n x n grid over the imager.
+
+        Returns
+        -------
+        (k1, k2, k3), residual_px : tuple, float
+            Coefficients and the largest remaining difference from the model, pixels.
+        """
+        w, h = self.imagersize
+        cx, cy = self.intrinsics[2:4]
+        g = np.stack(np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n)), -1)
+        q = g.reshape(-1, 2)
+        ideal = self.ideal_from_measured(q) - (cx, cy)
+        m = q - (cx, cy)
+        rho2 = np.sum(m**2, -1) / self.fl**2
+        A = np.stack(
+            [np.concatenate([m[:, 0] * rho2**k, m[:, 1] * rho2**k]) for k in (1, 2, 3)], -1
+        )
+        b = np.concatenate([ideal[:, 0] - m[:, 0], ideal[:, 1] - m[:, 1]])
+        k, *_ = np.linalg.lstsq(A, b, rcond=None)
+        resid = np.abs(A @ k - b).max()
+        return tuple(float(v) for v in k), float(resid)

@@ -1,0 +1,313 @@
+"""The imager: radiance at the lens -> electrons -> 8-bit counts (docs/optics.md).
+
+Mean signal electrons of a pixel, for band radiance L (W m^-2 sr^-1) at wavelength lambda::
+
+    N_e = L * A_pupil * Omega_pixel * tau_optics * QE(lambda) * t_exp * lambda / (h c)
+
+(A_pupil in m^2, Omega_pixel in sr from the lens model so that off-axis fall-off follows,
+t_exp in s, h c / lambda the photon energy in J.)
+
+Noise and defects, in this order (each seeded; fixed patterns from ``pattern_seed``, frame
+noise from the frame's own seed):
+
+1. PRNU: the signal times a fixed gain map (1 + prnu * N(0, 1)).
+2. Dark current: ``dark_current * t_exp`` electrons, and hot pixels (a fixed fraction with
+   ``hot_pixel_current``).
+3. Optional optical PSF (diffraction at the band and f-number, as a Gaussian of
+   sigma = 0.42 lambda N) on the signal electrons.
+4. Shot noise on signal + dark electrons, and read noise: by default one Gaussian of
+   variance ``mean + read_noise^2`` (exact in mean and variance; the Poisson skew is far
+   below one count at this gain), drawn by the compiled generator of ``_random``;
+   ``exact_poisson=True`` draws Poisson then Gaussian with numpy (slower).
+5. DSNU: a fixed offset map of ``dsnu`` electrons RMS.
+6. Full-well clipping (optional blooming: the excess spills down the column).
+7. Gain (DN per electron), offset (DN), rounding, 8-bit saturation at 255.
+"""
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from scipy import ndimage
+
+from avgsim.optics._random import inverse_normal_cdf, next_uniform, seed_state
+from avgsim.optics.spectra import photon_energy, qe
+from avgsim.validation import check_finite
+
+__all__ = ["ImagerModel"]
+
+
+@dataclass(frozen=True)
+class ImagerModel:
+    """An 8-bit NIR CMOS imager. Defaults: a CMV12000-class sensor (AMS datasheet: 13.5 ke-
+    full well, 13 e- read noise, 125 e-/s dark current at 25 C; NIR-enhanced QE), its full
+    well mapped to 255 DN, 1% PRNU (the datasheet's < 1%), 3 e- DSNU.
+
+    All quantities SI: electrons, seconds, DN.
+    """
+
+    rows: int = 1024
+    cols: int = 1024
+    full_well: float = 13500.0  # e-
+    read_noise: float = 13.0  # e- RMS
+    dark_current: float = 125.0  # e-/s
+    gain: float = 255.0 / 13500.0  # DN per e-
+    offset: float = 3.0  # DN
+    prnu: float = 0.01  # relative RMS
+    dsnu: float = 3.0  # e- RMS
+    hot_pixel_fraction: float = 2e-5
+    hot_pixel_current: float = 2e4  # e-/s
+    blooming: bool = False
+    psf: bool = False
+    qe_variant: str = "nir"
+    pattern_seed: int = 0
+    exact_poisson: bool = False
+    shot_noise: bool = True  # False turns photon and dark shot noise off (for validation)
+
+    def __post_init__(self):
+        for name in ("full_well", "gain"):
+            check_finite("ImagerModel", name, getattr(self, name), positive=True)
+        for name in (
+            "read_noise",
+            "dark_current",
+            "offset",
+            "prnu",
+            "dsnu",
+            "hot_pixel_fraction",
+            "hot_pixel_current",
+        ):
+            if not check_finite("ImagerModel", name, getattr(self, name)) >= 0:
+                raise ValueError(f"ImagerModel(): {name} is {getattr(self, name)}; expected >= 0")
+        if self.rows <= 0 or self.cols <= 0:
+            raise ValueError(f"ImagerModel(): size {self.rows}x{self.cols}; expected positive")
+
+    # -- fixed patterns ---------------------------------------------------------------------
+
+    def patterns(self):
+        """The fixed PRNU gain map, DSNU offset map (e-) and hot-pixel mask, from pattern_seed.
+
+        Computed once per (seed, size, amplitudes) and cached: they are fixed by definition.
+        """
+        key = (
+            self.pattern_seed,
+            self.rows,
+            self.cols,
+            self.prnu,
+            self.dsnu,
+            self.hot_pixel_fraction,
+        )
+        if key not in _PATTERN_CACHE:
+            if len(_PATTERN_CACHE) > 4:
+                _PATTERN_CACHE.clear()
+            _PATTERN_CACHE[key] = self._make_patterns()
+        return _PATTERN_CACHE[key]
+
+    def _make_patterns(self):
+        rng = np.random.default_rng([self.pattern_seed, 0x5EED])
+        shape = (self.rows, self.cols)
+        prnu = 1.0 + self.prnu * rng.standard_normal(shape, dtype=np.float32)
+        dsnu = self.dsnu * rng.standard_normal(shape, dtype=np.float32)
+        hot = rng.random(shape, dtype=np.float32) < self.hot_pixel_fraction
+        hot_e_s = hot.astype(np.float32) * np.float32(self.hot_pixel_current)
+        for a in (prnu, dsnu, hot_e_s):
+            a.setflags(write=False)
+        return prnu, dsnu, hot_e_s
+
+    # -- radiometry ------------------------------------------------------------------------
+
+    def signal_electrons(self, radiance, wavelength_nm, exposure, camera):
+        """Mean signal electrons per pixel (the module formula), (rows, cols).
+
+        Parameters
+        ----------
+        radiance : (rows, cols) or scalar array_like
+            Band radiance at the lens, W m^-2 sr^-1 (>= 0, finite).
+        wavelength_nm : float
+            Band wavelength.
+        exposure : float
+            Seconds.
+        camera : CameraModel
+            Pupil area, pixel solid angles and transmittance.
+        """
+        L = np.asarray(radiance, np.float32)
+        if not np.isfinite(L).all() or (L < 0).any():
+            raise ValueError(
+                "ImagerModel.signal_electrons(): radiance must be finite and >= 0 "
+                "(NaN, infinite or negative values found)"
+            )
+        check_finite("ImagerModel.signal_electrons", "exposure", exposure, positive=True)
+        tau = camera.transmittance.get(float(wavelength_nm))
+        if tau is None:
+            raise ValueError(
+                f"ImagerModel.signal_electrons(): the camera has no transmittance at "
+                f"{wavelength_nm} nm; it has {sorted(camera.transmittance)}"
+            )
+        omega = _solid_angles(camera)
+        k = np.float32(
+            camera.pupil_area
+            * tau
+            * qe(wavelength_nm, variant=self.qe_variant)
+            * exposure
+            / photon_energy(wavelength_nm)
+        )
+        return L * omega * k
+
+    # -- read-out --------------------------------------------------------------------------
+
+    def read_out(
+        self, signal_e, exposure, seed, *, wavelength_nm=850.0, f_number=2.8, pixel_pitch=5.5e-6
+    ):
+        """8-bit frame from mean signal electrons (rows, cols), with noise and defects."""
+        e = np.ascontiguousarray(signal_e, np.float32)
+        if e.shape != (self.rows, self.cols):
+            raise ValueError(
+                f"ImagerModel.read_out(): signal has shape {e.shape}; the imager is "
+                f"{(self.rows, self.cols)}"
+            )
+        if not np.isfinite(e).all() or (e < 0).any():
+            raise ValueError("ImagerModel.read_out(): signal electrons must be finite and >= 0")
+        check_finite("ImagerModel.read_out", "exposure", exposure, positive=True)
+        prnu, dsnu, hot = self.patterns()
+        if self.psf:
+            sigma_px = 0.42 * wavelength_nm * 1e-9 * f_number / pixel_pitch
+            e = ndimage.gaussian_filter(e * prnu, sigma_px, mode="constant")
+            prnu = np.ones_like(prnu)
+        dark = np.float32(self.dark_current * exposure)
+        electrons = np.empty_like(e)
+        if self.exact_poisson and self.shot_noise:
+            rng = np.random.default_rng(seed)
+            shot = rng.poisson(e * prnu + dark + hot * np.float32(exposure)).astype(np.float32)
+            z = rng.standard_normal(e.shape, dtype=np.float32)
+            electrons = shot + np.float32(self.read_noise) * z + dsnu
+        else:
+            _expose(
+                e,
+                prnu,
+                hot,
+                dark,
+                np.float32(exposure),
+                np.float32(self.read_noise),
+                dsnu,
+                1.0 if self.shot_noise else 0.0,
+                seed_state(seed),
+                electrons,
+            )
+        if self.blooming:
+            electrons = _bloom(electrons, self.full_well)
+        out = np.empty(e.shape, np.uint8)
+        _digitise(
+            electrons,
+            np.float32(self.full_well),
+            np.float32(self.gain),
+            np.float32(self.offset),
+            out,
+        )
+        return out
+
+    def frame_pair(
+        self,
+        layers,
+        camera,
+        *,
+        fg_power,
+        bg_power,
+        fg_exposure,
+        bg_exposure=None,
+        seed=0,
+        fg_band=850.0,
+        bg_band=808.0,
+    ):
+        """Foreground and background frames composed from linear radiance layers.
+
+        Parameters
+        ----------
+        layers : dict of str -> (rows, cols) radiance
+            Radiance per source and band at unit power, keyed ``"<source>.<band>"``: the
+            laser layers ``"laser.850"`` and ``"laser.808"`` are at 1 W of laser power; any
+            other source (``"sun.850"``, ``"earth.808"``, ...) is added as it is.
+        fg_power, bg_power : float
+            Laser powers of the two exposures, W.
+        fg_exposure, bg_exposure : float
+            Exposure times, s (the background's defaults to the foreground's).
+        seed : int
+            Frame noise seed; the two exposures get independent streams.
+        """
+        bg_exposure = fg_exposure if bg_exposure is None else bg_exposure
+        frames = []
+        for k, (band, power, exposure) in enumerate(
+            [(fg_band, fg_power, fg_exposure), (bg_band, bg_power, bg_exposure)]
+        ):
+            tag = f"{band:g}"
+            radiance = np.zeros((self.rows, self.cols), np.float32)
+            for name, layer in layers.items():
+                source, _, lb = name.partition(".")
+                if lb != tag:
+                    continue
+                scale = power if source == "laser" else 1.0
+                radiance = radiance + np.float32(scale) * np.asarray(layer, np.float32)
+            e = self.signal_electrons(radiance, band, exposure, camera)
+            frames.append(
+                self.read_out(
+                    e,
+                    exposure,
+                    [seed, k],
+                    wavelength_nm=band,
+                    f_number=camera.f_number,
+                    pixel_pitch=camera.pixel_pitch,
+                )
+            )
+        return frames[0], frames[1]
+
+
+_SOLID_ANGLE_CACHE = {}
+_PATTERN_CACHE = {}
+
+
+def _solid_angles(camera):
+    key = (camera.lensmodel, camera.intrinsics.tobytes(), camera.imagersize)
+    if key not in _SOLID_ANGLE_CACHE:
+        _SOLID_ANGLE_CACHE.clear()
+        _SOLID_ANGLE_CACHE[key] = camera.pixel_solid_angles().astype(np.float32)
+    return _SOLID_ANGLE_CACHE[key]
+
+
+@numba.njit(cache=True, nogil=True)
+def _expose(e, prnu, hot, dark, exposure, read_noise, dsnu, shot_scale, state, out):
+    """Electrons of each pixel: signal x PRNU, dark current, hot pixels, then shot and read
+    noise as one Gaussian of variance ``shot_scale * mean + read_noise^2``, then DSNU."""
+    rn2 = read_noise * read_noise
+    for i in range(e.shape[0]):
+        for j in range(e.shape[1]):
+            mean = e[i, j] * prnu[i, j] + dark + hot[i, j] * exposure
+            z = inverse_normal_cdf(next_uniform(state))
+            out[i, j] = mean + np.sqrt(shot_scale * mean + rn2) * z + dsnu[i, j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _digitise(electrons, full_well, gain, offset, out):
+    """Full-well clip, gain, offset, rounding and 8-bit saturation."""
+    for i in range(electrons.shape[0]):
+        for j in range(electrons.shape[1]):
+            x = min(max(electrons[i, j], 0.0), full_well) * gain + offset + 0.5
+            out[i, j] = np.uint8(min(max(x, 0.0), 255.0))
+
+
+def _bloom(electrons, full_well):
+    """Spill charge above the full well down the column (a simple blooming model).
+
+    The loop is over rows (vectorised along each row), from the first that overflows until
+    the charge has settled; the last row keeps what reaches it (clipped at the full well).
+    """
+    out = electrons.copy()
+    rows = np.flatnonzero((out > full_well).any(axis=1))
+    if rows.size == 0:
+        return out
+    for y in range(rows[0], out.shape[0] - 1):
+        excess = np.maximum(out[y] - full_well, 0.0)
+        if not excess.any():
+            if y >= rows[-1]:
+                break
+            continue
+        out[y] -= excess
+        out[y + 1] += excess
+    return out

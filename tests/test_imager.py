@@ -1,0 +1,162 @@
+"""Imager: closed-form electron counts, photon transfer (EMVA 1288), clipping, determinism."""
+
+import numpy as np
+import pytest
+
+from avgsim.optics import photon_energy, qe
+from avgsim.optics.camera import CameraModel
+from avgsim.optics.imager import ImagerModel
+
+CAM = CameraModel.pinhole(3643.0, transmittance={808.0: 0.85, 850.0: 0.9})
+QUIET = dict(
+    read_noise=0.0, dark_current=0.0, prnu=0.0, dsnu=0.0, hot_pixel_fraction=0.0, shot_noise=False
+)
+
+
+def test_uniform_radiance_gives_the_closed_form_electron_count():
+    im = ImagerModel(**QUIET)
+    L, t = 2.0e-3, 1.5e-3  # W m^-2 sr^-1, s
+    e = im.signal_electrons(np.full((1024, 1024), L), 850.0, t, CAM)
+    # Centre pixel of a pinhole: solid angle 1 / FL^2 (small-angle), pupil pi D^2 / 4.
+    D = CAM.fl * CAM.pixel_pitch / CAM.f_number
+    expected = L * np.pi * D**2 / 4 / CAM.fl**2 * 0.9 * qe(850.0) * t / photon_energy(850.0)
+    assert e[512, 512] == pytest.approx(expected, rel=5e-3)
+    # Off axis the pixel solid angle falls as cos^3 of the field angle.
+    theta = np.arctan(np.hypot(511.5, 511.5) / CAM.fl)
+    assert e[0, 0] / e[512, 512] == pytest.approx(np.cos(theta) ** 3, rel=1e-3)
+    # And with no noise the frame is the electrons through gain and offset, rounded.
+    im_no_noise = ImagerModel(**QUIET, gain=0.05, offset=4.0)
+    frame = im_no_noise.read_out(np.full((1024, 1024), 1000.0, np.float32), t, seed=1)
+    assert np.all(frame == round(1000.0 * 0.05 + 4.0))
+
+
+def test_photon_transfer_recovers_gain_and_read_noise():
+    """EMVA 1288 mean-variance method on simulated flat-field pairs: the variance of the
+    difference of two frames (fixed patterns cancel) against the mean, minus the 1/12 DN^2
+    of quantisation; slope = gain, intercept = (gain * read noise)^2. Within 2%."""
+    gain, read = 0.5, 4.0  # DN/e-, e-: a high-gain setting resolves the read noise in 8 bits
+    im = ImagerModel(
+        full_well=500.0,
+        gain=gain,
+        read_noise=read,
+        offset=10.0,
+        dark_current=0.0,
+        prnu=0.01,
+        dsnu=3.0,
+        hot_pixel_fraction=0.0,
+    )
+    means, variances = [], []
+    for level in np.linspace(20.0, 400.0, 12):
+        signal = np.full((1024, 1024), level, np.float32)
+        a = im.read_out(signal, 1e-3, seed=[7, int(level), 0]).astype(float)
+        b = im.read_out(signal, 1e-3, seed=[7, int(level), 1]).astype(float)
+        means.append(0.5 * (a.mean() + b.mean()) - 10.0)
+        variances.append(np.var(a - b) / 2.0 - 1.0 / 12.0)
+    slope, intercept = np.polyfit(means, variances, 1)
+    assert slope == pytest.approx(gain, rel=0.02)
+    assert np.sqrt(intercept) / slope == pytest.approx(read, rel=0.02)
+
+
+def test_saturation_clipping_and_offset():
+    im = ImagerModel()
+    zero = im.read_out(np.zeros((1024, 1024), np.float32), 1e-3, seed=0)
+    assert abs(np.median(zero) - round(im.offset)) <= 1
+    full = im.read_out(np.full((1024, 1024), 1e9, np.float32), 1e-3, seed=0)
+    assert np.all(full == 255)
+    # Full-well clipping: above the full well, electrons stop; the DN is full_well * gain + offset.
+    im2 = ImagerModel(**QUIET, full_well=1000.0, gain=0.1, offset=5.0)
+    f = im2.read_out(np.full((1024, 1024), 5000.0, np.float32), 1e-3, seed=0)
+    assert np.all(f == 105)
+
+
+def test_blooming_conserves_charge_down_the_column():
+    im = ImagerModel(**QUIET, full_well=1000.0, gain=0.1, offset=0.0, blooming=True)
+    signal = np.zeros((1024, 1024), np.float32)
+    signal[100, 50] = 3500.0  # 2.5 full wells too many
+    f = im.read_out(signal, 1e-3, seed=0)
+    assert f[100:104, 50].tolist() == [100, 100, 100, 50]
+    assert f[99, 50] == 0 and f[100, 49] == 0
+
+
+def test_same_seed_same_frame_and_fixed_patterns_stay():
+    im = ImagerModel()
+    s = np.full((1024, 1024), 3000.0, np.float32)
+    a = im.read_out(s, 1e-3, seed=3)
+    np.testing.assert_array_equal(a, im.read_out(s, 1e-3, seed=3))
+    b = im.read_out(s, 1e-3, seed=4)
+    assert not np.array_equal(a, b)
+    # PRNU is fixed: the sum of two frames has more spatial variance than their difference.
+    sa, sb = a.astype(float), b.astype(float)
+    assert np.var(sa + sb) > 1.1 * np.var(sa - sb)
+
+
+def test_frame_pair_is_linear_in_the_laser_power():
+    im = ImagerModel(**QUIET, gain=0.02)
+    L = np.full((1024, 1024), 0.3, np.float32)  # ~1000 e- in 2 ms
+    layers = {"laser.850": L, "laser.808": 0.01 * L, "sun.850": 0.2 * L, "sun.808": 0.2 * L}
+    fg1, bg1 = im.frame_pair(layers, CAM, fg_power=1.0, bg_power=1.0, fg_exposure=2e-3)
+    fg2, _ = im.frame_pair(layers, CAM, fg_power=2.0, bg_power=1.0, fg_exposure=2e-3)
+    e1 = im.signal_electrons(1.2 * L, 850.0, 2e-3, CAM)
+    e2 = im.signal_electrons(2.2 * L, 850.0, 2e-3, CAM)
+    g = float(np.float32(0.02))  # the gain as the imager stores it
+    np.testing.assert_array_equal(fg1, np.floor(e1.astype(float) * g + 3.5).astype(np.uint8))
+    np.testing.assert_array_equal(fg2, np.floor(e2.astype(float) * g + 3.5).astype(np.uint8))
+    assert fg1.mean() > bg1.mean()
+
+
+@pytest.mark.parametrize(
+    ("call", "error", "match"),
+    [
+        (
+            lambda im: im.signal_electrons(-np.ones((2, 2)), 850.0, 1e-3, CAM),
+            ValueError,
+            "negative",
+        ),
+        (
+            lambda im: im.signal_electrons(np.full((2, 2), np.nan), 850.0, 1e-3, CAM),
+            ValueError,
+            "NaN",
+        ),
+        (lambda im: im.signal_electrons(np.ones((2, 2)), 850.0, 0.0, CAM), ValueError, "exposure"),
+        (
+            lambda im: im.signal_electrons(np.ones((2, 2)), 830.0, 1e-3, CAM),
+            ValueError,
+            "transmittance",
+        ),
+        (lambda im: im.read_out(np.ones((10, 10), np.float32), 1e-3, 0), ValueError, "shape"),
+        (lambda im: ImagerModel(read_noise=-1.0), ValueError, "read_noise"),
+        (lambda im: ImagerModel(gain=0.0), ValueError, "gain"),
+    ],
+)
+def test_bad_input(call, error, match):
+    with pytest.raises(error, match=match):
+        call(ImagerModel())
+
+
+def test_diffraction_psf_spreads_but_conserves_charge():
+    im = ImagerModel(**QUIET, gain=0.05, offset=0.0, psf=True)
+    signal = np.zeros((1024, 1024), np.float32)
+    signal[500, 500] = 4000.0
+    f = im.read_out(signal, 1e-3, seed=0, wavelength_nm=850.0, f_number=8.0, pixel_pitch=5.5e-6)
+    # sigma = 0.42 lambda N / pitch = 0.52 px: most charge stays, some reaches the neighbours
+    assert 0 < f[500, 501] < f[500, 500]
+    assert abs(f.astype(float).sum() - 4000.0 * 0.05) < 10  # rounding of ~25 pixels
+
+
+def test_optics_does_not_import_the_renderer():
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys, avgsim.optics, avgsim.optics.camera, "
+            "avgsim.optics.imager; print([m for m in ('mitsuba', 'drjit') if m in sys.modules])",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
