@@ -1,7 +1,7 @@
 """Imager: time to compose a 1024x1024 foreground/background pair from radiance layers.
 
 Four layers (laser and sun at both bands), the default CMV12000-class imager and camera,
-one core. Also times the pieces (random normals alone set the floor).
+one core. numpy's own normal generator is timed for scale: a pair needs two million draws.
 
     .venv/bin/python bench/bench_optics.py
 """
@@ -39,8 +39,8 @@ def main(repeat=10):
         "   (target < 20 ms)"
     )
     print(
-        f"  1M float32 normals (numpy): {normals[0] * 1e3:6.2f} | {normals[1] * 1e3:7.2f}"
-        f"   (two per pair: {2 * normals[0] / pair[0]:.0%} of the pair)"
+        f"  for scale, numpy's generator alone: {normals[0] * 1e3:.2f} ms per 1M float32 normals;"
+        f" the pair's 2M draws that way would be {2 * normals[0] / pair[0]:.0%} of avgsim's pair"
     )
     return {"pair_s": pair[0], "normals_s": normals[0]}
 

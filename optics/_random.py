@@ -1,11 +1,11 @@
 """A fast, seeded normal generator for per-pixel noise (compiled, one core).
 
-xoshiro256** (Blackman and Vigna 2018) gives 64-bit words; each becomes a uniform
-u = (w >> 11 + 0.5) 2^-53 in (0, 1), and a standard normal by the inverse normal CDF of
-Acklam's rational approximation (relative error below 1.2e-9 over (0, 1), tails included).
-About half the cost of numpy's generator for a frame, and drawn inside the exposure kernel
-so no array of normals is ever stored. The state comes from numpy's SeedSequence, so a
-seed (any int or sequence of ints) gives the same stream on every machine.
+xoshiro256** (Blackman and Vigna 2018) gives 64-bit words; normals come from the ziggurat
+(Doornik's ZIGNOR, 256 layers: one word on the fast path, exact tails), drawn inside the
+exposure kernel so no array of normals is ever stored. Acklam's rational inverse normal CDF
+(relative error below 1.2e-9) is kept for inverse-transform uses. The state comes from
+numpy's SeedSequence, so a seed (any int or sequence of ints) gives the same stream on
+every machine.
 """
 
 import numba
@@ -62,17 +62,34 @@ def _rotl(x, k):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def xoshiro_step(s0, s1, s2, s3):
+    """One xoshiro256** step on a state held in locals: (output, s0, s1, s2, s3).
+
+    Kernels keep the state in local variables (registers) and write it back at the end;
+    a state in an array costs twice as much per word.
+    """
+    result = _rotl(s1 * np.uint64(5), 7) * np.uint64(9)
+    t = s1 << np.uint64(17)
+    s2 ^= s0
+    s3 ^= s1
+    s1 ^= s2
+    s0 ^= s3
+    s2 ^= t
+    s3 = _rotl(s3, 45)
+    return result, s0, s1, s2, s3
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def next_word(s):
+    """Advance the xoshiro256** state array ``s`` (4 uint64) and return its output."""
+    r, s[0], s[1], s[2], s[3] = xoshiro_step(s[0], s[1], s[2], s[3])
+    return r
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def next_uniform(s):
-    """Advance the state ``s`` (4 uint64) and return a uniform double in (0, 1)."""
-    result = _rotl(s[1] * np.uint64(5), 7) * np.uint64(9)
-    t = s[1] << np.uint64(17)
-    s[2] ^= s[0]
-    s[3] ^= s[1]
-    s[1] ^= s[2]
-    s[0] ^= s[3]
-    s[2] ^= t
-    s[3] = _rotl(s[3], 45)
-    return (np.float64(result >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)
+    """A uniform double in (0, 1) from the top 53 bits of the next word."""
+    return (np.float64(next_word(s) >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -100,4 +117,62 @@ def fill_normal(state, out):
     """Fill a float array with standard normals from ``state`` (advanced in place)."""
     flat = out.reshape(-1)
     for i in range(flat.size):
-        flat[i] = inverse_normal_cdf(next_uniform(state))
+        flat[i] = next_normal(state)
+
+
+def _ziggurat_tables(layers=256, r=3.6541528853610088, v=0.00492867323399):
+    """Doornik's ZIGNOR tables (x edges and ratios) for 256 layers."""
+    x = np.zeros(layers + 1)
+    f = np.exp(-0.5 * r * r)
+    x[0] = v / f
+    x[1] = r
+    for i in range(2, layers):
+        x[i] = np.sqrt(-2.0 * np.log(v / x[i - 1] + f))
+        f = np.exp(-0.5 * x[i] * x[i])
+    x[layers] = 0.0
+    return x, x[1:] / x[:-1]
+
+
+_ZX, _ZR = _ziggurat_tables()
+_ZIG_R = 3.6541528853610088
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def ziggurat_fast(w):
+    """The ziggurat's fast path for word ``w``: (x, accepted). Accepted ~99% of the time."""
+    i = np.int64(w & np.uint64(0xFF))
+    u = 2.0 * ((np.float64(w >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)) - 1.0
+    return u * _ZX[i], abs(u) < _ZR[i]
+
+
+@numba.njit(cache=True, nogil=True)
+def ziggurat_slow(s, w):
+    """The ziggurat's slow path for a word the fast path refused: a normal, or NaN to
+    draw a new word (state array ``s``)."""
+    i = np.int64(w & np.uint64(0xFF))
+    u = 2.0 * ((np.float64(w >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)) - 1.0
+    if i == 0:  # the base strip's tail beyond R (Marsaglia 1964)
+        while True:
+            xt = -np.log(next_uniform(s)) / _ZIG_R
+            yt = -np.log(next_uniform(s))
+            if 2.0 * yt > xt * xt:
+                return _ZIG_R + xt if u > 0 else -(_ZIG_R + xt)
+    x = u * _ZX[i]
+    f0 = np.exp(-0.5 * (_ZX[i] * _ZX[i] - x * x))
+    f1 = np.exp(-0.5 * (_ZX[i + 1] * _ZX[i + 1] - x * x))
+    if f1 + next_uniform(s) * (f0 - f1) < 1.0:
+        return x
+    return np.nan
+
+
+@numba.njit(cache=True, nogil=True)
+def next_normal(s):
+    """A standard normal by the ziggurat (Doornik 2005, ZIGNOR, 256 layers), state array s."""
+    while True:
+        w = next_word(s)
+        x, ok = ziggurat_fast(w)
+        if ok:
+            return x
+        x = ziggurat_slow(s, w)
+        if x == x:
+            return x

@@ -17,7 +17,7 @@ noise from the frame's own seed):
    sigma = 0.42 lambda N) on the signal electrons.
 4. Shot noise on signal + dark electrons, and read noise: by default one Gaussian of
    variance ``mean + read_noise^2`` (exact in mean and variance; the Poisson skew is far
-   below one count at this gain), drawn by the compiled generator of ``_random``;
+   below one count at this gain), drawn by the compiled ziggurat of ``_random``;
    ``exact_poisson=True`` draws Poisson then Gaussian with numpy (slower).
 5. DSNU: a fixed offset map of ``dsnu`` electrons RMS.
 6. Full-well clipping (optional blooming: the excess spills down the column).
@@ -30,7 +30,7 @@ import numba
 import numpy as np
 from scipy import ndimage
 
-from avgsim.optics._random import inverse_normal_cdf, next_uniform, seed_state
+from avgsim.optics._random import seed_state, xoshiro_step, ziggurat_fast, ziggurat_slow
 from avgsim.optics.spectra import photon_energy, qe
 from avgsim.validation import check_finite
 
@@ -274,13 +274,28 @@ def _solid_angles(camera):
 @numba.njit(cache=True, nogil=True)
 def _expose(e, prnu, hot, dark, exposure, read_noise, dsnu, shot_scale, state, out):
     """Electrons of each pixel: signal x PRNU, dark current, hot pixels, then shot and read
-    noise as one Gaussian of variance ``shot_scale * mean + read_noise^2``, then DSNU."""
+    noise as one Gaussian of variance ``shot_scale * mean + read_noise^2``, then DSNU.
+
+    The generator state lives in locals (see _random.xoshiro_step); the ziggurat's rare
+    slow path goes through the state array.
+    """
     rn2 = read_noise * read_noise
+    s0, s1, s2, s3 = state[0], state[1], state[2], state[3]
     for i in range(e.shape[0]):
         for j in range(e.shape[1]):
             mean = e[i, j] * prnu[i, j] + dark + hot[i, j] * exposure
-            z = inverse_normal_cdf(next_uniform(state))
+            while True:
+                w, s0, s1, s2, s3 = xoshiro_step(s0, s1, s2, s3)
+                z, ok = ziggurat_fast(w)
+                if ok:
+                    break
+                state[0], state[1], state[2], state[3] = s0, s1, s2, s3
+                z = ziggurat_slow(state, w)
+                s0, s1, s2, s3 = state[0], state[1], state[2], state[3]
+                if z == z:
+                    break
             out[i, j] = mean + np.sqrt(shot_scale * mean + rn2) * z + dsnu[i, j]
+    state[0], state[1], state[2], state[3] = s0, s1, s2, s3
 
 
 @numba.njit(cache=True, nogil=True)
