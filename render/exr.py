@@ -1,0 +1,108 @@
+"""Radiance layers as multi-layer OpenEXR: one float32 channel per (source, band).
+
+Channels are named ``"<source>.<band>"`` (``laser.850``, ``sun.808``): the band is the
+wavelength in nm. Header attributes carry what reproduces the render (pose, camera model,
+bands, spp, seed, versions), as strings, numbers or float arrays. ``read_layers`` checks
+what it reads: a truncated or foreign file, a missing or oddly named channel, a wrong
+pixel type or non-finite values are errors naming the file and the problem.
+"""
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+
+__all__ = ["LayerFileError", "read_layers", "write_layers"]
+
+_NAME = re.compile(r"^[a-z][a-z0-9_]*\.[0-9]+(\.[0-9]+)?$")
+_RESERVED = {
+    "channels",
+    "compression",
+    "dataWindow",
+    "displayWindow",
+    "lineOrder",
+    "pixelAspectRatio",
+    "screenWindowCenter",
+    "screenWindowWidth",
+    "type",
+}
+
+
+class LayerFileError(ValueError):
+    """A layer file that cannot be used as avgsim radiance layers."""
+
+
+def _check_layers(func, layers):
+    if not isinstance(layers, dict) or not layers:
+        raise LayerFileError(f"{func}(): layers must be a non-empty dict of name -> 2-D array")
+    shape = None
+    out = {}
+    for name, arr in layers.items():
+        if not isinstance(name, str) or not _NAME.match(name):
+            raise LayerFileError(
+                f"{func}(): layer name {name!r} is not '<source>.<band nm>' (e.g. 'laser.850')"
+            )
+        a = np.asarray(arr)
+        if a.ndim != 2:
+            raise LayerFileError(f"{func}(): layer {name} has shape {a.shape}; expected 2-D")
+        if shape is not None and a.shape != shape:
+            raise LayerFileError(
+                f"{func}(): layer {name} has shape {a.shape} but others have {shape}"
+            )
+        shape = a.shape
+        a = a.astype(np.float32)
+        if not np.isfinite(a).all():
+            raise LayerFileError(f"{func}(): layer {name} contains NaN or infinite radiance")
+        if (a < 0).any():
+            raise LayerFileError(f"{func}(): layer {name} contains negative radiance")
+        out[name] = a
+    return out
+
+
+def write_layers(path, layers, *, metadata=None):
+    """Write radiance layers (W m^-2 sr^-1, float32) and metadata to an OpenEXR file.
+
+    The file is written next to its destination and renamed into place, so an interrupted
+    write never leaves a truncated file under the final name.
+    """
+    layers = _check_layers("write_layers", layers)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    for key, value in (metadata or {}).items():
+        if key in _RESERVED:
+            raise LayerFileError(f"write_layers(): metadata key {key!r} is reserved by OpenEXR")
+        if isinstance(value, str | int | float):
+            header[key] = value
+        else:
+            header[key] = np.asarray(value, np.float64)
+    path = Path(path)
+    tmp = path.with_name(path.name + ".part")
+    with OpenEXR.File(header, layers) as f:
+        f.write(str(tmp))
+    os.replace(tmp, path)
+
+
+def read_layers(path):
+    """Read layers written by :func:`write_layers`; returns (layers, metadata)."""
+    path = Path(path)
+    if not path.is_file():
+        raise LayerFileError(f"read_layers(): {path} does not exist")
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic != b"\x76\x2f\x31\x01":
+        raise LayerFileError(f"read_layers(): {path} is not an OpenEXR file (bad magic number)")
+    try:
+        with OpenEXR.File(str(path)) as f:
+            header = dict(f.header())
+            channels = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
+    except Exception as e:  # OpenEXR raises plain exceptions for damaged files
+        raise LayerFileError(f"read_layers(): {path} is damaged or truncated: {e}") from None
+    for name, arr in channels.items():
+        if arr.dtype != np.float32:
+            raise LayerFileError(
+                f"read_layers(): {path} channel {name} holds {arr.dtype}; expected float32"
+            )
+    layers = _check_layers(f"read_layers({str(path)!r})", channels)
+    metadata = {k: v for k, v in header.items() if k not in _RESERVED}
+    return layers, metadata

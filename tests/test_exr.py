@@ -1,0 +1,57 @@
+"""Radiance layers in OpenEXR: round trip, metadata, and clear refusals."""
+
+import numpy as np
+import pytest
+
+from avgsim.render import LayerFileError, read_layers, write_layers
+
+
+def layers(rng):
+    return {
+        "laser.850": rng.random((6, 9)).astype(np.float32),
+        "laser.808": rng.random((6, 9)).astype(np.float32) * 0.01,
+        "sun.850": rng.random((6, 9)).astype(np.float32),
+    }
+
+
+def test_round_trip_with_metadata(tmp_path, rng):
+    lay = layers(rng)
+    meta = {"spp": 64, "seed": 7, "variant": "llvm_ad_mono", "t_sensor": [1.0, 2.0, 30.0]}
+    write_layers(tmp_path / "a.exr", lay, metadata=meta)
+    back, m = read_layers(tmp_path / "a.exr")
+    assert back.keys() == lay.keys()
+    for k in lay:
+        np.testing.assert_array_equal(back[k], lay[k])
+    assert m["spp"] == 64 and m["variant"] == "llvm_ad_mono"
+    np.testing.assert_array_equal(m["t_sensor"], [1.0, 2.0, 30.0])
+    assert not (tmp_path / "a.exr.part").exists()
+
+
+def test_truncated_and_foreign_files_are_refused(tmp_path, rng):
+    write_layers(tmp_path / "a.exr", layers(rng))
+    data = (tmp_path / "a.exr").read_bytes()
+    (tmp_path / "t.exr").write_bytes(data[: len(data) // 2])
+    with pytest.raises(LayerFileError, match="damaged or truncated"):
+        read_layers(tmp_path / "t.exr")
+    (tmp_path / "f.exr").write_bytes(b"P5\n2 2\n255\n\x00\x01\x02\x03")
+    with pytest.raises(LayerFileError, match="not an OpenEXR file"):
+        read_layers(tmp_path / "f.exr")
+    with pytest.raises(LayerFileError, match="does not exist"):
+        read_layers(tmp_path / "missing.exr")
+
+
+@pytest.mark.parametrize(
+    ("bad", "match"),
+    [
+        ({"laser": np.zeros((2, 2))}, "is not '<source>.<band nm>'"),
+        ({"laser.850": np.zeros(4)}, "expected 2-D"),
+        ({"laser.850": np.zeros((2, 2)), "sun.850": np.zeros((3, 2))}, "but others have"),
+        ({"laser.850": np.full((2, 2), np.nan)}, "NaN or infinite"),
+        ({"laser.850": -np.ones((2, 2))}, "negative radiance"),
+        ({}, "non-empty dict"),
+    ],
+)
+def test_bad_layers_are_refused_and_nothing_is_written(tmp_path, bad, match):
+    with pytest.raises(LayerFileError, match=match):
+        write_layers(tmp_path / "x.exr", bad)
+    assert not list(tmp_path.iterdir())

@@ -1,0 +1,114 @@
+"""Rendering with the project's camera rays: radiometry and geometry against closed forms."""
+
+import numpy as np
+import pytest
+
+from avgsim.optics.camera import CameraModel
+from avgsim.pipeline import ImagerCalibration, v_sensor_from_azel, xy_to_azel
+from avgsim.render import render_image, render_pixels, use_variant
+
+# The sensor looking down the world -Z axis from +Z: sensor X -> world -Z, Y -> world X.
+R_LOOK_DOWN = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+
+
+def _mi():
+    use_variant()
+    import mitsuba as mi
+
+    return mi
+
+
+def plate_scene(reflectance, irradiance):
+    mi = _mi()
+    return mi.load_dict(
+        {
+            "type": "scene",
+            "integrator": {"type": "path", "max_depth": 3},
+            "plate": {
+                "type": "rectangle",
+                "to_world": mi.ScalarTransform4f().scale([2.0, 2.0, 1.0]),
+                "bsdf": {
+                    "type": "diffuse",
+                    "reflectance": {"type": "uniform", "value": reflectance},
+                },
+            },
+            "sun": {
+                "type": "directional",
+                "direction": [0.0, 0.0, -1.0],
+                "irradiance": {"type": "uniform", "value": irradiance},
+            },
+        }
+    )
+
+
+def test_lambertian_plate_under_the_sun_has_the_closed_form_radiance():
+    # A diffuse plate of reflectance rho under irradiance E at normal incidence has
+    # radiance rho E / pi in every direction (to within Mitsuba's float32).
+    rho, E = 0.37, 966.0  # E ~ the solar constant in a 1 nm band at 850 nm, times 1000
+    scene = plate_scene(rho, E)
+    cam = CameraModel.default()
+    pixels = np.array([[512, 512], [400, 600], [620, 450]])
+    L = render_pixels(
+        scene,
+        cam,
+        pixels,
+        R_world_sensor=R_LOOK_DOWN,
+        t_world_sensor=[0.0, 0.0, 10.0],
+        spp=16,
+        seed=1,
+    )
+    np.testing.assert_allclose(L, rho * E / np.pi, rtol=1e-3)
+
+
+def disc_scene(radius, towards):
+    mi = _mi()
+    to_world = mi.ScalarTransform4f().look_at(
+        origin=[0, 0, 0],
+        target=list(towards),
+        up=[0, 0, 1] if abs(towards[2]) < 0.9 * np.linalg.norm(towards) else [1, 0, 0],
+    )
+    return mi.load_dict(
+        {
+            "type": "scene",
+            "integrator": {"type": "path", "max_depth": 2},
+            "disc": {
+                "type": "disk",
+                "to_world": to_world @ mi.ScalarTransform4f().scale([radius, radius, 1.0]),
+                "emitter": {"type": "area", "radiance": {"type": "uniform", "value": 1.0}},
+            },
+        }
+    )
+
+
+@pytest.mark.parametrize(("az_deg", "el_deg"), [(0.0, 0.0), (3.1, -2.2), (-5.0, 4.4)])
+def test_a_point_at_known_azel_is_recovered_through_eqs_3_to_5(az_deg, el_deg):
+    """The round trip DESIGN.md asks for: render a small disc at a known Az/El, take the
+    intensity-weighted centroid of the rendered pixels (eqs 1-2), map it through eqs 3-5;
+    it must land within 0.05 px of the truth. This pins the imager-to-sensor mapping."""
+    r = 30.0
+    az, el = np.radians(az_deg), np.radians(el_deg)
+    v = v_sensor_from_azel(az, el)
+    t = -R_LOOK_DOWN @ (r * v)  # the disc (world origin) seen at (az, el) from the sensor
+    cam = CameraModel.pinhole(3643.0, focus_distance=r)
+    scene = disc_scene(radius=0.025, towards=t)  # ~3 px across at 30 m
+    q = cam.project(v)
+    x0, y0 = (round(float(c)) for c in q)
+    roi = (x0 - 6, y0 - 6, x0 + 6, y0 + 6)
+    img = render_image(
+        scene, cam, R_world_sensor=R_LOOK_DOWN, t_world_sensor=t, spp=64, seed=2, rois=[roi]
+    )
+    ys, xs = np.indices(img.shape)
+    xc, yc = (img * xs).sum() / img.sum(), (img * ys).sum() / img.sum()
+    assert np.hypot(xc - q[0], yc - q[1]) < 0.05
+    az2, el2 = xy_to_azel(xc, yc, ImagerCalibration(fl=3643.0))
+    assert abs(az2 - az) < 0.05 / 3643 and abs(el2 - el) < 0.05 / 3643
+
+
+def test_same_seed_same_render_and_roi_only():
+    scene = plate_scene(0.5, 1.0)
+    cam = CameraModel.default()
+    kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=[0.0, 0.0, 10.0], spp=4)
+    a = render_image(scene, cam, seed=3, rois=[(500, 500, 509, 504)], **kw)
+    b = render_image(scene, cam, seed=3, rois=[(500, 500, 509, 504)], **kw)
+    np.testing.assert_array_equal(a, b)
+    assert np.count_nonzero(a) == 10 * 5 and a[499, 499] == 0
