@@ -1,0 +1,10 @@
+"""Scenes: what is out there (targets, reflectors, spacecraft, sun), as plain data.
+
+Builders return :class:`MeshSpec` lists (vertices, triangles and a BSDF description) that
+``avgsim.render`` turns into Mitsuba objects; this subpackage itself never imports Mitsuba.
+Every optical constant is evaluated at the band by ``avgsim.optics.spectra``.
+"""
+
+from avgsim.scenes.cornercube import APERTURES, KINDS, CornerCube, MeshSpec, cube_to_world
+
+__all__ = ["APERTURES", "KINDS", "CornerCube", "MeshSpec", "cube_to_world"]

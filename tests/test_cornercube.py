@@ -1,0 +1,95 @@
+"""Corner cubes as geometry: effective area against the closed form (shared reference data)."""
+
+import numpy as np
+import pytest
+
+from avgsim.render.build import scene_from_specs
+from avgsim.render.specular import trace_specular
+from avgsim.scenes import CornerCube, cube_to_world
+
+
+def eta_closed_form(theta, n=1.0):
+    """Circular aperture inscribed in the cube corner (depth sqrt(2) R): the overlap of the
+    aperture with its copy point-reflected through the projected vertex, times cos(theta),
+    with the refracted angle inside a solid cube (shared/data/README.md)."""
+    t = np.tan(np.arcsin(np.sin(theta) / n))
+    if 2 * t * t >= 1:
+        return 0.0
+    mu = np.sqrt(1 - 2 * t * t)
+    return 2 / np.pi * (np.arcsin(mu) - np.sqrt(2) * mu * t) * np.cos(theta)
+
+
+def fresnel_transmittance(theta, n):
+    """Unpolarised Fresnel transmittance into glass of index n (the same on the way out)."""
+    ct = np.sqrt(1 - (np.sin(theta) / n) ** 2)
+    ci = np.cos(theta)
+    rs = (ci - n * ct) / (ci + n * ct)
+    rp = (n * ci - ct) / (n * ci + ct)
+    return 1 - 0.5 * (rs**2 + rp**2)
+
+
+def retro_fraction(cube, theta, roll=0.3, n=200_000, seed=0):
+    """Fraction of a parallel beam at incidence theta sent straight back by one pass through
+    the cube (three mirror reflections, and the two front-face crossings of a solid cube:
+    the front-face glint and repeated internal passes do not count), per aperture area."""
+    R = cube_to_world([0.0, 0.0, 1.0], roll=roll)
+    scene = scene_from_specs(cube.meshes(R, np.zeros(3)))
+    d_in = -np.array([np.sin(theta), 0.0, np.cos(theta)])
+    centre = R @ (np.ones(3) / np.sqrt(3) * cube.depth)
+    e1 = np.cross(d_in, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d_in, e1)
+    rng = np.random.default_rng(seed)
+    rs = 1.3 * cube.radius
+    r = rs * np.sqrt(rng.random(n))
+    a = 2 * np.pi * rng.random(n)
+    o = centre + (r * np.cos(a))[:, None] * e1 + (r * np.sin(a))[:, None] * e2 - 0.05 * d_in
+    d_out, w, bounces = trace_specular(scene, o, np.broadcast_to(d_in, o.shape), seed=seed)
+    one_pass = 3 if cube.kind == "hollow" else 5
+    retro = (d_out @ -d_in > 1 - 1e-6) & (bounces == one_pass)
+    return float(np.mean(w * retro)) * (rs / cube.radius) ** 2
+
+
+@pytest.mark.parametrize("deg", [0, 10, 20, 30, 40])
+def test_hollow_cube_effective_area(deg):
+    # Perfect mirrors isolate the geometry. Tolerance 0.02 absolute (Monte Carlo error
+    # ~0.002; Mitsuba's ~1e-4 m spawn offsets bias a 1 cm cube by about +0.005).
+    cube = CornerCube(0.01, kind="hollow", metal=None)
+    theta = np.radians(deg)
+    assert retro_fraction(cube, theta) == pytest.approx(eta_closed_form(theta), abs=0.02)
+
+
+@pytest.mark.parametrize("deg", [0, 10, 20, 30, 40])
+def test_metal_backed_fused_silica_cube_effective_area(deg):
+    # Glass refracts (theta_r inside) and the front face transmits T(theta) each way.
+    cube = CornerCube(0.01, kind="solid_metal", metal=None, glass="fused_silica")
+    theta = np.radians(deg)
+    measured = retro_fraction(cube, theta) / fresnel_transmittance(theta, cube.n_glass) ** 2
+    assert measured == pytest.approx(eta_closed_form(theta, cube.n_glass), abs=0.02)
+
+
+def test_geometry_of_the_cube():
+    cube = CornerCube(0.0127 / 2, kind="solid_tir", aperture="triangular")
+    faces = [m for m in cube.meshes() if m.name.startswith("face")]
+    normals = [
+        np.cross(f.vertices[1] - f.vertices[0], f.vertices[2] - f.vertices[0]) for f in faces
+    ]
+    normals = [n / np.linalg.norm(n) for n in normals]
+    for i in range(3):  # mutually perpendicular faces
+        for j in range(i + 1, 3):
+            assert abs(normals[i] @ normals[j]) < 1e-12
+    front = next(m for m in cube.meshes() if m.name == "front")
+    centre = front.vertices.mean(axis=0)
+    assert np.linalg.norm(centre) == pytest.approx(cube.depth)  # L = sqrt(2) R
+    # the inscribed circle of the front triangle has radius R
+    edge_mid = 0.5 * (front.vertices[0] + front.vertices[1])
+    assert np.linalg.norm(edge_mid - centre) == pytest.approx(cube.radius)
+
+
+def test_bad_cubes():
+    with pytest.raises(ValueError, match="kind"):
+        CornerCube(0.01, kind="prism")
+    with pytest.raises(ValueError, match="aperture"):
+        CornerCube(0.01, aperture="square")
+    with pytest.raises(ValueError, match="radius"):
+        CornerCube(-0.01)
