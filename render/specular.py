@@ -27,6 +27,8 @@ def trace_specular(scene, origins, directions, *, max_bounces=10, seed=0):
 
     Returns
     -------
+    origins_out : (n, 3) ndarray
+        Where each ray left its last surface, metres (its start if it hit nothing).
     directions_out : (n, 3) ndarray
         Direction of each ray when it left the scene.
     throughput : (n,) ndarray
@@ -67,9 +69,13 @@ def trace_specular(scene, origins, directions, *, max_bounces=10, seed=0):
         if not dr.any(active):
             break
     throughput = dr.select(left, throughput, 0.0)
-    d_out = np.stack([np.asarray(c.numpy()) for c in (ray.d.x, ray.d.y, ray.d.z)], -1)
+
+    def vec(v):
+        return np.stack([np.asarray(c.numpy(), np.float64) for c in (v.x, v.y, v.z)], -1)
+
     return (
-        d_out.astype(np.float64),
+        vec(ray.o),
+        vec(ray.d),
         np.asarray(throughput.numpy(), np.float64),
         np.asarray(bounces.numpy()),
     )

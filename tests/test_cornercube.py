@@ -28,10 +28,9 @@ def fresnel_transmittance(theta, n):
     return 1 - 0.5 * (rs**2 + rp**2)
 
 
-def retro_fraction(cube, theta, roll=0.3, n=200_000, seed=0):
-    """Fraction of a parallel beam at incidence theta sent straight back by one pass through
-    the cube (three mirror reflections, and the two front-face crossings of a solid cube:
-    the front-face glint and repeated internal passes do not count), per aperture area."""
+def retro_beam(cube, theta, roll=0.3, n=200_000, seed=0):
+    """Trace a parallel beam at incidence theta (in the world x-z plane) onto a cube whose
+    axis is world +z; returns the beam, the one-pass retro rays and their exit points."""
     R = cube_to_world([0.0, 0.0, 1.0], roll=roll)
     scene = scene_from_specs(cube.meshes(R, np.zeros(3)))
     d_in = -np.array([np.sin(theta), 0.0, np.cos(theta)])
@@ -44,10 +43,18 @@ def retro_fraction(cube, theta, roll=0.3, n=200_000, seed=0):
     r = rs * np.sqrt(rng.random(n))
     a = 2 * np.pi * rng.random(n)
     o = centre + (r * np.cos(a))[:, None] * e1 + (r * np.sin(a))[:, None] * e2 - 0.05 * d_in
-    d_out, w, bounces = trace_specular(scene, o, np.broadcast_to(d_in, o.shape), seed=seed)
+    o_out, d_out, w, bounces = trace_specular(scene, o, np.broadcast_to(d_in, o.shape), seed=seed)
     one_pass = 3 if cube.kind == "hollow" else 5
     retro = (d_out @ -d_in > 1 - 1e-6) & (bounces == one_pass)
-    return float(np.mean(w * retro)) * (rs / cube.radius) ** 2
+    return {"d_in": d_in, "e1": e1, "centre": centre, "rs": rs, "w": w * retro, "exit": o_out}
+
+
+def retro_fraction(cube, theta, **kwargs):
+    """Fraction of a parallel beam at incidence theta sent straight back by one pass through
+    the cube (three mirror reflections, and the two front-face crossings of a solid cube:
+    the front-face glint and repeated internal passes do not count), per aperture area."""
+    b = retro_beam(cube, theta, **kwargs)
+    return float(np.mean(b["w"])) * (b["rs"] / cube.radius) ** 2
 
 
 @pytest.mark.parametrize("deg", [0, 10, 20, 30, 40])
@@ -66,6 +73,25 @@ def test_metal_backed_fused_silica_cube_effective_area(deg):
     theta = np.radians(deg)
     measured = retro_fraction(cube, theta) / fresnel_transmittance(theta, cube.n_glass) ** 2
     assert measured == pytest.approx(eta_closed_form(theta, cube.n_glass), abs=0.02)
+
+
+@pytest.mark.parametrize("deg", [10, 20, 30])
+@pytest.mark.parametrize("kind", ["hollow", "solid_metal"])
+def test_apparent_reflection_point(kind, deg):
+    """The returned beam's centroid, seen from the source, sits L cos(theta) tan(theta_r)
+    to the side of the front-face centre (hollow: the vertex, L sin(theta)); within 3% of L
+    (shared/data/README.md). This is the corner-cube distortion the flight software corrects."""
+    cube = CornerCube(0.01, kind=kind, metal=None)
+    theta = np.radians(deg)
+    b = retro_beam(cube, theta, n=100_000)
+    w = b["w"]
+    # Lateral position (along e1, perpendicular to the beam) of the exit points relative to
+    # the front-face centre: every exit ray is parallel to the beam, so this is the apparent
+    # position an imaging sensor on the beam sees.
+    lateral = ((b["exit"] - b["centre"]) @ b["e1"] * w).sum() / w.sum()
+    theta_r = np.arcsin(np.sin(theta) / cube.n_glass)
+    expected = cube.depth * np.cos(theta) * np.tan(theta_r)
+    assert abs(abs(lateral) - expected) < 0.03 * cube.depth, (lateral, expected)
 
 
 def test_geometry_of_the_cube():
