@@ -16,6 +16,8 @@ def mesh_from_spec(spec):
     f = np.ascontiguousarray(spec.faces, np.uint32)
     props = mi.Properties()
     props["bsdf"] = mi.load_dict(spec.bsdf)
+    if spec.emitter is not None:
+        props["emitter"] = mi.load_dict(spec.emitter)
     mesh = mi.Mesh(
         spec.name, vertex_count=len(v), face_count=len(f), props=props, has_vertex_normals=False
     )

@@ -5,6 +5,22 @@ Builders return :class:`MeshSpec` lists (vertices, triangles and a BSDF descript
 Every optical constant is evaluated at the band by ``avgsim.optics.spectra``.
 """
 
-from avgsim.scenes.cornercube import APERTURES, KINDS, CornerCube, MeshSpec, cube_to_world
+from avgsim.scenes.cornercube import (
+    APERTURES,
+    KINDS,
+    CornerCube,
+    MeshSpec,
+    cube_to_world,
+    disc_emitter,
+    laser_radiance,
+)
 
-__all__ = ["APERTURES", "KINDS", "CornerCube", "MeshSpec", "cube_to_world"]
+__all__ = [
+    "APERTURES",
+    "KINDS",
+    "CornerCube",
+    "MeshSpec",
+    "cube_to_world",
+    "disc_emitter",
+    "laser_radiance",
+]

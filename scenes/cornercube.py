@@ -24,7 +24,15 @@ import numpy as np
 from avgsim.optics.spectra import glass_index, metal_ior
 from avgsim.validation import check_finite
 
-__all__ = ["APERTURES", "KINDS", "CornerCube", "MeshSpec", "cube_to_world"]
+__all__ = [
+    "APERTURES",
+    "KINDS",
+    "CornerCube",
+    "MeshSpec",
+    "cube_to_world",
+    "disc_emitter",
+    "laser_radiance",
+]
 
 KINDS = ("hollow", "solid_tir", "solid_metal")
 APERTURES = ("circular", "triangular", "hexagonal")
@@ -42,6 +50,7 @@ class MeshSpec:
     vertices: np.ndarray  # (n, 3) metres
     faces: np.ndarray  # (m, 3) vertex indices, counter-clockwise seen from the front
     bsdf: dict = field(default_factory=lambda: {"type": "diffuse", "reflectance": 0.0})
+    emitter: dict | None = None  # a Mitsuba emitter description (area lights)
 
 
 def _facing(tri, direction):
@@ -81,6 +90,14 @@ class CornerCube:
         Mitsuba IOR table of the mirror coating ("Al", "Au", "Ag"); None: perfect mirror.
     glass : str
         Sellmeier glass of a solid cube.
+    spread_alpha : float
+        Return spread: the Beckmann roughness of a solid cube's front face (0: polished).
+        A perfect cube returns light exactly to its source, so a lens beside the laser sees
+        nothing; a slightly rough front face spreads the return into a lobe whose width
+        grows with alpha (docs/render.md).
+    window_transmittance : float
+        Transmittance of the front face at the band per crossing (the filter: near 1 at
+        850 nm, near 0 at 808 nm; see avgsim.optics.filter_transmittance).
     """
 
     radius: float
@@ -89,6 +106,8 @@ class CornerCube:
     band_nm: float = 850.0
     metal: str | None = "Al"
     glass: str = "fused_silica"
+    spread_alpha: float = 0.0
+    window_transmittance: float = 1.0
 
     def __post_init__(self):
         check_finite("CornerCube", "radius", self.radius, positive=True)
@@ -139,7 +158,18 @@ class CornerCube:
             normal = np.cross(tri[1] - tri[0], tri[2] - tri[0])
             order = [0, 1, 2] if normal[a] > 0 else [0, 2, 1]
             out.append(MeshSpec(f"face{a}", tri[order], np.array([[0, 1, 2]]), dict(bsdf)))
-        glass_face = {"type": "dielectric", "int_ior": self.n_glass, "ext_ior": 1.0}
+        glass_face = {
+            "type": "dielectric",
+            "int_ior": self.n_glass,
+            "ext_ior": 1.0,
+            "specular_transmittance": float(self.window_transmittance),
+        }
+        if self.spread_alpha > 0:
+            glass_face = glass_face | {
+                "type": "roughdielectric",
+                "distribution": "beckmann",
+                "alpha": float(self.spread_alpha),
+            }
         if self.aperture == "triangular":
             if self.kind != "hollow":  # the whole front triangle is the glass face
                 out.append(
@@ -191,3 +221,35 @@ def cube_to_world(axis_world, roll=0.0):
     axis_world = axis_world / np.linalg.norm(axis_world)
     align, _ = Rotation.align_vectors(axis_world[None], AXIS[None])
     return (Rotation.from_rotvec(axis_world * roll) * align).as_matrix()
+
+
+def disc_emitter(name, centre, normal, radius, radiance, segments=64):
+    """A flat disc area emitter (Lambertian, one-sided toward ``normal``) as a MeshSpec."""
+    normal = np.asarray(normal, float) / np.linalg.norm(normal)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(normal, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    ang = np.arange(segments) * 2 * np.pi / segments
+    ring = np.asarray(centre, float) + radius * (
+        np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
+    )
+    verts = np.vstack([ring, centre])
+    faces = np.array([(segments, i, (i + 1) % segments) for i in range(segments)])
+    # e1 x e2 = normal, so this winding faces the normal
+    return MeshSpec(
+        name,
+        verts,
+        faces,
+        {"type": "diffuse", "reflectance": 0.0},
+        emitter={"type": "area", "radiance": float(radiance)},
+    )
+
+
+def laser_radiance(power, radius, divergence):
+    """Radiance (W m^-2 sr^-1) of a Lambertian disc that puts a laser's on-axis irradiance
+    on a target inside its beam: a top-hat beam of half-angle ``divergence`` from an
+    aperture of ``radius`` gives E = P / (pi (R divergence)^2) at range R, and a disc of
+    radiance L and area A gives E = L A / R^2, so L = P / (pi A divergence^2)."""
+    area = np.pi * radius**2
+    return power / (np.pi * area * divergence**2)

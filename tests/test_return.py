@@ -1,0 +1,82 @@
+"""The laser return: a cube at range, lit by an area-emitter laser beside the lens."""
+
+import numpy as np
+import pytest
+
+from avgsim.optics import filter_transmittance
+from avgsim.optics.camera import CameraModel
+from avgsim.render import render_image
+from avgsim.render.build import scene_from_specs
+from avgsim.scenes import CornerCube, cube_to_world, disc_emitter, laser_radiance
+
+R_LOOK_DOWN = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+CAM = CameraModel.pinhole(3643.0, f_number=2.8)
+LASER_OFFSET = 0.02  # m, laser beside the lens
+LASER_RADIUS = 0.005
+
+
+def spot_total(cube, range_m, *, spp, tilt_deg=15.0, offset=LASER_OFFSET, seed=1):
+    """Radiance integrated over the cube's spot (W m^-2 at the pupil) for a 1 W laser with a
+    0.14 rad half-angle beam, the cube at ``range_m`` tilted by ``tilt_deg`` (15 deg by
+    default, so that the front face's own glint goes elsewhere and only light that went
+    through the cube is measured)."""
+    t_ws = np.array([0.0, 0.0, range_m])
+    laser = disc_emitter(
+        "laser",
+        t_ws + R_LOOK_DOWN @ [0.0, offset, 0.0],
+        R_LOOK_DOWN @ [1.0, 0.0, 0.0],
+        LASER_RADIUS,
+        laser_radiance(1.0, LASER_RADIUS, 0.14),
+    )
+    tilt = np.radians(tilt_deg)
+    R_cube = cube_to_world([np.sin(tilt), 0.0, np.cos(tilt)])
+    scene = scene_from_specs(
+        cube.meshes(R_cube) + [laser], integrator={"type": "path", "max_depth": 8}
+    )
+    centre = R_cube @ (np.ones(3) / np.sqrt(3) * cube.depth)
+    x0, y0 = (round(float(c)) for c in CAM.project(R_LOOK_DOWN.T @ (centre - t_ws)))
+    h = 2 + int(np.ceil(2 * cube.radius / range_m * CAM.fl))
+    img = render_image(
+        scene,
+        CAM,
+        R_world_sensor=R_LOOK_DOWN,
+        t_world_sensor=t_ws,
+        spp=spp,
+        seed=seed,
+        rois=[(x0 - h, y0 - h, x0 + h, y0 + h)],
+    )
+    return float(img.sum()) / CAM.fl**2  # pinhole pixels subtend 1 / FL^2 sr on axis
+
+
+def test_return_falls_as_the_inverse_fourth_power_of_range():
+    """With the return spread by a rough front face (Beckmann alpha 0.06, a lobe far wider
+    than the 0.2-4 mrad between laser and lens over 5-100 m), the cube is a point source
+    both ways: irradiance on it falls as R^-2 and its return lobe's irradiance at the lens
+    as R^-2 again, so the spot total goes as R^-4. Within 3% across 5-100 m."""
+    cube = CornerCube(0.01, kind="solid_metal", metal=None, spread_alpha=0.06)
+    ranges = np.array([5.0, 10.0, 25.0, 50.0, 100.0])
+    totals = np.array([spot_total(cube, r, spp=1024 if r < 20 else 8192) for r in ranges])
+    scaled = totals * ranges**4
+    assert np.all(totals > 0)
+    assert scaled.max() / scaled.min() < 1.03, scaled
+
+
+def test_polished_cube_returns_nothing_to_a_lens_beside_the_laser():
+    # A perfect cube sends the laser's light straight back, in a beam as wide as its
+    # aperture (2 cm here) centred on the laser: a lens 5 cm away sees nothing...
+    cube = CornerCube(0.01, kind="solid_metal", metal=None, spread_alpha=0.0)
+    assert spot_total(cube, 20.0, spp=256, offset=0.05) == 0.0
+    # ...while one 2 cm away catches the edge of that beam.
+    assert spot_total(cube, 20.0, spp=256, offset=0.02) > 0.0
+
+
+def test_filter_window_blocks_the_808_nm_return():
+    kw = dict(kind="solid_metal", metal=None, spread_alpha=0.06)
+    fg = CornerCube(0.01, band_nm=850.0, window_transmittance=filter_transmittance(850.0), **kw)
+    bg = CornerCube(0.01, band_nm=808.0, window_transmittance=filter_transmittance(808.0), **kw)
+    ratio = spot_total(bg, 20.0, spp=2048) / spot_total(fg, 20.0, spp=2048)
+    assert ratio < 0.01
+    # Through the window twice: the ratio is the filter's, squared (the glass index change
+    # between the bands moves it by a few percent at most).
+    expected = (filter_transmittance(808.0) / filter_transmittance(850.0)) ** 2
+    assert ratio == pytest.approx(expected, rel=0.05)
