@@ -113,8 +113,8 @@ def configure_llvm(search_dirs=SEARCH_DIRS, environ=os.environ):
     current = environ.get(ENV_VAR)
     if current and _usable(current):
         return current
-    if "drjit" in sys.modules:
-        return current or None
+    if environ is os.environ and "drjit" in sys.modules:
+        return current or None  # Dr.Jit has read the variable already: changing it is moot
     for lib in find_llvm_libraries(search_dirs):
         if lib.major >= MIN_LLVM_MAJOR:
             environ[ENV_VAR] = lib.path

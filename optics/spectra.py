@@ -14,7 +14,7 @@ colour-science's SpectralDistribution holds the tables and interpolates them (li
 A wavelength outside a table's range is an error, never an extrapolation.
 """
 
-import importlib.util
+import importlib.metadata
 import warnings
 from dataclasses import dataclass
 from functools import cache
@@ -112,13 +112,18 @@ def band_value(func, band, **kwargs):
 
 
 def _ior_dir():
-    spec = importlib.util.find_spec("mitsuba")
-    if spec is None or not spec.submodule_search_locations:
+    """Mitsuba's data/ior folder, found through the installed distribution's files (not by
+    importing Mitsuba, whose module object changes once a variant is set)."""
+    try:
+        folder = Path(importlib.metadata.distribution("mitsuba").locate_file("mitsuba/data/ior"))
+    except importlib.metadata.PackageNotFoundError:
+        folder = None
+    if folder is None or not folder.is_dir():
         raise FileNotFoundError(
             "metal_ior(): the mitsuba package is not installed; its data/ior tables are the "
             "metal optical constants avgsim uses"
         )
-    return Path(next(iter(spec.submodule_search_locations))) / "data" / "ior"
+    return folder
 
 
 @cache
