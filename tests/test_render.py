@@ -112,3 +112,36 @@ def test_same_seed_same_render_and_roi_only():
     b = render_image(scene, cam, seed=3, rois=[(500, 500, 509, 504)], **kw)
     np.testing.assert_array_equal(a, b)
     assert np.count_nonzero(a) == 10 * 5 and a[499, 499] == 0
+
+
+def test_lambertian_plate_under_the_laser_has_the_closed_form_radiance():
+    """A Lambertian disc of radiance L and radius a, seen on axis from distance R, gives the
+    irradiance E = pi L a^2 / (a^2 + R^2); a diffuse plate there has radiance rho E / pi."""
+    from avgsim.render.build import scene_from_specs
+    from avgsim.scenes import MeshSpec, disc_emitter
+
+    rho, a, L, R = 0.6, 0.005, 2.0e6, 12.0
+    laser = disc_emitter("laser", [0.0, 0.0, R], [0.0, 0.0, -1.0], a, L, segments=256)
+    plate = MeshSpec(
+        "plate",
+        np.array([[-2.0, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]]),
+        np.array([[0, 1, 2], [0, 2, 3]]),
+        {"type": "diffuse", "reflectance": rho},
+    )
+    scene = scene_from_specs([plate, laser], integrator={"type": "path", "max_depth": 3})
+    cam = CameraModel.default()
+    # the sensor 3 cm beside the laser, both looking down at the plate
+    t = np.array([0.03, 0.0, R])
+    L_plate = render_pixels(
+        scene,
+        cam,
+        np.array([[512, 512], [500, 530]]),
+        R_world_sensor=R_LOOK_DOWN,
+        t_world_sensor=t,
+        spp=256,
+        seed=4,
+    )
+    # the seen plate points lie ~3 cm off the laser axis: cos^4-type falloff below 1e-5
+    polygon = 256 / (2 * np.pi) * np.sin(2 * np.pi / 256)  # area of the 256-gon / circle
+    expected = rho * L * a**2 * polygon / (a**2 + R**2)
+    np.testing.assert_allclose(L_plate, expected, rtol=0.01)
