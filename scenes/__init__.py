@@ -14,6 +14,7 @@ from avgsim.scenes.cornercube import (
     disc_emitter,
     laser_radiance,
 )
+from avgsim.scenes.target import target_meshes
 
 __all__ = [
     "APERTURES",
@@ -23,4 +24,5 @@ __all__ = [
     "cube_to_world",
     "disc_emitter",
     "laser_radiance",
+    "target_meshes",
 ]

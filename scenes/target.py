@@ -1,0 +1,43 @@
+"""A reflector target as geometry: one corner cube per Target Matrix reflector.
+
+The reflector positions of ``avgsim.pipeline.targets.Target`` are taken as the centres of
+the cubes' front faces; each cube's axis points along the target's -X (toward the sensor
+at zero attitude), so the pose solver and the renderer share one truth (docs/render.md).
+"""
+
+import dataclasses
+
+import numpy as np
+
+from avgsim.scenes.cornercube import cube_to_world
+
+__all__ = ["target_meshes"]
+
+
+def target_meshes(target, cube, R_world_target, t_world_target, *, radius=None):
+    """Mesh specifications of every reflector of ``target`` in the world.
+
+    Parameters
+    ----------
+    target : avgsim.pipeline.targets.Target
+        Reflector positions (target frame, metres) and their clear aperture.
+    cube : CornerCube
+        The cube kind, aperture, band and spread; its radius is replaced by half the
+        target's reflector diameter unless ``radius`` is given.
+    R_world_target, t_world_target : (3, 3), (3,)
+        The target's pose in the world: p_world = R p_target + t.
+    """
+    R = np.asarray(R_world_target, float)
+    t = np.asarray(t_world_target, float)
+    r = 0.5 * target.reflector_diameter if radius is None else radius
+    cube = dataclasses.replace(cube, radius=r)
+    axis = R @ np.array([-1.0, 0.0, 0.0])
+    R_cube = cube_to_world(axis)
+    out = []
+    for k, p in enumerate(np.asarray(target.p_target)):
+        centre = R @ p + t
+        vertex = centre - axis * cube.depth
+        for m in cube.meshes(R_cube, vertex):
+            m.name = f"{target.names[k]}_{m.name}"
+            out.append(m)
+    return out
