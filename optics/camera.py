@@ -181,6 +181,38 @@ class CameraModel:
         )
         return v_cam @ self.R_camera_sensor  # R orthogonal: its inverse is its transpose
 
+    def _plane_grid(self):
+        """Normalised image-plane points (x/z, y/z) of the camera rays at every pixel centre,
+        with a one-pixel border, (height + 2, width + 2, 2); computed once per model."""
+        cache = self.__dict__.get("_grid")
+        if cache is None:
+            w, h = self.imagersize
+            q = np.stack(np.meshgrid(np.arange(-1, w + 1), np.arange(-1, h + 1)), -1).astype(float)
+            v = mrcal.unproject(np.ascontiguousarray(q), self.lensmodel, self.intrinsics)
+            cache = v[..., :2] / v[..., 2:]
+            object.__setattr__(self, "_grid", cache)
+        return cache
+
+    def unproject_fast(self, q):
+        """Unit sensor-frame directions of pixel positions, by bilinear interpolation of the
+        model's image-plane points between pixel centres (exact for a pinhole; for smooth
+        distortion far below a thousandth of a pixel). What the renderer uses: mrcal's
+        iterative unprojection costs ~1 us a point, this ~0.05 us."""
+        q = np.asarray(q, np.float64)
+        g = self._plane_grid()
+        h2, w2 = g.shape[:2]
+        x = np.clip(q[..., 0] + 1.0, 0.0, w2 - 1.000001)
+        y = np.clip(q[..., 1] + 1.0, 0.0, h2 - 1.000001)
+        x0 = np.floor(x).astype(np.int64)
+        y0 = np.floor(y).astype(np.int64)
+        fx = (x - x0)[..., None]
+        fy = (y - y0)[..., None]
+        p = ((1 - fy) * ((1 - fx) * g[y0, x0] + fx * g[y0, x0 + 1])
+             + fy * ((1 - fx) * g[y0 + 1, x0] + fx * g[y0 + 1, x0 + 1]))
+        v = np.concatenate([p, np.ones(p.shape[:-1] + (1,))], axis=-1)
+        v /= np.linalg.norm(v, axis=-1, keepdims=True)
+        return v @ self.R_camera_sensor
+
     def pixel_solid_angles(self):
         """Solid angle (sr) of every pixel, (height, width), from the lens model.
 
@@ -215,7 +247,7 @@ class CameraModel:
         """
         q = np.asarray(q, np.float64)
         uv = np.asarray(pupil_uv, np.float64)
-        chief = self.unproject(q) @ self.R_camera_sensor.T  # camera frame, unit
+        chief = self.unproject_fast(q) @ self.R_camera_sensor.T  # camera frame, unit
         focus = chief * (self.focus_distance / chief[..., 2:3])
         disc = _concentric_disc(uv) * (0.5 * self.pupil_diameter)
         origin = np.concatenate([disc, np.zeros(disc.shape[:-1] + (1,))], axis=-1)
