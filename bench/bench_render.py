@@ -23,21 +23,33 @@ def main(size=512, spp=4):
 
     fov = 16.0
     fl = 0.5 * size / np.tan(np.radians(fov / 2))
-    plate = {"type": "rectangle", "to_world": mi.ScalarTransform4f().scale([3.0, 3.0, 1.0]),
-             "bsdf": {"type": "diffuse", "reflectance": {"type": "uniform", "value": 0.5}}}
-    sun = {"type": "directional", "direction": [0.0, 0.0, -1.0],
-           "irradiance": {"type": "uniform", "value": 1.0}}
-    sensor = {"type": "perspective", "fov": fov, "fov_axis": "x",
-              "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 10], target=[0, 0, 0],
-                                                         up=[0, 1, 0]),
-              "film": {"type": "hdrfilm", "width": size, "height": size,
-                       "rfilter": {"type": "box"}},
-              "sampler": {"type": "independent", "sample_count": spp}}
+    plate = {
+        "type": "rectangle",
+        "to_world": mi.ScalarTransform4f().scale([3.0, 3.0, 1.0]),
+        "bsdf": {"type": "diffuse", "reflectance": {"type": "uniform", "value": 0.5}},
+    }
+    sun = {
+        "type": "directional",
+        "direction": [0.0, 0.0, -1.0],
+        "irradiance": {"type": "uniform", "value": 1.0},
+    }
+    sensor = {
+        "type": "perspective",
+        "fov": fov,
+        "fov_axis": "x",
+        "to_world": mi.ScalarTransform4f().look_at(
+            origin=[0, 0, 10], target=[0, 0, 0], up=[0, 1, 0]
+        ),
+        "film": {"type": "hdrfilm", "width": size, "height": size, "rfilter": {"type": "box"}},
+        "sampler": {"type": "independent", "sample_count": spp},
+    }
     integrator = {"type": "path", "max_depth": 3}
-    scene = mi.load_dict({"type": "scene", "integrator": integrator, "plate": plate, "sun": sun,
-                          "sensor": sensor})
-    cam = CameraModel.pinhole(fl, cx=0.5 * size - 0.5, cy=0.5 * size - 0.5,
-                              imagersize=(size, size), f_number=1e6)
+    scene = mi.load_dict(
+        {"type": "scene", "integrator": integrator, "plate": plate, "sun": sun, "sensor": sensor}
+    )
+    cam = CameraModel.pinhole(
+        fl, cx=0.5 * size - 0.5, cy=0.5 * size - 0.5, imagersize=(size, size), f_number=1e6
+    )
     kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=[0.0, 0.0, 10.0], spp=spp)
 
     def timed(f, repeat=3):
@@ -59,8 +71,10 @@ def main(size=512, spp=4):
     rays = size * size * spp
     print(f"Render throughput, {size}x{size}, {spp} spp, one process")
     print(f"  Mitsuba perspective sensor: {rays / t_mi / 1e6:6.2f} Mrays/s")
-    print(f"  avgsim camera rays:         {rays / t_ours / 1e6:6.2f} Mrays/s"
-          f"   ({t_mi / t_ours:.2f}x Mitsuba's rate; target >= 0.9x)")
+    print(
+        f"  avgsim camera rays:         {rays / t_ours / 1e6:6.2f} Mrays/s"
+        f"   ({t_mi / t_ours:.2f}x Mitsuba's rate; target >= 0.9x)"
+    )
     print(f"  four 40x40 ROIs vs the full frame: {t_roi / t_ours:.3f} of the time (target < 0.1)")
     return {"mitsuba_s": t_mi, "avgsim_s": t_ours, "roi_s": t_roi}
 

@@ -207,8 +207,9 @@ class CameraModel:
         y0 = np.floor(y).astype(np.int64)
         fx = (x - x0)[..., None]
         fy = (y - y0)[..., None]
-        p = ((1 - fy) * ((1 - fx) * g[y0, x0] + fx * g[y0, x0 + 1])
-             + fy * ((1 - fx) * g[y0 + 1, x0] + fx * g[y0 + 1, x0 + 1]))
+        p = (1 - fy) * ((1 - fx) * g[y0, x0] + fx * g[y0, x0 + 1]) + fy * (
+            (1 - fx) * g[y0 + 1, x0] + fx * g[y0 + 1, x0 + 1]
+        )
         v = np.concatenate([p, np.ones(p.shape[:-1] + (1,))], axis=-1)
         v /= np.linalg.norm(v, axis=-1, keepdims=True)
         return v @ self.R_camera_sensor

@@ -82,17 +82,37 @@ def trace_rays(scene, origins, directions, *, seed=0):
     return np.asarray(L.numpy(), np.float64).reshape(-1)[:n]
 
 
-def _stratified(spp, rng):
-    """spp sub-pixel offsets in (-0.5, 0.5)^2 and pupil samples in (0, 1)^2, stratified."""
-    k = int(np.ceil(np.sqrt(spp)))
-    cells = (np.stack(np.meshgrid(np.arange(k), np.arange(k)), -1).reshape(-1, 2))[:spp]
-    jitter = (cells + rng.random((spp, 2))) / k - 0.5
-    pupil = (cells[rng.permutation(spp)] + rng.random((spp, 2))) / k
-    return jitter, pupil
+_CAMERA_CACHE = {}
+
+
+def _camera_grid(camera):
+    """The camera's image-plane grid (CameraModel._plane_grid) as Dr.Jit arrays, cached."""
+    mi = _mi()
+    key = id(camera)
+    hit = _CAMERA_CACHE.get(key)
+    if hit is None or hit[0] is not camera:
+        g = camera._plane_grid()
+        hit = (
+            camera,
+            mi.Float(np.ascontiguousarray(g[..., 0]).ravel()),
+            mi.Float(np.ascontiguousarray(g[..., 1]).ravel()),
+            g.shape[1],
+            g.shape[0],
+        )
+        _CAMERA_CACHE.clear()
+        _CAMERA_CACHE[key] = hit
+    return hit[1:]
 
 
 def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=16, seed=0):
     """Mean radiance of given pixels, each from ``spp`` camera rays.
+
+    The rays are made on Dr.Jit's side, in the same wavefront Mitsuba traces: per sample a
+    stratified position inside the pixel and on the pupil (Mitsuba's ``stratified``
+    sampler), the chief ray by bilinear interpolation of the camera model's image-plane
+    grid (``CameraModel.unproject_fast``), the thin-lens ray through the focus plane, the
+    sensor's pose. Same geometry as ``CameraModel.camera_rays``, without a round trip
+    through numpy.
 
     Parameters
     ----------
@@ -103,26 +123,76 @@ def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=
     R_world_sensor, t_world_sensor : (3, 3), (3,)
         The sensor's pose in the scene: p_world = R p_sensor + t.
     spp : int
-        Rays per pixel: stratified positions inside the pixel and on the pupil.
+        Rays per pixel; a perfect square (16, 64, 1024...) stratifies them in the pixel
+        and on the pupil, any other count samples independently.
     seed : int
+        The same seed gives bit-identical results.
 
     Returns
     -------
     radiance : (k,) float64 ndarray, W m^-2 sr^-1
     """
+    mi = _mi()
+    import drjit as dr
+
     q = np.asarray(pixels, np.float64).reshape(-1, 2)
-    if q.size == 0:
+    k, spp = q.shape[0], int(spp)
+    if k == 0:
         return np.zeros(0)
-    rng = np.random.default_rng([seed, 7])
-    jitter, pupil = _stratified(int(spp), rng)
-    qs = (q[:, None, :] + jitter[None]).reshape(-1, 2)
-    uv = np.broadcast_to(pupil[None], (q.shape[0], spp, 2)).reshape(-1, 2)
-    o_s, d_s = camera.camera_rays(qs, uv)
-    R = np.asarray(R_world_sensor, np.float64)
-    o_w = o_s @ R.T + np.asarray(t_world_sensor, np.float64)
-    d_w = d_s @ R.T
-    L = trace_rays(scene, o_w, d_w, seed=seed)
-    return L.reshape(q.shape[0], spp).mean(axis=1)
+    gx_arr, gy_arr, w2, h2 = _camera_grid(camera)
+    n = k * spp
+    # Mitsuba's stratified sampler needs a square sample count; otherwise independent.
+    square = round(np.sqrt(spp)) ** 2 == spp
+    sampler = mi.load_dict(
+        {"type": "stratified", "sample_count": spp, "jitter": True}
+        if square
+        else {"type": "independent"}
+    )
+    sampler.seed(int(seed), n)
+    pix = dr.arange(mi.UInt32, n) // spp
+    px = dr.gather(mi.Float, mi.Float(q[:, 0].astype(np.float32)), pix)
+    py = dr.gather(mi.Float, mi.Float(q[:, 1].astype(np.float32)), pix)
+    jitter = sampler.next_2d()
+    uv = sampler.next_2d()
+    # Bilinear interpolation of the image-plane grid (which has a one-pixel border).
+    gx = dr.clip(px + jitter.x - 0.5 + 1.0, 0.0, w2 - 1.001)
+    gy = dr.clip(py + jitter.y - 0.5 + 1.0, 0.0, h2 - 1.001)
+    x0 = mi.UInt32(dr.floor(gx))
+    y0 = mi.UInt32(dr.floor(gy))
+    fx = gx - mi.Float(x0)
+    fy = gy - mi.Float(y0)
+    i00 = y0 * w2 + x0
+
+    def bilinear(arr):
+        a00 = dr.gather(mi.Float, arr, i00)
+        a01 = dr.gather(mi.Float, arr, i00 + 1)
+        a10 = dr.gather(mi.Float, arr, i00 + w2)
+        a11 = dr.gather(mi.Float, arr, i00 + w2 + 1)
+        return (1 - fy) * ((1 - fx) * a00 + fx * a01) + fy * ((1 - fx) * a10 + fx * a11)
+
+    chief = mi.Vector3f(bilinear(gx_arr), bilinear(gy_arr), 1.0)  # camera frame, z = 1
+    focus = chief * camera.focus_distance
+    disc = mi.warp.square_to_uniform_disk_concentric(uv) * (0.5 * camera.pupil_diameter)
+    origin_c = mi.Vector3f(disc.x, disc.y, 0.0)
+    d_c = dr.normalize(focus - origin_c)
+    M = np.asarray(R_world_sensor, np.float64) @ camera.R_camera_sensor.T  # camera -> world
+    t = np.asarray(t_world_sensor, np.float64)
+
+    def to_world(v, offset):
+        return mi.Vector3f(
+            *(
+                float(M[r, 0]) * v.x
+                + float(M[r, 1]) * v.y
+                + float(M[r, 2]) * v.z
+                + float(offset[r])
+                for r in range(3)
+            )
+        )
+
+    ray = mi.Ray3f(mi.Point3f(to_world(origin_c, t)), to_world(d_c, np.zeros(3)))
+    L = scene.integrator().sample(scene, sampler, ray)[0]
+    per_pixel = dr.block_sum(mi.Float(L[0]), spp) / spp
+    return np.asarray(per_pixel.numpy(), np.float64)
 
 
 def render_image(scene, camera, *, R_world_sensor, t_world_sensor, spp=16, seed=0, rois=None):

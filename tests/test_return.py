@@ -55,7 +55,7 @@ def test_return_falls_as_the_inverse_fourth_power_of_range():
     as R^-2 again, so the spot total goes as R^-4. Within 3% across 5-100 m."""
     cube = CornerCube(0.01, kind="solid_metal", metal=None, spread_alpha=0.06)
     ranges = np.array([5.0, 10.0, 25.0, 50.0, 100.0])
-    totals = np.array([spot_total(cube, r, spp=1024 if r < 20 else 8192) for r in ranges])
+    totals = np.array([spot_total(cube, r, spp=1024 if r < 20 else 16384) for r in ranges])
     scaled = totals * ranges**4
     assert np.all(totals > 0)
     assert scaled.max() / scaled.min() < 1.03, scaled
