@@ -7,12 +7,14 @@ Mitsuba's integrator only traces them (docs/render.md).
 """
 
 from avgsim.render.exr import LayerFileError, read_layers, write_layers
+from avgsim.render.layers import render_layers
 from avgsim.render.trace import render_image, render_pixels, trace_rays, use_variant
 
 __all__ = [
     "LayerFileError",
     "read_layers",
     "render_image",
+    "render_layers",
     "render_pixels",
     "trace_rays",
     "use_variant",

@@ -14,15 +14,20 @@ from avgsim.scenes.cornercube import (
     disc_emitter,
     laser_radiance,
 )
+from avgsim.scenes.spacecraft import MATERIALS, material_bsdf, panel, sun_emitter
 from avgsim.scenes.target import target_meshes
 
 __all__ = [
     "APERTURES",
     "KINDS",
+    "MATERIALS",
     "CornerCube",
     "MeshSpec",
     "cube_to_world",
     "disc_emitter",
     "laser_radiance",
+    "material_bsdf",
+    "panel",
+    "sun_emitter",
     "target_meshes",
 ]

@@ -1,0 +1,77 @@
+"""Linear radiance layers: one render per (source, band), composed later by the imager.
+
+Radiance is linear in each source, so the laser is rendered at 1 W alone and the sun alone,
+at each band; ``ImagerModel.frame_pair`` then composes any laser power and exposure without
+rendering again (docs/render.md).
+"""
+
+import numpy as np
+
+from avgsim.render.build import scene_from_specs
+from avgsim.render.trace import render_image
+from avgsim.scenes.cornercube import disc_emitter, laser_radiance
+from avgsim.scenes.spacecraft import sun_emitter
+
+__all__ = ["render_layers"]
+
+
+def render_layers(
+    geometry,
+    camera,
+    *,
+    R_world_sensor,
+    t_world_sensor,
+    bands=(850.0, 808.0),
+    laser_offset=(0.0, 0.03, 0.0),
+    laser_radius=0.005,
+    laser_divergence=0.14,
+    sun_direction=None,
+    sun_bandwidth_nm=10.0,
+    spp=64,
+    seed=0,
+    rois=None,
+    max_depth=8,
+):
+    """Render the layer set ``{"laser.<band>", "sun.<band>"}`` of a scene.
+
+    Parameters
+    ----------
+    geometry : callable
+        ``geometry(band_nm) -> list of MeshSpec`` (targets and spacecraft at that band).
+    camera : CameraModel
+    R_world_sensor, t_world_sensor
+        The sensor's pose in the world (the world is centred on the target).
+    laser_offset : (3,)
+        Laser position in the sensor frame, metres (beside the lens); it points along the
+        boresight with a half-angle ``laser_divergence`` and radiates 1 W.
+    sun_direction : (3,), optional
+        Direction the sunlight travels, world frame; None renders no sun layers.
+    sun_bandwidth_nm : float
+        The sensor's optical bandwidth per band, which sets how much sunlight it admits.
+
+    Returns
+    -------
+    dict of str -> (height, width) float32 radiance, W m^-2 sr^-1
+    """
+    R = np.asarray(R_world_sensor, float)
+    t = np.asarray(t_world_sensor, float)
+    layers = {}
+    laser = disc_emitter(
+        "laser",
+        t + R @ np.asarray(laser_offset, float),
+        R @ [1.0, 0.0, 0.0],
+        laser_radius,
+        laser_radiance(1.0, laser_radius, laser_divergence),
+    )
+    integrator = {"type": "path", "max_depth": int(max_depth)}
+    kw = dict(R_world_sensor=R, t_world_sensor=t, spp=spp, rois=rois)
+    for band in bands:
+        specs = list(geometry(band))
+        tag = f"{band:g}"
+        scene = scene_from_specs(specs + [laser], integrator=integrator)
+        layers[f"laser.{tag}"] = render_image(scene, camera, seed=seed, **kw)
+        if sun_direction is not None:
+            sun = {"sun": sun_emitter(sun_direction, band, sun_bandwidth_nm)}
+            scene = scene_from_specs(specs, emitters=sun, integrator=integrator)
+            layers[f"sun.{tag}"] = render_image(scene, camera, seed=seed + 1, **kw)
+    return layers

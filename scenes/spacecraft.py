@@ -1,0 +1,76 @@
+"""The spacecraft around the target and the light of the sun, per band (plain data).
+
+Materials are evaluated at the band: MLI is a rough aluminium conductor (the crinkled
+blanket as a wide Beckmann lobe), paint and solar cells are diffuse with per-band
+reflectances. The values are illustrative parameters of the scene (the NIR reflectance of
+aluminised Kapton is not published; shared/data/README.md), not measurements.
+"""
+
+import numpy as np
+
+from avgsim.optics.spectra import metal_ior, solar_irradiance
+from avgsim.scenes.cornercube import MeshSpec
+
+__all__ = ["MATERIALS", "material_bsdf", "panel", "sun_emitter"]
+
+#: name -> {"kind": ..., band -> reflectance or parameters}
+MATERIALS = {
+    "paint_white": {"kind": "diffuse", 808.0: 0.86, 850.0: 0.85},
+    "solar_cell": {"kind": "diffuse", 808.0: 0.08, 850.0: 0.10},
+    "black": {"kind": "diffuse", 808.0: 0.03, 850.0: 0.03},
+    "mli": {"kind": "roughconductor", "metal": "Al", "alpha": 0.25},
+}
+
+
+def material_bsdf(name, band_nm):
+    """Mitsuba BSDF description of a spacecraft material at a band (nm)."""
+    if name not in MATERIALS:
+        raise ValueError(f"material_bsdf(): unknown material {name!r}; known: {sorted(MATERIALS)}")
+    m = MATERIALS[name]
+    if m["kind"] == "diffuse":
+        if float(band_nm) not in m:
+            raise ValueError(
+                f"material_bsdf(): {name} has reflectances at "
+                f"{sorted(k for k in m if k != 'kind')} nm, not {band_nm}"
+            )
+        return {"type": "diffuse", "reflectance": float(m[float(band_nm)])}
+    n = complex(metal_ior(m["metal"], band_nm))
+    return {
+        "type": "roughconductor",
+        "distribution": "beckmann",
+        "alpha": m["alpha"],
+        "eta": n.real,
+        "k": n.imag,
+    }
+
+
+def panel(name, material, centre, normal, size, band_nm, up=(0.0, 0.0, 1.0)):
+    """A flat rectangular panel (two triangles) facing ``normal``, ``size = (w, h)`` metres."""
+    normal = np.asarray(normal, float) / np.linalg.norm(normal)
+    up = np.asarray(up, float)
+    e1 = np.cross(up, normal)
+    if np.linalg.norm(e1) < 1e-9:
+        e1 = np.cross([1.0, 0.0, 0.0], normal)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    w, h = size
+    c = np.asarray(centre, float)
+    v = np.array(
+        [
+            c - w / 2 * e1 - h / 2 * e2,
+            c + w / 2 * e1 - h / 2 * e2,
+            c + w / 2 * e1 + h / 2 * e2,
+            c - w / 2 * e1 + h / 2 * e2,
+        ]
+    )
+    return MeshSpec(name, v, np.array([[0, 1, 2], [0, 2, 3]]), material_bsdf(material, band_nm))
+
+
+def sun_emitter(direction, band_nm, bandwidth_nm):
+    """The sun as a directional emitter: ``direction`` is where its light travels (world),
+    irradiance the ASTM E490 spectral irradiance at the band times the sensor's optical
+    bandwidth for that band (W m^-2)."""
+    d = np.asarray(direction, float)
+    d = d / np.linalg.norm(d)
+    E = float(solar_irradiance(band_nm)) * float(bandwidth_nm)
+    return {"type": "directional", "direction": d.tolist(), "irradiance": E}

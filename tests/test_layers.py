@@ -1,0 +1,99 @@
+"""Layer sets under the sun and the laser: band ratios and differencing of sunlit surfaces."""
+
+import numpy as np
+import pytest
+
+from avgsim.optics import qe, solar_irradiance
+from avgsim.optics.camera import CameraModel
+from avgsim.optics.imager import ImagerModel
+from avgsim.pipeline import line_segments
+from avgsim.render import read_layers, render_layers, write_layers
+from avgsim.scenes import MATERIALS, panel
+
+R_LOOK_DOWN = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+CAM = CameraModel.default()
+T_SENSOR = np.array([0.0, 0.0, 12.0])
+
+
+def box(centre_world, half=20):
+    """A pixel box around the image of a world point."""
+    x, y = CAM.project(R_LOOK_DOWN.T @ (np.asarray(centre_world, float) - T_SENSOR))
+    return (
+        round(float(x)) - half,
+        round(float(y)) - half,
+        round(float(x)) + half,
+        round(float(y)) + half,
+    )
+
+
+PAINT, MLI = box([-0.6, 0.0, 0.0]), box([0.6, 0.0, 0.0])
+
+
+def region(b):
+    return slice(b[1], b[3] + 1), slice(b[0], b[2] + 1)
+
+
+def spacecraft(band):
+    return [
+        panel("paint", "paint_white", [-0.6, 0.0, 0.0], [0, 0, 1], (1.0, 2.0), band, up=(0, 1, 0)),
+        panel("mli", "mli", [0.6, 0.0, 0.0], [0, 0, 1], (1.0, 2.0), band, up=(0, 1, 0)),
+    ]
+
+
+@pytest.fixture(scope="module")
+def layers():
+    sun = np.array([0.3, -0.2, -1.0])  # sunlight from above the panels, 18 deg off normal
+    return render_layers(
+        spacecraft,
+        CAM,
+        R_world_sensor=R_LOOK_DOWN,
+        t_world_sensor=T_SENSOR,
+        sun_direction=sun,
+        spp=16,
+        seed=2,
+        rois=[PAINT, MLI],
+    )
+
+
+def test_layer_set_is_linear_per_source_and_band(layers):
+    assert set(layers) == {"laser.850", "laser.808", "sun.850", "sun.808"}
+    for arr in layers.values():
+        assert arr.shape == (1024, 1024) and arr.dtype == np.float32 and (arr >= 0).all()
+
+
+def test_sunlit_paint_follows_the_band_ratio_of_sun_and_reflectance(layers):
+    # Paint is Lambertian: its sun radiance ratio between the bands is E850 rho850 /
+    # (E808 rho808), with the E490 irradiance and the material's reflectances.
+    paint = region(PAINT)
+    ratio = layers["sun.850"][paint].mean() / layers["sun.808"][paint].mean()
+    m = MATERIALS["paint_white"]
+    expected = solar_irradiance(850.0) * m[850.0] / (solar_irradiance(808.0) * m[808.0])
+    assert ratio == pytest.approx(expected, rel=0.01)
+
+
+def test_differencing_removes_the_sunlit_spacecraft(layers):
+    """Composed into a pair with a strong sun and equal laser powers, the sunlit paint and
+    MLI give no lit pixel at the Pixel Intensity Threshold: the 808 nm exposure sees them at
+    least as bright (more sunlight per nm, higher QE), so fg - bg is at noise level or
+    below, while the background laser nulls the laser light they scatter."""
+    im = ImagerModel()
+    # Exposure so that the brightest sunlit pixel reaches half of full well at 808 nm.
+    peak = max(
+        im.signal_electrons(layers[f"sun.{b}"], float(b), 1.0, CAM).max() for b in (808, 850)
+    )
+    exposure = 0.5 * im.full_well / peak
+    fg, bg = im.frame_pair(layers, CAM, fg_power=1.0, bg_power=1.0, fg_exposure=exposure, seed=3)
+    for b in (PAINT, MLI):
+        assert 20 < fg[region(b)].mean() < 250  # sunlit well above the noise, not saturated
+    assert line_segments(fg, bg, 12, rois=[PAINT, MLI]).size == 0
+    # The electrons' band ratio is the one the spectral data predict.
+    e_ratio = (solar_irradiance(808.0) * qe(808.0)) / (solar_irradiance(850.0) * qe(850.0))
+    assert e_ratio > 1.0
+
+
+def test_layers_round_trip_through_exr(layers, tmp_path):
+    write_layers(tmp_path / "layers.exr", layers, metadata={"spp": 16, "seed": 2})
+    back, meta = read_layers(tmp_path / "layers.exr")
+    for k in layers:
+        np.testing.assert_array_equal(back[k], layers[k])
+    assert meta["spp"] == 16
