@@ -108,8 +108,7 @@ def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=
     """Mean radiance of given pixels, each from ``spp`` camera rays.
 
     The rays are made on Dr.Jit's side, in the same wavefront Mitsuba traces: per sample a
-    stratified position inside the pixel and on the pupil (Mitsuba's ``stratified``
-    sampler), the chief ray by bilinear interpolation of the camera model's image-plane
+    position inside the pixel and on the pupil, the chief ray by bilinear interpolation of the camera model's image-plane
     grid (``CameraModel.unproject_fast``), the thin-lens ray through the focus plane, the
     sensor's pose. Same geometry as ``CameraModel.camera_rays``, without a round trip
     through numpy.
@@ -123,8 +122,7 @@ def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=
     R_world_sensor, t_world_sensor : (3, 3), (3,)
         The sensor's pose in the scene: p_world = R p_sensor + t.
     spp : int
-        Rays per pixel; a perfect square (16, 64, 1024...) stratifies them in the pixel
-        and on the pupil, any other count samples independently.
+        Rays per pixel, independent samples of the pixel area and the pupil.
     seed : int
         The same seed gives bit-identical results.
 
@@ -141,13 +139,9 @@ def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=
         return np.zeros(0)
     gx_arr, gy_arr, w2, h2 = _camera_grid(camera)
     n = k * spp
-    # Mitsuba's stratified sampler needs a square sample count; otherwise independent.
-    square = round(np.sqrt(spp)) ** 2 == spp
-    sampler = mi.load_dict(
-        {"type": "stratified", "sample_count": spp, "jitter": True}
-        if square
-        else {"type": "independent"}
-    )
+    # Independent samples: Mitsuba's stratified sampler, fed this wavefront layout, gave
+    # batch totals correlated across seeds (spot totals 10-20% apart at "1%" error).
+    sampler = mi.load_dict({"type": "independent"})
     sampler.seed(int(seed), n)
     pix = dr.arange(mi.UInt32, n) // spp
     px = dr.gather(mi.Float, mi.Float(q[:, 0].astype(np.float32)), pix)

@@ -80,3 +80,47 @@ def test_filter_window_blocks_the_808_nm_return():
     # between the bands moves it by a few percent at most).
     expected = (filter_transmittance(808.0) / filter_transmittance(850.0)) ** 2
     assert ratio == pytest.approx(expected, rel=0.05)
+
+
+def test_adaptive_spot_sampling_reaches_1_percent_and_is_unbiased():
+    """A 2 cm cube at 100 m covers ~0.6 px. Adaptive batches stop once the spot total's
+    estimated standard error is below 1%; the total agrees with a reference of 64x more
+    rays within 3 of its standard errors, and the stopping rule shows no bias over seeds
+    (mean deviation within 3 standard errors of the mean)."""
+    from avgsim.render.adaptive import render_spot
+
+    cube = CornerCube(0.01, kind="solid_metal", metal=None, spread_alpha=0.06)
+    t_ws = np.array([0.0, 0.0, 100.0])
+    laser = disc_emitter(
+        "laser",
+        t_ws + R_LOOK_DOWN @ [0.0, LASER_OFFSET, 0.0],
+        R_LOOK_DOWN @ [1.0, 0.0, 0.0],
+        LASER_RADIUS,
+        laser_radiance(1.0, LASER_RADIUS, 0.14),
+    )
+    tilt = np.radians(15.0)
+    R_cube = cube_to_world([np.sin(tilt), 0.0, np.cos(tilt)])
+    scene = scene_from_specs(
+        cube.meshes(R_cube) + [laser], integrator={"type": "path", "max_depth": 8}
+    )
+    centre = R_cube @ (np.ones(3) / np.sqrt(3) * cube.depth)
+    x0, y0 = (round(float(c)) for c in CAM.project(R_LOOK_DOWN.T @ (centre - t_ws)))
+    box = (x0 - 2, y0 - 2, x0 + 2, y0 + 2)
+    kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=t_ws)
+    _, ref, ref_se, ref_spp = render_spot(
+        scene,
+        CAM,
+        box,
+        rel_error=0.001,
+        batch_spp=1024,
+        min_batches=64,
+        max_batches=64,
+        seed=99,
+        **kw,
+    )
+    results = [render_spot(scene, CAM, box, rel_error=0.01, seed=s, **kw) for s in range(6)]
+    for _, total, rel_se, spp in results:
+        assert rel_se <= 0.01 and spp <= 65536
+        assert abs(total - ref) < 3 * np.hypot(rel_se * total, ref_se * ref)
+    devs = np.array([(t - ref) / ref for _, t, _, _ in results])
+    assert abs(devs.mean()) < 3 * 0.01 / np.sqrt(len(devs)) + ref_se
