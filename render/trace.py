@@ -108,10 +108,10 @@ def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=
     """Mean radiance of given pixels, each from ``spp`` camera rays.
 
     The rays are made on Dr.Jit's side, in the same wavefront Mitsuba traces: per sample a
-    position inside the pixel and on the pupil, the chief ray by bilinear interpolation of the camera model's image-plane
-    grid (``CameraModel.unproject_fast``), the thin-lens ray through the focus plane, the
-    sensor's pose. Same geometry as ``CameraModel.camera_rays``, without a round trip
-    through numpy.
+    position inside the pixel and on the pupil, the chief ray by bilinear interpolation of
+    the camera model's image-plane grid (``CameraModel.unproject_fast``), the thin-lens ray
+    through the focus plane, the sensor's pose. Same geometry as
+    ``CameraModel.camera_rays``, without a round trip through numpy.
 
     Parameters
     ----------

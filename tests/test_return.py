@@ -107,7 +107,7 @@ def test_adaptive_spot_sampling_reaches_1_percent_and_is_unbiased():
     x0, y0 = (round(float(c)) for c in CAM.project(R_LOOK_DOWN.T @ (centre - t_ws)))
     box = (x0 - 2, y0 - 2, x0 + 2, y0 + 2)
     kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=t_ws)
-    _, ref, ref_se, ref_spp = render_spot(
+    _, ref, ref_se, _ = render_spot(
         scene,
         CAM,
         box,
