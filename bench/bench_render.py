@@ -66,14 +66,25 @@ def main(size=512, spp=4):
 
     t_mi = timed(mitsuba_render)
     t_ours = timed(lambda: render_image(scene, cam, seed=1, **kw))
+    distorted = CameraModel(
+        "LENSMODEL_OPENCV8",
+        np.array([fl, fl, 0.5 * size - 0.5, 0.5 * size - 0.5, -0.05, 0, 0, 0, 0, 0, 0, 0]),
+        imagersize=(size, size),
+        f_number=1e6,
+    )
+    t_dist = timed(lambda: render_image(scene, distorted, seed=1, **kw))
     rois = [(40 + 100 * k, 60, 79 + 100 * k, 99) for k in range(4)]
     t_roi = timed(lambda: render_image(scene, cam, seed=1, rois=rois, **kw))
     rays = size * size * spp
     print(f"Render throughput, {size}x{size}, {spp} spp, one process")
     print(f"  Mitsuba perspective sensor: {rays / t_mi / 1e6:6.2f} Mrays/s")
     print(
-        f"  avgsim camera rays:         {rays / t_ours / 1e6:6.2f} Mrays/s"
+        f"  avgsim camera rays, pinhole: {rays / t_ours / 1e6:6.2f} Mrays/s"
         f"   ({t_mi / t_ours:.2f}x Mitsuba's rate; target >= 0.9x)"
+    )
+    print(
+        f"  avgsim camera rays, OPENCV8: {rays / t_dist / 1e6:6.2f} Mrays/s"
+        f"   ({t_mi / t_dist:.2f}x; Mitsuba's sensor has no lens distortion)"
     )
     print(f"  four 40x40 ROIs vs the full frame: {t_roi / t_ours:.3f} of the time (target < 0.1)")
     return {"mitsuba_s": t_mi, "avgsim_s": t_ours, "roi_s": t_roi}

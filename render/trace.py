@@ -94,11 +94,11 @@ def _camera_grid(camera):
         g = camera._plane_grid()
         hit = (
             camera,
-            mi.Float(np.ascontiguousarray(g[..., 0]).ravel()),
-            mi.Float(np.ascontiguousarray(g[..., 1]).ravel()),
+            mi.Float(np.ascontiguousarray(g, np.float32).ravel()),
+            None,
             g.shape[1],
             g.shape[0],
-        )
+        )  # interleaved (x/z, y/z): one gather per corner
         _CAMERA_CACHE.clear()
         _CAMERA_CACHE[key] = hit
     return hit[1:]
@@ -137,7 +137,7 @@ def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=
     k, spp = q.shape[0], int(spp)
     if k == 0:
         return np.zeros(0)
-    gx_arr, gy_arr, w2, h2 = _camera_grid(camera)
+    gx_arr, _, w2, h2 = _camera_grid(camera)
     n = k * spp
     # Independent samples: Mitsuba's stratified sampler, fed this wavefront layout, gave
     # batch totals correlated across seeds (spot totals 10-20% apart at "1%" error).
@@ -158,13 +158,18 @@ def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=
     i00 = y0 * w2 + x0
 
     def bilinear(arr):
-        a00 = dr.gather(mi.Float, arr, i00)
-        a01 = dr.gather(mi.Float, arr, i00 + 1)
-        a10 = dr.gather(mi.Float, arr, i00 + w2)
-        a11 = dr.gather(mi.Float, arr, i00 + w2 + 1)
+        a00 = dr.gather(mi.Point2f, arr, i00)
+        a01 = dr.gather(mi.Point2f, arr, i00 + 1)
+        a10 = dr.gather(mi.Point2f, arr, i00 + w2)
+        a11 = dr.gather(mi.Point2f, arr, i00 + w2 + 1)
         return (1 - fy) * ((1 - fx) * a00 + fx * a01) + fy * ((1 - fx) * a10 + fx * a11)
 
-    chief = mi.Vector3f(bilinear(gx_arr), bilinear(gy_arr), 1.0)  # camera frame, z = 1
+    if camera.lensmodel == "LENSMODEL_PINHOLE":  # closed form: no table lookups
+        fx_, fy_, cx_, cy_ = (float(v) for v in camera.intrinsics)
+        plane = mi.Point2f((px + jitter.x - 0.5 - cx_) / fx_, (py + jitter.y - 0.5 - cy_) / fy_)
+    else:
+        plane = bilinear(gx_arr)
+    chief = mi.Vector3f(plane.x, plane.y, 1.0)  # camera frame, z = 1
     focus = chief * camera.focus_distance
     disc = mi.warp.square_to_uniform_disk_concentric(uv) * (0.5 * camera.pupil_diameter)
     origin_c = mi.Vector3f(disc.x, disc.y, 0.0)
