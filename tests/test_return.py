@@ -15,11 +15,10 @@ LASER_OFFSET = 0.02  # m, laser beside the lens
 LASER_RADIUS = 0.005
 
 
-def spot_total(cube, range_m, *, spp, tilt_deg=15.0, offset=LASER_OFFSET, seed=1):
-    """Radiance integrated over the cube's spot (W m^-2 at the pupil) for a 1 W laser with a
-    0.14 rad half-angle beam, the cube at ``range_m`` tilted by ``tilt_deg`` (15 deg by
-    default, so that the front face's own glint goes elsewhere and only light that went
-    through the cube is measured)."""
+def cube_scene(cube, range_m, *, tilt_deg=15.0, offset=LASER_OFFSET):
+    """The cube at ``range_m`` tilted by ``tilt_deg``, lit by a 1 W laser (0.14 rad
+    half-angle) ``offset`` metres beside the lens. Returns the scene, the sensor position
+    and the pixel the cube's front-face centre projects to."""
     t_ws = np.array([0.0, 0.0, range_m])
     laser = disc_emitter(
         "laser",
@@ -35,6 +34,14 @@ def spot_total(cube, range_m, *, spp, tilt_deg=15.0, offset=LASER_OFFSET, seed=1
     )
     centre = R_cube @ (np.ones(3) / np.sqrt(3) * cube.depth)
     x0, y0 = (round(float(c)) for c in CAM.project(R_LOOK_DOWN.T @ (centre - t_ws)))
+    return scene, t_ws, (x0, y0)
+
+
+def spot_total(cube, range_m, *, spp, tilt_deg=15.0, offset=LASER_OFFSET, seed=1):
+    """Radiance integrated over the cube's spot (W m^-2 at the pupil), the cube tilted by
+    ``tilt_deg`` (15 deg by default, so that the front face's own glint goes elsewhere and
+    only light that went through the cube is measured)."""
+    scene, t_ws, (x0, y0) = cube_scene(cube, range_m, tilt_deg=tilt_deg, offset=offset)
     h = 2 + int(np.ceil(2 * cube.radius / range_m * CAM.fl))
     img = render_image(
         scene,
@@ -90,21 +97,7 @@ def test_adaptive_spot_sampling_reaches_1_percent_and_is_unbiased():
     from avgsim.render.adaptive import render_spot
 
     cube = CornerCube(0.01, kind="solid_metal", metal=None, spread_alpha=0.06)
-    t_ws = np.array([0.0, 0.0, 100.0])
-    laser = disc_emitter(
-        "laser",
-        t_ws + R_LOOK_DOWN @ [0.0, LASER_OFFSET, 0.0],
-        R_LOOK_DOWN @ [1.0, 0.0, 0.0],
-        LASER_RADIUS,
-        laser_radiance(1.0, LASER_RADIUS, 0.14),
-    )
-    tilt = np.radians(15.0)
-    R_cube = cube_to_world([np.sin(tilt), 0.0, np.cos(tilt)])
-    scene = scene_from_specs(
-        cube.meshes(R_cube) + [laser], integrator={"type": "path", "max_depth": 8}
-    )
-    centre = R_cube @ (np.ones(3) / np.sqrt(3) * cube.depth)
-    x0, y0 = (round(float(c)) for c in CAM.project(R_LOOK_DOWN.T @ (centre - t_ws)))
+    scene, t_ws, (x0, y0) = cube_scene(cube, 100.0)
     box = (x0 - 2, y0 - 2, x0 + 2, y0 + 2)
     kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=t_ws)
     _, ref, ref_se, _ = render_spot(
