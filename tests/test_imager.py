@@ -143,20 +143,15 @@ def test_diffraction_psf_spreads_but_conserves_charge():
     assert abs(f.astype(float).sum() - 4000.0 * 0.05) < 10  # rounding of ~25 pixels
 
 
-def test_optics_does_not_import_the_renderer():
+def test_optics_and_scenes_do_not_import_the_renderer():
     import subprocess
     import sys
 
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            "import sys, avgsim.optics, avgsim.optics.camera, "
-            "avgsim.optics.imager; print([m for m in ('mitsuba', 'drjit') if m in sys.modules])",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
+    code = (
+        "import sys, avgsim.optics, avgsim.optics.camera, avgsim.optics.imager, avgsim.scenes\n"
+        "avgsim.scenes.CornerCube(0.01, metal='Al').meshes()\n"
+        "print([m for m in ('mitsuba', 'drjit') if m in sys.modules])"
     )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
