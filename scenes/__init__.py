@@ -14,6 +14,7 @@ from avgsim.scenes.cornercube import (
     disc_emitter,
     laser_radiance,
 )
+from avgsim.scenes.description import SceneDescription, SceneError, load_scene, single_reflector
 from avgsim.scenes.spacecraft import MATERIALS, material_bsdf, panel, sun_emitter
 from avgsim.scenes.target import target_meshes
 
@@ -23,11 +24,15 @@ __all__ = [
     "MATERIALS",
     "CornerCube",
     "MeshSpec",
+    "SceneDescription",
+    "SceneError",
     "cube_to_world",
     "disc_emitter",
     "laser_radiance",
+    "load_scene",
     "material_bsdf",
     "panel",
+    "single_reflector",
     "sun_emitter",
     "target_meshes",
 ]

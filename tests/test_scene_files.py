@@ -1,0 +1,81 @@
+"""Scene descriptions in TOML, and the single-reflector study scene."""
+
+import numpy as np
+import pytest
+
+from avgsim.scenes import CornerCube, SceneError, load_scene, single_reflector
+
+GOOD = """
+target = "oe_lrt"
+
+[cube]
+kind = "solid_metal"
+spread_alpha = 0.05
+
+[laser]
+offset_m = [0.0, 0.04, 0.0]
+
+[sun]
+direction = [0.3, -0.2, 1.0]
+
+[[panel]]
+material = "mli"
+centre_m = [0.4, -0.8, 0.0]
+normal = [-1.0, 0.0, 0.0]
+size_m = [3.0, 2.0]
+"""
+
+
+def test_a_scene_file_builds_its_geometry(tmp_path):
+    path = tmp_path / "scene.toml"
+    path.write_text(GOOD)
+    scene = load_scene(path)
+    assert scene.target == "oe_lrt" and scene.cube.spread_alpha == 0.05
+    assert scene.laser_offset == (0.0, 0.04, 0.0) and scene.sun_direction == (0.3, -0.2, 1.0)
+    specs = scene.geometry(850.0)
+    names = {s.name.split("_")[0] for s in specs}
+    assert {"LRT1", "LRT2", "LRT3", "LRT4", "panel0"} <= names
+    # the filter is evaluated at the band: the 808 nm window blocks
+    front850 = next(s for s in specs if s.name == "LRT1_front")
+    front808 = next(s for s in scene.geometry(808.0) if s.name == "LRT1_front")
+    assert front850.bsdf["specular_transmittance"] > 0.9
+    assert front808.bsdf["specular_transmittance"] < 0.01
+    kw = scene.render_kwargs()
+    assert kw["sun_direction"] == (0.3, -0.2, 1.0) and kw["laser_offset"] == (0.0, 0.04, 0.0)
+
+
+def test_every_problem_is_listed():
+    bad = GOOD.replace('kind = "solid_metal"', 'kind = "prism"\ncolour = "red"')
+    bad = bad.replace('material = "mli"', 'material = "gold leaf"').replace(
+        "size_m = [3.0, 2.0]", "size_m = [3.0]"
+    )
+    bad = bad.replace('target = "oe_lrt"', 'target = "death_star"\nwarp = 9')
+    with pytest.raises(SceneError) as info:
+        load_scene(bad)
+    text = "\n".join(info.value.problems)
+    for expected in (
+        "kind is 'prism'",
+        "unknown key 'colour'",
+        "material 'gold leaf'",
+        "size_m needs 2 numbers",
+        "no target 'death_star'",
+        "unknown key 'warp'",
+    ):
+        assert expected in text, expected
+    with pytest.raises(SceneError, match="not valid TOML"):
+        load_scene("target = [")
+    with pytest.raises(SceneError, match="cannot read"):
+        load_scene("/nonexistent/scene.toml")
+
+
+@pytest.mark.parametrize(("tilt_deg", "azimuth_deg"), [(0.0, 0.0), (20.0, 35.0)])
+def test_single_reflector_geometry(tilt_deg, azimuth_deg):
+    cube = CornerCube(0.0127 / 2, kind="hollow", metal="Al")
+    specs, R_ws, t_ws = single_reflector(cube, 25.0, np.radians(tilt_deg), np.radians(azimuth_deg))
+    faces = [s for s in specs if s.name.startswith("face")]
+    vertex = faces[0].vertices[0]  # the cube vertex is every face's first corner
+    axis = -vertex / np.linalg.norm(vertex)  # from the vertex to the front-face centre (origin)
+    line_of_sight = t_ws / np.linalg.norm(t_ws)
+    assert np.degrees(np.arccos(axis @ line_of_sight)) == pytest.approx(tilt_deg, abs=1e-9)
+    assert np.linalg.norm(vertex) == pytest.approx(cube.depth)
+    assert R_ws @ [1.0, 0.0, 0.0] == pytest.approx([0.0, 0.0, -1.0])  # looking at the cube
