@@ -6,7 +6,7 @@ after ``avgsim.llvm.require_llvm()`` has pointed Dr.Jit at a usable LLVM. Rays c
 Mitsuba's integrator only traces them (docs/render.md).
 """
 
-from avgsim.render.exr import LayerFileError, read_layers, write_layers
+from avgsim.render.exr import LayerFileError, read_layers, render_metadata, write_layers
 from avgsim.render.layers import render_layers
 from avgsim.render.trace import render_image, render_pixels, trace_rays, use_variant
 
@@ -15,6 +15,7 @@ __all__ = [
     "read_layers",
     "render_image",
     "render_layers",
+    "render_metadata",
     "render_pixels",
     "trace_rays",
     "use_variant",

@@ -7,6 +7,7 @@ what it reads: a truncated or foreign file, a missing or oddly named channel, a 
 pixel type or non-finite values are errors naming the file and the problem.
 """
 
+import json
 import os
 import re
 from pathlib import Path
@@ -14,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 
-__all__ = ["LayerFileError", "read_layers", "write_layers"]
+__all__ = ["LayerFileError", "read_layers", "render_metadata", "write_layers"]
 
 _NAME = re.compile(r"^[a-z][a-z0-9_]*\.[0-9]+(\.[0-9]+)?$")
 _RESERVED = {
@@ -28,6 +29,9 @@ _RESERVED = {
     "screenWindowWidth",
     "type",
 }
+
+
+_ARRAY = "array:"  # prefix of array-valued metadata stored as JSON text
 
 
 class LayerFileError(ValueError):
@@ -74,8 +78,8 @@ def write_layers(path, layers, *, metadata=None):
             raise LayerFileError(f"write_layers(): metadata key {key!r} is reserved by OpenEXR")
         if isinstance(value, str | int | float):
             header[key] = value
-        else:
-            header[key] = np.asarray(value, np.float64)
+        else:  # arrays as JSON text: OpenEXR has attribute types for few vector shapes
+            header[key] = _ARRAY + json.dumps(np.asarray(value, np.float64).tolist())
     path = Path(path)
     tmp = path.with_name(path.name + ".part")
     with OpenEXR.File(header, layers) as f:
@@ -104,5 +108,42 @@ def read_layers(path):
                 f"read_layers(): {path} channel {name} holds {arr.dtype}; expected float32"
             )
     layers = _check_layers(f"read_layers({str(path)!r})", channels)
-    metadata = {k: v for k, v in header.items() if k not in _RESERVED}
+    metadata = {}
+    for k, v in header.items():
+        if k in _RESERVED:
+            continue
+        if isinstance(v, str) and v.startswith(_ARRAY):
+            v = np.asarray(json.loads(v[len(_ARRAY) :]), np.float64)
+        metadata[k] = v
     return layers, metadata
+
+
+def render_metadata(*, camera, R_world_sensor, t_world_sensor, spp, seed, variant=None):
+    """The header attributes that make a layer file reproducible: the sensor pose, the
+    camera model (lens model, intrinsics, imager size, pupil, focus, axes), the sampling
+    and the software versions."""
+    from importlib import metadata as md
+
+    def version(dist):
+        try:
+            return md.version(dist)
+        except md.PackageNotFoundError:
+            return "not installed"
+
+    return {
+        "R_world_sensor": np.asarray(R_world_sensor, float).ravel(),
+        "t_world_sensor": np.asarray(t_world_sensor, float),
+        "lensmodel": camera.lensmodel,
+        "intrinsics": np.asarray(camera.intrinsics, float),
+        "imagersize": np.asarray(camera.imagersize, float),
+        "R_camera_sensor": camera.R_camera_sensor.ravel(),
+        "f_number": float(camera.f_number),
+        "focus_distance": float(camera.focus_distance),
+        "pixel_pitch": float(camera.pixel_pitch),
+        "spp": int(spp),
+        "seed": int(seed),
+        "variant": variant or "unknown",
+        "avgsim_version": version("avgsim"),
+        "mitsuba_version": version("mitsuba"),
+        "drjit_version": version("drjit"),
+    }

@@ -91,9 +91,34 @@ def test_differencing_removes_the_sunlit_spacecraft(layers):
     assert e_ratio > 1.0
 
 
-def test_layers_round_trip_through_exr(layers, tmp_path):
-    write_layers(tmp_path / "layers.exr", layers, metadata={"spp": 16, "seed": 2})
+def test_layers_round_trip_through_exr_with_their_provenance(layers, tmp_path):
+    from avgsim.optics.camera import CameraModel as CM
+    from avgsim.render import render_metadata, use_variant
+
+    meta_in = render_metadata(
+        camera=CAM,
+        R_world_sensor=R_LOOK_DOWN,
+        t_world_sensor=T_SENSOR,
+        spp=16,
+        seed=2,
+        variant=use_variant(),
+    )
+    write_layers(tmp_path / "layers.exr", layers, metadata=meta_in)
     back, meta = read_layers(tmp_path / "layers.exr")
     for k in layers:
         np.testing.assert_array_equal(back[k], layers[k])
-    assert meta["spp"] == 16
+    assert meta["spp"] == 16 and meta["seed"] == 2 and meta["variant"] == "llvm_ad_mono"
+    np.testing.assert_array_equal(meta["R_world_sensor"].reshape(3, 3), R_LOOK_DOWN)
+    # the camera model can be rebuilt from the file alone
+    cam = CM(
+        meta["lensmodel"],
+        meta["intrinsics"],
+        imagersize=tuple(int(v) for v in meta["imagersize"]),
+        R_camera_sensor=meta["R_camera_sensor"].reshape(3, 3),
+        f_number=meta["f_number"],
+        focus_distance=meta["focus_distance"],
+        pixel_pitch=meta["pixel_pitch"],
+    )
+    q = np.array([[10.0, 900.0]])
+    np.testing.assert_allclose(cam.unproject(q), CAM.unproject(q), atol=1e-12)
+    assert meta["avgsim_version"] != "not installed"
