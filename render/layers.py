@@ -7,6 +7,7 @@ rendering again (docs/render.md).
 
 import numpy as np
 
+from avgsim.render.adaptive import render_spot
 from avgsim.render.build import scene_from_specs
 from avgsim.render.trace import render_image
 from avgsim.scenes.cornercube import disc_emitter, laser_radiance
@@ -31,6 +32,8 @@ def render_layers(
     seed=0,
     rois=None,
     max_depth=8,
+    spots=None,
+    spot_rel_error=0.01,
 ):
     """Render the layer set ``{"laser.<band>", "sun.<band>"}`` of a scene.
 
@@ -48,6 +51,10 @@ def render_layers(
         Direction the sunlight travels, world frame; None renders no sun layers.
     sun_bandwidth_nm : float
         The sensor's optical bandwidth per band, which sets how much sunlight it admits.
+    spots : list of (x_min, y_min, x_max, y_max), optional
+        Pixel boxes around the reflectors' projections. In the laser layers they are
+        rendered adaptively (``render_spot``) until each spot total's standard error is
+        below ``spot_rel_error``; elsewhere ``spp`` rays per pixel are used.
 
     Returns
     -------
@@ -69,7 +76,19 @@ def render_layers(
         specs = list(geometry(band))
         tag = f"{band:g}"
         scene = scene_from_specs(specs + [laser], integrator=integrator)
-        layers[f"laser.{tag}"] = render_image(scene, camera, seed=seed, **kw)
+        image = render_image(scene, camera, seed=seed, **kw)
+        for k, (x0, y0, x1, y1) in enumerate(spots or ()):
+            box_image, *_ = render_spot(
+                scene,
+                camera,
+                (x0, y0, x1, y1),
+                R_world_sensor=R,
+                t_world_sensor=t,
+                rel_error=spot_rel_error,
+                seed=seed * 1009 + k + 1,
+            )
+            image[y0 : y1 + 1, x0 : x1 + 1] = box_image
+        layers[f"laser.{tag}"] = image
         if sun_direction is not None:
             sun = {"sun": sun_emitter(sun_direction, band, sun_bandwidth_nm)}
             scene = scene_from_specs(specs, emitters=sun, integrator=integrator)

@@ -117,3 +117,34 @@ def test_adaptive_spot_sampling_reaches_1_percent_and_is_unbiased():
         assert abs(total - ref) < 3 * np.hypot(rel_se * total, ref_se * ref)
     devs = np.array([(t - ref) / ref for _, t, _, _ in results])
     assert abs(devs.mean()) < 3 * 0.01 / np.sqrt(len(devs)) + ref_se
+
+
+def test_layer_sets_sample_the_reflector_spots_adaptively():
+    """render_layers with spot boxes: the laser layer's spot total lands within 3% of a long
+    reference (the adaptive target is 1% standard error), where the plain 64 spp render is
+    not trustworthy for a sub-pixel cube."""
+    from avgsim.render import render_layers
+    from avgsim.render.adaptive import render_spot
+
+    cube = CornerCube(0.01, kind="solid_metal", metal=None, spread_alpha=0.06)
+    scene, t_ws, (x0, y0) = cube_scene(cube, 100.0, offset=LASER_OFFSET)
+    box = (x0 - 2, y0 - 2, x0 + 2, y0 + 2)
+    kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=t_ws)
+    _, ref, ref_se, _ = render_spot(
+        scene, CAM, box, rel_error=0.0, batch_spp=1024, min_batches=64, max_batches=64, seed=7, **kw
+    )
+    tilt = np.radians(15.0)
+    R_cube = cube_to_world([np.sin(tilt), 0.0, np.cos(tilt)])
+    layers = render_layers(
+        lambda band: cube.meshes(R_cube),
+        CAM,
+        bands=(850.0,),
+        spp=16,
+        rois=[box],
+        spots=[box],
+        laser_offset=(0.0, LASER_OFFSET, 0.0),
+        laser_radius=LASER_RADIUS,
+        **kw,
+    )
+    total = layers["laser.850"][box[1] : box[3] + 1, box[0] : box[2] + 1].sum()
+    assert total == pytest.approx(ref, rel=0.03 + 3 * ref_se)
