@@ -1,7 +1,7 @@
 """Render throughput: the project's camera rays + integrator.sample vs Mitsuba's own sensor.
 
-The same scene (a sunlit diffuse plate filling the view), the same resolution and samples
-per pixel; Mitsuba's `perspective` sensor and `mi.render` against `render_image` with a
+The same scene (a sunlit diffuse plate filling the view), the same resolution (1024x1024)
+and samples per pixel; Mitsuba's `perspective` sensor and `mi.render` against `render_image` with a
 pinhole CameraModel. Also the cost of rendering four 40x40 ROIs against the full frame.
 
     .venv/bin/python bench/bench_render.py
@@ -17,7 +17,7 @@ from avgsim.render import render_image, use_variant
 R_LOOK_DOWN = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
 
 
-def main(size=512, spp=4):
+def main(size=1024, spp=4):
     use_variant()
     import mitsuba as mi
 
@@ -87,7 +87,44 @@ def main(size=512, spp=4):
         f"   ({t_mi / t_dist:.2f}x; Mitsuba's sensor has no lens distortion)"
     )
     print(f"  four 40x40 ROIs vs the full frame: {t_roi / t_ours:.3f} of the time (target < 0.1)")
-    return {"mitsuba_s": t_mi, "avgsim_s": t_ours, "roi_s": t_roi}
+
+    # A full-frame layer set (laser and sun at both bands) of the OE-like LRT on a panel of
+    # MLI behind it, at render_layers' default spp: time and the process's peak memory.
+    import resource
+
+    from avgsim.pipeline import matrix_from_euler_pyr
+    from avgsim.render import render_layers
+    from avgsim.scenes import load_scene
+
+    desc = load_scene(
+        'target = "oe_lrt"\n[sun]\ndirection = [0.4, 0.2, 1.0]\n'
+        '[[panel]]\nmaterial = "mli"\ncentre_m = [0.4, -0.8, 0.0]\n'
+        "normal = [-1.0, 0.0, 0.0]\nsize_m = [3.0, 2.0]\n"
+    )
+    R_st = matrix_from_euler_pyr(0.05, -0.03, 0.2)
+    t_s = np.array([20.0, 0.7, 0.0])
+    full = CameraModel.default()
+    t0 = time.perf_counter()
+    layers = render_layers(
+        desc.geometry,
+        full,
+        R_world_sensor=R_st.T,
+        t_world_sensor=-R_st.T @ t_s,
+        **desc.render_kwargs(),
+    )
+    t_set = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2  # kB -> GiB
+    print(
+        f"  full 1024x1024 layer set ({len(layers)} layers, 16 spp, both cores): "
+        f"{t_set:.1f} s, process peak memory {peak:.2f} GiB"
+    )
+    return {
+        "mitsuba_s": t_mi,
+        "avgsim_s": t_ours,
+        "roi_s": t_roi,
+        "layer_set_s": t_set,
+        "peak_gib": peak,
+    }
 
 
 if __name__ == "__main__":

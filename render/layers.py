@@ -28,7 +28,7 @@ def render_layers(
     laser_divergence=0.14,
     sun_direction=None,
     sun_bandwidth_nm=10.0,
-    spp=64,
+    spp=16,
     seed=0,
     rois=None,
     max_depth=8,

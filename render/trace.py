@@ -104,8 +104,64 @@ def _camera_grid(camera):
     return hit[1:]
 
 
+MAX_WAVEFRONT = 1 << 22  # rays per Mitsuba launch: bounds memory (~0.5 GB a launch)
+
+
 def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=16, seed=0):
-    """Mean radiance of given pixels, each from ``spp`` camera rays.
+    """Mean radiance of given pixels, each from ``spp`` camera rays (see _render_wavefront).
+
+    Large requests are split into launches of at most ``MAX_WAVEFRONT`` rays (rectangles by
+    rows, pixel lists by runs), each with its own seed derived from ``seed``.
+
+    Parameters
+    ----------
+    scene : mitsuba.Scene
+    camera : avgsim.optics.CameraModel
+    pixels : (k, 2) int array_like, or (a list of) tuples (x0, y0, width, height)
+        Pixel (x, y) indices (docs/conventions.md: pixel (0, 0) is centred at (0, 0)), or
+        rectangles of them, each in raster order (cheaper: no index lookups).
+    R_world_sensor, t_world_sensor : (3, 3), (3,)
+        The sensor's pose in the scene: p_world = R p_sensor + t.
+    spp : int
+        Rays per pixel, independent samples of the pixel area and the pupil.
+    seed : int
+        The same seed gives bit-identical results.
+
+    Returns
+    -------
+    radiance : (k,) float64 ndarray, W m^-2 sr^-1
+    """
+    kw = dict(R_world_sensor=R_world_sensor, t_world_sensor=t_world_sensor, spp=spp)
+    per_launch = max(MAX_WAVEFRONT // max(int(spp), 1), 1)  # pixels per launch
+    if isinstance(pixels, tuple) and len(pixels) == 4 and np.ndim(pixels[0]) == 0:
+        pixels = [pixels]
+    if isinstance(pixels, list) and pixels and all(isinstance(b, tuple) for b in pixels):
+        chunks, batch, size = [], [], 0
+        for x0, y0, bw, bh in (tuple(int(v) for v in b) for b in pixels):
+            rows = max(per_launch // bw, 1)
+            for r0 in range(0, bh, rows):
+                part = (x0, y0 + r0, bw, min(rows, bh - r0))
+                if size + part[2] * part[3] > per_launch and batch:
+                    chunks.append(batch)
+                    batch, size = [], 0
+                batch.append(part)
+                size += part[2] * part[3]
+        chunks.append(batch)
+    else:
+        q = np.asarray(pixels, np.float64).reshape(-1, 2)
+        chunks = [q[i : i + per_launch] for i in range(0, len(q), per_launch)] or [q]
+    if len(chunks) == 1:
+        return _render_wavefront(scene, camera, chunks[0], seed=seed, **kw)
+    return np.concatenate(
+        [
+            _render_wavefront(scene, camera, c, seed=seed * 7919 + i, **kw)
+            for i, c in enumerate(chunks)
+        ]
+    )
+
+
+def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=16, seed=0):
+    """One Mitsuba launch of render_pixels (its parameters).
 
     The rays are made on Dr.Jit's side, in the same wavefront Mitsuba traces: per sample a
     position inside the pixel and on the pupil, the chief ray by bilinear interpolation of
@@ -117,8 +173,9 @@ def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=
     ----------
     scene : mitsuba.Scene
     camera : avgsim.optics.CameraModel
-    pixels : (k, 2) int array_like
-        Pixel (x, y) indices (docs/conventions.md: pixel (0, 0) is centred at (0, 0)).
+    pixels : (k, 2) int array_like, or (a list of) tuples (x0, y0, width, height)
+        Pixel (x, y) indices (docs/conventions.md: pixel (0, 0) is centred at (0, 0)), or
+        rectangles of them, each in raster order (cheaper: no index lookups).
     R_world_sensor, t_world_sensor : (3, 3), (3,)
         The sensor's pose in the scene: p_world = R p_sensor + t.
     spp : int
@@ -133,8 +190,15 @@ def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=
     mi = _mi()
     import drjit as dr
 
-    q = np.asarray(pixels, np.float64).reshape(-1, 2)
-    k, spp = q.shape[0], int(spp)
+    if isinstance(pixels, tuple) and len(pixels) == 4 and np.ndim(pixels[0]) == 0:
+        pixels = [pixels]
+    if isinstance(pixels, list) and pixels and all(isinstance(b, tuple) for b in pixels):
+        boxes = [tuple(int(v) for v in b) for b in pixels]  # (x0, y0, width, height) each
+        k, q, box = sum(b[2] * b[3] for b in boxes), None, boxes
+    else:
+        q = np.asarray(pixels, np.float64).reshape(-1, 2)
+        box, k = None, q.shape[0]
+    spp = int(spp)
     if k == 0:
         return np.zeros(0)
     gx_arr, _, w2, h2 = _camera_grid(camera)
@@ -144,8 +208,18 @@ def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=
     sampler = mi.load_dict({"type": "independent"})
     sampler.seed(int(seed), n)
     pix = dr.arange(mi.UInt32, n) // spp
-    px = dr.gather(mi.Float, mi.Float(q[:, 0].astype(np.float32)), pix)
-    py = dr.gather(mi.Float, mi.Float(q[:, 1].astype(np.float32)), pix)
+    if box is not None:  # rectangles in raster order: coordinates by arithmetic, no gathers
+        px, py = dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)
+        start = 0
+        for x0, y0, bw, bh in box:
+            local = pix - start  # wraps for pixels before this box; masked below
+            inside = (pix >= start) & (pix < start + bw * bh)
+            px = dr.select(inside, mi.Float(local % bw + x0), px)
+            py = dr.select(inside, mi.Float(local // bw + y0), py)
+            start += bw * bh
+    else:
+        px = dr.gather(mi.Float, mi.Float(q[:, 0].astype(np.float32)), pix)
+        py = dr.gather(mi.Float, mi.Float(q[:, 1].astype(np.float32)), pix)
     jitter = sampler.next_2d()
     uv = sampler.next_2d()
     # Bilinear interpolation of the image-plane grid (which has a one-pixel border).
@@ -202,21 +276,36 @@ def render_image(scene, camera, *, R_world_sensor, t_world_sensor, spp=16, seed=
     Mitsuba's kernels for new film crops.
     """
     w, h = camera.imagersize
-    mask = np.zeros((h, w), bool)
-    if rois is None:
-        mask[:] = True
-    else:
-        for x0, y0, x1, y1 in rois:
-            mask[max(y0, 0) : min(y1, h - 1) + 1, max(x0, 0) : min(x1, w - 1) + 1] = True
-    ys, xs = np.nonzero(mask)
-    img = np.zeros((h, w), np.float32)
-    img[ys, xs] = render_pixels(
-        scene,
-        camera,
-        np.stack([xs, ys], -1),
-        R_world_sensor=R_world_sensor,
-        t_world_sensor=t_world_sensor,
-        spp=spp,
-        seed=seed,
+    kw = dict(R_world_sensor=R_world_sensor, t_world_sensor=t_world_sensor, spp=spp, seed=seed)
+    rects = (
+        [(0, 0, w - 1, h - 1)]
+        if rois is None
+        else [(max(x0, 0), max(y0, 0), min(x1, w - 1), min(y1, h - 1)) for x0, y0, x1, y1 in rois]
     )
+    img = np.zeros((h, w), np.float32)
+    rects = [r for r in rects if r[2] >= r[0] and r[3] >= r[1]]
+    disjoint = all(
+        a[2] < b[0] or b[2] < a[0] or a[3] < b[1] or b[3] < a[1]
+        for i, a in enumerate(rects)
+        for b in rects[i + 1 :]
+    )
+    if disjoint:  # rectangles: pixel coordinates by arithmetic
+        boxes = [(x0, y0, x1 - x0 + 1, y1 - y0 + 1) for x0, y0, x1, y1 in rects]
+        L = render_pixels(scene, camera, boxes, **kw) if boxes else np.zeros(0)
+        start = 0
+        for x0, y0, bw, bh in boxes:
+            img[y0 : y0 + bh, x0 : x0 + bw] = L[start : start + bw * bh].reshape(bh, bw)
+            start += bw * bh
+        return img
+    mask = np.zeros((h, w), bool)  # overlapping ROIs: each pixel once
+    for x0, y0, x1, y1 in rects:
+        mask[y0 : y1 + 1, x0 : x1 + 1] = True
+    ys, xs = np.nonzero(mask)
+    img[ys, xs] = render_pixels(scene, camera, np.stack([xs, ys], -1), **kw)
+    return img
+    mask = np.zeros((h, w), bool)
+    for x0, y0, x1, y1 in rects:
+        mask[y0 : y1 + 1, x0 : x1 + 1] = True
+    ys, xs = np.nonzero(mask)
+    img[ys, xs] = render_pixels(scene, camera, np.stack([xs, ys], -1), **kw)
     return img

@@ -145,3 +145,24 @@ def test_lambertian_plate_under_the_laser_has_the_closed_form_radiance():
     polygon = 256 / (2 * np.pi) * np.sin(2 * np.pi / 256)  # area of the 256-gon / circle
     expected = rho * L * a**2 * polygon / (a**2 + R**2)
     np.testing.assert_allclose(L_plate, expected, rtol=0.01)
+
+
+def test_large_renders_are_split_into_launches(monkeypatch):
+    import avgsim.render.trace as trace
+
+    scene = plate_scene(0.5, 1.0)
+    cam = CameraModel.default()
+    monkeypatch.setattr(trace, "MAX_WAVEFRONT", 1 << 12)  # 1,024 pixels a launch at 4 spp
+    rois = [(400, 400, 499, 449), (600, 600, 619, 619)]
+    img = render_image(
+        scene,
+        cam,
+        R_world_sensor=R_LOOK_DOWN,
+        t_world_sensor=[0.0, 0.0, 10.0],
+        spp=4,
+        seed=5,
+        rois=rois,
+    )
+    assert np.count_nonzero(img) == 100 * 50 + 20 * 20
+    np.testing.assert_allclose(img[400:450, 400:500], 0.5 / np.pi, rtol=1e-5)
+    np.testing.assert_allclose(img[600:620, 600:620], 0.5 / np.pi, rtol=1e-5)
