@@ -29,7 +29,8 @@ def mesh_from_spec(spec):
 
 
 def scene_from_specs(specs, *, emitters=None, integrator=None):
-    """A Mitsuba scene of mesh specifications, optional emitter dicts and an integrator.
+    """A Mitsuba scene of mesh specifications (or plain shape dicts), optional emitter
+    dicts and an integrator.
 
     The default integrator is a path tracer deep enough for three reflections plus a
     window and two glass interfaces (max_depth 12).
@@ -37,7 +38,13 @@ def scene_from_specs(specs, *, emitters=None, integrator=None):
     mi = _mi()
     d = {"type": "scene", "integrator": integrator or {"type": "path", "max_depth": 12}}
     for k, spec in enumerate(specs):
-        d[f"{spec.name}_{k}"] = mesh_from_spec(spec)
+        if isinstance(spec, dict):  # an analytic Mitsuba shape (e.g. the Earth's sphere)
+            shape = dict(spec)
+            if isinstance(shape.get("bsdf"), dict):
+                shape["bsdf"] = mi.load_dict(shape["bsdf"])
+            d[f"shape_{k}"] = mi.load_dict(shape)
+        else:
+            d[f"{spec.name}_{k}"] = mesh_from_spec(spec)
     for name, e in (emitters or {}).items():
         d[name] = e
     return mi.load_dict(d)

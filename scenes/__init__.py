@@ -15,11 +15,22 @@ from avgsim.scenes.cornercube import (
     laser_radiance,
 )
 from avgsim.scenes.description import SceneDescription, SceneError, load_scene, single_reflector
-from avgsim.scenes.spacecraft import MATERIALS, material_bsdf, panel, sun_emitter
+from avgsim.scenes.spacecraft import (
+    EARTH_ALBEDO,
+    EARTH_RADIUS,
+    MATERIALS,
+    earth,
+    material_bsdf,
+    panel,
+    strut,
+    sun_emitter,
+)
 from avgsim.scenes.target import target_meshes
 
 __all__ = [
     "APERTURES",
+    "EARTH_ALBEDO",
+    "EARTH_RADIUS",
     "KINDS",
     "MATERIALS",
     "CornerCube",
@@ -28,11 +39,13 @@ __all__ = [
     "SceneError",
     "cube_to_world",
     "disc_emitter",
+    "earth",
     "laser_radiance",
     "load_scene",
     "material_bsdf",
     "panel",
     "single_reflector",
+    "strut",
     "sun_emitter",
     "target_meshes",
 ]

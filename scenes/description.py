@@ -3,6 +3,7 @@
 Example (every key optional except ``target``; docs/render.md)::
 
     target = "oe_lrt"                 # a Target Matrix shipped with the pipeline
+    plate = "black"                   # mounting plate behind the cubes (a material)
 
     [cube]                            # the reflectors (avgsim.scenes.CornerCube)
     kind = "solid_metal"              # hollow | solid_tir | solid_metal
@@ -25,6 +26,17 @@ Example (every key optional except ``target``; docs/render.md)::
     centre_m = [0.3, 0.0, 0.0]
     normal = [-1.0, 0.0, 0.0]
     size_m = [3.0, 2.0]
+
+    [[strut]]                         # cylindrical struts, target frame
+    material = "paint_white"
+    start_m = [0.3, -0.5, 0.5]
+    end_m = [1.5, -0.5, 0.5]
+    radius_m = 0.05
+
+    [earth]                           # the Earth below, lit by the sun
+    nadir = [0.0, 0.0, 1.0]           # toward the Earth's centre, target frame
+    altitude_m = 400e3
+    albedo = 0.3                      # default: avgsim.scenes.EARTH_ALBEDO at the band
 """
 
 import dataclasses
@@ -37,7 +49,7 @@ import numpy as np
 from avgsim.optics.spectra import filter_transmittance
 from avgsim.pipeline.targets import load_target
 from avgsim.scenes.cornercube import APERTURES, KINDS, CornerCube, cube_to_world
-from avgsim.scenes.spacecraft import MATERIALS, panel
+from avgsim.scenes.spacecraft import MATERIALS, earth, panel, strut
 from avgsim.scenes.target import target_meshes
 
 __all__ = ["SceneDescription", "SceneError", "load_scene", "single_reflector"]
@@ -59,12 +71,15 @@ _SCHEMA = {
     "laser": {"offset_m": list, "radius_m": float, "divergence_rad": float},
     "sun": {"direction": list, "bandwidth_nm": float},
     "panel": {"material": str, "centre_m": list, "normal": list, "size_m": list},
+    "strut": {"material": str, "start_m": list, "end_m": list, "radius_m": float},
+    "earth": {"nadir": list, "altitude_m": float, "albedo": float},
 }
 
 
 @dataclass
 class SceneDescription:
-    """A validated scene: target, cube template, laser, sun and spacecraft panels."""
+    """A validated scene: target, cube template, laser, sun, spacecraft panels and struts,
+    the target's mounting plate and the Earth."""
 
     target: str
     cube: CornerCube = field(
@@ -76,9 +91,13 @@ class SceneDescription:
     sun_direction: tuple | None = None
     sun_bandwidth_nm: float = 10.0
     panels: list = field(default_factory=list)
+    plate: str | None = None
+    struts: list = field(default_factory=list)
+    earth: dict | None = None
 
     def geometry(self, band_nm, R_world_target=None, t_world_target=None):
-        """MeshSpecs of the target's cubes (filter at the band) and panels, world frame."""
+        """MeshSpecs of the target's cubes (filter at the band), plate, panels and struts,
+        world frame, then the Earth's sphere (a Mitsuba shape dict) if the scene has one."""
         R = np.eye(3) if R_world_target is None else np.asarray(R_world_target, float)
         t = np.zeros(3) if t_world_target is None else np.asarray(t_world_target, float)
         cube = dataclasses.replace(
@@ -86,7 +105,7 @@ class SceneDescription:
             band_nm=float(band_nm),
             window_transmittance=float(filter_transmittance(band_nm)),
         )
-        specs = target_meshes(load_target(self.target), cube, R, t)
+        specs = target_meshes(load_target(self.target), cube, R, t, plate=self.plate)
         for k, p in enumerate(self.panels):
             specs.append(
                 panel(
@@ -97,6 +116,14 @@ class SceneDescription:
                     tuple(p["size_m"]),
                     band_nm,
                 )
+            )
+        for k, p in enumerate(self.struts):
+            start, end = (R @ np.asarray(p[key], float) + t for key in ("start_m", "end_m"))
+            specs.append(strut(f"strut{k}", start, end, p["radius_m"], p["material"], band_nm))
+        if self.earth is not None:
+            e = self.earth
+            specs.append(
+                earth(R @ np.asarray(e["nadir"], float), e["altitude_m"], band_nm, e.get("albedo"))
             )
         return specs
 
@@ -128,6 +155,24 @@ def _check_table(name, table, problems):
             problems.append(f"[{name}].{key} is {value!r}; expected a string")
 
 
+def _check_parts(name, data, required, problems):
+    """Check each ``[[name]]`` table: keys, material, and the required keys (with the
+    number of components of each list; 0 for a scalar). Returns the list of tables."""
+    parts = list(data.get(name, []))
+    for k, p in enumerate(parts):
+        _check_table(name, p, problems)
+        if p.get("material") not in MATERIALS:
+            problems.append(
+                f"{name} {k}: material {p.get('material')!r}; known: {sorted(MATERIALS)}"
+            )
+        for key, n in required.items():
+            if key not in p:
+                problems.append(f"{name} {k}: {key} is missing")
+            elif n and len(p[key]) != n:
+                problems.append(f"{name} {k}: {key} needs {n} numbers")
+    return parts
+
+
 def load_scene(source):
     """A SceneDescription from TOML text or a path; raises SceneError listing every problem."""
     where = "load_scene()"
@@ -144,7 +189,7 @@ def load_scene(source):
         raise SceneError(where, [f"not valid TOML: {e}"]) from None
     problems = []
     for key in data:
-        if key not in ("target", *_SCHEMA):
+        if key not in ("target", "plate", *_SCHEMA):
             problems.append(f"unknown key {key!r} at the top level")
     target = data.get("target")
     if not isinstance(target, str):
@@ -164,16 +209,25 @@ def load_scene(source):
     _check_table("laser", laser, problems)
     sun = dict(data.get("sun", {}))
     _check_table("sun", sun, problems)
-    panels = list(data.get("panel", []))
-    for k, p in enumerate(panels):
-        _check_table("panel", p, problems)
-        if p.get("material") not in MATERIALS:
-            problems.append(
-                f"panel {k}: material {p.get('material')!r}; known: {sorted(MATERIALS)}"
-            )
-        for key, n in (("centre_m", 3), ("normal", 3), ("size_m", 2)):
-            if len(p.get(key, [])) != n:
-                problems.append(f"panel {k}: {key} needs {n} numbers")
+    panels = _check_parts("panel", data, {"centre_m": 3, "normal": 3, "size_m": 2}, problems)
+    plate = data.get("plate")
+    if plate is not None and plate not in MATERIALS:
+        problems.append(f"plate is {plate!r}; expected a material, one of {sorted(MATERIALS)}")
+    struts = _check_parts("strut", data, {"start_m": 3, "end_m": 3, "radius_m": 0}, problems)
+    for k, p in enumerate(struts):
+        if all(k_ in p for k_ in ("start_m", "end_m")) and p["start_m"] == p["end_m"]:
+            problems.append(f"strut {k}: start_m and end_m are the same point")
+    earth_ = data.get("earth")
+    if earth_ is not None:
+        earth_ = dict(earth_)
+        _check_table("earth", earth_, problems)
+        if len(earth_.get("nadir", [])) != 3:
+            problems.append("[earth].nadir needs 3 numbers (toward the Earth's centre)")
+        if "altitude_m" not in earth_:
+            problems.append("[earth].altitude_m is missing")
+        albedo = earth_.get("albedo", 0.0)
+        if isinstance(albedo, int | float) and albedo > 1.0:
+            problems.append(f"[earth].albedo is {earth_['albedo']!r}; expected 0-1")
     if problems:
         raise SceneError(where, problems)
     template = CornerCube(
@@ -193,6 +247,9 @@ def load_scene(source):
         sun_direction=tuple(sun["direction"]) if "direction" in sun else None,
         sun_bandwidth_nm=float(sun.get("bandwidth_nm", 10.0)),
         panels=panels,
+        plate=plate,
+        struts=struts,
+        earth=earth_,
     )
 
 

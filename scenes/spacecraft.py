@@ -11,7 +11,16 @@ import numpy as np
 from avgsim.optics.spectra import metal_ior, solar_irradiance
 from avgsim.scenes.cornercube import MeshSpec
 
-__all__ = ["MATERIALS", "material_bsdf", "panel", "sun_emitter"]
+__all__ = [
+    "EARTH_ALBEDO",
+    "EARTH_RADIUS",
+    "MATERIALS",
+    "earth",
+    "material_bsdf",
+    "panel",
+    "strut",
+    "sun_emitter",
+]
 
 #: name -> {"kind": ..., band -> reflectance or parameters}
 MATERIALS = {
@@ -74,3 +83,46 @@ def sun_emitter(direction, band_nm, bandwidth_nm):
     d = d / np.linalg.norm(d)
     E = float(solar_irradiance(band_nm)) * float(bandwidth_nm)
     return {"type": "directional", "direction": d.tolist(), "irradiance": E}
+
+
+EARTH_RADIUS = 6.371e6  # m, mean
+EARTH_ALBEDO = {808.0: 0.30, 850.0: 0.30}  # illustrative mean NIR albedo (clouds and sea)
+
+
+def earth(nadir, altitude, band_nm, albedo=None):
+    """The Earth as a large diffuse sphere (a Mitsuba shape description, not a mesh).
+
+    ``nadir`` is the world direction toward the Earth's centre, ``altitude`` the height of
+    the world origin (the target) above the surface, metres. Float32 intersections on a
+    6371 km sphere are good to about a metre, which a diffuse background does not notice.
+    """
+    n = np.asarray(nadir, float) / np.linalg.norm(nadir)
+    a = EARTH_ALBEDO[float(band_nm)] if albedo is None else float(albedo)
+    if not 0.0 <= a <= 1.0:
+        raise ValueError(f"earth(): albedo is {a}; expected 0-1")
+    return {
+        "type": "sphere",
+        "center": (n * (EARTH_RADIUS + float(altitude))).tolist(),
+        "radius": EARTH_RADIUS,
+        "bsdf": {"type": "diffuse", "reflectance": a},
+    }
+
+
+def strut(name, start, end, radius, material, band_nm, segments=16):
+    """A cylindrical strut between two points (open tube, triangles), as a MeshSpec."""
+    p0, p1 = np.asarray(start, float), np.asarray(end, float)
+    axis = p1 - p0
+    length = np.linalg.norm(axis)
+    axis /= length
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(axis, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    ang = np.arange(segments) * 2 * np.pi / segments
+    ring = radius * (np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2)
+    verts = np.vstack([p0 + ring, p1 + ring])
+    faces = []
+    for i in range(segments):
+        j = (i + 1) % segments
+        faces += [(i, j, segments + j), (i, segments + j, segments + i)]  # outward normals
+    return MeshSpec(name, verts, np.array(faces), material_bsdf(material, band_nm))

@@ -10,11 +10,14 @@ import dataclasses
 import numpy as np
 
 from avgsim.scenes.cornercube import cube_to_world
+from avgsim.scenes.spacecraft import panel
 
 __all__ = ["target_meshes"]
 
 
-def target_meshes(target, cube, R_world_target, t_world_target, *, radius=None):
+def target_meshes(
+    target, cube, R_world_target, t_world_target, *, radius=None, plate=None, margin=0.02
+):
     """Mesh specifications of every reflector of ``target`` in the world.
 
     Parameters
@@ -26,6 +29,10 @@ def target_meshes(target, cube, R_world_target, t_world_target, *, radius=None):
         target's reflector diameter unless ``radius`` is given.
     R_world_target, t_world_target : (3, 3), (3,)
         The target's pose in the world: p_world = R p_target + t.
+    plate : str or None
+        Material (avgsim.scenes.MATERIALS) of a mounting plate behind the cubes: a flat
+        panel in the plane of the cubes' vertices, facing the sensor, covering the
+        reflectors' extent plus ``margin`` metres on each side. None: no plate.
     """
     R = np.asarray(R_world_target, float)
     t = np.asarray(t_world_target, float)
@@ -40,4 +47,16 @@ def target_meshes(target, cube, R_world_target, t_world_target, *, radius=None):
         for m in cube.meshes(R_cube, vertex):
             m.name = f"{target.names[k]}_{m.name}"
             out.append(m)
+    if plate is not None:
+        out.append(_plate(target, cube, R, t, axis, plate, margin))
     return out
+
+
+def _plate(target, cube, R, t, axis, material, margin):
+    p = np.asarray(target.p_target, float)
+    lo, hi = p[:, 1:].min(axis=0), p[:, 1:].max(axis=0)
+    size = hi - lo + 2.0 * (cube.radius * 2.0 + margin)
+    mid = np.array([p[:, 0].max(), *(0.5 * (lo + hi))])
+    # the plate sits a hair behind the deepest vertex so it never cuts a cube
+    centre = R @ mid + t - axis * (cube.depth * 1.001 + 1e-5)
+    return panel("plate", material, centre, axis, tuple(size), cube.band_nm, up=R @ [0.0, 0.0, 1.0])
