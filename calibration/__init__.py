@@ -1,0 +1,6 @@
+"""Studies that run the flight sensor against rendered frames: the closed-loop approach
+(the main job) and, on the same pieces, OCT fitting, tilt limits and distortion fits."""
+
+from avgsim.calibration.trajectory import Trajectory, TrajectoryError, approach, load_trajectory
+
+__all__ = ["Trajectory", "TrajectoryError", "approach", "load_trajectory"]

@@ -1,0 +1,214 @@
+"""Relative trajectories: where the target is, and how it is turned, seen from the sensor.
+
+A :class:`Trajectory` is a table of times with the target origin in the sensor frame
+(``t_sensor``, metres) and the attitude ``R_sensor_target`` at each; between samples the
+position is interpolated linearly and the attitude by spherical linear interpolation
+(scipy's Slerp). ``approach`` makes the demo's closing approach; ``load_trajectory`` reads a
+user's CSV (docs/approach.md gives the columns).
+"""
+
+import csv
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+__all__ = ["Trajectory", "TrajectoryError", "approach", "load_trajectory"]
+
+COLUMNS = ("time_s", "x_m", "y_m", "z_m", "pitch_deg", "yaw_deg", "roll_deg")
+_EULER = "YZX"  # R_sensor_target = Ry(pitch) Rz(yaw) Rx(roll), docs/conventions.md
+
+
+class TrajectoryError(ValueError):
+    """A trajectory (or its file) that cannot be used; the message says where and why."""
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Target poses in the sensor frame over time.
+
+    Attributes
+    ----------
+    time : (n,) float
+        Strictly increasing, s.
+    t_sensor : (n, 3) float
+        Target origin in the sensor frame, m.
+    R_sensor_target : (n, 3, 3) float
+    """
+
+    time: np.ndarray
+    t_sensor: np.ndarray
+    R_sensor_target: np.ndarray
+
+    def __post_init__(self):
+        t = np.asarray(self.time, float)
+        p = np.asarray(self.t_sensor, float)
+        R = np.asarray(self.R_sensor_target, float)
+        where = "Trajectory()"
+        if t.ndim != 1 or t.size < 2:
+            raise TrajectoryError(f"{where}: time has shape {t.shape}; expected (n,), n >= 2")
+        if p.shape != (t.size, 3) or R.shape != (t.size, 3, 3):
+            raise TrajectoryError(
+                f"{where}: t_sensor {p.shape} and R_sensor_target {R.shape} do not match "
+                f"time ({t.size},); expected ({t.size}, 3) and ({t.size}, 3, 3)"
+            )
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
+            raise TrajectoryError(f"{where}: non-finite values")
+        if np.any(np.diff(t) <= 0):
+            k = int(np.argmax(np.diff(t) <= 0)) + 1
+            raise TrajectoryError(f"{where}: time must increase; sample {k} is at {t[k]} s")
+        if np.any(p[:, 0] <= 0):
+            k = int(np.argmax(p[:, 0] <= 0))
+            raise TrajectoryError(
+                f"{where}: sample {k} puts the target behind the sensor (x = {p[k, 0]} m)"
+            )
+        object.__setattr__(self, "time", t)
+        object.__setattr__(self, "t_sensor", p)
+        object.__setattr__(self, "R_sensor_target", R)
+        object.__setattr__(self, "_slerp", Slerp(t, Rotation.from_matrix(R)))
+
+    @property
+    def start(self):
+        return float(self.time[0])
+
+    @property
+    def end(self):
+        return float(self.time[-1])
+
+    def range(self, time):
+        """Distance from the sensor to the target origin at ``time``, m."""
+        return np.linalg.norm(self.position(time), axis=-1)
+
+    def position(self, time):
+        """Target origin in the sensor frame at ``time`` (scalar or (m,)), m."""
+        time = self._check_time(time)
+        return np.stack([np.interp(time, self.time, self.t_sensor[:, k]) for k in range(3)], -1)
+
+    def attitude(self, time):
+        """R_sensor_target at ``time``."""
+        return self._slerp(self._check_time(time)).as_matrix()
+
+    def __call__(self, time):
+        """``(R_sensor_target, t_sensor)`` at ``time``: the pose callable of the frame
+        sources (avgsim.pipeline.synthetic.SpotFrameSource, RenderedFrameSource)."""
+        return self.attitude(time), self.position(time)
+
+    def euler_pyr(self, time):
+        """(pitch, yaw, roll) at ``time``, radians."""
+        return self._slerp(self._check_time(time)).as_euler(_EULER)
+
+    def _check_time(self, time):
+        time = np.asarray(time, float)
+        if np.any(time < self.time[0] - 1e-9) or np.any(time > self.time[-1] + 1e-9):
+            raise TrajectoryError(
+                f"Trajectory: time {time} s is outside the trajectory "
+                f"[{self.time[0]}, {self.time[-1]}] s"
+            )
+        return np.clip(time, self.time[0], self.time[-1])
+
+    # -- files -----------------------------------------------------------------------
+
+    def to_csv(self, path=None):
+        """The trajectory as CSV text (columns ``COLUMNS``, Euler angles in degrees); written
+        to ``path`` if given."""
+        pyr = np.degrees(Rotation.from_matrix(self.R_sensor_target).as_euler(_EULER))
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(COLUMNS)
+        for row in np.column_stack([self.time, self.t_sensor, pyr]):
+            w.writerow([repr(float(v)) for v in row])
+        text = buf.getvalue()
+        if path is not None:
+            Path(path).write_text(text)
+        return text
+
+
+def load_trajectory(source):
+    """A Trajectory from a CSV file (or its text): a header with the columns
+    ``time_s, x_m, y_m, z_m, pitch_deg, yaw_deg, roll_deg`` (any order; extra columns are
+    ignored), one row per sample: the target origin in the sensor frame and the attitude
+    as Euler pitch-yaw-roll (docs/conventions.md)."""
+    if isinstance(source, Path) or "\n" not in str(source):
+        where = f"load_trajectory({str(source)!r})"
+        try:
+            text = Path(source).read_text()
+        except OSError as e:
+            raise TrajectoryError(f"{where}: cannot read the file: {e.strerror}") from None
+    else:
+        where, text = "load_trajectory()", str(source)
+    rows = list(csv.reader(io.StringIO(text)))
+    rows = [r for r in rows if r and any(c.strip() for c in r)]
+    if not rows:
+        raise TrajectoryError(f"{where}: empty; expected a header {', '.join(COLUMNS)}")
+    header = [c.strip() for c in rows[0]]
+    missing = [c for c in COLUMNS if c not in header]
+    if missing:
+        raise TrajectoryError(
+            f"{where}: columns {missing} are missing; the header has {header}, expected "
+            f"{', '.join(COLUMNS)}"
+        )
+    idx = [header.index(c) for c in COLUMNS]
+    values = []
+    for n, r in enumerate(rows[1:], start=2):
+        try:
+            values.append([float(r[i]) for i in idx])
+        except (ValueError, IndexError):
+            raise TrajectoryError(f"{where}: line {n} is {r!r}; expected numbers") from None
+    if len(values) < 2:
+        raise TrajectoryError(f"{where}: {len(values)} samples; expected at least 2")
+    v = np.array(values)
+    R = Rotation.from_euler(_EULER, np.radians(v[:, 4:7])).as_matrix()
+    try:
+        return Trajectory(v[:, 0], v[:, 1:4], R)
+    except TrajectoryError as e:
+        raise TrajectoryError(f"{where}: {str(e).partition(': ')[2]}") from None
+
+
+def approach(
+    start_range=120.0,
+    end_range=3.0,
+    duration=20.0,
+    *,
+    los=(0.01, -0.008),
+    tilt_amplitude=0.14,
+    roll_amplitude=0.17,
+    max_rate=0.0175,
+    attitude=(0.0, 0.0, 0.0),
+    step=0.05,
+    seed=0,
+):
+    """A closing approach along a line of sight.
+
+    The range falls exponentially from ``start_range`` to ``end_range`` over ``duration``
+    seconds (closing speed proportional to range, as approach guidance commands it), the
+    line of sight is fixed at ``los = (azimuth, elevation)`` radians, and the target's
+    attitude wanders about ``attitude = (pitch, yaw, roll)``: on each axis a sum of two
+    sinusoids of random phase, with amplitude ``tilt_amplitude`` (pitch, yaw) or
+    ``roll_amplitude`` (roll) (defaults 8 and 10 deg), whose frequencies keep each axis's
+    rate at or below ``max_rate`` rad/s (default 1 deg/s). Samples every ``step`` seconds;
+    ``seed`` sets the phases.
+    """
+    for name, v in (("start_range", start_range), ("end_range", end_range)):
+        if not (np.isfinite(v) and v > 0):
+            raise TrajectoryError(f"approach(): {name} is {v}; expected > 0 m")
+    if not (np.isfinite(duration) and duration > 0 and step > 0):
+        raise TrajectoryError(f"approach(): duration {duration} s, step {step} s; expected > 0")
+    rng = np.random.default_rng(seed)
+    n = max(int(np.ceil(duration / step)), 1) + 1
+    t = np.linspace(0.0, duration, n)
+    r = start_range * (end_range / start_range) ** (t / duration)
+    az, el = los
+    # the unit vector of (az, el): az = atan2(v_y, v_x), el = asin(-v_z) (seed 002, eq 23)
+    u = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
+    angles = np.empty((n, 3))
+    for k, amp in enumerate((tilt_amplitude, tilt_amplitude, roll_amplitude)):
+        # two components of amp/2 each: the rate amp/2 (w1 + w2) stays <= max_rate
+        w = max_rate / max(amp, 1e-12) * rng.uniform(0.3, 1.0, 2)
+        phase = rng.uniform(0, 2 * np.pi, 2)
+        angles[:, k] = attitude[k] + 0.5 * amp * (
+            np.sin(w[0] * t + phase[0]) + np.sin(w[1] * t + phase[1])
+        )
+    R = Rotation.from_euler(_EULER, angles).as_matrix()
+    return Trajectory(t, r[:, None] * u, R)
