@@ -77,7 +77,7 @@ def trace_rays(scene, origins, directions, *, seed=0):
         mi.Vector3f(*(mi.Float(d[:, k]) for k in range(3))),
     )
     sampler = mi.load_dict({"type": "independent"})
-    sampler.seed(int(seed), n)
+    sampler.seed(int(seed) % 2**32, n)  # Mitsuba seeds are 32-bit
     L = scene.integrator().sample(scene, sampler, ray)[0]
     return np.asarray(L.numpy(), np.float64).reshape(-1)[:n]
 
@@ -206,7 +206,7 @@ def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, 
     # Independent samples: Mitsuba's stratified sampler, fed this wavefront layout, gave
     # batch totals correlated across seeds (spot totals 10-20% apart at "1%" error).
     sampler = mi.load_dict({"type": "independent"})
-    sampler.seed(int(seed), n)
+    sampler.seed(int(seed) % 2**32, n)  # Mitsuba seeds are 32-bit
     pix = dr.arange(mi.UInt32, n) // spp
     if box is not None:  # rectangles in raster order: coordinates by arithmetic, no gathers
         px, py = dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)

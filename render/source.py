@@ -1,0 +1,165 @@
+"""The rendered frame source: what the flight sensor sees, rendered for each request.
+
+``RenderedFrameSource(geometry, iload, pose)`` is called with the sensor's
+``ImagingRequest`` and returns the 8-bit foreground/background pair for the pose at the
+request's time: the linear layers (laser and sun at both bands) are rendered for the
+request's ROIs only in Track and for the full frame otherwise, the reflector spots are
+sampled adaptively, and ``ImagerModel.frame_pair`` composes them with the commanded
+laser powers and exposure (docs/approach.md).
+"""
+
+import numpy as np
+
+from avgsim.pipeline.azel import IdentityCorrection, azel_to_xy
+from avgsim.pipeline.pose import predict_azel
+from avgsim.scenes.target import target_meshes
+
+__all__ = ["RenderedFrameSource", "iload_geometry"]
+
+
+def iload_geometry(iload, cube, *, plate="black", extra=None):
+    """``geometry(band) -> MeshSpecs`` of an ILOAD's SRT and LRT (both Target Matrices share
+    the target frame, which is the world) with the filter evaluated at the band, plus
+    ``extra(band)`` (spacecraft panels, struts, the Earth) if given."""
+    import dataclasses
+
+    from avgsim.optics.spectra import filter_transmittance
+
+    def geometry(band):
+        c = dataclasses.replace(
+            cube, band_nm=float(band), window_transmittance=float(filter_transmittance(band))
+        )
+        specs = []
+        for role in ("srt", "lrt"):
+            meshes = target_meshes(getattr(iload, role), c, np.eye(3), np.zeros(3), plate=plate)
+            for m in meshes:
+                m.name = f"{role}_{m.name}"
+            specs += meshes
+        return specs + (list(extra(band)) if extra is not None else [])
+
+    return geometry
+
+
+class RenderedFrameSource:
+    """Frame pairs rendered for the flight sensor's requests.
+
+    Parameters
+    ----------
+    geometry : callable
+        ``geometry(band_nm) -> list of MeshSpec`` in the target frame (``iload_geometry``).
+    iload : avgsim.pipeline.Iload
+        Its Target Matrices place the reflector spots; its size is the frame's.
+    pose : callable
+        ``pose(time) -> (R_sensor_target, t_sensor)`` (an ``avgsim.calibration.Trajectory``).
+    camera : avgsim.optics.CameraModel, optional
+        Default: the pinhole of the ILOAD's imager (focal length and centre).
+    imager : avgsim.optics.imager.ImagerModel, optional
+    sun_direction : (3,), optional
+        Where sunlight travels, target frame; None: no sun.
+    spp : int
+        Rays per pixel away from the reflector spots.
+    spot_rel_error : float
+        Render noise of each spot total (relative standard error) the adaptive sampling stops at.
+    seed : int
+        Render and frame-noise seed; each request's time picks its own streams, so a rerun
+        gives the same frames.
+    keep_layers : bool
+        Keep the last request's layers in ``self.layers`` (for EXR output).
+    """
+
+    def __init__(
+        self,
+        geometry,
+        iload,
+        pose,
+        *,
+        camera=None,
+        imager=None,
+        sun_direction=None,
+        laser_offset=(0.0, 0.03, 0.0),
+        spp=4,
+        spot_rel_error=0.03,
+        seed=0,
+        keep_layers=False,
+    ):
+        from avgsim.optics.camera import CameraModel
+        from avgsim.optics.imager import ImagerModel
+
+        self.geometry, self.iload, self.pose = geometry, iload, pose
+        im = iload.imager
+        if camera is None:
+            if im.theta != 0.0 or not isinstance(im.correction, IdentityCorrection):
+                raise ValueError(
+                    "RenderedFrameSource(): the ILOAD's imager has a rotation or a distortion "
+                    "correction; pass the camera model it was calibrated from as camera="
+                )
+            camera = CameraModel.pinhole(
+                im.fl, cx=im.x0, cy=im.y0, imagersize=(iload.cols, iload.rows)
+            )
+        self.camera = camera
+        self.imager = imager or ImagerModel(rows=iload.rows, cols=iload.cols)
+        self.sun_direction = sun_direction
+        self.laser_offset = laser_offset
+        self.spp, self.spot_rel_error, self.seed = int(spp), float(spot_rel_error), int(seed)
+        self.keep_layers = keep_layers
+        self.layers = None
+        self.timing = {"render_s": 0.0, "compose_s": 0.0}
+
+    def spot_boxes(self, R_sensor_target, t_sensor, rois=None):
+        """Pixel boxes around every reflector's projection inside the frame (and inside
+        ``rois`` if given): the spot's image radius plus 3 px of blur and margin."""
+        rows, cols = self.iload.rows, self.iload.cols
+        boxes = []
+        for role in ("srt", "lrt"):
+            target = getattr(self.iload, role)
+            az, el = predict_azel(R_sensor_target, t_sensor, target.p_target)
+            x, y = azel_to_xy(az, el, self.iload.imager)
+            r_px = 0.5 * self.iload.imager.fl * target.reflector_diameter / np.linalg.norm(t_sensor)
+            h = int(np.ceil(r_px)) + 3
+            for xi, yi in zip(x, y, strict=True):
+                box = (np.floor(xi) - h, np.floor(yi) - h, np.ceil(xi) + h, np.ceil(yi) + h)
+                for r in rois if rois is not None else [(0, 0, cols - 1, rows - 1)]:
+                    b = tuple(
+                        int(v) for v in (*np.maximum(box[:2], r[:2]), *np.minimum(box[2:], r[2:]))
+                    )
+                    if b[0] <= b[2] and b[1] <= b[3]:
+                        boxes.append(b)
+        return boxes
+
+    def __call__(self, request):
+        import time
+
+        from avgsim.render.layers import render_layers
+
+        R_st, t_s = self.pose(request.time)
+        R_ws = np.asarray(R_st).T
+        t_ws = -R_ws @ np.asarray(t_s)
+        # one stream per request: the simulated time in microseconds, mixed with the seed
+        stream = self.seed * 1_000_003 + round(request.time * 1e6)
+        t0 = time.perf_counter()
+        layers = render_layers(
+            self.geometry,
+            self.camera,
+            R_world_sensor=R_ws,
+            t_world_sensor=t_ws,
+            laser_offset=self.laser_offset,
+            sun_direction=self.sun_direction,
+            spp=self.spp,
+            seed=stream % (2**31),
+            rois=request.rois,
+            spots=self.spot_boxes(R_st, t_s, request.rois),
+            spot_rel_error=self.spot_rel_error,
+        )
+        t1 = time.perf_counter()
+        fg, bg = self.imager.frame_pair(
+            layers,
+            self.camera,
+            fg_power=request.fg_power,
+            bg_power=request.bg_power,
+            fg_exposure=request.exposure,
+            seed=stream % (2**31),
+        )
+        self.timing["render_s"] += t1 - t0
+        self.timing["compose_s"] += time.perf_counter() - t1
+        self.layers = layers if self.keep_layers else None
+        return fg, bg
