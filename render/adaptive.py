@@ -10,35 +10,12 @@ import numpy as np
 
 from avgsim.render.trace import render_pixels
 
-__all__ = ["render_spot"]
+__all__ = ["render_spot", "render_spots"]
 
 
-def render_spot(
-    scene,
-    camera,
-    box,
-    *,
-    R_world_sensor,
-    t_world_sensor,
-    rel_error=0.01,
-    batch_spp=256,
-    min_batches=4,
-    max_batches=256,
-    seed=0,
-):
+def render_spot(scene, camera, box, **kwargs):
     """Render the pixels of ``box`` until the spot total's standard error is below
-    ``rel_error`` of the total.
-
-    Parameters
-    ----------
-    box : (x_min, y_min, x_max, y_max)
-        Pixels around the reflector's projection (inclusive).
-    rel_error : float
-        Target standard error of the spot total, relative.
-    batch_spp : int
-        Rays per pixel per batch (a perfect square stratifies them).
-    min_batches, max_batches : int
-        At least / at most this many batches (independent seeds).
+    ``rel_error`` of the total: ``render_spots`` for one box.
 
     Returns
     -------
@@ -51,13 +28,58 @@ def render_spot(
     spp : int
         Rays per pixel spent.
     """
-    x0, y0, x1, y1 = (int(v) for v in box)
-    ys, xs = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
-    pixels = np.stack([xs.ravel(), ys.ravel()], -1)
-    batches = []
-    totals = []
-    rel_se = np.inf
+    return render_spots(scene, camera, [box], **kwargs)[0]
+
+
+def render_spots(
+    scene,
+    camera,
+    boxes,
+    *,
+    R_world_sensor,
+    t_world_sensor,
+    rel_error=0.01,
+    abs_error=0.0,
+    batch_spp=256,
+    min_batches=4,
+    max_batches=256,
+    seed=0,
+):
+    """Render the pixels of every box, in shared batches, until each box's spot total has a
+    standard error below ``max(rel_error * total, abs_error)``; a box that has converged
+    leaves the batches.
+
+    Parameters
+    ----------
+    boxes : list of (x_min, y_min, x_max, y_max)
+        Pixels around the reflectors' projections (inclusive).
+    rel_error : float
+        Target standard error of each spot total, relative.
+    abs_error : float or (n,) array
+        Standard error (radiance summed over the box) that is good enough whatever the
+        total: a spot the filter blocks need not be known to 1% of almost nothing.
+    batch_spp : int
+        Rays per pixel per batch (a perfect square stratifies them).
+    min_batches, max_batches : int
+        At least / at most this many batches per box (independent seeds).
+
+    Returns
+    -------
+    list of (image, total, rel_se, spp), one per box, as ``render_spot``.
+    """
+    boxes = [tuple(int(v) for v in b) for b in boxes]
+    floor = np.broadcast_to(np.asarray(abs_error, float), (len(boxes),))
+    grids = []
+    for x0, y0, x1, y1 in boxes:
+        ys, xs = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
+        grids.append((ys.shape, np.stack([xs.ravel(), ys.ravel()], -1)))
+    batches = [[] for _ in boxes]
+    rel_se = np.full(len(boxes), np.inf)
+    active = list(range(len(boxes)))
     for k in range(int(max_batches)):
+        if not active:
+            break
+        pixels = np.concatenate([grids[i][1] for i in active])
         L = render_pixels(
             scene,
             camera,
@@ -67,13 +89,23 @@ def render_spot(
             spp=batch_spp,
             seed=int(seed) * 100003 + k,
         )
-        batches.append(L)
-        totals.append(L.sum())
-        if len(totals) >= min_batches:
-            mean = np.mean(totals)
-            se = np.std(totals, ddof=1) / np.sqrt(len(totals))
-            rel_se = se / mean if mean > 0 else np.inf
-            if rel_se <= rel_error:
-                break
-    image = np.mean(batches, axis=0).reshape(ys.shape)
-    return image, float(image.sum()), float(rel_se), len(batches) * int(batch_spp)
+        still = []
+        start = 0
+        for i in active:
+            n = len(grids[i][1])
+            batches[i].append(L[start : start + n])
+            start += n
+            if len(batches[i]) >= min_batches:
+                totals = [b.sum() for b in batches[i]]
+                mean = np.mean(totals)
+                se = np.std(totals, ddof=1) / np.sqrt(len(totals))
+                rel_se[i] = se / mean if mean > 0 else np.inf
+                if se <= max(rel_error * mean, floor[i]):
+                    continue
+            still.append(i)
+        active = still
+    out = []
+    for i, (shape, _) in enumerate(grids):
+        image = np.mean(batches[i], axis=0).reshape(shape)
+        out.append((image, float(image.sum()), float(rel_se[i]), len(batches[i]) * int(batch_spp)))
+    return out

@@ -7,7 +7,7 @@ rendering again (docs/render.md).
 
 import numpy as np
 
-from avgsim.render.adaptive import render_spot
+from avgsim.render.adaptive import render_spots
 from avgsim.render.build import scene_from_specs
 from avgsim.render.trace import render_image
 from avgsim.scenes.cornercube import disc_emitter, laser_radiance
@@ -53,8 +53,9 @@ def render_layers(
         The sensor's optical bandwidth per band, which sets how much sunlight it admits.
     spots : list of (x_min, y_min, x_max, y_max), optional
         Pixel boxes around the reflectors' projections. In the laser layers they are
-        rendered adaptively (``render_spot``) until each spot total's standard error is
-        below ``spot_rel_error``; elsewhere ``spp`` rays per pixel are used.
+        rendered adaptively (``render_spots``, in shared batches) until each spot total's
+        standard error is below ``spot_rel_error`` (for the bands after the first: of the
+        first band's total); elsewhere ``spp`` rays per pixel are used.
 
     Returns
     -------
@@ -72,22 +73,29 @@ def render_layers(
     )
     integrator = {"type": "path", "max_depth": int(max_depth)}
     kw = dict(R_world_sensor=R, t_world_sensor=t, spp=spp, rois=rois)
+    first_totals = None
     for band in bands:
         specs = list(geometry(band))
         tag = f"{band:g}"
         scene = scene_from_specs(specs + [laser], integrator=integrator)
         image = render_image(scene, camera, seed=seed, **kw)
-        for k, (x0, y0, x1, y1) in enumerate(spots or ()):
-            box_image, *_ = render_spot(
+        if spots:
+            # spots after the first band need only be known to rel_error of the first
+            # band's totals: the filter leaves almost nothing of them at 808 nm
+            results = render_spots(
                 scene,
                 camera,
-                (x0, y0, x1, y1),
+                spots,
                 R_world_sensor=R,
                 t_world_sensor=t,
                 rel_error=spot_rel_error,
-                seed=seed * 1009 + k + 1,
+                abs_error=0.0 if first_totals is None else spot_rel_error * first_totals,
+                seed=seed * 1009 + 1,
             )
-            image[y0 : y1 + 1, x0 : x1 + 1] = box_image
+            for (x0, y0, x1, y1), (box_image, *_) in zip(spots, results, strict=True):
+                image[y0 : y1 + 1, x0 : x1 + 1] = box_image
+            if first_totals is None:
+                first_totals = np.array([r[1] for r in results])
         layers[f"laser.{tag}"] = image
         if sun_direction is not None:
             sun = {"sun": sun_emitter(sun_direction, band, sun_bandwidth_nm)}

@@ -148,3 +148,28 @@ def test_layer_sets_sample_the_reflector_spots_adaptively():
     )
     total = layers["laser.850"][box[1] : box[3] + 1, box[0] : box[2] + 1].sum()
     assert total == pytest.approx(ref, rel=0.03 + 3 * ref_se)
+
+
+def test_shared_batches_give_each_spot_its_own_stopping_rule():
+    """Boxes sampled together: the cube's box converges as it does alone (the same totals
+    within their errors); the same box asked for an unreachable 1e-6 stops at the minimum
+    batches when an absolute floor allows it and runs to the limit when none does; an
+    empty box (no variance) stops at the minimum."""
+    from avgsim.render.adaptive import render_spot, render_spots
+
+    cube = CornerCube(0.01, kind="solid_metal", metal=None, spread_alpha=0.06)
+    scene, t_ws, (x0, y0) = cube_scene(cube, 30.0)
+    kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=t_ws, batch_spp=64, max_batches=12)
+    spot = (x0 - 3, y0 - 3, x0 + 3, y0 + 3)
+    sky = (x0 + 100, y0 + 100, x0 + 104, y0 + 104)
+    (img, total, rel_se, _), (_, sky_total, _, sky_spp) = render_spots(
+        scene, CAM, [spot, sky], rel_error=0.02, seed=2, **kw
+    )
+    _, alone, alone_se, _ = render_spot(scene, CAM, spot, rel_error=0.02, seed=7, **kw)
+    assert rel_se <= 0.02 and img.shape == (7, 7)
+    assert abs(total - alone) < 3 * np.hypot(rel_se * total, alone_se * alone)
+    assert sky_total == 0.0 and sky_spp == 4 * 64
+    (_, _, _, floored), (_, _, _, limit) = render_spots(
+        scene, CAM, [spot, spot], rel_error=1e-6, abs_error=[total, 0.0], seed=3, **kw
+    )
+    assert floored == 4 * 64 and limit == 12 * 64
