@@ -1,16 +1,19 @@
 """The rendered frame source in the flight sensor's loop: acquisition and track on rendered
 frames, against the trajectory's truth."""
 
+import csv
+
 import numpy as np
 import pytest
 
 from avgsim.calibration import approach
-from avgsim.pipeline import messages as msg
-from avgsim.pipeline.attitude import matrix_from_quaternion
+from avgsim.calibration.loop import COLUMNS, run_approach
 from avgsim.pipeline.azel import azel_to_xy
+from avgsim.pipeline.frames import read_frame
 from avgsim.pipeline.iload import default_iload
 from avgsim.pipeline.pose import predict_azel
 from avgsim.pipeline.sensor import Sensor
+from avgsim.render import read_layers
 from avgsim.render.source import RenderedFrameSource, iload_geometry
 from avgsim.scenes import CornerCube
 
@@ -19,35 +22,41 @@ CUBE = CornerCube(0.01, kind="solid_metal", spread_alpha=0.06)
 
 
 @pytest.fixture(scope="module")
-def loop():
-    tr = approach(30.0, 27.0, 1.5, seed=1)
-    src = RenderedFrameSource(iload_geometry(IL, CUBE), IL, tr, seed=1)
-    s = Sensor(IL)
-    s.command(msg.AcquisitionCommand(range_estimate=32.0))  # 7% off, as a host would give
-    rows = []
-    while s.time < 1.2:
-        req = s.request()
-        for r in s.step(*src(req)):
-            rows.append((req.time, s.mode, r))
-    return tr, rows
+def loop(tmp_path_factory):
+    out = tmp_path_factory.mktemp("approach")
+    tr = approach(30.0, 27.0, 1.3, seed=1)
+    src = RenderedFrameSource(iload_geometry(IL, CUBE), IL, tr, seed=1, keep_layers=True)
+    # the host's range estimate 7% off
+    result = run_approach(tr, src, Sensor(IL), range_estimate=32.0, out=out, save_every=5)
+    return tr, result, out
 
 
 def test_rendered_frames_are_acquired_and_tracked(loop):
-    tr, rows = loop
-    acq = [r for _, _, r in rows if isinstance(r, msg.AcquisitionResponse)]
-    track = [(t, r) for t, _, r in rows if isinstance(r, msg.TrackResponse)]
-    assert acq and acq[0].lrt_found  # the first full frame finds the LRT
-    assert len(track) >= 4
-    assert track[-1][1].targets[1, 1] == 1  # Pattern Confidence
-    for t, r in track:
-        lrt = r.targets[1]
-        assert lrt[0] == 1
-        R_true, t_true = tr(t)
-        # range and attitude against the truth: 1% and 1 deg (issue bound), both far tighter
-        assert abs(lrt[2] - np.linalg.norm(t_true)) < 0.01 * np.linalg.norm(t_true)
-        R_est = matrix_from_quaternion(lrt[5:9])
-        angle = np.arccos(np.clip((np.trace(R_est @ R_true.T) - 1) / 2, -1, 1))
-        assert np.degrees(angle) < 1.0
+    tr, result, _ = loop
+    modes = result.column("mode")
+    assert modes[0] == "acquisition" and result.rows[0]["found"] == 1  # first full frame
+    track = [r for r in result.rows if r["target"] == "lrt"]
+    assert len(track) >= 4 and track[-1]["confidence"] == 1  # Pattern Confidence
+    for r in track:
+        # range and attitude against the truth: 1% and 1 deg (issue bound)
+        assert abs(r["range_error_m"]) < 0.01 * r["range_true_m"]
+        assert r["attitude_error_deg"] < 1.0
+        assert r["wrong_pose"] == 0
+    # the truth in the table is the trajectory's
+    t = result.column("epoch_s")
+    np.testing.assert_allclose(result.column("range_true_m"), tr.range(t))
+
+
+def test_the_run_writes_its_table_frames_and_layers(loop):
+    _, result, out = loop
+    with open(out / "cycles.csv") as f:
+        table = list(csv.DictReader(f))
+    assert len(table) == len(result.rows) and tuple(table[0]) == COLUMNS
+    assert float(table[-1]["range_est_m"]) == pytest.approx(result.rows[-1]["range_est_m"])
+    fg = read_frame(out / "frames" / "cycle00000_fg.png")
+    assert fg.shape == (IL.rows, IL.cols) and fg.dtype == np.uint8
+    layers, meta = read_layers(out / "frames" / "cycle00005.exr")
+    assert {"laser.850", "laser.808"} <= set(layers) and meta["spp"] == 4
 
 
 def test_spot_boxes_hold_every_reflector_and_respect_rois():

@@ -1,0 +1,255 @@
+"""The closed-loop approach: the flight sensor flies a trajectory on rendered frames.
+
+``run_approach`` is the main job: cycle by cycle on the simulated clock the sensor says
+what it wants (OCT settings, ROIs in Track), the renderer produces the layers for the pose
+at that time, the imager composes the commanded pair, and the sensor steps. The run starts
+in Standby and commands Acquisition with a range estimate, as a host computer would.
+Every cycle becomes a row of truth against estimate (``COLUMNS``); the output folder gets
+the table, selected frames and layers, the trajectory, the inputs and a summary
+(docs/approach.md).
+"""
+
+import csv
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from avgsim.pipeline import messages as msg
+from avgsim.pipeline.attitude import euler_pyr_from_matrix, matrix_from_quaternion
+from avgsim.pipeline.azel import azel_from_v_sensor
+
+__all__ = ["COLUMNS", "ApproachResult", "cycle_row", "run_approach"]
+
+#: Columns of the per-cycle table; angles in degrees, lengths in metres, errors estimate
+#: minus truth (attitude_error_deg: the angle of R_est R_true^T). ``time_s`` is the cycle's
+#: exposure, ``epoch_s`` the time the truth columns (and the estimate) refer to: a Track
+#: response solves the Az/El averaged over its pair of 10 Hz cycles, so its epoch is the
+#: middle of the pair's exposures.
+COLUMNS = (
+    "cycle",
+    "time_s",
+    "epoch_s",
+    "mode",
+    "target",
+    "found",
+    "confidence",
+    "n_spots",
+    "tolerance_angle_deg",
+    "range_true_m",
+    "range_est_m",
+    "range_error_m",
+    "azimuth_true_deg",
+    "azimuth_est_deg",
+    "elevation_true_deg",
+    "elevation_est_deg",
+    "pitch_true_deg",
+    "pitch_est_deg",
+    "yaw_true_deg",
+    "yaw_est_deg",
+    "roll_true_deg",
+    "roll_est_deg",
+    "attitude_error_deg",
+    "wrong_pose",
+)
+
+#: A confident pose is "wrong" when it is off by more than this (range relative, attitude).
+WRONG_RANGE, WRONG_ATTITUDE_DEG = 0.05, 5.0
+
+
+def cycle_row(cycle, time_s, epoch_s, mode, responses, R_true, t_true, *, srt_below_m=10.0):
+    """One table row: the truth at ``epoch_s``, and the estimate of the cycle's
+    Track response (the SRT's row when it is found and the LRT's is not, or when the range
+    is below ``srt_below_m``; the LRT's otherwise)."""
+    az, el = azel_from_v_sensor(t_true)
+    pyr = np.degrees(euler_pyr_from_matrix(R_true))
+    rng = float(np.linalg.norm(t_true))
+    row = dict.fromkeys(COLUMNS, math.nan)
+    row.update(
+        cycle=cycle,
+        time_s=time_s,
+        epoch_s=epoch_s,
+        mode=mode,
+        target="",
+        found=0,
+        confidence=0,
+        range_true_m=rng,
+        azimuth_true_deg=math.degrees(az),
+        elevation_true_deg=math.degrees(el),
+        pitch_true_deg=pyr[0],
+        yaw_true_deg=pyr[1],
+        roll_true_deg=pyr[2],
+        wrong_pose=0,
+    )
+    track = [r for r in responses if isinstance(r, msg.TrackResponse)]
+    acq = [r for r in responses if isinstance(r, msg.AcquisitionResponse)]
+    if acq:
+        row["n_spots"] = acq[-1].n_spots
+        row["found"] = int(acq[-1].srt_found or acq[-1].lrt_found)
+    if not track:
+        return row
+    t = track[-1].targets  # rows SRT, LRT; columns messages.TRACK_COLUMNS
+    found = t[:, 0] > 0
+    if not found.any():
+        return row
+    k = 0 if found[0] and (not found[1] or t[0, 2] < srt_below_m) else 1
+    est = t[k]
+    R_est = matrix_from_quaternion(est[5:9])
+    pyr_est = np.degrees(euler_pyr_from_matrix(R_est))
+    cos = np.clip((np.trace(R_est @ np.asarray(R_true).T) - 1) / 2, -1.0, 1.0)
+    att_err = math.degrees(math.acos(cos))
+    row.update(
+        target=("srt", "lrt")[k],
+        found=1,
+        confidence=int(est[1]),
+        n_spots=int(est[10]),
+        tolerance_angle_deg=math.degrees(est[9]),
+        range_est_m=est[2],
+        range_error_m=est[2] - rng,
+        azimuth_est_deg=math.degrees(est[3]),
+        elevation_est_deg=math.degrees(est[4]),
+        pitch_est_deg=pyr_est[0],
+        yaw_est_deg=pyr_est[1],
+        roll_est_deg=pyr_est[2],
+        attitude_error_deg=att_err,
+        wrong_pose=int(
+            est[1] > 0 and (abs(est[2] - rng) > WRONG_RANGE * rng or att_err > WRONG_ATTITUDE_DEG)
+        ),
+    )
+    return row
+
+
+@dataclass
+class ApproachResult:
+    """What a run produced: the per-cycle rows, timings, and whether it was interrupted."""
+
+    rows: list = field(default_factory=list)
+    timing: dict = field(default_factory=dict)
+    interrupted: bool = False
+    out: Path | None = None
+
+    def column(self, name):
+        return np.array([r[name] for r in self.rows])
+
+
+def write_table(path, rows):
+    """The per-cycle table as CSV (``COLUMNS``; NaN where a cycle has no estimate)."""
+    tmp = Path(path).with_suffix(".csv.part")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS, lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (repr(float(v)) if isinstance(v, float) else v) for k, v in r.items()})
+    tmp.replace(path)
+
+
+def run_approach(
+    trajectory,
+    source,
+    sensor,
+    *,
+    range_estimate=None,
+    max_cycles=None,
+    out=None,
+    save_every=0,
+    progress=None,
+):
+    """Fly ``trajectory`` with ``sensor`` on frames from ``source``.
+
+    Parameters
+    ----------
+    trajectory : avgsim.calibration.Trajectory
+        The truth; the run ends at its last sample (or after ``max_cycles``).
+    source : callable
+        ``source(request) -> (fg, bg)``: a RenderedFrameSource (or any frame source).
+    sensor : avgsim.pipeline.sensor.Sensor
+        In Standby; the run commands Acquisition.
+    range_estimate : float, optional
+        The host's range estimate for the Acquisition command (default: the true range at
+        the start).
+    out : path, optional
+        Output folder: ``cycles.csv`` (rewritten as the run goes, so an interrupted run
+        leaves a valid table), ``frames/`` (PNG pairs, and the layers as EXR when the source
+        keeps them, every ``save_every`` cycles; 0: none).
+    progress : callable, optional
+        ``progress(cycle, time_s, mode)`` after each cycle.
+
+    Returns
+    -------
+    ApproachResult
+    """
+    from avgsim.pipeline.frames import write_png
+
+    if sensor.mode != "standby":
+        raise ValueError(f"run_approach(): the sensor is in {sensor.mode} mode; expected standby")
+    est = float(trajectory.range(trajectory.start)) if range_estimate is None else range_estimate
+    sensor.command(msg.AcquisitionCommand(range_estimate=est))
+    out = None if out is None else Path(out)
+    if out is not None:
+        (out / "frames").mkdir(parents=True, exist_ok=True)
+    result = ApproachResult(out=out)
+    timing = {"render_compose_s": 0.0, "pipeline_s": 0.0}
+    t_start = trajectory.start
+    cycle = 0
+    t_prev = None
+    try:
+        while max_cycles is None or cycle < max_cycles:
+            request = sensor.request()
+            if request is None or t_start + request.time > trajectory.end:
+                break
+            t_abs = t_start + request.time
+            t0 = time.perf_counter()
+            fg, bg = source(_shifted(request, t_abs))
+            t1 = time.perf_counter()
+            mode = sensor.mode
+            responses = sensor.step(fg, bg)
+            t2 = time.perf_counter()
+            timing["render_compose_s"] += t1 - t0
+            timing["pipeline_s"] += t2 - t1
+            paired = any(isinstance(r, msg.TrackResponse) for r in responses)
+            epoch = 0.5 * (t_prev + t_abs) if paired and t_prev is not None else t_abs
+            R, t = trajectory(epoch)
+            result.rows.append(cycle_row(cycle, t_abs, epoch, mode, responses, R, t))
+            t_prev = t_abs
+            if out is not None and save_every and cycle % save_every == 0:
+                write_png(out / "frames" / f"cycle{cycle:05d}_fg.png", fg)
+                write_png(out / "frames" / f"cycle{cycle:05d}_bg.png", bg)
+                layers = getattr(source, "layers", None)
+                if layers:
+                    _write_layers(out / "frames" / f"cycle{cycle:05d}.exr", layers, source, R, t)
+            cycle += 1
+            if progress is not None:
+                progress(cycle, t_abs, mode)
+            if out is not None and (cycle % 10 == 0):
+                write_table(out / "cycles.csv", result.rows)
+    except KeyboardInterrupt:
+        result.interrupted = True
+    timing["cycles"] = cycle
+    result.timing = timing
+    if out is not None:
+        write_table(out / "cycles.csv", result.rows)
+        (out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
+    return result
+
+
+def _shifted(request, t_abs):
+    import dataclasses
+
+    return dataclasses.replace(request, time=t_abs)
+
+
+def _write_layers(path, layers, source, R_sensor_target, t_sensor):
+    from avgsim.render.exr import render_metadata, write_layers
+
+    R_ws = np.asarray(R_sensor_target).T
+    meta = render_metadata(
+        camera=source.camera,
+        R_world_sensor=R_ws,
+        t_world_sensor=-R_ws @ np.asarray(t_sensor),
+        spp=source.spp,
+        seed=source.seed,
+    )
+    write_layers(path, layers, metadata=meta)

@@ -1,0 +1,62 @@
+"""The approach runner on drawn spots (fast): determinism, interruption, the table's truth."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from avgsim.calibration import approach
+from avgsim.calibration.loop import COLUMNS, run_approach
+from avgsim.pipeline import messages as msg
+from avgsim.pipeline.iload import default_iload
+from avgsim.pipeline.sensor import Sensor
+from avgsim.pipeline.synthetic import SpotFrameSource
+
+IL = default_iload()
+
+
+def fly(seed, out=None, **kw):
+    tr = approach(60.0, 20.0, 3.0, seed=seed)
+    src = SpotFrameSource(IL, tr, seed=seed)
+    return tr, run_approach(tr, src, Sensor(IL), out=out, **kw)
+
+
+def test_same_seed_same_table(tmp_path):
+    _, a = fly(3, tmp_path / "a")
+    fly(3, tmp_path / "b")
+    assert (tmp_path / "a" / "cycles.csv").read_text() == (
+        tmp_path / "b" / "cycles.csv"
+    ).read_text()
+    est = a.column("range_est_m")
+    assert np.isfinite(est).sum() > 5  # it tracked
+
+
+def test_estimates_follow_the_truth_and_none_is_confidently_wrong():
+    tr, r = fly(5)
+    ok = np.isfinite(r.column("range_est_m"))
+    err = np.abs(r.column("range_error_m")[ok]) / r.column("range_true_m")[ok]
+    assert err.max() < 0.003  # measured 0.1% (seeds 5, 6)
+    assert r.column("attitude_error_deg")[ok].max() < 0.5  # measured 0.1-0.22 deg
+    assert r.column("wrong_pose").sum() == 0
+    assert r.column("time_s")[-1] <= tr.end
+
+
+def test_ctrl_c_leaves_a_valid_partial_table(tmp_path):
+    def interrupt(cycle, t, mode):
+        if cycle == 7:
+            raise KeyboardInterrupt
+
+    _, r = fly(2, tmp_path, progress=interrupt)
+    assert r.interrupted and len(r.rows) == 7
+    with open(tmp_path / "cycles.csv") as f:
+        table = list(csv.DictReader(f))
+    assert len(table) == 7 and tuple(table[0]) == COLUMNS
+    assert not list(tmp_path.glob("*.part"))
+
+
+def test_the_sensor_must_start_in_standby():
+    tr = approach(60.0, 20.0, 3.0)
+    s = Sensor(IL)
+    s.command(msg.AcquisitionCommand(range_estimate=50.0))
+    with pytest.raises(ValueError, match="standby"):
+        run_approach(tr, SpotFrameSource(IL, tr), s)
