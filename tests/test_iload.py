@@ -1,6 +1,7 @@
 """ILOAD: TOML and binary round trips, validation, OCT interpolation, ROI margin."""
 
 import math
+import re
 import zlib
 
 import numpy as np
@@ -68,8 +69,9 @@ def test_each_problem_gets_its_own_message(changes, message):
 def test_all_problems_are_listed_at_once():
     text = default_iload().to_toml()
     text = text.replace("range_gate = 0.25", "range_gate = 0.25\nwarp_drive = 9")
-    text = text.replace("threshold_dn = [20.0", "threshold_dn = [-5.0")
-    text = text.replace("fg_power_w = [0.02", "fg_power_w = [0.0")
+    # the first entries of two OCT columns made invalid, whatever the shipped values
+    text = re.sub(r"threshold_dn = \[[0-9.e+-]+", "threshold_dn = [-5.0", text)
+    text = re.sub(r"fg_power_w = \[[0-9.e+-]+", "fg_power_w = [0.0", text)
     text = text.replace("p_target = [[0.1, 0.0, -0.075]", "p_target = [[0.1, 0.0, 0.0]", 1)
     text = text.replace(
         "[0.1, -0.065, 0.045], [0.1, 0.08, 0.04], [0.0, 0.0, 0.0]]",
