@@ -34,6 +34,7 @@ def render_layers(
     max_depth=8,
     spots=None,
     spot_rel_error=0.01,
+    spot_batch_spp=256,
 ):
     """Render the layer set ``{"laser.<band>", "sun.<band>"}`` of a scene.
 
@@ -55,7 +56,8 @@ def render_layers(
         Pixel boxes around the reflectors' projections. In the laser layers they are
         rendered adaptively (``render_spots``, in shared batches) until each spot total's
         standard error is below ``spot_rel_error`` (for the bands after the first: of the
-        first band's total); elsewhere ``spp`` rays per pixel are used.
+        first band's total), ``spot_batch_spp`` rays per pixel per batch; elsewhere ``spp``
+        rays per pixel are used.
 
     Returns
     -------
@@ -90,6 +92,7 @@ def render_layers(
                 t_world_sensor=t,
                 rel_error=spot_rel_error,
                 abs_error=0.0 if first_totals is None else spot_rel_error * first_totals,
+                batch_spp=spot_batch_spp,
                 seed=seed * 1009 + 1,
             )
             for (x0, y0, x1, y1), (box_image, *_) in zip(spots, results, strict=True):

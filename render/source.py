@@ -60,6 +60,8 @@ class RenderedFrameSource:
         Rays per pixel away from the reflector spots.
     spot_rel_error : float
         Render noise of each spot total (relative standard error) the adaptive sampling stops at.
+    spot_batch_spp : int
+        Rays per pixel per adaptive batch (at least four batches are rendered).
     seed : int
         Render and frame-noise seed; each request's time picks its own streams, so a rerun
         gives the same frames.
@@ -79,6 +81,7 @@ class RenderedFrameSource:
         laser_offset=(0.0, 0.03, 0.0),
         spp=4,
         spot_rel_error=0.03,
+        spot_batch_spp=64,
         seed=0,
         keep_layers=False,
     ):
@@ -101,6 +104,7 @@ class RenderedFrameSource:
         self.sun_direction = sun_direction
         self.laser_offset = laser_offset
         self.spp, self.spot_rel_error, self.seed = int(spp), float(spot_rel_error), int(seed)
+        self.spot_batch_spp = int(spot_batch_spp)
         self.keep_layers = keep_layers
         self.layers = None
         self.timing = {"render_s": 0.0, "compose_s": 0.0}
@@ -149,6 +153,7 @@ class RenderedFrameSource:
             rois=request.rois,
             spots=self.spot_boxes(R_st, t_s, request.rois),
             spot_rel_error=self.spot_rel_error,
+            spot_batch_spp=self.spot_batch_spp,
         )
         t1 = time.perf_counter()
         fg, bg = self.imager.frame_pair(
