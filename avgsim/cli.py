@@ -4,6 +4,7 @@ import os
 import platform
 import time
 from importlib import metadata
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -40,7 +41,7 @@ def _demo_frames(seed, n_spots, noise_dn):
 
 
 @app.command()
-def demo(
+def cycle(
     seed: Annotated[int, typer.Option(help="Seed of the generated frame pair.")] = 1,
     spots: Annotated[int, typer.Option(min=1, max=50, help="Reflector spots to generate.")] = 8,
     threshold: Annotated[
@@ -91,6 +92,184 @@ def demo(
         f"Spot Cluster Centroid (eqs 6-12): {c.n_pixels} lit pixels, mean intensity "
         f"{c.mean_intensity:.1f} DN, X {c.x_centroid:.3f}, Y {c.y_centroid:.3f}, "
         f"Az {np.degrees(caz):.4f} deg, El {np.degrees(cel):.4f} deg"
+    )
+
+
+def _versions():
+    out = {}
+    for dist in ("avgsim", "numpy", "scipy", "numba", "mitsuba", "drjit", "mrcal"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def _fail(message):
+    typer.echo(f"avgsim: {message}", err=True)
+    raise typer.Exit(2)
+
+
+@app.command()
+def approach(
+    out: Annotated[Path, typer.Option(help="Output folder (must be new or empty).")] = Path(
+        "approach-out"
+    ),
+    start_range: Annotated[float, typer.Option(min=1.5, max=300.0, help="Start range, m.")] = 120.0,
+    end_range: Annotated[float, typer.Option(min=1.5, max=300.0, help="End range, m.")] = 3.0,
+    duration: Annotated[float, typer.Option(min=0.2, help="Simulated seconds.")] = 12.0,
+    trajectory: Annotated[
+        Path | None,
+        typer.Option(help="Trajectory CSV (time_s, x_m, y_m, z_m, pitch/yaw/roll_deg) instead."),
+    ] = None,
+    range_estimate: Annotated[
+        float | None,
+        typer.Option(help="Host's range estimate for Acquisition, m (default: truth)."),
+    ] = None,
+    cube: Annotated[str, typer.Option(help="Reflector kind: hollow, solid_tir, solid_metal.")] = (
+        "solid_metal"
+    ),
+    spread_alpha: Annotated[float, typer.Option(min=0.0, help="Return spread (Beckmann).")] = 0.06,
+    spp: Annotated[int, typer.Option(min=1, help="Rays per pixel away from the spots.")] = 4,
+    save_every: Annotated[
+        int, typer.Option(min=0, help="Save frames every N cycles (0: none).")
+    ] = 20,
+    max_cycles: Annotated[int | None, typer.Option(min=1, help="Stop after N cycles.")] = None,
+    seed: Annotated[int, typer.Option(help="Trajectory, render and noise seed.")] = 1,
+    overwrite: Annotated[bool, typer.Option(help="Write into a non-empty output folder.")] = False,
+):
+    """Fly the flight sensor through an approach on rendered frames; write the per-cycle
+    truth-vs-estimate table, frames, layers and a summary to OUT (docs/approach.md)."""
+    from avgsim.calibration import TrajectoryError, load_trajectory, run_approach
+    from avgsim.calibration import approach as make_approach
+    from avgsim.calibration.summary import summary_markdown
+    from avgsim.pipeline.iload import default_iload
+    from avgsim.pipeline.sensor import Sensor
+    from avgsim.scenes import KINDS, CornerCube
+
+    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not overwrite)):
+        _fail(f"approach: {out} exists and is not an empty folder; choose another or --overwrite")
+    if cube not in KINDS:
+        _fail(f"approach: --cube is {cube!r}; expected one of {', '.join(KINDS)}")
+    try:
+        if trajectory is not None:
+            tr = load_trajectory(trajectory)
+        else:
+            tr = make_approach(start_range, end_range, duration, seed=seed)
+    except TrajectoryError as e:
+        _fail(str(e))
+    from avgsim.render import use_variant
+    from avgsim.render.source import RenderedFrameSource, iload_geometry
+
+    variant = use_variant()
+    il = default_iload()
+    geometry = iload_geometry(il, CornerCube(0.01, kind=cube, spread_alpha=spread_alpha))
+    source = RenderedFrameSource(geometry, il, tr, spp=spp, seed=seed, keep_layers=save_every > 0)
+    out.mkdir(parents=True, exist_ok=True)
+    tr.to_csv(out / "trajectory.csv")
+    config = {
+        "start_range": start_range,
+        "end_range": end_range,
+        "duration": duration,
+        "trajectory": str(trajectory) if trajectory else "",
+        "range_estimate": range_estimate if range_estimate is not None else "",
+        "cube": cube,
+        "spread_alpha": spread_alpha,
+        "spp": spp,
+        "save_every": save_every,
+        "max_cycles": max_cycles or 0,
+        "seed": seed,
+        "iload": il.name,
+        "variant": variant,
+    }
+    text = "# avgsim approach: the inputs of this run\n[config]\n"
+    text += "".join(f"{k} = {_toml(v)}\n" for k, v in config.items())
+    text += "\n[versions]\n" + "".join(f'{k} = "{v}"\n' for k, v in _versions().items())
+    (out / "config.toml").write_text(text)
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    n_expected = max_cycles or int(10 * (tr.end - tr.start)) + 1
+    t0 = time.perf_counter()
+    with Progress(
+        TextColumn("[bold]approach"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} cycles"),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        transient=False,
+    ) as bar:
+        task = bar.add_task("cycles", total=n_expected, info="")
+
+        def progress(cycle, t, mode):
+            rate = cycle / max(time.perf_counter() - t0, 1e-9)
+            rng = float(tr.range(t))
+            bar.update(task, completed=cycle, info=f"{mode:<11} {rng:6.1f} m  {rate:.2f} cyc/s")
+
+        result = run_approach(
+            tr,
+            source,
+            Sensor(il),
+            range_estimate=range_estimate,
+            max_cycles=max_cycles,
+            out=out,
+            save_every=save_every,
+            progress=progress,
+        )
+    wall = time.perf_counter() - t0
+    notes = [
+        f"Trajectory: {'file ' + str(trajectory) if trajectory else 'approach'} "
+        f"{tr.range(tr.start):.1f} m to {tr.range(tr.end):.1f} m over {tr.end - tr.start:g} s; "
+        f"cube {cube}, spread alpha {spread_alpha:g}, seed {seed}, {variant}; "
+        f"wall time {wall:.1f} s.",
+    ]
+    md = summary_markdown(
+        result.rows,
+        title="avgsim approach",
+        timing=result.timing,
+        interrupted=result.interrupted,
+        notes=notes,
+    )
+    (out / "summary.md").write_text(md)
+    typer.echo(md)
+    typer.echo(f"Wrote {out}/: cycles.csv, summary.md, config.toml, trajectory.csv, frames/")
+    if result.interrupted:
+        raise typer.Exit(130)
+
+
+def _toml(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option(help="Output folder (replaced files only).")] = Path(
+        "demo-out"
+    ),
+    max_cycles: Annotated[int | None, typer.Option(min=1, help="Stop after N cycles.")] = None,
+    seed: Annotated[int, typer.Option(help="Trajectory, render and noise seed.")] = 1,
+):
+    """The main job with its embedded default: an Orbital Express-like approach from 120 m
+    to 3 m in 10 simulated seconds (about 100 cycles), rendered, flown by the flight
+    sensor; the output goes to OUT (see `avgsim approach --help` for every option)."""
+    approach(
+        out=out,
+        start_range=120.0,
+        end_range=3.0,
+        duration=10.0,
+        trajectory=None,
+        range_estimate=None,
+        cube="solid_metal",
+        spread_alpha=0.06,
+        spp=4,
+        save_every=20,
+        max_cycles=max_cycles,
+        seed=seed,
+        overwrite=True,
     )
 
 

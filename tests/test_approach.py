@@ -60,3 +60,27 @@ def test_the_sensor_must_start_in_standby():
     s.command(msg.AcquisitionCommand(range_estimate=50.0))
     with pytest.raises(ValueError, match="standby"):
         run_approach(tr, SpotFrameSource(IL, tr), s)
+
+
+def test_band_statistics_by_hand():
+    from avgsim.calibration.summary import band_statistics, summary_markdown
+
+    def row(r, err, att, conf=1, wrong=0):
+        return {
+            "range_true_m": r,
+            "range_error_m": err,
+            "attitude_error_deg": att,
+            "confidence": conf,
+            "wrong_pose": wrong,
+            "mode": "track",
+        }
+
+    rows = [row(20.0, 0.03, 0.1), row(25.0, -0.04, 0.2, wrong=1), row(50.0, np.nan, np.nan, 0)]
+    a, b = band_statistics(rows)
+    assert a["band_m"] == "10-30" and (a["cycles"], a["poses"], a["wrong"]) == (2, 2, 1)
+    assert a["range_rms_m"] == pytest.approx(np.sqrt((0.03**2 + 0.04**2) / 2))
+    assert a["range_max_pct"] == pytest.approx(100 * 0.04 / 25.0)
+    assert a["attitude_max_deg"] == pytest.approx(0.2)
+    assert b["band_m"] == "30-60" and b["poses"] == 0 and np.isnan(b["range_rms_m"])
+    md = summary_markdown(rows, title="t", interrupted=True)
+    assert "Interrupted" in md and "| 10-30 | 2 | 2 | 2 | 1 |" in md
