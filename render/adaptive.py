@@ -47,7 +47,7 @@ def render_spots(
 ):
     """Render the pixels of every box, in shared batches, until each box's spot total has a
     standard error below ``max(rel_error * total, abs_error)``; a box that has converged
-    leaves the batches.
+    leaves the batches. Batches come ``min_batches`` to a launch.
 
     Parameters
     ----------
@@ -76,24 +76,28 @@ def render_spots(
     batches = [[] for _ in boxes]
     rel_se = np.full(len(boxes), np.inf)
     active = list(range(len(boxes)))
-    for k in range(int(max_batches)):
-        if not active:
-            break
-        pixels = np.concatenate([grids[i][1] for i in active])
+    k = 0
+    # Each launch holds min_batches replicas of the active boxes' pixels: the replicas get
+    # independent samples (their ray indices differ), so they are independent batches, and
+    # one launch instead of min_batches saves the integrator's per-launch tracing (~70 ms).
+    while active and len(batches[active[0]]) < max_batches:
+        reps = min(int(min_batches), int(max_batches) - len(batches[active[0]]))
+        block = np.concatenate([grids[i][1] for i in active])
         L = render_pixels(
             scene,
             camera,
-            pixels,
+            np.tile(block, (reps, 1)),
             R_world_sensor=R_world_sensor,
             t_world_sensor=t_world_sensor,
             spp=batch_spp,
             seed=int(seed) * 100003 + k,
-        )
+        ).reshape(reps, len(block))
+        k += 1
         still = []
         start = 0
         for i in active:
             n = len(grids[i][1])
-            batches[i].append(L[start : start + n])
+            batches[i].extend(L[:, start : start + n])
             start += n
             if len(batches[i]) >= min_batches:
                 totals = [b.sum() for b in batches[i]]

@@ -159,7 +159,7 @@ def test_shared_batches_give_each_spot_its_own_stopping_rule():
 
     cube = CornerCube(0.01, kind="solid_metal", metal=None, spread_alpha=0.06)
     scene, t_ws, (x0, y0) = cube_scene(cube, 30.0)
-    kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=t_ws, batch_spp=64, max_batches=12)
+    kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=t_ws, batch_spp=64, max_batches=64)
     spot = (x0 - 3, y0 - 3, x0 + 3, y0 + 3)
     sky = (x0 + 100, y0 + 100, x0 + 104, y0 + 104)
     (img, total, rel_se, _), (_, sky_total, _, sky_spp) = render_spots(
@@ -170,6 +170,12 @@ def test_shared_batches_give_each_spot_its_own_stopping_rule():
     assert abs(total - alone) < 3 * np.hypot(rel_se * total, alone_se * alone)
     assert sky_total == 0.0 and sky_spp == 4 * 64
     (_, _, _, floored), (_, _, _, limit) = render_spots(
-        scene, CAM, [spot, spot], rel_error=1e-6, abs_error=[total, 0.0], seed=3, **kw
+        scene,
+        CAM,
+        [spot, spot],
+        rel_error=1e-6,
+        abs_error=[total, 0.0],
+        seed=3,
+        **kw | {"max_batches": 12},
     )
     assert floored == 4 * 64 and limit == 12 * 64
