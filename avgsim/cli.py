@@ -232,7 +232,10 @@ def approach(
     )
     (out / "summary.md").write_text(md)
     typer.echo(md)
-    typer.echo(f"Wrote {out}/: cycles.csv, summary.md, config.toml, trajectory.csv, frames/")
+    typer.echo(
+        f"Wrote {out}/: cycles.csv, cycles.parquet, summary.md, range.png, errors.png, "
+        "modes.png, config.toml, trajectory.csv, frames/"
+    )
     if result.interrupted:
         raise typer.Exit(130)
 

@@ -135,6 +135,28 @@ class ApproachResult:
         return np.array([r[name] for r in self.rows])
 
 
+def write_parquet(path, rows):
+    """The per-cycle table as Parquet (typed columns: ``mode`` and ``target`` strings,
+    flags and counts integers, the rest float64)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    text = ("mode", "target")
+    ints = ("cycle", "found", "confidence", "wrong_pose")
+    arrays = {}
+    for k in COLUMNS:
+        v = [r[k] for r in rows]
+        if k in text:
+            arrays[k] = pa.array(v, pa.string())
+        elif k in ints:
+            arrays[k] = pa.array(v, pa.int64())
+        else:
+            arrays[k] = pa.array(np.asarray(v, float), pa.float64())
+    tmp = Path(path).with_suffix(".parquet.part")
+    pq.write_table(pa.table(arrays), tmp)
+    tmp.replace(path)
+
+
 def write_table(path, rows):
     """The per-cycle table as CSV (``COLUMNS``; NaN where a cycle has no estimate)."""
     tmp = Path(path).with_suffix(".csv.part")
@@ -172,8 +194,9 @@ def run_approach(
         the start).
     out : path, optional
         Output folder: ``cycles.csv`` (rewritten as the run goes, so an interrupted run
-        leaves a valid table), ``frames/`` (PNG pairs, and the layers as EXR when the source
-        keeps them, every ``save_every`` cycles; 0: none).
+        leaves a valid table), ``cycles.parquet`` and the plots (``range.png``,
+        ``errors.png``, ``modes.png``) at the end, ``frames/`` (PNG pairs, and the layers
+        as EXR when the source keeps them, every ``save_every`` cycles; 0: none).
     progress : callable, optional
         ``progress(cycle, time_s, mode)`` after each cycle.
 
@@ -230,7 +253,11 @@ def run_approach(
     timing["cycles"] = cycle
     result.timing = timing
     if out is not None:
+        from avgsim.calibration.plots import approach_plots
+
         write_table(out / "cycles.csv", result.rows)
+        write_parquet(out / "cycles.parquet", result.rows)
+        approach_plots(result.rows, out)
         (out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
     return result
 

@@ -41,6 +41,18 @@ def test_estimates_follow_the_truth_and_none_is_confidently_wrong():
     assert r.column("time_s")[-1] <= tr.end
 
 
+def test_parquet_and_plots_hold_the_table(tmp_path):
+    import pyarrow.parquet as pq
+
+    _, r = fly(4, tmp_path)
+    t = pq.read_table(tmp_path / "cycles.parquet")
+    assert t.column_names == list(COLUMNS) and t.num_rows == len(r.rows)
+    np.testing.assert_array_equal(t.column("range_est_m").to_numpy(), r.column("range_est_m"))
+    assert t.column("mode").to_pylist() == list(r.column("mode"))
+    for name in ("range.png", "errors.png", "modes.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+
+
 def test_ctrl_c_leaves_a_valid_partial_table(tmp_path):
     def interrupt(cycle, t, mode):
         if cycle == 7:
