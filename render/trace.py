@@ -168,24 +168,6 @@ def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, 
     the camera model's image-plane grid (``CameraModel.unproject_fast``), the thin-lens ray
     through the focus plane, the sensor's pose. Same geometry as
     ``CameraModel.camera_rays``, without a round trip through numpy.
-
-    Parameters
-    ----------
-    scene : mitsuba.Scene
-    camera : avgsim.optics.CameraModel
-    pixels : (k, 2) int array_like, or (a list of) tuples (x0, y0, width, height)
-        Pixel (x, y) indices (docs/conventions.md: pixel (0, 0) is centred at (0, 0)), or
-        rectangles of them, each in raster order (cheaper: no index lookups).
-    R_world_sensor, t_world_sensor : (3, 3), (3,)
-        The sensor's pose in the scene: p_world = R p_sensor + t.
-    spp : int
-        Rays per pixel, independent samples of the pixel area and the pupil.
-    seed : int
-        The same seed gives bit-identical results.
-
-    Returns
-    -------
-    radiance : (k,) float64 ndarray, W m^-2 sr^-1
     """
     mi = _mi()
     import drjit as dr
