@@ -8,8 +8,12 @@ sampled adaptively, and ``ImagerModel.frame_pair`` composes them with the comman
 laser powers and exposure (docs/approach.md).
 """
 
+import dataclasses
+import time
+
 import numpy as np
 
+from avgsim.optics.spectra import filter_transmittance
 from avgsim.pipeline.azel import IdentityCorrection, azel_to_xy
 from avgsim.pipeline.pose import predict_azel
 from avgsim.scenes.target import target_meshes
@@ -21,9 +25,6 @@ def iload_geometry(iload, cube, *, plate="black", extra=None):
     """``geometry(band) -> MeshSpecs`` of an ILOAD's SRT and LRT (both Target Matrices share
     the target frame, which is the world) with the filter evaluated at the band, plus
     ``extra(band)`` (spacecraft panels, struts, the Earth) if given."""
-    import dataclasses
-
-    from avgsim.optics.spectra import filter_transmittance
 
     def geometry(band):
         c = dataclasses.replace(
@@ -131,8 +132,6 @@ class RenderedFrameSource:
         return boxes
 
     def __call__(self, request):
-        import time
-
         from avgsim.render.layers import render_layers
 
         R_st, t_s = self.pose(request.time)
