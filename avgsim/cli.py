@@ -9,6 +9,8 @@ from typing import Annotated
 
 import typer
 
+from avgsim.calibration.config import ApproachConfig
+
 __all__ = ["app", "main"]
 
 app = typer.Typer(
@@ -110,86 +112,114 @@ def _fail(message):
     raise typer.Exit(2)
 
 
+def _help(name):
+    """An option's help text from ApproachConfig's field (one source for both)."""
+    import dataclasses
+
+    m = next(f for f in dataclasses.fields(ApproachConfig) if f.name == name).metadata
+    unit = f", {m['unit']}" if m["unit"] else ""
+    choices = f" One of: {', '.join(m['choices']())}." if m["choices"] else ""
+    return m["help"] + unit + "." + choices
+
+
+def _config_from(ctx, config, options):
+    """The run's configuration: defaults, then the file, then the options given explicitly."""
+    from avgsim.calibration.config import ConfigError, load_config
+
+    try:
+        cfg = load_config(config) if config is not None else ApproachConfig()
+        given = {
+            k: (str(v) if isinstance(v, Path) else v)
+            for k, v in options.items()
+            if getattr(ctx.get_parameter_source(k), "name", "") == "COMMANDLINE"
+        }
+        return cfg.replace(**given).validated("command line")
+    except ConfigError as e:
+        _fail(str(e))
+
+
+_D = ApproachConfig()  # the defaults every option shows
+
+
+def _default(name):
+    return getattr(_D, name)
+
+
 @app.command()
 def approach(
+    ctx: typer.Context,
     out: Annotated[Path, typer.Option(help="Output folder (must be new or empty).")] = Path(
         "approach-out"
     ),
-    start_range: Annotated[float, typer.Option(min=1.5, max=300.0, help="Start range, m.")] = 120.0,
-    end_range: Annotated[float, typer.Option(min=1.5, max=300.0, help="End range, m.")] = 3.0,
-    duration: Annotated[float, typer.Option(min=0.2, help="Simulated seconds.")] = 12.0,
-    trajectory: Annotated[
+    config: Annotated[
         Path | None,
-        typer.Option(help="Trajectory CSV (time_s, x_m, y_m, z_m, pitch/yaw/roll_deg) instead."),
+        typer.Option(help="Configuration TOML (`avgsim config show` prints every key)."),
     ] = None,
-    range_estimate: Annotated[
-        float | None,
-        typer.Option(help="Host's range estimate for Acquisition, m (default: truth)."),
-    ] = None,
-    cube: Annotated[str, typer.Option(help="Reflector kind: hollow, solid_tir, solid_metal.")] = (
-        "solid_metal"
+    start_range: Annotated[float, typer.Option(help=_help("start_range"))] = _default(
+        "start_range"
     ),
-    spread_alpha: Annotated[float, typer.Option(min=0.0, help="Return spread (Beckmann).")] = 0.06,
-    spp: Annotated[int, typer.Option(min=1, help="Rays per pixel away from the spots.")] = 4,
-    save_every: Annotated[
-        int, typer.Option(min=0, help="Save frames every N cycles (0: none).")
-    ] = 20,
-    max_cycles: Annotated[int | None, typer.Option(min=1, help="Stop after N cycles.")] = None,
-    seed: Annotated[int, typer.Option(help="Trajectory, render and noise seed.")] = 1,
+    end_range: Annotated[float, typer.Option(help=_help("end_range"))] = _default("end_range"),
+    duration: Annotated[float, typer.Option(help=_help("duration"))] = _default("duration"),
+    trajectory: Annotated[Path | None, typer.Option(help=_help("trajectory"))] = None,
+    range_estimate: Annotated[float | None, typer.Option(help=_help("range_estimate"))] = None,
+    cube: Annotated[str, typer.Option(help=_help("cube"))] = _default("cube"),
+    spread_alpha: Annotated[float, typer.Option(help=_help("spread_alpha"))] = _default(
+        "spread_alpha"
+    ),
+    plate: Annotated[str, typer.Option(help=_help("plate"))] = _default("plate"),
+    face: Annotated[str, typer.Option(help=_help("face"))] = _default("face"),
+    sun: Annotated[bool, typer.Option(help=_help("sun"))] = _default("sun"),
+    sun_phase_deg: Annotated[float, typer.Option(help=_help("sun_phase_deg"))] = _default(
+        "sun_phase_deg"
+    ),
+    spp: Annotated[int, typer.Option(help=_help("spp"))] = _default("spp"),
+    save_every: Annotated[int, typer.Option(help=_help("save_every"))] = _default("save_every"),
+    max_cycles: Annotated[int | None, typer.Option(help=_help("max_cycles"))] = None,
+    seed: Annotated[int, typer.Option(help=_help("seed"))] = _default("seed"),
     overwrite: Annotated[bool, typer.Option(help="Write into a non-empty output folder.")] = False,
 ):
     """Fly the flight sensor through an approach on rendered frames; write the per-cycle
-    truth-vs-estimate table, frames, layers and a summary to OUT (docs/approach.md)."""
+    truth-vs-estimate table, frames, layers, plots and a summary to OUT (docs/approach.md).
+    Defaults come from ApproachConfig (`avgsim config show`), then --config FILE, then the
+    options given here."""
+    options = dict(locals())
+    for k in ("ctx", "out", "config", "overwrite"):
+        options.pop(k)
+    cfg = _config_from(ctx, config, options)
+    _run_approach(cfg, out, overwrite=overwrite)
+
+
+def _run_approach(cfg, out, *, overwrite, title="avgsim approach"):
     from avgsim.calibration import TrajectoryError, load_trajectory, run_approach
     from avgsim.calibration import approach as make_approach
     from avgsim.calibration.summary import summary_markdown
     from avgsim.pipeline.iload import default_iload
     from avgsim.pipeline.sensor import Sensor
-    from avgsim.scenes import KINDS, CornerCube
 
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not overwrite)):
         _fail(f"approach: {out} exists and is not an empty folder; choose another or --overwrite")
-    if cube not in KINDS:
-        _fail(f"approach: --cube is {cube!r}; expected one of {', '.join(KINDS)}")
     try:
-        if trajectory is not None:
-            tr = load_trajectory(trajectory)
+        if cfg.trajectory is not None:
+            tr = load_trajectory(cfg.trajectory)
         else:
-            tr = make_approach(start_range, end_range, duration, seed=seed)
+            tr = make_approach(cfg.start_range, cfg.end_range, cfg.duration, seed=cfg.seed)
     except TrajectoryError as e:
         _fail(str(e))
     from avgsim.render import use_variant
-    from avgsim.render.source import RenderedFrameSource, iload_geometry
 
     variant = use_variant()
     il = default_iload()
-    geometry = iload_geometry(il, CornerCube(0.01, kind=cube, spread_alpha=spread_alpha))
-    source = RenderedFrameSource(geometry, il, tr, spp=spp, seed=seed, keep_layers=save_every > 0)
+    source = cfg.frame_source(il, tr, keep_layers=cfg.save_every > 0)
     out.mkdir(parents=True, exist_ok=True)
     tr.to_csv(out / "trajectory.csv")
-    config = {
-        "start_range": start_range,
-        "end_range": end_range,
-        "duration": duration,
-        "trajectory": str(trajectory) if trajectory else "",
-        "range_estimate": range_estimate if range_estimate is not None else "",
-        "cube": cube,
-        "spread_alpha": spread_alpha,
-        "spp": spp,
-        "save_every": save_every,
-        "max_cycles": max_cycles or 0,
-        "seed": seed,
-        "iload": il.name,
-        "variant": variant,
-    }
-    text = "# avgsim approach: the inputs of this run\n[config]\n"
-    text += "".join(f"{k} = {_toml(v)}\n" for k, v in config.items())
+    text = cfg.to_toml(header=f"{title}: the inputs of this run", table="config")
+    text += f'\n[run]\niload = "{il.name}"\nvariant = "{variant}"\n'
     text += "\n[versions]\n" + "".join(f'{k} = "{v}"\n' for k, v in _versions().items())
     (out / "config.toml").write_text(text)
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    n_expected = max_cycles or int(10 * (tr.end - tr.start)) + 1
+    n_expected = cfg.max_cycles or int(10 * (tr.end - tr.start)) + 1
     t0 = time.perf_counter()
     with Progress(
         TextColumn("[bold]approach"),
@@ -210,22 +240,24 @@ def approach(
             tr,
             source,
             Sensor(il),
-            range_estimate=range_estimate,
-            max_cycles=max_cycles,
+            range_estimate=cfg.range_estimate,
+            max_cycles=cfg.max_cycles,
             out=out,
-            save_every=save_every,
+            save_every=cfg.save_every,
             progress=progress,
+            centroid_sigma_px=cfg.crlb_centroid_px,
         )
     wall = time.perf_counter() - t0
+    sun = f"sun at {cfg.sun_phase_deg:g} deg phase" if cfg.sun else "no sun"
     notes = [
-        f"Trajectory: {'file ' + str(trajectory) if trajectory else 'approach'} "
+        f"Trajectory: {'file ' + str(cfg.trajectory) if cfg.trajectory else 'approach'} "
         f"{tr.range(tr.start):.1f} m to {tr.range(tr.end):.1f} m over {tr.end - tr.start:g} s; "
-        f"cube {cube}, spread alpha {spread_alpha:g}, seed {seed}, {variant}; "
-        f"wall time {wall:.1f} s.",
+        f"cube {cfg.cube}, spread alpha {cfg.spread_alpha:g}, face {cfg.face}, {sun}, "
+        f"seed {cfg.seed}, {variant}; wall time {wall:.1f} s.",
     ]
     md = summary_markdown(
         result.rows,
-        title="avgsim approach",
+        title=title,
         timing=result.timing,
         interrupted=result.interrupted,
         notes=notes,
@@ -234,18 +266,10 @@ def approach(
     typer.echo(md)
     typer.echo(
         f"Wrote {out}/: cycles.csv, cycles.parquet, summary.md, range.png, errors.png, "
-        "modes.png, config.toml, trajectory.csv, frames/"
+        "modes.png, spots.png, config.toml, trajectory.csv, timing.json, frames/"
     )
     if result.interrupted:
         raise typer.Exit(130)
-
-
-def _toml(v):
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 @app.command()
@@ -257,23 +281,257 @@ def demo(
     seed: Annotated[int, typer.Option(help="Trajectory, render and noise seed.")] = 1,
 ):
     """The main job with its embedded default: an Orbital Express-like approach from 120 m
-    to 3 m in 10 simulated seconds (about 100 cycles), rendered, flown by the flight
-    sensor; the output goes to OUT (see `avgsim approach --help` for every option)."""
-    approach(
-        out=out,
-        start_range=120.0,
-        end_range=3.0,
-        duration=10.0,
-        trajectory=None,
-        range_estimate=None,
-        cube="solid_metal",
-        spread_alpha=0.06,
-        spp=4,
-        save_every=20,
-        max_cycles=max_cycles,
-        seed=seed,
-        overwrite=True,
+    to 3 m in 10 simulated seconds (about 100 cycles), sunlit, rendered, flown by the flight
+    sensor; the output goes to OUT (`avgsim config show` lists the configuration,
+    `avgsim approach --help` every option)."""
+    cfg = ApproachConfig(max_cycles=max_cycles, seed=seed).validated("demo")
+    _run_approach(cfg, out, overwrite=True, title="avgsim demo")
+
+
+@app.command()
+def render(
+    ctx: typer.Context,
+    out: Annotated[Path, typer.Option(help="Output folder (must be new or empty).")] = Path(
+        "render-out"
+    ),
+    range_m: Annotated[
+        float, typer.Option("--range", min=1.0, max=1000.0, help="Range to the target origin, m.")
+    ] = 30.0,
+    az: Annotated[float, typer.Option(help="Azimuth of the target, deg (eq 5).")] = 0.0,
+    el: Annotated[float, typer.Option(help="Elevation of the target, deg (eq 5).")] = 0.0,
+    pitch: Annotated[float, typer.Option(help="Target pitch, deg (docs/conventions.md).")] = 0.0,
+    yaw: Annotated[float, typer.Option(help="Target yaw, deg.")] = 0.0,
+    roll: Annotated[float, typer.Option(help="Target roll, deg.")] = 0.0,
+    config: Annotated[
+        Path | None, typer.Option(help="Approach configuration TOML for the scene keys.")
+    ] = None,
+    cube: Annotated[str, typer.Option(help=_help("cube"))] = _default("cube"),
+    face: Annotated[str, typer.Option(help=_help("face"))] = _default("face"),
+    sun: Annotated[bool, typer.Option(help=_help("sun"))] = _default("sun"),
+    sun_phase_deg: Annotated[float, typer.Option(help=_help("sun_phase_deg"))] = _default(
+        "sun_phase_deg"
+    ),
+    spp: Annotated[int, typer.Option(help=_help("spp"))] = 16,
+    seed: Annotated[int, typer.Option(help=_help("seed"))] = _default("seed"),
+):
+    """Render one pose: the linear layers to OUT/layers.exr (with the pose and camera in its
+    header) and the pair the sensor would command at that range (Acquisition settings of
+    the OCT) as OUT/fg.png, OUT/bg.png, with OUT/preview.png (fg, bg, difference)."""
+    import numpy as np
+
+    from avgsim.pipeline import messages as msg
+    from avgsim.pipeline.attitude import matrix_from_euler_pyr
+    from avgsim.pipeline.azel import v_sensor_from_azel
+    from avgsim.pipeline.frames import write_png
+    from avgsim.pipeline.iload import default_iload
+    from avgsim.pipeline.sensor import Sensor
+
+    options = {
+        "cube": cube,
+        "face": face,
+        "sun": sun,
+        "sun_phase_deg": sun_phase_deg,
+        "spp": spp,
+        "seed": seed,
+    }
+    cfg = _config_from(ctx, config, options)
+    if ctx.get_parameter_source("spp").name != "COMMANDLINE":
+        cfg = cfg.replace(spp=spp)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        _fail(f"render: {out} exists and is not an empty folder; choose another")
+    R = matrix_from_euler_pyr(*np.radians([pitch, yaw, roll]))
+    t = range_m * v_sensor_from_azel(np.radians(az), np.radians(el))
+    from avgsim.render import use_variant
+    from avgsim.render.exr import render_metadata, write_layers
+
+    variant = use_variant()
+    il = default_iload()
+    source = cfg.frame_source(il, lambda time: (R, t), keep_layers=True)
+    sensor = Sensor(il)
+    sensor.command(msg.AcquisitionCommand(range_estimate=range_m))
+    request = sensor.request()
+    t0 = time.perf_counter()
+    fg, bg = source(request)
+    wall = time.perf_counter() - t0
+    out.mkdir(parents=True, exist_ok=True)
+    R_ws = R.T
+    meta = render_metadata(
+        camera=source.camera,
+        R_world_sensor=R_ws,
+        t_world_sensor=-R_ws @ t,
+        spp=cfg.spp,
+        seed=cfg.seed,
+        variant=variant,
     )
+    write_layers(out / "layers.exr", source.layers, metadata=meta)
+    write_png(out / "fg.png", fg)
+    write_png(out / "bg.png", bg)
+    _preview(out / "preview.png", fg, bg, request.threshold)
+    responses = sensor.step(fg, bg)
+    acq = next(r for r in responses if isinstance(r, msg.AcquisitionResponse))
+    typer.echo(
+        f"Rendered {il.cols}x{il.rows} at {range_m:g} m (az {az:g}, el {el:g}, pitch {pitch:g}, "
+        f"yaw {yaw:g}, roll {roll:g} deg) in {wall:.1f} s, {variant}: "
+        f"layers {', '.join(sorted(source.layers))}"
+    )
+    typer.echo(
+        f"Commanded: fg {request.fg_power:.3g} W, bg {request.bg_power:.3g} W, exposure "
+        f"{request.exposure * 1e3:.3g} ms, threshold {request.threshold} DN; frames: fg max "
+        f"{fg.max()} DN, bg max {bg.max()} DN; Acquisition found {acq.n_spots} spots "
+        f"(SRT {'yes' if acq.srt_found else 'no'}, LRT {'yes' if acq.lrt_found else 'no'})"
+    )
+    typer.echo(f"Wrote {out}/: layers.exr, fg.png, bg.png, preview.png")
+
+
+def _preview(path, fg, bg, threshold):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    d = np.clip(fg.astype(np.int16) - bg, 0, 255)
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.4), layout="constrained")
+    for ax, img, title in zip(
+        axes, (fg, bg, d), ("foreground (850 nm)", "background (808 nm)", "fg - bg"), strict=True
+    ):
+        ax.imshow(img, cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+        ax.set_title(title)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    ys, xs = np.nonzero(d > threshold)
+    if xs.size:
+        axes[2].plot(xs, ys, ",", color="C3")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+@app.command()
+def process(
+    frames: Annotated[
+        Path,
+        typer.Argument(
+            help="Folder of recorded pairs (*fg*/*bg* .png, .raw or .npy) or of layer "
+            "files (*.exr, composed at the commanded settings)."
+        ),
+    ],
+    range_estimate: Annotated[
+        float, typer.Option(min=0.1, help="Host's range estimate for Acquisition, m.")
+    ],
+    out: Annotated[Path, typer.Option(help="Responses file (JSON lines; must not exist).")] = (
+        Path("responses.jsonl")
+    ),
+    shape: Annotated[
+        str | None, typer.Option(help="ROWSxCOLS of .raw frames (e.g. 1024x1024).")
+    ] = None,
+    layers: Annotated[
+        bool | None,
+        typer.Option(
+            "--layers/--frames",
+            help="Replay the folder's .exr layer files, or its frame pairs (default: the "
+            "pairs when there are any).",
+            show_default=False,
+        ),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Frame noise seed for layer files.")] = 1,
+):
+    """Run the flight pipeline on recorded frames: the sensor starts in Standby, is commanded
+    to Acquisition with RANGE_ESTIMATE, and steps once per pair; every response is written
+    to OUT as a JSON line {cycle, mode, response} (messages.to_json)."""
+    import json
+
+    from avgsim.pipeline import messages as msg
+    from avgsim.pipeline.frames import FrameError, RecordedFrames
+    from avgsim.pipeline.iload import default_iload
+    from avgsim.pipeline.sensor import Sensor
+
+    if out.exists():
+        _fail(f"process: {out} exists; choose another responses file")
+    if not frames.is_dir():
+        _fail(f"process: {frames} is not a folder of frames")
+    rows_cols = None
+    if shape is not None:
+        try:
+            rows_cols = tuple(int(v) for v in shape.lower().split("x"))
+            assert len(rows_cols) == 2 and min(rows_cols) > 0
+        except (ValueError, AssertionError):
+            _fail(f"process: --shape is {shape!r}; expected ROWSxCOLS such as 1024x1024")
+    exr = sorted(frames.glob("*.exr"))
+    recorded = [p for p in frames.iterdir() if p.suffix.lower() in (".png", ".raw", ".npy")]
+    if layers is None:
+        layers = bool(exr) and not recorded
+    try:
+        if layers:
+            from avgsim.render.exr import LayerFileError
+            from avgsim.render.source import RecordedLayers
+
+            source, errors = RecordedLayers(exr, seed=seed), (FrameError, LayerFileError)
+        else:
+            source, errors = RecordedFrames(frames, shape=rows_cols), (FrameError,)
+    except FrameError as e:
+        _fail(f"process: {e}")
+    sensor = Sensor(default_iload())
+    sensor.command(msg.AcquisitionCommand(range_estimate=range_estimate))
+    lines, counts = [], {}
+    for cycle in range(len(source)):
+        request = sensor.request()
+        mode = sensor.mode
+        try:
+            fg, bg = source(request)
+            responses = sensor.step(fg, bg)
+        except errors as e:
+            _fail(f"process: cycle {cycle}: {e}")
+        except (TypeError, ValueError) as e:
+            _fail(f"process: cycle {cycle}: {e}")
+        counts[mode] = counts.get(mode, 0) + 1
+        for r in responses:
+            lines.append(
+                json.dumps({"cycle": cycle, "mode": mode, "response": json.loads(msg.to_json(r))})
+            )
+    tmp = out.with_name(out.name + ".part")
+    tmp.write_text("".join(line + "\n" for line in lines))
+    tmp.replace(out)
+    typer.echo(
+        f"Processed {len(source)} pairs from {frames} ("
+        + ", ".join(f"{m} {n}" for m, n in counts.items())
+        + f"): {len(lines)} responses, final mode {sensor.mode}; wrote {out}"
+    )
+    last = None
+    for line in reversed(lines):
+        d = json.loads(line)
+        if d["response"]["type"] == "TrackResponse":
+            last = d
+            break
+    if last is not None:
+        for role, row in zip(("SRT", "LRT"), last["response"]["targets"], strict=True):
+            if row[0] > 0:
+                typer.echo(
+                    f"Last Track response (cycle {last['cycle']}): {role} range {row[2]:.3f} m, "
+                    f"confidence {int(row[1])}, {int(row[10])} spots"
+                )
+
+
+config_app = typer.Typer(
+    help="The approach configuration: defaults and files.", no_args_is_help=True
+)
+app.add_typer(config_app, name="config")
+
+
+@config_app.command("show")
+def config_show(
+    config: Annotated[
+        Path | None, typer.Option(help="Show this file merged over the defaults (validated).")
+    ] = None,
+):
+    """Print the approach configuration as TOML: every key with its default, unit, bounds
+    and meaning (with --config: the file's values, after validation)."""
+    from avgsim.calibration.config import ConfigError, load_config
+
+    try:
+        cfg = load_config(config) if config is not None else ApproachConfig()
+    except ConfigError as e:
+        _fail(str(e))
+    typer.echo(cfg.to_toml())
 
 
 @app.command()

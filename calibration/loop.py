@@ -22,7 +22,15 @@ from avgsim.pipeline import messages as msg
 from avgsim.pipeline.attitude import euler_pyr_from_matrix, matrix_from_quaternion
 from avgsim.pipeline.azel import azel_from_v_sensor
 
-__all__ = ["COLUMNS", "ApproachResult", "cycle_row", "run_approach"]
+__all__ = [
+    "CENTROID_SIGMA_PX",
+    "COLUMNS",
+    "ApproachResult",
+    "crlb_row",
+    "cycle_row",
+    "run_approach",
+    "spot_crop",
+]
 
 #: Columns of the per-cycle table; angles in degrees, lengths in metres, errors estimate
 #: minus truth (attitude_error_deg: the angle of R_est R_true^T). ``time_s`` is the cycle's
@@ -53,8 +61,18 @@ COLUMNS = (
     "roll_true_deg",
     "roll_est_deg",
     "attitude_error_deg",
+    "range_crlb_m",
+    "attitude_crlb_deg",
     "wrong_pose",
 )
+
+#: Centroid noise per axis and exposure the Cramer-Rao columns assume, pixels: the scatter of
+#: rendered spot centroids over render and noise seeds at a fixed pose (docs/approach.md).
+CENTROID_SIGMA_PX = 0.025
+
+#: The reflector triples the flight solution uses (pipeline.sensor): SRT 1-2-4; LRT the
+#: best of 4-1-2, 4-1-3, 4-2-3.
+_TRIPLES = {"srt": ((0, 1, 3),), "lrt": ((3, 0, 1), (3, 0, 2), (3, 1, 2))}
 
 #: A confident pose is "wrong" when it is off by more than this (range relative, attitude).
 WRONG_RANGE, WRONG_ATTITUDE_DEG = 0.05, 5.0
@@ -122,12 +140,53 @@ def cycle_row(cycle, time_s, epoch_s, mode, responses, R_true, t_true, *, srt_be
     return row
 
 
+def crlb_row(iload, role, R_true, t_true, centroid_sigma_px=CENTROID_SIGMA_PX):
+    """The Cramer-Rao bound of a Track estimate of ``role``'s pose at the truth, as the
+    table's ``range_crlb_m`` and ``attitude_crlb_deg``: centroid noise ``centroid_sigma_px``
+    per axis and exposure, averaged over the pair of exposures (so / sqrt 2), the flight
+    solution's reflector triples (the smallest bound of the LRT's three: whichever triple
+    the sensor picks, its error cannot beat it)."""
+    from avgsim.pipeline.pose import pose_crlb
+
+    target = getattr(iload, role)
+    p = np.asarray(target.p_target, float)
+    triples = _TRIPLES[role] if target.n_reflectors == 4 else (tuple(range(target.n_reflectors)),)
+    sigma = centroid_sigma_px / iload.imager.fl / math.sqrt(2.0)
+    b = pose_crlb(R_true, t_true, p[np.array(triples)], sigma)
+    return {
+        "range_crlb_m": float(np.min(b.sigma_range)),
+        "attitude_crlb_deg": math.degrees(float(np.min(b.sigma_rotation))),
+    }
+
+
+def spot_crop(fg, bg, iload, role, R_true, t_true, *, pad=6):
+    """The clipped difference image (fg - bg, uint8) around ``role``'s reflectors at the
+    truth: a square holding every projected reflector plus ``pad`` pixels and the spot
+    radius; None when no reflector falls inside the frame."""
+    from avgsim.pipeline.azel import azel_to_xy
+    from avgsim.pipeline.pose import predict_azel
+
+    target = getattr(iload, role)
+    x, y = azel_to_xy(*predict_azel(R_true, t_true, target.p_target), iload.imager)
+    inside = (x >= 0) & (x < fg.shape[1]) & (y >= 0) & (y < fg.shape[0])
+    if not inside.any():
+        return None
+    r = pad + 0.5 * iload.imager.fl * target.reflector_diameter / float(np.linalg.norm(t_true))
+    half = int(np.ceil(max(np.ptp(x[inside]), np.ptp(y[inside])) / 2 + r))
+    cx, cy = (int(np.rint(np.mean(v[inside]))) for v in (x, y))
+    x0, x1 = max(cx - half, 0), min(cx + half + 1, fg.shape[1])
+    y0, y1 = max(cy - half, 0), min(cy + half + 1, fg.shape[0])
+    d = fg[y0:y1, x0:x1].astype(np.int16) - bg[y0:y1, x0:x1]
+    return np.clip(d, 0, 255).astype(np.uint8)
+
+
 @dataclass
 class ApproachResult:
     """What a run produced: the per-cycle rows, timings, and whether it was interrupted."""
 
     rows: list = field(default_factory=list)
     timing: dict = field(default_factory=dict)
+    crops: list = field(default_factory=list)  # (cycle, range_m, role, difference image)
     interrupted: bool = False
     out: Path | None = None
 
@@ -178,6 +237,7 @@ def run_approach(
     out=None,
     save_every=0,
     progress=None,
+    centroid_sigma_px=CENTROID_SIGMA_PX,
 ):
     """Fly ``trajectory`` with ``sensor`` on frames from ``source``.
 
@@ -199,6 +259,8 @@ def run_approach(
         as EXR when the source keeps them, every ``save_every`` cycles; 0: none).
     progress : callable, optional
         ``progress(cycle, time_s, mode)`` after each cycle.
+    centroid_sigma_px : float
+        The centroid noise the Cramer-Rao columns assume (``crlb_row``).
 
     Returns
     -------
@@ -235,8 +297,15 @@ def run_approach(
             paired = any(isinstance(r, msg.TrackResponse) for r in responses)
             epoch = 0.5 * (t_prev + t_abs) if paired and t_prev is not None else t_abs
             R, t = trajectory(epoch)
-            result.rows.append(cycle_row(cycle, t_abs, epoch, mode, responses, R, t))
+            row = cycle_row(cycle, t_abs, epoch, mode, responses, R, t)
+            role = row["target"] or ("srt" if row["range_true_m"] < 10.0 else "lrt")
+            row.update(crlb_row(sensor.iload, role, R, t, centroid_sigma_px))
+            result.rows.append(row)
             t_prev = t_abs
+            if cycle % (save_every or 10) == 0:
+                crop = spot_crop(fg, bg, sensor.iload, role, R, t)
+                if crop is not None:
+                    result.crops.append((cycle, row["range_true_m"], role, crop))
             if out is not None and save_every and cycle % save_every == 0:
                 write_png(out / "frames" / f"cycle{cycle:05d}_fg.png", fg)
                 write_png(out / "frames" / f"cycle{cycle:05d}_bg.png", bg)
@@ -251,13 +320,14 @@ def run_approach(
     except KeyboardInterrupt:
         result.interrupted = True
     timing["cycles"] = cycle
+    timing.update(getattr(source, "timing", {}))  # a RenderedFrameSource's render / compose split
     result.timing = timing
     if out is not None:
         from avgsim.calibration.plots import approach_plots
 
         write_table(out / "cycles.csv", result.rows)
         write_parquet(out / "cycles.parquet", result.rows)
-        approach_plots(result.rows, out)
+        approach_plots(result.rows, out, crops=result.crops, centroid_sigma_px=centroid_sigma_px)
         (out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
     return result
 

@@ -7,10 +7,12 @@ __all__ = ["approach_plots"]
 _MODES = ("standby", "acquisition", "track", "spot", "segment", "diagnostic")
 
 
-def approach_plots(rows, out):
+def approach_plots(rows, out, *, crops=(), centroid_sigma_px=None):
     """Write ``range.png`` (estimated and true range vs time), ``errors.png`` (range error
-    in % and attitude error in degrees vs true range) and ``modes.png`` (the mode timeline)
-    into the folder ``out``; returns their paths."""
+    in % and attitude error in degrees vs true range, with the Cramer-Rao bound of the
+    table's ``*_crlb_*`` columns), ``modes.png`` (the mode timeline) and, given ``crops``
+    (``(cycle, range_m, role, image)``, as ``run_approach`` collects them), ``spots.png``
+    (up to eight spot images along the run) into the folder ``out``; returns their paths."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -31,11 +33,34 @@ def approach_plots(rows, out):
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, layout="constrained")
     ok = np.isfinite(re)
-    a1.plot(rt[ok], 100 * col["range_error_m"][ok] / rt[ok], ".", color="C0")
+    order = np.argsort(rt)
+    sigma_label = "" if centroid_sigma_px is None else f", {centroid_sigma_px:g} px centroids"
+    a1.plot(rt[ok], 100 * col["range_error_m"][ok] / rt[ok], ".", color="C0", label="error")
+    if "range_crlb_m" in col:
+        bound = 100 * col["range_crlb_m"][order] / rt[order]
+        a1.plot(
+            rt[order],
+            bound,
+            "-",
+            color="k",
+            lw=0.8,
+            label=f"Cramer-Rao bound (1 sigma){sigma_label}",
+        )
+        a1.plot(rt[order], -bound, "-", color="k", lw=0.8)
+        a2.plot(
+            rt[order],
+            col["attitude_crlb_deg"][order],
+            "-",
+            color="k",
+            lw=0.8,
+            label="Cramer-Rao bound (RMS)",
+        )
     a1.axhline(0, color="0.5", lw=0.8)
     a1.set(ylabel="range error (%)", xscale="log", title="Errors vs range")
-    a2.plot(rt[ok], col["attitude_error_deg"][ok], ".", color="C1")
-    a2.set(xlabel="true range (m)", ylabel="attitude error (deg)", xscale="log")
+    a1.legend(fontsize="small")
+    a2.plot(rt[ok], col["attitude_error_deg"][ok], ".", color="C1", label="error")
+    a2.set(xlabel="true range (m)", ylabel="attitude error (deg)", xscale="log", yscale="log")
+    a2.legend(fontsize="small")
     a2.invert_xaxis()
     paths.append(_save(fig, out, "errors.png"))
 
@@ -46,6 +71,17 @@ def approach_plots(rows, out):
     ax.set_yticks(used, [_MODES[k] for k in used])
     ax.set(xlabel="time (s)", title="Mode")
     paths.append(_save(fig, out, "modes.png"))
+
+    if crops:
+        pick = [crops[k] for k in np.unique(np.linspace(0, len(crops) - 1, 8).round().astype(int))]
+        fig, axes = plt.subplots(1, len(pick), figsize=(1.6 * len(pick), 2.0), layout="constrained")
+        for ax, (cycle, rng, role, img) in zip(np.atleast_1d(axes), pick, strict=True):
+            ax.imshow(img, cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+            ax.set_title(f"{rng:.1f} m {role.upper()}\ncycle {cycle}", fontsize="small")
+            ax.set_xticks([])
+            ax.set_yticks([])
+        fig.suptitle("Spots (fg - bg, DN 0-255)", fontsize="small")
+        paths.append(_save(fig, out, "spots.png"))
     return paths
 
 

@@ -66,9 +66,12 @@ def summary_markdown(rows, *, title, timing=None, interrupted=False, notes=()):
         )
     if timing:
         n = max(int(timing.get("cycles", len(rows))), 1)
-        lines += [
-            "",
-            f"Per cycle: render and compose {1e3 * timing['render_compose_s'] / n:.0f} ms, "
-            f"pipeline {1e3 * timing['pipeline_s'] / n:.1f} ms.",
-        ]
+        if "render_s" in timing:
+            split = (
+                f"render {1e3 * timing['render_s'] / n:.0f} ms, "
+                f"compose {1e3 * timing['compose_s'] / n:.1f} ms"
+            )
+        else:
+            split = f"render and compose {1e3 * timing['render_compose_s'] / n:.0f} ms"
+        lines += ["", f"Per cycle: {split}, pipeline {1e3 * timing['pipeline_s'] / n:.1f} ms."]
     return "\n".join(lines) + "\n"

@@ -4,7 +4,7 @@ import numpy as np
 
 from avgsim.render.trace import _mi
 
-__all__ = ["mesh_from_spec", "scene_from_specs"]
+__all__ = ["merge_by_surface", "mesh_from_spec", "scene_from_specs"]
 
 
 def mesh_from_spec(spec):
@@ -28,16 +28,52 @@ def mesh_from_spec(spec):
     return mesh
 
 
-def scene_from_specs(specs, *, emitters=None, integrator=None):
+def merge_by_surface(specs):
+    """The specifications with every non-emitting mesh of the same BSDF merged into one.
+
+    The geometry (each triangle and its winding) is unchanged; what changes is the number
+    of shapes and BSDF instances, which Dr.Jit traces one by one on every launch: the two
+    OE-like targets are 42 meshes of 4 surfaces (launch tracing 120 -> 40 ms).
+    Emitting meshes and analytic shapes (dicts) are kept as they are, in order.
+    """
+    import json
+
+    from avgsim.scenes.cornercube import MeshSpec
+
+    groups, out = {}, []
+    for spec in specs:
+        if isinstance(spec, dict) or spec.emitter is not None:
+            out.append(spec)
+            continue
+        key = json.dumps(spec.bsdf, sort_keys=True, default=repr)
+        groups.setdefault(key, []).append(spec)
+    for members in groups.values():
+        if len(members) == 1:
+            out.append(members[0])
+            continue
+        offsets = np.cumsum([0] + [len(m.vertices) for m in members[:-1]])
+        out.append(
+            MeshSpec(
+                f"{members[0].name}_and_{len(members) - 1}_more",
+                np.concatenate([m.vertices for m in members]),
+                np.concatenate([m.faces + o for m, o in zip(members, offsets, strict=True)]),
+                members[0].bsdf,
+            )
+        )
+    return out
+
+
+def scene_from_specs(specs, *, emitters=None, integrator=None, merge=True):
     """A Mitsuba scene of mesh specifications (or plain shape dicts), optional emitter
-    dicts and an integrator.
+    dicts and an integrator. Meshes of one surface are merged (``merge_by_surface``)
+    unless ``merge`` is False.
 
     The default integrator is a path tracer deep enough for three reflections plus a
     window and two glass interfaces (max_depth 12).
     """
     mi = _mi()
     d = {"type": "scene", "integrator": integrator or {"type": "path", "max_depth": 12}}
-    for k, spec in enumerate(specs):
+    for k, spec in enumerate(merge_by_surface(specs) if merge else specs):
         if isinstance(spec, dict):  # an analytic Mitsuba shape (e.g. the Earth's sphere)
             shape = dict(spec)
             if isinstance(shape.get("bsdf"), dict):

@@ -15,7 +15,13 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 
-__all__ = ["LayerFileError", "read_layers", "render_metadata", "write_layers"]
+__all__ = [
+    "LayerFileError",
+    "camera_from_metadata",
+    "read_layers",
+    "render_metadata",
+    "write_layers",
+]
 
 _NAME = re.compile(r"^[a-z][a-z0-9_]*\.[0-9]+(\.[0-9]+)?$")
 _RESERVED = {
@@ -116,6 +122,29 @@ def read_layers(path):
             v = np.asarray(json.loads(v[len(_ARRAY) :]), np.float64)
         metadata[k] = v
     return layers, metadata
+
+
+def camera_from_metadata(metadata, where="camera_from_metadata()"):
+    """The CameraModel a layer file was rendered with, from its header (``render_metadata``)."""
+    from avgsim.optics.camera import CameraModel
+
+    need = ("lensmodel", "intrinsics", "imagersize", "R_camera_sensor", "f_number")
+    missing = [k for k in need if k not in metadata]
+    if missing:
+        raise LayerFileError(
+            f"{where}: the layer file's header lacks {', '.join(missing)}; expected the "
+            "attributes render_metadata() writes"
+        )
+    m = metadata
+    return CameraModel(
+        m["lensmodel"],
+        np.asarray(m["intrinsics"], float),
+        imagersize=tuple(int(v) for v in np.asarray(m["imagersize"])),
+        R_camera_sensor=np.asarray(m["R_camera_sensor"], float).reshape(3, 3),
+        pixel_pitch=float(m.get("pixel_pitch", 5.5e-6)),
+        f_number=float(m["f_number"]),
+        focus_distance=float(m.get("focus_distance", 30.0)),
+    )
 
 
 def render_metadata(*, camera, R_world_sensor, t_world_sensor, spp, seed, variant=None):

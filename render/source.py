@@ -18,7 +18,7 @@ from avgsim.pipeline.azel import IdentityCorrection, azel_to_xy
 from avgsim.pipeline.pose import predict_azel
 from avgsim.scenes.target import target_meshes
 
-__all__ = ["RenderedFrameSource", "iload_geometry"]
+__all__ = ["RecordedLayers", "RenderedFrameSource", "iload_geometry"]
 
 
 def iload_geometry(iload, cube, *, plate="black", extra=None):
@@ -166,4 +166,59 @@ class RenderedFrameSource:
         self.timing["render_s"] += t1 - t0
         self.timing["compose_s"] += time.perf_counter() - t1
         self.layers = layers if self.keep_layers else None
+        return fg, bg
+
+
+class RecordedLayers:
+    """A frame source that replays recorded layer files (EXR, ``render.exr.write_layers``)
+    in order, composing each with the settings the sensor commands for that cycle.
+
+    Parameters
+    ----------
+    paths : sequence of paths, or a folder (its ``*.exr`` files sorted by name)
+    imager : avgsim.optics.imager.ImagerModel, optional
+    seed : int
+        Frame noise seed; cycle k draws its own stream.
+
+    Each file's header gives the camera it was rendered with (``camera_from_metadata``).
+    Raises StopIteration after the last file.
+    """
+
+    def __init__(self, paths, *, imager=None, seed=0):
+        from pathlib import Path
+
+        from avgsim.render.exr import LayerFileError
+
+        if isinstance(paths, str | Path):
+            folder = Path(paths)
+            paths = sorted(folder.glob("*.exr"))
+            if not paths:
+                raise LayerFileError(f"RecordedLayers(): {folder} holds no .exr files")
+        self.paths = [Path(p) for p in paths]
+        self.imager, self.seed = imager, int(seed)
+        self._next = 0
+
+    def __len__(self):
+        return len(self.paths)
+
+    def __call__(self, request):
+        from avgsim.optics.imager import ImagerModel
+        from avgsim.render.exr import camera_from_metadata, read_layers
+
+        if self._next >= len(self.paths):
+            raise StopIteration("RecordedLayers: no more recorded layer files")
+        path = self.paths[self._next]
+        layers, meta = read_layers(path)
+        camera = camera_from_metadata(meta, where=f"RecordedLayers(): {path}")
+        w, h = camera.imagersize
+        imager = self.imager or ImagerModel(rows=h, cols=w)
+        fg, bg = imager.frame_pair(
+            layers,
+            camera,
+            fg_power=request.fg_power,
+            bg_power=request.bg_power,
+            fg_exposure=request.exposure,
+            seed=(self.seed * 1_000_003 + self._next) % (2**31),
+        )
+        self._next += 1
         return fg, bg

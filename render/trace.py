@@ -190,14 +190,22 @@ def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, 
     sampler = mi.load_dict({"type": "independent"})
     sampler.seed(int(seed) % 2**32, n)  # Mitsuba seeds are 32-bit
     pix = dr.arange(mi.UInt32, n) // spp
+
+    # Everything that changes from launch to launch (pose, boxes) enters the kernel as an
+    # opaque variable, not a literal: a literal would make every new pose a new kernel, and
+    # compiling the path tracer costs ~140 ms, against ~4 ms for a launch from the cache.
+    def opaque_u(v):
+        return dr.opaque(mi.UInt32, int(v))
+
     if box is not None:  # rectangles in raster order: coordinates by arithmetic, no gathers
         px, py = dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)
         start = 0
         for x0, y0, bw, bh in box:
-            local = pix - start  # wraps for pixels before this box; masked below
-            inside = (pix >= start) & (pix < start + bw * bh)
-            px = dr.select(inside, mi.Float(local % bw + x0), px)
-            py = dr.select(inside, mi.Float(local // bw + y0), py)
+            s0, s1, w_ = opaque_u(start), opaque_u(start + bw * bh), opaque_u(bw)
+            local = pix - s0  # wraps for pixels before this box; masked below
+            inside = (pix >= s0) & (pix < s1)
+            px = dr.select(inside, mi.Float(local % w_ + opaque_u(x0)), px)
+            py = dr.select(inside, mi.Float(local // w_ + opaque_u(y0)), py)
             start += bw * bh
     else:
         px = dr.gather(mi.Float, mi.Float(q[:, 0].astype(np.float32)), pix)
@@ -233,18 +241,21 @@ def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, 
     M = np.asarray(R_world_sensor, np.float64) @ camera.R_camera_sensor.T  # camera -> world
     t = np.asarray(t_world_sensor, np.float64)
 
-    def to_world(v, offset):
+    Mo = [[dr.opaque(mi.Float, float(M[r, c])) for c in range(3)] for r in range(3)]
+    to = [dr.opaque(mi.Float, float(t[r])) for r in range(3)]
+
+    def to_world(v, offset=None):
         return mi.Vector3f(
             *(
-                float(M[r, 0]) * v.x
-                + float(M[r, 1]) * v.y
-                + float(M[r, 2]) * v.z
-                + float(offset[r])
+                Mo[r][0] * v.x
+                + Mo[r][1] * v.y
+                + Mo[r][2] * v.z
+                + (0.0 if offset is None else offset[r])
                 for r in range(3)
             )
         )
 
-    ray = mi.Ray3f(mi.Point3f(to_world(origin_c, t)), to_world(d_c, np.zeros(3)))
+    ray = mi.Ray3f(mi.Point3f(to_world(origin_c, to)), to_world(d_c))
     L = scene.integrator().sample(scene, sampler, ray)[0]
     per_pixel = dr.block_sum(mi.Float(L[0]), spp) / spp
     return np.asarray(per_pixel.numpy(), np.float64)
@@ -280,12 +291,6 @@ def render_image(scene, camera, *, R_world_sensor, t_world_sensor, spp=16, seed=
             start += bw * bh
         return img
     mask = np.zeros((h, w), bool)  # overlapping ROIs: each pixel once
-    for x0, y0, x1, y1 in rects:
-        mask[y0 : y1 + 1, x0 : x1 + 1] = True
-    ys, xs = np.nonzero(mask)
-    img[ys, xs] = render_pixels(scene, camera, np.stack([xs, ys], -1), **kw)
-    return img
-    mask = np.zeros((h, w), bool)
     for x0, y0, x1, y1 in rects:
         mask[y0 : y1 + 1, x0 : x1 + 1] = True
     ys, xs = np.nonzero(mask)

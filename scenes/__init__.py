@@ -25,7 +25,7 @@ from avgsim.scenes.spacecraft import (
     strut,
     sun_emitter,
 )
-from avgsim.scenes.target import target_meshes
+from avgsim.scenes.target import spacecraft_face, target_meshes
 
 __all__ = [
     "APERTURES",
@@ -45,6 +45,7 @@ __all__ = [
     "material_bsdf",
     "panel",
     "single_reflector",
+    "spacecraft_face",
     "strut",
     "sun_emitter",
     "target_meshes",

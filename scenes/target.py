@@ -12,7 +12,7 @@ import numpy as np
 from avgsim.scenes.cornercube import cube_to_world
 from avgsim.scenes.spacecraft import panel
 
-__all__ = ["target_meshes"]
+__all__ = ["spacecraft_face", "target_meshes"]
 
 
 def target_meshes(
@@ -60,3 +60,17 @@ def _plate(target, cube, R, t, axis, material, margin):
     # the plate sits a hair behind the deepest vertex so it never cuts a cube
     centre = R @ mid + t - axis * (cube.depth * 1.001 + 1e-5)
     return panel("plate", material, centre, axis, tuple(size), cube.band_nm, up=R @ [0.0, 0.0, 1.0])
+
+
+def spacecraft_face(targets, material, band_nm, *, margin=0.4, gap=0.05, cube_depth=0.02):
+    """The spacecraft face the targets are mounted on (target frame, zero attitude: the
+    face's normal is -X, toward the sensor).
+
+    A rectangular panel ``gap`` metres behind the deepest reflector of all ``targets``
+    (plus ``cube_depth`` for its cube), covering their extent plus ``margin`` metres on
+    each side: the sunlit, laser-lit background the difference image has to cancel.
+    """
+    p = np.concatenate([np.asarray(t.p_target, float) for t in targets])
+    lo, hi = p[:, 1:].min(axis=0) - margin, p[:, 1:].max(axis=0) + margin
+    centre = np.array([p[:, 0].max() + cube_depth + gap, *(0.5 * (lo + hi))])
+    return panel("face", material, centre, (-1.0, 0.0, 0.0), tuple(hi - lo), band_nm)

@@ -96,3 +96,58 @@ def test_band_statistics_by_hand():
     assert b["band_m"] == "30-60" and b["poses"] == 0 and np.isnan(b["range_rms_m"])
     md = summary_markdown(rows, title="t", interrupted=True)
     assert "Interrupted" in md and "| 10-30 | 2 | 2 | 2 | 1 |" in md
+
+
+def test_crlb_row_is_the_spread_of_the_flight_solution_under_centroid_noise():
+    """Monte Carlo: SRT at 8 m, its flight triple solved by inverse_perspective from the
+    true directions plus Gaussian pixel noise (sigma per axis and exposure, two exposures
+    averaged). Exactly determined, the solution is efficient at this noise: its RMS errors
+    must match crlb_row's bound (2,000 draws: the RMS is known to ~2%; 10% tolerance)."""
+    from avgsim.calibration.loop import crlb_row
+    from avgsim.pipeline.attitude import matrix_from_euler_pyr
+    from avgsim.pipeline.azel import azel_to_xy, xy_to_azel
+    from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
+
+    R = matrix_from_euler_pyr(*np.radians([6.0, -4.0, 3.0]))
+    t = np.array([8.0, 0.3, -0.2])
+    sigma_px = 0.05
+    bound = crlb_row(IL, "srt", R, t, sigma_px)
+    tri = [0, 1, 3]
+    p = IL.srt.p_target[tri]
+    x, y = azel_to_xy(*predict_azel(R, t, p), IL.imager)
+    rng = np.random.default_rng(11)
+    n = 2000
+    noise = rng.normal(0.0, sigma_px / np.sqrt(2.0), (n, 2, 3))  # pair-averaged
+    az, el = xy_to_azel(x + noise[:, 0], y + noise[:, 1], IL.imager)
+    sol = inverse_perspective(np.stack([az, el], -1), p, range_estimate=8.0)
+    ok = sol.status == PoseStatus.OK
+    assert ok.mean() > 0.99
+    range_err = np.linalg.norm(sol.t_sensor[ok], axis=-1) - np.linalg.norm(t)
+    cos = (np.einsum("nij,ij->n", sol.R_sensor_target[ok], R) - 1) / 2
+    att_err = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    assert np.sqrt(np.mean(range_err**2)) == pytest.approx(bound["range_crlb_m"], rel=0.1)
+    assert np.sqrt(np.mean(att_err**2)) == pytest.approx(bound["attitude_crlb_deg"], rel=0.1)
+    # the LRT's bound is the smallest of its three triples, and scales with the noise
+    lrt = crlb_row(IL, "lrt", R, 3 * t, sigma_px)
+    assert crlb_row(IL, "lrt", R, 3 * t, 2 * sigma_px)["range_crlb_m"] == pytest.approx(
+        2 * lrt["range_crlb_m"]
+    )
+
+
+def test_spot_crop_holds_every_lit_pixel_of_the_target():
+    from avgsim.calibration.loop import spot_crop
+    from avgsim.pipeline.azel import azel_to_xy
+    from avgsim.pipeline.pose import predict_azel
+    from avgsim.pipeline.synthetic import gaussian_spots
+
+    tr = approach(40.0, 40.0, 1.0, seed=2)
+    R, t = tr(0.0)
+    x, y = azel_to_xy(*predict_azel(R, t, IL.lrt.p_target), IL.imager)
+    img = gaussian_spots((IL.rows, IL.cols), x, y, sigma=1.2, total=2000.0)
+    fg = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    bg = np.zeros_like(fg)
+    crop = spot_crop(fg, bg, IL, "lrt", R, t)
+    assert crop.shape[0] == crop.shape[1]
+    assert int(crop.sum()) == int(fg.sum())  # nothing lit is left outside
+    far = R, np.array([40.0, 40.0, 0.0])  # 45 deg off the boresight: out of the frame
+    assert spot_crop(fg, bg, IL, "lrt", *far) is None

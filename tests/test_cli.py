@@ -1,10 +1,20 @@
 """The avgsim command line."""
 
+import dataclasses
+import json
 import re
+import tomllib
 
+import numpy as np
+import pytest
 from typer.testing import CliRunner
 
+from avgsim.calibration.config import ApproachConfig, load_config
 from avgsim.cli import app
+from avgsim.pipeline import messages
+from avgsim.pipeline.attitude import matrix_from_euler_pyr
+from avgsim.pipeline.frames import read_frame
+from avgsim.render.exr import camera_from_metadata, read_layers
 
 runner = CliRunner()
 
@@ -41,17 +51,26 @@ def test_info_reports_llvm():
 
 
 def test_approach_writes_its_output_folder(tmp_path):
+    """Range from a config file, duration and frames from the command line (which wins)."""
+    cfg = tmp_path / "run.toml"
+    cfg.write_text("start_range = 30.0\nend_range = 28.0\nduration = 5.0\nsave_every = 0\n")
     out = tmp_path / "run"
-    args = ["approach", "--out", str(out), "--start-range", "30", "--end-range", "28"]
+    args = ["approach", "--config", str(cfg), "--out", str(out)]
     result = runner.invoke(app, [*args, "--duration", "0.4", "--save-every", "2"])
     assert result.exit_code == 0, result.output
-    for name in ("cycles.csv", "summary.md", "config.toml", "trajectory.csv", "timing.json"):
+    for name in ("cycles.csv", "cycles.parquet", "summary.md", "config.toml", "trajectory.csv"):
+        assert (out / name).is_file(), name
+    for name in ("timing.json", "range.png", "errors.png", "modes.png", "spots.png"):
         assert (out / name).is_file(), name
     assert (out / "frames" / "cycle00000_fg.png").is_file()
     assert (out / "frames" / "cycle00002.exr").is_file()
-    assert "| range band (m) |" in result.output
+    assert "| range band (m) |" in result.output and "Per cycle: render" in result.output
     lines = (out / "cycles.csv").read_text().splitlines()
     assert len(lines) == 1 + 4  # header + acquisition (0.2 s) + three track cycles
+    # the run's config.toml is a configuration file that reproduces it
+    used = load_config(out / "config.toml")
+    assert used == ApproachConfig(start_range=30.0, end_range=28.0, duration=0.4, save_every=2)
+    assert tomllib.loads((out / "config.toml").read_text())["versions"]["avgsim"]
 
 
 def test_approach_refuses_bad_arguments_and_keeps_the_folder(tmp_path):
@@ -63,12 +82,109 @@ def test_approach_refuses_bad_arguments_and_keeps_the_folder(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["precious.txt"]
     fresh = tmp_path / "fresh"
     result = runner.invoke(app, ["approach", "--out", str(fresh), "--cube", "prism"])
-    assert result.exit_code == 2 and "--cube is 'prism'" in result.output
+    assert result.exit_code == 2 and "cube is 'prism'" in result.output
+    result = runner.invoke(
+        app, ["approach", "--out", str(fresh), "--spp", "0", "--sun-phase-deg", "-1"]
+    )
+    assert result.exit_code == 2 and "2 problems" in result.output
     bad = tmp_path / "bad.csv"
     bad.write_text("time_s,x_m\n0,1\n")
     result = runner.invoke(app, ["approach", "--out", str(fresh), "--trajectory", str(bad)])
     assert result.exit_code == 2 and "columns" in result.output
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("start_range = 500.0\nwarp = 9\n")
+    result = runner.invoke(app, ["approach", "--out", str(fresh), "--config", str(cfg)])
+    assert result.exit_code == 2 and "unknown key 'warp'" in result.output
+    assert "start_range is 500.0; expected at most 300" in result.output
     assert not fresh.exists()  # nothing written for a refused run
+
+
+def test_config_show_prints_every_default_as_a_file_approach_reads(tmp_path):
+    result = runner.invoke(app, ["config", "show"])
+    assert result.exit_code == 0, result.output
+    path = tmp_path / "shown.toml"
+    path.write_text(result.output)
+    assert load_config(path) == ApproachConfig()
+    for f in dataclasses.fields(ApproachConfig):
+        assert f.name in result.output and f.metadata["help"] in result.output
+    path.write_text("seed = 3\n")
+    shown = runner.invoke(app, ["config", "show", "--config", str(path)]).output
+    assert "seed = 3" in shown
+    path.write_text("seed = 'x'\n")
+    result = runner.invoke(app, ["config", "show", "--config", str(path)])
+    assert result.exit_code == 2 and "seed is 'x'; expected an integer" in result.output
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    out = tmp_path_factory.mktemp("render") / "r"
+    args = ["render", "--out", str(out), "--range", "12", "--pitch", "4", "--yaw", "-3"]
+    result = runner.invoke(app, [*args, "--spp", "2"])
+    return out, result
+
+
+def test_render_writes_layers_frames_and_preview(rendered):
+    out, result = rendered
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in out.iterdir()) == [
+        "bg.png",
+        "fg.png",
+        "layers.exr",
+        "preview.png",
+    ]
+    layers, meta = read_layers(out / "layers.exr")
+    assert set(layers) == {"laser.850", "laser.808", "sun.850", "sun.808"}
+    # the header holds the pose asked for: the sensor 12 m from the target origin
+    R_ws = meta["R_world_sensor"].reshape(3, 3)
+    R_st = matrix_from_euler_pyr(*np.radians([4.0, -3.0, 0.0]))
+    np.testing.assert_allclose(R_ws, R_st.T, atol=1e-12)
+    assert np.linalg.norm(meta["t_world_sensor"]) == pytest.approx(12.0)
+    assert camera_from_metadata(meta).imagersize == (1024, 1024)
+    # both targets are in view at 12 m: every one of their 8 reflectors is a spot
+    assert "found 8 spots (SRT yes, LRT yes)" in result.output
+    assert read_frame(out / "fg.png").shape == (1024, 1024)
+
+
+def test_render_refuses_a_used_folder(rendered):
+    out, _ = rendered
+    result = runner.invoke(app, ["render", "--out", str(out)])
+    assert result.exit_code == 2 and "not an empty folder" in result.output
+
+
+def test_process_runs_the_pipeline_on_recorded_pairs_and_layers(rendered, tmp_path):
+    out, _ = rendered
+    for kind in ("--frames", "--layers"):
+        resp = tmp_path / f"responses{kind}.jsonl"
+        result = runner.invoke(
+            app, ["process", str(out), "--range-estimate", "12", "--out", str(resp), kind]
+        )
+        assert result.exit_code == 0, result.output
+        (line,) = resp.read_text().splitlines()
+        d = json.loads(line)
+        assert d["cycle"] == 0 and d["mode"] == "acquisition"
+        r = messages.from_json(json.dumps(d["response"]))
+        assert isinstance(r, messages.AcquisitionResponse)
+        assert r.n_spots == 8 and r.srt_found and r.lrt_found
+
+
+def test_process_refuses_bad_input_and_writes_nothing(tmp_path):
+    resp = tmp_path / "r.jsonl"
+    result = runner.invoke(app, ["process", str(tmp_path / "none"), "--range-estimate", "9"])
+    assert result.exit_code == 2 and "not a folder" in result.output
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    (folder / "0001_fg.png").write_bytes(b"\x89PNG not really")
+    (folder / "0001_bg.png").write_bytes(b"\x89PNG not really")
+    args = ["process", str(folder), "--range-estimate", "9", "--out", str(resp)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2 and "cycle 0" in result.output and "0001_fg.png" in result.output
+    assert not resp.exists() and not resp.with_name("r.jsonl.part").exists()
+    result = runner.invoke(app, [*args, "--shape", "12by4"])
+    assert result.exit_code == 2 and "ROWSxCOLS" in result.output
+    resp.write_text("old responses\n")
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2 and "exists" in result.output
+    assert resp.read_text() == "old responses\n"
 
 
 def test_demo_smoke(tmp_path):

@@ -88,3 +88,40 @@ def test_rendered_oe_lrt_at_30_m_gives_its_pose():
     assert abs(sol.range - np.linalg.norm(t_s)) < 0.005 * np.linalg.norm(t_s)
     angle = np.arccos(np.clip((np.trace(sol.R_sensor_target @ R_st.T) - 1) / 2, -1, 1))
     assert np.degrees(angle) < 0.5
+
+
+def test_closed_loop_approach_through_the_hand_over_on_the_demo_scene(tmp_path):
+    """The main job, short: 40 -> 6 m in 3 s (30 cycles) on the demo's scene (metal-backed
+    cubes, MLI spacecraft face, sun at 45 deg phase), from Standby with a range estimate
+    10% long. Bounds from the full demo's measurements (range <= 0.2%, attitude <= 0.37
+    deg): range 0.5% and attitude 0.5 deg beyond 5 m; no confident wrong pose; the LRT
+    tracked at long range and the SRT after the hand-over."""
+    from avgsim.calibration import approach, run_approach
+    from avgsim.calibration.config import ApproachConfig
+    from avgsim.pipeline.iload import default_iload
+    from avgsim.pipeline.sensor import Sensor
+
+    il = default_iload()
+    tr = approach(40.0, 6.0, 3.0, seed=4)
+    cfg = ApproachConfig(seed=4)
+    result = run_approach(
+        tr, cfg.frame_source(il, tr), Sensor(il), range_estimate=44.0, out=tmp_path
+    )
+    rows = result.rows
+    assert rows[0]["mode"] == "acquisition" and rows[0]["found"] == 1
+    assert all(r["mode"] == "track" for r in rows[1:])
+    posed = [r for r in rows if np.isfinite(r["range_est_m"])]
+    assert len(posed) >= 14  # a pose every second 10 Hz cycle
+    assert sum(r["wrong_pose"] for r in rows) == 0
+    for r in posed:
+        assert abs(r["range_error_m"]) <= 0.005 * r["range_true_m"], r
+        assert r["attitude_error_deg"] <= 0.5, r
+    lrt = [r["range_true_m"] for r in posed if r["target"] == "lrt"]
+    srt = [r["range_true_m"] for r in posed if r["target"] == "srt"]
+    # the LRT carries the long range; the SRT takes over before the LRT leaves the field
+    # of view (its reflectors sit 0.45-1.3 m off the target origin) and tracks to the end
+    assert max(lrt) > 30.0 and min(srt) < 7.0 and max(srt) < min(lrt) + 3.0
+    assert posed[-1]["target"] == "srt"
+    assert sum(r["confidence"] for r in posed) >= 8
+    for name in ("cycles.csv", "cycles.parquet", "errors.png", "spots.png", "timing.json"):
+        assert (tmp_path / name).is_file(), name

@@ -80,6 +80,17 @@ def disc_scene(radius, towards):
     )
 
 
+def disc_centroid(scene, cam, t, q):
+    """Intensity-weighted centroid (eqs 1-2) of the disc rendered in a 13x13 ROI about q."""
+    x0, y0 = (round(float(c)) for c in q)
+    roi = (x0 - 6, y0 - 6, x0 + 6, y0 + 6)
+    img = render_image(
+        scene, cam, R_world_sensor=R_LOOK_DOWN, t_world_sensor=t, spp=64, seed=2, rois=[roi]
+    )
+    ys, xs = np.indices(img.shape)
+    return (img * xs).sum() / img.sum(), (img * ys).sum() / img.sum()
+
+
 @pytest.mark.parametrize(("az_deg", "el_deg"), [(0.0, 0.0), (3.1, -2.2), (-5.0, 4.4)])
 def test_a_point_at_known_azel_is_recovered_through_eqs_3_to_5(az_deg, el_deg):
     """The round trip DESIGN.md asks for: render a small disc at a known Az/El, take the
@@ -92,13 +103,7 @@ def test_a_point_at_known_azel_is_recovered_through_eqs_3_to_5(az_deg, el_deg):
     cam = CameraModel.pinhole(3643.0, focus_distance=r)
     scene = disc_scene(radius=0.025, towards=t)  # ~3 px across at 30 m
     q = cam.project(v)
-    x0, y0 = (round(float(c)) for c in q)
-    roi = (x0 - 6, y0 - 6, x0 + 6, y0 + 6)
-    img = render_image(
-        scene, cam, R_world_sensor=R_LOOK_DOWN, t_world_sensor=t, spp=64, seed=2, rois=[roi]
-    )
-    ys, xs = np.indices(img.shape)
-    xc, yc = (img * xs).sum() / img.sum(), (img * ys).sum() / img.sum()
+    xc, yc = disc_centroid(scene, cam, t, q)
     assert np.hypot(xc - q[0], yc - q[1]) < 0.05
     az2, el2 = xy_to_azel(xc, yc, ImagerCalibration(fl=3643.0))
     assert abs(az2 - az) < 0.05 / 3643 and abs(el2 - el) < 0.05 / 3643
@@ -166,3 +171,39 @@ def test_large_renders_are_split_into_launches(monkeypatch):
     assert np.count_nonzero(img) == 100 * 50 + 20 * 20
     np.testing.assert_allclose(img[400:450, 400:500], 0.5 / np.pi, rtol=1e-5)
     np.testing.assert_allclose(img[600:620, 600:620], 0.5 / np.pi, rtol=1e-5)
+
+
+def test_one_scene_rendered_from_successive_poses_follows_each_pose():
+    """Pose and ROI enter the compiled kernel as variables: a kernel reused from the cache
+    must see each launch's own pose (a stale literal would put every disc in one place)."""
+    r = 30.0
+    cam = CameraModel.pinhole(3643.0, focus_distance=r)
+    scene = disc_scene(radius=0.025, towards=-R_LOOK_DOWN @ (r * v_sensor_from_azel(0.0, 0.0)))
+    for az_deg, el_deg in [(0.0, 0.0), (0.02, -0.01), (-0.03, 0.02), (0.0, 0.0)]:
+        v = v_sensor_from_azel(np.radians(az_deg), np.radians(el_deg))
+        t = -R_LOOK_DOWN @ (r * v)
+        q = cam.project(v)
+        xc, yc = disc_centroid(scene, cam, t, q)
+        assert np.hypot(xc - q[0], yc - q[1]) < 0.05, (az_deg, el_deg)
+
+
+def test_merging_meshes_of_one_surface_leaves_the_image_unchanged():
+    from avgsim.pipeline.iload import default_iload
+    from avgsim.render.build import merge_by_surface, scene_from_specs
+    from avgsim.render.source import iload_geometry
+    from avgsim.scenes import CornerCube, disc_emitter, laser_radiance
+
+    il = default_iload()
+    specs = iload_geometry(il, CornerCube(0.01, kind="solid_metal", spread_alpha=0.06))(850.0)
+    merged = merge_by_surface(specs)
+    assert len(specs) == 42 and len(merged) == 4  # 8 cubes, 2 plates; 4 surfaces
+    assert sum(len(m.faces) for m in merged) == sum(len(s.faces) for s in specs)
+    R_ws, t_ws = np.eye(3), np.array([-12.0, -0.5, 0.0])  # 12 m in front of the targets
+    laser = disc_emitter("laser", t_ws, [1.0, 0.0, 0.0], 0.005, laser_radiance(1.0, 0.005, 0.14))
+    cam = CameraModel.pinhole(il.imager.fl, cx=il.imager.x0, cy=il.imager.y0)
+    kw = dict(R_world_sensor=R_ws, t_world_sensor=t_ws, spp=8, seed=5, rois=[(380, 380, 640, 640)])
+    a = render_image(scene_from_specs(specs + [laser]), cam, **kw)
+    b = render_image(scene_from_specs(specs + [laser], merge=False), cam, **kw)
+    assert a.sum() > 0
+    # the same rays meet the same triangles: equal up to float32 intersection round-off
+    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6 * a.max())

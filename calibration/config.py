@@ -1,0 +1,248 @@
+"""The approach run's configuration: one validated record, read from TOML or the command line.
+
+Every input of ``avgsim approach`` is a field of :class:`ApproachConfig` with its default,
+unit, bounds and meaning; ``avgsim config show`` prints them as a TOML file that
+``avgsim approach --config FILE`` reads back. Options given on the command line override
+the file. A file with problems is refused as a whole, every problem listed (an unknown key,
+a wrong type, a value out of bounds), before anything is written.
+"""
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["ApproachConfig", "ConfigError", "load_config"]
+
+
+class ConfigError(ValueError):
+    """A configuration with problems; ``problems`` lists each."""
+
+    def __init__(self, where, problems):
+        self.problems = list(problems)
+        n = len(self.problems)
+        super().__init__(
+            f"{where}: invalid configuration ({n} problem{'s' * (n != 1)}):\n"
+            + "\n".join(f"  - {p}" for p in self.problems)
+        )
+
+
+def _f(default, help, *, unit="", low=None, high=None, choices=None, optional=False):
+    meta = {
+        "help": help,
+        "unit": unit,
+        "low": low,
+        "high": high,
+        "choices": choices,
+        "optional": optional,
+    }
+    return field(default=default, metadata=meta)
+
+
+def _cube_kinds():
+    from avgsim.scenes.cornercube import KINDS
+
+    return tuple(KINDS)
+
+
+def _materials():
+    from avgsim.scenes.spacecraft import MATERIALS
+
+    return tuple(MATERIALS)
+
+
+@dataclass(frozen=True)
+class ApproachConfig:
+    """The inputs of one approach run (defaults: the README demo)."""
+
+    start_range: float = _f(120.0, "Start range", unit="m", low=1.5, high=300.0)
+    end_range: float = _f(3.0, "End range", unit="m", low=1.5, high=300.0)
+    duration: float = _f(10.0, "Simulated seconds from start to end range", unit="s", low=0.2)
+    trajectory: str | None = _f(
+        None,
+        "Trajectory CSV (time_s, x_m, y_m, z_m, pitch/yaw/roll_deg) instead of the "
+        "generated approach",
+        optional=True,
+    )
+    range_estimate: float | None = _f(
+        None,
+        "Host's range estimate for the Acquisition command (default: the true start range)",
+        unit="m",
+        low=0.1,
+        optional=True,
+    )
+    cube: str = _f("solid_metal", "Reflector kind", choices=_cube_kinds)
+    spread_alpha: float = _f(0.06, "Return spread of the cubes' front face (Beckmann)", low=0.0)
+    plate: str = _f("black", "Material of the targets' mounting plates", choices=_materials)
+    face: str = _f(
+        "mli",
+        "Material of the spacecraft face behind the targets ('none': no face)",
+        choices=lambda: (*_materials(), "none"),
+    )
+    sun: bool = _f(True, "Sunlight on the scene")
+    sun_phase_deg: float = _f(
+        45.0,
+        "Angle at the target between the sun and the sensor (0: the sun behind the sensor)",
+        unit="deg",
+        low=0.0,
+        high=180.0,
+    )
+    spp: int = _f(4, "Rays per pixel away from the reflector spots", low=1)
+    save_every: int = _f(20, "Save frames and layers every N cycles (0: none)", low=0)
+    max_cycles: int | None = _f(None, "Stop after N cycles", low=1, optional=True)
+    seed: int = _f(1, "Trajectory, render and noise seed")
+    crlb_centroid_px: float = _f(
+        0.025,
+        "Centroid noise per axis and exposure the Cramer-Rao bound of the table and plots assumes",
+        unit="px",
+        low=0.0,
+    )
+
+    def problems(self):
+        """Every problem of this configuration, as sentences (empty when valid)."""
+        out = []
+        for f in dataclasses.fields(self):
+            out += _check(f, getattr(self, f.name))
+        return out
+
+    def validated(self, where="ApproachConfig"):
+        """This configuration, or ConfigError listing every problem."""
+        problems = self.problems()
+        if problems:
+            raise ConfigError(where, problems)
+        return self
+
+    def replace(self, **changes):
+        return dataclasses.replace(self, **changes)
+
+    def sun_direction(self):
+        """Where sunlight travels, target frame (None without sun): from a sun at
+        ``sun_phase_deg`` from the sensor's direction (-X), in the target's X-Z plane,
+        above the target (-Z is up)."""
+        if not self.sun:
+            return None
+        phi = math.radians(self.sun_phase_deg)
+        return (math.cos(phi), 0.0, math.sin(phi))
+
+    def geometry(self, iload):
+        """``geometry(band) -> MeshSpecs``: the ILOAD's two targets (cubes of ``cube`` kind on
+        ``plate`` plates) and, unless ``face`` is "none", the spacecraft face behind them."""
+        from avgsim.render.source import iload_geometry
+        from avgsim.scenes import CornerCube, spacecraft_face
+
+        extra = None
+        if self.face != "none":
+
+            def extra(band):
+                return [spacecraft_face((iload.srt, iload.lrt), self.face, band)]
+
+        cube = CornerCube(0.01, kind=self.cube, spread_alpha=self.spread_alpha)
+        return iload_geometry(iload, cube, plate=self.plate, extra=extra)
+
+    def frame_source(self, iload, pose, *, keep_layers=False):
+        """The RenderedFrameSource of this configuration's scene for ``pose``
+        (``pose(time) -> (R_sensor_target, t_sensor)``, e.g. a Trajectory)."""
+        from avgsim.render.source import RenderedFrameSource
+
+        return RenderedFrameSource(
+            self.geometry(iload),
+            iload,
+            pose,
+            sun_direction=self.sun_direction(),
+            spp=self.spp,
+            seed=self.seed,
+            keep_layers=keep_layers,
+        )
+
+    def to_toml(self, *, header="avgsim approach configuration", table=None):
+        """The configuration as TOML with each field's meaning, unit and bounds as comments
+        (fields left at None are written commented out), under ``[table]`` if given."""
+        lines = [f"# {header}", "# avgsim approach --config FILE reads this back.", ""]
+        if table:
+            lines += [f"[{table}]", ""]
+        for f in dataclasses.fields(self):
+            m = f.metadata
+            info = [m["unit"]] if m["unit"] else []
+            if m["low"] is not None and m["high"] is not None:
+                info.append(f"{m['low']:g} to {m['high']:g}")
+            elif m["low"] is not None:
+                info.append(f"at least {m['low']:g}")
+            if m["choices"] is not None:
+                info.append(" | ".join(m["choices"]()))
+            lines.append(f"# {m['help']}" + (f" ({'; '.join(info)})" if info else "") + ".")
+            v = getattr(self, f.name)
+            lines.append(f"# {f.name} = ..." if v is None else f"{f.name} = {_toml(v)}")
+            lines.append("")
+        return "\n".join(lines)
+
+
+_EXPECTED = {bool: "true or false", int: "an integer", float: "a finite number", str: "a string"}
+
+
+def _check(f, v):
+    m = f.metadata
+    if v is None:
+        return [] if m["optional"] else [f"{f.name} is missing; expected a value"]
+    kind = _kind(f)
+    if kind is bool:
+        ok = isinstance(v, bool)
+    elif kind is int:
+        ok = isinstance(v, int) and not isinstance(v, bool)
+    elif kind is float:
+        ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    else:
+        ok = isinstance(v, str)
+    if not ok:
+        return [f"{f.name} is {v!r}; expected {_EXPECTED[kind]}"]
+    out = []
+    if m["low"] is not None and v < m["low"]:
+        out.append(f"{f.name} is {v!r}; expected at least {m['low']:g}")
+    if m["high"] is not None and v > m["high"]:
+        out.append(f"{f.name} is {v!r}; expected at most {m['high']:g}")
+    if m["choices"] is not None and v not in m["choices"]():
+        out.append(f"{f.name} is {v!r}; expected one of {', '.join(m['choices']())}")
+    return out
+
+
+def _kind(f):
+    """The field's value type (``X | None`` -> X)."""
+    kind = f.type
+    if not isinstance(kind, type):
+        kind = next(a for a in typing.get_args(kind) if a is not type(None))
+    return kind
+
+
+def _toml(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def load_config(path, base=None):
+    """Read an approach configuration file (TOML, the keys of ApproachConfig at top level or
+    under ``[config]``, as ``config.toml`` of a run writes them); keys it leaves out keep
+    ``base``'s values (default: the defaults). Raises ConfigError naming the file and every
+    problem."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(path, [f"{path} does not exist"]) from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(path, [f"not TOML: {e}"]) from None
+    if "config" in data and isinstance(data["config"], dict):
+        data = data["config"]
+    names = {f.name for f in dataclasses.fields(ApproachConfig)}
+    problems = [
+        f"unknown key {k!r}; known: {', '.join(sorted(names))}" for k in data if k not in names
+    ]
+    known = {k: v for k, v in data.items() if k in names}
+    cfg = dataclasses.replace(base or ApproachConfig(), **known)
+    problems += cfg.problems()
+    if problems:
+        raise ConfigError(path, problems)
+    return cfg

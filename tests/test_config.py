@@ -1,0 +1,95 @@
+"""The approach configuration: TOML round trips, validation, the sun's geometry."""
+
+import dataclasses
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from avgsim.calibration.config import ApproachConfig, ConfigError, load_config
+
+
+def test_defaults_are_valid_and_round_trip_through_toml(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text(ApproachConfig().to_toml())
+    assert load_config(path) == ApproachConfig()
+
+
+def test_every_field_round_trips_including_optional_ones(tmp_path):
+    cfg = ApproachConfig(
+        start_range=80.5,
+        trajectory='runs/a path with "quotes".csv',
+        range_estimate=70.0,
+        cube="hollow",
+        face="none",
+        sun=False,
+        sun_phase_deg=120.0,
+        max_cycles=7,
+        seed=42,
+    )
+    path = tmp_path / "c.toml"
+    path.write_text(cfg.to_toml(table="config") + '\n[run]\niload = "x"\n')
+    assert load_config(path) == cfg
+    # the file is plain TOML: every non-None field is a key under [config]
+    data = tomllib.loads(path.read_text())["config"]
+    expected = {f.name for f in dataclasses.fields(cfg) if getattr(cfg, f.name) is not None}
+    assert set(data) == expected
+
+
+def test_a_file_keeps_the_values_it_leaves_out(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("seed = 9\n")
+    base = ApproachConfig(spp=2)
+    assert load_config(path, base) == base.replace(seed=9)
+
+
+def test_every_problem_is_listed_at_once(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text(
+        'start_range = "far"\nend_range = 0.5\ncube = "prism"\nspeed = 3\nspp = 1.5\n'
+        "sun_phase_deg = 200.0\n"
+    )
+    with pytest.raises(ConfigError) as e:
+        load_config(path)
+    text = str(e.value)
+    assert str(path) in text and "6 problems" in text
+    for needle in (
+        "unknown key 'speed'",
+        "start_range is 'far'; expected a finite number",
+        "end_range is 0.5; expected at least 1.5",
+        "cube is 'prism'; expected one of hollow, solid_tir, solid_metal",
+        "spp is 1.5; expected an integer",
+        "sun_phase_deg is 200.0; expected at most 180",
+    ):
+        assert needle in text, needle
+
+
+@pytest.mark.parametrize("text", ["start_range = = 3\n", b"\xff\xfe\x00"])
+def test_a_file_that_is_not_toml_is_refused(tmp_path, text):
+    path = tmp_path / "bad.toml"
+    (path.write_bytes if isinstance(text, bytes) else path.write_text)(text)
+    with pytest.raises(ConfigError, match="not TOML"):
+        load_config(path)
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "missing.toml")
+
+
+def test_validated_refuses_values_set_in_code():
+    with pytest.raises(ConfigError, match=r"seed is 1\.0; expected an integer"):
+        ApproachConfig(seed=1.0).validated()
+    with pytest.raises(ConfigError, match="duration is nan"):
+        ApproachConfig(duration=math.nan).validated()
+
+
+@pytest.mark.parametrize("phase", [0.0, 30.0, 90.0, 150.0])
+def test_sun_phase_is_the_angle_between_sun_and_sensor_at_the_target(phase):
+    d = np.array(ApproachConfig(sun_phase_deg=phase).sun_direction())
+    to_sun = -d  # sunlight travels along d
+    to_sensor = np.array([-1.0, 0.0, 0.0])  # target frame: the sensor is toward -X
+    angle = math.degrees(math.acos(np.dot(to_sun, to_sensor)))
+    assert angle == pytest.approx(phase, abs=1e-12)
+    assert np.linalg.norm(d) == pytest.approx(1.0)
+    if 0 < phase < 180:
+        assert to_sun[2] < 0  # above the target (-Z is up)
+    assert ApproachConfig(sun=False).sun_direction() is None
