@@ -192,3 +192,16 @@ def test_demo_smoke(tmp_path):
     result = runner.invoke(app, ["demo", "--out", str(tmp_path / "d"), "--max-cycles", "3"])
     assert result.exit_code == 0, result.output
     assert "3 cycles" in (tmp_path / "d" / "summary.md").read_text()
+
+
+def test_a_rendered_run_is_reproduced_by_its_seed(tmp_path):
+    """Same seed, same table (renders, frame noise and trajectory); another seed differs."""
+    tables = []
+    for k, seed in enumerate((5, 5, 6)):
+        out = tmp_path / f"run{k}"
+        args = ["approach", "--out", str(out), "--start-range", "25", "--end-range", "24"]
+        result = runner.invoke(app, [*args, "--duration", "0.5", "--seed", str(seed)])
+        assert result.exit_code == 0, result.output
+        tables.append((out / "cycles.csv").read_text())
+    assert tables[0] == tables[1]
+    assert tables[0] != tables[2]
