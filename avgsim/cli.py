@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from avgsim.calibration.config import ApproachConfig
+from avgsim.provenance import versions
 
 __all__ = ["app", "main"]
 
@@ -95,16 +96,6 @@ def cycle(
         f"{c.mean_intensity:.1f} DN, X {c.x_centroid:.3f}, Y {c.y_centroid:.3f}, "
         f"Az {np.degrees(caz):.4f} deg, El {np.degrees(cel):.4f} deg"
     )
-
-
-def _versions():
-    out = {}
-    for dist in ("avgsim", "numpy", "scipy", "numba", "mitsuba", "drjit", "mrcal"):
-        try:
-            out[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
 
 
 def _fail(message):
@@ -214,7 +205,7 @@ def _run_approach(cfg, out, *, overwrite, title="avgsim approach"):
     tr.to_csv(out / "trajectory.csv")
     text = cfg.to_toml(header=f"{title}: the inputs of this run", table="config")
     text += f'\n[run]\niload = "{il.name}"\nvariant = "{variant}"\n'
-    text += "\n[versions]\n" + "".join(f'{k} = "{v}"\n' for k, v in _versions().items())
+    text += "\n[versions]\n" + "".join(f'{k} = "{v}"\n' for k, v in versions().items())
     (out / "config.toml").write_text(text)
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn

@@ -186,6 +186,12 @@ class Sensor:
     def range_estimate(self):
         return self._range_estimate
 
+    @property
+    def tracks(self):
+        """The targets being tracked, ``{role: (R_sensor_target, t_sensor)}``: the pose each
+        was last solved at (after Acquisition, the acquisition pose). Copies."""
+        return {role: (tr.R.copy(), tr.t.copy()) for role, tr in self._tracks.items()}
+
     # -- commands ----------------------------------------------------------------------
 
     def command(self, command):

@@ -151,13 +151,7 @@ def render_metadata(*, camera, R_world_sensor, t_world_sensor, spp, seed, varian
     """The header attributes that make a layer file reproducible: the sensor pose, the
     camera model (lens model, intrinsics, imager size, pupil, focus, axes), the sampling
     and the software versions."""
-    from importlib import metadata as md
-
-    def version(dist):
-        try:
-            return md.version(dist)
-        except md.PackageNotFoundError:
-            return "not installed"
+    from avgsim.provenance import version
 
     return {
         "R_world_sensor": np.asarray(R_world_sensor, float).ravel(),

@@ -110,12 +110,13 @@ class RenderedFrameSource:
         self.layers = None
         self.timing = {"render_s": 0.0, "compose_s": 0.0}
 
-    def spot_boxes(self, R_sensor_target, t_sensor, rois=None):
+    def spot_boxes(self, R_sensor_target, t_sensor, rois=None, roles=("srt", "lrt")):
         """Pixel boxes around every reflector's projection inside the frame (and inside
-        ``rois`` if given): the spot's image radius plus 3 px of blur and margin."""
+        ``rois`` if given) of the targets ``roles``: the spot's image radius plus 3 px of
+        blur and margin."""
         rows, cols = self.iload.rows, self.iload.cols
         boxes = []
-        for role in ("srt", "lrt"):
+        for role in roles:
             target = getattr(self.iload, role)
             az, el = predict_azel(R_sensor_target, t_sensor, target.p_target)
             x, y = azel_to_xy(az, el, self.iload.imager)

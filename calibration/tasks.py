@@ -1,0 +1,218 @@
+"""Sweep tasks: one pose of a study, rendered and measured (``calibration.sweep``).
+
+Each task is a plain function of keywords returning a dict of scalars, so that it runs the
+same in this process, in a spawned worker or on a Dask worker. The scene comes as the
+fields of an ``ApproachConfig`` (``scene=``) and the sensor's ILOAD as TOML text
+(``iload_toml=``), both JSON-serialisable settings of the sweep.
+
+Poses are given as the target's tilt: the angle between its boresight (-X, the way the
+reflectors face) and the line of sight, about an axis at ``tilt_azimuth_deg`` in the
+target's Y-Z plane (0: about +Y, i.e. pitch; 90: about +Z, yaw), then ``roll_deg`` about
+the line of sight; the target sits on the sensor boresight at ``range_m``.
+"""
+
+import math
+
+import numpy as np
+
+__all__ = ["acquire", "oct_signal", "tilted_pose"]
+
+#: A found pose is correct when within these of the truth (as the approach's wrong_pose).
+POSE_RANGE_REL, POSE_ATTITUDE_DEG = 0.05, 5.0
+
+
+def tilted_pose(range_m, tilt_deg, tilt_azimuth_deg=0.0, roll_deg=0.0):
+    """``(R_sensor_target, t_sensor)`` of a target on the boresight at ``range_m``, tilted
+    by ``tilt_deg`` about the axis at ``tilt_azimuth_deg`` and rolled by ``roll_deg``."""
+    from scipy.spatial.transform import Rotation
+
+    phi = math.radians(tilt_azimuth_deg)
+    axis = np.array([0.0, math.cos(phi), math.sin(phi)])
+    R = (
+        Rotation.from_rotvec(math.radians(tilt_deg) * axis)
+        * Rotation.from_rotvec([math.radians(roll_deg), 0.0, 0.0])
+    ).as_matrix()
+    return R, np.array([float(range_m), 0.0, 0.0])
+
+
+def _iload(iload_toml):
+    from avgsim.pipeline.iload import Iload, default_iload
+
+    return default_iload() if iload_toml is None else Iload.from_toml(iload_toml)
+
+
+def _config(scene):
+    from avgsim.calibration.config import ApproachConfig
+
+    return ApproachConfig(**(scene or {})).validated("scene")
+
+
+def _match_spots(spots, iload, role, R, t, frame_shape):
+    """Indices of the found spots nearest each of ``role``'s reflectors in view (-1: none
+    within the spot radius + 3 px)."""
+    from avgsim.pipeline.azel import azel_to_xy
+    from avgsim.pipeline.pose import predict_azel
+
+    target = getattr(iload, role)
+    x, y = azel_to_xy(*predict_azel(R, t, target.p_target), iload.imager)
+    r = 3.0 + 0.5 * iload.imager.fl * target.reflector_diameter / float(np.linalg.norm(t))
+    out = np.full(len(x), -1)
+    for k, (xi, yi) in enumerate(zip(x, y, strict=True)):
+        if not (0 <= xi < frame_shape[1] and 0 <= yi < frame_shape[0]) or spots.size == 0:
+            out[k] = -2  # outside the frame
+            continue
+        d = np.hypot(spots["x_centroid"] - xi, spots["y_centroid"] - yi)
+        j = int(np.argmin(d))
+        if d[j] <= r:
+            out[k] = j
+    return out
+
+
+def acquire(
+    range_m,
+    tilt_deg=0.0,
+    tilt_azimuth_deg=0.0,
+    roll_deg=0.0,
+    *,
+    seed,
+    iload_toml=None,
+    scene=None,
+    source="render",
+    range_estimate_factor=1.0,
+):
+    """One Acquisition cycle at a tilted pose: what the sensor found and the spots it saw.
+
+    The sensor (``iload_toml``, default: the shipped ILOAD) starts in Standby, is
+    commanded to Acquisition with ``range_estimate_factor`` x the true range, and images
+    one frame pair: rendered from ``scene`` (``source="render"``) or drawn as Gaussian
+    spots (``"spots"``, no radiometry; fast). Returns
+
+    - ``success``: 1 if a target was found and every found target's pose is within 5% and
+      5 deg of the truth; ``srt_found``, ``lrt_found``, ``srt_correct``, ``lrt_correct``;
+    - ``n_spots`` in the frame; per target, the spots matched to its reflectors in view:
+      ``<role>_seen`` (how many), ``<role>_size_min`` / ``_size_max`` (pixels) and
+      ``<role>_peak_min_dn`` (the dimmest spot's brightest difference pixel), NaN when
+      none is seen;
+    - ``range_error_rel`` and ``attitude_error_deg`` of the found pose (SRT if both).
+    """
+    from avgsim.pipeline import group_spots, line_segments
+    from avgsim.pipeline import messages as msg
+    from avgsim.pipeline.sensor import Sensor
+
+    il = _iload(iload_toml)
+    R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg, roll_deg)
+    if source == "render":
+        src = _config(scene).replace(seed=int(seed) % 2**31).frame_source(il, lambda time: (R, t))
+    elif source == "spots":
+        from avgsim.pipeline.synthetic import SpotFrameSource
+
+        src = SpotFrameSource(il, lambda time: (R, t), seed=seed)
+    else:
+        raise ValueError(f"acquire(): source is {source!r}; expected 'render' or 'spots'")
+    sensor = Sensor(il)
+    sensor.command(msg.AcquisitionCommand(range_estimate=range_estimate_factor * range_m))
+    request = sensor.request()
+    fg, bg = src(request)
+    responses = sensor.step(fg, bg)
+    acq = next(r for r in responses if isinstance(r, msg.AcquisitionResponse))
+    out = {"srt_found": int(acq.srt_found), "lrt_found": int(acq.lrt_found)}
+    out["n_spots"] = int(acq.n_spots)
+    errors = {}
+    for role, (R_est, t_est) in sensor.tracks.items():
+        rel = abs(np.linalg.norm(t_est) - range_m) / range_m
+        cos = np.clip((np.trace(R_est @ R.T) - 1) / 2, -1.0, 1.0)
+        errors[role] = (rel, math.degrees(math.acos(cos)))
+    for role in ("srt", "lrt"):
+        e = errors.get(role)
+        out[f"{role}_correct"] = int(
+            e is not None and e[0] <= POSE_RANGE_REL and e[1] <= POSE_ATTITUDE_DEG
+        )
+    found = [r for r in ("srt", "lrt") if out[f"{r}_found"]]
+    out["success"] = int(bool(found) and all(out[f"{r}_correct"] for r in found))
+    best = "srt" if "srt" in errors else ("lrt" if "lrt" in errors else None)
+    out["range_error_rel"] = errors[best][0] if best else math.nan
+    out["attitude_error_deg"] = errors[best][1] if best else math.nan
+    spots = group_spots(line_segments(fg, bg, request.threshold))
+    diff = fg.astype(np.int16) - bg
+    for role in ("srt", "lrt"):
+        idx = _match_spots(spots, il, role, R, t, fg.shape)
+        seen = idx[idx >= 0]
+        out[f"{role}_seen"] = int(seen.size)
+        if seen.size:
+            s = spots[seen]
+            peaks = [
+                int(
+                    diff[s["y_min"][k] : s["y_max"][k] + 1, s["x_min"][k] : s["x_max"][k] + 1].max()
+                )
+                for k in range(seen.size)
+            ]
+            out[f"{role}_size_min"] = int(s["n_pixels"].min())
+            out[f"{role}_size_max"] = int(s["n_pixels"].max())
+            out[f"{role}_peak_min_dn"] = min(peaks)
+        else:
+            out[f"{role}_size_min"] = out[f"{role}_size_max"] = math.nan
+            out[f"{role}_peak_min_dn"] = math.nan
+    return out
+
+
+def oct_signal(range_m, tilt_deg=0.0, *, seed, iload_toml=None, scene=None, spp=2):
+    """What one range asks of the imaging settings, per unit laser energy: rendered layers
+    of ``scene`` at the tilted pose, as mean signal electrons (the imager's module formula).
+
+    Returns, for each target with reflectors in view, ``<role>_peak_e_per_j`` (the
+    brightest reflector's brightest pixel in the foreground band, electrons per joule of
+    850 nm laser energy) and ``<role>_dim_e_per_j`` (the dimmest reflector's); the
+    non-retro laser background (every pixel outside the reflector boxes) summed at each
+    band, ``bg_sum_850_e_per_j`` and ``bg_sum_808_e_per_j``, and its brightest pixel
+    ``bg_max_850_e_per_j``; the 99th percentile of the sunlit scene, ``sun_p99_850_e_per_s``
+    and ``sun_p99_808_e_per_s``; ``leak_808_e_per_j``, the brightest spot pixel in the
+    background band (what the filter lets through).
+    """
+    from avgsim.optics.imager import ImagerModel
+    from avgsim.render.layers import render_layers
+
+    il = _iload(iload_toml)
+    cfg = _config(scene).replace(spp=int(spp), seed=int(seed) % 2**31)
+    R, t = tilted_pose(range_m, tilt_deg)
+    src = cfg.frame_source(il, lambda time: (R, t))
+    R_ws = R.T
+    boxes = {role: src.spot_boxes(R, t, roles=(role,)) for role in ("srt", "lrt")}
+    layers = render_layers(
+        src.geometry,
+        src.camera,
+        R_world_sensor=R_ws,
+        t_world_sensor=-R_ws @ t,
+        laser_offset=src.laser_offset,
+        sun_direction=src.sun_direction,
+        spp=cfg.spp,
+        seed=cfg.seed,
+        spots=boxes["srt"] + boxes["lrt"],
+        spot_rel_error=0.02,
+    )
+    imager = ImagerModel(rows=il.rows, cols=il.cols)
+    e = {
+        name: imager.signal_electrons(layer, float(name.split(".", 1)[1]), 1.0, src.camera)
+        for name, layer in layers.items()
+    }
+    out = {}
+    mask = np.ones((il.rows, il.cols), bool)
+    for role in ("srt", "lrt"):
+        peaks = []
+        for x0, y0, x1, y1 in boxes[role]:
+            peaks.append(float(e["laser.850"][y0 : y1 + 1, x0 : x1 + 1].max()))
+            mask[y0 : y1 + 1, x0 : x1 + 1] = False
+        out[f"{role}_peak_e_per_j"] = max(peaks) if peaks else math.nan
+        out[f"{role}_dim_e_per_j"] = min(peaks) if peaks else math.nan
+    leak = [
+        float(e["laser.808"][y0 : y1 + 1, x0 : x1 + 1].max())
+        for b in boxes.values()
+        for x0, y0, x1, y1 in b
+    ]
+    out["leak_808_e_per_j"] = max(leak) if leak else math.nan
+    out["bg_sum_850_e_per_j"] = float(e["laser.850"][mask].sum())
+    out["bg_sum_808_e_per_j"] = float(e["laser.808"][mask].sum())
+    out["bg_max_850_e_per_j"] = float(e["laser.850"][mask].max())
+    for band in ("850", "808"):
+        sun = e.get(f"sun.{band}")
+        out[f"sun_p99_{band}_e_per_s"] = float(np.percentile(sun, 99)) if sun is not None else 0.0
+    return out
