@@ -12,7 +12,9 @@ from avgsim.scenes.cornercube import (
     MeshSpec,
     cube_to_world,
     disc_emitter,
+    effective_area_fraction,
     laser_radiance,
+    tir_holds,
 )
 from avgsim.scenes.description import SceneDescription, SceneError, load_scene, single_reflector
 from avgsim.scenes.spacecraft import (
@@ -40,6 +42,7 @@ __all__ = [
     "cube_to_world",
     "disc_emitter",
     "earth",
+    "effective_area_fraction",
     "laser_radiance",
     "load_scene",
     "material_bsdf",
@@ -49,4 +52,5 @@ __all__ = [
     "strut",
     "sun_emitter",
     "target_meshes",
+    "tir_holds",
 ]

@@ -31,7 +31,9 @@ __all__ = [
     "MeshSpec",
     "cube_to_world",
     "disc_emitter",
+    "effective_area_fraction",
     "laser_radiance",
+    "tir_holds",
 ]
 
 KINDS = ("hollow", "solid_tir", "solid_metal")
@@ -91,13 +93,15 @@ class CornerCube:
     glass : str
         Sellmeier glass of a solid cube.
     spread_alpha : float
-        Return spread: the Beckmann roughness of a solid cube's front face (0: polished).
+        Return spread: the Beckmann roughness of a solid cube's front face (0: polished);
+        a hollow cube's three mirrors get ``hollow_spread_ratio`` of it.
         A perfect cube returns light exactly to its source, so a lens beside the laser sees
         nothing; a slightly rough front face spreads the return into a lobe whose width
         grows with alpha (docs/render.md).
     window_transmittance : float
         Transmittance of the front face at the band per crossing (the filter: near 1 at
-        850 nm, near 0 at 808 nm; see avgsim.optics.filter_transmittance).
+        850 nm, near 0 at 808 nm; see avgsim.optics.filter_transmittance). A hollow cube
+        with a value below 1 gets a filter window without refraction over its aperture.
     """
 
     radius: float
@@ -122,6 +126,16 @@ class CornerCube:
     def depth(self):
         """Vertex-to-front-face distance L = sqrt(2) R, metres."""
         return np.sqrt(2.0) * self.radius
+
+    @property
+    def hollow_spread_ratio(self):
+        """Mirror roughness per unit of ``spread_alpha`` for a hollow cube, which has no
+        front face: a facet tilted by s deviates a ray crossing the glass face twice by
+        (n - 1) s each way (sqrt 2 (n - 1) s in all, independent) and a ray off a mirror by
+        2 s, three times (2 sqrt 3 s); the ratio makes both returns about as wide
+        (0.185 for fused silica at 850 nm)."""
+        n = float(glass_index(self.glass, self.band_nm))
+        return np.sqrt(2.0) * (n - 1.0) / (2.0 * np.sqrt(3.0))
 
     @property
     def n_glass(self):
@@ -149,14 +163,23 @@ class CornerCube:
             faces.append(np.array([np.zeros(3), corners[b], corners[c]]))
         if self.kind == "hollow":
             bsdf = self._mirror_bsdf(1.0)
+            if self.spread_alpha > 0:
+                bsdf = bsdf | {
+                    "type": "roughconductor",
+                    "distribution": "beckmann",
+                    "alpha": float(self.spread_alpha * self.hollow_spread_ratio),
+                }
         elif self.kind == "solid_tir":
             bsdf = {"type": "dielectric", "int_ior": self.n_glass, "ext_ior": 1.0}
         else:
             bsdf = self._mirror_bsdf(self.n_glass)
         for a, tri in enumerate(faces):
-            # Winding so that the normal points into the octant (toward the light).
+            # Winding so that the normal points into the octant (toward the light): mirrors
+            # are one-sided and face the light. A TIR face is a glass-vacuum interface,
+            # whose normal must point to its exterior (vacuum), out of the octant.
             normal = np.cross(tri[1] - tri[0], tri[2] - tri[0])
-            order = [0, 1, 2] if normal[a] > 0 else [0, 2, 1]
+            inward = (normal[a] > 0) != (self.kind == "solid_tir")
+            order = [0, 1, 2] if inward else [0, 2, 1]
             out.append(MeshSpec(f"face{a}", tri[order], np.array([[0, 1, 2]]), dict(bsdf)))
         glass_face = {
             "type": "dielectric",
@@ -164,14 +187,23 @@ class CornerCube:
             "ext_ior": 1.0,
             "specular_transmittance": float(self.window_transmittance),
         }
-        if self.spread_alpha > 0:
+        if self.kind == "hollow":
+            # the band filter as a window without refraction over the open aperture
+            glass_face = {
+                "type": "thindielectric",
+                "int_ior": 1.0,
+                "ext_ior": 1.0,
+                "specular_transmittance": float(self.window_transmittance),
+            }
+        elif self.spread_alpha > 0:
             glass_face = glass_face | {
                 "type": "roughdielectric",
                 "distribution": "beckmann",
                 "alpha": float(self.spread_alpha),
             }
+        window = self.kind != "hollow" or self.window_transmittance < 1.0
         if self.aperture == "triangular":
-            if self.kind != "hollow":  # the whole front triangle is the glass face
+            if window:  # the whole front triangle is the glass face (or filter)
                 out.append(
                     MeshSpec("front", _facing(corners, AXIS), np.array([[0, 1, 2]]), glass_face)
                 )
@@ -200,7 +232,7 @@ class CornerCube:
                 return centre + points2d[:, :1] * e1 + points2d[:, 1:2] * e2
 
             out.append(MeshSpec("stop", plane(v), f, {"type": "diffuse", "reflectance": 0.0}))
-            if self.kind != "hollow":
+            if window:
                 k = len(hole)
                 fan = np.array([(k, i, (i + 1) % k) for i in range(k)])
                 verts = plane(np.vstack([hole, [[0.0, 0.0]]]))
@@ -253,3 +285,27 @@ def laser_radiance(power, radius, divergence):
     radiance L and area A gives E = L A / R^2, so L = P / (pi A divergence^2)."""
     area = np.pi * radius**2
     return power / (np.pi * area * divergence**2)
+
+
+def effective_area_fraction(theta, n=1.0):
+    """Active area of a circular-aperture cube (depth sqrt(2) R) at incidence ``theta``
+    (radians), as a fraction of its aperture: the overlap of the aperture with its copy
+    point-reflected through the projected vertex, times cos(theta), with the refracted
+    angle inside a solid cube of index ``n`` (1: hollow). Zero once tan(theta_r) >=
+    1/sqrt(2): 35.26 deg for a hollow cube, 57.1 deg for fused silica at 850 nm.
+    Front-face Fresnel losses are not included."""
+    theta = np.asarray(theta, float)
+    t = np.tan(np.arcsin(np.sin(theta) / n))
+    mu = np.sqrt(np.clip(1.0 - 2.0 * t * t, 0.0, None))
+    eta = 2.0 / np.pi * (np.arcsin(mu) - np.sqrt(2.0) * mu * t) * np.cos(theta)
+    return np.where(2.0 * t * t >= 1.0, 0.0, eta)
+
+
+def tir_holds(d_inside_cube, n):
+    """Whether a ray travelling along ``d_inside_cube`` (unit, the cube's own frame, after
+    refraction at the front face) is totally reflected at all three faces of a solid cube
+    of index ``n``. The faces' normals are the frame's axes and each reflection flips one
+    component of the direction, so the incidence cosine on face i is |d_i| throughout:
+    TIR holds while every |d_i| < cos(asin(1/n))."""
+    d = np.asarray(d_inside_cube, float)
+    return np.all(np.abs(d) < np.sqrt(1.0 - 1.0 / n**2), axis=-1)

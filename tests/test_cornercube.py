@@ -5,18 +5,11 @@ import pytest
 
 from avgsim.render.build import scene_from_specs
 from avgsim.render.specular import trace_specular
-from avgsim.scenes import CornerCube, cube_to_world
+from avgsim.scenes import CornerCube, cube_to_world, effective_area_fraction
 
 
 def eta_closed_form(theta, n=1.0):
-    """Circular aperture inscribed in the cube corner (depth sqrt(2) R): the overlap of the
-    aperture with its copy point-reflected through the projected vertex, times cos(theta),
-    with the refracted angle inside a solid cube (shared/data/README.md)."""
-    t = np.tan(np.arcsin(np.sin(theta) / n))
-    if 2 * t * t >= 1:
-        return 0.0
-    mu = np.sqrt(1 - 2 * t * t)
-    return 2 / np.pi * (np.arcsin(mu) - np.sqrt(2) * mu * t) * np.cos(theta)
+    return float(effective_area_fraction(theta, n))
 
 
 def fresnel_transmittance(theta, n):
@@ -119,3 +112,35 @@ def test_bad_cubes():
         CornerCube(0.01, aperture="square")
     with pytest.raises(ValueError, match="radius"):
         CornerCube(-0.01)
+
+
+def test_effective_area_closed_form_matches_the_published_values():
+    """shared/data/README.md: hollow 1.000, 0.675, 0.352, 0.079, 0 and fused silica
+    (metal-backed) 1.000, 0.772, 0.538, 0.321, 0.146 at 0/10/20/30/40 deg."""
+    deg = np.radians([0, 10, 20, 30, 40])
+    np.testing.assert_allclose(
+        effective_area_fraction(deg), [1.0, 0.675, 0.352, 0.079, 0.0], atol=1.5e-3
+    )
+    np.testing.assert_allclose(
+        effective_area_fraction(deg, 1.4525), [1.0, 0.772, 0.538, 0.321, 0.146], atol=2e-3
+    )
+    assert effective_area_fraction(np.radians(35.3)) == 0.0  # hollow cut-off 35.26 deg
+
+
+def test_tir_holds_until_a_face_sees_the_critical_angle():
+    from avgsim.scenes import tir_holds
+
+    n = 1.4525
+    axis = np.ones(3) / np.sqrt(3)
+    assert tir_holds(axis, n)  # on axis every face sees 54.7 deg > 43.5 deg
+    # tilting toward a face normal: TIR fails where that face's incidence reaches asin(1/n)
+    e = np.array([1.0, 0.0, 0.0])
+    perp = e - axis * (axis @ e)
+    perp /= np.linalg.norm(perp)
+    ang = np.radians(np.linspace(0, 30, 3001))
+    d = np.cos(ang)[:, None] * axis + np.sin(ang)[:, None] * perp
+    first_fail = ang[np.argmin(tir_holds(d, n))]
+    # closed form: the x face's incidence, 54.74 deg on axis, falls by the tilt and
+    # reaches the critical angle asin(1/n) = 43.53 deg after 11.2 deg
+    expected = np.arccos(1 / np.sqrt(3)) - np.arcsin(1 / n)
+    assert abs(first_fail - expected) < np.radians(0.02)
