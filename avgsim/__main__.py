@@ -1,3 +1,4 @@
 from avgsim.cli import main
 
-main()
+if __name__ == "__main__":  # spawned sweep workers import this module too
+    main()

@@ -311,23 +311,28 @@ def _write_back(ds, sweep, values, done, errors):
     ds.attrs["errors"] = json.dumps(errors, sort_keys=True)
 
 
-def _run_local(args, record, workers, tasks_per_worker):
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+def _run_task_packed(a):
+    return _run_task(*a)
 
-    with ProcessPoolExecutor(
-        max_workers=min(workers, len(args)) or 1,
-        mp_context=mp.get_context("spawn"),
-        max_tasks_per_child=max(int(tasks_per_worker), 1),
-    ) as pool:
-        futures = [pool.submit(_run_task, *a) for a in args]
-        try:
-            for fut in as_completed(futures):
-                record(*fut.result())
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+
+def _run_local(args, record, workers, tasks_per_worker):
+    # multiprocessing.Pool, not ProcessPoolExecutor: the executor's max_tasks_per_child
+    # deadlocks once a worker retires with tasks still queued (CPython gh-115634, 3.11-3.14)
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    pool = ctx.Pool(
+        processes=min(workers, len(args)) or 1, maxtasksperchild=max(int(tasks_per_worker), 1)
+    )
+    try:
+        for result in pool.imap_unordered(_run_task_packed, args):
+            record(*result)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
 
 
 def _run_dask(scheduler, args, record):

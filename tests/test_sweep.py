@@ -50,6 +50,10 @@ def test_results_are_placed_on_the_grid(serial):
 def test_local_spawn_workers_give_the_same_dataset(serial):
     local = run_sweep(spot_sweep(), workers=2, tasks_per_worker=1)  # a new process per task
     assert local.identical(serial.assign_attrs(local.attrs))
+    # workers retiring with tasks still queued (what deadlocks ProcessPoolExecutor's
+    # max_tasks_per_child, CPython gh-115634)
+    recycled = run_sweep(spot_sweep(), workers=1, tasks_per_worker=2)
+    assert recycled.identical(serial.assign_attrs(recycled.attrs))
 
 
 def test_dask_local_cluster_gives_the_same_dataset(serial):
