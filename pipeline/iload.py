@@ -181,7 +181,11 @@ class Iload:
         oct_ |= {k: self.oct.columns[k].tolist() for k in OCT_COLUMNS}
         if self.oct.interpolation == "piecewise_polynomial":
             oct_["split_m"] = self.oct.split_m
-            oct_["polynomial"] = {k: self.oct.polynomials[k].tolist() for k in OCT_COLUMNS}
+            oct_["polynomial"] = {
+                k: self.oct.polynomials[k].tolist()
+                for k in OCT_COLUMNS
+                if k in self.oct.polynomials
+            }
         return {
             "name": self.name,
             "parameters": {k: getattr(self, k) for k in _SCALARS},
@@ -309,9 +313,9 @@ class Iload:
         out += o.range_m.astype("<f8").tobytes()
         for k in OCT_COLUMNS:
             out += o.columns[k].astype("<f8").tobytes()
-        if poly:
+        if poly:  # a column without a polynomial (tabulated) is written as NaN
             for k in OCT_COLUMNS:
-                out += o.polynomials[k].astype("<f8").tobytes()
+                out += o.polynomials.get(k, np.full((2, 3), np.nan)).astype("<f8").tobytes()
         out += struct.pack("<I", zlib.crc32(out) & 0xFFFFFFFF)
         return bytes(out)
 
@@ -393,7 +397,9 @@ def _decode_binary(body, where):
     polys = {}
     if poly:
         for k in OCT_COLUMNS:
-            polys[k] = np.frombuffer(body, "<f8", 6, pos).reshape(2, 3).astype(np.float64)
+            p = np.frombuffer(body, "<f8", 6, pos).reshape(2, 3).astype(np.float64)
+            if not np.all(np.isnan(p)):
+                polys[k] = p
             pos += 48
     if pos != len(body):
         raise IloadError(where, [f"{len(body) - pos} unexpected bytes after the OCT"])
@@ -487,9 +493,13 @@ def _oct_problems(o):
             k = int(np.flatnonzero(lo > hi)[0])
             out.append(f"oct.{t}_spot_min > {t}_spot_max at {r[k]} m ({lo[k]} > {hi[k]})")
     if o.interpolation == "piecewise_polynomial":
+        if not o.polynomials:
+            out.append("oct.polynomial: piecewise_polynomial needs at least one column's")
+        for k in sorted(set(o.polynomials) - set(OCT_COLUMNS)):
+            out.append(f"oct.polynomial.{k}: not an OCT column; expected among {OCT_COLUMNS}")
         for k in OCT_COLUMNS:
             p = o.polynomials.get(k)
-            if p is None or p.shape != (2, 3) or not np.all(np.isfinite(p)):
+            if p is not None and (p.shape != (2, 3) or not np.all(np.isfinite(p))):
                 out.append(f"oct.polynomial.{k}: expected two finite rows of 3 coefficients")
     return out
 

@@ -53,10 +53,11 @@ class OpticalCalibrationTable:
         One entry per name in ``OCT_COLUMNS``.
     interpolation : {"linear", "piecewise_polynomial"}
         "linear": interpolate between rows, clamped at the ends (Orbital Express).
-        "piecewise_polynomial": evaluate ``polynomials`` (DART), clamped to the table's range.
+        "piecewise_polynomial": evaluate ``polynomials`` (DART), clamped to the table's
+        range; a column without a polynomial is interpolated linearly.
     polynomials : dict of str -> (2, 3) array_like, optional
         Second-order coefficients (highest power first) below and above ``split_m``, per
-        column; required for "piecewise_polynomial".
+        column; "piecewise_polynomial" needs at least one.
     split_m : float
         Where the two polynomial pieces meet (DART: 100 m).
 
@@ -97,6 +98,8 @@ class OpticalCalibrationTable:
         """One column at ``range_m`` (broadcasting), clamped to the table's ranges."""
         r = np.clip(np.asarray(range_m, np.float64), self.range_m[0], self.range_m[-1])
         if self.interpolation == "linear":
+            return np.interp(r, self.range_m, self.columns[name])
+        if name not in self.polynomials:  # a column the fit leaves tabulated
             return np.interp(r, self.range_m, self.columns[name])
         lo, hi = self.polynomials[name]
         return np.where(r < self.split_m, np.polyval(lo, r), np.polyval(hi, r))

@@ -118,6 +118,21 @@ def test_dart_style_piecewise_polynomial_oct():
     assert Iload.from_bytes(il.to_bytes()) == il
 
 
+def test_columns_without_a_polynomial_stay_tabulated():
+    polys = {"exposure_s": np.array([[0.0, 1e-4, 0.0], [0.0, 1e-4, 0.0]])}
+    cols = {k: np.array([10.0, 20.0, 40.0]) for k in OCT_COLUMNS}
+    o = OpticalCalibrationTable([1.0, 100.0, 300.0], cols, "piecewise_polynomial", polys, 100.0)
+    assert o.column("exposure_s", 50.0) == pytest.approx(5e-3)
+    assert o.column("srt_spot_max", 50.0) == pytest.approx(10.0 + 10.0 * 49.0 / 99.0)
+    il = default_iload().replace(oct=o)
+    assert Iload.from_toml(il.to_toml()) == il
+    assert Iload.from_bytes(il.to_bytes()) == il  # NaN rows mark the tabulated columns
+    with pytest.raises(IloadError, match="needs at least one"):
+        default_iload().replace(oct=OpticalCalibrationTable(
+            [1.0, 100.0], {k: np.ones(2) for k in OCT_COLUMNS}, "piecewise_polynomial", {}
+        ))  # fmt: skip
+
+
 def test_roi_margin_derivation():
     tbav = math.radians(2.0)
     # sqrt(2) FL tan(TBAV dt): 17 px for seed 002's value needs FL <= 3443 px at 10 Hz.
