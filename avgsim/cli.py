@@ -136,6 +136,19 @@ def _default(name):
     return getattr(_D, name)
 
 
+#: Options the studies share.
+SceneConfigOption = Annotated[
+    Path | None, typer.Option(help="Approach configuration TOML for the scene keys.")
+]
+WorkersOption = Annotated[
+    int | None, typer.Option(min=0, help="Local worker processes (0: in this process).")
+]
+SchedulerOption = Annotated[
+    str | None, typer.Option(help="Dask scheduler address, tcp://HOST:PORT.")
+]
+ResumedOut = Annotated[Path, typer.Option(help="Output folder (a run there is resumed).")]
+
+
 @app.command()
 def approach(
     ctx: typer.Context,
@@ -293,9 +306,7 @@ def render(
     pitch: Annotated[float, typer.Option(help="Target pitch, deg (docs/conventions.md).")] = 0.0,
     yaw: Annotated[float, typer.Option(help="Target yaw, deg.")] = 0.0,
     roll: Annotated[float, typer.Option(help="Target roll, deg.")] = 0.0,
-    config: Annotated[
-        Path | None, typer.Option(help="Approach configuration TOML for the scene keys.")
-    ] = None,
+    config: SceneConfigOption = None,
     cube: Annotated[str, typer.Option(help=_help("cube"))] = _default("cube"),
     face: Annotated[str, typer.Option(help=_help("face"))] = _default("face"),
     sun: Annotated[bool, typer.Option(help=_help("sun"))] = _default("sun"),
@@ -500,6 +511,214 @@ def process(
                     f"Last Track response (cycle {last['cycle']}): {role} range {row[2]:.3f} m, "
                     f"confidence {int(row[1])}, {int(row[10])} spots"
                 )
+
+
+@app.command("oct")
+def oct_command(
+    ctx: typer.Context,
+    out: ResumedOut = Path("oct-out"),
+    config: SceneConfigOption = None,
+    ranges: Annotated[
+        str | None,
+        typer.Option(help="Table ranges, m, comma-separated (default: 17 from 1 to 300 m)."),
+    ] = None,
+    validation_poses: Annotated[
+        int, typer.Option(min=1, help="Acquisitions between the table's ranges.")
+    ] = 160,
+    max_tilt_deg: Annotated[
+        float, typer.Option(min=0.0, max=60.0, help="Tilt envelope of sizes and validation, deg.")
+    ] = 15.0,
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
+    cube: Annotated[str, typer.Option(help=_help("cube"))] = _default("cube"),
+    face: Annotated[str, typer.Option(help=_help("face"))] = _default("face"),
+    sun: Annotated[bool, typer.Option(help=_help("sun"))] = _default("sun"),
+    sun_phase_deg: Annotated[float, typer.Option(help=_help("sun_phase_deg"))] = _default(
+        "sun_phase_deg"
+    ),
+    seed: Annotated[int, typer.Option(help="Render, noise and validation seed.")] = 1,
+):
+    """Generate an Optical Calibration Table from renders of the scene (docs/oct.md): laser
+    powers, exposure, threshold and spot-size gates per range, the DART-style polynomial
+    fit, plots, and Acquisition validated between the table's ranges. Writes
+    OUT/iload_oct.toml (tabulated) and OUT/iload_oct_fitted.toml (fitted), ILOADs ready
+    for the sensor, with oct.png, summary.md and the sweeps as NetCDF."""
+    import dataclasses
+
+    from avgsim.calibration.oct_table import OCT_RANGES, OctCriteria, generate_oct
+    from avgsim.calibration.sweep import SweepError
+
+    options = {"cube": cube, "face": face, "sun": sun, "sun_phase_deg": sun_phase_deg}
+    cfg = _config_from(ctx, config, options)
+    grid = OCT_RANGES if ranges is None else _floats("oct: --ranges", ranges)
+    if len(grid) < 3 or min(grid) <= 0 or len(set(grid)) != len(grid):
+        _fail(f"oct: --ranges {grid}: expected at least three distinct positive ranges")
+    if out.exists() and not out.is_dir():
+        _fail(f"oct: {out} exists and is not a folder")
+    criteria = dataclasses.replace(OctCriteria(), max_tilt_deg=max_tilt_deg)
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        TextColumn("[bold]oct {task.fields[stage]:<10}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} tasks"),
+        TimeElapsedColumn(),
+    ) as bar:
+        tasks = {}
+
+        def progress(stage, done, total):
+            if stage not in tasks:
+                tasks[stage] = bar.add_task(stage, total=total, stage=stage)
+            bar.update(tasks[stage], completed=done, total=total)
+
+        try:
+            result = generate_oct(
+                out,
+                config=cfg,
+                ranges=grid,
+                criteria=criteria,
+                validation_poses=validation_poses,
+                seed=seed,
+                workers=workers,
+                scheduler=scheduler,
+                progress=progress,
+            )
+        except (SweepError, ValueError) as e:
+            _fail(f"oct: {e}")
+    typer.echo((out / "summary.md").read_text())
+    typer.echo(
+        f"Wrote {out}/: iload_oct.toml, iload_oct_fitted.toml, oct.png, summary.md, "
+        "signal.nc, sizes.nc, validation.nc"
+    )
+    if result.success_rate < criteria.required_success:
+        raise typer.Exit(1)
+
+
+def _floats(name, text):
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        _fail(f"{name} is {text!r}; expected numbers separated by commas")
+    if len(set(values)) != len(values):
+        _fail(f"{name} {values}: values repeat")
+    return values
+
+
+@app.command()
+def tilt(
+    ctx: typer.Context,
+    out: ResumedOut = Path("tilt-out"),
+    config: SceneConfigOption = None,
+    ranges: Annotated[
+        str, typer.Option(help="Ranges, m (below 8 m the SRT is studied, above 30 m the LRT).")
+    ] = "5,50",
+    cubes: Annotated[str, typer.Option(help="Cube kinds, comma-separated.")] = (
+        "hollow,solid_tir,solid_metal"
+    ),
+    tilts: Annotated[str, typer.Option(help="Tilts, deg.")] = "0,5,10,15,20,25,30,35,40,45",
+    azimuths: Annotated[
+        str, typer.Option(help="Tilt azimuths, deg (0: pitch, 90: yaw).")
+    ] = "0,45,90",
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
+    face: Annotated[str, typer.Option(help=_help("face"))] = _default("face"),
+    sun: Annotated[bool, typer.Option(help=_help("sun"))] = _default("sun"),
+    seed: Annotated[int, typer.Option(help="Render and noise seed.")] = 1,
+):
+    """Tilt-angle limits (docs/tilt.md): Acquisition over cube kind x range x tilt x tilt
+    azimuth on rendered frames; the limit per target and cube against the active-area
+    cut-off, the TIR limit and seed 002's ~18 deg (SRT) / ~27 deg (LRT). Writes
+    OUT/tilt.nc, tilt.png, signal.png, summary.md."""
+    from avgsim.calibration.sweep import SweepError
+    from avgsim.calibration.tilt import tilt_study
+    from avgsim.scenes import KINDS
+
+    cfg = _config_from(ctx, config, {"face": face, "sun": sun})
+    kinds = tuple(c.strip() for c in cubes.split(","))
+    bad = [c for c in kinds if c not in KINDS]
+    if bad:
+        _fail(f"tilt: --cubes has {bad}; expected kinds among {', '.join(KINDS)}")
+    grid = {
+        "ranges": _floats("tilt: --ranges", ranges),
+        "tilts_deg": _floats("tilt: --tilts", tilts),
+        "tilt_azimuths_deg": _floats("tilt: --azimuths", azimuths),
+    }
+    if min(grid["ranges"]) <= 0 or min(grid["tilts_deg"]) < 0:
+        _fail("tilt: ranges must be > 0 and tilts >= 0")
+    if out.exists() and not out.is_dir():
+        _fail(f"tilt: {out} exists and is not a folder")
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        TextColumn("[bold]tilt"), BarColumn(), TextColumn("{task.completed}/{task.total} poses"),
+        TimeElapsedColumn(),
+    ) as bar:  # fmt: skip
+        task = bar.add_task("tilt", total=None)
+        try:
+            tilt_study(
+                out,
+                cubes=kinds,
+                config=cfg,
+                seed=seed,
+                workers=workers,
+                scheduler=scheduler,
+                progress=lambda d, n: bar.update(task, completed=d, total=n),
+                **grid,
+            )
+        except SweepError as e:
+            _fail(f"tilt: {e}")
+    typer.echo((out / "summary.md").read_text())
+    typer.echo(f"Wrote {out}/: tilt.nc, tilt.png, signal.png, summary.md")
+
+
+distortion_app = typer.Typer(
+    help="Distortion studies: corner cubes (lens fits to come).", no_args_is_help=True
+)
+app.add_typer(distortion_app, name="distortion")
+
+
+@distortion_app.command("cornercube")
+def distortion_cornercube(
+    ctx: typer.Context,
+    out: ResumedOut = Path("cornercube-out"),
+    config: SceneConfigOption = None,
+    target: Annotated[str, typer.Option(help="srt or lrt.")] = "srt",
+    ranges: Annotated[str, typer.Option(help="Ranges, m.")] = "3,6",
+    tilts: Annotated[str, typer.Option(help="Tilts, deg.")] = "0,10,20,30",
+    azimuths: Annotated[str, typer.Option(help="Tilt azimuths, deg.")] = "0,90",
+    cube: Annotated[str, typer.Option(help=_help("cube"))] = _default("cube"),
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
+    seed: Annotated[int, typer.Option(help="Render and noise seed.")] = 1,
+):
+    """Corner-cube distortion (docs/tilt.md): spot offsets of solid cubes vs incidence from
+    renders against the apparent-point model, its fitted scale, and the pose error with the
+    correction applied inside the pose solution and without. Writes OUT/cornercube.nc,
+    cornercube.png, summary.md."""
+    from avgsim.calibration.cube_distortion import distortion_study
+    from avgsim.calibration.sweep import SweepError
+
+    cfg = _config_from(ctx, config, {"cube": cube})
+    if target not in ("srt", "lrt"):
+        _fail(f"distortion cornercube: --target is {target!r}; expected srt or lrt")
+    if cfg.cube == "hollow":
+        _fail("distortion cornercube: hollow cubes have no refraction; choose a solid --cube")
+    try:
+        distortion_study(
+            out,
+            role=target,
+            ranges=_floats("distortion cornercube: --ranges", ranges),
+            tilts_deg=_floats("distortion cornercube: --tilts", tilts),
+            tilt_azimuths_deg=_floats("distortion cornercube: --azimuths", azimuths),
+            config=cfg,
+            seed=seed,
+            workers=workers,
+            scheduler=scheduler,
+        )
+    except SweepError as e:
+        _fail(f"distortion cornercube: {e}")
+    typer.echo((out / "summary.md").read_text())
+    typer.echo(f"Wrote {out}/: cornercube.nc, cornercube.png, summary.md")
 
 
 config_app = typer.Typer(

@@ -90,6 +90,13 @@ class ApproachConfig:
         high=180.0,
     )
     spp: int = _f(4, "Rays per pixel away from the reflector spots", low=1)
+    spot_rel_error: float = _f(
+        0.03,
+        "Render noise (relative standard error) of each spot's total the adaptive sampling "
+        "stops at",
+        low=0.001,
+        high=0.5,
+    )
     save_every: int = _f(20, "Save frames and layers every N cycles (0: none)", low=0)
     max_cycles: int | None = _f(None, "Stop after N cycles", low=1, optional=True)
     seed: int = _f(1, "Trajectory, render and noise seed")
@@ -152,6 +159,7 @@ class ApproachConfig:
             pose,
             sun_direction=self.sun_direction(),
             spp=self.spp,
+            spot_rel_error=self.spot_rel_error,
             seed=self.seed,
             keep_layers=keep_layers,
         )

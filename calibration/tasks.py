@@ -155,7 +155,9 @@ def acquire(
     return out
 
 
-def oct_signal(range_m, tilt_deg=0.0, *, seed, iload_toml=None, scene=None, spp=2):
+def oct_signal(
+    range_m, tilt_deg=0.0, tilt_azimuth_deg=0.0, *, seed, iload_toml=None, scene=None, spp=2
+):
     """What one range asks of the imaging settings, per unit laser energy: rendered layers
     of ``scene`` at the tilted pose, as mean signal electrons (the imager's module formula).
 
@@ -164,16 +166,17 @@ def oct_signal(range_m, tilt_deg=0.0, *, seed, iload_toml=None, scene=None, spp=
     850 nm laser energy) and ``<role>_dim_e_per_j`` (the dimmest reflector's); the
     non-retro laser background (every pixel outside the reflector boxes) summed at each
     band, ``bg_sum_850_e_per_j`` and ``bg_sum_808_e_per_j``, and its brightest pixel
-    ``bg_max_850_e_per_j``; the 99th percentile of the sunlit scene, ``sun_p99_850_e_per_s``
-    and ``sun_p99_808_e_per_s``; ``leak_808_e_per_j``, the brightest spot pixel in the
-    background band (what the filter lets through).
+    ``bg_max_850_e_per_j``; the 99th percentile and the brightest pixel (outside the
+    boxes) of the sunlit scene, ``sun_p99_<band>_e_per_s`` and ``sun_max_<band>_e_per_s``;
+    ``leak_808_e_per_j``, the brightest spot pixel in the background band (what the filter
+    lets through).
     """
     from avgsim.optics.imager import ImagerModel
     from avgsim.render.layers import render_layers
 
     il = _iload(iload_toml)
     cfg = _config(scene).replace(spp=int(spp), seed=int(seed) % 2**31)
-    R, t = tilted_pose(range_m, tilt_deg)
+    R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg)
     src = cfg.frame_source(il, lambda time: (R, t))
     R_ws = R.T
     boxes = {role: src.spot_boxes(R, t, roles=(role,)) for role in ("srt", "lrt")}
@@ -215,4 +218,5 @@ def oct_signal(range_m, tilt_deg=0.0, *, seed, iload_toml=None, scene=None, spp=
     for band in ("850", "808"):
         sun = e.get(f"sun.{band}")
         out[f"sun_p99_{band}_e_per_s"] = float(np.percentile(sun, 99)) if sun is not None else 0.0
+        out[f"sun_max_{band}_e_per_s"] = float(sun[mask].max()) if sun is not None else 0.0
     return out

@@ -101,7 +101,7 @@ class CornerCube:
     window_transmittance : float
         Transmittance of the front face at the band per crossing (the filter: near 1 at
         850 nm, near 0 at 808 nm; see avgsim.optics.filter_transmittance). A hollow cube
-        with a value below 1 gets a filter window without refraction over its aperture.
+        carries it in its mirrors' reflectance (T^(2/3) each, T^2 for the return).
     """
 
     radius: float
@@ -169,6 +169,12 @@ class CornerCube:
                     "distribution": "beckmann",
                     "alpha": float(self.spread_alpha * self.hollow_spread_ratio),
                 }
+            if self.window_transmittance < 1.0:
+                # The band filter over the aperture, crossed twice by every path in and out,
+                # folded into the three mirrors (T^(2/3) each: exact for the three-reflection
+                # return). A window surface would block the renderer's emitter sampling from
+                # the last mirror toward the laser and leave only paths that hit it by chance.
+                bsdf["specular_reflectance"] = float(self.window_transmittance ** (2.0 / 3.0))
         elif self.kind == "solid_tir":
             bsdf = {"type": "dielectric", "int_ior": self.n_glass, "ext_ior": 1.0}
         else:
@@ -187,23 +193,15 @@ class CornerCube:
             "ext_ior": 1.0,
             "specular_transmittance": float(self.window_transmittance),
         }
-        if self.kind == "hollow":
-            # the band filter as a window without refraction over the open aperture
-            glass_face = {
-                "type": "thindielectric",
-                "int_ior": 1.0,
-                "ext_ior": 1.0,
-                "specular_transmittance": float(self.window_transmittance),
-            }
-        elif self.spread_alpha > 0:
+        if self.spread_alpha > 0:
             glass_face = glass_face | {
                 "type": "roughdielectric",
                 "distribution": "beckmann",
                 "alpha": float(self.spread_alpha),
             }
-        window = self.kind != "hollow" or self.window_transmittance < 1.0
+        window = self.kind != "hollow"
         if self.aperture == "triangular":
-            if window:  # the whole front triangle is the glass face (or filter)
+            if window:  # the whole front triangle is the glass face
                 out.append(
                     MeshSpec("front", _facing(corners, AXIS), np.array([[0, 1, 2]]), glass_face)
                 )

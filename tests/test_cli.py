@@ -205,3 +205,23 @@ def test_a_rendered_run_is_reproduced_by_its_seed(tmp_path):
         tables.append((out / "cycles.csv").read_text())
     assert tables[0] == tables[1]
     assert tables[0] != tables[2]
+
+
+def test_tilt_and_oct_commands(tmp_path):
+    out = tmp_path / "tilt"
+    args = ["tilt", "--out", str(out), "--ranges", "50", "--cubes", "solid_metal"]
+    result = runner.invoke(app, [*args, "--tilts", "0,20", "--azimuths", "0", "--workers", "0"])
+    assert result.exit_code == 0, result.output
+    assert "| solid_metal | 50 | LRT | 0 | 20 |" in result.output  # both tilts acquired
+    for name in ("tilt.nc", "tilt.png", "signal.png", "summary.md"):
+        assert (out / name).is_file()
+    for bad, message in (
+        (["tilt", "--cubes", "prism"], "--cubes has ['prism']"),
+        (["tilt", "--tilts", "0,x"], "--tilts is '0,x'"),
+        (["oct", "--ranges", "5,5,9"], "values repeat"),
+        (["oct", "--ranges", "5,9"], "at least three"),
+        (["oct", "--config", str(tmp_path / "none.toml")], "does not exist"),
+    ):
+        result = runner.invoke(app, [*bad, "--out", str(tmp_path / "refused")])
+        assert result.exit_code == 2 and message in result.output, (bad, result.output)
+    assert not (tmp_path / "refused").exists()

@@ -144,3 +144,13 @@ def test_tir_holds_until_a_face_sees_the_critical_angle():
     # reaches the critical angle asin(1/n) = 43.53 deg after 11.2 deg
     expected = np.arccos(1 / np.sqrt(3)) - np.arcsin(1 / n)
     assert abs(first_fail - expected) < np.radians(0.02)
+
+
+def test_a_hollow_cubes_filter_scales_its_return_by_t_squared():
+    """The band filter of a hollow cube (folded into its mirrors) scales the one-pass
+    return by T^2, as a window crossed twice would."""
+    clear = CornerCube(0.01, kind="hollow", metal=None)
+    filtered = CornerCube(0.01, kind="hollow", metal=None, window_transmittance=0.5)
+    theta = np.radians(10.0)
+    ratio = retro_fraction(filtered, theta, n=50_000) / retro_fraction(clear, theta, n=50_000)
+    assert ratio == pytest.approx(0.25, rel=1e-6)

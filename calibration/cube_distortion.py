@@ -1,0 +1,244 @@
+"""Corner-cube distortion (``avgsim distortion cornercube``): where a solid cube's spot
+appears, and the pose error it causes, corrected inside the pose solution (docs/tilt.md).
+
+A solid cube seen at incidence theta does not return light from its front-face centre
+(where the Target Matrix puts the reflector): sideways it looks as if its vertex were at
+depth d(theta) = L cos(theta) tan(theta_r) / sin(theta) ~ L / n behind the face, along
+its axis (shared/data: lateral offset L cos(theta) tan(theta_r)), theta_r the refracted
+angle. The **apparent-point model** puts each reflector there, with one fitted scale k on
+d: ``apparent_points(p_face, R_sensor_target, t_sensor, depth, n, k)``.
+
+The study renders the targets over range x tilt x tilt azimuth (``distortion_task``): the
+sensor's Acquisition settings, the frame pair, the spots matched to their reflectors
+(by the truth, so that the measurement is of the optics, not of the recognition); per
+pose the measured lateral offset of each spot from its face centre's projection (metres
+at the target, along the tilt) against the model's; then the flight triple's pose solved
+from the face centres and again from the apparent points, iterated from the first
+solution (pose -> incidence per reflector -> apparent points -> pose, three passes).
+``fit_scale`` fits k on the offsets; the report is the pose error with and without.
+"""
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from avgsim.calibration.sweep import Sweep, run_sweep
+
+__all__ = ["DISTORTION_OUTPUTS", "apparent_points", "distortion_study", "distortion_task"]
+
+DISTORTION_OUTPUTS = (
+    "seen",
+    "offset_measured_mm",
+    "offset_model_mm",
+    "range_error_face_rel",
+    "range_error_corrected_rel",
+    "attitude_error_face_deg",
+    "attitude_error_corrected_deg",
+)
+
+#: The reflector triples the flight solution uses (pipeline.sensor), checked by the fourth.
+_TRIPLE = {"srt": ((0, 1, 3), 2), "lrt": ((3, 0, 1), 2)}
+
+
+def apparent_points(p_face, R_sensor_target, t_sensor, depth, n, scale=1.0):
+    """Apparent reflection points (target frame) of solid cubes whose front-face centres
+    are ``p_face`` (k, 3) and whose axes point along the target's -X, seen from the sensor
+    at the pose: each moved ``scale`` x d(theta) along +X (into the cube), with d(theta) =
+    L cos(theta) tan(theta_r) / sin(theta) (-> L / n at normal incidence), L = ``depth``."""
+    p = np.asarray(p_face, float)
+    R = np.asarray(R_sensor_target, float)
+    sensor_in_target = -R.T @ np.asarray(t_sensor, float)
+    u = sensor_in_target - p  # toward the sensor
+    u /= np.linalg.norm(u, axis=-1, keepdims=True)
+    cos_t = np.clip(-u[:, 0], -1.0, 1.0)  # the cube axis is -X
+    sin_t = np.sqrt(np.maximum(1.0 - cos_t**2, 0.0))
+    sin_r = sin_t / n
+    cos_r = np.sqrt(1.0 - sin_r**2)
+    d = np.where(
+        sin_t > 1e-9, depth * cos_t * (sin_r / cos_r) / np.maximum(sin_t, 1e-300), depth / n
+    )
+    return p + scale * d[:, None] * np.array([1.0, 0.0, 0.0])
+
+
+def distortion_task(
+    range_m, tilt_deg, tilt_azimuth_deg, *, seed, role="srt", scene=None, iload_toml=None, scale=1.0
+):
+    """One pose: measured and modelled apparent offsets, and the flight triple's pose
+    errors from face centres and from apparent points (``scale`` x the model depth)."""
+    from avgsim.calibration.tasks import _config, _iload, _match_spots, tilted_pose
+    from avgsim.pipeline import group_spots, line_segments
+    from avgsim.pipeline import messages as msg
+    from avgsim.pipeline.azel import xy_to_azel
+    from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
+    from avgsim.pipeline.sensor import Sensor
+
+    il = _iload(iload_toml)
+    cfg = _config(scene).replace(seed=int(seed) % 2**31)
+    R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg)
+    src = cfg.frame_source(il, lambda time: (R, t))
+    sensor = Sensor(il)
+    sensor.command(msg.AcquisitionCommand(range_estimate=range_m))
+    request = sensor.request()
+    fg, bg = src(request)
+    spots = group_spots(line_segments(fg, bg, request.threshold))
+    target = getattr(il, role)
+    idx = _match_spots(spots, il, role, R, t, fg.shape)
+    out = dict.fromkeys(DISTORTION_OUTPUTS, math.nan)
+    out["seen"] = int(np.sum(idx >= 0))
+    if np.any(idx < 0):
+        return out
+    s = spots[idx]
+    az, el = xy_to_azel(s["x_centroid"], s["y_centroid"], il.imager)
+    ae = np.stack([az, el], -1)
+    from avgsim.scenes import CornerCube
+
+    depth = math.sqrt(2.0) * 0.5 * target.reflector_diameter  # the cubes target_meshes builds
+    n = CornerCube(0.01, kind=cfg.cube).n_glass
+    # lateral offsets at the target: measured spot direction vs the face centre's
+    pa, pe = predict_azel(R, t, target.p_target)
+    qa, qe = predict_azel(R, t, apparent_points(target.p_target, R, t, depth, n))
+    rng = np.linalg.norm(target.p_target @ R.T + t, axis=-1)
+    measured = rng * np.hypot(az - pa, (el - pe))
+    model = rng * np.hypot(qa - pa, qe - pe)
+    out["offset_measured_mm"] = 1e3 * float(np.mean(measured))
+    out["offset_model_mm"] = 1e3 * float(np.mean(model))
+    tri, chk = _TRIPLE[role]
+    tri = list(tri)
+
+    def solve(p):
+        sol = inverse_perspective(ae[tri], p[tri], range_estimate=range_m, check=(ae[chk], p[chk]))
+        return (sol.R_sensor_target, sol.t_sensor) if sol.status == PoseStatus.OK else None
+
+    def errors(pose):
+        if pose is None:
+            return math.nan, math.nan
+        R_e, t_e = pose
+        cos = np.clip((np.trace(R_e @ R.T) - 1) / 2, -1.0, 1.0)
+        return (np.linalg.norm(t_e) - range_m) / range_m, math.degrees(math.acos(cos))
+
+    pose = solve(np.asarray(target.p_target, float))
+    out["range_error_face_rel"], out["attitude_error_face_deg"] = errors(pose)
+    corrected = pose
+    for _ in range(3):  # pose -> incidence -> apparent points -> pose
+        if corrected is None:
+            break
+        corrected = solve(apparent_points(target.p_target, *corrected, depth, n, scale))
+    out["range_error_corrected_rel"], out["attitude_error_corrected_deg"] = errors(corrected)
+    return out
+
+
+def fit_scale(ds):
+    """Least-squares k in measured offset = k x model offset, over every pose seen."""
+    m = ds["offset_measured_mm"].values.ravel()
+    p = ds["offset_model_mm"].values.ravel()
+    ok = np.isfinite(m) & np.isfinite(p)
+    return float(np.sum(m[ok] * p[ok]) / np.sum(p[ok] ** 2)) if ok.any() else math.nan
+
+
+@dataclass
+class DistortionResult:
+    dataset: object
+    scale: float
+    out: Path | None = None
+
+
+def distortion_study(
+    out=None,
+    *,
+    role="srt",
+    ranges=(3.0, 6.0),
+    tilts_deg=(0.0, 10.0, 20.0, 30.0),
+    tilt_azimuths_deg=(0.0, 90.0),
+    config=None,
+    scale=1.0,
+    seed=1,
+    workers=None,
+    scheduler=None,
+    progress=None,
+):
+    """Run the sweep; with ``out``, keep it as ``cornercube.nc`` and write
+    ``cornercube.png`` and ``summary.md``."""
+    from avgsim.calibration.config import ApproachConfig
+
+    cfg = config or ApproachConfig()
+    keys = ("cube", "spread_alpha", "plate", "face", "sun", "sun_phase_deg", "spp")
+    scene = {k: getattr(cfg, k) for k in keys}
+    out = None if out is None else Path(out)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    sweep = Sweep(
+        name=f"cornercube-{role}",
+        task="avgsim.calibration.cube_distortion:distortion_task",
+        coords={
+            "range_m": [float(r) for r in ranges],
+            "tilt_deg": [float(t) for t in tilts_deg],
+            "tilt_azimuth_deg": [float(a) for a in tilt_azimuths_deg],
+        },
+        outputs=DISTORTION_OUTPUTS,
+        settings={"role": role, "scene": scene, "scale": float(scale)},
+        seed=seed,
+    )
+    ds = run_sweep(
+        sweep,
+        None if out is None else out / "cornercube.nc",
+        workers=workers,
+        scheduler=scheduler,
+        progress=progress,
+    )
+    result = DistortionResult(ds, fit_scale(ds), out)
+    if out is not None:
+        _write(result, role, cfg)
+    return result
+
+
+def _write(result, role, cfg):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ds, out = result.dataset, result.out
+    tilts = ds["tilt_deg"].values
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
+    for r in ds["range_m"].values:
+        cell = ds.sel(range_m=r).mean("tilt_azimuth_deg")
+        a1.plot(tilts, cell["offset_measured_mm"], "o-", ms=3, label=f"measured {r:g} m")
+        a2.plot(tilts, 100 * np.abs(cell["range_error_face_rel"]), "o-", ms=3,
+                label=f"face centres {r:g} m")  # fmt: skip
+        a2.plot(tilts, 100 * np.abs(cell["range_error_corrected_rel"]), "s--", ms=3,
+                label=f"apparent points {r:g} m")  # fmt: skip
+    model = ds["offset_model_mm"].mean(("range_m", "tilt_azimuth_deg"))
+    a1.plot(tilts, model, "k-", lw=1, label="apparent-point model (k = 1)")
+    a1.set(xlabel="tilt (deg)", ylabel="spot offset at the target (mm)", title="Apparent offset")
+    a2.set(xlabel="tilt (deg)", ylabel="|range error| (%)", title=f"{role.upper()} pose")
+    a1.legend(fontsize="small")
+    a2.legend(fontsize="small")
+    fig.savefig(out / "cornercube.png", dpi=90)
+    plt.close(fig)
+    rows = []
+    for r in ds["range_m"].values:
+        for t in tilts:
+            c = ds.sel(range_m=r, tilt_deg=t)
+            rows.append(
+                f"| {r:g} | {t:g} | {float(c['offset_measured_mm'].mean()):.2f} | "
+                f"{float(c['offset_model_mm'].mean()):.2f} | "
+                f"{100 * float(np.abs(c['range_error_face_rel']).mean()):.3f} | "
+                f"{100 * float(np.abs(c['range_error_corrected_rel']).mean()):.3f} | "
+                f"{float(c['attitude_error_face_deg'].mean()):.3f} | "
+                f"{float(c['attitude_error_corrected_deg'].mean()):.3f} |"
+            )
+    lines = [
+        "# avgsim distortion cornercube",
+        "",
+        f"{role.upper()} of {cfg.cube} cubes; spots matched to their reflectors by the truth; "
+        f"flight triple solved from face centres and from apparent points (3 passes). "
+        f"Fitted scale on the model depth: k = {result.scale:.3f}.",
+        "",
+        "| range (m) | tilt (deg) | offset measured (mm) | model (mm) | range err face (%) | "
+        "corrected (%) | attitude err face (deg) | corrected (deg) |",
+        "|---|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+    (out / "summary.md").write_text("\n".join(lines) + "\n")

@@ -1,0 +1,158 @@
+"""OCT generation: the criteria in closed form, the DART-style fit, and a small generated
+table whose physics is checked on frames the imager composes at its settings."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from avgsim.calibration.oct_table import (
+    OctCriteria,
+    choose_settings,
+    fit_deviation,
+    fit_piecewise,
+    generate_oct,
+)
+from avgsim.optics.imager import ImagerModel
+from avgsim.pipeline.iload import default_iload
+
+IL = default_iload()
+IMAGER = ImagerModel()
+
+
+def test_fit_piecewise_recovers_two_quadratics_and_respects_its_bounds():
+    r = np.array([2.0, 5.0, 10.0, 30.0, 60.0, 100.0, 150.0, 300.0])
+    lo, hi = np.array([1e-4, 0.02, 0.5]), np.array([-2e-5, 0.05, 3.0])
+    v = np.where(r < 100.0, np.polyval(lo, r), np.polyval(hi, r))
+    c = fit_piecewise(r, v)
+    np.testing.assert_allclose(c[0], lo, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(c[1], hi, rtol=1e-8, atol=1e-12)
+    assert fit_deviation(r, v, c) < 1e-9
+    dense = np.geomspace(r[0], r[-1], 500)
+
+    def curve(p):
+        return np.where(dense < 100.0, np.polyval(p[0], dense), np.polyval(p[1], dense))
+
+    # a 1/R^2 column no quadratic follows: kept at or above / below it everywhere
+    sizes = 2000.0 / r**2 + 1.0
+    ref = np.interp(np.log(dense), np.log(r), sizes)
+    assert np.all(curve(fit_piecewise(r, sizes, lower="column")) >= ref * (1 - 1e-6))
+    assert np.all(curve(fit_piecewise(r, sizes, upper="column")) <= ref * (1 + 1e-6))
+    # a hardware cap: an exposure that saturates at 50 ms is never fitted above it
+    exposure = np.minimum(1e-6 * r**2, 0.05)
+    capped = curve(fit_piecewise(r, exposure, upper=0.05))
+    assert capped.max() <= 0.05 * (1 + 1e-6)
+    assert curve(fit_piecewise(r, exposure)).max() > 0.05  # unbounded, it would overshoot
+
+
+def signal_of(n, **values):
+    base = {
+        "srt_peak_e_per_j": 4e6,
+        "srt_edge_e_per_j": 2e6,
+        "lrt_peak_e_per_j": 5e6,
+        "bg_sum_850_e_per_j": 2.0e9,
+        "bg_sum_808_e_per_j": 2.5e9,
+        "bg_max_850_e_per_j": 6e4,
+        "sun_max_850_e_per_s": 3e6,
+        "sun_max_808_e_per_s": 4e6,
+    }
+    base.update(values)
+    return {k: np.full(n, v, float) for k, v in base.items()}
+
+
+def test_choose_settings_meets_its_criteria_in_closed_form():
+    """One range (30 m: both targets searched), P/t fixed by a 15 ms knee."""
+    c = dataclasses.replace(OctCriteria(), knee_exposure_s=0.015)
+    sig = signal_of(1)
+    cols, achieved, margin = choose_settings(sig, np.array([30.0]), IL, IMAGER, c)
+    P, t = cols["fg_power_w"][0], cols["exposure_s"][0]
+    g = IMAGER.gain
+    # the brightest searched spot (LRT, 5e6 e-/J) at 80% of full scale
+    assert 5e6 * P * t * g + IMAGER.offset == pytest.approx(0.8 * 255.0)
+    assert achieved[0] == pytest.approx(0.8)
+    assert P / t == pytest.approx(c.max_power_w / 0.015)
+    # background power: the non-retro background's electrons equal in both exposures
+    assert cols["bg_power_w"][0] * 2.5e9 == pytest.approx(P * 2.0e9)
+    # threshold: 5 sigma of the difference at the brightest background pixel
+    # (each frame's background counted at most at full well: a saturated pixel is noiseless)
+    fw = IMAGER.full_well
+    b = min(3e6 * t + 6e4 * t * P, fw) + min(4e6 * t + 6e4 * t * cols["bg_power_w"][0], fw)
+    var = 2 * 13.0**2 + 2 * 125.0 * t + b
+    sigma = math.sqrt(g**2 * var + 2 / 12)
+    assert cols["threshold_dn"][0] == max(4, math.ceil(5 * sigma))
+    assert margin[0] == pytest.approx(2e6 * P * t * g / (2 * cols["threshold_dn"][0]))
+
+
+def test_the_companion_lifts_the_energy_where_the_srt_is_faint():
+    c = dataclasses.replace(OctCriteria(), knee_exposure_s=0.015)
+    faint = signal_of(1, srt_edge_e_per_j=1e5)  # 50x dimmer than the LRT at the edge
+    _, achieved, margin = choose_settings(faint, np.array([60.0]), IL, IMAGER, c)
+    assert achieved[0] > 1.0  # the LRT saturates so that the SRT spot is seen
+    assert margin[0] == pytest.approx(1.0, rel=1e-6)
+    # below 8 m only the SRT is searched: no companion
+    _, achieved, margin = choose_settings(faint, np.array([5.0]), IL, IMAGER, c)
+    assert achieved[0] == pytest.approx(0.8) and np.isnan(margin[0])
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    out = tmp_path_factory.mktemp("oct")
+    crit = dataclasses.replace(
+        OctCriteria(), size_tilts_deg=(0.0, 12.0), size_tilt_azimuths_deg=(45.0,)
+    )
+    return generate_oct(out, ranges=(5.0, 20.0, 60.0), criteria=crit, validation_poses=4, workers=0)
+
+
+def test_small_table_physics(small):
+    t = small.table
+    energy = t.columns["fg_power_w"] * t.columns["exposure_s"]
+    assert np.all(np.diff(energy) > 0)  # farther needs more laser energy
+    assert np.all(np.diff(t.columns["fg_power_w"]) > 0)
+    for role in ("srt", "lrt"):  # spots shrink with range; min below max
+        assert np.all(np.diff(t.columns[f"{role}_spot_max"]) < 0)
+        assert np.all(t.columns[f"{role}_spot_min"] <= t.columns[f"{role}_spot_max"])
+    assert small.success_rate == 1.0 and small.envelope_m == 60.0
+    for name in ("iload_oct.toml", "iload_oct_fitted.toml", "oct.png", "summary.md"):
+        assert (small.out / name).is_file()
+    from avgsim.pipeline.iload import Iload
+
+    text = (small.out / "iload_oct_fitted.toml").read_text()
+    assert Iload.from_toml(text).oct == small.fitted  # the file is a loadable ILOAD
+
+
+def test_background_power_nulls_the_face_and_the_threshold_keeps_it_dark(small):
+    """Frames composed at the table's settings (independent of how they were chosen).
+    Without sun, at 5 m, the laser-lit face (1-2 DN above the offset, a million pixels)
+    averages to zero in the difference with the table's background power, and not with
+    the foreground's (the face returns more at 808 nm). With the sun (brighter at 808 nm
+    than at 850 nm, so the difference there is negative), no face pixel outside the
+    reflector boxes is lit above the threshold at 20 m."""
+    import dataclasses
+
+    from avgsim.calibration.config import ApproachConfig
+    from avgsim.calibration.tasks import tilted_pose
+    from avgsim.pipeline.sensor import ImagingRequest
+
+    il = small.iload
+
+    def difference(r, sun, **change):
+        s = il.settings(r)
+        R, t = tilted_pose(r, 0.0)
+        request = ImagingRequest(0.0, s.fg_power_w, s.bg_power_w, s.exposure_s, s.threshold_dn)
+        request = dataclasses.replace(request, **change)
+        src = ApproachConfig(spp=4, sun=sun).frame_source(il, lambda time: (R, t))
+        fg, bg = src(request)
+        face = fg > IMAGER.offset  # lit
+        for x0, y0, x1, y1 in src.spot_boxes(R, t):
+            face[max(y0 - 3, 0) : y1 + 4, max(x0 - 3, 0) : x1 + 4] = False
+        return fg.astype(float) - bg, face, fg, s
+
+    d, face, fg, s = difference(5.0, False)
+    signal = (fg[face] - IMAGER.offset).mean()
+    assert face.sum() > 100_000 and signal > 1.0
+    assert abs(d[face].mean()) < 0.05 * signal
+    d_equal, face, *_ = difference(5.0, False, bg_power=s.fg_power_w)
+    assert d_equal[face].mean() < -0.1 * signal  # without the null: 808 nm background left
+    d, face, fg, s = difference(20.0, True)
+    assert np.count_nonzero(d[face] > s.threshold_dn) <= 2
