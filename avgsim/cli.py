@@ -672,9 +672,31 @@ def tilt(
 
 
 distortion_app = typer.Typer(
-    help="Distortion studies: corner cubes (lens fits to come).", no_args_is_help=True
+    help="Distortion studies: the lens (mrcal) and corner cubes.", no_args_is_help=True
 )
 app.add_typer(distortion_app, name="distortion")
+
+
+@distortion_app.command("lens")
+def distortion_lens(
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("lens-out"),
+    frames: Annotated[int, typer.Option(min=4, help="Board poses in the campaign.")] = 24,
+    splined: Annotated[bool, typer.Option(help="Also fit a splined model.")] = True,
+    seed: Annotated[int, typer.Option(help="Campaign seed.")] = 1,
+):
+    """Lens distortion (docs/distortion.md): a simulated dot-board campaign through the
+    default camera's lens, dots found by the pipeline's centroids, fitted with mrcal
+    (OPENCV8 and a splined model): reprojection error, difference from the true lens,
+    projection uncertainty; eq 4's flight correction from the fit and Az/El residual maps.
+    Writes OUT/summary.md, lens.png, fitted-*.cameramodel."""
+    from avgsim.calibration.lens import SPLINED, lens_study
+
+    models = ("LENSMODEL_OPENCV8", SPLINED) if splined else ("LENSMODEL_OPENCV8",)
+    if out.exists() and not out.is_dir():
+        _fail(f"distortion lens: {out} exists and is not a folder")
+    lens_study(lensmodels=models, n_frames=frames, seed=seed, out=out)
+    typer.echo((out / "summary.md").read_text())
+    typer.echo(f"Wrote {out}/: summary.md, lens.png, fitted-*.cameramodel")
 
 
 @distortion_app.command("cornercube")
@@ -691,7 +713,7 @@ def distortion_cornercube(
     scheduler: SchedulerOption = None,
     seed: Annotated[int, typer.Option(help="Render and noise seed.")] = 1,
 ):
-    """Corner-cube distortion (docs/tilt.md): spot offsets of solid cubes vs incidence from
+    """Corner-cube distortion (docs/distortion.md): spot offsets of solid cubes vs incidence from
     renders against the apparent-point model, its fitted scale, and the pose error with the
     correction applied inside the pose solution and without. Writes OUT/cornercube.nc,
     cornercube.png, summary.md."""

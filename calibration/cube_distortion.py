@@ -1,5 +1,5 @@
 """Corner-cube distortion (``avgsim distortion cornercube``): where a solid cube's spot
-appears, and the pose error it causes, corrected inside the pose solution (docs/tilt.md).
+appears, and the pose error it causes, corrected inside the pose solution (docs/distortion.md).
 
 A solid cube seen at incidence theta does not return light from its front-face centre
 (where the Target Matrix puts the reflector): sideways it looks as if its vertex were at

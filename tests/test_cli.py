@@ -225,3 +225,22 @@ def test_tilt_and_oct_commands(tmp_path):
         result = runner.invoke(app, [*bad, "--out", str(tmp_path / "refused")])
         assert result.exit_code == 2 and message in result.output, (bad, result.output)
     assert not (tmp_path / "refused").exists()
+
+
+def test_distortion_commands(tmp_path):
+    out = tmp_path / "lens"
+    result = runner.invoke(
+        app, ["distortion", "lens", "--out", str(out), "--frames", "12", "--no-splined"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "| LENSMODEL_OPENCV8 |" in result.output
+    for name in ("summary.md", "lens.png", "fitted-0.cameramodel"):
+        assert (out / name).is_file()
+    for bad, message in (
+        (["distortion", "cornercube", "--target", "xrt"], "expected srt or lrt"),
+        (["distortion", "cornercube", "--cube", "hollow"], "no refraction"),
+        (["distortion", "cornercube", "--tilts", "a"], "--tilts is 'a'"),
+    ):
+        result = runner.invoke(app, [*bad, "--out", str(tmp_path / "refused")])
+        assert result.exit_code == 2 and message in result.output, (bad, result.output)
+    assert not (tmp_path / "refused").exists()

@@ -1,0 +1,41 @@
+"""Lens distortion: a simulated campaign fitted with mrcal recovers the true lens, and eq 4's
+correction derived from the fit makes eqs 3-5 agree with it."""
+
+import numpy as np
+import pytest
+
+from avgsim.calibration.lens import SPLINED, lens_study
+from avgsim.optics.camera import CameraModel
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    return lens_study(
+        out=tmp_path_factory.mktemp("lens"), lensmodels=("LENSMODEL_OPENCV8", SPLINED)
+    )
+
+
+def test_fits_recover_the_true_lens(study):
+    for name, fit in study.fits.items():
+        assert fit.diff_median_px < 0.1, name  # the issue's target, over the imager
+        assert fit.rms_px < 0.05  # centroid noise of the drawn dots
+        assert fit.uncertainty_median_px < 0.05
+    fit = study.fits["LENSMODEL_OPENCV8"]
+    k1 = fit.fitted.intrinsics()[1][4]
+    assert k1 == pytest.approx(CameraModel.default().intrinsics[4], rel=0.05)
+
+
+def test_eq4_correction_from_the_fit_matches_the_true_lens(study):
+    fl = CameraModel.default().fl
+    before, after = study.azel_before_urad, study.azel_after_urad
+    assert before.max() > 100.0  # uncorrected: the barrel distortion, over a pixel at corners
+    assert after.max() < 1e6 * 0.1 / fl  # corrected: within 0.1 px everywhere
+    assert np.median(after) < 1e6 * 0.02 / fl
+
+
+def test_the_campaign_is_seeded(study):
+    again = lens_study(lensmodels=("LENSMODEL_OPENCV8",))
+    fit = study.fits["LENSMODEL_OPENCV8"]
+    np.testing.assert_array_equal(
+        again.fits["LENSMODEL_OPENCV8"].fitted.intrinsics()[1], fit.fitted.intrinsics()[1]
+    )
