@@ -199,7 +199,7 @@ def _background(signal, i, power, exposure, imager, c):
     return bg_power, max(c.min_threshold_dn, math.ceil(c.threshold_k * sigma_dn))
 
 
-def size_columns(sizes, ranges, iload, criteria):
+def size_columns(sizes, ranges, criteria):
     """Spot-size gates per range from the size sweep (dict of arrays (n_ranges, ...)):
     ``size_margin_low`` x the smallest and ``size_margin_high`` x the largest spot seen of
     each target; ranges where a target is not seen take the nearest range's gates."""
@@ -322,7 +322,7 @@ def _iload_with(iload, table, name):
     return iload.replace(name=name, oct=table)
 
 
-def _open_table(ranges, base, signal_cols):
+def _open_table(ranges, signal_cols):
     """The signal-only table for the size sweep: gates wide open."""
     cols = dict(signal_cols)
     for role in ("srt", "lrt"):
@@ -404,7 +404,7 @@ def generate_oct(
     # where the SRT companion cannot reach its margin at full power and exposure.
     short = np.flatnonzero(margin < 1.0 - 1e-6)
     envelope_m = float(ranges[short[0] - 1]) if short.size and short[0] > 0 else float(ranges[-1])
-    open_il = _iload_with(base, _open_table(ranges, base, cols), "oct sizes (open gates)")
+    open_il = _iload_with(base, _open_table(ranges, cols), "oct sizes (open gates)")
     siz = run(
         "sizes",
         Sweep(
@@ -423,7 +423,7 @@ def generate_oct(
     sizes = {
         k: siz[k].values for k in ("srt_size_min", "srt_size_max", "lrt_size_min", "lrt_size_max")
     }
-    cols |= size_columns(sizes, ranges, base, criteria)
+    cols |= size_columns(sizes, ranges, criteria)
     table = OpticalCalibrationTable(ranges, {k: cols[k] for k in OCT_COLUMNS})
     # Each column's DART-style fit, bounded by the hardware (power, exposure) and kept from
     # lowering the threshold or tightening a gate; the fitted ILOAD uses a fit only when it
@@ -476,12 +476,14 @@ def generate_oct(
         table, fitted, il_table, il_fitted, achieved, margin, envelope_m, val, rate, out
     )
     if out is not None:
-        _write(result, ranges, cols, signal, criteria, cfg, seed, fits, deviation)
+        _write(result, ranges, cols, criteria, cfg, seed, fits, deviation)
     return result
 
 
 def validation_task(range_m, case, *, seed, max_tilt_deg, max_roll_deg, **kw):
-    """``tasks.acquire`` at a random envelope attitude drawn from the task's seed."""
+    """``tasks.acquire`` at a random envelope attitude drawn from the task's seed (``case``
+    only numbers the poses of a range: the grid axis that gives each its own seed)."""
+    del case
     from avgsim.calibration.tasks import acquire
 
     tilt, azimuth, roll = envelope_draw(seed, max_tilt_deg, max_roll_deg)
@@ -489,7 +491,7 @@ def validation_task(range_m, case, *, seed, max_tilt_deg, max_roll_deg, **kw):
     return out | {"tilt_deg": tilt, "tilt_azimuth_deg": azimuth, "roll_deg": roll}
 
 
-def _write(result, ranges, cols, signal, criteria, cfg, seed, fits, deviation):
+def _write(result, ranges, cols, criteria, cfg, seed, fits, deviation):
     out = result.out
     sun = f"sun at {cfg.sun_phase_deg:g} deg" if cfg.sun else "no sun"
     header = (
