@@ -96,8 +96,6 @@ def fit_lens(observations, spacing, imagersize, lensmodel, fl_seed):
     n_params = mrcal.lensmodel_num_params(lensmodel)
     intrinsics = np.zeros((1, n_params))
     intrinsics[0, :4] = (fl_seed, fl_seed, (w - 1) / 2, (h - 1) / 2)
-    if "SPLINED" in lensmodel:
-        intrinsics[0, 4:] = 0.0
     inputs = dict(
         intrinsics=intrinsics,
         rt_ref_frame=np.ascontiguousarray(rt),

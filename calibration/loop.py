@@ -171,7 +171,7 @@ def spot_crop(fg, bg, iload, role, R_true, t_true, *, pad=6):
     inside = (x >= 0) & (x < fg.shape[1]) & (y >= 0) & (y < fg.shape[0])
     if not inside.any():
         return None
-    r = pad + 0.5 * iload.imager.fl * target.reflector_diameter / float(np.linalg.norm(t_true))
+    r = pad + target.image_radius_px(iload.imager.fl, float(np.linalg.norm(t_true)))
     half = int(np.ceil(max(np.ptp(x[inside]), np.ptp(y[inside])) / 2 + r))
     cx, cy = (int(np.rint(np.mean(v[inside]))) for v in (x, y))
     x0, x1 = max(cx - half, 0), min(cx + half + 1, fg.shape[1])

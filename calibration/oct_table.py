@@ -119,10 +119,6 @@ class OctCriteria:
     required_success: float = 0.99
 
 
-def _searched(iload, r):
-    return iload.targets_to_search(r)
-
-
 def choose_settings(signal, ranges, iload, imager, criteria):
     """Power, exposure, background power and threshold per range from the signal sweep
     (a dict of arrays over ``ranges``). Returns the columns, the achieved peak fraction of
@@ -142,7 +138,7 @@ def choose_settings(signal, ranges, iload, imager, criteria):
     achieved = np.zeros(len(ranges))
     margin = np.full(len(ranges), np.nan)
     for i, r in enumerate(ranges):
-        searched = _searched(iload, r)
+        searched = iload.targets_to_search(r)
         energy = _energy_80(signal, i, r, iload, imager, c)
         peak = (c.peak_fraction * 255.0 - imager.offset) / gain / energy  # e-/J, brightest
         companion = signal["srt_edge_e_per_j"][i] if "lrt" in searched else np.nan
@@ -167,7 +163,7 @@ def choose_settings(signal, ranges, iload, imager, criteria):
 
 def _energy_80(signal, i, r, iload, imager, c):
     """The laser energy that puts the brightest searched spot at peak_fraction (J)."""
-    peaks = [signal[f"{role}_peak_e_per_j"][i] for role in _searched(iload, r)]
+    peaks = [signal[f"{role}_peak_e_per_j"][i] for role in iload.targets_to_search(r)]
     peaks = [p for p in peaks if np.isfinite(p) and p > 0]
     if not peaks:
         raise ValueError(
@@ -318,10 +314,6 @@ class OctResult:
     out: Path | None = None
 
 
-def _iload_with(iload, table, name):
-    return iload.replace(name=name, oct=table)
-
-
 def _open_table(ranges, signal_cols):
     """The signal-only table for the size sweep: gates wide open."""
     cols = dict(signal_cols)
@@ -404,7 +396,7 @@ def generate_oct(
     # where the SRT companion cannot reach its margin at full power and exposure.
     short = np.flatnonzero(margin < 1.0 - 1e-6)
     envelope_m = float(ranges[short[0] - 1]) if short.size and short[0] > 0 else float(ranges[-1])
-    open_il = _iload_with(base, _open_table(ranges, cols), "oct sizes (open gates)")
+    open_il = base.replace(name="oct sizes (open gates)", oct=_open_table(ranges, cols))
     siz = run(
         "sizes",
         Sweep(
@@ -450,8 +442,8 @@ def generate_oct(
         polys,
         criteria.split_m,
     )
-    il_table = _iload_with(base, table, f"{base.name}, OCT from renders (tabulated)")
-    il_fitted = _iload_with(base, fitted, f"{base.name}, OCT from renders (DART-style fit)")
+    il_table = base.replace(name=f"{base.name}, OCT from renders (tabulated)", oct=table)
+    il_fitted = base.replace(name=f"{base.name}, OCT from renders (DART-style fit)", oct=fitted)
     mids = np.sqrt(ranges[1:] * ranges[:-1])
     mids = mids[mids <= envelope_m]
     per = max(1, math.ceil(validation_poses / len(mids)))

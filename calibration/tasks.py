@@ -55,7 +55,7 @@ def _match_spots(spots, iload, role, R, t, frame_shape):
 
     target = getattr(iload, role)
     x, y = azel_to_xy(*predict_azel(R, t, target.p_target), iload.imager)
-    r = 3.0 + 0.5 * iload.imager.fl * target.reflector_diameter / float(np.linalg.norm(t))
+    r = 3.0 + target.image_radius_px(iload.imager.fl, float(np.linalg.norm(t)))
     out = np.full(len(x), -1)
     for k, (xi, yi) in enumerate(zip(x, y, strict=True)):
         if not (0 <= xi < frame_shape[1] and 0 <= yi < frame_shape[0]) or spots.size == 0:

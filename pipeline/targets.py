@@ -120,6 +120,11 @@ class Target:
             "p_target": self.p_target.tolist(),
         }
 
+    def image_radius_px(self, fl_px, range_m):
+        """Radius of a reflector's aperture imaged at ``range_m`` by a focal length of
+        ``fl_px`` pixels."""
+        return 0.5 * fl_px * self.reflector_diameter / range_m
+
     @property
     def n_reflectors(self):
         return self.p_target.shape[0]

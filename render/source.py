@@ -120,7 +120,7 @@ class RenderedFrameSource:
             target = getattr(self.iload, role)
             az, el = predict_azel(R_sensor_target, t_sensor, target.p_target)
             x, y = azel_to_xy(az, el, self.iload.imager)
-            r_px = 0.5 * self.iload.imager.fl * target.reflector_diameter / np.linalg.norm(t_sensor)
+            r_px = target.image_radius_px(self.iload.imager.fl, np.linalg.norm(t_sensor))
             h = int(np.ceil(r_px)) + 3
             for xi, yi in zip(x, y, strict=True):
                 box = (np.floor(xi) - h, np.floor(yi) - h, np.ceil(xi) + h, np.ceil(yi) + h)
