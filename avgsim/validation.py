@@ -56,8 +56,9 @@ def check_integer(func, name, value, *, low=None, high=None):
     return value
 
 
-def check_finite(func, name, value, *, positive=False):
-    """Return ``value`` as a float64 array (or scalar) with only finite entries, or raise."""
+def check_finite(func, name, value, *, positive=False, nonnegative=False):
+    """Return ``value`` as a float64 array (or scalar) with only finite entries, or raise
+    (also when ``positive`` and not all > 0, or ``nonnegative`` and not all >= 0)."""
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -66,6 +67,8 @@ def check_finite(func, name, value, *, positive=False):
         raise ValueError(f"{func}(): {name} contains NaN or infinity; expected finite numbers")
     if positive and not np.all(arr > 0):
         raise ValueError(f"{func}(): {name} is {value!r}; expected a value > 0")
+    if nonnegative and not np.all(arr >= 0):
+        raise ValueError(f"{func}(): {name} is {value!r}; expected a value >= 0")
     return arr[()] if arr.ndim == 0 else arr
 
 

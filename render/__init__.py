@@ -8,10 +8,12 @@ Mitsuba's integrator only traces them (docs/render.md).
 
 from avgsim.render.exr import LayerFileError, read_layers, render_metadata, write_layers
 from avgsim.render.layers import render_layers
+from avgsim.render.retrolobe import aim_lobes
 from avgsim.render.trace import render_image, render_pixels, trace_rays, use_variant
 
 __all__ = [
     "LayerFileError",
+    "aim_lobes",
     "read_layers",
     "render_image",
     "render_layers",

@@ -44,6 +44,7 @@ def render_spots(
     min_batches=4,
     max_batches=256,
     seed=0,
+    pupil_groups=2,
 ):
     """Render the pixels of every box, in shared batches, until each box's spot total has a
     standard error below ``max(rel_error * total, abs_error)``; a box that has converged
@@ -62,6 +63,10 @@ def render_spots(
         Rays per pixel per batch (a perfect square stratifies them).
     min_batches, max_batches : int
         At least / at most this many batches per box (independent seeds).
+    pupil_groups : int or None
+        Coherent pupil sampling (``render_pixels``): each batch's rays share this many
+        pupil points per box, in antithetic pairs; a spot's total then carries only the
+        pixel-stratification noise. None: independent pupil samples.
 
     Returns
     -------
@@ -91,6 +96,8 @@ def render_spots(
             t_world_sensor=t_world_sensor,
             spp=batch_spp,
             seed=int(seed) * 100003 + k,
+            pupil_groups=pupil_groups,
+            pupil_period=len(block),
         ).reshape(reps, len(block))
         k += 1
         still = []

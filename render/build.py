@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from avgsim.render.retrolobe import register as register_plugins
 from avgsim.render.trace import _mi
 
 __all__ = ["merge_by_surface", "mesh_from_spec", "scene_from_specs"]
@@ -12,18 +13,27 @@ def mesh_from_spec(spec):
     mi = _mi()
     import drjit as dr
 
+    register_plugins()
     v = np.ascontiguousarray(spec.vertices, np.float32)
     f = np.ascontiguousarray(spec.faces, np.uint32)
     props = mi.Properties()
     props["bsdf"] = mi.load_dict(spec.bsdf)
     if spec.emitter is not None:
         props["emitter"] = mi.load_dict(spec.emitter)
+    normals = getattr(spec, "normals", None)
     mesh = mi.Mesh(
-        spec.name, vertex_count=len(v), face_count=len(f), props=props, has_vertex_normals=False
+        spec.name,
+        vertex_count=len(v),
+        face_count=len(f),
+        props=props,
+        has_vertex_normals=normals is not None,
     )
     params = mi.traverse(mesh)
     params["vertex_positions"] = dr.ravel(mi.Point3f(v[:, 0], v[:, 1], v[:, 2]))
     params["faces"] = dr.ravel(mi.Vector3u(f[:, 0], f[:, 1], f[:, 2]))
+    if normals is not None:
+        nv = np.ascontiguousarray(normals, np.float32)
+        params["vertex_normals"] = dr.ravel(mi.Normal3f(nv[:, 0], nv[:, 1], nv[:, 2]))
     params.update()
     return mesh
 
@@ -72,6 +82,7 @@ def scene_from_specs(specs, *, emitters=None, integrator=None, merge=True):
     window and two glass interfaces (max_depth 12).
     """
     mi = _mi()
+    register_plugins()
     d = {"type": "scene", "integrator": integrator or {"type": "path", "max_depth": 12}}
     for k, spec in enumerate(merge_by_surface(specs) if merge else specs):
         if isinstance(spec, dict):  # an analytic Mitsuba shape (e.g. the Earth's sphere)

@@ -9,6 +9,7 @@ import numpy as np
 
 from avgsim.render.adaptive import render_spots
 from avgsim.render.build import scene_from_specs
+from avgsim.render.retrolobe import aim_lobes
 from avgsim.render.trace import render_image
 from avgsim.scenes.cornercube import disc_emitter, laser_radiance
 from avgsim.scenes.spacecraft import sun_emitter
@@ -66,9 +67,10 @@ def render_layers(
     R = np.asarray(R_world_sensor, float)
     t = np.asarray(t_world_sensor, float)
     layers = {}
+    laser_centre = t + R @ np.asarray(laser_offset, float)
     laser = disc_emitter(
         "laser",
-        t + R @ np.asarray(laser_offset, float),
+        laser_centre,
         R @ [1.0, 0.0, 0.0],
         laser_radius,
         laser_radiance(1.0, laser_radius, laser_divergence),
@@ -79,7 +81,8 @@ def render_layers(
     for band in bands:
         specs = list(geometry(band))
         tag = f"{band:g}"
-        scene = scene_from_specs(specs + [laser], integrator=integrator)
+        # reflector windows' lobes know where the laser is (near field: docs/render.md)
+        scene = scene_from_specs(aim_lobes(specs, laser_centre) + [laser], integrator=integrator)
         image = render_image(scene, camera, seed=seed, **kw)
         if spots:
             # spots after the first band need only be known to rel_error of the first

@@ -107,7 +107,18 @@ def _camera_grid(camera):
 MAX_WAVEFRONT = 1 << 22  # rays per Mitsuba launch: bounds memory (~0.5 GB a launch)
 
 
-def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=16, seed=0):
+def render_pixels(
+    scene,
+    camera,
+    pixels,
+    *,
+    R_world_sensor,
+    t_world_sensor,
+    spp=16,
+    seed=0,
+    pupil_groups=None,
+    pupil_period=None,
+):
     """Mean radiance of given pixels, each from ``spp`` camera rays (see _render_wavefront).
 
     Large requests are split into launches of at most ``MAX_WAVEFRONT`` rays (rectangles by
@@ -126,12 +137,25 @@ def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=
         Rays per pixel, independent samples of the pixel area and the pupil.
     seed : int
         The same seed gives bit-identical results.
+    pupil_groups : int, optional
+        Coherent pupil sampling for spot totals: the ``spp`` rays of a pixel come in this
+        many groups, each group at one pupil point shared by every pixel of a block of
+        ``pupil_period`` pixels (antithetic pairs, stratified over the pupil) and
+        stratified in the pixel. A small reflector's defocused image then only moves with
+        the pupil point, and its total over the block keeps the pixel stratification's
+        low noise (docs/render.md). None: an independent pupil sample per ray.
 
     Returns
     -------
     radiance : (k,) float64 ndarray, W m^-2 sr^-1
     """
-    kw = dict(R_world_sensor=R_world_sensor, t_world_sensor=t_world_sensor, spp=spp)
+    kw = dict(
+        R_world_sensor=R_world_sensor,
+        t_world_sensor=t_world_sensor,
+        spp=spp,
+        pupil_groups=pupil_groups,
+        pupil_period=pupil_period,
+    )
     per_launch = max(MAX_WAVEFRONT // max(int(spp), 1), 1)  # pixels per launch
     if isinstance(pixels, tuple) and len(pixels) == 4 and np.ndim(pixels[0]) == 0:
         pixels = [pixels]
@@ -160,7 +184,36 @@ def render_pixels(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=
     )
 
 
-def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp=16, seed=0):
+def _pupil_points(count, groups, seed):
+    """(count * groups, 2) points of the unit disc: per block, ``groups`` points
+    stratified over the disc (concentric map of a stratified square) in antithetic pairs
+    (p, -p), so that their mean is the pupil's centre."""
+    from avgsim.optics.camera import _concentric_disc
+
+    rng = np.random.default_rng([int(seed) % 2**63, 7451])
+    half = max(groups // 2, 1)
+    rows = max(d for d in range(1, int(half**0.5) + 1) if half % d == 0)
+    cols = half // rows
+    cells = np.stack([np.arange(half) % cols, np.arange(half) // cols], -1).astype(float)
+    uv = (cells[None] + rng.random((count, half, 2))) / np.array([cols, rows], float)
+    p = _concentric_disc(uv)
+    if groups >= 2:
+        p = np.concatenate([p, -p], axis=1)[:, :groups]
+    return p.reshape(-1, 2)
+
+
+def _render_wavefront(
+    scene,
+    camera,
+    pixels,
+    *,
+    R_world_sensor,
+    t_world_sensor,
+    spp=16,
+    seed=0,
+    pupil_groups=None,
+    pupil_period=None,
+):
     """One Mitsuba launch of render_pixels (its parameters).
 
     The rays are made on Dr.Jit's side, in the same wavefront Mitsuba traces: per sample a
@@ -212,6 +265,34 @@ def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, 
         py = dr.gather(mi.Float, mi.Float(q[:, 1].astype(np.float32)), pix)
     jitter = sampler.next_2d()
     uv = sampler.next_2d()
+    per_group = spp
+    pupil_xy = None
+    if pupil_groups is not None and int(pupil_groups) > 1:
+        groups = int(pupil_groups)
+        if spp % groups:
+            raise ValueError(
+                f"render_pixels(): spp {spp} is not a multiple of pupil_groups {groups}"
+            )
+        per_group = spp // groups
+        period = int(pupil_period or k)
+        blocks = -(-k // period)
+        pts = _pupil_points(blocks, groups, seed).astype(np.float32)
+        group = dr.arange(mi.UInt32, n) % spp // opaque_u(per_group)
+        index = (pix // opaque_u(period)) * opaque_u(groups) + group
+        pupil_xy = (
+            dr.gather(mi.Float, mi.Float(pts[:, 0]), index),
+            dr.gather(mi.Float, mi.Float(pts[:, 1]), index),
+        )
+    rows = max(d for d in range(1, int(per_group**0.5) + 1) if per_group % d == 0)
+    cols = per_group // rows
+    if per_group > 1 and rows * 4 >= cols:
+        # Stratified in the pixel: sample s of a pixel in cell (s % cols, s // cols) of a
+        # cols x rows grid, at an independent uniform offset inside it. A reflector far
+        # away covers a sliver of a pixel, and its coverage is what the spot total's noise
+        # is made of: stratification takes that noise down by a large factor (docs/render.md).
+        s = dr.arange(mi.UInt32, n) % spp % per_group
+        cell = mi.Point2f(mi.Float(s % cols), mi.Float(s // cols))
+        jitter = mi.Point2f((cell.x + jitter.x) * (1.0 / cols), (cell.y + jitter.y) * (1.0 / rows))
     # Bilinear interpolation of the image-plane grid (which has a one-pixel border).
     gx = dr.clip(px + jitter.x - 0.5 + 1.0, 0.0, w2 - 1.001)
     gy = dr.clip(py + jitter.y - 0.5 + 1.0, 0.0, h2 - 1.001)
@@ -235,7 +316,10 @@ def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, 
         plane = bilinear(gx_arr)
     chief = mi.Vector3f(plane.x, plane.y, 1.0)  # camera frame, z = 1
     focus = chief * camera.focus_distance
-    disc = mi.warp.square_to_uniform_disk_concentric(uv) * (0.5 * camera.pupil_diameter)
+    if pupil_xy is None:
+        disc = mi.warp.square_to_uniform_disk_concentric(uv) * (0.5 * camera.pupil_diameter)
+    else:
+        disc = mi.Point2f(*pupil_xy) * (0.5 * camera.pupil_diameter)
     origin_c = mi.Vector3f(disc.x, disc.y, 0.0)
     d_c = dr.normalize(focus - origin_c)
     M = np.asarray(R_world_sensor, np.float64) @ camera.R_camera_sensor.T  # camera -> world

@@ -32,6 +32,7 @@ __all__ = [
     "cube_to_world",
     "disc_emitter",
     "effective_area_fraction",
+    "face_normals",
     "laser_radiance",
     "tir_holds",
 ]
@@ -39,6 +40,7 @@ __all__ = [
 KINDS = ("hollow", "solid_tir", "solid_metal")
 APERTURES = ("circular", "triangular", "hexagonal")
 AXIS = np.ones(3) / np.sqrt(3.0)
+MOUNT_RADIUS = 2.05  # the absorbing mount around a window, in aperture radii
 
 
 @dataclass
@@ -53,6 +55,7 @@ class MeshSpec:
     faces: np.ndarray  # (m, 3) vertex indices, counter-clockwise seen from the front
     bsdf: dict = field(default_factory=lambda: {"type": "diffuse", "reflectance": 0.0})
     emitter: dict | None = None  # a Mitsuba emitter description (area lights)
+    normals: np.ndarray | None = None  # (n, 3) vertex normals (smooth shading), or None
 
 
 def _facing(tri, direction):
@@ -93,15 +96,21 @@ class CornerCube:
     glass : str
         Sellmeier glass of a solid cube.
     spread_alpha : float
-        Return spread: the Beckmann roughness of a solid cube's front face (0: polished);
-        a hollow cube's three mirrors get ``hollow_spread_ratio`` of it.
-        A perfect cube returns light exactly to its source, so a lens beside the laser sees
-        nothing; a slightly rough front face spreads the return into a lobe whose width
-        grows with alpha (docs/render.md).
+        Surface roughness, a manufacturing term (Beckmann alpha of a solid cube's front
+        face; a hollow cube's three mirrors get ``hollow_spread_ratio`` of it). Default 0.
+        Not combinable with a lens: a target's return spread is set by its lens.
     window_transmittance : float
-        Transmittance of the front face at the band per crossing (the filter: near 1 at
+        Transmittance of the window (filter glass) at the band per crossing (near 1 at
         850 nm, near 0 at 808 nm; see avgsim.optics.filter_transmittance). A hollow cube
-        carries it in its mirrors' reflectance (T^(2/3) each, T^2 for the return).
+        without a lens carries it in its mirrors' reflectance (T^(2/3) each, T^2 for the
+        return).
+    lens_focal_length : float or None
+        Focal length of the negative (plano-concave) lens in the window, metres (< 0);
+        None: no lens. It sets the return divergence (``return_divergence``), so that the
+        camera beside the laser sees the return; see ``lobe_scale`` and docs/render.md.
+    dihedral_offset : float
+        Every dihedral angle between the faces is 90 deg plus this, radians: the return
+        splits into six beams (docs/render.md). 0: a perfect cube.
     """
 
     radius: float
@@ -112,9 +121,34 @@ class CornerCube:
     glass: str = "fused_silica"
     spread_alpha: float = 0.0
     window_transmittance: float = 1.0
+    lens_focal_length: float | None = None
+    dihedral_offset: float = 0.0
 
     def __post_init__(self):
         check_finite("CornerCube", "radius", self.radius, positive=True)
+        check_finite("CornerCube", "spread_alpha", self.spread_alpha, nonnegative=True)
+        check_finite("CornerCube", "dihedral_offset", self.dihedral_offset)
+        if abs(self.dihedral_offset) >= 0.05:
+            raise ValueError(
+                f"CornerCube(): dihedral_offset is {self.dihedral_offset} rad; expected a small "
+                "angle (|offset| < 0.05 rad)"
+            )
+        if not 0.0 <= self.window_transmittance <= 1.0:
+            raise ValueError(
+                f"CornerCube(): window_transmittance is {self.window_transmittance}; expected 0-1"
+            )
+        if self.lens_focal_length is not None:
+            f = check_finite("CornerCube", "lens_focal_length", self.lens_focal_length)
+            if not f < 0.0:
+                raise ValueError(
+                    f"CornerCube(): lens_focal_length is {f} m; a negative (diverging) lens "
+                    "has a focal length < 0 (None: no lens)"
+                )
+            if self.spread_alpha > 0.0:
+                raise ValueError(
+                    "CornerCube(): spread_alpha > 0 with a lens; the lens sets the return "
+                    "spread (give spread_alpha=0)"
+                )
         if self.kind not in KINDS:
             raise ValueError(f"CornerCube(): kind is {self.kind!r}; expected one of {KINDS}")
         if self.aperture not in APERTURES:
@@ -141,26 +175,118 @@ class CornerCube:
     def n_glass(self):
         return float(glass_index(self.glass, self.band_nm)) if self.kind != "hollow" else 1.0
 
+    @property
+    def lobe_scale(self):
+        """The lens's return spread per unit of exit-point offset, k (1/m), paraxial.
+
+        A ray entering the window at x (from the lens axis) is deflected by x / |f| (a thin
+        negative lens: tangential direction cosines change by x / |f|), travels the cube's
+        depth L twice at slope 1/n of that, leaves at -x (1 + 2 L / (n |f|)) and is deflected
+        again: its return direction is off the retroreflected one by
+        ``k x_exit`` with ``k = (2 / |f|) (1 + L / (n |f|)) / (1 + 2 L / (n |f|))``.
+        Over the aperture the return is a top hat of half-angle ``k R``
+        (``return_divergence``). 0 without a lens.
+        """
+        if self.lens_focal_length is None:
+            return 0.0
+        F = abs(float(self.lens_focal_length))
+        a = self.depth / (self.n_glass * F)
+        return 2.0 / F * (1.0 + a) / (1.0 + 2.0 * a)
+
+    @property
+    def lobe_gain(self):
+        """Fraction of the light entering the active area that the lens returns,
+        ``1 / (1 + 2 L / (n |f|))^2``: rays entering near the rim walk outward inside the
+        cube (the lens diverged them) and leave beyond the window, onto the mount. 1
+        without a lens."""
+        if self.lens_focal_length is None:
+            return 1.0
+        a = self.depth / (self.n_glass * abs(float(self.lens_focal_length)))
+        return 1.0 / (1.0 + 2.0 * a) ** 2
+
+    @property
+    def return_divergence(self):
+        """Half-angle of the return cone at normal incidence, radians (k R); 0 without a
+        lens (then diffraction and the aperture set the spread, docs/render.md)."""
+        return self.lobe_scale * self.radius
+
+    def with_divergence(self, divergence):
+        """This cube with the negative lens whose return half-angle is ``divergence``
+        (radians, > 0): the focal length that inverts ``lobe_scale`` exactly."""
+        import dataclasses
+
+        from scipy.optimize import brentq
+
+        theta = check_finite("CornerCube.with_divergence", "divergence", divergence, positive=True)
+        if theta >= 0.3:
+            raise ValueError(
+                f"CornerCube.with_divergence(): {theta} rad is outside the paraxial lens model "
+                "(expected < 0.3 rad)"
+            )
+
+        def miss(log_f):
+            c = dataclasses.replace(self, lens_focal_length=-np.exp(log_f), spread_alpha=0.0)
+            return c.return_divergence - theta
+
+        log_f = brentq(miss, np.log(1e-4), np.log(1e6), xtol=1e-14, rtol=1e-14)
+        return dataclasses.replace(self, lens_focal_length=-float(np.exp(log_f)), spread_alpha=0.0)
+
+    def window_bsdf(self):
+        """The window's BSDF description: Mitsuba's ``avgsim_retrolobe`` (registered by
+        ``avgsim.render``), which carries the filter and the lens's return lobe."""
+        return {
+            "type": "avgsim_retrolobe",
+            "int_ior": self.n_glass,
+            "ext_ior": 1.0,
+            "transmittance": float(self.window_transmittance),
+            "lobe_k": float(self.lobe_scale),
+            "lobe_gain": float(self.lobe_gain),
+            "radius": float(self.radius),
+            "depth": float(self.depth),
+        }
+
     def _mirror_bsdf(self, outside_index):
         if self.metal is None:
             return {"type": "conductor", "material": "none"}
         n = complex(metal_ior(self.metal, self.band_nm)) / outside_index
         return {"type": "conductor", "eta": float(n.real), "k": float(n.imag)}
 
-    def meshes(self, R_world_cube=None, t_world_cube=None):
+    def meshes(self, R_world_cube=None, t_world_cube=None, *, lens_model="lobe"):
         """Mesh specifications of the cube placed at ``p_world = R p_cube + t``.
 
         ``R_world_cube`` maps the cube frame (axis ``(1, 1, 1) / sqrt(3)`` outward) to the
         world; use :func:`cube_to_world` to point the axis along a direction.
+
+        ``lens_model``: ``"lobe"`` (the window BSDF spreads the return over the lens's lobe:
+        what the renderer samples efficiently) or ``"geometry"`` (the lens ray traced as it
+        is built: the solid cube's front face ground concave, a spherical cap of radius
+        (n - 1) |f| with smooth normals, its rim in the front plane; the reference the lobe
+        is validated against, solid cubes with a circular aperture only).
         """
+        if lens_model not in ("lobe", "geometry"):
+            raise ValueError(
+                f"CornerCube.meshes(): lens_model is {lens_model!r}; expected 'lobe' or 'geometry'"
+            )
+        geometric_lens = lens_model == "geometry" and self.lens_focal_length is not None
+        if geometric_lens and (self.kind == "hollow" or self.aperture != "circular"):
+            raise ValueError(
+                "CornerCube.meshes(): the ray-traced lens (lens_model='geometry') is built for "
+                f"solid cubes with a circular aperture; this one is {self.kind}, {self.aperture}"
+            )
         L = self.depth
-        s = np.sqrt(3.0) * L  # the front triangle's corners on the coordinate axes
-        corners = np.eye(3) * s
+        normals = face_normals(self.dihedral_offset)
+        # The front triangle's corners: where the edges (face-plane intersections) meet the
+        # front plane; on the coordinate axes, sqrt(3) L out, for a perfect cube.
+        corners = np.empty((3, 3))
+        for a in range(3):
+            u = np.cross(normals[(a + 1) % 3], normals[(a + 2) % 3])
+            corners[a] = u * (L / (u @ AXIS))
         out = []
         faces = []
-        for a in range(3):  # the face in the plane x_a = 0
+        for a in range(3):  # the face with normal ~ e_a, through the vertex
             b, c = (a + 1) % 3, (a + 2) % 3
             faces.append(np.array([np.zeros(3), corners[b], corners[c]]))
+        lens = self.lens_focal_length is not None
         if self.kind == "hollow":
             bsdf = self._mirror_bsdf(1.0)
             if self.spread_alpha > 0:
@@ -169,7 +295,7 @@ class CornerCube:
                     "distribution": "beckmann",
                     "alpha": float(self.spread_alpha * self.hollow_spread_ratio),
                 }
-            if self.window_transmittance < 1.0:
+            if self.window_transmittance < 1.0 and not lens:
                 # The band filter over the aperture, crossed twice by every path in and out,
                 # folded into the three mirrors (T^(2/3) each: exact for the three-reflection
                 # return). A window surface would block the renderer's emitter sampling from
@@ -199,7 +325,11 @@ class CornerCube:
                 "distribution": "beckmann",
                 "alpha": float(self.spread_alpha),
             }
-        window = self.kind != "hollow"
+        if lens:
+            # The window carries the filter and the lens's return lobe (a hollow cube's is
+            # a thin window in the aperture plane): render/retrolobe.py.
+            glass_face = self.window_bsdf()
+        window = self.kind != "hollow" or lens
         if self.aperture == "triangular":
             if window:  # the whole front triangle is the glass face
                 out.append(
@@ -223,14 +353,18 @@ class CornerCube:
                 ang = corner_angle + np.pi / 6 + np.arange(6) * np.pi / 3
                 rad = 2.0 * self.radius / np.sqrt(3.0)
             hole = rad * np.stack([np.cos(ang), np.sin(ang)], -1)
-            v, f = _annulus(hole, 4.0 * self.radius, len(hole))
+            # The mount: an absorbing ring out to just beyond the front triangle's corners
+            # (2 R from the centre), so that no light enters outside the window.
+            v, f = _annulus(hole, MOUNT_RADIUS * self.radius, len(hole))
             centre = AXIS * L
 
             def plane(points2d):
                 return centre + points2d[:, :1] * e1 + points2d[:, 1:2] * e2
 
             out.append(MeshSpec("stop", plane(v), f, {"type": "diffuse", "reflectance": 0.0}))
-            if window:
+            if geometric_lens:
+                out.append(self._concave_face(centre, e1, e2))
+            elif window:
                 k = len(hole)
                 fan = np.array([(k, i, (i + 1) % k) for i in range(k)])
                 verts = plane(np.vstack([hole, [[0.0, 0.0]]]))
@@ -239,7 +373,73 @@ class CornerCube:
         t = np.zeros(3) if t_world_cube is None else np.asarray(t_world_cube, float)
         for m in out:
             m.vertices = m.vertices @ R.T + t
+            if m.normals is not None:
+                m.normals = m.normals @ R.T
         return out
+
+    def _concave_face(self, centre, e1, e2, rings=64, sectors=512):
+        """The front face ground to a concave spherical cap: the plano-concave lens of
+        focal length f as built, radius of curvature (n - 1) |f|, rim in the front plane,
+        vertex normals toward the centre of curvature (outward, into the vacuum)."""
+        n = self.n_glass
+        Rc = (n - 1.0) * abs(float(self.lens_focal_length))
+        R = self.radius
+        if Rc <= R:
+            raise ValueError(
+                f"CornerCube.meshes(): a lens of focal length {self.lens_focal_length} m has a "
+                f"radius of curvature {Rc} m, not larger than the aperture radius {R} m"
+            )
+        rho = R * np.sqrt(np.linspace(0.0, 1.0, rings + 1)[1:])  # rings of equal area
+        phi = np.arange(sectors) * 2.0 * np.pi / sectors
+        rr, pp = np.meshgrid(rho, phi, indexing="ij")
+        depth = np.sqrt(Rc**2 - rr**2) - np.sqrt(Rc**2 - R**2)  # below the front plane
+        pts = (
+            centre
+            + (rr * np.cos(pp))[..., None] * e1
+            + (rr * np.sin(pp))[..., None] * e2
+            - depth[..., None] * AXIS
+        ).reshape(-1, 3)
+        apex = centre - (Rc - np.sqrt(Rc**2 - R**2)) * AXIS
+        verts = np.vstack([apex, pts])
+        c_curv = apex + Rc * AXIS  # centre of curvature, in front of the face
+        normals = c_curv - verts
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        faces = [(0, 1 + j, 1 + (j + 1) % sectors) for j in range(sectors)]
+        for i in range(rings - 1):
+            a, b = 1 + i * sectors, 1 + (i + 1) * sectors
+            for j in range(sectors):
+                jn = (j + 1) % sectors
+                faces += [(a + j, b + j, b + jn), (a + j, b + jn, a + jn)]
+        bsdf = {
+            "type": "dielectric",
+            "int_ior": n,
+            "ext_ior": 1.0,
+            "specular_transmittance": float(self.window_transmittance),
+        }
+        return MeshSpec("front", verts, np.array(faces), bsdf, normals=normals)
+
+
+def face_normals(dihedral_offset=0.0):
+    """Inward unit normals (3, 3) of the three faces, cube frame: ``e_a`` for a perfect cube;
+    with a dihedral offset each normal is tilted within its plane with the cube axis, all
+    three alike, so that every dihedral angle between two faces is 90 deg + offset (their
+    normals then meet at 90 deg - offset)."""
+    e = np.eye(3)
+    w = AXIS - e / np.sqrt(3.0)  # rows: toward the axis, perpendicular to e_a
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    offset = float(dihedral_offset)
+    if offset == 0.0:
+        return e
+
+    def tilted(eps):
+        return np.cos(eps) * e + np.sin(eps) * w
+
+    from scipy.optimize import brentq
+
+    # dihedral 90 deg + offset <=> n_0 . n_1 = sin(offset); tilting toward the axis
+    # (eps > 0) closes the corner (n_0 . n_1 > 0 means the faces open wider than 90 deg)
+    eps = brentq(lambda x: tilted(x)[0] @ tilted(x)[1] - np.sin(offset), -0.2, 0.2, xtol=1e-15)
+    return tilted(eps)
 
 
 def cube_to_world(axis_world, roll=0.0):

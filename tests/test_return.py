@@ -5,7 +5,7 @@ import pytest
 
 from avgsim.optics import filter_transmittance
 from avgsim.optics.camera import CameraModel
-from avgsim.render import render_image
+from avgsim.render import aim_lobes, render_image
 from avgsim.render.build import scene_from_specs
 from avgsim.scenes import CornerCube, cube_to_world, disc_emitter, laser_radiance
 
@@ -16,13 +16,14 @@ LASER_RADIUS = 0.005
 
 
 def cube_scene(cube, range_m, *, tilt_deg=15.0, offset=LASER_OFFSET):
-    """The cube at ``range_m`` tilted by ``tilt_deg``, lit by a 1 W laser (0.14 rad
-    half-angle) ``offset`` metres beside the lens. Returns the scene, the sensor position
-    and the pixel the cube's front-face centre projects to."""
+    """The cube at ``range_m`` tilted by ``tilt_deg`` toward +X (the laser's side), lit by a
+    1 W laser (0.14 rad half-angle) ``offset`` metres beside the lens. Returns the scene,
+    the sensor position and the pixel the cube's front-face centre projects to."""
     t_ws = np.array([0.0, 0.0, range_m])
+    laser_centre = t_ws + R_LOOK_DOWN @ [0.0, offset, 0.0]
     laser = disc_emitter(
         "laser",
-        t_ws + R_LOOK_DOWN @ [0.0, offset, 0.0],
+        laser_centre,
         R_LOOK_DOWN @ [1.0, 0.0, 0.0],
         LASER_RADIUS,
         laser_radiance(1.0, LASER_RADIUS, 0.14),
@@ -30,7 +31,8 @@ def cube_scene(cube, range_m, *, tilt_deg=15.0, offset=LASER_OFFSET):
     tilt = np.radians(tilt_deg)
     R_cube = cube_to_world([np.sin(tilt), 0.0, np.cos(tilt)])
     scene = scene_from_specs(
-        cube.meshes(R_cube) + [laser], integrator={"type": "path", "max_depth": 8}
+        aim_lobes(cube.meshes(R_cube), laser_centre) + [laser],
+        integrator={"type": "path", "max_depth": 8},
     )
     centre = R_cube @ (np.ones(3) / np.sqrt(3) * cube.depth)
     x0, y0 = (round(float(c)) for c in CAM.project(R_LOOK_DOWN.T @ (centre - t_ws)))
@@ -55,17 +57,63 @@ def spot_total(cube, range_m, *, spp, tilt_deg=15.0, offset=LASER_OFFSET, seed=1
     return float(img.sum()) / CAM.fl**2  # pinhole pixels subtend 1 / FL^2 sr on axis
 
 
-def test_return_falls_as_the_inverse_fourth_power_of_range():
-    """With the return spread by a rough front face (Beckmann alpha 0.06, a lobe far wider
-    than the 0.2-4 mrad between laser and lens over 5-100 m), the cube is a point source
-    both ways: irradiance on it falls as R^-2 and its return lobe's irradiance at the lens
-    as R^-2 again, so the spot total goes as R^-4. Within 3% across 5-100 m."""
-    cube = CornerCube(0.01, kind="solid_metal", metal=None, spread_alpha=0.06)
-    ranges = np.array([5.0, 10.0, 25.0, 50.0, 100.0])
-    totals = np.array([spot_total(cube, r, spp=1024 if r < 20 else 16384) for r in ranges])
-    scaled = totals * ranges**4
-    assert np.all(totals > 0)
-    assert scaled.max() / scaled.min() < 1.03, scaled
+def adaptive_total(cube, range_m, *, tilt_deg=15.0, rel_error=0.01, seed=1):
+    """The spot total as spot_total, sampled adaptively to ``rel_error``."""
+    from avgsim.render.adaptive import render_spot
+
+    scene, t_ws, (x0, y0) = cube_scene(cube, range_m, tilt_deg=tilt_deg)
+    r_px = cube.radius / range_m * CAM.fl
+    h = 3 + int(np.ceil(r_px))
+    _, total, rel_se, _ = render_spot(
+        scene,
+        CAM,
+        (x0 - h, y0 - h, x0 + h, y0 + h),
+        R_world_sensor=R_LOOK_DOWN,
+        t_world_sensor=t_ws,
+        rel_error=rel_error,
+        batch_spp=1024 if r_px < 2.0 else 64,  # fine strata for a sub-pixel reflector
+        max_batches=64,
+        seed=seed,
+    )
+    return total / CAM.fl**2, rel_se
+
+
+def thin_lens_return(cube, range_m, tilt_deg):
+    """Return irradiance at the lens per watt of laser (W m^-2) of a perfect-mirror,
+    metal-backed cube with a negative lens, in closed form: the laser irradiance
+    E = P / (pi (D theta_L)^2), the front face's Fresnel transmittance in and out, the
+    lens's gain, cos^2 of the tilt, over the return footprint (D k + 2)^2 (near and far
+    field alike; docs/render.md)."""
+    tilt = np.radians(tilt_deg)
+    n = cube.n_glass
+    cos_t = np.sqrt(1.0 - (np.sin(tilt) / n) ** 2)
+    rs = ((np.cos(tilt) - n * cos_t) / (np.cos(tilt) + n * cos_t)) ** 2
+    rp = ((n * np.cos(tilt) - cos_t) / (n * np.cos(tilt) + cos_t)) ** 2
+    T = 1.0 - 0.5 * (rs + rp)
+    E = 1.0 / (np.pi * (0.14 * range_m) ** 2)
+    k = cube.lobe_scale
+    return E * T**2 * cube.lobe_gain * np.cos(tilt) ** 2 / (range_m * k + 2.0) ** 2
+
+
+@pytest.mark.parametrize(
+    ("radius", "divergence", "ranges"),
+    [
+        # a 19 mm cube, 30 mrad: the camera inside the cone from 1 m; R^-4 beyond 2/k = 0.6 m
+        (0.0095, 0.03, [1.0, 3.0, 10.0, 30.0, 100.0, 300.0]),
+        # a 38 mm cube, 5 mrad: the near field (R^-2) turns into R^-4 at 2/k = 7.6 m
+        (0.019, 0.005, [6.0, 15.0, 50.0, 150.0, 300.0]),
+    ],
+)
+def test_return_follows_the_thin_lens_footprint_over_range(radius, divergence, ranges):
+    """Rendered spot totals (adaptive, 1% render noise) against the closed form over range,
+    within 5%, through the transition from the near field (the return footprint 2R wide
+    around the laser: R^-2) to the far field (the cone: R^-4) at the range 2/k. Measured:
+    within 1.7% everywhere."""
+    cube = CornerCube(radius, kind="solid_metal", metal=None).with_divergence(divergence)
+    for r in ranges:
+        total, rel_se = adaptive_total(cube, r)
+        assert rel_se <= 0.015  # a 19 mm cube at 300 m covers 4% of a pixel
+        assert total == pytest.approx(thin_lens_return(cube, r, 15.0), rel=0.05), r
 
 
 def test_polished_cube_returns_nothing_to_a_lens_beside_the_laser():

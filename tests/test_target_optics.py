@@ -1,0 +1,164 @@
+"""Target optics as built: the negative lens, its return lobe, dihedral offsets.
+
+References come from outside the renderer's lobe: the paraxial thin-lens chain (closed
+form, scenes.CornerCube.lobe_scale), the lens ray traced as the concave glass surface it
+is (lens_model="geometry"), and three successive vector reflections off tilted faces.
+"""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from avgsim.render.build import scene_from_specs
+from avgsim.render.specular import trace_specular
+from avgsim.scenes import CornerCube, cube_to_world
+from avgsim.scenes.cornercube import AXIS, face_normals
+
+RAYS = 200_000
+LAUNCH = 1.3  # beam radius, in aperture radii: the whole window is lit
+
+
+def returned_beam(cube, tilt_deg=0.0, *, lens_model="lobe", seed=3, rays=RAYS):
+    """A parallel beam (1 W/m^2) down the world -Z axis onto the cube (front-face centre
+    at the origin, axis tilted by tilt_deg toward +X), traced with Mitsuba's own
+    intersections and BSDFs. Returns the tangential direction cosines (x, y) of the light
+    that came back through the cube (three faces, and the window in and out if it has
+    one) and its power (W)."""
+    tilt = np.radians(tilt_deg)
+    axis = np.array([np.sin(tilt), 0.0, np.cos(tilt)])
+    specs = cube.meshes(cube_to_world(axis), -axis * cube.depth, lens_model=lens_model)
+    scene = scene_from_specs(specs, integrator={"type": "path", "max_depth": 8}, merge=False)
+    rng = np.random.default_rng(seed)
+    r = LAUNCH * cube.radius * np.sqrt(rng.random(rays))
+    phi = 2.0 * np.pi * rng.random(rays)
+    origins = np.stack([r * np.cos(phi), r * np.sin(phi), np.full(rays, 0.05)], -1)
+    directions = np.tile([0.0, 0.0, -1.0], (rays, 1))
+    _, d, w, bounces = trace_specular(scene, origins, directions, max_bounces=8, seed=seed)
+    window = cube.kind != "hollow" or cube.lens_focal_length is not None
+    back = (w > 0) & (d[:, 2] > 0) & (bounces == (5 if window else 3))
+    power = w[back] * np.pi * (LAUNCH * cube.radius) ** 2 / rays
+    return d[back, :2], power
+
+
+def radiant_intensity(dirs, power, edges):
+    """Radiant intensity (W/sr per W/m^2) in rings of the angle from the retro direction."""
+    h, _ = np.histogram(np.hypot(dirs[:, 0], dirs[:, 1]), edges, weights=power)
+    return h / (np.pi * np.diff(edges**2))
+
+
+def fresnel_t(cos_i, n):
+    """Unpolarised Fresnel transmittance from vacuum into glass of index n."""
+    sin_t = np.sqrt(1.0 - cos_i**2) / n
+    cos_t = np.sqrt(1.0 - sin_t**2)
+    rs = ((cos_i - n * cos_t) / (cos_i + n * cos_t)) ** 2
+    rp = ((n * cos_i - cos_t) / (n * cos_i + cos_t)) ** 2
+    return 1.0 - 0.5 * (rs + rp)
+
+
+@pytest.fixture(scope="module")
+def srt_cube():
+    # A 19 mm metal-backed fused-silica cube (perfect mirrors) with a 30 mrad lens
+    return CornerCube(0.0095, kind="solid_metal", metal=None).with_divergence(0.03)
+
+
+@pytest.fixture(scope="module")
+def traced(srt_cube):
+    return returned_beam(srt_cube, lens_model="geometry")
+
+
+def test_with_divergence_inverts_the_paraxial_lens_formula():
+    cube = CornerCube(0.019, kind="hollow", metal=None)
+    for theta in (0.002, 0.01, 0.04):
+        c = cube.with_divergence(theta)
+        assert c.return_divergence == pytest.approx(theta, rel=1e-10)
+        # thin lens: the two passes deflect by R/|f| each; the depth adds a little
+        F = abs(c.lens_focal_length)
+        assert c.return_divergence == pytest.approx(2 * c.radius / F, rel=2 * c.depth / F)
+    with pytest.raises(ValueError, match="lens_focal_length"):
+        CornerCube(0.01, lens_focal_length=0.5)
+    with pytest.raises(ValueError, match="spread_alpha"):
+        CornerCube(0.01, lens_focal_length=-0.5, spread_alpha=0.05)
+
+
+def test_ray_traced_lens_divergence_matches_the_paraxial_formula(srt_cube, traced):
+    """The concave front face, ray traced: every returned ray leaves at k times its exit
+    point's distance from the axis (k the paraxial lobe_scale), and the cone's edge is at
+    k R. Within 3%."""
+    dirs, power = traced
+    angle = np.hypot(dirs[:, 0], dirs[:, 1])
+    assert angle.max() == pytest.approx(srt_cube.return_divergence, rel=0.03)
+    # the edge holds 1% of the rays within 2% of the paraxial half-angle
+    assert np.quantile(angle, 0.99) == pytest.approx(srt_cube.return_divergence, rel=0.03)
+    # the returned power is the lens's gain (rim rays walk onto the mount) times the
+    # front face's Fresnel transmittance in and out, over the aperture
+    n = srt_cube.n_glass
+    expected = srt_cube.lobe_gain * fresnel_t(1.0, n) ** 2 * np.pi * srt_cube.radius**2
+    assert power.sum() == pytest.approx(expected, rel=0.03)
+
+
+def test_sampled_lobe_matches_the_ray_traced_lens(srt_cube, traced):
+    """Radiant intensity vs angle from the return lobe (the window BSDF, sampled) against
+    the lens ray traced as built, at normal incidence: ring by ring within 3% (five rings
+    of equal solid angle, ~30,000 rays each: 0.6% noise), zero beyond the cone."""
+    theta = srt_cube.return_divergence
+    edges = theta * np.sqrt(np.linspace(0.0, 0.9, 6))
+    lobe = radiant_intensity(*returned_beam(srt_cube, lens_model="lobe"), edges)
+    ray_traced = radiant_intensity(*traced, edges)
+    np.testing.assert_allclose(lobe, ray_traced, rtol=0.03)
+    # and both equal the closed form: T^2 gain / k^2 per unit irradiance
+    n = srt_cube.n_glass
+    closed = fresnel_t(1.0, n) ** 2 * srt_cube.lobe_gain / srt_cube.lobe_scale**2
+    np.testing.assert_allclose(lobe, closed, rtol=0.03)
+    outside = returned_beam(srt_cube, lens_model="lobe", rays=20_000)[0]
+    assert np.hypot(*outside.T).max() <= theta * (1 + 1e-4)
+
+
+def test_sampled_lobe_follows_the_lens_at_tilt(srt_cube):
+    """At 10 deg the active area shrinks and the cone takes its shape; the lobe keeps the
+    returned power of the ray-traced lens within 5% (measured 3%: the thin-phase model of
+    the lens ignores its astigmatism off axis and the rim walk-off's change with tilt)."""
+    lobe = returned_beam(srt_cube, 10.0, lens_model="lobe")[1].sum()
+    ray_traced = returned_beam(srt_cube, 10.0, lens_model="geometry")[1].sum()
+    assert lobe == pytest.approx(ray_traced, rel=0.05)
+
+
+def six_beams(d_in, normals):
+    """Directions after three successive reflections off the faces, in every order."""
+    out = []
+    for order in itertools.permutations(range(3)):
+        d = np.array(d_in, float)
+        for a in order:
+            d = d - 2.0 * (d @ normals[a]) * normals[a]
+        out.append(d)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("offset", [2e-4, 1e-3])
+def test_dihedral_offsets_split_the_return_into_six_beams(offset):
+    """A hollow cube whose dihedral angles are 90 deg + offset: the traced return goes
+    into six beams, each where three vector reflections off the tilted face normals (in
+    that face order) send it, within 1% of the deviation; the deviation is about
+    2 sqrt(6)/sqrt(3)... ~3.27 offset for a hollow cube (the published figure)."""
+    cube = CornerCube(0.0127, kind="hollow", metal=None, dihedral_offset=offset)
+    normals = face_normals(offset)
+    # the dihedral angle between each pair of faces is 90 deg + offset
+    for a, b in itertools.combinations(range(3), 2):
+        assert np.pi - np.arccos(normals[a] @ normals[b]) == pytest.approx(
+            np.pi / 2 + offset, abs=1e-12
+        )
+    R = cube_to_world([0.0, 0.0, 1.0])
+    d_in_cube = R.T @ np.array([0.0, 0.0, -1.0])
+    predicted = six_beams(d_in_cube, normals) @ R.T  # world frame
+    deviation = np.linalg.norm(predicted + np.array([0.0, 0.0, -1.0]), axis=1)
+    assert np.allclose(deviation, deviation[0], rtol=1e-6)
+    assert deviation[0] == pytest.approx(3.27 * offset, rel=0.01)
+    dirs, _ = returned_beam(cube, lens_model="lobe", rays=60_000)
+    full = np.column_stack([dirs, np.sqrt(1.0 - (dirs**2).sum(1))])
+    nearest = np.argmin(np.linalg.norm(full[:, None] - predicted[None], axis=2), axis=1)
+    for j in range(6):
+        members = full[nearest == j]
+        assert len(members) > 0.1 * len(full) / 6
+        mean = members.mean(axis=0)
+        assert np.linalg.norm(mean - predicted[j]) < 0.01 * deviation[0]
+    assert AXIS @ normals[0] > 0
