@@ -3,6 +3,13 @@
 Depends on numpy, scipy, mrcal and colour-science; never imports Mitsuba.
 """
 
+from avgsim.optics.diffraction import (
+    airy_pattern,
+    circle_pupil,
+    cross_section,
+    cube_pupil,
+    far_field,
+)
 from avgsim.optics.spectra import (
     GLASSES,
     LaserLine,
@@ -19,7 +26,12 @@ from avgsim.optics.spectra import (
 __all__ = [
     "GLASSES",
     "LaserLine",
+    "airy_pattern",
     "band_value",
+    "circle_pupil",
+    "cross_section",
+    "cube_pupil",
+    "far_field",
     "filter_transmittance",
     "fresnel_normal_reflectance",
     "glass_index",
