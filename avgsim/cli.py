@@ -520,7 +520,7 @@ def oct_command(
     config: SceneConfigOption = None,
     ranges: Annotated[
         str | None,
-        typer.Option(help="Table ranges, m, comma-separated (default: 17 from 1 to 300 m)."),
+        typer.Option(help="Table ranges, m, comma-separated (default: 19 from 1.5 to 300 m)."),
     ] = None,
     validation_poses: Annotated[
         int, typer.Option(min=1, help="Acquisitions between the table's ranges.")

@@ -74,7 +74,13 @@ class ApproachConfig:
         optional=True,
     )
     cube: str = _f("solid_metal", "Reflector kind", choices=_cube_kinds)
-    spread_alpha: float = _f(0.06, "Return spread of the cubes' front face (Beckmann)", low=0.0)
+    spread_alpha: float = _f(
+        0.0,
+        "Front-face roughness (Beckmann alpha) of lens-less cubes; 0: every reflector has its "
+        "target's designed negative lens (docs/oct.md, target designs)",
+        low=0.0,
+        high=1.0,
+    )
     plate: str = _f("black", "Material of the targets' mounting plates", choices=_materials)
     face: str = _f(
         "mli",

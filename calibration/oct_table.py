@@ -14,7 +14,7 @@ Three sweeps over the scene of an ``ApproachConfig`` (docs/oct.md):
      splits: both grow about linearly below it), then by exposure alone, capped at
      ``max_exposure_s`` (beyond it the spot falls short, reported); where the LRT is
      searched, raised if need be so that the brightest SRT reflector at the envelope's
-     edge reaches ``companion_factor`` (2) x the threshold: the LRT is recognised only
+     edge reaches ``companion_factor`` (3) x the threshold: the LRT is recognised only
      with an SRT spot beside it;
    - background power that nulls the non-retro laser background in the difference: the
      background's electrons at 850 nm over those at 808 nm (sums outside the reflector
@@ -58,8 +58,11 @@ __all__ = [
 ]
 
 #: Default table ranges, metres.
-OCT_RANGES = (1.0, 1.5, 2.0, 3.0, 5.0, 7.0, 10.0, 15.0, 20.0, 30.0, 45.0, 60.0, 80.0, 100.0,
-              150.0, 200.0, 300.0)  # fmt: skip
+#: From 1.5 m (the SRT's envelope with the designed lenses, docs/oct.md) to 300 m; beyond
+#: 100 m the exposure grows as R^4 at full power, so the table is denser there for linear
+#: interpolation to stay close.
+OCT_RANGES = (1.5, 2.0, 3.0, 5.0, 7.0, 10.0, 15.0, 20.0, 30.0, 45.0, 60.0, 80.0, 100.0,
+              125.0, 150.0, 175.0, 200.0, 250.0, 300.0)  # fmt: skip
 
 SIGNAL_OUTPUTS = (
     "srt_peak_e_per_j",
@@ -107,7 +110,7 @@ class OctCriteria:
     max_exposure_s: float = 0.05
     threshold_k: float = 5.0  # sigma of the difference-image noise
     min_threshold_dn: int = 4
-    companion_factor: float = 2.0  # the SRT spot the LRT needs, x the threshold
+    companion_factor: float = 3.0  # the SRT spot the LRT needs, x the threshold (docs/oct.md)
     size_margin_low: float = 0.5
     size_margin_high: float = 2.0
     split_m: float = 100.0
@@ -115,7 +118,7 @@ class OctCriteria:
     size_tilts_deg: tuple = (0.0, 15.0)  # tilts of the size sweep
     size_tilt_azimuths_deg: tuple = (0.0, 90.0, 225.0)
     max_tilt_deg: float = 15.0  # validation envelope
-    max_roll_deg: float = 20.0
+    max_roll_deg: float = 180.0  # roll unrestricted (the OE-like patterns are unique)
     required_success: float = 0.99
 
 
@@ -142,15 +145,18 @@ def choose_settings(signal, ranges, iload, imager, criteria):
         energy = _energy_80(signal, i, r, iload, imager, c)
         peak = (c.peak_fraction * 255.0 - imager.offset) / gain / energy  # e-/J, brightest
         companion = signal["srt_edge_e_per_j"][i] if "lrt" in searched else np.nan
-        for _ in range(3):  # the threshold depends on the exposure, the exposure on it
+        for _ in range(50):  # the threshold depends on the exposure, the exposure on it
             power, exposure = _split(energy, c)
             bg_power, threshold = _background(signal, i, power, exposure, imager, c)
             if not (np.isfinite(companion) and companion > 0):
                 break
             # the LRT is recognised only with an SRT spot beside it: lift the energy until
-            # the brightest SRT reflector reaches companion_factor x the threshold
+            # the brightest SRT reflector reaches companion_factor x the threshold (the
+            # threshold grows with the exposure, up to a full well's shot noise: iterate
+            # until neither moves, or the exposure is at its cap)
             need = c.companion_factor * threshold / gain / companion
-            if need <= energy * (1 + 1e-9):
+            at_cap = power >= c.max_power_w and exposure >= c.max_exposure_s
+            if need <= energy * (1 + 1e-9) or at_cap:
                 break
             energy = need
         achieved[i] = (peak * power * exposure * gain + imager.offset) / 255.0
@@ -435,13 +441,16 @@ def generate_oct(
         deviation[k] = fit_deviation(ranges, cols[k], fits[k], criteria.split_m)
         if deviation[k] <= criteria.fit_tolerance:
             polys[k] = fits[k]
-    fitted = OpticalCalibrationTable(
-        ranges,
-        {k: cols[k] for k in OCT_COLUMNS},
-        "piecewise_polynomial",
-        polys,
-        criteria.split_m,
-    )
+    if polys:
+        fitted = OpticalCalibrationTable(
+            ranges,
+            {k: cols[k] for k in OCT_COLUMNS},
+            "piecewise_polynomial",
+            polys,
+            criteria.split_m,
+        )
+    else:  # no column's fit stays within the tolerance: the "fitted" table is the table
+        fitted = table
     il_table = base.replace(name=f"{base.name}, OCT from renders (tabulated)", oct=table)
     il_fitted = base.replace(name=f"{base.name}, OCT from renders (DART-style fit)", oct=fitted)
     mids = np.sqrt(ranges[1:] * ranges[:-1])

@@ -45,6 +45,7 @@ def render_spots(
     max_batches=256,
     seed=0,
     pupil_groups=2,
+    batches=None,
 ):
     """Render the pixels of every box, in shared batches, until each box's spot total has a
     standard error below ``max(rel_error * total, abs_error)``; a box that has converged
@@ -63,6 +64,12 @@ def render_spots(
         Rays per pixel per batch (a perfect square stratifies them).
     min_batches, max_batches : int
         At least / at most this many batches per box (independent seeds).
+    batches : list of int, optional
+        Exactly this many batches per box, whatever their noise (``rel_error`` and
+        ``abs_error`` are then not used): another band rendered with the same batches and
+        seed draws the same camera rays and choices, so that what both bands see alike
+        (a window's own glint) cancels in their difference instead of leaving render
+        noise (``render_layers`` does this for the bands after the first).
     pupil_groups : int or None
         Coherent pupil sampling (``render_pixels``): each batch's rays share this many
         pupil points per box, in antithetic pairs; a spot's total then carries only the
@@ -78,6 +85,9 @@ def render_spots(
     for x0, y0, x1, y1 in boxes:
         ys, xs = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
         grids.append((ys.shape, np.stack([xs.ravel(), ys.ravel()], -1)))
+    target = None if batches is None else [int(b) for b in batches]
+    if target is not None and len(target) != len(boxes):
+        raise ValueError(f"render_spots(): batches has {len(target)} counts for {len(boxes)} boxes")
     batches = [[] for _ in boxes]
     rel_se = np.full(len(boxes), np.inf)
     active = list(range(len(boxes)))
@@ -85,8 +95,10 @@ def render_spots(
     # Each launch holds min_batches replicas of the active boxes' pixels: the replicas get
     # independent samples (their ray indices differ), so they are independent batches, and
     # one launch instead of min_batches saves the integrator's per-launch tracing (~70 ms).
-    while active and len(batches[active[0]]) < max_batches:
-        reps = min(int(min_batches), int(max_batches) - len(batches[active[0]]))
+    limit = [int(max_batches)] * len(boxes) if target is None else target
+    active = [i for i in active if limit[i] > 0]
+    while active and len(batches[active[0]]) < limit[active[0]]:
+        reps = min(int(min_batches), limit[active[0]] - len(batches[active[0]]))
         block = np.concatenate([grids[i][1] for i in active])
         L = render_pixels(
             scene,
@@ -106,17 +118,22 @@ def render_spots(
             n = len(grids[i][1])
             batches[i].extend(L[:, start : start + n])
             start += n
-            if len(batches[i]) >= min_batches:
+            if len(batches[i]) >= min(min_batches, limit[i]) and len(batches[i]) > 1:
                 totals = [b.sum() for b in batches[i]]
                 mean = np.mean(totals)
                 se = np.std(totals, ddof=1) / np.sqrt(len(totals))
                 rel_se[i] = se / mean if mean > 0 else np.inf
-                if se <= max(rel_error * mean, floor[i]):
+                if target is None and se <= max(rel_error * mean, floor[i]):
                     continue
+            if len(batches[i]) >= limit[i]:
+                continue
             still.append(i)
         active = still
     out = []
     for i, (shape, _) in enumerate(grids):
+        if not batches[i]:
+            out.append((np.zeros(shape), 0.0, float(rel_se[i]), 0))
+            continue
         image = np.mean(batches[i], axis=0).reshape(shape)
         out.append((image, float(image.sum()), float(rel_se[i]), len(batches[i]) * int(batch_spp)))
     return out

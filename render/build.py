@@ -73,16 +73,36 @@ def merge_by_surface(specs):
     return out
 
 
+def _aim_at_the_laser(specs):
+    """Reflector windows not yet aimed (``aim_lobes``) are aimed at the scene's one
+    emitting mesh (the laser disc: the mean of its vertices is its centre), if it has
+    exactly one; otherwise they are left with the far-field lobe."""
+    from avgsim.render.retrolobe import PLUGIN, aim_lobes
+
+    lasers = [s for s in specs if not isinstance(s, dict) and s.emitter is not None]
+    unaimed = [
+        s
+        for s in specs
+        if not isinstance(s, dict) and s.bsdf.get("type") == PLUGIN and "source_x" not in s.bsdf
+    ]
+    if len(lasers) != 1 or not unaimed:
+        return specs
+    return aim_lobes(specs, np.asarray(lasers[0].vertices, float).mean(axis=0))
+
+
 def scene_from_specs(specs, *, emitters=None, integrator=None, merge=True):
     """A Mitsuba scene of mesh specifications (or plain shape dicts), optional emitter
     dicts and an integrator. Meshes of one surface are merged (``merge_by_surface``)
     unless ``merge`` is False.
 
     The default integrator is a path tracer deep enough for three reflections plus a
-    window and two glass interfaces (max_depth 12).
+    window and two glass interfaces (max_depth 12). Reflector windows that were not aimed
+    at a source (``render.aim_lobes``) are aimed at the one emitting mesh of ``specs`` if
+    there is exactly one (the laser), for their near-field lobe (docs/render.md).
     """
     mi = _mi()
     register_plugins()
+    specs = _aim_at_the_laser(list(specs))
     d = {"type": "scene", "integrator": integrator or {"type": "path", "max_depth": 12}}
     for k, spec in enumerate(merge_by_surface(specs) if merge else specs):
         if isinstance(spec, dict):  # an analytic Mitsuba shape (e.g. the Earth's sphere)

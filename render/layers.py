@@ -56,9 +56,9 @@ def render_layers(
     spots : list of (x_min, y_min, x_max, y_max), optional
         Pixel boxes around the reflectors' projections. In the laser layers they are
         rendered adaptively (``render_spots``, in shared batches) until each spot total's
-        standard error is below ``spot_rel_error`` (for the bands after the first: of the
-        first band's total), ``spot_batch_spp`` rays per pixel per batch; elsewhere ``spp``
-        rays per pixel are used.
+        standard error is below ``spot_rel_error``, ``spot_batch_spp`` rays per pixel per
+        batch (the bands after the first with the first band's batches and seeds: common
+        random numbers); elsewhere ``spp`` rays per pixel are used.
 
     Returns
     -------
@@ -77,7 +77,7 @@ def render_layers(
     )
     integrator = {"type": "path", "max_depth": int(max_depth)}
     kw = dict(R_world_sensor=R, t_world_sensor=t, spp=spp, rois=rois)
-    first_totals = None
+    first_batches = None
     for band in bands:
         specs = list(geometry(band))
         tag = f"{band:g}"
@@ -85,8 +85,10 @@ def render_layers(
         scene = scene_from_specs(aim_lobes(specs, laser_centre) + [laser], integrator=integrator)
         image = render_image(scene, camera, seed=seed, **kw)
         if spots:
-            # spots after the first band need only be known to rel_error of the first
-            # band's totals: the filter leaves almost nothing of them at 808 nm
+            # The bands after the first are rendered with the first band's batches and
+            # seeds: the same camera rays and choices, so that what both bands see alike
+            # (a window's own glint of the laser, unfiltered) cancels in the difference
+            # rather than leaving render noise there.
             results = render_spots(
                 scene,
                 camera,
@@ -94,14 +96,14 @@ def render_layers(
                 R_world_sensor=R,
                 t_world_sensor=t,
                 rel_error=spot_rel_error,
-                abs_error=0.0 if first_totals is None else spot_rel_error * first_totals,
                 batch_spp=spot_batch_spp,
                 seed=seed * 1009 + 1,
+                batches=first_batches,
             )
             for (x0, y0, x1, y1), (box_image, *_) in zip(spots, results, strict=True):
                 image[y0 : y1 + 1, x0 : x1 + 1] = box_image
-            if first_totals is None:
-                first_totals = np.array([r[1] for r in results])
+            if first_batches is None:
+                first_batches = [r[3] // int(spot_batch_spp) for r in results]
         layers[f"laser.{tag}"] = image
         if sun_direction is not None:
             sun = {"sun": sun_emitter(sun_direction, band, sun_bandwidth_nm)}

@@ -38,6 +38,9 @@ from avgsim.render.trace import _mi
 __all__ = ["PLUGIN", "aim_lobes", "register"]
 
 PLUGIN = "avgsim_retrolobe"
+#: The overlap's area is floored at this fraction of the aperture's (the density capped at
+#: 1 / AREA_FLOOR times the face-on value): within a degree of the active area's cut-off.
+AREA_FLOOR = 0.02
 _REGISTERED = False
 
 
@@ -85,17 +88,27 @@ def register():
                 return mi.Float(self.k)
             return self.k + 2.0 / dr.norm(self.source - si.p)
 
-        def _overlap(self, wi):
-            """Half the distance between the aperture and its point-reflected copy (the
-            projected vertex's offset, |d| = depth tan(theta_r)) and the overlap's area."""
-            tan_r = dr.sqrt(dr.square(wi.x) + dr.square(wi.y)) / dr.maximum(dr.abs(wi.z), 1e-12)
+        def _overlap(self, wo):
+            """The active area for light arriving from ``wo`` (outside): the projected
+            vertex's offset |d| = depth tan(theta_r), theta_r the refracted angle, its
+            direction in the window plane, and the overlap's area, floored at
+            ``AREA_FLOOR`` of the aperture. Taken from the light's own direction rather
+            than the camera path's: a path that is not the three-mirror return (two
+            mirrors, total internal reflection at the window, the third) arrives steep,
+            and its overlap, near zero, would blow the density up."""
+            sin2 = (dr.square(wo.x) + dr.square(wo.y)) / dr.square(self.eta)
+            tan_r = dr.sqrt(sin2 / dr.maximum(1.0 - sin2, 1e-12))
             d = self.depth * tan_r
             R = self.radius
             c = dr.clip(d / R, 0.0, 1.0)
             area = 2.0 * dr.square(R) * (dr.acos(c) - c * dr.sqrt(1.0 - dr.square(c)))
-            return d, area
+            tan_norm = dr.sqrt(dr.square(wo.x) + dr.square(wo.y))
+            ex = dr.select(tan_norm > 0, wo.x / dr.maximum(tan_norm, 1e-30), 1.0)
+            ey = dr.select(tan_norm > 0, wo.y / dr.maximum(tan_norm, 1e-30), 0.0)
+            floor = AREA_FLOOR * dr.pi * dr.square(R)
+            return d, ex, ey, area, dr.maximum(area, floor)
 
-        def _lobe_density(self, si, wi, wo):
+        def _lobe_density(self, ctx, si, wi, wo):
             """Density (per unit tangential direction cosine squared) of the return toward
             ``wo`` for the camera path arriving from inside along ``wi``, and whether
             ``wo`` lies in the sampled disc."""
@@ -103,16 +116,20 @@ def register():
             # tangential direction cosines of the specular exit and of wo (outside)
             sx, sy = -self.eta * wi.x, -self.eta * wi.y
             ux, uy = (wo.x - sx) / k, (wo.y - sy) / k  # offset in the window plane, m
-            d, area = self._overlap(wi)
-            tan_norm = dr.sqrt(dr.square(wi.x) + dr.square(wi.y))
-            ex = dr.select(tan_norm > 0, wi.x / dr.maximum(tan_norm, 1e-30), 1.0)
-            ey = dr.select(tan_norm > 0, wi.y / dr.maximum(tan_norm, 1e-30), 0.0)
+            # The active area belongs to the light coming in: from wo when tracing from the
+            # camera (wo points at the laser), from the specular exit when tracing light
+            # (wi is then where it came from, inside; the retroreflection reverses it).
+            if ctx.mode == mi.TransportMode.Radiance:
+                light = wo
+            else:
+                light = mi.Vector3f(sx, sy, dr.sqrt(dr.maximum(1.0 - sx * sx - sy * sy, 0.0)))
+            d, ex, ey, area, norm_area = self._overlap(light)
             R2 = dr.square(self.radius)
             a = dr.square(ux - d * ex) + dr.square(uy - d * ey)
             b = dr.square(ux + d * ex) + dr.square(uy + d * ey)
             inside = (a <= R2) & (b <= R2) & (area > 0)
             in_disc = dr.square(ux) + dr.square(uy) <= R2
-            density = dr.select(inside, 1.0 / (dr.square(k) * dr.maximum(area, 1e-30)), 0.0)
+            density = dr.select(inside, 1.0 / (dr.square(k) * norm_area), 0.0)
             disc_density = 1.0 / (dr.square(k) * dr.pi * R2)
             return density, in_disc, disc_density
 
@@ -149,7 +166,7 @@ def register():
                 wx, wy = sx + k * disk.x, sy + k * disk.y
                 t2 = dr.square(wx) + dr.square(wy)
                 wo = mi.Vector3f(wx, wy, dr.sqrt(dr.maximum(1.0 - t2, 0.0)))
-                density, _, disc_density = self._lobe_density(si, wi, wo)
+                density, _, disc_density = self._lobe_density(ctx, si, wi, wo)
                 ok = out & (t2 < 1.0)
                 bs.wo = dr.select(out, wo, bs.wo)
                 bs.pdf = dr.select(out, (1.0 - r) * disc_density * wo.z, bs.pdf)
@@ -166,13 +183,13 @@ def register():
                 bs.pdf = dr.select(out & ~ok, 0.0, bs.pdf)
             return bs, mi.Spectrum(dr.select(active, weight, 0.0))
 
-        def _eval_pdf(self, si, wo, active):
+        def _eval_pdf(self, ctx, si, wo, active):
             if not self.lobe:
                 return mi.Float(0.0), mi.Float(0.0)
             wi = si.wi
             cos_i = mi.Frame3f.cos_theta(wi)
             r, _, _, _ = mi.fresnel(cos_i, self.eta)
-            density, in_disc, disc_density = self._lobe_density(si, wi, wo)
+            density, in_disc, disc_density = self._lobe_density(ctx, si, wi, wo)
             valid = active & (cos_i < 0) & (mi.Frame3f.cos_theta(wo) > 0)
             value = dr.select(
                 valid, (1.0 - r) * self.gain * self.transmittance * density * wo.z, 0.0
@@ -181,13 +198,13 @@ def register():
             return value, pdf
 
         def eval(self, ctx, si, wo, active=True):
-            return mi.Spectrum(self._eval_pdf(si, wo, active)[0])
+            return mi.Spectrum(self._eval_pdf(ctx, si, wo, active)[0])
 
         def pdf(self, ctx, si, wo, active=True):
-            return self._eval_pdf(si, wo, active)[1]
+            return self._eval_pdf(ctx, si, wo, active)[1]
 
         def eval_pdf(self, ctx, si, wo, active=True):
-            value, pdf = self._eval_pdf(si, wo, active)
+            value, pdf = self._eval_pdf(ctx, si, wo, active)
             return mi.Spectrum(value), pdf
 
         def traverse(self, callback):
@@ -212,7 +229,7 @@ def aim_lobes(specs, source_world):
     x, y, z = (float(v) for v in source_world)
     out = []
     for spec in specs:
-        bsdf = getattr(spec, "bsdf", None)
+        bsdf = None if isinstance(spec, dict) else spec.bsdf
         if isinstance(bsdf, dict) and bsdf.get("type") == PLUGIN:
             spec = dataclasses.replace(
                 spec, bsdf=bsdf | {"source_x": x, "source_y": y, "source_z": z}

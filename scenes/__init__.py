@@ -27,7 +27,7 @@ from avgsim.scenes.spacecraft import (
     strut,
     sun_emitter,
 )
-from avgsim.scenes.target import spacecraft_face, target_meshes
+from avgsim.scenes.target import designed_cubes, spacecraft_face, target_design, target_meshes
 
 __all__ = [
     "APERTURES",
@@ -40,6 +40,7 @@ __all__ = [
     "SceneDescription",
     "SceneError",
     "cube_to_world",
+    "designed_cubes",
     "disc_emitter",
     "earth",
     "effective_area_fraction",
@@ -51,6 +52,7 @@ __all__ = [
     "spacecraft_face",
     "strut",
     "sun_emitter",
+    "target_design",
     "target_meshes",
     "tir_holds",
 ]

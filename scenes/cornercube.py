@@ -3,13 +3,18 @@
 In the cube's own frame the vertex is at the origin and the three faces lie in the
 coordinate planes of the positive octant; the symmetry axis ``a = (1, 1, 1) / sqrt(3)``
 points out of the cube, toward the light. The front (aperture) plane is ``a . p = L``; the
-three faces are the octant cut by it (right triangles). With depth ``L = sqrt(2) R`` the
-front face is an equilateral triangle whose inscribed circle has radius R:
+three faces are the octant cut by it (right triangles). With depth ``L = sqrt(2) R (1 + b)``
+the front face is an equilateral triangle whose inscribed circle has radius ``R (1 + b)``:
+the window of radius R leaves a bezel ``b = BEZEL`` (2%) of mount between its rim and the
+faces, so that no reflection off a face happens within Mitsuba's spawn offset of the window
+plane (the 0.36-0.54 mm it puts between them is several offsets; where a face touched the
+rim, rays reflected there slipped out of the glass unrefracted and unfiltered):
 
 - ``aperture="triangular"``: the whole front triangle is open;
-- ``aperture="circular"``: an absorbing stop in the front plane leaves the inscribed circle
-  (radius R) open: the cylindrically cut cube of the closed-form references;
-- ``aperture="hexagonal"``: the stop leaves the regular hexagon inscribed in that circle.
+- ``aperture="circular"``: an absorbing stop in the front plane leaves a circle of radius R
+  open: the cylindrically cut cube of the closed-form references (which have b = 0: the
+  bezel moves the active area by 0.01 or less);
+- ``aperture="hexagonal"``: the stop leaves the regular hexagon of apothem R.
 
 Kinds: ``"hollow"`` (three metal mirrors in air), ``"solid_tir"`` (a glass tetrahedron,
 total internal reflection at the faces), ``"solid_metal"`` (glass with metal-coated faces).
@@ -40,7 +45,9 @@ __all__ = [
 KINDS = ("hollow", "solid_tir", "solid_metal")
 APERTURES = ("circular", "triangular", "hexagonal")
 AXIS = np.ones(3) / np.sqrt(3.0)
-MOUNT_RADIUS = 2.05  # the absorbing mount around a window, in aperture radii
+MOUNT_RADIUS = 2.1  # the absorbing mount around a window, in aperture radii
+BEZEL = 0.02  # the faces' inscribed circle is 1 + BEZEL times the window's radius
+SQRT2 = float(np.sqrt(2.0))  # depth over radius of the aperture inscribed in the corner
 
 
 @dataclass
@@ -158,8 +165,8 @@ class CornerCube:
 
     @property
     def depth(self):
-        """Vertex-to-front-face distance L = sqrt(2) R, metres."""
-        return np.sqrt(2.0) * self.radius
+        """Vertex-to-front-face distance L = sqrt(2) R (1 + BEZEL), metres."""
+        return np.sqrt(2.0) * self.radius * (1.0 + BEZEL)
 
     @property
     def hollow_spread_ratio(self):
@@ -283,9 +290,13 @@ class CornerCube:
             corners[a] = u * (L / (u @ AXIS))
         out = []
         faces = []
+        # The faces end a little below the window plane (70% of the bezel's depth, 0.25 mm
+        # for a 25.4 mm cube): a reflection closer to it than Mitsuba's spawn offset would
+        # start its next ray on the far side of the plane, out of the glass.
+        top = 1.0 - 0.7 * np.sqrt(2.0) * self.radius * BEZEL / L
         for a in range(3):  # the face with normal ~ e_a, through the vertex
             b, c = (a + 1) % 3, (a + 2) % 3
-            faces.append(np.array([np.zeros(3), corners[b], corners[c]]))
+            faces.append(np.array([np.zeros(3), corners[b] * top, corners[c] * top]))
         lens = self.lens_focal_length is not None
         if self.kind == "hollow":
             bsdf = self._mirror_bsdf(1.0)
@@ -354,8 +365,11 @@ class CornerCube:
                 rad = 2.0 * self.radius / np.sqrt(3.0)
             hole = rad * np.stack([np.cos(ang), np.sin(ang)], -1)
             # The mount: an absorbing ring out to just beyond the front triangle's corners
-            # (2 R from the centre), so that no light enters outside the window.
-            v, f = _annulus(hole, MOUNT_RADIUS * self.radius, len(hole))
+            # (2 R (1 + BEZEL) from the centre), so that no light enters outside the window.
+            # Its inner edge overlaps the window by 1e-4 R: two shapes that only share an
+            # edge leave cracks a ray can slip through (out of the glass, unrefracted,
+            # unfiltered: a firefly where it meets the laser); coplanar overlap does not.
+            v, f = _annulus(hole * (1.0 - 1e-4), MOUNT_RADIUS * self.radius, len(hole))
             centre = AXIS * L
 
             def plane(points2d):
@@ -485,18 +499,20 @@ def laser_radiance(power, radius, divergence):
     return power / (np.pi * area * divergence**2)
 
 
-def effective_area_fraction(theta, n=1.0):
-    """Active area of a circular-aperture cube (depth sqrt(2) R) at incidence ``theta``
-    (radians), as a fraction of its aperture: the overlap of the aperture with its copy
-    point-reflected through the projected vertex, times cos(theta), with the refracted
-    angle inside a solid cube of index ``n`` (1: hollow). Zero once tan(theta_r) >=
-    1/sqrt(2): 35.26 deg for a hollow cube, 57.1 deg for fused silica at 850 nm.
-    Front-face Fresnel losses are not included."""
+def effective_area_fraction(theta, n=1.0, depth_ratio=SQRT2):
+    """Active area of a circular-aperture cube at incidence ``theta`` (radians), as a
+    fraction of its aperture: the overlap of the aperture (radius R) with its copy
+    point-reflected through the projected vertex (2 L tan(theta_r) away), times
+    cos(theta), with the refracted angle inside a solid cube of index ``n`` (1: hollow).
+    ``depth_ratio`` is L / R: sqrt(2) for the aperture inscribed in the cube corner (the
+    closed-form references), ``CornerCube.depth / CornerCube.radius`` for a cube with its
+    bezel. With sqrt(2), zero once tan(theta_r) >= 1/sqrt(2): 35.26 deg for a hollow cube,
+    57.1 deg for fused silica at 850 nm. Front-face Fresnel losses are not included."""
     theta = np.asarray(theta, float)
-    t = np.tan(np.arcsin(np.sin(theta) / n))
-    mu = np.sqrt(np.clip(1.0 - 2.0 * t * t, 0.0, None))
-    eta = 2.0 / np.pi * (np.arcsin(mu) - np.sqrt(2.0) * mu * t) * np.cos(theta)
-    return np.where(2.0 * t * t >= 1.0, 0.0, eta)
+    c = depth_ratio * np.tan(np.arcsin(np.sin(theta) / n))  # |d| / R
+    cc = np.clip(c, 0.0, 1.0)
+    eta = 2.0 / np.pi * (np.arccos(cc) - cc * np.sqrt(1.0 - cc * cc)) * np.cos(theta)
+    return np.where(c >= 1.0, 0.0, eta)
 
 
 def tir_holds(d_inside_cube, n):

@@ -10,7 +10,7 @@ Example (every key optional except ``target``; docs/render.md)::
     aperture = "circular"             # circular | triangular | hexagonal
     metal = "Al"
     glass = "fused_silica"
-    spread_alpha = 0.06
+    spread_alpha = 0.0               # roughness of lens-less cubes; 0: designed lenses
 
     [laser]                           # beside the lens, in the sensor frame
     offset_m = [0.0, 0.03, 0.0]
@@ -82,9 +82,7 @@ class SceneDescription:
     the target's mounting plate and the Earth."""
 
     target: str
-    cube: CornerCube = field(
-        default_factory=lambda: CornerCube(0.01, kind="solid_metal", spread_alpha=0.06)
-    )
+    cube: CornerCube = field(default_factory=lambda: CornerCube(0.01, kind="solid_metal"))
     laser_offset: tuple = (0.0, 0.03, 0.0)
     laser_radius: float = 0.005
     laser_divergence: float = 0.14
@@ -236,7 +234,7 @@ def load_scene(source):
         aperture=cube.get("aperture", "circular"),
         metal=cube.get("metal", "Al"),
         glass=cube.get("glass", "fused_silica"),
-        spread_alpha=float(cube.get("spread_alpha", 0.06)),
+        spread_alpha=float(cube.get("spread_alpha", 0.0)),
     )
     return SceneDescription(
         target=target,

@@ -6,17 +6,66 @@ at zero attitude), so the pose solver and the renderer share one truth (docs/ren
 """
 
 import dataclasses
+import functools
+import tomllib
+from importlib import resources
 
 import numpy as np
 
 from avgsim.scenes.cornercube import cube_to_world
 from avgsim.scenes.spacecraft import panel
 
-__all__ = ["spacecraft_face", "target_meshes"]
+__all__ = ["designed_cubes", "spacecraft_face", "target_design", "target_meshes"]
+
+DESIGN_BAND_NM = 850.0  # the lenses are designed for the foreground band
+
+
+@functools.cache
+def _designs():
+    text = resources.files("avgsim.scenes").joinpath("data/target_optics.toml").read_text()
+    return tomllib.loads(text)
+
+
+def target_design(name):
+    """The designed optics of a shipped target (``scenes/data/target_optics.toml``) as a
+    dict (``divergence_rad``: one value or one per reflector), or None for a target with
+    no design (then its cubes are used as given)."""
+    design = _designs().get(name)
+    return None if design is None else dict(design)
+
+
+def designed_cubes(target, cube):
+    """One CornerCube per reflector of ``target``: the template ``cube`` at the target's
+    clear aperture, with the negative lens its design gives it (the focal length for the
+    design divergence at 850 nm, the same lens at every band).
+
+    The template is used as it is (radius aside) when it already has a lens, when it is
+    rough (``spread_alpha > 0``: lens-less cubes spread by their surface), or when the
+    target has no design.
+    """
+    n = len(target.p_target)
+    base = dataclasses.replace(cube, radius=0.5 * target.reflector_diameter)
+    design = target_design(target.name)
+    if design is None or cube.lens_focal_length is not None or cube.spread_alpha > 0:
+        return [base] * n
+    div = np.broadcast_to(np.asarray(design["divergence_rad"], float), (n,))
+    out = []
+    for theta in div:
+        at_design = dataclasses.replace(base, band_nm=DESIGN_BAND_NM).with_divergence(theta)
+        out.append(dataclasses.replace(base, lens_focal_length=at_design.lens_focal_length))
+    return out
 
 
 def target_meshes(
-    target, cube, R_world_target, t_world_target, *, radius=None, plate=None, margin=0.02
+    target,
+    cube,
+    R_world_target,
+    t_world_target,
+    *,
+    radius=None,
+    plate=None,
+    margin=0.02,
+    optics="designed",
 ):
     """Mesh specifications of every reflector of ``target`` in the world.
 
@@ -27,6 +76,9 @@ def target_meshes(
     cube : CornerCube
         The cube kind, aperture, band and spread; its radius is replaced by half the
         target's reflector diameter unless ``radius`` is given.
+    optics : {"designed", "template"}
+        "designed": each reflector gets its target's designed lens (``designed_cubes``);
+        "template": every reflector is ``cube`` as given.
     R_world_target, t_world_target : (3, 3), (3,)
         The target's pose in the world: p_world = R p_target + t.
     plate : str or None
@@ -34,17 +86,25 @@ def target_meshes(
         panel in the plane of the cubes' vertices, facing the sensor, covering the
         reflectors' extent plus ``margin`` metres on each side. None: no plate.
     """
+    if optics not in ("designed", "template"):
+        raise ValueError(
+            f"target_meshes(): optics is {optics!r}; expected 'designed' or 'template'"
+        )
     R = np.asarray(R_world_target, float)
     t = np.asarray(t_world_target, float)
     r = 0.5 * target.reflector_diameter if radius is None else radius
     cube = dataclasses.replace(cube, radius=r)
+    cubes = designed_cubes(target, cube) if optics == "designed" else None
+    if cubes is not None and radius is not None:
+        cubes = [dataclasses.replace(c, radius=r) for c in cubes]
     axis = R @ np.array([-1.0, 0.0, 0.0])
     R_cube = cube_to_world(axis)
     out = []
     for k, p in enumerate(np.asarray(target.p_target)):
         centre = R @ p + t
-        vertex = centre - axis * cube.depth
-        for m in cube.meshes(R_cube, vertex):
+        c = cube if cubes is None else cubes[k]
+        vertex = centre - axis * c.depth
+        for m in c.meshes(R_cube, vertex):
             m.name = f"{target.names[k]}_{m.name}"
             out.append(m)
     if plate is not None:

@@ -113,3 +113,13 @@ def azel_of(R, t, p):
 
     az, el = predict_azel(R[..., None, :, :], t[..., None, :], p)
     return np.stack([az, el], axis=-1)
+
+
+def spot_iload():
+    """The logic tests' ILOAD (tests/data/iload_spots.toml): the OE-like sensor with an OCT
+    that suits SpotFrameSource's drawn spots (fixed totals and widths at every range)."""
+    from pathlib import Path
+
+    from avgsim.pipeline.iload import Iload
+
+    return Iload.from_toml((Path(__file__).parent / "data" / "iload_spots.toml").read_text())

@@ -8,11 +8,11 @@ import pytest
 from avgsim.calibration import approach
 from avgsim.calibration.loop import COLUMNS, run_approach
 from avgsim.pipeline import messages as msg
-from avgsim.pipeline.iload import default_iload
 from avgsim.pipeline.sensor import Sensor
 from avgsim.pipeline.synthetic import SpotFrameSource
+from helpers import spot_iload
 
-IL = default_iload()
+IL = spot_iload()  # drawn spots: the OCT that suits them
 
 
 def fly(seed, out=None, **kw):

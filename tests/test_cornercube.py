@@ -6,10 +6,12 @@ import pytest
 from avgsim.render.build import scene_from_specs
 from avgsim.render.specular import trace_specular
 from avgsim.scenes import CornerCube, cube_to_world, effective_area_fraction
+from avgsim.scenes.cornercube import BEZEL
 
 
 def eta_closed_form(theta, n=1.0):
-    return float(effective_area_fraction(theta, n))
+    """The closed form for the rendered cubes' own depth: sqrt(2) R with the bezel."""
+    return float(effective_area_fraction(theta, n, np.sqrt(2.0) * (1 + BEZEL)))
 
 
 def fresnel_transmittance(theta, n):
@@ -99,10 +101,12 @@ def test_geometry_of_the_cube():
             assert abs(normals[i] @ normals[j]) < 1e-12
     front = next(m for m in cube.meshes() if m.name == "front")
     centre = front.vertices.mean(axis=0)
-    assert np.linalg.norm(centre) == pytest.approx(cube.depth)  # L = sqrt(2) R
-    # the inscribed circle of the front triangle has radius R
+    assert np.linalg.norm(centre) == pytest.approx(cube.depth)  # L = sqrt(2) R (1 + bezel)
+    # the inscribed circle of the front triangle has radius R (1 + bezel): a circular
+    # window of radius R keeps the bezel clear of the faces
     edge_mid = 0.5 * (front.vertices[0] + front.vertices[1])
-    assert np.linalg.norm(edge_mid - centre) == pytest.approx(cube.radius)
+    assert np.linalg.norm(edge_mid - centre) == pytest.approx(cube.radius * (1 + BEZEL))
+    assert cube.depth == pytest.approx(np.sqrt(2.0) * np.linalg.norm(edge_mid - centre))
 
 
 def test_bad_cubes():

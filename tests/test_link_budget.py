@@ -266,7 +266,8 @@ def test_bare_cube_far_field_peak_is_the_cross_section(tilt_deg):
     cube = CornerCube(0.0095, kind="solid_metal", metal=None)
     tilt = np.radians(tilt_deg)
     D = np.array([2.0, 20.0]) * fraunhofer_range(cube)
-    area = effective_area_fraction(tilt, cube.n_glass) * np.pi * cube.radius**2
+    ratio = cube.depth / cube.radius  # sqrt(2) and the bezel
+    area = effective_area_fraction(tilt, cube.n_glass, ratio) * np.pi * cube.radius**2
     sigma = cross_section(area, 850.0, throughput(cube, tilt))
     e = return_irradiance(cube, D, tilt, laser_offset=0.0)
     np.testing.assert_allclose(

@@ -81,7 +81,8 @@ def test_choose_settings_meets_its_criteria_in_closed_form():
     var = 2 * 13.0**2 + 2 * 125.0 * t + b
     sigma = math.sqrt(g**2 * var + 2 / 12)
     assert cols["threshold_dn"][0] == max(4, math.ceil(5 * sigma))
-    assert margin[0] == pytest.approx(2e6 * P * t * g / (2 * cols["threshold_dn"][0]))
+    factor = OctCriteria().companion_factor
+    assert margin[0] == pytest.approx(2e6 * P * t * g / (factor * cols["threshold_dn"][0]))
 
 
 def test_the_companion_lifts_the_energy_where_the_srt_is_faint():
@@ -123,7 +124,8 @@ def test_small_table_physics(small):
 
 def test_background_power_nulls_the_face_and_the_threshold_keeps_it_dark(small):
     """Frames composed at the table's settings (independent of how they were chosen).
-    Without sun, at 5 m, the laser-lit face (1-2 DN above the offset, a million pixels)
+    Without sun, at 5 m (20x the table's exposure), the laser-lit face (1-2 DN above the
+    offset, a million pixels)
     averages to zero in the difference with the table's background power, and not with
     the foreground's (the face returns more at 808 nm). With the sun (brighter at 808 nm
     than at 850 nm, so the difference there is negative), no face pixel outside the
@@ -148,11 +150,16 @@ def test_background_power_nulls_the_face_and_the_threshold_keeps_it_dark(small):
             face[max(y0 - 3, 0) : y1 + 4, max(x0 - 3, 0) : x1 + 4] = False
         return fg.astype(float) - bg, face, fg, s
 
-    d, face, fg, s = difference(5.0, False)
+    # at 20x the table's exposure (the null is a ratio of powers, whatever the exposure):
+    # the designed reflectors are bright, and at its own exposure the face is a fraction
+    # of a DN
+    s5 = il.settings(5.0)
+    long = {"exposure": 20 * s5.exposure_s}
+    d, face, fg, s = difference(5.0, False, **long)
     signal = (fg[face] - IMAGER.offset).mean()
     assert face.sum() > 100_000 and signal > 1.0
     assert abs(d[face].mean()) < 0.05 * signal
-    d_equal, face, *_ = difference(5.0, False, bg_power=s.fg_power_w)
+    d_equal, face, *_ = difference(5.0, False, bg_power=s.fg_power_w, **long)
     assert d_equal[face].mean() < -0.1 * signal  # without the null: 808 nm background left
     d, face, fg, s = difference(20.0, True)
     assert np.count_nonzero(d[face] > s.threshold_dn) <= 2

@@ -227,3 +227,30 @@ def test_shared_batches_give_each_spot_its_own_stopping_rule():
         **kw | {"max_batches": 12},
     )
     assert floored == 4 * 64 and limit == 12 * 64
+
+
+@pytest.mark.parametrize("target_name", ["oe_srt", "oe_lrt"])
+def test_designed_targets_return_what_the_link_budget_says(target_name):
+    """The shipped targets' reflectors as designed (metal-backed fused silica, Al, the
+    filter, their negative lens) at 15 deg of tilt toward the laser side: the rendered spot
+    total (adaptive, 1% render noise) against the analytic link budget
+    (calibration.link_budget.return_irradiance) within 5%: the SRT over 1-300 m, the LRT
+    over 3-300 m (measured: within 1.6%). The LRT is flown beyond 8 m; at 1 m the laser
+    disc (5 mrad across there) straddles the edge of its 15 deg cone and the lobe gives
+    0.84 of the link budget (docs/render.md, where the lobe is not the lens)."""
+    from avgsim.calibration.link_budget import return_irradiance
+    from avgsim.pipeline.targets import load_target
+    from avgsim.scenes import designed_cubes
+
+    template = CornerCube(
+        0.01, kind="solid_metal", metal="Al", window_transmittance=filter_transmittance(850.0)
+    )
+    cube = designed_cubes(load_target(target_name), template)[0]
+    ranges = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0)
+    for r in ranges if target_name == "oe_srt" else ranges[1:]:
+        total, rel_se = adaptive_total(cube, r)
+        expected = return_irradiance(
+            cube, r, np.radians(15.0), laser_offset=LASER_OFFSET, laser_divergence=0.14
+        )
+        assert rel_se <= 0.015
+        assert total == pytest.approx(float(expected), rel=0.05), r

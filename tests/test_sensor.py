@@ -12,11 +12,11 @@ import pytest
 
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.attitude import matrix_from_euler_pyr
-from avgsim.pipeline.iload import default_iload
 from avgsim.pipeline.sensor import MODES, Sensor, SensorError, merge_rois
 from avgsim.pipeline.synthetic import SpotFrameSource
+from helpers import spot_iload
 
-IL = default_iload()
+IL = spot_iload()  # drawn spots: the OCT that suits them
 R0 = matrix_from_euler_pyr(0.08, -0.05, 0.3)
 
 

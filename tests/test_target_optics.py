@@ -162,3 +162,55 @@ def test_dihedral_offsets_split_the_return_into_six_beams(offset):
         mean = members.mean(axis=0)
         assert np.linalg.norm(mean - predicted[j]) < 0.01 * deviation[0]
     assert AXIS @ normals[0] > 0
+
+
+def test_shipped_targets_carry_their_designed_lenses():
+    """Every reflector of a shipped target gets the lens of its design (the return
+    half-angle of scenes/data/target_optics.toml at 850 nm, the same focal length at
+    808 nm); a rough template keeps lens-less cubes; a template with a lens keeps it."""
+    from avgsim.pipeline.targets import load_target
+    from avgsim.scenes import designed_cubes, target_design
+
+    for name in ("oe_srt", "oe_lrt", "dart_srt", "dart_lrt"):
+        target = load_target(name)
+        theta = target_design(name)["divergence_rad"]
+        fg = designed_cubes(target, CornerCube(0.01, kind="solid_metal"))
+        bg = designed_cubes(target, CornerCube(0.01, kind="solid_metal", band_nm=808.0))
+        assert len(fg) == len(target.p_target)
+        for c850, c808 in zip(fg, bg, strict=True):
+            assert c850.radius == pytest.approx(target.reflector_diameter / 2)
+            assert c850.return_divergence == pytest.approx(theta, rel=1e-9)
+            assert c808.lens_focal_length == c850.lens_focal_length
+    target = load_target("oe_srt")
+    rough = designed_cubes(target, CornerCube(0.01, spread_alpha=0.05))
+    assert all(c.lens_focal_length is None for c in rough)
+    own = designed_cubes(target, CornerCube(0.01, lens_focal_length=-2.0))
+    assert all(c.lens_focal_length == -2.0 for c in own)
+
+
+def test_no_light_slips_out_of_the_glass_past_the_window():
+    """The return needs five interactions (window, three faces, window) before the laser;
+    rendered with paths one interaction shorter, the reflectors must stay dark. Before the
+    bezel, reflections at a face where it met the window plane (within Mitsuba's spawn
+    offset of it) started rays outside the glass: one camera ray in 1e5 went straight to
+    the laser, unfiltered, and those fireflies (2,990 W m^-2 sr^-1 in a pixel of this pose
+    against the return's ~130) moved the SRT's centroids by a pixel at 2.5 m."""
+    from avgsim.calibration.config import ApproachConfig
+    from avgsim.calibration.tasks import tilted_pose
+    from avgsim.optics.camera import CameraModel
+    from avgsim.pipeline.iload import default_iload
+    from avgsim.render.layers import render_layers
+
+    il = default_iload()
+    geometry = ApproachConfig(sun=False, face="none").geometry(il)
+    R, t = tilted_pose(2.45, 1.7, 265.0, -164.5)  # where the fireflies were found
+    R_ws = np.asarray(R).T
+    t_ws = -R_ws @ np.asarray(t)
+    box = (377, 514, 437, 574)  # SRT 1's spot
+    kw = dict(R_world_sensor=R_ws, t_world_sensor=t_ws, bands=(850.0,), spp=64, rois=[box])
+    cam = CameraModel.pinhole(il.imager.fl)
+    short = render_layers(geometry, cam, max_depth=5, seed=3, **kw)["laser.850"]
+    full = render_layers(geometry, cam, max_depth=8, seed=3, **kw)["laser.850"]
+    lit = full[full > 0]
+    assert np.median(lit) > 10.0  # the return is there...
+    assert short.max() < 1e-3 * np.median(lit)  # ...and nothing shorter reaches the laser
