@@ -85,50 +85,28 @@ def render_layers(
         scene = scene_from_specs(aim_lobes(specs, laser_centre) + [laser], integrator=integrator)
         image = render_image(scene, camera, seed=seed, **kw)
         if spots:
-            # Two size classes: a reflector image many pixels wide is smooth under the
-            # lens's lobe and needs few rays a pixel; a sub-pixel one needs many (its
-            # noise is which rays hit it). The bands after the first are rendered with the
-            # first band's batches and seeds: the same camera rays and choices, so that
-            # what both bands see alike (a window's own glint of the laser, unfiltered)
-            # cancels in the difference rather than leaving render noise there.
-            results = [None] * len(spots)
-            for members, batch_spp in _size_classes(spots, int(spot_batch_spp)):
-                part = render_spots(
-                    scene,
-                    camera,
-                    [spots[i] for i in members],
-                    R_world_sensor=R,
-                    t_world_sensor=t,
-                    rel_error=spot_rel_error,
-                    batch_spp=batch_spp,
-                    seed=seed * 1009 + 1 + batch_spp,
-                    batches=None if first_batches is None else [first_batches[i] for i in members],
-                )
-                for i, r in zip(members, part, strict=True):
-                    results[i] = (r, batch_spp)
-            for (x0, y0, x1, y1), ((box_image, *_), _) in zip(spots, results, strict=True):
+            # The bands after the first are rendered with the first band's batches and
+            # seeds: the same camera rays and choices, so that what both bands see alike
+            # (a window's own glint of the laser, unfiltered) cancels in the difference
+            # rather than leaving render noise there.
+            results = render_spots(
+                scene,
+                camera,
+                spots,
+                R_world_sensor=R,
+                t_world_sensor=t,
+                rel_error=spot_rel_error,
+                batch_spp=spot_batch_spp,
+                seed=seed * 1009 + 1,
+                batches=first_batches,
+            )
+            for (x0, y0, x1, y1), (box_image, *_) in zip(spots, results, strict=True):
                 image[y0 : y1 + 1, x0 : x1 + 1] = box_image
             if first_batches is None:
-                first_batches = [r[3] // b for r, b in results]
+                first_batches = [r[3] // int(spot_batch_spp) for r in results]
         layers[f"laser.{tag}"] = image
         if sun_direction is not None:
             sun = {"sun": sun_emitter(sun_direction, band, sun_bandwidth_nm)}
             scene = scene_from_specs(specs, emitters=sun, integrator=integrator)
             layers[f"sun.{tag}"] = render_image(scene, camera, seed=seed + 1, **kw)
     return layers
-
-
-#: Spot boxes of at least this many pixels are sampled at BIG_SPOT_SPP rays a pixel a batch.
-BIG_SPOT_PIXELS = 400
-BIG_SPOT_SPP = 16
-
-
-def _size_classes(boxes, batch_spp):
-    """(box indices, rays per pixel per batch) for the small and the big spot boxes."""
-    area = [(x1 - x0 + 1) * (y1 - y0 + 1) for x0, y0, x1, y1 in boxes]
-    big = [i for i, a in enumerate(area) if a >= BIG_SPOT_PIXELS]
-    small = [i for i, a in enumerate(area) if a < BIG_SPOT_PIXELS]
-    out = [(small, batch_spp)] if small else []
-    if big:
-        out.append((big, min(BIG_SPOT_SPP, batch_spp)))
-    return out
