@@ -9,7 +9,6 @@ import numpy as np
 
 from avgsim.render.adaptive import render_spots
 from avgsim.render.build import scene_from_specs
-from avgsim.render.retrolobe import aim_lobes
 from avgsim.render.trace import render_image
 from avgsim.scenes.cornercube import disc_emitter, laser_radiance
 from avgsim.scenes.spacecraft import sun_emitter
@@ -67,10 +66,9 @@ def render_layers(
     R = np.asarray(R_world_sensor, float)
     t = np.asarray(t_world_sensor, float)
     layers = {}
-    laser_centre = t + R @ np.asarray(laser_offset, float)
     laser = disc_emitter(
         "laser",
-        laser_centre,
+        t + R @ np.asarray(laser_offset, float),
         R @ [1.0, 0.0, 0.0],
         laser_radius,
         laser_radiance(1.0, laser_radius, laser_divergence),
@@ -81,8 +79,9 @@ def render_layers(
     for band in bands:
         specs = list(geometry(band))
         tag = f"{band:g}"
-        # reflector windows' lobes know where the laser is (near field: docs/render.md)
-        scene = scene_from_specs(aim_lobes(specs, laser_centre) + [laser], integrator=integrator)
+        # scene_from_specs aims the reflector windows' lobes at the laser, the scene's one
+        # emitting mesh (near field: docs/render.md)
+        scene = scene_from_specs(specs + [laser], integrator=integrator)
         image = render_image(scene, camera, seed=seed, **kw)
         if spots:
             # The bands after the first are rendered with the first band's batches and
