@@ -193,7 +193,8 @@ def _background(signal, i, power, exposure, imager, c):
     b850, b808 = signal["bg_sum_850_e_per_j"][i], signal["bg_sum_808_e_per_j"][i]
     ratio = b850 / b808 if b808 > 0 and np.isfinite(b808) else 1.0
     bg_power = float(np.clip(power * ratio, c.min_power_w, c.max_power_w))
-    sun = np.array([signal[f"sun_max_{b}_e_per_s"][i] * exposure for b in ("850", "808")])
+    # both exposures see the sun through both of the filter's bands (ImagerModel.frame_pair)
+    sun = sum(signal[f"sun_max_{b}_e_per_s"][i] for b in ("850", "808")) * exposure
     laser = signal["bg_max_850_e_per_j"][i] * exposure * np.array([power, bg_power])
     signal_e = np.minimum(sun + laser, fw)  # noise at most that of a full well
     var_e = 2 * imager.read_noise**2 + 2 * imager.dark_current * exposure + signal_e.sum()

@@ -219,12 +219,21 @@ class ImagerModel:
     ):
         """Foreground and background frames composed from linear radiance layers.
 
+        The laser of each exposure is seen in its own band only; every other source (sun,
+        Earth albedo) is seen in *both* exposures through every band of the camera's
+        filter, since one camera behind one filter (passing both laser lines) takes both:
+        sunlight does not know which laser is on. Each ambient layer is converted to
+        electrons at its own band's QE and transmittance, and the sum is the same ambient
+        signal in both frames (scaled by each one's exposure), which the difference
+        removes up to noise and saturation.
+
         Parameters
         ----------
         layers : dict of str -> (rows, cols) radiance
             Radiance per source and band at unit power, keyed ``"<source>.<band>"``: the
             laser layers ``"laser.850"`` and ``"laser.808"`` are at 1 W of laser power; any
-            other source (``"sun.850"``, ``"earth.808"``, ...) is added as it is.
+            other source (``"sun.850"``, ``"earth.808"``, ...) is radiance as it is, in the
+            band of the camera's filter it names.
         fg_power, bg_power : float
             Laser powers of the two exposures, W.
         fg_exposure, bg_exposure : float
@@ -233,19 +242,25 @@ class ImagerModel:
             Frame noise seed; the two exposures get independent streams.
         """
         bg_exposure = fg_exposure if bg_exposure is None else bg_exposure
+        ambient_per_s = None  # electrons per second of every non-laser source, all bands
+        for name, layer in layers.items():
+            source, _, lb = name.partition(".")
+            if source == "laser":
+                continue
+            e = self.signal_electrons(layer, float(lb), 1.0, camera)
+            ambient_per_s = e if ambient_per_s is None else ambient_per_s + e
         frames = []
         for k, (band, power, exposure) in enumerate(
             [(fg_band, fg_power, fg_exposure), (bg_band, bg_power, bg_exposure)]
         ):
-            tag = f"{band:g}"
-            radiance = np.zeros((self.rows, self.cols), np.float32)
-            for name, layer in layers.items():
-                source, _, lb = name.partition(".")
-                if lb != tag:
-                    continue
-                scale = power if source == "laser" else 1.0
-                radiance = radiance + np.float32(scale) * np.asarray(layer, np.float32)
-            e = self.signal_electrons(radiance, band, exposure, camera)
+            laser = layers.get(f"laser.{band:g}")
+            e = (
+                np.zeros((self.rows, self.cols), np.float32)
+                if laser is None
+                else self.signal_electrons(np.float32(power) * laser, band, exposure, camera)
+            )
+            if ambient_per_s is not None:
+                e = e + np.float32(exposure) * ambient_per_s
             frames.append(
                 self.read_out(
                     e,

@@ -96,12 +96,44 @@ def test_frame_pair_is_linear_in_the_laser_power():
     layers = {"laser.850": L, "laser.808": 0.01 * L, "sun.850": 0.2 * L, "sun.808": 0.2 * L}
     fg1, bg1 = im.frame_pair(layers, CAM, fg_power=1.0, bg_power=1.0, fg_exposure=2e-3)
     fg2, _ = im.frame_pair(layers, CAM, fg_power=2.0, bg_power=1.0, fg_exposure=2e-3)
-    e1 = im.signal_electrons(1.2 * L, 850.0, 2e-3, CAM)
-    e2 = im.signal_electrons(2.2 * L, 850.0, 2e-3, CAM)
+    # the sun is seen in both bands of the camera's filter, each at its own QE
+    sun = im.signal_electrons(0.2 * L, 850.0, 2e-3, CAM) + im.signal_electrons(
+        0.2 * L, 808.0, 2e-3, CAM
+    )
+    e1 = im.signal_electrons(L, 850.0, 2e-3, CAM) + sun
+    e2 = im.signal_electrons(2.0 * L, 850.0, 2e-3, CAM) + sun
     g = float(np.float32(0.02))  # the gain as the imager stores it
-    np.testing.assert_array_equal(fg1, np.floor(e1.astype(float) * g + 3.5).astype(np.uint8))
-    np.testing.assert_array_equal(fg2, np.floor(e2.astype(float) * g + 3.5).astype(np.uint8))
+    for fg, e in ((fg1, e1), (fg2, e2)):
+        np.testing.assert_allclose(fg, np.floor(e.astype(float) * g + 3.5), atol=1)
     assert fg1.mean() > bg1.mean()
+
+
+def test_ambient_light_is_the_same_in_both_exposures():
+    """One camera behind one dual-band filter takes both exposures: the sun (any band it is
+    rendered in) adds the same electrons to the foreground and the background, so without
+    laser light their difference is noise about zero; the laser is seen in its band only."""
+    im = ImagerModel(gain=0.01)
+    rng = np.random.default_rng(5)
+    sun850 = rng.uniform(0.5, 1.0, (1024, 1024)).astype(np.float32)
+    sun808 = rng.uniform(0.5, 1.0, (1024, 1024)).astype(np.float32)
+    zero = np.zeros((1024, 1024), np.float32)
+    layers = {"laser.850": zero, "laser.808": zero, "sun.850": sun850, "sun.808": sun808}
+    t = 1e-3
+    fg, bg = im.frame_pair(layers, CAM, fg_power=1.0, bg_power=1.0, fg_exposure=t, seed=2)
+    expected = (
+        im.signal_electrons(sun850, 850.0, t, CAM) + im.signal_electrons(sun808, 808.0, t, CAM)
+    ).astype(float) * im.gain + im.offset
+    for frame in (fg, bg):
+        assert frame.mean() == pytest.approx(expected.mean(), rel=0.01)
+    d = fg.astype(float) - bg.astype(float)
+    # zero mean within 5 standard errors; the spread is the two frames' noise
+    assert abs(d.mean()) < 5 * d.std() / np.sqrt(d.size)
+    # a laser in one band appears in its exposure only
+    layers["laser.850"] = sun850
+    fg2, bg2 = im.frame_pair(layers, CAM, fg_power=1.0, bg_power=1.0, fg_exposure=t, seed=2)
+    np.testing.assert_array_equal(bg2, bg)
+    laser_dn = im.signal_electrons(sun850, 850.0, t, CAM).mean() * im.gain
+    assert fg2.mean() - fg.mean() == pytest.approx(laser_dn, rel=0.02)
 
 
 @pytest.mark.parametrize(

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from avgsim.optics import qe, solar_irradiance
+from avgsim.optics import solar_irradiance
 from avgsim.optics.camera import CameraModel
 from avgsim.optics.imager import ImagerModel
 from avgsim.pipeline import line_segments
@@ -73,22 +73,20 @@ def test_sunlit_paint_follows_the_band_ratio_of_sun_and_reflectance(layers):
 
 def test_differencing_removes_the_sunlit_spacecraft(layers):
     """Composed into a pair with a strong sun and equal laser powers, the sunlit paint and
-    MLI give no lit pixel at the Pixel Intensity Threshold: the 808 nm exposure sees them at
-    least as bright (more sunlight per nm, higher QE), so fg - bg is at noise level or
-    below, while the background laser nulls the laser light they scatter."""
+    MLI give no lit pixel at the Pixel Intensity Threshold: one camera behind one filter
+    takes both exposures, so both see the same sunlight (through both bands) and fg - bg
+    is at noise level, while the background laser nulls the laser light they scatter."""
     im = ImagerModel()
-    # Exposure so that the brightest sunlit pixel reaches half of full well at 808 nm.
-    peak = max(
-        im.signal_electrons(layers[f"sun.{b}"], float(b), 1.0, CAM).max() for b in (808, 850)
-    )
-    exposure = 0.5 * im.full_well / peak
+    # Exposure so that the brightest sunlit pixel (both bands) reaches half of full well.
+    sun = sum(im.signal_electrons(layers[f"sun.{b}"], float(b), 1.0, CAM) for b in (808, 850))
+    exposure = 0.5 * im.full_well / sun.max()
     fg, bg = im.frame_pair(layers, CAM, fg_power=1.0, bg_power=1.0, fg_exposure=exposure, seed=3)
     for b in (PAINT, MLI):
         assert 20 < fg[region(b)].mean() < 250  # sunlit well above the noise, not saturated
+        # the same sunlight in both frames: means equal to 1% of the signal
+        signal = fg[region(b)].mean() - im.offset
+        assert abs(fg[region(b)].mean() - bg[region(b)].mean()) < 0.01 * signal + 0.5
     assert line_segments(fg, bg, 12, rois=[PAINT, MLI]).size == 0
-    # The electrons' band ratio is the one the spectral data predict.
-    e_ratio = (solar_irradiance(808.0) * qe(808.0)) / (solar_irradiance(850.0) * qe(850.0))
-    assert e_ratio > 1.0
 
 
 def test_layers_round_trip_through_exr_with_their_provenance(layers, tmp_path):

@@ -74,10 +74,12 @@ def test_choose_settings_meets_its_criteria_in_closed_form():
     assert P / t == pytest.approx(c.max_power_w / 0.015)
     # background power: the non-retro background's electrons equal in both exposures
     assert cols["bg_power_w"][0] * 2.5e9 == pytest.approx(P * 2.0e9)
-    # threshold: 5 sigma of the difference at the brightest background pixel
-    # (each frame's background counted at most at full well: a saturated pixel is noiseless)
+    # threshold: 5 sigma of the difference at the brightest background pixel (each
+    # frame sees the sun through both bands; its background counted at most at full well:
+    # a saturated pixel is noiseless)
     fw = IMAGER.full_well
-    b = min(3e6 * t + 6e4 * t * P, fw) + min(4e6 * t + 6e4 * t * cols["bg_power_w"][0], fw)
+    sun = (3e6 + 4e6) * t
+    b = min(sun + 6e4 * t * P, fw) + min(sun + 6e4 * t * cols["bg_power_w"][0], fw)
     var = 2 * 13.0**2 + 2 * 125.0 * t + b
     sigma = math.sqrt(g**2 * var + 2 / 12)
     assert cols["threshold_dn"][0] == max(4, math.ceil(5 * sigma))
