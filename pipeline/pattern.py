@@ -134,6 +134,7 @@ def recognise(
     max_roll=None,
     companion=None,
     companion_radius=None,
+    candidates=None,
 ):
     """Identify a target's reflectors among candidate spots and solve its pose.
 
@@ -168,6 +169,10 @@ def recognise(
         Target-frame positions of reflectors that must also appear near their predicted
         place (the SRT for the LRT: seed 002's extra SRT spot). At least one spot, of any
         size, must lie within ``companion_radius`` radians of one of them.
+    candidates : (m,) bool array_like, optional
+        Spots that may be the target's reflectors (default: all). The others still count
+        as companions: Track's pickup of the LRT near where the tracked SRT predicts it
+        passes only the spots there, while the SRT's own spots are its companion.
 
     Returns
     -------
@@ -176,7 +181,15 @@ def recognise(
     n = target.n_reflectors
     az_el = np.asarray(az_el, np.float64).reshape(-1, 2)
     sizes = np.asarray(sizes).reshape(-1)
-    cand = np.flatnonzero((sizes >= size_gate[0]) & (sizes <= size_gate[1]))
+    allowed = (sizes >= size_gate[0]) & (sizes <= size_gate[1])
+    if candidates is not None:
+        candidates = np.asarray(candidates, bool).reshape(-1)
+        if candidates.shape != sizes.shape:
+            raise ValueError(
+                f"recognise(): candidates has {candidates.size} entries for {sizes.size} spots"
+            )
+        allowed &= candidates
+    cand = np.flatnonzero(allowed)
     if cand.size < n:
         return _not_found(n, "no candidates")
     u = v_sensor_from_azel(az_el[cand, 0], az_el[cand, 1])

@@ -17,7 +17,7 @@ and it falls back to Acquisition on the cycle after neither target is found.
 """
 
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -28,6 +28,7 @@ from avgsim.pipeline.pattern import recognise
 from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
 from avgsim.pipeline.segments import line_segments
 from avgsim.pipeline.spots import cluster_centroid, group_spots
+from avgsim.pipeline.track import TargetTrack, associate, drop_merged, pair_average
 from avgsim.validation import check_frame
 
 __all__ = ["MODES", "ImagingRequest", "Sensor", "SensorError", "merge_rois"]
@@ -119,20 +120,6 @@ def merge_rois(rects, limit=4):
     return sorted(rects)
 
 
-@dataclass
-class _Track:
-    """What Track mode remembers about one target between cycles."""
-
-    spots_xy: np.ndarray  # (n, 2) centroid of each reflector's spot, last 10 Hz cycle
-    boxes: np.ndarray  # (n, 4) their bounding rectangles
-    azel: np.ndarray  # (n, 2) last cycle's Az/El, for the rate check
-    range: float  # last solved range, m
-    R: np.ndarray  # last pose, R_sensor_target
-    t: np.ndarray  # and t_sensor, m
-    pending: list = field(default_factory=list)  # Az/El of the first cycle of a pair
-    good_cycles: int = 0  # consecutive 10 Hz cycles with no edge spot and no excess rate
-
-
 class Sensor:
     """The AVGS flight software over one ILOAD (see the module docstring).
 
@@ -156,7 +143,9 @@ class Sensor:
         self._settings = None  # commanded (Spot/Segment) settings
         self._range_estimate = None
         self._tracks = {}
-        self._confident_ranges = {}  # last range tracked with Pattern Confidence, per target
+        # the targets tracked with Pattern Confidence in the last Track report that had
+        # any, and their ranges (seed 002's range for Acquisition after a loss)
+        self._confident_ranges = {}
         self._upload = None
         self._cycle = 0
         self._track_phase = 0
@@ -445,7 +434,7 @@ class Sensor:
             )
         ]
 
-    def _recognise(self, role, spots, ae, range_estimate):
+    def _recognise(self, role, spots, ae, range_estimate, candidates=None):
         il = self._iload
         s = il.settings(range_estimate)
         target = getattr(il, role)
@@ -471,6 +460,7 @@ class Sensor:
             max_tilt=il.max_tilt_rad,
             range_gate=il.range_gate,
             match_tolerance=il.match_tolerance_rad,
+            candidates=candidates,
             **kwargs,
         )
 
@@ -508,14 +498,7 @@ class Sensor:
 
     @staticmethod
     def _new_track(s, ae, rec):
-        return _Track(
-            spots_xy=np.column_stack([s["x_centroid"], s["y_centroid"]]),
-            boxes=np.column_stack([s["x_min"], s["y_min"], s["x_max"], s["y_max"]]),
-            azel=ae,
-            range=rec.range,
-            R=rec.R_sensor_target,
-            t=rec.t_sensor,
-        )
+        return TargetTrack.from_spots(s, ae, rec.R_sensor_target, rec.t_sensor)
 
     def _preferred_range(self, ranges):
         if "srt" in ranges and "lrt" in ranges:
@@ -528,34 +511,12 @@ class Sensor:
         ae_all = self._spot_azel(spots) if spots.size else np.zeros((0, 2))
         dt = PERIOD["track"]
         for role, tr in self._tracks.items():
-            target = getattr(il, role)
-            n = target.n_reflectors
-            assigned = np.full(n, -1)
-            taken = np.zeros(spots.size, bool)
-            for k in range(n):
-                if tr.boxes[k][0] < 0 or spots.size == 0:
-                    continue
-                # The spot nearest the reflector's last position, inside its ROI.
-                m = il.roi_margin_px
-                x0, y0, x1, y1 = tr.boxes[k]
-                inside = (
-                    (spots["x_centroid"] >= x0 - m)
-                    & (spots["x_centroid"] <= x1 + m)
-                    & (spots["y_centroid"] >= y0 - m)
-                    & (spots["y_centroid"] <= y1 + m)
-                )
-                inside &= ~taken
-                if not inside.any():
-                    continue
-                d = np.hypot(
-                    spots["x_centroid"] - tr.spots_xy[k, 0], spots["y_centroid"] - tr.spots_xy[k, 1]
-                )
-                d[~inside] = np.inf
-                assigned[k] = int(np.argmin(d))
-                taken[assigned[k]] = True
-            ok = np.all(assigned >= 0)
-            if ok:
-                s = spots[assigned]
+            n = getattr(il, role).n_reflectors
+            assigned = drop_merged(tr, spots, associate(tr, spots, il.roi_margin_px))
+            present = assigned >= 0
+            # all reflectors, or three of a four-reflector target (solved without check)
+            if present.all() or (n == 4 and present.sum() == 3):
+                s = spots[assigned[present]]
                 edge = bool(
                     np.any(
                         (s["x_min"] == 0)
@@ -564,12 +525,14 @@ class Sensor:
                         | (s["y_max"] == il.rows - 1)
                     )
                 )
-                ae = ae_all[assigned]
-                rate = np.max(np.abs(ae - tr.azel)) / dt
-                tr.good_cycles = tr.good_cycles + 1 if (not edge and rate <= il.tbav_rad_s) else 0
-                tr.spots_xy = np.column_stack([s["x_centroid"], s["y_centroid"]])
-                tr.boxes = np.column_stack([s["x_min"], s["y_min"], s["x_max"], s["y_max"]])
-                tr.azel = ae
+                ae = np.full((n, 2), np.nan)
+                ae[present] = ae_all[assigned[present]]
+                rate = np.max(np.abs(ae[present] - tr.azel[present])) / dt
+                # a cycle without every reflector (no check) is tracked but does not count
+                # toward Pattern Confidence: three spots fix a pose without verifying it
+                good = present.all() and not edge and rate <= il.tbav_rad_s
+                tr.good_cycles = tr.good_cycles + 1 if good else 0
+                tr.update(spots, assigned, ae)
                 tr.pending.append(ae)
             else:
                 tr.good_cycles = 0
@@ -581,12 +544,13 @@ class Sensor:
         rows = np.zeros((2, len(msg.TRACK_COLUMNS)))
         rows[:, 2:10] = np.nan
         lost = []
+        confident_now = {}
         for role, tr in self._tracks.items():
             pair, tr.pending = tr.pending[-2:], []
             row = rows[0 if role == "srt" else 1]
             sol = None
             if len(pair) == 2 and all(a is not None for a in pair):
-                sol = self._solve(role, 0.5 * (pair[0] + pair[1]), tr.range)
+                sol = self._solve(role, pair_average(pair), tr.range, tr)
             if sol is None:
                 # The nearest-spot association failed (a glint in the ROI, a lost spot):
                 # run the pattern recognition on this cycle's spots in the ROIs before
@@ -595,12 +559,12 @@ class Sensor:
             if sol is None:
                 lost.append(role)
                 continue
-            R_st, t_s, q, tol = sol
+            R_st, t_s, q, tol, n_used = sol
             rng = float(np.linalg.norm(t_s))
             confident = tr.good_cycles >= il.confidence_cycles
             tr.range, tr.R, tr.t = rng, R_st, t_s
             if confident:
-                self._confident_ranges[role] = rng
+                confident_now[role] = rng
             az = float(np.arctan2(t_s[1], t_s[0]))
             el = float(np.arcsin(-t_s[2] / rng))
             row[:] = [
@@ -611,8 +575,13 @@ class Sensor:
                 el,
                 *q,
                 tol,
-                float(getattr(il, role).n_reflectors),
+                float(n_used),
             ]
+        if confident_now:
+            # seed 002: after a loss, "the last range in which one of the two targets was
+            # tracked with a Pattern Confidence flag set" (SRT preferred below 10 m when
+            # both were): a target lost earlier no longer supplies its old range
+            self._confident_ranges = confident_now
         pickup = self._pickup()
         for role in lost:
             self._tracks.pop(role)
@@ -629,11 +598,12 @@ class Sensor:
                     & (spots["y_centroid"] >= y0 - m)
                     & (spots["y_centroid"] <= y1 + m)
                 )
-            idx = np.flatnonzero(near)
-            rec = self._recognise(role, spots[idx], ae_all[idx], self._range_estimate)
+            # the reflectors among the spots near their predicted place; every spot of
+            # the cycle may be the LRT's SRT companion (the tracked SRT's own spots)
+            rec = self._recognise(role, spots, ae_all, self._range_estimate, candidates=near)
             if rec.found:
                 self._tracks[role] = self._new_track(
-                    spots[idx][rec.spot_index], ae_all[idx][rec.spot_index], rec
+                    spots[rec.spot_index], ae_all[rec.spot_index], rec
                 )
         response = msg.TrackResponse(time=self._time, targets=rows)
         if not self._tracks:
@@ -655,20 +625,20 @@ class Sensor:
         rec = self._recognise(role, spots, ae_all, tr.range)
         if not rec.found:
             return None
-        s = spots[rec.spot_index]
-        tr.spots_xy = np.column_stack([s["x_centroid"], s["y_centroid"]])
-        tr.boxes = np.column_stack([s["x_min"], s["y_min"], s["x_max"], s["y_max"]])
-        tr.azel = ae_all[rec.spot_index]
-        tr.good_cycles = 0  # a new identification earns its confidence again
-        sol = self._solve(role, tr.azel, tr.range)
-        return sol
+        new = self._new_track(spots[rec.spot_index], ae_all[rec.spot_index], rec)
+        new.good_cycles = 0  # a new identification earns its confidence again
+        tr.__dict__.update(new.__dict__)
+        return self._solve(role, tr.azel, tr.range, tr)
 
-    def _solve(self, role, ae, range_estimate):
-        """Pose of a tracked target from its identified spots (Az/El averaged over a pair)."""
+    def _solve(self, role, ae, range_estimate, track=None):
+        """Pose of a tracked target from its identified spots (Az/El averaged over a pair;
+        a NaN row: that reflector is missing). Returns (R, t, q, tolerance angle, spots
+        used) or None."""
         il = self._iload
         target = getattr(il, role)
         p = target.p_target
-        if target.n_reflectors == 4:
+        present = ~np.isnan(ae).any(axis=-1)
+        if target.n_reflectors == 4 and present.all():
             # All triples in one batched call; the smallest Spot Tolerance Angle wins.
             triples = [(0, 1, 3)] if role == "srt" else [(3, 0, 1), (3, 0, 2), (3, 1, 2)]
             tri = np.array(triples)
@@ -686,12 +656,32 @@ class Sensor:
                 sols.quaternion[k],
                 float(tol[k]),
             )
-        else:
+        elif target.n_reflectors == 4 and present.sum() == 3 and track is not None:
+            # Three of four: the root that keeps the missing reflector nearest where the
+            # last pose put it, and inside its ROI.
+            (miss,) = np.flatnonzero(~present)
+            tri = np.flatnonzero(present)
+            last = np.array(predict_azel(track.R, track.t, p[miss]))
+            sol = inverse_perspective(
+                ae[tri], p[tri], range_estimate=range_estimate, check=(last, p[miss])
+            )
+            reach = il.roi_margin_px / il.imager.fl
+            if sol.status != PoseStatus.OK or not sol.tolerance_angle <= reach:
+                return None
+            R_st, t_s, q, tol = sol.R_sensor_target, sol.t_sensor, sol.quaternion, float("nan")
+            az, el = predict_azel(R_st, t_s, p[miss])
+            x, y = azel_to_xy(az, el, il.imager)
+            shift = np.array([x, y]) - track.spots_xy[miss]
+            track.spots_xy[miss] += shift  # look for it where the pose says it is
+            track.boxes[miss] += np.round(np.concatenate([shift, shift])).astype(int)
+        elif target.n_reflectors == 3 and present.all():
             sol = inverse_perspective(ae, p, range_estimate=range_estimate)
             if sol.status != PoseStatus.OK:
                 return None
             R_st, t_s, q, tol = sol.R_sensor_target, sol.t_sensor, sol.quaternion, float("nan")
+        else:
+            return None
         rng = float(np.linalg.norm(t_s))
         if abs(rng - range_estimate) > il.range_gate * range_estimate:
             return None  # seed 002: target vectors outside 25% of the estimate are rejected
-        return R_st, t_s, q, tol
+        return R_st, t_s, q, tol, int(present.sum())

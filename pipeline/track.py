@@ -1,0 +1,135 @@
+"""Track mode's bookkeeping: what it remembers per target, and which spot is which reflector
+from one 10 Hz cycle to the next (docs/flight-sensor.md, "Track").
+
+Seed 002 says Track images ROIs around where the spots were and averages every other cycle
+before solving; how a spot is associated with its reflector, and what a transient does to
+it, is ours to design. The rules here:
+
+- **Nearest in the ROI.** Each reflector takes the spot nearest its last position inside
+  its last bounding rectangle plus the ROI margin; a spot is taken once.
+- **Merged spots are dropped.** A glint that lands on a reflector's spot merges with it
+  (one spot, a shifted centroid). A reflector whose spot grew in total intensity or pixel
+  count, since it was last trusted, far more than its siblings' did (``MERGE_SUM``,
+  ``MERGE_SIZE``) is treated as missing for the cycle: its centroid is not used.
+- **Three of four.** A four-reflector target with one reflector missing (occluded, merged)
+  is still solved from the other three, without a check reflector; the root is the one
+  that puts the missing reflector nearest where the last pose had it, and it must put it
+  inside its ROI. The response says so: ``n_spots`` 3, tolerance angle NaN. Such a cycle
+  is tracked but does not count toward Pattern Confidence (seed 002's five consecutive
+  cycles start again when the fourth spot is back): three spots fix a pose, they do not
+  verify it, and far from the target a three-spot pose is degrees off (the SRT at 22 m:
+  0.7-2.5 deg).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["MERGE_SIZE", "MERGE_SUM", "TargetTrack", "associate", "drop_merged", "pair_average"]
+
+#: A spot whose total intensity grew by this factor more than its siblings' (median) since
+#: its reflector was last trusted is a merge.
+MERGE_SUM = 1.5
+#: ... or whose pixel count grew by this factor more (plus MERGE_SIZE_SLACK pixels).
+MERGE_SIZE = 1.3
+MERGE_SIZE_SLACK = 3.0
+
+
+@dataclass
+class TargetTrack:
+    """What Track mode remembers about one target between cycles (per reflector rows)."""
+
+    spots_xy: np.ndarray  # (n, 2) centroid of each reflector's spot when last seen
+    boxes: np.ndarray  # (n, 4) their bounding rectangles
+    azel: np.ndarray  # (n, 2) Az/El when last seen, for the rate check
+    sums: np.ndarray  # (n,) total intensity of each spot when last trusted, DN
+    sizes: np.ndarray  # (n,) its pixel count then
+    range: float  # last solved range, m
+    R: np.ndarray  # last pose, R_sensor_target
+    t: np.ndarray  # and t_sensor, m
+    pending: list = field(default_factory=list)  # Az/El of the first cycle of a pair
+    good_cycles: int = 0  # consecutive 10 Hz cycles with no edge spot and no excess rate
+
+    @classmethod
+    def from_spots(cls, spots, azel, R, t):
+        """A new track from the identified spots (one per reflector, in order)."""
+        return cls(
+            spots_xy=np.column_stack([spots["x_centroid"], spots["y_centroid"]]),
+            boxes=np.column_stack([spots["x_min"], spots["y_min"], spots["x_max"], spots["y_max"]]),
+            azel=np.array(azel, np.float64),
+            sums=np.asarray(spots["sum_i"], np.float64).copy(),
+            sizes=np.asarray(spots["n_pixels"], np.float64).copy(),
+            range=float(np.linalg.norm(t)),
+            R=np.array(R, np.float64),
+            t=np.array(t, np.float64),
+        )
+
+    def update(self, spots, assigned, azel):
+        """Take this cycle's spots of the reflectors with ``assigned >= 0``."""
+        k = np.flatnonzero(assigned >= 0)
+        s = spots[assigned[k]]
+        self.spots_xy[k] = np.column_stack([s["x_centroid"], s["y_centroid"]])
+        self.boxes[k] = np.column_stack([s["x_min"], s["y_min"], s["x_max"], s["y_max"]])
+        self.azel[k] = azel[k]
+        self.sums[k] = s["sum_i"]
+        self.sizes[k] = s["n_pixels"]
+
+
+def associate(track, spots, margin_px):
+    """Spot index of each reflector, -1 where none: a spot inside a reflector's last
+    rectangle grown by ``margin_px``, pairs taken nearest first (to the reflector's last
+    position) over all reflectors, each spot and reflector once. Nearest-first over the
+    whole target, not reflector by reflector: a hidden reflector must not take its
+    neighbour's spot when the neighbour's is nearer its own reflector. (n,) int."""
+    n = len(track.spots_xy)
+    assigned = np.full(n, -1)
+    if spots.size == 0:
+        return assigned
+    x = np.asarray(spots["x_centroid"], float)[None, :]
+    y = np.asarray(spots["y_centroid"], float)[None, :]
+    b = track.boxes.astype(float)
+    inside = (x >= b[:, :1] - margin_px) & (x <= b[:, 2:3] + margin_px)
+    inside &= (y >= b[:, 1:2] - margin_px) & (y <= b[:, 3:4] + margin_px)
+    d = np.hypot(x - track.spots_xy[:, :1], y - track.spots_xy[:, 1:2])
+    d = np.where(inside, d, np.inf)
+    taken = np.zeros(spots.size, bool)
+    for flat in np.argsort(d, axis=None, kind="stable"):
+        k, j = divmod(int(flat), spots.size)
+        if not np.isfinite(d[k, j]):
+            break
+        if assigned[k] < 0 and not taken[j]:
+            assigned[k], taken[j] = j, True
+    return assigned
+
+
+def drop_merged(track, spots, assigned):
+    """``assigned`` with the one reflector whose spot is a merge (see the module docstring)
+    set to -1. Needs three or more assigned reflectors to compare with."""
+    k = np.flatnonzero(assigned >= 0)
+    if k.size < 3:
+        return assigned
+    s = spots[assigned[k]]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        grow_sum = np.asarray(s["sum_i"], float) / track.sums[k]
+        grow_size = np.asarray(s["n_pixels"], float) / track.sizes[k]
+    flagged = np.zeros(k.size, bool)
+    for i in range(k.size):
+        others = np.delete(np.arange(k.size), i)
+        sum_ref = np.median(grow_sum[others])
+        size_ref = np.median(grow_size[others])
+        flagged[i] = grow_sum[i] > MERGE_SUM * sum_ref or s["n_pixels"][i] > (
+            MERGE_SIZE * size_ref * track.sizes[k[i]] + MERGE_SIZE_SLACK
+        )
+    out = assigned.copy()
+    if flagged.sum() == 1:  # one outlier among siblings that agree; more: no judgement
+        out[k[flagged]] = -1
+    return out
+
+
+def pair_average(pair):
+    """Average of a pair of (n, 2) Az/El arrays, reflector by reflector, NaN rows (missing
+    reflectors) taken from the other cycle; NaN where missing in both."""
+    a, b = np.asarray(pair[0], float), np.asarray(pair[1], float)
+    out = 0.5 * (a + b)
+    out = np.where(np.isnan(a), b, out)
+    return np.where(np.isnan(b), a, out)

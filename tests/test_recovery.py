@@ -1,0 +1,173 @@
+"""The flight sensor over whole sequences: recovery after a loss, transients in Track,
+re-pickup of a target while the other is tracked (docs/flight-sensor.md).
+
+Frames are SpotFrameSource's (drawn spots at a known pose), so every pose the sensor
+reports is checked against the truth the test itself set.
+"""
+
+import numpy as np
+
+from avgsim.pipeline import messages as msg
+from avgsim.pipeline.attitude import matrix_from_euler_pyr, matrix_from_quaternion
+from avgsim.pipeline.sensor import Sensor
+from avgsim.pipeline.synthetic import SpotFrameSource
+from helpers import spot_iload
+
+IL = spot_iload()
+R0 = matrix_from_euler_pyr(0.06, -0.04, 0.5)
+EVERY = {(role, k) for role in ("srt", "lrt") for k in range(4)}
+LRT = {("lrt", k) for k in range(4)}
+
+
+def closing(r0, v, y=0.3, z=-0.2, R=R0):
+    """A straight approach at v m/s from r0 m (target origin at (r, y, z), sensor frame)."""
+    return lambda t: (R, np.array([r0 - v * t, y, z]))
+
+
+def fly(sensor, source, seconds, record=None):
+    """Step the sensor for a span of simulated time; returns (time, mode, response) rows."""
+    out = [] if record is None else record
+    end = sensor.time + seconds
+    while sensor.time < end - 1e-9 and sensor.request() is not None:
+        req = sensor.request()
+        for r in sensor.step(*source(req)):
+            out.append((req.time, sensor.mode, r))
+    return out
+
+
+def confident_rows(rows, pose):
+    """(time, role, range error (relative), attitude error (rad)) of every confident row."""
+    out = []
+    for t, _, r in rows:
+        if not isinstance(r, msg.TrackResponse):
+            continue
+        R, tt = pose(t)
+        for k, role in enumerate(("srt", "lrt")):
+            row = r.targets[k]
+            if row[0] == 1 and row[1] == 1:
+                true = np.linalg.norm(tt)
+                Rq = matrix_from_quaternion(row[5:9])
+                angle = np.arccos(np.clip((np.trace(Rq @ R.T) - 1) / 2, -1, 1))
+                out.append((t, role, abs(row[2] - true) / true, angle))
+    return out
+
+
+def test_acquisition_after_a_loss_starts_from_the_last_confident_range():
+    """The LRT is lost at ~27 m while the SRT is tracked down to ~14 m, then both are lost:
+    seed 002's Acquisition range is the last range tracked with Pattern Confidence (the
+    SRT's ~14 m), not the LRT's older 27 m, and the sensor re-acquires when the targets
+    come back."""
+    pose = closing(30.0, 1.0)
+    hide = {"set": set()}
+    src = SpotFrameSource(IL, pose, hidden=lambda t: hide["set"], seed=11)
+    s = Sensor(IL)
+    s.command(msg.AcquisitionCommand(range_estimate=30.0))
+    rows = fly(s, src, 3.0)
+    assert s.mode == "track" and "srt" in s.tracks  # both tracked below 30 m
+    hide["set"] = LRT
+    fly(s, src, 13.0, rows)  # to ~14 m on the SRT alone
+    assert s.mode == "track" and set(s.tracks) == {"srt"}
+    hide["set"] = EVERY
+    t_loss = s.time
+    fly(s, src, 0.6, rows)
+    assert s.mode == "acquisition"
+    true_at_loss = np.linalg.norm(pose(t_loss)[1])
+    assert abs(s.range_estimate - true_at_loss) < 0.5  # not the LRT's 27 m
+    hide["set"] = set()
+    fly(s, src, 1.0, rows)
+    assert s.mode == "track"
+    wrong = [c for c in confident_rows(rows, pose) if c[2] > 0.02 or c[3] > np.radians(1)]
+    assert not wrong
+
+
+def test_a_target_lost_while_the_other_is_tracked_is_picked_up_again():
+    """At ~25 m one LRT reflector is hidden for six 10 Hz cycles while the SRT is tracked:
+    the LRT must be tracked again once the reflector is back (within a second), and never
+    reported confidently wrong."""
+    pose = closing(26.0, 0.3)
+    hide = {"set": set()}
+    src = SpotFrameSource(IL, pose, hidden=lambda t: hide["set"], seed=12)
+    s = Sensor(IL)
+    s.command(msg.AcquisitionCommand(range_estimate=26.0))
+    rows = fly(s, src, 2.0)
+    assert set(s.tracks) == {"srt", "lrt"}
+    hide["set"] = {("lrt", 2)}
+    fly(s, src, 0.6, rows)
+    hide["set"] = set()
+    back = s.time
+    fly(s, src, 2.0, rows)
+    lrt_times = [t for t, _, r in rows if isinstance(r, msg.TrackResponse) and r.targets[1, 0]]
+    assert any(back <= t <= back + 1.0 for t in lrt_times)
+    assert set(s.tracks) == {"srt", "lrt"}
+    wrong = [c for c in confident_rows(rows, pose) if c[2] > 0.02 or c[3] > np.radians(1)]
+    assert not wrong
+
+
+def glint_near(src, role, k, offset_px, times):
+    """extras() drawing one foreground-only glint ``offset_px`` from reflector k of
+    ``role``, at the times ``times(t)`` says."""
+
+    def extras(t, rng):
+        if not times(t):
+            return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool)
+        x, y = src.reflector_pixels(t)[role][k] + np.asarray(offset_px)
+        return np.array([x]), np.array([y]), np.array([1500.0]), np.array([True])
+
+    return extras
+
+
+def test_glints_inside_the_rois_do_not_drop_track():
+    """Glints of a reflector's brightness 4-12 px from LRT and SRT reflectors (inside their
+    ROIs), for one cycle or for seconds: Track is kept at every cycle and no pose
+    reported is wrong."""
+    for seed, (role, k, off, span) in enumerate(
+        [
+            ("lrt", 0, (6.0, 3.0), (1.0, 1.1)),  # one 10 Hz cycle
+            ("lrt", 3, (-4.0, 8.0), (1.0, 4.0)),  # three seconds
+            ("srt", 1, (0.0, -12.0), (1.0, 4.0)),
+        ]
+    ):
+        pose = closing(22.0, 0.2)
+        src = SpotFrameSource(IL, pose, seed=20 + seed)
+        src.extras = glint_near(src, role, k, off, lambda t, a=span: a[0] <= t < a[1])
+        s = Sensor(IL)
+        s.command(msg.AcquisitionCommand(range_estimate=22.0))
+        rows = fly(s, src, 5.0)
+        reports = [r for t, _, r in rows if isinstance(r, msg.TrackResponse) and t > 0.8]
+        assert reports and all(r.targets[0, 0] == 1 and r.targets[1, 0] == 1 for r in reports)
+        wrong = [c for c in confident_rows(rows, pose) if c[2] > 0.02 or c[3] > np.radians(1)]
+        assert not wrong, (role, k, wrong)
+
+
+def test_one_reflector_missing_keeps_track_from_three():
+    """Each reflector of each target in turn hidden for 0.6 s (six 10 Hz cycles) at 20-60 m:
+    the target stays tracked from the other three, the response says so (3 spots, no
+    tolerance angle, no Pattern Confidence while the check is lost), and confidence
+    returns once the reflector is back."""
+    cases = [("lrt", k, 45.0) for k in range(4)] + [("srt", k, 14.0) for k in range(4)]
+    for seed, (role, k, r0) in enumerate(cases):
+        pose = closing(r0, 0.5)
+        hide = {"set": set()}
+        src = SpotFrameSource(IL, pose, hidden=lambda t, h=hide: h["set"], seed=40 + seed)
+        s = Sensor(IL)
+        s.command(msg.AcquisitionCommand(range_estimate=r0))
+        rows = fly(s, src, 2.0)
+        assert role in s.tracks
+        hide["set"] = {(role, k)}
+        t_hidden = s.time
+        fly(s, src, 0.6, rows)
+        hide["set"] = set()
+        t_back = s.time
+        fly(s, src, 2.0, rows)
+        i = 0 if role == "srt" else 1
+        during = [
+            r.targets[i]
+            for t, _, r in rows
+            if isinstance(r, msg.TrackResponse) and t_hidden + 0.25 <= t <= t_back
+        ]
+        assert during and all(row[0] == 1 for row in during), (role, k)
+        assert all(row[10] == 3 and np.isnan(row[9]) and row[1] == 0 for row in during)
+        last = [r.targets[i] for t, _, r in rows if isinstance(r, msg.TrackResponse)][-1]
+        assert last[0] == 1 and last[1] == 1 and last[10] == 4, (role, k)
+        wrong = [c for c in confident_rows(rows, pose) if c[2] > 0.02 or c[3] > np.radians(1)]
+        assert not wrong, (role, k, wrong)
