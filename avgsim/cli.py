@@ -177,6 +177,12 @@ def approach(
         "sun_phase_deg"
     ),
     spp: Annotated[int, typer.Option(help=_help("spp"))] = _default("spp"),
+    host_reacquire_cycles: Annotated[
+        int, typer.Option(help=_help("host_reacquire_cycles"))
+    ] = _default("host_reacquire_cycles"),
+    host_range_error: Annotated[float, typer.Option(help=_help("host_range_error"))] = _default(
+        "host_range_error"
+    ),
     save_every: Annotated[int, typer.Option(help=_help("save_every"))] = _default("save_every"),
     max_cycles: Annotated[int | None, typer.Option(help=_help("max_cycles"))] = None,
     seed: Annotated[int, typer.Option(help=_help("seed"))] = _default("seed"),
@@ -194,7 +200,7 @@ def approach(
 
 
 def _run_approach(cfg, out, *, overwrite, title="avgsim approach"):
-    from avgsim.calibration import TrajectoryError, load_trajectory, run_approach
+    from avgsim.calibration import HostModel, TrajectoryError, load_trajectory, run_approach
     from avgsim.calibration import approach as make_approach
     from avgsim.calibration.summary import summary_markdown
     from avgsim.pipeline.iload import default_iload
@@ -250,6 +256,7 @@ def _run_approach(cfg, out, *, overwrite, title="avgsim approach"):
             save_every=cfg.save_every,
             progress=progress,
             centroid_sigma_px=cfg.crlb_centroid_px,
+            host=HostModel(cfg.host_reacquire_cycles, cfg.host_range_error, seed=cfg.seed),
         )
     wall = time.perf_counter() - t0
     sun = f"sun at {cfg.sun_phase_deg:g} deg phase" if cfg.sun else "no sun"

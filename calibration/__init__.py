@@ -11,12 +11,13 @@ from avgsim.calibration.link_budget import (
     throughput,
     transition_range,
 )
-from avgsim.calibration.loop import COLUMNS, ApproachResult, run_approach
+from avgsim.calibration.loop import COLUMNS, ApproachResult, HostModel, run_approach
 from avgsim.calibration.trajectory import Trajectory, TrajectoryError, approach, load_trajectory
 
 __all__ = [
     "COLUMNS",
     "ApproachResult",
+    "HostModel",
     "LensDesign",
     "LinkBudget",
     "Trajectory",

@@ -103,6 +103,18 @@ class ApproachConfig:
         low=0.001,
         high=0.5,
     )
+    host_reacquire_cycles: int = _f(
+        10,
+        "The host re-sends Acquisition with its navigation range after N cycles in "
+        "Acquisition (0: never)",
+        low=0,
+    )
+    host_range_error: float = _f(
+        0.05,
+        "Relative error (1 sigma) of the host's navigation range in those commands",
+        low=0.0,
+        high=0.08,
+    )
     save_every: int = _f(20, "Save frames and layers every N cycles (0: none)", low=0)
     max_cycles: int | None = _f(None, "Stop after N cycles", low=1, optional=True)
     seed: int = _f(1, "Trajectory, render and noise seed")

@@ -26,6 +26,7 @@ __all__ = [
     "CENTROID_SIGMA_PX",
     "COLUMNS",
     "ApproachResult",
+    "HostModel",
     "crlb_row",
     "cycle_row",
     "run_approach",
@@ -64,6 +65,7 @@ COLUMNS = (
     "range_crlb_m",
     "attitude_crlb_deg",
     "wrong_pose",
+    "host_range_command_m",
 )
 
 #: Centroid noise per axis and exposure the Cramer-Rao columns assume, pixels: the scatter of
@@ -76,6 +78,45 @@ _TRIPLES = {"srt": ((0, 1, 3),), "lrt": ((3, 0, 1), (3, 0, 2), (3, 1, 2))}
 
 #: A confident pose is "wrong" when it is off by more than this (range relative, attitude).
 WRONG_RANGE, WRONG_ATTITUDE_DEG = 0.05, 5.0
+
+
+@dataclass(frozen=True)
+class HostModel:
+    """The GN&C host's side of the command link during an approach.
+
+    Seed 002's sensor, once in Acquisition, keeps the range it was given (or, after a loss
+    in Track, the last confident range) until the host sends another. A host that sees
+    ``reacquire_after_cycles`` consecutive Acquisition cycles without a target re-sends an
+    Acquisition command with its own navigation range: the true range times
+    ``1 + range_error * N(0, 1)`` (clipped at 3 sigma), drawn from ``seed``. 0 cycles:
+    the host never re-sends (the sensor alone).
+    """
+
+    reacquire_after_cycles: int = 10
+    range_error: float = 0.05
+    seed: int = 0
+
+    def __post_init__(self):
+        if int(self.reacquire_after_cycles) != self.reacquire_after_cycles or (
+            self.reacquire_after_cycles < 0
+        ):
+            raise ValueError(
+                f"HostModel(): reacquire_after_cycles is {self.reacquire_after_cycles!r}; "
+                f"expected an integer >= 0"
+            )
+        if not (math.isfinite(self.range_error) and 0 <= self.range_error < 0.25 / 3):
+            raise ValueError(
+                f"HostModel(): range_error is {self.range_error!r}; expected 0 <= it < 1/12 "
+                f"(3 sigma inside seed 002's 25% range gate)"
+            )
+
+    def rng(self):
+        return np.random.default_rng(self.seed)
+
+    def estimate(self, true_range, rng):
+        """The host's navigation range for an Acquisition command, metres."""
+        z = float(np.clip(rng.standard_normal(), -3.0, 3.0))
+        return float(true_range) * (1.0 + self.range_error * z)
 
 
 def cycle_row(cycle, time_s, epoch_s, mode, responses, R_true, t_true, *, srt_below_m=10.0):
@@ -238,6 +279,7 @@ def run_approach(
     save_every=0,
     progress=None,
     centroid_sigma_px=CENTROID_SIGMA_PX,
+    host=None,
 ):
     """Fly ``trajectory`` with ``sensor`` on frames from ``source``.
 
@@ -261,6 +303,11 @@ def run_approach(
         ``progress(cycle, time_s, mode)`` after each cycle.
     centroid_sigma_px : float
         The centroid noise the Cramer-Rao columns assume (``crlb_row``).
+    host : HostModel, optional
+        When and with what range the host re-sends Acquisition commands (default
+        ``HostModel()``: after 10 cycles in Acquisition, its range 5% off at 1 sigma);
+        ``HostModel(0)`` never re-sends. A cycle after which the host commanded carries the
+        commanded range in ``host_range_command_m``.
 
     Returns
     -------
@@ -280,6 +327,9 @@ def run_approach(
     t_start = trajectory.start
     cycle = 0
     t_prev = None
+    host = HostModel() if host is None else host
+    host_rng = host.rng()
+    in_acquisition = 0
     try:
         while max_cycles is None or cycle < max_cycles:
             request = sensor.request()
@@ -300,6 +350,14 @@ def run_approach(
             row = cycle_row(cycle, t_abs, epoch, mode, responses, R, t)
             role = row["target"] or ("srt" if row["range_true_m"] < 10.0 else "lrt")
             row.update(crlb_row(sensor.iload, role, R, t, centroid_sigma_px))
+            # the host: re-send Acquisition after N cycles without a target
+            in_acquisition = in_acquisition + 1 if sensor.mode == "acquisition" else 0
+            n_host = host.reacquire_after_cycles
+            if n_host and in_acquisition >= n_host:
+                est_host = host.estimate(trajectory.range(t_abs), host_rng)
+                sensor.command(msg.AcquisitionCommand(range_estimate=est_host))
+                row["host_range_command_m"] = est_host
+                in_acquisition = 0
             result.rows.append(row)
             t_prev = t_abs
             if cycle % (save_every or 10) == 0:

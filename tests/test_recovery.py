@@ -171,3 +171,36 @@ def test_one_reflector_missing_keeps_track_from_three():
         assert last[0] == 1 and last[1] == 1 and last[10] == 4, (role, k)
         wrong = [c for c in confident_rows(rows, pose) if c[2] > 0.02 or c[3] > np.radians(1)]
         assert not wrong, (role, k, wrong)
+
+
+def test_the_host_re_sends_acquisition_when_the_sensor_cannot_recover():
+    """Both targets hidden for 4 s while closing at 3.3 m/s: the sensor's last confident
+    range (~53 m) is then >25% above the truth (~40 m) and seed 002's sensor alone stays in
+    Acquisition for good. The host model re-sends its navigation range after 10 cycles in
+    Acquisition, and the sensor tracks again within the next few cycles."""
+    from avgsim.calibration import HostModel, approach, run_approach
+
+    tr = approach(60.0, 20.0, 12.0, seed=3)
+
+    def hidden(t):
+        return EVERY if tr.start + 2.0 <= t < tr.start + 6.0 else set()
+
+    def fly_with(host):
+        src = SpotFrameSource(IL, tr, hidden=hidden, seed=7)
+        return run_approach(tr, src, Sensor(IL), host=host)
+
+    back = tr.start + 6.0
+    alone = fly_with(HostModel(0))
+    after = alone.column("time_s") > back
+    assert not np.isfinite(alone.column("range_est_m")[after]).any()  # never again
+    assert np.isnan(alone.column("host_range_command_m")).all()
+
+    helped = fly_with(HostModel(10, range_error=0.05, seed=1))
+    t = helped.column("time_s")
+    commands = t[np.isfinite(helped.column("host_range_command_m"))]
+    assert commands.size >= 1
+    tracked = t[(t > back) & np.isfinite(helped.column("range_est_m"))]
+    assert tracked.size and tracked[0] < back + 10 * 0.2 + 1.0
+    assert helped.column("wrong_pose").sum() == 0
+    # the host commands every 10 Acquisition cycles, not more often
+    assert np.all(np.diff(commands) >= 10 * 0.2 - 1e-9)
