@@ -38,9 +38,6 @@ DISTORTION_OUTPUTS = (
     "attitude_error_corrected_deg",
 )
 
-#: The reflector triples the flight solution uses (pipeline.sensor), checked by the fourth.
-_TRIPLE = {"srt": ((0, 1, 3), 2), "lrt": ((3, 0, 1), 2)}
-
 
 def apparent_points(p_face, R_sensor_target, t_sensor, depth, n, scale=1.0):
     """Apparent reflection points (target frame) of solid cubes whose front-face centres
@@ -104,11 +101,12 @@ def distortion_task(
     model = rng * np.hypot(qa - pa, qe - pe)
     out["offset_measured_mm"] = 1e3 * float(np.mean(measured))
     out["offset_model_mm"] = 1e3 * float(np.mean(model))
-    tri, chk = _TRIPLE[role]
-    tri = list(tri)
+    tri = list(target.triples[0])  # the flight solution's first triple and its check
+    chk = target.check_of(tri)
 
     def solve(p):
-        sol = inverse_perspective(ae[tri], p[tri], range_estimate=range_m, check=(ae[chk], p[chk]))
+        check = None if chk is None else (ae[chk], p[chk])
+        sol = inverse_perspective(ae[tri], p[tri], range_estimate=range_m, check=check)
         return (sol.R_sensor_target, sol.t_sensor) if sol.status == PoseStatus.OK else None
 
     def errors(pose):

@@ -72,10 +72,6 @@ COLUMNS = (
 #: rendered spot centroids over render and noise seeds at a fixed pose (docs/approach.md).
 CENTROID_SIGMA_PX = 0.025
 
-#: The reflector triples the flight solution uses (pipeline.sensor): SRT 1-2-4; LRT the
-#: best of 4-1-2, 4-1-3, 4-2-3.
-_TRIPLES = {"srt": ((0, 1, 3),), "lrt": ((3, 0, 1), (3, 0, 2), (3, 1, 2))}
-
 #: A confident pose is "wrong" when it is off by more than this (range relative, attitude).
 WRONG_RANGE, WRONG_ATTITUDE_DEG = 0.05, 5.0
 
@@ -191,7 +187,7 @@ def crlb_row(iload, role, R_true, t_true, centroid_sigma_px=CENTROID_SIGMA_PX):
 
     target = getattr(iload, role)
     p = np.asarray(target.p_target, float)
-    triples = _TRIPLES[role] if target.n_reflectors == 4 else (tuple(range(target.n_reflectors)),)
+    triples = target.triples  # the ones the flight solution uses (Target.triples)
     sigma = centroid_sigma_px / iload.imager.fl / math.sqrt(2.0)
     b = pose_crlb(R_true, t_true, p[np.array(triples)], sigma)
     return {

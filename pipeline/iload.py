@@ -254,6 +254,8 @@ class Iload:
                 "names",
                 "roles",
                 "p_target",
+                "triples",
+                "max_roll_deg",
             }
             problems += [f"unknown key {k!r} in [targets.{role}]" for k in sorted(bad)]
             try:
@@ -307,6 +309,8 @@ class Iload:
             out += bytes(ROLES.index(r) for r in t.roles)
             labels = "\0".join([t.name, t.description, *t.names]).encode("utf-8")
             out += struct.pack("<H", len(labels)) + labels
+            out += struct.pack("<B", len(t.triples)) + bytes(i for tri in t.triples for i in tri)
+            out += struct.pack("<d", t.max_roll_deg)
         o = self.oct
         poly = o.interpolation == "piecewise_polynomial"
         out += struct.pack("<BHd", poly, o.range_m.size, o.split_m)
@@ -340,7 +344,7 @@ class Iload:
 
 
 _MAGIC = b"AVIL"
-_VERSION = 1
+_VERSION = 2  # 2: targets carry their solve triples and roll envelope
 
 
 def _decode_binary(body, where):
@@ -376,6 +380,15 @@ def _decode_binary(body, where):
         pos += 2
         labels = body[pos : pos + n_lab].decode("utf-8").split("\0")
         pos += n_lab
+        (n_tri,) = struct.unpack_from("<B", body, pos)
+        pos += 1
+        flat = body[pos : pos + 3 * n_tri]
+        if len(flat) != 3 * n_tri:
+            raise IloadError(where, ["image is truncated inside a target's triples"])
+        triples = tuple(tuple(flat[3 * k : 3 * k + 3]) for k in range(n_tri))
+        pos += 3 * n_tri
+        (max_roll,) = struct.unpack_from("<d", body, pos)
+        pos += 8
         targets.append(
             Target(
                 labels[0],
@@ -384,6 +397,8 @@ def _decode_binary(body, where):
                 names=tuple(labels[2:]),
                 reflector_diameter=diameter,
                 description=labels[1],
+                triples=triples,
+                max_roll_deg=max_roll,
             )
         )
     poly, n_oct, split = struct.unpack_from("<BHd", body, pos)

@@ -15,7 +15,9 @@ Design (docs/flight-sensor.md):
 4. **Physical checks.** Range inside the gate, tilt inside the envelope, tolerance angle
    below ``match_tolerance``, and for the LRT a spot where the SRT must appear.
 5. **When in doubt, no target.** If two assignments with different poses both pass, none is
-   reported: a wrong identification is worse than none.
+   reported: a wrong identification is worse than none. With a companion (the LRT's SRT),
+   only the assignments that find a spot at the most companion reflectors' places compete:
+   a triangle built partly from the SRT's own spots explains fewer of them.
 """
 
 from dataclasses import dataclass
@@ -158,13 +160,14 @@ def recognise(
         Largest accepted Spot Tolerance Angle, radians.
     triples : sequence of 3-tuples of int, optional
         Four-reflector targets: the reflector triples to solve with, each checked by the
-        remaining reflector; the smallest tolerance angle wins. Default: every triple with
-        the pole reflector (seed 002's LRT rule: 412, 413, 423). The SRT passes
-        ``[(0, 1, 3)]`` (solve 1, 2, 4; check 3).
+        remaining reflector; the smallest tolerance angle wins. Default: the target's own
+        (``Target.triples``: every triple with the pole, seed 002's LRT rule 412, 413, 423;
+        the OE-like SRT's ``[(0, 1, 3)]``, solve 1, 2, 4, check 3).
     max_roll : float, optional
-        Largest accepted |roll| (PYR), radians. A three-reflector target symmetric about its
-        post (DART) looks the same rolled by 180 degrees: only a roll envelope tells the two
-        apart.
+        Largest accepted |roll| (PYR), radians. Default: the target's roll envelope
+        (``Target.max_roll_rad``; None when unrestricted). A three-reflector target
+        symmetric about its post (DART) looks the same rolled by 180 degrees: only a roll
+        envelope tells the two apart.
     companion : (k, 3) array_like, optional
         Target-frame positions of reflectors that must also appear near their predicted
         place (the SRT for the LRT: seed 002's extra SRT spot). At least one spot, of any
@@ -179,6 +182,8 @@ def recognise(
     Recognition
     """
     n = target.n_reflectors
+    triples = target.triples if triples is None else triples
+    max_roll = target.max_roll_rad if max_roll is None else max_roll
     az_el = np.asarray(az_el, np.float64).reshape(-1, 2)
     sizes = np.asarray(sizes).reshape(-1)
     allowed = (sizes >= size_gate[0]) & (sizes <= size_gate[1])
@@ -203,10 +208,6 @@ def recognise(
     p = target.p_target
     ae = az_el[cand][assign]  # (k, n, 2)
     if n == 4:
-        if triples is None:
-            (pole,) = target.poles() or (n - 1,)
-            plane = [i for i in range(n) if i != pole]
-            triples = [(pole, a, b) for a, b in combinations(plane, 2)]
         best_tol = np.full(len(assign), np.inf)
         best_R = np.full((len(assign), 3, 3), np.nan)
         best_t = np.full((len(assign), 3), np.nan)
@@ -243,6 +244,7 @@ def recognise(
                 np.abs(euler_pyr_from_matrix(np.where(good[:, None, None], R, np.eye(3)))[2])
                 <= max_roll
             )
+    explained = np.zeros(len(assign), int)  # companion reflectors with a spot at their place
     if companion is not None and good.any():
         all_u = v_sensor_from_azel(az_el[:, 0], az_el[:, 1])
         radius = companion_radius if companion_radius is not None else 5 * match_tolerance
@@ -251,9 +253,13 @@ def recognise(
             pu = v_sensor_from_azel(pa, pe)
             ang = np.arccos(np.clip(all_u @ pu.T, -1, 1))
             ang[cand[assign[k]]] = np.inf  # the target's own spots do not count
-            good[k] = bool(np.any(ang <= radius))
+            explained[k] = int(np.sum(np.any(ang <= radius, axis=0)))
+            good[k] = explained[k] > 0
     if not good.any():
         return _not_found(n, "no pattern passes the checks")
+    # The assignments that explain the most companion reflectors compete; the others (a
+    # triangle borrowing the companion's own spots) give way.
+    good &= explained == explained[good].max()
     order = np.flatnonzero(good)[np.argsort(tol[good], kind="stable")]
     best = order[0]
     # Ambiguity: another passing assignment with a different pose.

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from avgsim.pipeline import messages as msg
+from avgsim.pipeline.attitude import euler_pyr_from_matrix
 from avgsim.pipeline.azel import azel_to_xy, xy_to_azel
 from avgsim.pipeline.iload import Iload, IloadError
 from avgsim.pipeline.pattern import recognise
@@ -441,16 +442,15 @@ class Sensor:
         gate = (
             (s.srt_spot_min, s.srt_spot_max) if role == "srt" else (s.lrt_spot_min, s.lrt_spot_max)
         )
-        kwargs = {}
-        if role == "srt" and target.n_reflectors == 4:
-            kwargs["triples"] = [(0, 1, 3)]  # seed 002: solve with SRT 1, 2, 4; check 3
+        kwargs = {}  # solve triples and roll envelope: the target's own
         if role == "lrt":
             # seed 002: the LRT pattern also needs a spot where the SRT appears
-            kwargs["companion"] = il.srt.p_target
-            kwargs["companion_radius"] = max(
-                5 * il.match_tolerance_rad,
-                float(np.max(np.linalg.norm(il.srt.p_target, axis=-1))) / range_estimate,
-            )
+            # (within the SRT's own extent of a reflector's predicted place: far away its
+            # reflectors merge into one spot at their centroid)
+            srt = il.srt.p_target
+            extent = float(np.max(np.linalg.norm(srt - srt.mean(axis=0), axis=-1)))
+            kwargs["companion"] = srt
+            kwargs["companion_radius"] = max(5 * il.match_tolerance_rad, extent / range_estimate)
         return recognise(
             target,
             ae,
@@ -639,10 +639,9 @@ class Sensor:
         p = target.p_target
         present = ~np.isnan(ae).any(axis=-1)
         if target.n_reflectors == 4 and present.all():
-            # All triples in one batched call; the smallest Spot Tolerance Angle wins.
-            triples = [(0, 1, 3)] if role == "srt" else [(3, 0, 1), (3, 0, 2), (3, 1, 2)]
-            tri = np.array(triples)
-            chk = np.array([next(i for i in range(4) if i not in t) for t in triples])
+            # The target's triples in one batched call; the smallest tolerance angle wins.
+            tri = np.array(target.triples)
+            chk = np.array([target.check_of(t) for t in target.triples])
             sols = inverse_perspective(
                 ae[tri], p[tri], range_estimate=range_estimate, check=(ae[chk], p[chk])
             )
@@ -675,8 +674,17 @@ class Sensor:
             track.spots_xy[miss] += shift  # look for it where the pose says it is
             track.boxes[miss] += np.round(np.concatenate([shift, shift])).astype(int)
         elif target.n_reflectors == 3 and present.all():
-            sol = inverse_perspective(ae, p, range_estimate=range_estimate)
+            check = None
+            if track is not None:
+                # Root choice by continuity: a point off the target's axis (so that roll
+                # moves it too), where the last pose put it, picks the root nearest that
+                # pose (no facing rule)
+                virtual = p.mean(axis=0) + np.array([-0.6, 0.5, 0.4])
+                check = (np.array(predict_azel(track.R, track.t, virtual)), virtual)
+            sol = inverse_perspective(ae, p, range_estimate=range_estimate, check=check)
             if sol.status != PoseStatus.OK:
+                return None
+            if check is not None and not sol.tolerance_angle <= il.roi_margin_px / il.imager.fl:
                 return None
             R_st, t_s, q, tol = sol.R_sensor_target, sol.t_sensor, sol.quaternion, float("nan")
         else:
@@ -684,4 +692,7 @@ class Sensor:
         rng = float(np.linalg.norm(t_s))
         if abs(rng - range_estimate) > il.range_gate * range_estimate:
             return None  # seed 002: target vectors outside 25% of the estimate are rejected
+        roll_limit = target.max_roll_rad
+        if roll_limit is not None and abs(euler_pyr_from_matrix(R_st)[2]) > roll_limit:
+            return None  # outside the target's roll envelope its pattern is not unique
         return R_st, t_s, q, tol, int(present.sum())

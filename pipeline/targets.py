@@ -2,8 +2,12 @@
 
 A :class:`Target` is the ILOAD's Target Matrix for one target (seed 002): the position of
 each reflector in the target frame (docs/conventions.md), which reflectors sit on the target
-face and which on a pole, and the reflector size. The published DART targets and illustrative
-Orbital Express-like ones ship in ``data/targets.toml``; :func:`load_target` reads them.
+face and which on a pole, and the reflector size; and the target's flight rules, as data:
+the reflector triples a pose is solved with (each checked by the remaining reflector of a
+four-reflector target) and the roll envelope inside which its pattern is unique. The
+published DART targets and illustrative Orbital Express-like ones ship in
+``data/targets.toml``; :func:`load_target` reads them. Pattern recognition, the Sensor, the
+approach loop and the studies all take the rules from here.
 """
 
 import tomllib
@@ -39,6 +43,16 @@ class Target:
     reflector_diameter : float
         Corner-cube clear aperture, metres.
     description : str
+    triples : sequence of 3-sequences of int, optional
+        Reflector triples the pose is solved with, in order of preference; for four
+        reflectors each is checked by the fourth (the smallest Spot Tolerance Angle wins).
+        Default: (0, 1, 2) for three reflectors; for four, every triple with the pole
+        reflector (seed 002's LRT rule: 412, 413, 423), or all four triples without a pole.
+        The OE-like SRT flies seed 002's ``[[0, 1, 3]]`` (solve 1, 2, 4; check 3).
+    max_roll_deg : float
+        Roll envelope (|roll|, PYR, degrees) inside which a pose is accepted; 180:
+        unrestricted. A target symmetric under some roll (DART's: 180 deg) needs one, or its
+        pattern is ambiguous.
 
     Raises
     ------
@@ -53,6 +67,8 @@ class Target:
     names: tuple = ()
     reflector_diameter: float = 0.0254
     description: str = ""
+    triples: tuple = ()
+    max_roll_deg: float = 180.0
 
     def __post_init__(self):
         where = f"Target({self.name!r})"
@@ -82,11 +98,57 @@ class Target:
                     f"{where}: reflectors {names[i]} and {names[j]} coincide (closer than "
                     f"{MIN_SEPARATION_M} m); expected distinct reflector positions"
                 )
+        object.__setattr__(self, "triples", self._checked_triples(where, n, roles))
+        check_finite(where, "max_roll_deg", self.max_roll_deg, positive=True)
+        if not 0 < float(self.max_roll_deg) <= 180.0:
+            raise ValueError(
+                f"{where}: max_roll_deg is {self.max_roll_deg}; expected 0 < it <= 180 (180: "
+                f"any roll)"
+            )
+        object.__setattr__(self, "max_roll_deg", float(self.max_roll_deg))
         if self._max_triangle_height() < MIN_COLLINEARITY_M:
             raise ValueError(
                 f"{where}: all reflectors are collinear; expected at least one triangle of "
                 f"reflectors with a height above {MIN_COLLINEARITY_M} m (a line fixes no roll)"
             )
+
+    def _checked_triples(self, where, n, roles):
+        if not self.triples:
+            if n == 3:
+                return ((0, 1, 2),)
+            poles = [i for i, r in enumerate(roles) if r == "pole"]
+            if n == 4 and len(poles) == 1:
+                plane = [i for i in range(n) if i != poles[0]]
+                return tuple((poles[0], a, b) for a, b in combinations(plane, 2))
+            return tuple(combinations(range(n), 3))
+        out = []
+        for tri in self.triples:
+            try:
+                tri = tuple(int(i) for i in tri)
+            except (TypeError, ValueError):
+                tri = None
+            if (
+                tri is None
+                or len(tri) != 3
+                or len(set(tri)) != 3
+                or not all(0 <= i < n for i in tri)
+            ):
+                raise ValueError(
+                    f"{where}: triples has {self.triples!r}; expected triples of three "
+                    f"distinct reflector indices in 0..{n - 1}"
+                )
+            out.append(tri)
+        return tuple(out)
+
+    def check_of(self, triple):
+        """The reflector that checks a solve with ``triple`` (four reflectors), else None."""
+        rest = [i for i in range(self.n_reflectors) if i not in triple]
+        return rest[0] if len(rest) == 1 else None
+
+    @property
+    def max_roll_rad(self):
+        """The roll envelope in radians, or None when unrestricted."""
+        return None if self.max_roll_deg >= 180.0 else float(np.radians(self.max_roll_deg))
 
     def _max_triangle_height(self):
         p = self.p_target
@@ -106,6 +168,8 @@ class Target:
             and self.names == other.names
             and self.reflector_diameter == other.reflector_diameter
             and self.description == other.description
+            and self.triples == other.triples
+            and self.max_roll_deg == other.max_roll_deg
         )
 
     __hash__ = None
@@ -118,6 +182,8 @@ class Target:
             "names": list(self.names),
             "roles": list(self.roles),
             "p_target": self.p_target.tolist(),
+            "triples": [list(t) for t in self.triples],
+            "max_roll_deg": float(self.max_roll_deg),
         }
 
     def image_radius_px(self, fl_px, range_m):

@@ -1,0 +1,139 @@
+"""Targets carry their flight rules (solve triples, roll envelope) as data, through every
+ILOAD form, and the DART targets (three reflectors each, symmetric under a 180 deg roll)
+acquire and track with them (docs/flight-sensor.md)."""
+
+import numpy as np
+import pytest
+
+from avgsim.pipeline import load_target
+from avgsim.pipeline import messages as msg
+from avgsim.pipeline.attitude import euler_pyr_from_matrix, matrix_from_quaternion
+from avgsim.pipeline.iload import Iload, IloadError
+from avgsim.pipeline.sensor import Sensor
+from avgsim.pipeline.synthetic import SpotFrameSource, random_poses
+from avgsim.pipeline.targets import Target
+from helpers import spot_iload
+
+DART = spot_iload().replace(
+    name="dart-like", srt=load_target("dart_srt"), lrt=load_target("dart_lrt")
+)
+
+
+def test_default_triples_follow_seed_002():
+    oe_lrt, oe_srt, dart = load_target("oe_lrt"), load_target("oe_srt"), load_target("dart_lrt")
+    assert oe_lrt.triples == ((3, 0, 1), (3, 0, 2), (3, 1, 2))  # 412, 413, 423
+    assert [oe_lrt.check_of(t) for t in oe_lrt.triples] == [2, 1, 0]
+    assert oe_srt.triples == ((0, 1, 3),) and oe_srt.check_of((0, 1, 3)) == 2  # 124, check 3
+    assert dart.triples == ((0, 1, 2),) and dart.check_of((0, 1, 2)) is None
+    assert dart.max_roll_deg == 90.0 and dart.max_roll_rad == pytest.approx(np.pi / 2)
+    assert oe_lrt.max_roll_deg == 180.0 and oe_lrt.max_roll_rad is None
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"triples": [[0, 1, 1]]}, "distinct reflector indices"),
+        ({"triples": [[0, 1, 7]]}, r"in 0\.\.3"),
+        ({"triples": [[0, 1]]}, "triples of three"),
+        ({"triples": [["a", 1, 2]]}, "triples of three"),
+        ({"max_roll_deg": 0.0}, "max_roll_deg"),
+        ({"max_roll_deg": 200.0}, "max_roll_deg is 200"),
+    ],
+)
+def test_bad_rules_are_refused_by_name(kwargs, match):
+    p = load_target("oe_srt").p_target
+    with pytest.raises(ValueError, match=match):
+        Target("bad", p, **kwargs)
+
+
+def test_rules_survive_every_iload_form():
+    il = DART.replace(
+        lrt=Target("odd", load_target("oe_lrt").p_target, triples=[[2, 0, 1]], max_roll_deg=45)
+    )
+    for back in (Iload.from_toml(il.to_toml()), Iload.from_bytes(il.to_bytes())):
+        assert back == il
+        assert back.lrt.triples == ((2, 0, 1),) and back.lrt.max_roll_deg == 45.0
+        assert back.srt.max_roll_deg == 90.0
+    bad = il.to_dict()
+    bad["targets"]["lrt"]["triples"] = [[0, 0, 0]]
+    with pytest.raises(IloadError, match=r"targets\.lrt"):
+        Iload.from_dict(bad)
+
+
+def test_the_shipped_iload_flies_the_seed_triples():
+    from avgsim.pipeline.iload import default_iload
+
+    il = default_iload()
+    assert il.srt.triples == ((0, 1, 3),)
+    assert il.lrt.triples == ((3, 0, 1), (3, 0, 2), (3, 1, 2))
+
+
+def attitude_error(R_est, R):
+    return np.arccos(np.clip((np.trace(R_est @ R.T) - 1) / 2, -1, 1))
+
+
+def test_dart_acquires_within_two_cycles_and_tracks_by_continuity():
+    """60 random poses of the DART targets, 10-150 m, tilt to 20 deg, roll inside the
+    envelope (|roll| <= 80 deg): acquired within two Acquisition cycles, then tracked for
+    3 s with every confident pose the truth (range 1%, attitude 1 deg). Excluded, and
+    counted: poses where an SRT reflector images within 6 px of an LRT reflector (the two
+    spots merge, and the LRT's SRT companion cannot be seen: DART's SRT sits 31 cm behind
+    and 19 cm below the LRT's top reflector)."""
+    R, t = random_poses(
+        60,
+        range_m=(10.0, 150.0),
+        max_tilt=np.radians(20),
+        fov_half=np.radians(5),
+        max_roll=np.radians(80),
+        seed=31,
+    )
+    slow, wrong, confident, merged = [], 0, 0, 0
+    for k in range(len(R)):
+        src = SpotFrameSource(DART, lambda time, k=k: (R[k], t[k]), sigma_px=0.8, seed=k)
+        px = src.reflector_pixels(0.0)
+        if np.min(np.linalg.norm(px["srt"][:, None] - px["lrt"][None], axis=-1)) < 6.0:
+            merged += 1
+            continue
+        s = Sensor(DART)
+        s.command(msg.AcquisitionCommand(range_estimate=float(np.linalg.norm(t[k])) * 1.1))
+        n_acq = 0
+        while s.mode == "acquisition" and n_acq < 5:
+            s.step(*src(s.request()))
+            n_acq += 1
+        if s.mode != "track" or n_acq > 2:
+            slow.append((k, n_acq, s.mode))
+            continue
+        end = s.time + 3.0
+        while s.time < end:
+            for r in s.step(*src(s.request())):
+                if not isinstance(r, msg.TrackResponse):
+                    continue
+                for row in r.targets[(r.targets[:, 0] == 1) & (r.targets[:, 1] == 1)]:
+                    confident += 1
+                    rng_true = np.linalg.norm(t[k])
+                    ok = abs(row[2] - rng_true) < 0.01 * rng_true
+                    ok &= attitude_error(matrix_from_quaternion(row[5:9]), R[k]) < np.radians(1)
+                    wrong += not ok
+        assert s.mode == "track"
+    assert not slow, slow
+    assert merged <= 12, merged  # measured: 6 of 60
+    assert wrong == 0 and confident > 100
+
+
+def test_dart_outside_the_roll_envelope_is_refused_not_misread():
+    """Rolled by 150 deg the DART LRT looks like itself at -30 deg: the roll envelope makes
+    the sensor refuse it rather than report the mirror pose."""
+    from avgsim.pipeline.attitude import matrix_from_euler_pyr
+
+    R = matrix_from_euler_pyr(0.05, -0.03, np.radians(150.0))
+    t = np.array([60.0, 0.4, -0.3])
+    src = SpotFrameSource(DART, lambda time: (R, t), seed=2)
+    s = Sensor(DART)
+    s.command(msg.AcquisitionCommand(range_estimate=60.0))
+    for _ in range(5):
+        for r in s.step(*src(s.request())):
+            if isinstance(r, msg.TrackResponse):
+                for row in r.targets[r.targets[:, 0] == 1]:
+                    roll = euler_pyr_from_matrix(matrix_from_quaternion(row[5:9]))[2]
+                    assert abs(roll - np.radians(150)) < np.radians(2)  # never the mirror
+    assert s.mode == "acquisition"
