@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from avgsim.pipeline import messages as msg
-from avgsim.pipeline.attitude import euler_pyr_from_matrix, matrix_from_quaternion
+from avgsim.pipeline.attitude import euler_pyr_from_matrix
 from avgsim.pipeline.azel import azel_from_v_sensor
 
 __all__ = [
@@ -146,32 +146,32 @@ def cycle_row(cycle, time_s, epoch_s, mode, responses, R_true, t_true, *, srt_be
         row["found"] = int(acq[-1].srt_found or acq[-1].lrt_found)
     if not track:
         return row
-    t = track[-1].targets  # rows SRT, LRT; columns messages.TRACK_COLUMNS
-    found = t[:, 0] > 0
-    if not found.any():
+    srt, lrt = track[-1].srt, track[-1].lrt
+    if not (srt.found or lrt.found):
         return row
-    k = 0 if found[0] and (not found[1] or t[0, 2] < srt_below_m) else 1
-    est = t[k]
-    R_est = matrix_from_quaternion(est[5:9])
+    role = "srt" if srt.found and (not lrt.found or srt.range < srt_below_m) else "lrt"
+    est = srt if role == "srt" else lrt
+    R_est = est.R_sensor_target
     pyr_est = np.degrees(euler_pyr_from_matrix(R_est))
     cos = np.clip((np.trace(R_est @ np.asarray(R_true).T) - 1) / 2, -1.0, 1.0)
     att_err = math.degrees(math.acos(cos))
     row.update(
-        target=("srt", "lrt")[k],
+        target=role,
         found=1,
-        confidence=int(est[1]),
-        n_spots=int(est[10]),
-        tolerance_angle_deg=math.degrees(est[9]),
-        range_est_m=est[2],
-        range_error_m=est[2] - rng,
-        azimuth_est_deg=math.degrees(est[3]),
-        elevation_est_deg=math.degrees(est[4]),
+        confidence=int(est.confidence),
+        n_spots=est.n_spots,
+        tolerance_angle_deg=math.degrees(est.tolerance_angle),
+        range_est_m=est.range,
+        range_error_m=est.range - rng,
+        azimuth_est_deg=math.degrees(est.azimuth),
+        elevation_est_deg=math.degrees(est.elevation),
         pitch_est_deg=pyr_est[0],
         yaw_est_deg=pyr_est[1],
         roll_est_deg=pyr_est[2],
         attitude_error_deg=att_err,
         wrong_pose=int(
-            est[1] > 0 and (abs(est[2] - rng) > WRONG_RANGE * rng or att_err > WRONG_ATTITUDE_DEG)
+            est.confidence
+            and (abs(est.range - rng) > WRONG_RANGE * rng or att_err > WRONG_ATTITUDE_DEG)
         ),
     )
     return row

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 __all__ = [
+    "TRACK_COLUMNS",
     "TYPES",
     "AckResponse",
     "AcquisitionCommand",
@@ -42,6 +43,7 @@ __all__ = [
     "SpotCommand",
     "SpotResponse",
     "StandbyCommand",
+    "TargetVector",
     "TrackResponse",
     "UploadChunkCommand",
     "UploadEndCommand",
@@ -233,13 +235,67 @@ TRACK_COLUMNS = (
 )
 
 
+@dataclass(frozen=True)
+class TargetVector:
+    """One target's row of a TrackResponse, by name (TRACK_COLUMNS; angles in radians).
+
+    ``check_lost``: found from three spots of a four-reflector target (no check
+    reflector, no tolerance angle; docs/flight-sensor.md, "Three of four").
+    """
+
+    found: bool
+    confidence: bool
+    range: float
+    azimuth: float
+    elevation: float
+    quaternion: np.ndarray  # (q1, q2, q3, q4), avgsim.pipeline.attitude
+    tolerance_angle: float
+    n_spots: int
+
+    @property
+    def check_lost(self):
+        return self.found and self.n_spots == 3 and bool(np.isnan(self.tolerance_angle))
+
+    @property
+    def R_sensor_target(self):
+        from avgsim.pipeline.attitude import matrix_from_quaternion
+
+        return matrix_from_quaternion(self.quaternion)
+
+
 @dataclass(eq=False)
 class TrackResponse(Message):
-    """Track mode, 5 Hz: a 6-DOF target vector per tracked target (TRACK_COLUMNS)."""
+    """Track mode, 5 Hz: a 6-DOF target vector per tracked target (TRACK_COLUMNS; row 0
+    the SRT, row 1 the LRT). ``srt`` / ``lrt`` / ``target(role)`` read a row by name."""
 
     TYPE = 0x85
     time: float = _f("f64")
     targets: np.ndarray = _f("f64[11]", lambda: np.zeros((2, 11)))  # noqa: RUF009
+
+    def target(self, role):
+        """The row of ``role`` ("srt" or "lrt") as a TargetVector."""
+        rows = {"srt": 0, "lrt": 1}
+        if role not in rows:
+            raise ValueError(f"TrackResponse.target(): role is {role!r}; expected 'srt' or 'lrt'")
+        r = np.asarray(self.targets, float)[rows[role]]
+        return TargetVector(
+            found=bool(r[0] > 0),
+            confidence=bool(r[1] > 0),
+            range=float(r[2]),
+            azimuth=float(r[3]),
+            elevation=float(r[4]),
+            quaternion=r[5:9].copy(),
+            tolerance_angle=float(r[9]),
+            n_spots=int(r[10]) if np.isfinite(r[10]) else 0,
+        )
+
+    @property
+    def srt(self):
+        return self.target("srt")
+
+    @property
+    def lrt(self):
+        return self.target("lrt")
 
 
 @dataclass(eq=False)

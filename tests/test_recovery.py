@@ -159,16 +159,17 @@ def test_one_reflector_missing_keeps_track_from_three():
         hide["set"] = set()
         t_back = s.time
         fly(s, src, 2.0, rows)
-        i = 0 if role == "srt" else 1
         during = [
-            r.targets[i]
+            r.target(role)
             for t, _, r in rows
             if isinstance(r, msg.TrackResponse) and t_hidden + 0.25 <= t <= t_back
         ]
-        assert during and all(row[0] == 1 for row in during), (role, k)
-        assert all(row[10] == 3 and np.isnan(row[9]) and row[1] == 0 for row in during)
-        last = [r.targets[i] for t, _, r in rows if isinstance(r, msg.TrackResponse)][-1]
-        assert last[0] == 1 and last[1] == 1 and last[10] == 4, (role, k)
+        assert during and all(v.found for v in during), (role, k)
+        # the wire row says the same as the accessor: 3 spots, no tolerance angle
+        assert all(v.check_lost and v.n_spots == 3 and not v.confidence for v in during)
+        last = [r.target(role) for t, _, r in rows if isinstance(r, msg.TrackResponse)][-1]
+        assert last.found and last.confidence and last.n_spots == 4, (role, k)
+        assert not last.check_lost and last.tolerance_angle >= 0
         wrong = [c for c in confident_rows(rows, pose) if c[2] > 0.02 or c[3] > np.radians(1)]
         assert not wrong, (role, k, wrong)
 
