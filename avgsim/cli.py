@@ -612,6 +612,50 @@ def _floats(name, text):
 
 
 @app.command()
+def campaign(
+    out: ResumedOut = Path("campaign-out"),
+    approaches: Annotated[
+        int, typer.Option(min=1, help="Seeded approaches (the fault classes in turn).")
+    ] = 1000,
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
+    seed: Annotated[int, typer.Option(help="Campaign seed.")] = 0,
+):
+    """The sequence fault campaign (docs/flight-sensor.md): the flight sensor over seeded
+    approaches on drawn spots (OE-like and DART targets, 1.5-300 m), one fault class each
+    (glints, hot pixels, occlusions, dropouts, flares, the field's edge, range estimates
+    off, the sun in the field). Writes OUT/campaign.nc and summary.md; exits 1 if any
+    confident pose was wrong."""
+    from avgsim.calibration.campaign import run_campaign
+    from avgsim.calibration.sweep import SweepError
+
+    if out.exists() and not out.is_dir():
+        _fail(f"campaign: {out} exists and is not a folder")
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        TextColumn("[bold]campaign"), BarColumn(),
+        TextColumn("{task.completed}/{task.total} approaches"), TimeElapsedColumn(),
+    ) as bar:  # fmt: skip
+        task = bar.add_task("campaign", total=approaches)
+        try:
+            ds = run_campaign(
+                out,
+                approaches,
+                seed=seed,
+                workers=workers,
+                scheduler=scheduler,
+                progress=lambda d, n: bar.update(task, completed=d, total=n),
+            )
+        except SweepError as e:
+            _fail(f"campaign: {e}")
+    typer.echo((out / "summary.md").read_text())
+    typer.echo(f"Wrote {out}/: campaign.nc, summary.md")
+    if int(ds["confident_wrong"].sum()) > 0:
+        raise typer.Exit(1)
+
+
+@app.command()
 def tilt(
     ctx: typer.Context,
     out: ResumedOut = Path("tilt-out"),

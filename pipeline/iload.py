@@ -551,3 +551,22 @@ def default_iload():
     """The illustrative Orbital Express-like ILOAD shipped with avgsim (data/iload_oe.toml)."""
     text = resources.files("avgsim.pipeline").joinpath("data/iload_oe.toml").read_text()
     return Iload.from_toml(text)
+
+
+def spot_iload(target_set="oe"):
+    """The ILOAD for drawn spots (``SpotFrameSource``: fixed totals and widths at every
+    range; data/iload_spots.toml): the OE-like sensor with an OCT whose wide size gates and
+    thresholds suit those spots. It tests and exercises the flight logic (unit tests, the
+    sequence fault campaign), not the radiometry. ``target_set="dart"`` puts the published
+    DART Target Matrices in it (three reflectors each, roll envelope 90 deg)."""
+    from avgsim.pipeline.targets import load_target
+
+    text = resources.files("avgsim.pipeline").joinpath("data/iload_spots.toml").read_text()
+    il = Iload.from_toml(text)
+    if target_set == "oe":
+        return il
+    if target_set == "dart":
+        return il.replace(
+            name="dart-like, drawn spots", srt=load_target("dart_srt"), lrt=load_target("dart_lrt")
+        )
+    raise ValueError(f"spot_iload(): target_set is {target_set!r}; expected 'oe' or 'dart'")

@@ -18,35 +18,57 @@ and it falls back to Acquisition on the cycle after neither target is found.
 
 import zlib
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
 from avgsim.pipeline import messages as msg
-from avgsim.pipeline.attitude import euler_pyr_from_matrix
-from avgsim.pipeline.azel import azel_to_xy, xy_to_azel
+from avgsim.pipeline.azel import xy_to_azel
 from avgsim.pipeline.iload import Iload, IloadError
 from avgsim.pipeline.pattern import recognise
-from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
 from avgsim.pipeline.segments import line_segments
 from avgsim.pipeline.spots import cluster_centroid, group_spots
-from avgsim.pipeline.track import TargetTrack, associate, drop_merged, pair_average
+from avgsim.pipeline.track import (
+    TargetTrack,
+    associate,
+    drop_merged,
+    pair_average,
+    predicted_boxes,
+    solve_target,
+)
 from avgsim.validation import check_frame
 
-__all__ = ["MODES", "ImagingRequest", "Sensor", "SensorError", "merge_rois"]
+__all__ = ["MODES", "ImagingRequest", "Mode", "Sensor", "SensorError", "merge_rois"]
 
-MODES = ("standby", "spot", "acquisition", "track", "diagnostic", "maintenance", "segment")
-PERIOD = {"spot": 0.2, "acquisition": 0.2, "segment": 0.2, "diagnostic": 0.2, "track": 0.1}
-_OPERATIONAL = {"standby", "spot", "acquisition", "track", "diagnostic", "segment"}
+
+class Mode(StrEnum):
+    """The sensor's modes (seed 002). Members compare equal to their names as strings."""
+
+    STANDBY = "standby"
+    SPOT = "spot"
+    ACQUISITION = "acquisition"
+    TRACK = "track"
+    DIAGNOSTIC = "diagnostic"
+    MAINTENANCE = "maintenance"
+    SEGMENT = "segment"
+
+
+MODES = tuple(m.value for m in Mode)
+#: Imaging period per imaging mode, s (Track images at 10 Hz and reports at 5 Hz).
+PERIOD = {Mode.SPOT: 0.2, Mode.ACQUISITION: 0.2, Mode.SEGMENT: 0.2, Mode.DIAGNOSTIC: 0.2,
+          Mode.TRACK: 0.1}  # fmt: skip
+_OPERATIONAL = {Mode.STANDBY, Mode.SPOT, Mode.ACQUISITION, Mode.TRACK, Mode.DIAGNOSTIC,
+                Mode.SEGMENT}  # fmt: skip
 _ALLOWED = {  # command class -> modes in which it is accepted
-    msg.StandbyCommand: set(MODES),
+    msg.StandbyCommand: set(Mode),
     msg.SpotCommand: _OPERATIONAL,
     msg.AcquisitionCommand: _OPERATIONAL,
     msg.SegmentCommand: _OPERATIONAL,
     msg.DiagnosticCommand: _OPERATIONAL,
-    msg.ResetCommand: set(MODES),
-    msg.MaintenanceCommand: {"standby"},
-    msg.UploadChunkCommand: {"maintenance"},
-    msg.UploadEndCommand: {"maintenance"},
+    msg.ResetCommand: set(Mode),
+    msg.MaintenanceCommand: {Mode.STANDBY},
+    msg.UploadChunkCommand: {Mode.MAINTENANCE},
+    msg.UploadEndCommand: {Mode.MAINTENANCE},
 }
 
 
@@ -140,7 +162,7 @@ class Sensor:
 
     def _reset_state(self):
         self._request = None  # the next cycle's ImagingRequest, once computed
-        self._mode = "standby"
+        self._mode = Mode.STANDBY
         self._settings = None  # commanded (Spot/Segment) settings
         self._range_estimate = None
         self._tracks = {}
@@ -150,6 +172,19 @@ class Sensor:
         self._upload = None
         self._cycle = 0
         self._track_phase = 0
+
+    # -- transitions -------------------------------------------------------------------
+
+    def _enter(self, mode):
+        """The one place the mode changes. Leaving Track (or not entering it) forgets the
+        tracked targets; entering Track starts a new pair of 10 Hz cycles; entering
+        Acquisition keeps the range it was given (by the command or by a loss)."""
+        mode = Mode(mode)
+        if mode != Mode.TRACK:
+            self._tracks = {}
+        elif self._mode != Mode.TRACK:
+            self._track_phase = 0
+        self._mode = mode
 
     # -- state -------------------------------------------------------------------------
 
@@ -232,32 +267,32 @@ class Sensor:
         return None
 
     def _on_StandbyCommand(self, c):
-        self._mode = "standby"
+        self._enter(Mode.STANDBY)
         self._upload = None
-        self._tracks = {}
 
     def _on_SpotCommand(self, c):
         problem = self._check_settings(c)
         if problem:
             return problem
         self._settings = (float(c.fg_power), float(c.bg_power), float(c.exposure), int(c.threshold))
-        self._mode, self._tracks = "spot", {}
+        self._enter(Mode.SPOT)
 
     def _on_SegmentCommand(self, c):
         problem = self._on_SpotCommand(c)
         if problem:
             return problem
-        self._mode = "segment"
+        self._enter(Mode.SEGMENT)
 
     def _on_AcquisitionCommand(self, c):
         r = c.range_estimate
         if not (np.isfinite(r) and r > 0):
             return f"range estimate must be > 0 m (got {r})"
         self._range_estimate = float(r)
-        self._mode, self._tracks, self._confident_ranges = "acquisition", {}, {}
+        self._confident_ranges = {}
+        self._enter(Mode.ACQUISITION)
 
     def _on_DiagnosticCommand(self, c):
-        self._mode, self._tracks = "diagnostic", {}
+        self._enter(Mode.DIAGNOSTIC)
 
     def _on_ResetCommand(self, c):
         if c.scope not in (0, 1):
@@ -267,7 +302,7 @@ class Sensor:
         self._reset_state()
 
     def _on_MaintenanceCommand(self, c):
-        self._mode = "maintenance"
+        self._enter(Mode.MAINTENANCE)
         self._upload = bytearray()
 
     def _on_UploadChunkCommand(self, c):
@@ -293,9 +328,9 @@ class Sensor:
     # -- imaging -----------------------------------------------------------------------
 
     def _current_settings(self):
-        if self._mode in ("spot", "segment"):
+        if self._mode in (Mode.SPOT, Mode.SEGMENT):
             return self._settings
-        if self._mode == "diagnostic":
+        if self._mode == Mode.DIAGNOSTIC:
             s = self._iload.settings(self._iload.oct.range_m[0])
         else:
             s = self._iload.settings(self._range_estimate)
@@ -312,33 +347,20 @@ class Sensor:
     def _make_request(self):
         fg, bg, exposure, threshold = self._current_settings()
         rois = None
-        if self._mode == "track":
+        if self._mode == Mode.TRACK:
             rois = tuple(self._track_rois())
         return ImagingRequest(self._time, fg, bg, exposure, threshold, rois)
 
     def _pickup(self):
-        """Untracked targets the range rules want searched, and where their spots must be.
-
-        The SRT and LRT Target Matrices share the target frame, so a tracked target's pose
-        predicts the other's spots: Track mode searches there (a hand-over, closing in).
-        Returns ``{role: (n, 4) boxes}`` of predicted spot rectangles inside the frame.
-        """
-        il = self._iload
+        """Untracked targets the range rules want searched, and where their spots must be
+        (``track.predicted_boxes``: the SRT and LRT share the target frame, so a tracked
+        target's pose predicts the other's spots). ``{role: (n, 4) boxes}``."""
         if not self._tracks:
             return {}
-        wanted = [r for r in il.targets_to_search(self._range_estimate) if r not in self._tracks]
-        out = {}
-        tr = next(iter(self._tracks.values()))
-        for role in wanted:
-            az, el = predict_azel(tr.R, tr.t, getattr(il, role).p_target)
-            x, y = azel_to_xy(az, el, il.imager)
-            if not np.all((x >= 0) & (x <= il.cols - 1) & (y >= 0) & (y <= il.rows - 1)):
-                continue
-            h = 3
-            out[role] = np.column_stack(
-                [np.floor(x) - h, np.floor(y) - h, np.ceil(x) + h, np.ceil(y) + h]
-            ).astype(int)
-        return out
+        wanted = [
+            r for r in self._iload.targets_to_search(self._range_estimate) if r not in self._tracks
+        ]
+        return predicted_boxes(next(iter(self._tracks.values())), self._iload, wanted)
 
     def _track_rois(self):
         il = self._iload
@@ -489,8 +511,7 @@ class Sensor:
                 idx = rec.spot_index
                 s = cand[idx]
                 self._tracks[role] = self._new_track(s, ae[idx], rec)
-            self._mode = "track"  # from the next cycle on
-            self._track_phase = 0
+            self._enter(Mode.TRACK)  # from the next cycle on
             self._range_estimate = self._preferred_range(
                 {r: t.range for r, t in self._tracks.items()}
             )
@@ -509,7 +530,7 @@ class Sensor:
     def _cycle_track(self, fg, bg, segments, spots, request):
         il = self._iload
         ae_all = self._spot_azel(spots) if spots.size else np.zeros((0, 2))
-        dt = PERIOD["track"]
+        dt = PERIOD[Mode.TRACK]
         for role, tr in self._tracks.items():
             n = getattr(il, role).n_reflectors
             assigned = drop_merged(tr, spots, associate(tr, spots, il.roi_margin_px))
@@ -611,7 +632,7 @@ class Sensor:
             # range (SRT preferred below srt_preferred_below_m).
             if self._confident_ranges:
                 self._range_estimate = self._preferred_range(self._confident_ranges)
-            self._mode = "acquisition"
+            self._enter(Mode.ACQUISITION)
         else:
             self._range_estimate = self._preferred_range(
                 {r: t.range for r, t in self._tracks.items()}
@@ -631,68 +652,4 @@ class Sensor:
         return self._solve(role, tr.azel, tr.range, tr)
 
     def _solve(self, role, ae, range_estimate, track=None):
-        """Pose of a tracked target from its identified spots (Az/El averaged over a pair;
-        a NaN row: that reflector is missing). Returns (R, t, q, tolerance angle, spots
-        used) or None."""
-        il = self._iload
-        target = getattr(il, role)
-        p = target.p_target
-        present = ~np.isnan(ae).any(axis=-1)
-        if target.n_reflectors == 4 and present.all():
-            # The target's triples in one batched call; the smallest tolerance angle wins.
-            tri = np.array(target.triples)
-            chk = np.array([target.check_of(t) for t in target.triples])
-            sols = inverse_perspective(
-                ae[tri], p[tri], range_estimate=range_estimate, check=(ae[chk], p[chk])
-            )
-            tol = np.where(sols.status == PoseStatus.OK, sols.tolerance_angle, np.inf)
-            k = int(np.argmin(tol))
-            if not tol[k] <= il.match_tolerance_rad:
-                return None
-            R_st, t_s, q, tol = (
-                sols.R_sensor_target[k],
-                sols.t_sensor[k],
-                sols.quaternion[k],
-                float(tol[k]),
-            )
-        elif target.n_reflectors == 4 and present.sum() == 3 and track is not None:
-            # Three of four: the root that keeps the missing reflector nearest where the
-            # last pose put it, and inside its ROI.
-            (miss,) = np.flatnonzero(~present)
-            tri = np.flatnonzero(present)
-            last = np.array(predict_azel(track.R, track.t, p[miss]))
-            sol = inverse_perspective(
-                ae[tri], p[tri], range_estimate=range_estimate, check=(last, p[miss])
-            )
-            reach = il.roi_margin_px / il.imager.fl
-            if sol.status != PoseStatus.OK or not sol.tolerance_angle <= reach:
-                return None
-            R_st, t_s, q, tol = sol.R_sensor_target, sol.t_sensor, sol.quaternion, float("nan")
-            az, el = predict_azel(R_st, t_s, p[miss])
-            x, y = azel_to_xy(az, el, il.imager)
-            shift = np.array([x, y]) - track.spots_xy[miss]
-            track.spots_xy[miss] += shift  # look for it where the pose says it is
-            track.boxes[miss] += np.round(np.concatenate([shift, shift])).astype(int)
-        elif target.n_reflectors == 3 and present.all():
-            check = None
-            if track is not None:
-                # Root choice by continuity: a point off the target's axis (so that roll
-                # moves it too), where the last pose put it, picks the root nearest that
-                # pose (no facing rule)
-                virtual = p.mean(axis=0) + np.array([-0.6, 0.5, 0.4])
-                check = (np.array(predict_azel(track.R, track.t, virtual)), virtual)
-            sol = inverse_perspective(ae, p, range_estimate=range_estimate, check=check)
-            if sol.status != PoseStatus.OK:
-                return None
-            if check is not None and not sol.tolerance_angle <= il.roi_margin_px / il.imager.fl:
-                return None
-            R_st, t_s, q, tol = sol.R_sensor_target, sol.t_sensor, sol.quaternion, float("nan")
-        else:
-            return None
-        rng = float(np.linalg.norm(t_s))
-        if abs(rng - range_estimate) > il.range_gate * range_estimate:
-            return None  # seed 002: target vectors outside 25% of the estimate are rejected
-        roll_limit = target.max_roll_rad
-        if roll_limit is not None and abs(euler_pyr_from_matrix(R_st)[2]) > roll_limit:
-            return None  # outside the target's roll envelope its pattern is not unique
-        return R_st, t_s, q, tol, int(present.sum())
+        return solve_target(self._iload, role, ae, range_estimate, track)

@@ -69,7 +69,9 @@ def gaussian_spots(shape, x, y, *, sigma, total):
     return image
 
 
-def synthetic_frame_pair(signal, *, common=None, offset=2.0, noise_dn=0.0, seed=None):
+def synthetic_frame_pair(
+    signal, *, common=None, offset=2.0, noise_dn=0.0, seed=None, noise_rois=None
+):
     """An 8-bit foreground/background pair whose difference holds ``signal``.
 
     Parameters
@@ -84,6 +86,9 @@ def synthetic_frame_pair(signal, *, common=None, offset=2.0, noise_dn=0.0, seed=
         Standard deviation of independent Gaussian noise added to each frame, DN.
     seed : int or numpy.random.Generator, optional
         The noise source; the same seed gives the same frames.
+    noise_rois : sequence of (x0, y0, x1, y1), optional
+        Draw the noise only inside these inclusive rectangles (the pixels a Track cycle
+        reads); elsewhere the frames are noiseless. Default: everywhere.
 
     Returns
     -------
@@ -107,9 +112,14 @@ def synthetic_frame_pair(signal, *, common=None, offset=2.0, noise_dn=0.0, seed=
     rng = np.random.default_rng(seed)
     fg = base + signal
     bg = base.copy()
-    if noise_dn > 0:
+    if noise_dn > 0 and noise_rois is None:
         fg += rng.normal(0.0, noise_dn, fg.shape)
         bg += rng.normal(0.0, noise_dn, bg.shape)
+    elif noise_dn > 0:
+        for x0, y0, x1, y1 in noise_rois:
+            win = (slice(int(y0), int(y1) + 1), slice(int(x0), int(x1) + 1))
+            fg[win] += rng.normal(0.0, noise_dn, fg[win].shape)
+            bg[win] += rng.normal(0.0, noise_dn, bg[win].shape)
     to_dn = lambda a: np.clip(np.rint(a), 0, 255).astype(np.uint8)  # noqa: E731
     return to_dn(fg), to_dn(bg)
 
@@ -173,12 +183,16 @@ class SpotFrameSource:
     noise_dn, offset_dn : float
         Frame noise and dark level, DN.
     extras : callable, optional
-        ``extras(time, rng) -> (x, y, total, fg_only)`` arrays of additional spots (sun
-        glints, hot pixels, the other target's reflections...). ``fg_only`` spots appear in
-        the foreground only, so differencing keeps them.
+        ``extras(time, rng) -> (x, y, total, fg_only[, sigma])`` arrays of additional spots
+        (sun glints, hot pixels, flares, the sun's disc, the other target's reflections...).
+        ``fg_only`` spots appear in the foreground only, so differencing keeps them;
+        ``sigma`` (pixels, per spot) defaults to ``sigma_px``.
     hidden : callable, optional
         ``hidden(time) -> set`` of (role, index) reflectors not drawn (occlusion).
     seed : int
+    roi_noise_only : bool
+        For requests with ROIs (Track), draw the noise only inside them: the sensor reads
+        nothing else, and a frame costs a fraction of a full one (campaigns).
     """
 
     def __init__(
@@ -193,6 +207,7 @@ class SpotFrameSource:
         extras=None,
         hidden=None,
         seed=0,
+        roi_noise_only=False,
     ):
         from avgsim.pipeline.azel import azel_to_xy
         from avgsim.pipeline.pose import predict_azel
@@ -202,6 +217,7 @@ class SpotFrameSource:
         self.sigma_px, self.total_dn = sigma_px, total_dn
         self.noise_dn, self.offset_dn = noise_dn, offset_dn
         self.extras, self.hidden = extras, hidden
+        self.roi_noise_only = bool(roi_noise_only)
         self.rng = np.random.default_rng(seed)
 
     def reflector_pixels(self, time):
@@ -217,7 +233,7 @@ class SpotFrameSource:
 
     def __call__(self, request):
         shape = (self.iload.rows, self.iload.cols)
-        xs, ys, totals, fg_only = [], [], [], []
+        xs, ys, totals, fg_only, sigmas = [], [], [], [], []
         hidden = self.hidden(request.time) if self.hidden else set()
         for role, xy in self.reflector_pixels(request.time).items():
             for k, (x, y) in enumerate(xy):
@@ -226,22 +242,33 @@ class SpotFrameSource:
                     ys.append(y)
                     totals.append(self.total_dn)
                     fg_only.append(True)
+                    sigmas.append(self.sigma_px)
         if self.extras is not None:
-            ex, ey, et, ef = self.extras(request.time, self.rng)
+            ex, ey, et, ef, *es = self.extras(request.time, self.rng)
             xs += list(ex)
             ys += list(ey)
             totals += list(et)
             fg_only += list(ef)
-        xs, ys, totals, fg_only = map(np.asarray, (xs, ys, totals, fg_only))
-        inside = (xs > -10) & (xs < shape[1] + 10) & (ys > -10) & (ys < shape[0] + 10)
+            sigmas += (
+                list(np.broadcast_to(es[0], np.shape(ex))) if es else [self.sigma_px] * len(ex)
+            )
+        xs, ys, totals, fg_only, sigmas = map(np.asarray, (xs, ys, totals, fg_only, sigmas))
+        reach = 10 + 4 * sigmas
+        inside = (xs > -reach) & (xs < shape[1] + reach) & (ys > -reach) & (ys < shape[0] + reach)
         fgo = inside & fg_only.astype(bool)
         both = inside & ~fg_only.astype(bool)
-        signal = gaussian_spots(shape, xs[fgo], ys[fgo], sigma=self.sigma_px, total=totals[fgo])
+        signal = gaussian_spots(shape, xs[fgo], ys[fgo], sigma=sigmas[fgo], total=totals[fgo])
         common = (
-            gaussian_spots(shape, xs[both], ys[both], sigma=self.sigma_px, total=totals[both])
+            gaussian_spots(shape, xs[both], ys[both], sigma=sigmas[both], total=totals[both])
             if both.any()
             else None
         )
+        rois = getattr(request, "rois", None) if self.roi_noise_only else None
         return synthetic_frame_pair(
-            signal, common=common, offset=self.offset_dn, noise_dn=self.noise_dn, seed=self.rng
+            signal,
+            common=common,
+            offset=self.offset_dn,
+            noise_dn=self.noise_dn,
+            seed=self.rng,
+            noise_rois=rois,
         )

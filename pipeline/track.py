@@ -1,5 +1,7 @@
-"""Track mode's bookkeeping: what it remembers per target, and which spot is which reflector
-from one 10 Hz cycle to the next (docs/flight-sensor.md, "Track").
+"""Track mode apart from the mode machine (pipeline/sensor.py): what it remembers per target,
+which spot is which reflector from one 10 Hz cycle to the next, the pose solve of a tracked
+target, and where a tracked target says the other one must be (the hand-over)
+(docs/flight-sensor.md, "Track").
 
 Seed 002 says Track images ROIs around where the spots were and averages every other cycle
 before solving; how a spot is associated with its reflector, and what a transient does to
@@ -25,7 +27,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["MERGE_SIZE", "MERGE_SUM", "TargetTrack", "associate", "drop_merged", "pair_average"]
+from avgsim.pipeline.attitude import euler_pyr_from_matrix
+from avgsim.pipeline.azel import azel_to_xy
+from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
+
+__all__ = [
+    "MERGE_SIZE",
+    "MERGE_SUM",
+    "TargetTrack",
+    "associate",
+    "drop_merged",
+    "pair_average",
+    "predicted_boxes",
+    "solve_target",
+]
 
 #: A spot whose total intensity grew by this factor more than its siblings' (median) since
 #: its reflector was last trusted is a merge.
@@ -133,3 +148,95 @@ def pair_average(pair):
     out = 0.5 * (a + b)
     out = np.where(np.isnan(a), b, out)
     return np.where(np.isnan(b), a, out)
+
+
+def solve_target(il, role, ae, range_estimate, track=None):
+    """Pose of a tracked target (``role`` of the ILOAD ``il``) from its identified spots:
+    Az/El (n, 2) averaged over a pair, a NaN row where a reflector is missing. The target's
+    triples with their check reflectors; three of four by continuity with ``track``; a
+    three-reflector target by continuity (an off-axis point where the last pose put it).
+    The range gate and the roll envelope apply. Returns (R, t, q, tolerance angle, spots
+    used) or None."""
+    target = getattr(il, role)
+    p = target.p_target
+    present = ~np.isnan(ae).any(axis=-1)
+    if target.n_reflectors == 4 and present.all():
+        # The target's triples in one batched call; the smallest tolerance angle wins.
+        tri = np.array(target.triples)
+        chk = np.array([target.check_of(t) for t in target.triples])
+        sols = inverse_perspective(
+            ae[tri], p[tri], range_estimate=range_estimate, check=(ae[chk], p[chk])
+        )
+        tol = np.where(sols.status == PoseStatus.OK, sols.tolerance_angle, np.inf)
+        k = int(np.argmin(tol))
+        if not tol[k] <= il.match_tolerance_rad:
+            return None
+        R_st, t_s, q, tol = (
+            sols.R_sensor_target[k],
+            sols.t_sensor[k],
+            sols.quaternion[k],
+            float(tol[k]),
+        )
+    elif target.n_reflectors == 4 and present.sum() == 3 and track is not None:
+        # Three of four: the root that keeps the missing reflector nearest where the
+        # last pose put it, and inside its ROI.
+        (miss,) = np.flatnonzero(~present)
+        tri = np.flatnonzero(present)
+        last = np.array(predict_azel(track.R, track.t, p[miss]))
+        sol = inverse_perspective(
+            ae[tri], p[tri], range_estimate=range_estimate, check=(last, p[miss])
+        )
+        reach = il.roi_margin_px / il.imager.fl
+        if sol.status != PoseStatus.OK or not sol.tolerance_angle <= reach:
+            return None
+        R_st, t_s, q, tol = sol.R_sensor_target, sol.t_sensor, sol.quaternion, float("nan")
+        az, el = predict_azel(R_st, t_s, p[miss])
+        x, y = azel_to_xy(az, el, il.imager)
+        shift = np.array([x, y]) - track.spots_xy[miss]
+        track.spots_xy[miss] += shift  # look for it where the pose says it is
+        track.boxes[miss] += np.round(np.concatenate([shift, shift])).astype(int)
+    elif target.n_reflectors == 3 and present.all():
+        check = None
+        if track is not None:
+            # Root choice by continuity: a point off the target's axis (so that roll
+            # moves it too), where the last pose put it, picks the root nearest that
+            # pose (no facing rule)
+            virtual = p.mean(axis=0) + np.array([-0.6, 0.5, 0.4])
+            check = (np.array(predict_azel(track.R, track.t, virtual)), virtual)
+        sol = inverse_perspective(ae, p, range_estimate=range_estimate, check=check)
+        if sol.status != PoseStatus.OK:
+            return None
+        if check is not None and not sol.tolerance_angle <= il.roi_margin_px / il.imager.fl:
+            return None
+        R_st, t_s, q, tol = sol.R_sensor_target, sol.t_sensor, sol.quaternion, float("nan")
+    else:
+        return None
+    rng = float(np.linalg.norm(t_s))
+    if abs(rng - range_estimate) > il.range_gate * range_estimate:
+        return None  # seed 002: target vectors outside 25% of the estimate are rejected
+    roll_limit = target.max_roll_rad
+    if roll_limit is not None and abs(euler_pyr_from_matrix(R_st)[2]) > roll_limit:
+        return None  # outside the target's roll envelope its pattern is not unique
+    return R_st, t_s, q, tol, int(present.sum())
+
+
+def predicted_boxes(track, il, roles, half_px=3):
+    """Where the targets ``roles`` of the ILOAD ``il`` must appear if ``track``'s pose is
+    right (the SRT and LRT Target Matrices share the target frame): a box of
+    ``half_px`` around each reflector's predicted pixel, ``{role: (n, 4) int}``, for the
+    targets whose every reflector falls inside the frame."""
+    out = {}
+    for role in roles:
+        az, el = predict_azel(track.R, track.t, getattr(il, role).p_target)
+        x, y = azel_to_xy(az, el, il.imager)
+        if not np.all((x >= 0) & (x <= il.cols - 1) & (y >= 0) & (y <= il.rows - 1)):
+            continue
+        out[role] = np.column_stack(
+            [
+                np.floor(x) - half_px,
+                np.floor(y) - half_px,
+                np.ceil(x) + half_px,
+                np.ceil(y) + half_px,
+            ]
+        ).astype(int)
+    return out

@@ -116,10 +116,8 @@ def azel_of(R, t, p):
 
 
 def spot_iload():
-    """The logic tests' ILOAD (tests/data/iload_spots.toml): the OE-like sensor with an OCT
-    that suits SpotFrameSource's drawn spots (fixed totals and widths at every range)."""
-    from pathlib import Path
+    """The logic tests' ILOAD (avgsim.pipeline.iload.spot_iload): the OE-like sensor with an
+    OCT that suits SpotFrameSource's drawn spots (fixed totals and widths at every range)."""
+    from avgsim.pipeline.iload import spot_iload as shipped
 
-    from avgsim.pipeline.iload import Iload
-
-    return Iload.from_toml((Path(__file__).parent / "data" / "iload_spots.toml").read_text())
+    return shipped()

@@ -1,0 +1,346 @@
+"""The sequence fault campaign: the flight sensor over many seeded approaches on drawn spots,
+each with one class of fault, and what it did (docs/flight-sensor.md, "Fault campaign").
+
+Each approach (``campaign_task``, one task of the sweep engine, so it runs on local
+workers or Dask and resumes) draws from its seed: the target set (OE-like or DART, both
+on ``spot_iload``), a closing trajectory inside 1.5-300 m (log-uniform start, 10 s, the
+attitude wandering up to 8 deg at up to 1 deg/s; tilt and roll offsets inside, or at the
+edge of, the envelope), and one fault class of ``FAULTS``:
+
+- ``none``;
+- ``glints``: 1-4 foreground-only spots of 300-3000 DN 3-15 px from random reflectors
+  (inside the ROIs), in each frame with probability 0.5;
+- ``hot_pixels``: 1-8 hot pixels 2-12 px from reflectors, saturated, in both exposures
+  (dark current does not know which laser is on), and cosmic-ray hits: single saturated
+  pixels in one foreground exposure (one frame in five) 2-12 px from a reflector;
+- ``occlusion``: one reflector hidden for 2-15 cycles;
+- ``dropout``: every reflector hidden for 1-20 cycles;
+- ``flare``: a saturated foreground flare (sigma 4 px) 10-60 px from the target for 1-5
+  cycles;
+- ``fov_edge``: the line of sight 7.2-7.9 deg off-axis (reflectors at the field's edge);
+- ``range_error``: the first Acquisition command's range 15-25% off;
+- ``sun``: the sun's disc in the field, saturated in both exposures, 40-200 px away.
+
+The host model (``HostModel``) re-sends Acquisition after 10 cycles without a target. A
+confident pose is wrong when its range is more than 5% or its attitude more than 5 deg
+from the truth (the approach table's ``wrong_pose``).
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+
+from avgsim.calibration.loop import WRONG_ATTITUDE_DEG, WRONG_RANGE, HostModel
+from avgsim.calibration.trajectory import approach
+
+__all__ = [
+    "FAULTS",
+    "OUTPUTS",
+    "TARGET_SETS",
+    "campaign_sweep",
+    "campaign_table",
+    "campaign_task",
+    "run_campaign",
+]
+
+FAULTS = (
+    "none",
+    "glints",
+    "hot_pixels",
+    "occlusion",
+    "dropout",
+    "flare",
+    "fov_edge",
+    "range_error",
+    "sun",
+)
+TARGET_SETS = ("oe", "dart")
+DURATION_S = 10.0
+
+OUTPUTS = (
+    "target_set",
+    "fault",
+    "start_range_m",
+    "end_range_m",
+    "frames",
+    "reports",
+    "confident_reports",
+    "confident_wrong",
+    "first_confident_cycle",
+    "reacquire_cycles",
+    "acquisition_frames",
+    "track_frames",
+    "host_commands",
+    "max_range_error_rel",
+    "max_attitude_error_deg",
+)
+
+
+def _attitude_error_deg(R_est, R):
+    c = np.clip((np.trace(R_est @ R.T) - 1.0) / 2.0, -1.0, 1.0)
+    return math.degrees(math.acos(c))
+
+
+def campaign_task(case, *, seed, duration_s=DURATION_S):
+    """One seeded approach with one fault class; returns the scalar outcomes of OUTPUTS
+    (``target_set`` and ``fault`` as indices into TARGET_SETS and FAULTS)."""
+    from avgsim.pipeline import messages as msg
+    from avgsim.pipeline.iload import spot_iload
+    from avgsim.pipeline.sensor import Sensor
+    from avgsim.pipeline.synthetic import SpotFrameSource
+
+    rng = np.random.default_rng(seed)
+    kind = int(rng.integers(len(TARGET_SETS)))
+    fault = FAULTS[int(case) % len(FAULTS)] if case >= 0 else FAULTS[rng.integers(len(FAULTS))]
+    il = spot_iload(TARGET_SETS[kind])
+    r0 = float(np.exp(rng.uniform(np.log(1.5 / 0.6), np.log(300.0))))
+    r1 = max(1.5, r0 * rng.uniform(0.6, 0.95))
+    edge = rng.random() < 0.3  # attitude at the envelope's edge
+    tilt = np.radians(rng.uniform(12.0, 16.0) if edge else rng.uniform(0.0, 10.0))
+    tilt_dir = rng.uniform(0, 2 * np.pi)
+    roll_max = 70.0 if TARGET_SETS[kind] == "dart" else 170.0
+    roll = np.radians(rng.uniform(-roll_max, roll_max))
+    if fault == "fov_edge":
+        off = np.radians(rng.uniform(7.2, 7.9))
+        a = rng.uniform(0, 2 * np.pi)
+        los = (off * np.cos(a), off * np.sin(a))
+    else:
+        los = tuple(np.radians(rng.uniform(-5.0, 5.0, 2)))
+    tr = approach(
+        r0,
+        r1,
+        duration_s,
+        los=los,
+        attitude=(tilt * np.cos(tilt_dir), tilt * np.sin(tilt_dir), roll),
+        seed=int(rng.integers(2**31)),
+    )
+    roles = {"srt": il.srt.n_reflectors, "lrt": il.lrt.n_reflectors}
+    every = {(role, k) for role, n in roles.items() for k in range(n)}
+    start, span = tr.start, duration_s
+    hidden_span, hidden_set = (math.inf, -math.inf), set()
+    if fault == "occlusion":
+        role = str(rng.choice(["srt", "lrt"]))
+        hidden_set = {(role, int(rng.integers(roles[role])))}
+        t0 = start + rng.uniform(1.0, 0.6 * span)
+        hidden_span = (t0, t0 + 0.1 * rng.integers(2, 16))
+    elif fault == "dropout":
+        hidden_set = every
+        t0 = start + rng.uniform(2.0, 0.6 * span)
+        hidden_span = (t0, t0 + 0.1 * rng.integers(1, 21))
+
+    def hidden(t):
+        return hidden_set if hidden_span[0] <= t < hidden_span[1] else set()
+
+    n_glints = int(rng.integers(1, 5))
+    n_hot = int(rng.integers(1, 9))
+    flare_t0 = start + rng.uniform(1.0, 0.8 * span)
+    flare_span = (flare_t0, flare_t0 + 0.1 * rng.integers(1, 6))
+    flare_off = rng.uniform(10, 60) * np.array([np.cos(a := rng.uniform(0, 7)), np.sin(a)])
+    sun_off = rng.uniform(40, 200) * np.array([np.cos(b := rng.uniform(0, 7)), np.sin(b)])
+
+    sigma = {"hot_pixels": 0.25, "flare": 4.0, "sun": 25.0}.get(fault, 1.2)
+
+    def extras(t, r):
+        px = np.vstack(list(src.reflector_pixels(t).values()))
+        x, y, total, fg = [], [], [], []
+        if fault == "glints":
+            for _ in range(n_glints):
+                if r.random() < 0.5:
+                    c = px[r.integers(len(px))] + r.uniform(3, 15) * r.choice([-1, 1], 2)
+                    x.append(c[0]), y.append(c[1]), total.append(r.uniform(300, 3000))
+                    fg.append(True)
+        elif fault == "hot_pixels":
+            for k in range(n_hot):  # fixed pixels beside reflectors (drawn once, below)
+                c = np.round(hot_pixels[k])
+                x.append(c[0]), y.append(c[1]), total.append(400.0), fg.append(False)
+            if r.random() < 0.2:  # a cosmic-ray hit, in the foreground only
+                c = np.round(px[r.integers(len(px))] + r.uniform(2, 12) * r.choice([-1, 1], 2))
+                x.append(c[0]), y.append(c[1]), total.append(400.0), fg.append(True)
+        elif fault == "flare" and flare_span[0] <= t < flare_span[1]:
+            c = px.mean(axis=0) + flare_off
+            x.append(c[0]), y.append(c[1]), total.append(3e5), fg.append(True)
+        elif fault == "sun":
+            c = px.mean(axis=0) + sun_off
+            x.append(c[0]), y.append(c[1]), total.append(5e8), fg.append(False)
+        return np.array(x), np.array(y), np.array(total), np.array(fg, bool), sigma
+
+    hot_offsets = rng.uniform(2, 12, (n_hot, 2)) * rng.choice([-1, 1], (n_hot, 2))
+    px0 = SpotFrameSource(il, tr).reflector_pixels(tr.start)
+    px0 = np.vstack(list(px0.values()))
+    hot_pixels = px0[np.arange(n_hot) % len(px0)] + hot_offsets  # fixed on the imager
+    src = SpotFrameSource(
+        il,
+        tr,
+        extras=extras if fault in ("glints", "hot_pixels", "flare", "sun") else None,
+        hidden=hidden,
+        noise_dn=float(rng.uniform(1.0, 3.0)),
+        seed=int(rng.integers(2**31)),
+        roi_noise_only=True,
+    )
+    true0 = float(tr.range(start))
+    est0 = true0 * (
+        1 + rng.choice([-1, 1]) * rng.uniform(0.15, 0.25)
+        if fault == "range_error"
+        else 1 + rng.uniform(-0.1, 0.1)
+    )
+    sensor = Sensor(il)
+    sensor.command(msg.AcquisitionCommand(range_estimate=est0))
+    host = HostModel(10, 0.05, seed=seed)
+    host_rng = host.rng()
+
+    out = dict.fromkeys(OUTPUTS, 0.0)
+    out.update(
+        target_set=kind,
+        fault=FAULTS.index(fault),
+        start_range_m=r0,
+        end_range_m=r1,
+        first_confident_cycle=math.nan,
+        reacquire_cycles=math.nan,
+        max_range_error_rel=0.0,
+        max_attitude_error_deg=0.0,
+    )
+    cycle, in_acq, t_prev = 0, 0, None
+    while True:
+        req = sensor.request()
+        t_abs = start + req.time
+        if t_abs > tr.end:
+            break
+        mode = sensor.mode
+        responses = sensor.step(*src(dataclasses.replace(req, time=t_abs)))
+        out["frames"] += 1
+        out["acquisition_frames"] += mode == "acquisition"
+        out["track_frames"] += mode == "track"
+        for r in responses:
+            if not isinstance(r, msg.TrackResponse):
+                continue
+            epoch = 0.5 * (t_prev + t_abs) if t_prev is not None else t_abs
+            R, t = tr(epoch)
+            true = float(np.linalg.norm(t))
+            out["reports"] += 1
+            any_found = False
+            for role in ("srt", "lrt"):
+                v = r.target(role)
+                if not v.found:
+                    continue
+                any_found = True
+                if not v.confidence:
+                    continue
+                out["confident_reports"] += 1
+                rel = abs(v.range - true) / true
+                att = _attitude_error_deg(v.R_sensor_target, R)
+                out["max_range_error_rel"] = max(out["max_range_error_rel"], rel)
+                out["max_attitude_error_deg"] = max(out["max_attitude_error_deg"], att)
+                out["confident_wrong"] += rel > WRONG_RANGE or att > WRONG_ATTITUDE_DEG
+                if math.isnan(out["first_confident_cycle"]):
+                    out["first_confident_cycle"] = cycle
+            if (
+                any_found
+                and fault == "dropout"
+                and t_abs >= hidden_span[1]
+                and math.isnan(out["reacquire_cycles"])
+            ):
+                out["reacquire_cycles"] = round((t_abs - hidden_span[1]) / 0.1)
+        in_acq = in_acq + 1 if sensor.mode == "acquisition" else 0
+        if in_acq >= host.reacquire_after_cycles:
+            sensor.command(
+                msg.AcquisitionCommand(range_estimate=host.estimate(tr.range(t_abs), host_rng))
+            )
+            out["host_commands"] += 1
+            in_acq = 0
+        t_prev = t_abs
+        cycle += 1
+    if fault == "dropout" and math.isnan(out["reacquire_cycles"]) and hidden_span[1] > tr.end:
+        out["reacquire_cycles"] = math.nan  # the approach ended inside the dropout
+    elif fault == "dropout" and math.isnan(out["reacquire_cycles"]):
+        out["reacquire_cycles"] = math.inf  # never re-acquired
+    return {k: float(v) for k, v in out.items()}
+
+
+def campaign_sweep(n_approaches, *, seed=0):
+    """The campaign as a Sweep: ``n_approaches`` cases, the fault classes in turn."""
+    from avgsim.calibration.sweep import Sweep
+
+    return Sweep(
+        name="fault campaign",
+        task="avgsim.calibration.campaign:campaign_task",
+        coords={"case": list(range(int(n_approaches)))},
+        outputs=OUTPUTS,
+        seed=int(seed),
+    )
+
+
+def campaign_table(ds):
+    """Per fault class and target set: the markdown table of docs/flight-sensor.md."""
+    fault = ds["fault"].values.astype(int)
+    kind = ds["target_set"].values.astype(int)
+    lines = [
+        "| fault | targets | approaches | frames | confident wrong | confident / reports "
+        "| first confidence (cycle, median / p99) | re-acquire (cycles, median / p99) "
+        "| time in Acquisition / Track |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+
+    def pct(a, q):
+        a = a[np.isfinite(a)]
+        return f"{np.percentile(a, q):.0f}" if a.size else "-"
+
+    for f, name in enumerate(FAULTS):
+        for k, tset in enumerate(TARGET_SETS):
+            m = (fault == f) & (kind == k)
+            if not m.any():
+                continue
+            sel = ds.isel(case=np.flatnonzero(m))
+            frames = float(sel["frames"].sum())
+            first = sel["first_confident_cycle"].values
+            re = sel["reacquire_cycles"].values
+            never = int(np.sum(np.isinf(re)))
+            reacq = f"{pct(re[np.isfinite(re)], 50)} / {pct(re[np.isfinite(re)], 99)}"
+            if name != "dropout":
+                reacq = "-"
+            elif never:
+                reacq += f" ({never} never)"
+            conf_frac = float(sel["confident_reports"].sum()) / max(float(sel["reports"].sum()), 1)
+            lines.append(
+                f"| {name} | {tset} | {int(m.sum())} | {frames:.0f} | "
+                f"{int(sel['confident_wrong'].sum())} | "
+                f"{conf_frac:.2f} | "
+                f"{pct(first, 50)} / {pct(first, 99)} ({int(np.sum(np.isnan(first)))} never) | "
+                f"{reacq} | "
+                f"{float(sel['acquisition_frames'].sum()) / frames:.2f} / "
+                f"{float(sel['track_frames'].sum()) / frames:.2f} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def run_campaign(out, n_approaches=1000, *, seed=0, workers=None, scheduler=None, progress=None):
+    """Run (or resume) the campaign into the folder ``out``: ``campaign.nc`` (one row per
+    approach, OUTPUTS, with the fault and target-set names as coordinates) and
+    ``summary.md`` (``campaign_table``). Returns the Dataset."""
+    from pathlib import Path
+
+    from avgsim.calibration.sweep import run_sweep
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ds = run_sweep(
+        campaign_sweep(n_approaches, seed=seed),
+        out / "campaign.nc",
+        workers=workers,
+        scheduler=scheduler,
+        tasks_per_worker=50,
+        checkpoint_every=50,
+        progress=progress,
+    )
+    ds = ds.assign_coords(
+        fault_name=("case", [FAULTS[int(f)] for f in ds["fault"].values]),
+        target_set_name=("case", [TARGET_SETS[int(k)] for k in ds["target_set"].values]),
+    )
+    frames = int(ds["frames"].sum())
+    wrong = int(ds["confident_wrong"].sum())
+    text = (
+        f"# avgsim campaign\n\n{n_approaches} seeded approaches on drawn spots (seed {seed}), "
+        f"{frames} frames; confident wrong poses: {wrong}.\n\n" + campaign_table(ds)
+    )
+    (out / "summary.md").write_text(text)
+    return ds

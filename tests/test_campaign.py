@@ -1,0 +1,80 @@
+"""A seeded subset of the sequence fault campaign (the full one: `avgsim campaign`,
+docs/flight-sensor.md): every fault class on both target sets, ~1,800 drawn frames, every
+confident pose checked against the trajectory's truth."""
+
+import math
+
+import numpy as np
+import pytest
+
+from avgsim.calibration.campaign import (
+    FAULTS,
+    OUTPUTS,
+    TARGET_SETS,
+    campaign_table,
+    campaign_task,
+    run_campaign,
+)
+
+
+@pytest.fixture(scope="module")
+def subset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("campaign")
+    return out, run_campaign(out, 2 * len(FAULTS), seed=7, workers=0)
+
+
+def test_no_confident_pose_is_wrong_under_any_fault(subset):
+    _, ds = subset
+    assert set(ds["fault_name"].values) == set(FAULTS)  # every class ran
+    assert int(ds["frames"].sum()) > 1500
+    assert int(ds["confident_wrong"].sum()) == 0
+    # not vacuous: most approaches reach Pattern Confidence, and errors are small
+    confident = np.isfinite(ds["first_confident_cycle"].values)
+    assert confident.sum() >= 0.6 * ds.sizes["case"]
+    assert float(ds["max_range_error_rel"].max()) < 0.05
+    assert float(ds["max_attitude_error_deg"].max()) < 5.0
+
+
+def test_the_summary_names_every_fault_and_the_run_resumes(subset):
+    out, ds = subset
+    text = (out / "summary.md").read_text()
+    for name in FAULTS:
+        assert f"| {name} |" in text
+    again = run_campaign(out, 2 * len(FAULTS), seed=7, workers=0)  # resumed: nothing to do
+    for k in OUTPUTS:
+        np.testing.assert_array_equal(again[k].values, ds[k].values)
+
+
+def test_same_seed_same_approach_and_faults_change_it():
+    a = campaign_task(4, seed=123)  # a dropout
+    assert a == campaign_task(4, seed=123)
+    assert FAULTS[int(a["fault"])] == "dropout"
+    b = campaign_task(0, seed=123)  # same draws, no fault
+    assert b["fault"] == 0 and b["target_set"] == a["target_set"]
+    assert b["start_range_m"] == a["start_range_m"]
+    # a dropout can only cost confidence, and it is recovered from (or the run ended in it)
+    assert a["confident_reports"] <= b["confident_reports"]
+    assert math.isnan(a["reacquire_cycles"]) or 0 <= a["reacquire_cycles"] < math.inf
+
+
+def test_table_counts_by_hand():
+    import xarray as xr
+
+    n = 4
+    data = {k: ("case", np.zeros(n)) for k in OUTPUTS}
+    ds = xr.Dataset(data, coords={"case": np.arange(n)})
+    ds["fault"][:] = [4, 4, 0, 0]
+    ds["target_set"][:] = [0, 0, 0, 1]
+    ds["frames"][:] = [100, 50, 10, 10]
+    ds["acquisition_frames"][:] = [40, 10, 10, 0]
+    ds["track_frames"][:] = [60, 40, 0, 10]
+    ds["reports"][:] = [30, 20, 0, 5]
+    ds["confident_reports"][:] = [15, 5, 0, 5]
+    ds["first_confident_cycle"][:] = [6, 8, np.nan, 6]
+    ds["reacquire_cycles"][:] = [2, np.inf, np.nan, np.nan]
+    lines = campaign_table(ds).splitlines()
+    dropout = next(line for line in lines if line.startswith("| dropout | oe |"))
+    # 150 frames; 20 of 50 reports confident; acquisition 50/150, track 100/150
+    assert "| 2 | 150 | 0 | 0.40 |" in dropout and "(1 never)" in dropout
+    assert dropout.endswith("| 0.33 / 0.67 |")
+    assert any(line.startswith(f"| none | {TARGET_SETS[1]} | 1 |") for line in lines)
