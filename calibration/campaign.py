@@ -18,7 +18,8 @@ edge of, the envelope), and one fault class of ``FAULTS``:
 - ``flare``: a saturated foreground flare (sigma 4 px) 10-60 px from the target for 1-5
   cycles;
 - ``fov_edge``: the line of sight 7.2-7.9 deg off-axis (reflectors at the field's edge);
-- ``range_error``: the first Acquisition command's range 15-25% off;
+- ``range_error``: the first Acquisition command's range 15-25% off, the truth inside the
+  gate as the sensor applies it (|R - R_est| <= 0.25 R_est);
 - ``sun``: the sun's disc in the field, saturated in both exposures, 40-200 px away.
 
 The host model (``HostModel``) re-sends Acquisition after 10 cycles without a target. A
@@ -64,13 +65,13 @@ OUTPUTS = (
     "start_range_m",
     "end_range_m",
     "frames",
-    "reports",
-    "confident_reports",
+    "found_rows",
+    "confident_rows",
     "confident_wrong",
-    "first_confident_cycle",
-    "reacquire_cycles",
-    "acquisition_frames",
-    "track_frames",
+    "first_confident_s",
+    "reacquire_s",
+    "acquisition_s",
+    "track_s",
     "host_commands",
     "max_range_error_rel",
     "max_attitude_error_deg",
@@ -87,7 +88,7 @@ def campaign_task(case, *, seed, duration_s=DURATION_S):
     (``target_set`` and ``fault`` as indices into TARGET_SETS and FAULTS)."""
     from avgsim.pipeline import messages as msg
     from avgsim.pipeline.iload import spot_iload
-    from avgsim.pipeline.sensor import Sensor
+    from avgsim.pipeline.sensor import PERIOD, Mode, Sensor
     from avgsim.pipeline.synthetic import SpotFrameSource
 
     rng = np.random.default_rng(seed)
@@ -179,11 +180,12 @@ def campaign_task(case, *, seed, duration_s=DURATION_S):
         roi_noise_only=True,
     )
     true0 = float(tr.range(start))
-    est0 = true0 * (
-        1 + rng.choice([-1, 1]) * rng.uniform(0.15, 0.25)
-        if fault == "range_error"
-        else 1 + rng.uniform(-0.1, 0.1)
+    # the range estimate: the truth within the gate as the sensor applies it,
+    # |R - R_est| <= 0.25 R_est (15-25% off for range_error, up to 10% otherwise)
+    g = rng.choice([-1, 1]) * (
+        rng.uniform(0.15, 0.25) if fault == "range_error" else rng.uniform(0, 0.1)
     )
+    est0 = true0 / (1.0 + g)
     sensor = Sensor(il)
     sensor.command(msg.AcquisitionCommand(range_estimate=est0))
     host = HostModel(10, 0.05, seed=seed)
@@ -195,8 +197,8 @@ def campaign_task(case, *, seed, duration_s=DURATION_S):
         fault=FAULTS.index(fault),
         start_range_m=r0,
         end_range_m=r1,
-        first_confident_cycle=math.nan,
-        reacquire_cycles=math.nan,
+        first_confident_s=math.nan,
+        reacquire_s=math.nan,
         max_range_error_rel=0.0,
         max_attitude_error_deg=0.0,
     )
@@ -209,38 +211,38 @@ def campaign_task(case, *, seed, duration_s=DURATION_S):
         mode = sensor.mode
         responses = sensor.step(*src(dataclasses.replace(req, time=t_abs)))
         out["frames"] += 1
-        out["acquisition_frames"] += mode == "acquisition"
-        out["track_frames"] += mode == "track"
+        out["acquisition_s"] += PERIOD[mode] if mode == Mode.ACQUISITION else 0.0
+        out["track_s"] += PERIOD[mode] if mode == Mode.TRACK else 0.0
         for r in responses:
             if not isinstance(r, msg.TrackResponse):
                 continue
             epoch = 0.5 * (t_prev + t_abs) if t_prev is not None else t_abs
             R, t = tr(epoch)
             true = float(np.linalg.norm(t))
-            out["reports"] += 1
             any_found = False
             for role in ("srt", "lrt"):
                 v = r.target(role)
                 if not v.found:
                     continue
                 any_found = True
+                out["found_rows"] += 1
                 if not v.confidence:
                     continue
-                out["confident_reports"] += 1
+                out["confident_rows"] += 1
                 rel = abs(v.range - true) / true
                 att = _attitude_error_deg(v.R_sensor_target, R)
                 out["max_range_error_rel"] = max(out["max_range_error_rel"], rel)
                 out["max_attitude_error_deg"] = max(out["max_attitude_error_deg"], att)
                 out["confident_wrong"] += rel > WRONG_RANGE or att > WRONG_ATTITUDE_DEG
-                if math.isnan(out["first_confident_cycle"]):
-                    out["first_confident_cycle"] = cycle
+                if math.isnan(out["first_confident_s"]):
+                    out["first_confident_s"] = t_abs - start
             if (
                 any_found
                 and fault == "dropout"
                 and t_abs >= hidden_span[1]
-                and math.isnan(out["reacquire_cycles"])
+                and math.isnan(out["reacquire_s"])
             ):
-                out["reacquire_cycles"] = round((t_abs - hidden_span[1]) / 0.1)
+                out["reacquire_s"] = t_abs - hidden_span[1]
         in_acq = in_acq + 1 if sensor.mode == "acquisition" else 0
         if in_acq >= host.reacquire_after_cycles:
             sensor.command(
@@ -250,10 +252,8 @@ def campaign_task(case, *, seed, duration_s=DURATION_S):
             in_acq = 0
         t_prev = t_abs
         cycle += 1
-    if fault == "dropout" and math.isnan(out["reacquire_cycles"]) and hidden_span[1] > tr.end:
-        out["reacquire_cycles"] = math.nan  # the approach ended inside the dropout
-    elif fault == "dropout" and math.isnan(out["reacquire_cycles"]):
-        out["reacquire_cycles"] = math.inf  # never re-acquired
+    if fault == "dropout" and math.isnan(out["reacquire_s"]) and hidden_span[1] < tr.end:
+        out["reacquire_s"] = math.inf  # never found again (NaN: the run ended in the dropout)
     return {k: float(v) for k, v in out.items()}
 
 
@@ -275,15 +275,15 @@ def campaign_table(ds):
     fault = ds["fault"].values.astype(int)
     kind = ds["target_set"].values.astype(int)
     lines = [
-        "| fault | targets | approaches | frames | confident wrong | confident / reports "
-        "| first confidence (cycle, median / p99) | re-acquire (cycles, median / p99) "
+        "| fault | targets | approaches | frames | confident wrong | confident / found rows "
+        "| first confidence (s, median / p99) | re-acquire after a dropout (s, median / p99) "
         "| time in Acquisition / Track |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
 
     def pct(a, q):
         a = a[np.isfinite(a)]
-        return f"{np.percentile(a, q):.0f}" if a.size else "-"
+        return f"{np.percentile(a, q):.1f}" if a.size else "-"
 
     for f, name in enumerate(FAULTS):
         for k, tset in enumerate(TARGET_SETS):
@@ -292,23 +292,22 @@ def campaign_table(ds):
                 continue
             sel = ds.isel(case=np.flatnonzero(m))
             frames = float(sel["frames"].sum())
-            first = sel["first_confident_cycle"].values
-            re = sel["reacquire_cycles"].values
-            never = int(np.sum(np.isinf(re)))
-            reacq = f"{pct(re[np.isfinite(re)], 50)} / {pct(re[np.isfinite(re)], 99)}"
-            if name != "dropout":
-                reacq = "-"
-            elif never:
-                reacq += f" ({never} never)"
-            conf_frac = float(sel["confident_reports"].sum()) / max(float(sel["reports"].sum()), 1)
+            first = sel["first_confident_s"].values
+            re = sel["reacquire_s"].values
+            reacq = "-"
+            if name == "dropout":
+                reacq = f"{pct(re, 50)} / {pct(re, 99)}"
+                if np.isinf(re).any():
+                    reacq += f" ({int(np.isinf(re).sum())} never)"
+            conf = float(sel["confident_rows"].sum()) / max(float(sel["found_rows"].sum()), 1)
+            total = float(sel["acquisition_s"].sum() + sel["track_s"].sum())
             lines.append(
                 f"| {name} | {tset} | {int(m.sum())} | {frames:.0f} | "
-                f"{int(sel['confident_wrong'].sum())} | "
-                f"{conf_frac:.2f} | "
+                f"{int(sel['confident_wrong'].sum())} | {conf:.2f} | "
                 f"{pct(first, 50)} / {pct(first, 99)} ({int(np.sum(np.isnan(first)))} never) | "
                 f"{reacq} | "
-                f"{float(sel['acquisition_frames'].sum()) / frames:.2f} / "
-                f"{float(sel['track_frames'].sum()) / frames:.2f} |"
+                f"{float(sel['acquisition_s'].sum()) / total:.2f} / "
+                f"{float(sel['track_s'].sum()) / total:.2f} |"
             )
     return "\n".join(lines) + "\n"
 

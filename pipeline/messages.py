@@ -239,8 +239,8 @@ TRACK_COLUMNS = (
 class TargetVector:
     """One target's row of a TrackResponse, by name (TRACK_COLUMNS; angles in radians).
 
-    ``check_lost``: found from three spots of a four-reflector target (no check
-    reflector, no tolerance angle; docs/flight-sensor.md, "Three of four").
+    ``check_lost(n_reflectors)``: found from three spots of a four-reflector target (no
+    check reflector, no tolerance angle; docs/flight-sensor.md, "Three of four").
     """
 
     found: bool
@@ -252,9 +252,10 @@ class TargetVector:
     tolerance_angle: float
     n_spots: int
 
-    @property
-    def check_lost(self):
-        return self.found and self.n_spots == 3 and bool(np.isnan(self.tolerance_angle))
+    def check_lost(self, n_reflectors):
+        """Solved without its check reflector: ``n_reflectors`` (the target's) is 4 and
+        the row used 3 spots."""
+        return bool(self.found and n_reflectors == 4 and self.n_spots == 3)
 
     @property
     def R_sensor_target(self):

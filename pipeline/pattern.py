@@ -229,9 +229,34 @@ def recognise(
         R, t = best_R, best_t
     else:
         triples = [(0, 1, 2)]
-        sol = inverse_perspective(ae, p, range_estimate=np.full(len(assign), range_estimate))
-        tol = np.where(sol.status == PoseStatus.OK, 0.0, np.inf)
-        R, t = sol.R_sensor_target, sol.t_sensor
+        # No check reflector: Newton from the estimate and from both ends of the range
+        # gate. Two different poses inside the gates mean another root of eq 16 fits the
+        # spots as well (a small target near the sensor, a poor range estimate): refused.
+        seeds = range_estimate * np.array([1.0, 1.0 - range_gate, 1.0 + range_gate])
+        sol = inverse_perspective(
+            ae[:, None], p, range_estimate=np.broadcast_to(seeds, (len(assign), 3))
+        )
+        Rs, ts = sol.R_sensor_target, sol.t_sensor  # (k, 3, ...)
+        with np.errstate(invalid="ignore"):
+            ok3 = sol.status == PoseStatus.OK
+            ok3 &= np.abs(np.linalg.norm(ts, axis=-1) - range_estimate) <= (
+                range_gate * range_estimate
+            )
+            ok3 &= _tilt(Rs, ts) <= max_tilt
+            if max_roll is not None:
+                safe = np.where(ok3[..., None, None], Rs, np.eye(3))
+                ok3 &= np.abs(euler_pyr_from_matrix(safe)[2]) <= max_roll
+        first = np.argmax(ok3, axis=1)
+        i = np.arange(len(assign))
+        R, t = Rs[i, first], ts[i, first]
+        tol = np.where(ok3.any(axis=1), 0.0, np.inf)
+        for j in range(3):  # a second, different root inside the gates: ambiguous
+            other = ok3[:, j] & ok3.any(axis=1)
+            dR = np.linalg.norm(Rs[:, j] - R, axis=(-2, -1))
+            dr = np.abs(np.linalg.norm(ts[:, j], axis=-1) - np.linalg.norm(t, axis=-1))
+            with np.errstate(invalid="ignore"):
+                differ = (dR > np.radians(1.0)) | (dr > 0.01 * np.linalg.norm(t, axis=-1))
+            tol = np.where(other & differ, np.inf, tol)
         best_triple = np.zeros(len(assign), int)
 
     rng = np.linalg.norm(t, axis=-1)

@@ -102,6 +102,26 @@ class ImagingRequest:
     rois: tuple | None = None
 
 
+#: A spot with this many saturated background pixels in its rectangle (grown by one pixel)
+#: is blinded; one or two are hot pixels (a hole in the spot, not a clipped spot).
+BLINDED_PIXELS = 3
+
+
+def _blinded(spots, bg):
+    """Spots on a saturated background: ``BLINDED_PIXELS`` or more pixels at 255 in the
+    background exposure inside their rectangle grown by one pixel. Where the background is
+    saturated the difference carries no information (a reflector's spot there is clipped
+    to whatever the saturation left of it: the sun's disc, a flare), so such a spot is not a
+    measurement. (m,) bool."""
+    out = np.zeros(spots.size, bool)
+    rows, cols = bg.shape
+    for i, s in enumerate(spots):
+        y0, y1 = max(int(s["y_min"]) - 1, 0), min(int(s["y_max"]) + 2, rows)
+        x0, x1 = max(int(s["x_min"]) - 1, 0), min(int(s["x_max"]) + 2, cols)
+        out[i] = int(np.count_nonzero(bg[y0:y1, x0:x1] == 255)) >= BLINDED_PIXELS
+    return out
+
+
 def merge_rois(rects, limit=4):
     """Merge rectangles until they are disjoint and at most ``limit`` (Track's four ROIs).
 
@@ -400,6 +420,8 @@ class Sensor:
         request = self.request()
         segments = line_segments(fg, bg, request.threshold, rois=request.rois)
         spots = group_spots(segments)
+        if self._mode in (Mode.ACQUISITION, Mode.TRACK) and spots.size:
+            spots = spots[~_blinded(spots, bg)]
         period = PERIOD[self._mode]
         handler = getattr(self, f"_cycle_{self._mode}")
         responses = handler(fg, bg, segments, spots, request)

@@ -13,6 +13,11 @@ it, is ours to design. The rules here:
   (one spot, a shifted centroid). A reflector whose spot grew in total intensity or pixel
   count, since it was last trusted, far more than its siblings' did (``MERGE_SUM``,
   ``MERGE_SIZE``) is treated as missing for the cycle: its centroid is not used.
+- **Jumps are dropped.** A spot of 9 pixels or more lying 0.3 px or more from where its
+  siblings' motion since the last cycle (a similarity: shift, scale and roll, least
+  squares) puts it (a glint arriving or leaving, a cosmic-ray hit) is treated as missing
+  for the cycle; real spots move together. Only between consecutive cycles in which the
+  reflector and two or more siblings were seen.
 - **Three of four.** A four-reflector target with one reflector missing (occluded, merged)
   is still solved from the other three, without a check reflector; the root is the one
   that puts the missing reflector nearest where the last pose had it, and it must put it
@@ -32,6 +37,7 @@ from avgsim.pipeline.azel import azel_to_xy
 from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
 
 __all__ = [
+    "JUMP_PX",
     "MERGE_SIZE",
     "MERGE_SUM",
     "TargetTrack",
@@ -48,6 +54,10 @@ MERGE_SUM = 1.5
 #: ... or whose pixel count grew by this factor more (plus MERGE_SIZE_SLACK pixels).
 MERGE_SIZE = 1.3
 MERGE_SIZE_SLACK = 3.0
+#: ... or whose centroid jumped this far (pixels) against its siblings' median motion in one
+#: 10 Hz cycle, for spots of at least JUMP_MIN_PIXELS pixels.
+JUMP_PX = 0.3
+JUMP_MIN_PIXELS = 9
 
 
 @dataclass
@@ -64,6 +74,7 @@ class TargetTrack:
     t: np.ndarray  # and t_sensor, m
     pending: list = field(default_factory=list)  # Az/El of the first cycle of a pair
     good_cycles: int = 0  # consecutive 10 Hz cycles with no edge spot and no excess rate
+    seen_last: np.ndarray | None = None  # (n,) bool: each reflector used in the last cycle
 
     @classmethod
     def from_spots(cls, spots, azel, R, t):
@@ -80,14 +91,36 @@ class TargetTrack:
         )
 
     def update(self, spots, assigned, azel):
-        """Take this cycle's spots of the reflectors with ``assigned >= 0``."""
+        """Take this cycle's spots of the reflectors with ``assigned >= 0``. The others
+        keep their last position, and their photometric baselines follow the siblings'
+        median growth, so a reflector that returns after a gap is compared with what it
+        would be now, not with what it was."""
         k = np.flatnonzero(assigned >= 0)
         s = spots[assigned[k]]
+        missing = np.flatnonzero(assigned < 0)
+        if missing.size and k.size:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                g_sum = np.median(np.asarray(s["sum_i"], float) / self.sums[k])
+                g_size = np.median(np.asarray(s["n_pixels"], float) / self.sizes[k])
+            if np.isfinite(g_sum) and np.isfinite(g_size):
+                self.sums[missing] *= g_sum
+                self.sizes[missing] *= g_size
         self.spots_xy[k] = np.column_stack([s["x_centroid"], s["y_centroid"]])
         self.boxes[k] = np.column_stack([s["x_min"], s["y_min"], s["x_max"], s["y_max"]])
         self.azel[k] = azel[k]
         self.sums[k] = s["sum_i"]
         self.sizes[k] = s["n_pixels"]
+        self.seen_last = assigned >= 0
+
+    def move_missing(self, k, x, y, azel):
+        """Reflector ``k`` is missing: look for it where the pose says it is, (x, y)
+        pixels, with its last rectangle's size, and take that Az/El for the rate check."""
+        half = 0.5 * (self.boxes[k, 2:] - self.boxes[k, :2])
+        self.spots_xy[k] = (x, y)
+        lo = np.floor(np.array([x, y]) - half).astype(int)
+        hi = np.ceil(np.array([x, y]) + half).astype(int)
+        self.boxes[k] = np.concatenate([lo, hi])
+        self.azel[k] = azel
 
 
 def associate(track, spots, margin_px):
@@ -127,18 +160,44 @@ def drop_merged(track, spots, assigned):
     with np.errstate(divide="ignore", invalid="ignore"):
         grow_sum = np.asarray(s["sum_i"], float) / track.sums[k]
         grow_size = np.asarray(s["n_pixels"], float) / track.sizes[k]
-    flagged = np.zeros(k.size, bool)
+    xy = np.column_stack([s["x_centroid"], s["y_centroid"]])
+    seen = np.ones(len(assigned), bool) if track.seen_last is None else track.seen_last
+    grown = np.zeros(k.size, bool)
+    jump = np.full(k.size, np.nan)
     for i in range(k.size):
         others = np.delete(np.arange(k.size), i)
         sum_ref = np.median(grow_sum[others])
         size_ref = np.median(grow_size[others])
-        flagged[i] = grow_sum[i] > MERGE_SUM * sum_ref or s["n_pixels"][i] > (
+        grown[i] = grow_sum[i] > MERGE_SUM * sum_ref or s["n_pixels"][i] > (
             MERGE_SIZE * size_ref * track.sizes[k[i]] + MERGE_SIZE_SLACK
         )
+        # the distance from where the siblings' motion since the last cycle (a
+        # similarity: shift, scale, roll) puts it: a glint coming or going. Only between
+        # consecutive cycles in which it and two siblings were seen, and for spots big
+        # enough that pixel phase does not move their centroids that much.
+        sib = others[seen[k[others]]]
+        if seen[k[i]] and sib.size >= 2 and s["n_pixels"][i] >= JUMP_MIN_PIXELS:
+            jump[i] = _similarity_residual(
+                track.spots_xy[k[sib]], xy[sib], track.spots_xy[k[i]], xy[i]
+            )
     out = assigned.copy()
-    if flagged.sum() == 1:  # one outlier among siblings that agree; more: no judgement
-        out[k[flagged]] = -1
+    if grown.sum() == 1:  # one outlier among siblings that agree; more: no judgement
+        out[k[grown]] = -1
+    elif not grown.any() and np.isfinite(jump).any() and np.nanmax(jump) > JUMP_PX:
+        # the largest jump: a corrupted spot also pulls its siblings' fits a little
+        out[k[int(np.nanargmax(jump))]] = -1
     return out
+
+
+def _similarity_residual(a, b, a_k, b_k):
+    """Distance (pixels) between point k's new position ``b_k`` and where the similarity
+    (shift, scale, rotation) that best maps the points ``a`` onto ``b`` puts ``a_k``."""
+    za, zb = a[:, 0] + 1j * a[:, 1], b[:, 0] + 1j * b[:, 1]
+    ca, cb = za - za.mean(), zb - zb.mean()
+    den = np.sum(np.abs(ca) ** 2)
+    m = np.sum(cb * np.conj(ca)) / den if den > 0 else 1.0
+    pred = m * (complex(a_k[0], a_k[1]) - za.mean()) + zb.mean()
+    return float(abs(pred - complex(b_k[0], b_k[1])))
 
 
 def pair_average(pair):
@@ -190,11 +249,6 @@ def solve_target(il, role, ae, range_estimate, track=None):
         if sol.status != PoseStatus.OK or not sol.tolerance_angle <= reach:
             return None
         R_st, t_s, q, tol = sol.R_sensor_target, sol.t_sensor, sol.quaternion, float("nan")
-        az, el = predict_azel(R_st, t_s, p[miss])
-        x, y = azel_to_xy(az, el, il.imager)
-        shift = np.array([x, y]) - track.spots_xy[miss]
-        track.spots_xy[miss] += shift  # look for it where the pose says it is
-        track.boxes[miss] += np.round(np.concatenate([shift, shift])).astype(int)
     elif target.n_reflectors == 3 and present.all():
         check = None
         if track is not None:
@@ -217,6 +271,12 @@ def solve_target(il, role, ae, range_estimate, track=None):
     roll_limit = target.max_roll_rad
     if roll_limit is not None and abs(euler_pyr_from_matrix(R_st)[2]) > roll_limit:
         return None  # outside the target's roll envelope its pattern is not unique
+    if track is not None and not present.all():
+        # look for the missing reflector where this pose says it is
+        (miss,) = np.flatnonzero(~present)
+        az, el = predict_azel(R_st, t_s, p[miss])
+        x, y = azel_to_xy(az, el, il.imager)
+        track.move_missing(miss, float(x), float(y), (float(az), float(el)))
     return R_st, t_s, q, tol, int(present.sum())
 
 

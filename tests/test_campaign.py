@@ -29,7 +29,7 @@ def test_no_confident_pose_is_wrong_under_any_fault(subset):
     assert int(ds["frames"].sum()) > 1500
     assert int(ds["confident_wrong"].sum()) == 0
     # not vacuous: most approaches reach Pattern Confidence, and errors are small
-    confident = np.isfinite(ds["first_confident_cycle"].values)
+    confident = np.isfinite(ds["first_confident_s"].values)
     assert confident.sum() >= 0.6 * ds.sizes["case"]
     assert float(ds["max_range_error_rel"].max()) < 0.05
     assert float(ds["max_attitude_error_deg"].max()) < 5.0
@@ -53,8 +53,8 @@ def test_same_seed_same_approach_and_faults_change_it():
     assert b["fault"] == 0 and b["target_set"] == a["target_set"]
     assert b["start_range_m"] == a["start_range_m"]
     # a dropout can only cost confidence, and it is recovered from (or the run ended in it)
-    assert a["confident_reports"] <= b["confident_reports"]
-    assert math.isnan(a["reacquire_cycles"]) or 0 <= a["reacquire_cycles"] < math.inf
+    assert a["confident_rows"] <= b["confident_rows"]
+    assert math.isnan(a["reacquire_s"]) or 0 <= a["reacquire_s"] < math.inf
 
 
 def test_table_counts_by_hand():
@@ -66,15 +66,16 @@ def test_table_counts_by_hand():
     ds["fault"][:] = [4, 4, 0, 0]
     ds["target_set"][:] = [0, 0, 0, 1]
     ds["frames"][:] = [100, 50, 10, 10]
-    ds["acquisition_frames"][:] = [40, 10, 10, 0]
-    ds["track_frames"][:] = [60, 40, 0, 10]
-    ds["reports"][:] = [30, 20, 0, 5]
-    ds["confident_reports"][:] = [15, 5, 0, 5]
-    ds["first_confident_cycle"][:] = [6, 8, np.nan, 6]
-    ds["reacquire_cycles"][:] = [2, np.inf, np.nan, np.nan]
+    ds["acquisition_s"][:] = [8.0, 2.0, 2.0, 0.0]
+    ds["track_s"][:] = [6.0, 4.0, 0.0, 1.0]
+    ds["found_rows"][:] = [30, 20, 0, 5]
+    ds["confident_rows"][:] = [15, 5, 0, 5]
+    ds["first_confident_s"][:] = [0.6, 0.8, np.nan, 0.6]
+    ds["reacquire_s"][:] = [0.2, np.inf, np.nan, np.nan]
     lines = campaign_table(ds).splitlines()
     dropout = next(line for line in lines if line.startswith("| dropout | oe |"))
-    # 150 frames; 20 of 50 reports confident; acquisition 50/150, track 100/150
+    # 150 frames; 20 of 50 found rows confident; Acquisition 10 s of 20, Track 10 s of 20
     assert "| 2 | 150 | 0 | 0.40 |" in dropout and "(1 never)" in dropout
-    assert dropout.endswith("| 0.33 / 0.67 |")
+    assert "| 0.7 / 0.8 (0 never) |" in dropout
+    assert dropout.endswith("| 0.50 / 0.50 |")
     assert any(line.startswith(f"| none | {TARGET_SETS[1]} | 1 |") for line in lines)

@@ -166,10 +166,11 @@ def test_one_reflector_missing_keeps_track_from_three():
         ]
         assert during and all(v.found for v in during), (role, k)
         # the wire row says the same as the accessor: 3 spots, no tolerance angle
-        assert all(v.check_lost and v.n_spots == 3 and not v.confidence for v in during)
+        assert all(v.check_lost(4) and np.isnan(v.tolerance_angle) for v in during)
+        assert not any(v.confidence for v in during)
         last = [r.target(role) for t, _, r in rows if isinstance(r, msg.TrackResponse)][-1]
         assert last.found and last.confidence and last.n_spots == 4, (role, k)
-        assert not last.check_lost and last.tolerance_angle >= 0
+        assert not last.check_lost(4) and last.tolerance_angle >= 0
         wrong = [c for c in confident_rows(rows, pose) if c[2] > 0.02 or c[3] > np.radians(1)]
         assert not wrong, (role, k, wrong)
 
