@@ -137,6 +137,7 @@ def recognise(
     companion=None,
     companion_radius=None,
     candidates=None,
+    companion_min=1,
 ):
     """Identify a target's reflectors among candidate spots and solve its pose.
 
@@ -172,6 +173,8 @@ def recognise(
         Target-frame positions of reflectors that must also appear near their predicted
         place (the SRT for the LRT: seed 002's extra SRT spot). At least one spot, of any
         size, must lie within ``companion_radius`` radians of one of them.
+    companion_min : int
+        How many companion reflectors must have a spot at their place (default one).
     candidates : (m,) bool array_like, optional
         Spots that may be the target's reflectors (default: all). The others still count
         as companions: Track's pickup of the LRT near where the tracked SRT predicts it
@@ -279,7 +282,7 @@ def recognise(
             ang = np.arccos(np.clip(all_u @ pu.T, -1, 1))
             ang[cand[assign[k]]] = np.inf  # the target's own spots do not count
             explained[k] = int(np.sum(np.any(ang <= radius, axis=0)))
-            good[k] = explained[k] > 0
+            good[k] = explained[k] >= max(int(companion_min), 1)
     if not good.any():
         return _not_found(n, "no pattern passes the checks")
     # The assignments that explain the most companion reflectors compete; the others (a

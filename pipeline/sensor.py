@@ -495,6 +495,16 @@ class Sensor:
             extent = float(np.max(np.linalg.norm(srt - srt.mean(axis=0), axis=-1)))
             kwargs["companion"] = srt
             kwargs["companion_radius"] = max(5 * il.match_tolerance_rad, extent / range_estimate)
+            if target.n_reflectors == 3:
+                # no check reflector: the companion is the only verification, so where the
+                # SRT's spots are resolved (8 px apart or more) every one must be there
+                sep = min(
+                    np.linalg.norm(srt[i] - srt[j])
+                    for i in range(len(srt))
+                    for j in range(i + 1, len(srt))
+                )
+                if sep / range_estimate * il.imager.fl >= 8.0:
+                    kwargs["companion_min"] = len(srt)
         return recognise(
             target,
             ae,
@@ -518,6 +528,12 @@ class Sensor:
             status[role] = "found" if rec.found else rec.reason
             if rec.found:
                 found[role] = rec
+        if len(found) == 2:
+            a, b = found["srt"], found["lrt"]
+            if not self._agree(a.R_sensor_target, a.t_sensor, b.R_sensor_target, b.t_sensor):
+                # one target frame, two poses: neither is trusted
+                found = {}
+                status = dict.fromkeys(status, "the targets' poses disagree")
         response = msg.AcquisitionResponse(
             time=self._time,
             range_estimate=self._range_estimate,
@@ -542,6 +558,17 @@ class Sensor:
     @staticmethod
     def _new_track(s, ae, rec):
         return TargetTrack.from_spots(s, ae, rec.R_sensor_target, rec.t_sensor)
+
+    #: SRT and LRT poses agree (they describe one target frame) within these.
+    AGREE_RANGE, AGREE_ATTITUDE_RAD = 0.03, np.radians(10.0)
+
+    @classmethod
+    def _agree(cls, R_a, t_a, R_b, t_b):
+        ra, rb = float(np.linalg.norm(t_a)), float(np.linalg.norm(t_b))
+        cos = np.clip((np.trace(R_a @ R_b.T) - 1.0) / 2.0, -1.0, 1.0)
+        return abs(ra - rb) <= cls.AGREE_RANGE * max(ra, rb) and np.arccos(cos) <= (
+            cls.AGREE_ATTITUDE_RAD
+        )
 
     def _preferred_range(self, ranges):
         if "srt" in ranges and "lrt" in ranges:
@@ -620,6 +647,21 @@ class Sensor:
                 tol,
                 float(n_used),
             ]
+        solved = [r for r in self._tracks if r not in lost]
+        if len(solved) == 2:
+            a, b = (self._tracks[r] for r in ("srt", "lrt"))
+            if not self._agree(a.R, a.t, b.R, b.t):
+                # the two targets share the target frame: poses that disagree cannot both
+                # be right. Keep a confident one against one that is not; otherwise
+                # neither (when in doubt, no target)
+                conf = {r: rows[0 if r == "srt" else 1, 1] > 0 for r in ("srt", "lrt")}
+                drops = [r for r in ("srt", "lrt") if not conf[r]] if any(conf.values()) else []
+                drops = drops if len(drops) == 1 else ["srt", "lrt"]
+                for drop in drops:
+                    lost.append(drop)
+                    rows[0 if drop == "srt" else 1] = 0.0
+                    rows[0 if drop == "srt" else 1, 2:10] = np.nan
+                    confident_now.pop(drop, None)
         if confident_now:
             # seed 002: after a loss, "the last range in which one of the two targets was
             # tracked with a Pattern Confidence flag set" (SRT preferred below 10 m when

@@ -59,7 +59,7 @@ def test_acquisition_after_a_loss_starts_from_the_last_confident_range():
     come back."""
     pose = closing(30.0, 1.0)
     hide = {"set": set()}
-    src = SpotFrameSource(IL, pose, hidden=lambda t: hide["set"], seed=11)
+    src = SpotFrameSource(IL, pose, hidden=lambda t: hide["set"], seed=11, roi_noise_only=True)
     s = Sensor(IL)
     s.command(msg.AcquisitionCommand(range_estimate=30.0))
     rows = fly(s, src, 3.0)
@@ -86,7 +86,7 @@ def test_a_target_lost_while_the_other_is_tracked_is_picked_up_again():
     reported confidently wrong."""
     pose = closing(26.0, 0.3)
     hide = {"set": set()}
-    src = SpotFrameSource(IL, pose, hidden=lambda t: hide["set"], seed=12)
+    src = SpotFrameSource(IL, pose, hidden=lambda t: hide["set"], seed=12, roi_noise_only=True)
     s = Sensor(IL)
     s.command(msg.AcquisitionCommand(range_estimate=26.0))
     rows = fly(s, src, 2.0)
@@ -128,7 +128,7 @@ def test_glints_inside_the_rois_do_not_drop_track():
         ]
     ):
         pose = closing(22.0, 0.2)
-        src = SpotFrameSource(IL, pose, seed=20 + seed)
+        src = SpotFrameSource(IL, pose, seed=20 + seed, roi_noise_only=True)
         src.extras = glint_near(src, role, k, off, lambda t, a=span: a[0] <= t < a[1])
         s = Sensor(IL)
         s.command(msg.AcquisitionCommand(range_estimate=22.0))
@@ -148,7 +148,9 @@ def test_one_reflector_missing_keeps_track_from_three():
     for seed, (role, k, r0) in enumerate(cases):
         pose = closing(r0, 0.5)
         hide = {"set": set()}
-        src = SpotFrameSource(IL, pose, hidden=lambda t, h=hide: h["set"], seed=40 + seed)
+        src = SpotFrameSource(
+            IL, pose, hidden=lambda t, h=hide: h["set"], seed=40 + seed, roi_noise_only=True
+        )
         s = Sensor(IL)
         s.command(msg.AcquisitionCommand(range_estimate=r0))
         rows = fly(s, src, 2.0)
@@ -188,7 +190,7 @@ def test_the_host_re_sends_acquisition_when_the_sensor_cannot_recover():
         return EVERY if tr.start + 2.0 <= t < tr.start + 6.0 else set()
 
     def fly_with(host):
-        src = SpotFrameSource(IL, tr, hidden=hidden, seed=7)
+        src = SpotFrameSource(IL, tr, hidden=hidden, seed=7, roi_noise_only=True)
         return run_approach(tr, src, Sensor(IL), host=host)
 
     back = tr.start + 6.0

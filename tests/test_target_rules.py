@@ -89,7 +89,9 @@ def test_dart_acquires_within_two_cycles_and_tracks_by_continuity():
     )
     slow, wrong, confident, merged = [], 0, 0, 0
     for k in range(len(R)):
-        src = SpotFrameSource(DART, lambda time, k=k: (R[k], t[k]), sigma_px=0.8, seed=k)
+        src = SpotFrameSource(
+            DART, lambda time, k=k: (R[k], t[k]), sigma_px=0.8, seed=k, roi_noise_only=True
+        )
         px = src.reflector_pixels(0.0)
         if np.min(np.linalg.norm(px["srt"][:, None] - px["lrt"][None], axis=-1)) < 6.0:
             merged += 1
