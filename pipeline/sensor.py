@@ -102,22 +102,23 @@ class ImagingRequest:
     rois: tuple | None = None
 
 
-#: A spot with this many saturated background pixels in its rectangle (grown by one pixel)
-#: is blinded; one or two are hot pixels (a hole in the spot, not a clipped spot).
+#: A spot with this many saturated background pixels inside its rectangle is blinded; one
+#: or two are hot pixels (a hole in the spot, not a clipped spot).
 BLINDED_PIXELS = 3
 
 
 def _blinded(spots, bg):
     """Spots on a saturated background: ``BLINDED_PIXELS`` or more pixels at 255 in the
-    background exposure inside their rectangle grown by one pixel. Where the background is
+    background exposure inside their rectangle (a saturated surface merely beside a spot,
+    the sunlit face next to a small spot at 100 m, is not counted). Where the background is
     saturated the difference carries no information (a reflector's spot there is clipped
     to whatever the saturation left of it: the sun's disc, a flare), so such a spot is not a
     measurement. (m,) bool."""
     out = np.zeros(spots.size, bool)
     rows, cols = bg.shape
     for i, s in enumerate(spots):
-        y0, y1 = max(int(s["y_min"]) - 1, 0), min(int(s["y_max"]) + 2, rows)
-        x0, x1 = max(int(s["x_min"]) - 1, 0), min(int(s["x_max"]) + 2, cols)
+        y0, y1 = max(int(s["y_min"]), 0), min(int(s["y_max"]) + 1, rows)
+        x0, x1 = max(int(s["x_min"]), 0), min(int(s["x_max"]) + 1, cols)
         out[i] = int(np.count_nonzero(bg[y0:y1, x0:x1] == 255)) >= BLINDED_PIXELS
     return out
 
