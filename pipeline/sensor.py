@@ -561,7 +561,7 @@ class Sensor:
         return TargetTrack.from_spots(s, ae, rec.R_sensor_target, rec.t_sensor)
 
     #: SRT and LRT poses agree (they describe one target frame) within these.
-    AGREE_RANGE, AGREE_ATTITUDE_RAD = 0.03, np.radians(10.0)
+    AGREE_RANGE, AGREE_ATTITUDE_RAD = 0.03, np.radians(5.0)
 
     @classmethod
     def _agree(cls, R_a, t_a, R_b, t_b):
