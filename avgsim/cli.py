@@ -1,5 +1,6 @@
 """The avgsim command line."""
 
+import contextlib
 import os
 import platform
 import time
@@ -96,6 +97,19 @@ def cycle(
         f"{c.mean_intensity:.1f} DN, X {c.x_centroid:.3f}, Y {c.y_centroid:.3f}, "
         f"Az {np.degrees(caz):.4f} deg, El {np.degrees(cel):.4f} deg"
     )
+
+
+@contextlib.contextmanager
+def _sweep_bar(label, unit, total=None):
+    """A progress bar for a sweep; yields the ``progress(done, total)`` callback."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(
+        TextColumn(f"[bold]{label}"), BarColumn(),
+        TextColumn(f"{{task.completed}}/{{task.total}} {unit}"), TimeElapsedColumn(),
+    ) as bar:  # fmt: skip
+        task = bar.add_task(label, total=total)
+        yield lambda done, n: bar.update(task, completed=done, total=n)
 
 
 def _fail(message):
@@ -631,13 +645,7 @@ def campaign(
 
     if out.exists() and not out.is_dir():
         _fail(f"campaign: {out} exists and is not a folder")
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    with Progress(
-        TextColumn("[bold]campaign"), BarColumn(),
-        TextColumn("{task.completed}/{task.total} approaches"), TimeElapsedColumn(),
-    ) as bar:  # fmt: skip
-        task = bar.add_task("campaign", total=approaches)
+    with _sweep_bar("campaign", "approaches", approaches) as progress:
         try:
             ds = run_campaign(
                 out,
@@ -645,7 +653,7 @@ def campaign(
                 seed=seed,
                 workers=workers,
                 scheduler=scheduler,
-                progress=lambda d, n: bar.update(task, completed=d, total=n),
+                progress=progress,
             )
         except SweepError as e:
             _fail(f"campaign: {e}")
@@ -698,13 +706,7 @@ def tilt(
         _fail("tilt: ranges must be > 0 and tilts >= 0")
     if out.exists() and not out.is_dir():
         _fail(f"tilt: {out} exists and is not a folder")
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    with Progress(
-        TextColumn("[bold]tilt"), BarColumn(), TextColumn("{task.completed}/{task.total} poses"),
-        TimeElapsedColumn(),
-    ) as bar:  # fmt: skip
-        task = bar.add_task("tilt", total=None)
+    with _sweep_bar("tilt", "poses") as progress:
         try:
             tilt_study(
                 out,
@@ -713,7 +715,7 @@ def tilt(
                 seed=seed,
                 workers=workers,
                 scheduler=scheduler,
-                progress=lambda d, n: bar.update(task, completed=d, total=n),
+                progress=progress,
                 **grid,
             )
         except SweepError as e:
