@@ -140,10 +140,10 @@ def _fail(message):
 #: What each run command writes into its folder (``--overwrite`` removes exactly these).
 APPROACH_FILES = (
     "cycles.csv", "cycles.parquet", "summary.md", "range.png", "errors.png", "modes.png",
-    "spots.png", "config.toml", "trajectory.csv", "timing.json", "frames",
+    "spots.png", "config.toml", "sensor.toml", "trajectory.csv", "timing.json", "frames",
 )  # fmt: skip
-RENDER_FILES = ("layers.exr", "fg.png", "bg.png", "preview.png")
-LENS_FILES = ("summary.md", "lens.png", "fitted-*.cameramodel")
+RENDER_FILES = ("layers.exr", "fg.png", "bg.png", "preview.png", "sensor.toml")
+LENS_FILES = ("summary.md", "lens.png", "fitted-*.cameramodel", "sensor.toml")
 
 
 def _out_folder(command, out, *, run_files=None, overwrite=False):
@@ -285,6 +285,30 @@ SchedulerOption = Annotated[
 ]
 ResumedOut = Annotated[Path, typer.Option(help="Output folder (a run there is resumed).")]
 
+#: The sensor description every simulating command reads.
+SensorOption = Annotated[
+    str | None,
+    typer.Option(
+        help="Sensor description TOML (camera, imager, lasers, ILOAD, targets; "
+        "docs/sensor.md), or a shipped one: oe (the default), dart. `avgsim sensor show` "
+        "prints it.",
+    ),
+]
+
+
+def _sensor(command, value):
+    """The sensor description of ``--sensor`` (default: the shipped one), or a usage error
+    listing every problem of the file."""
+    from avgsim.calibration.description import SensorDescriptionError, default_sensor, load_sensor
+
+    if value is None:
+        return default_sensor()
+    try:
+        return load_sensor(value)
+    except SensorDescriptionError as e:
+        _fail(f"{command}: --sensor {e}")
+
+
 #: The scene options several commands share (help, bounds and defaults from ApproachConfig).
 CubeOption = Annotated[str, typer.Option(help=_help("cube"))]
 FaceOption = Annotated[str, typer.Option(help=_help("face"))]
@@ -327,6 +351,7 @@ def approach(
     save_every: Annotated[int, typer.Option(help=_help("save_every"))] = _default("save_every"),
     max_cycles: Annotated[int | None, typer.Option(help=_help("max_cycles"))] = None,
     seed: Annotated[int, typer.Option(help=_help("seed"))] = _default("seed"),
+    sensor: SensorOption = None,
     overwrite: Annotated[
         bool, typer.Option(help="Replace the run in a non-empty output folder.")
     ] = False,
@@ -336,17 +361,16 @@ def approach(
     Defaults come from ApproachConfig (`avgsim config show`), then --config FILE, then the
     options given here."""
     options = dict(locals())
-    for k in ("ctx", "out", "config", "overwrite"):
+    for k in ("ctx", "out", "config", "overwrite", "sensor"):
         options.pop(k)
     cfg = _config_from(ctx, config, options)
-    _run_approach(cfg, out, overwrite=overwrite)
+    _run_approach(cfg, out, overwrite=overwrite, sensor=_sensor("approach", sensor))
 
 
-def _run_approach(cfg, out, *, overwrite, title="avgsim approach"):
+def _run_approach(cfg, out, *, overwrite, sensor, title="avgsim approach"):
     from avgsim.calibration import HostModel, TrajectoryError, load_trajectory, run_approach
     from avgsim.calibration import approach as make_approach
     from avgsim.calibration.loop import write_run_inputs
-    from avgsim.pipeline.iload import default_iload
     from avgsim.pipeline.sensor import PERIOD, Mode, Sensor
 
     command = title.removeprefix("avgsim ")
@@ -364,9 +388,9 @@ def _run_approach(cfg, out, *, overwrite, title="avgsim approach"):
     from avgsim.render import use_variant
 
     variant = use_variant()
-    il = default_iload()
-    source = cfg.frame_source(il, tr, keep_layers=cfg.save_every > 0)
-    write_run_inputs(out, cfg, tr, il, title=title, variant=variant)
+    il = sensor.iload
+    source = cfg.frame_source(il, tr, keep_layers=cfg.save_every > 0, sensor=sensor)
+    write_run_inputs(out, cfg, tr, il, title=title, variant=variant, sensor=sensor)
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -404,7 +428,7 @@ def _run_approach(cfg, out, *, overwrite, title="avgsim approach"):
             centroid_sigma_px=cfg.crlb_centroid_px,
             host=HostModel(cfg.host_reacquire_cycles, cfg.host_range_error, seed=cfg.seed),
             title=title,
-            notes=[cfg.describe(tr, variant)],
+            notes=[cfg.describe(tr, variant), sensor.provenance() + " (sensor.toml)."],
             finishing=stop.disarm,
         )
     typer.echo(result.summary)
@@ -420,6 +444,7 @@ def demo(
     ),
     max_cycles: Annotated[int | None, typer.Option(min=1, help="Stop after N cycles.")] = None,
     seed: Annotated[int, _seed("Trajectory, render and noise seed.")] = 1,
+    sensor: SensorOption = None,
     overwrite: Annotated[
         bool, typer.Option(help="Replace the run in a non-empty output folder.")
     ] = False,
@@ -429,7 +454,9 @@ def demo(
     sensor; the output goes to OUT (`avgsim config show` lists the configuration,
     `avgsim approach --help` every option)."""
     cfg = ApproachConfig(max_cycles=max_cycles, seed=seed).validated("demo")
-    _run_approach(cfg, out, overwrite=overwrite, title="avgsim demo")
+    _run_approach(
+        cfg, out, overwrite=overwrite, sensor=_sensor("demo", sensor), title="avgsim demo"
+    )
 
 
 @app.command()
@@ -453,6 +480,7 @@ def render(
     sun_phase_deg: SunPhaseOption = _D.sun_phase_deg,
     spp: Annotated[int, typer.Option(help=_help("spp"))] = _default("spp"),
     seed: Annotated[int, typer.Option(help=_help("seed"))] = _default("seed"),
+    sensor: SensorOption = None,
     overwrite: Annotated[
         bool, typer.Option(help="Replace the render in a non-empty output folder.")
     ] = False,
@@ -466,7 +494,6 @@ def render(
     from avgsim.pipeline.attitude import invert_pose, matrix_from_euler_pyr
     from avgsim.pipeline.azel import v_sensor_from_azel
     from avgsim.pipeline.frames import write_png
-    from avgsim.pipeline.iload import default_iload
     from avgsim.pipeline.sensor import Sensor
 
     options = {
@@ -478,6 +505,7 @@ def render(
         "seed": seed,
     }
     cfg = _config_from(ctx, config, options)  # defaults < --config < options, spp too
+    desc = _sensor("render", sensor)
     _out_folder("render", out, run_files=RENDER_FILES, overwrite=overwrite)
     R = matrix_from_euler_pyr(*np.radians([pitch, yaw, roll]))
     t = range_m * v_sensor_from_azel(np.radians(az), np.radians(el))
@@ -485,8 +513,8 @@ def render(
     from avgsim.render.exr import render_metadata, write_layers
 
     variant = use_variant()
-    il = default_iload()
-    source = cfg.frame_source(il, lambda time: (R, t), keep_layers=True)
+    il = desc.iload
+    source = cfg.frame_source(il, lambda time: (R, t), keep_layers=True, sensor=desc)
     sensor = Sensor(il)
     sensor.command(msg.AcquisitionCommand(range_estimate=range_m))
     request = sensor.request()
@@ -503,6 +531,7 @@ def render(
         variant=variant,
     )
     write_layers(out / "layers.exr", source.layers, metadata=meta)
+    desc.write(out, ["avgsim render: the sensor description of this render"])
     write_png(out / "fg.png", fg)
     write_png(out / "bg.png", bg)
     _preview(out / "preview.png", fg, bg, request.threshold)
@@ -519,7 +548,8 @@ def render(
         f"{fg.max()} DN, bg max {bg.max()} DN; Acquisition found {acq.n_spots} spots "
         f"(SRT {'yes' if acq.srt_found else 'no'}, LRT {'yes' if acq.lrt_found else 'no'})"
     )
-    typer.echo(f"Wrote {out}/: layers.exr, fg.png, bg.png, preview.png")
+    typer.echo(desc.provenance())
+    typer.echo(f"Wrote {out}/: layers.exr, fg.png, bg.png, preview.png, sensor.toml")
 
 
 def _preview(path, fg, bg, threshold):
@@ -573,19 +603,25 @@ def process(
         ),
     ] = None,
     seed: Annotated[int, _seed("Frame noise seed for layer files.")] = 1,
+    sensor: SensorOption = None,
 ):
-    """Run the flight pipeline on recorded frames: the sensor starts in Standby, is commanded
-    to Acquisition with RANGE_ESTIMATE, and steps once per pair; every response is written
-    to OUT as a JSON line {cycle, mode, response} (messages.to_json)."""
+    """Run the flight pipeline on recorded frames: the sensor (the description's ILOAD, and
+    its imager for layer files) starts in Standby, is commanded to Acquisition with
+    RANGE_ESTIMATE, and steps once per pair; every response is written to OUT as a JSON
+    line {cycle, mode, response} (messages.to_json), the sensor description beside it as
+    OUT with the suffix .sensor.toml."""
     import json
 
     from avgsim.pipeline import messages as msg
     from avgsim.pipeline.frames import FrameError, RecordedFrames
-    from avgsim.pipeline.iload import default_iload
     from avgsim.pipeline.sensor import Sensor
 
+    desc = _sensor("process", sensor)
+    sensor_file = out.with_name(out.stem + ".sensor.toml")
     if out.exists():
         _fail(f"process: {out} exists; choose another responses file")
+    if sensor_file.exists():
+        _fail(f"process: {sensor_file} exists; choose another responses file")
     if not out.parent.is_dir() or not os.access(out.parent, os.W_OK | os.X_OK):
         _fail(f"process: cannot write {out}: {out.parent} is not a writable folder")
     if not frames.is_dir():
@@ -607,12 +643,13 @@ def process(
             from avgsim.calibration.source import RecordedLayers
             from avgsim.render.exr import LayerFileError
 
-            source, errors = RecordedLayers(exr, seed=seed), (FrameError, LayerFileError)
+            source = RecordedLayers(exr, imager=desc.imager, seed=seed)
+            errors = (FrameError, LayerFileError)
         else:
             source, errors = RecordedFrames(frames, shape=rows_cols), (FrameError,)
     except FrameError as e:
         _fail(f"process: {e}")
-    sensor = Sensor(default_iload())
+    sensor = Sensor(desc.iload)
     shape = (sensor.iload.rows, sensor.iload.cols)
     sensor.command(msg.AcquisitionCommand(range_estimate=range_estimate))
     lines, counts = [], {}
@@ -636,10 +673,11 @@ def process(
                 json.dumps({"cycle": cycle, "mode": mode, "response": json.loads(msg.to_json(r))})
             )
     write_text(out, "".join(line + "\n" for line in lines))
+    desc.write_to(sensor_file, [f"avgsim process: the sensor description of {out.name}"])
     typer.echo(
         f"Processed {len(source)} pairs from {frames} ("
         + ", ".join(f"{m} {n}" for m, n in counts.items())
-        + f"): {len(lines)} responses, final mode {sensor.mode}; wrote {out}"
+        + f"): {len(lines)} responses, final mode {sensor.mode}; wrote {out} and {sensor_file}"
     )
     last = None
     for line in reversed(lines):
@@ -678,6 +716,7 @@ def oct_command(
     sun: SunOption = _D.sun,
     sun_phase_deg: SunPhaseOption = _D.sun_phase_deg,
     seed: Annotated[int, _seed("Render, noise and validation seed.")] = 1,
+    sensor: SensorOption = None,
 ):
     """Generate an Optical Calibration Table from renders of the scene (docs/oct.md): laser
     powers, exposure, threshold and spot-size gates per range, the DART-style polynomial
@@ -690,6 +729,7 @@ def oct_command(
 
     options = {"cube": cube, "face": face, "sun": sun, "sun_phase_deg": sun_phase_deg}
     cfg = _config_from(ctx, config, options)
+    desc = _sensor("oct", sensor)
     grid = OCT_RANGES if ranges is None else _floats("oct: --ranges", ranges, positive=True)
     if len(grid) < 3 or min(grid) <= 0 or len(set(grid)) != len(grid):
         _fail(f"oct: --ranges {grid}: expected at least three distinct positive ranges")
@@ -716,6 +756,7 @@ def oct_command(
         result = generate_oct(
             out,
             config=cfg,
+            sensor=desc,
             ranges=grid,
             criteria=criteria,
             validation_poses=validation_poses,
@@ -727,7 +768,7 @@ def oct_command(
     typer.echo((out / "summary.md").read_text())
     typer.echo(
         f"Wrote {out}/: iload_oct.toml, iload_oct_fitted.toml, oct.png, summary.md, "
-        "signal.nc, sizes.nc, validation.nc"
+        "signal.nc, sizes.nc, validation.nc, sensor.toml"
     )
     if result.success_rate < criteria.required_success:
         raise typer.Exit(1)
@@ -811,6 +852,7 @@ def tilt(
     face: FaceOption = _D.face,
     sun: SunOption = _D.sun,
     seed: Annotated[int, _seed("Render and noise seed.")] = 1,
+    sensor: SensorOption = None,
 ):
     """Tilt-angle limits (docs/tilt.md): Acquisition over cube kind x range x tilt x tilt
     azimuth on rendered frames; the limit per target and cube against the active-area
@@ -820,6 +862,7 @@ def tilt(
     from avgsim.scenes import KINDS
 
     cfg = _config_from(ctx, config, {"face": face, "sun": sun})
+    desc = _sensor("tilt", sensor)
     kinds = tuple(c.strip() for c in cubes.split(","))
     bad = [c for c in kinds if c not in KINDS]
     if bad:
@@ -837,6 +880,7 @@ def tilt(
             out,
             cubes=kinds,
             config=cfg,
+            sensor=desc,
             seed=seed,
             workers=workers,
             scheduler=scheduler,
@@ -844,7 +888,7 @@ def tilt(
             **grid,
         )
     typer.echo((out / "summary.md").read_text())
-    typer.echo(f"Wrote {out}/: tilt.nc, tilt.png, signal.png, summary.md")
+    typer.echo(f"Wrote {out}/: tilt.nc, tilt.png, signal.png, summary.md, sensor.toml")
 
 
 distortion_app = typer.Typer(
@@ -859,22 +903,34 @@ def distortion_lens(
     frames: Annotated[int, typer.Option(min=4, max=1000, help="Board poses in the campaign.")] = 24,
     splined: Annotated[bool, typer.Option(help="Also fit a splined model.")] = True,
     seed: Annotated[int, _seed("Campaign seed.")] = 1,
+    sensor: SensorOption = None,
     overwrite: Annotated[
         bool, typer.Option(help="Replace the study in a non-empty output folder.")
     ] = False,
 ):
     """Lens distortion (docs/distortion.md): a simulated dot-board campaign through the
-    default camera's lens, dots found by the pipeline's centroids, fitted with mrcal
+    sensor description's lens, dots found by the pipeline's centroids, fitted with mrcal
     (OPENCV8 and a splined model): reprojection error, difference from the true lens,
-    projection uncertainty; eq 4's flight correction from the fit and Az/El residual maps.
-    Writes OUT/summary.md, lens.png, fitted-*.cameramodel."""
+    projection uncertainty; eq 4's flight correction from the fit, and the description's
+    ILOAD calibration against the true lens; Az/El residual maps. Writes OUT/summary.md,
+    lens.png, fitted-*.cameramodel, sensor.toml."""
     from avgsim.calibration.lens import SPLINED, lens_study
 
+    desc = _sensor("distortion lens", sensor)
     models = ("LENSMODEL_OPENCV8", SPLINED) if splined else ("LENSMODEL_OPENCV8",)
     _out_folder("distortion lens", out, run_files=LENS_FILES, overwrite=overwrite)
-    lens_study(lensmodels=models, n_frames=frames, seed=seed, out=out)
+    desc.write(out, ["avgsim distortion lens: the sensor description of this study"])
+    lens_study(
+        desc.camera,
+        iload=desc.iload,
+        lensmodels=models,
+        n_frames=frames,
+        seed=seed,
+        out=out,
+        notes=[desc.provenance() + " (sensor.toml)."],
+    )
     typer.echo((out / "summary.md").read_text())
-    typer.echo(f"Wrote {out}/: summary.md, lens.png, fitted-*.cameramodel")
+    typer.echo(f"Wrote {out}/: summary.md, lens.png, fitted-*.cameramodel, sensor.toml")
 
 
 @distortion_app.command("cornercube")
@@ -890,6 +946,7 @@ def distortion_cornercube(
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
     seed: Annotated[int, _seed("Render and noise seed.")] = 1,
+    sensor: SensorOption = None,
 ):
     """Corner-cube distortion (docs/distortion.md): spot offsets of solid cubes vs incidence from
     renders against the apparent-point model, its fitted scale, and the pose error with the
@@ -898,6 +955,7 @@ def distortion_cornercube(
     from avgsim.calibration.cube_distortion import distortion_study
 
     cfg = _config_from(ctx, config, {"cube": cube})
+    desc = _sensor("distortion cornercube", sensor)
     if target not in ("srt", "lrt"):
         _fail(f"distortion cornercube: --target is {target!r}; expected srt or lrt")
     if cfg.cube == "hollow":
@@ -910,10 +968,17 @@ def distortion_cornercube(
     _out_folder("distortion cornercube", out)
     with _study("distortion cornercube", out):
         distortion_study(
-            out, role=target, config=cfg, seed=seed, workers=workers, scheduler=scheduler, **grid
+            out,
+            role=target,
+            config=cfg,
+            sensor=desc,
+            seed=seed,
+            workers=workers,
+            scheduler=scheduler,
+            **grid,
         )
     typer.echo((out / "summary.md").read_text())
-    typer.echo(f"Wrote {out}/: cornercube.nc, cornercube.png, summary.md")
+    typer.echo(f"Wrote {out}/: cornercube.nc, cornercube.png, summary.md, sensor.toml")
 
 
 config_app = typer.Typer(
@@ -937,6 +1002,43 @@ def config_show(
     except ConfigError as e:
         _fail(str(e))
     typer.echo(cfg.to_toml())
+
+
+sensor_app = typer.Typer(
+    help="The sensor description: camera, imager, lasers, ILOAD, targets (docs/sensor.md).",
+    no_args_is_help=True,
+)
+app.add_typer(sensor_app, name="sensor")
+
+
+@sensor_app.command("show")
+def sensor_show(
+    sensor: Annotated[
+        str,
+        typer.Argument(help="A sensor description TOML, or a shipped one: oe, dart."),
+    ] = "oe",
+    resolved: Annotated[
+        bool,
+        typer.Option(
+            help="Print the description made self-contained (lens model, Target Matrices "
+            "and ILOAD inline, the files read with their SHA-256), as runs record it."
+        ),
+    ] = False,
+):
+    """Validate a sensor description and print it: the file as written (the shipped
+    default with no argument; copy it to start your own), or with --resolved everything
+    it refers to inline. A description with problems is refused with every problem
+    listed."""
+    from avgsim.calibration.description import SHIPPED_SENSORS, shipped_text
+
+    desc = _sensor("sensor show", sensor)
+    if resolved:
+        typer.echo(desc.to_toml([f"avgsim sensor show --resolved {sensor}"]), nl=False)
+    elif sensor in SHIPPED_SENSORS:
+        typer.echo(shipped_text(sensor), nl=False)
+    else:
+        typer.echo(Path(sensor).read_text(), nl=False)
+    typer.echo(f"# {desc.provenance()}", err=True)
 
 
 @app.command()

@@ -10,7 +10,7 @@ import numbers
 import os
 from pathlib import Path
 
-__all__ = ["atomic_path", "save_figure", "toml_value", "write_text"]
+__all__ = ["atomic_path", "save_figure", "toml_document", "toml_value", "write_text"]
 
 
 @contextlib.contextmanager
@@ -63,3 +63,26 @@ def toml_value(v):
     if isinstance(v, list | tuple):
         return "[" + ", ".join(toml_value(x) for x in v) + "]"
     raise TypeError(f"toml_value(): no TOML form for {type(v).__name__}")
+
+
+def toml_document(d, prefix=""):
+    """A nested dict of TOML values as a TOML document: plain keys first, then each dict
+    value as a ``[table]`` (``[a.b]`` below it), which tomllib reads back to ``d``."""
+    lines, tables = [], []
+    for k, v in d.items():
+        if isinstance(v, dict):
+            tables.append((k, v))
+        else:
+            lines.append(f"{_toml_key(k)} = {toml_value(v)}")
+    out = "\n".join(lines)
+    for k, v in tables:
+        name = f"{prefix}{_toml_key(k)}"
+        out += f"\n\n[{name}]\n" + toml_document(v, prefix=name + ".")
+    return out.strip() + "\n"
+
+
+def _toml_key(k):
+    """``k`` as a bare TOML key when it is one, else quoted."""
+    k = str(k)
+    bare = k and all(c.isascii() and (c.isalnum() or c in "_-") for c in k)
+    return k if bare else toml_value(k)

@@ -212,30 +212,42 @@ class ApproachConfig:
         phi = math.radians(self.sun_phase_deg)
         return (math.cos(phi), 0.0, math.sin(phi))
 
-    def geometry(self, iload):
-        """``geometry(band) -> MeshSpecs``: the ILOAD's two targets (cubes of ``cube`` kind on
-        ``plate`` plates) and, unless ``face`` is "none", the spacecraft face behind them."""
-        from avgsim.calibration.source import iload_geometry
+    def geometry(self, sensor=None):
+        """``geometry(band) -> MeshSpecs``: the two targets of ``sensor`` (a
+        SensorDescription; default: the shipped one) as built (the truth the renderer
+        draws, whatever the flown ILOAD believes), their cubes of ``cube`` kind on
+        ``plate`` plates, and, unless ``face`` is "none", the spacecraft face behind them."""
+        from avgsim.calibration.description import default_sensor
         from avgsim.scenes import CornerCube, spacecraft_face
 
+        sensor = sensor or default_sensor()
         extra = None
         if self.face != "none":
+            targets = (sensor.targets["srt"].target, sensor.targets["lrt"].target)
 
             def extra(band):
-                return [spacecraft_face((iload.srt, iload.lrt), self.face, band)]
+                return [spacecraft_face(targets, self.face, band)]
 
         cube = CornerCube(0.01, kind=self.cube, spread_alpha=self.spread_alpha)
-        return iload_geometry(iload, cube, plate=self.plate, extra=extra)
+        return sensor.geometry(cube, plate=self.plate, extra=extra)
 
-    def frame_source(self, iload, pose, *, keep_layers=False):
+    def frame_source(self, iload, pose, *, keep_layers=False, sensor=None):
         """The RenderedFrameSource of this configuration's scene for ``pose``
-        (``pose(time) -> (R_sensor_target, t_sensor)``, e.g. a Trajectory)."""
+        (``pose(time) -> (R_sensor_target, t_sensor)``, e.g. a Trajectory): the camera,
+        imager, lasers and targets of ``sensor`` (default: the shipped description), flown
+        by ``iload``."""
+        from avgsim.calibration.description import default_sensor
         from avgsim.calibration.source import RenderedFrameSource
 
+        sensor = sensor or default_sensor()
         return RenderedFrameSource(
-            self.geometry(iload),
+            self.geometry(sensor=sensor),
             iload,
             pose,
+            camera=sensor.camera,
+            imager=sensor.imager,
+            **sensor.laser_settings(),
+            sun_bandwidth_nm=sensor.filter_bandwidth_nm,
             sun_direction=self.sun_direction(),
             spp=self.spp,
             spot_rel_error=self.spot_rel_error,

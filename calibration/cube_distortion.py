@@ -64,10 +64,22 @@ def apparent_points(p_face, R_sensor_target, t_sensor, depth, n, scale=1.0):
 
 
 def distortion_task(
-    range_m, tilt_deg, tilt_azimuth_deg, *, seed, role="srt", scene=None, iload_toml=None, scale=1.0
+    range_m,
+    tilt_deg,
+    tilt_azimuth_deg,
+    *,
+    seed,
+    role="srt",
+    scene=None,
+    sensor=None,
+    iload_toml=None,
+    scale=1.0,
 ):
     """One pose: measured and modelled apparent offsets, and the flight triple's pose
-    errors from face centres and from apparent points (``scale`` x the model depth)."""
+    errors from face centres and from apparent points (``scale`` x the model depth), on
+    frames rendered through the sensor description ``sensor`` (its ``to_dict()``;
+    default: the shipped one)."""
+    from avgsim.calibration.description import settings_sensor
     from avgsim.calibration.tasks import match_spots, task_iload, tilted_pose
     from avgsim.pipeline import group_spots, line_segments
     from avgsim.pipeline import messages as msg
@@ -75,10 +87,11 @@ def distortion_task(
     from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
     from avgsim.pipeline.sensor import Sensor
 
-    il = task_iload(iload_toml)
+    desc = settings_sensor(sensor)
+    il = task_iload(iload_toml, desc)
     cfg = ApproachConfig.from_settings(scene).replace(seed=int(seed) % 2**31)
     R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg)
-    src = cfg.frame_source(il, lambda time: (R, t))
+    src = cfg.frame_source(il, lambda time: (R, t), sensor=desc)
     sensor = Sensor(il)
     sensor.command(msg.AcquisitionCommand(range_estimate=range_m))
     request = sensor.request()
@@ -156,15 +169,19 @@ def distortion_study(
     tilts_deg=(0.0, 10.0, 20.0, 30.0),
     tilt_azimuths_deg=(0.0, 90.0),
     config=None,
+    sensor=None,
     scale=1.0,
     seed=1,
     workers=None,
     scheduler=None,
     progress=None,
 ):
-    """Run the sweep; with ``out``, keep it as ``cornercube.nc`` and write
-    ``cornercube.png`` and ``summary.md``."""
+    """Run the sweep on the sensor description ``sensor`` (default: the shipped one); with
+    ``out``, keep it as ``cornercube.nc`` and write ``cornercube.png`` and ``summary.md``."""
+    from avgsim.calibration.description import default_sensor
+
     cfg = config or ApproachConfig()
+    sensor = sensor or default_sensor()
     scene = cfg.scene_settings()
     out = None if out is None else Path(out)
     if out is not None:
@@ -178,7 +195,12 @@ def distortion_study(
             "tilt_azimuth_deg": [float(a) for a in tilt_azimuths_deg],
         },
         outputs=DISTORTION_OUTPUTS,
-        settings={"role": role, "scene": scene, "scale": float(scale)},
+        settings={
+            "role": role,
+            "scene": scene,
+            "sensor": sensor.to_dict(),
+            "scale": float(scale),
+        },
         seed=seed,
     )
     ds = run_sweep(
@@ -190,11 +212,11 @@ def distortion_study(
     )
     result = DistortionResult(ds, fit_scale(ds), out)
     if out is not None:
-        _write(result, role, cfg)
+        _write(result, role, cfg, sensor)
     return result
 
 
-def _write(result, role, cfg):
+def _write(result, role, cfg, sensor):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -237,9 +259,12 @@ def _write(result, role, cfg):
         f"flight triple solved from face centres and from apparent points (3 passes). "
         f"Fitted scale on the model depth: k = {result.scale:.3f}.",
         "",
+        sensor.provenance() + " (sensor.toml).",
+        "",
         "| range (m) | tilt (deg) | offset measured (mm) | model (mm) | range err face (%) | "
         "corrected (%) | attitude err face (deg) | corrected (deg) |",
         "|---|---|---|---|---|---|---|---|",
         *rows,
     ]
+    sensor.write(out, ["avgsim distortion cornercube: the sensor description of this study"])
     write_text(out / "summary.md", "\n".join(lines) + "\n")

@@ -16,6 +16,9 @@ with mrcal, compared with the true lens, and turned into the flight corrections 
 3. **Flight corrections**: eq 4's radial polynomial fitted to the fitted model
    (``CameraModel.fit_radial_correction``), and Az/El residual maps (eqs 3-5 against the
    true lens's directions) without and with it.
+4. **The flown ILOAD** (``iload=``, e.g. a sensor description's): its imager calibration
+   (eqs 3-5 with its eq 4 correction) against the true lens, in the sensor frame: the
+   Az/El residual and the image offset in pixels over the imager.
 """
 
 import math
@@ -151,6 +154,11 @@ class LensResult:
     radial: tuple  # eq 4's (k1, k2, k3) fitted to the OPENCV8 calibration
     azel_before_urad: np.ndarray  # (33, 33) residual magnitude without eq 4's correction
     azel_after_urad: np.ndarray  # with it
+    #: the flown ILOAD's imager calibration (eqs 3-5 with its eq 4 correction) against the
+    #: true lens in the sensor frame: Az/El residual (urad) and image offset (px), (33, 33)
+    azel_iload_urad: np.ndarray | None = None
+    xy_iload_px: np.ndarray | None = None
+    iload_name: str = ""
 
 
 def _fit_one(obs, true, lensmodel):
@@ -185,11 +193,20 @@ def _fit_one(obs, true, lensmodel):
 
 
 def lens_study(
-    camera=None, *, lensmodels=("LENSMODEL_OPENCV8", SPLINED), n_frames=24, seed=1, out=None
+    camera=None,
+    *,
+    iload=None,
+    lensmodels=("LENSMODEL_OPENCV8", SPLINED),
+    n_frames=24,
+    seed=1,
+    out=None,
+    notes=(),
 ):
     """Campaign, fits (the first model must be OPENCV8: the flight correction comes from
     it), comparison with the true ``camera`` (default: CameraModel.default()), flight
-    corrections; with ``out``, ``lens.png``, ``fitted-*.cameramodel`` and ``summary.md``."""
+    corrections, and with ``iload`` the residuals of its imager calibration against the
+    true lens; with ``out``, ``lens.png``, ``fitted-*.cameramodel`` and ``summary.md``
+    (``notes``: lines added to it)."""
     import mrcal
 
     from avgsim.optics.camera import CameraModel
@@ -197,6 +214,7 @@ def lens_study(
         ImagerCalibration,
         RadialCorrection,
         azel_from_v_sensor,
+        azel_to_xy,
         xy_to_azel,
     )
 
@@ -225,12 +243,21 @@ def lens_study(
         az, el = xy_to_azel(qm[..., 0], qm[..., 1], ImagerCalibration(fl=fl, x0=cx, y0=cy, **kw))
         maps.append(1e6 * np.hypot(az - az_t, el - el_t))
     result = LensResult(fits, (k1, k2, k3), maps[0], maps[1])
+    if iload is not None:
+        # the ILOAD flies eqs 3-5 in the sensor frame: compare with the true lens there
+        v_sensor = v_true_cam @ true.R_camera_sensor
+        az_t, el_t = azel_from_v_sensor(v_sensor)
+        az, el = xy_to_azel(qm[..., 0], qm[..., 1], iload.imager)
+        result.azel_iload_urad = 1e6 * np.hypot(az - az_t, el - el_t)
+        x, y = azel_to_xy(az_t, el_t, iload.imager)
+        result.xy_iload_px = np.hypot(x - qm[..., 0], y - qm[..., 1])
+        result.iload_name = iload.name
     if out is not None:
-        _write(result, out, true)
+        _write(result, out, true, notes)
     return result
 
 
-def _write(result, out, true):
+def _write(result, out, true, notes=()):
     from pathlib import Path
 
     import matplotlib
@@ -240,13 +267,16 @@ def _write(result, out, true):
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), layout="constrained")
-    vmax = float(np.max(result.azel_before_urad))
-    for ax, img, title in zip(
-        axes, (result.azel_before_urad, result.azel_after_urad),
-        ("eqs 3-5, no correction", "with eq 4 fitted to the calibration"), strict=True,
-    ):  # fmt: skip
-        im = ax.imshow(img, origin="upper", cmap="viridis", vmin=0, vmax=vmax)
+    maps = [
+        (result.azel_before_urad, "eqs 3-5, no correction"),
+        (result.azel_after_urad, "with eq 4 fitted to the calibration"),
+    ]
+    if result.azel_iload_urad is not None:
+        maps.append((result.azel_iload_urad, "the flown ILOAD's calibration"))
+    fig, axes = plt.subplots(1, len(maps), figsize=(5 * len(maps), 4.2), layout="constrained")
+    vmax = max(float(np.max(img)) for img, _ in maps)
+    for ax, (img, title) in zip(axes, maps, strict=True):
+        im = ax.imshow(img, origin="upper", cmap="viridis", vmin=0, vmax=max(vmax, 1e-3))
         ax.set_title(f"Az/El residual (urad): {title}", fontsize="small")
         ax.set_xticks([])
         ax.set_yticks([])
@@ -279,4 +309,14 @@ def _write(result, out, true):
         f"{result.azel_after_urad.max():.2f} urad with it "
         f"(median {np.median(result.azel_after_urad):.2f} urad).",
     ]
+    if result.azel_iload_urad is not None:
+        a, p = result.azel_iload_urad, result.xy_iload_px
+        lines += [
+            "",
+            f"The flown ILOAD ({result.iload_name!r}): its imager calibration (eqs 3-5 with its "
+            f"eq 4 correction) against the true lens, sensor frame, over the imager: Az/El "
+            f"residual median {np.median(a):.2f} urad, max {a.max():.2f} urad; image offset "
+            f"median {np.median(p):.3f} px, max {p.max():.3f} px.",
+        ]
+    lines += ["", *notes] if notes else []
     write_text(out / "summary.md", "\n".join(lines) + "\n")

@@ -471,8 +471,8 @@ def _electrons_per_irradiance(func, camera, band, exposure, imager):
             f"{func}(): the camera has no transmittance at {band} nm; it has "
             f"{sorted(camera.transmittance)}"
         )
-    variant = "nir" if imager is None else imager.qe_variant
-    return camera.pupil_area * tau * float(qe(band, variant=variant)) * t / photon_energy(band)
+    q = float(qe(band, variant="nir")) if imager is None else imager.quantum_efficiency(band)
+    return camera.pupil_area * tau * q * t / photon_energy(band)
 
 
 def spot_electrons(

@@ -419,16 +419,24 @@ def run_approach(
     return result
 
 
-def write_run_inputs(out, config, trajectory, iload, *, title, variant):
-    """The inputs of an approach run, written to ``out`` before it flies: ``trajectory.csv``
-    and ``config.toml`` (the configuration, ``[run]`` with the ILOAD and variant, the
-    package versions), which ``avgsim approach --config`` reads back."""
+def write_run_inputs(out, config, trajectory, iload, *, title, variant, sensor=None):
+    """The inputs of an approach run, written to ``out`` before it flies: ``trajectory.csv``,
+    ``config.toml`` (the configuration, ``[run]`` with the ILOAD, variant and sensor
+    description, the package versions), which ``avgsim approach --config`` reads back, and
+    ``sensor.toml`` (the self-contained description, which ``--sensor`` reads back)."""
     from avgsim.provenance import versions
 
     out = Path(out)
     trajectory.to_csv(out / "trajectory.csv")
     text = config.to_toml(header=f"{title}: the inputs of this run", table="config")
     text += f"\n[run]\niload = {toml_value(iload.name)}\nvariant = {toml_value(variant)}\n"
+    if sensor is not None:
+        text += f"sensor = {toml_value(sensor.name)}\n"
+        text += "".join(
+            f"{toml_value(what + ' sha256')} = {toml_value(digest)}\n"
+            for what, (_, digest) in sensor.files.items()
+        )
+        sensor.write(out, [f"{title}: the sensor description of this run"])
     text += "\n[versions]\n" + "".join(f"{k} = {toml_value(v)}\n" for k, v in versions().items())
     write_text(out / "config.toml", text)
 

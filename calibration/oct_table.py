@@ -105,8 +105,10 @@ class OctCriteria:
     """What the table is made to do (docs/oct.md)."""
 
     peak_fraction: float = 0.8  # brightest spot at nominal tilt, of full scale
-    max_power_w: float = 2.0
+    max_power_w: float = 2.0  # the foreground (850 nm) laser's range
     min_power_w: float = 0.001
+    bg_max_power_w: float | None = None  # the background (808 nm) laser's; None: as fg
+    bg_min_power_w: float | None = None
     knee_exposure_s: float | None = None  # where the power reaches max_power_w; None: at split_m
     max_exposure_s: float = 0.05
     threshold_k: float = 5.0  # sigma of the difference-image noise
@@ -193,7 +195,9 @@ def _background(signal, i, power, exposure, imager, c):
     gain, fw = imager.gain, imager.full_well
     b850, b808 = signal["bg_sum_850_e_per_j"][i], signal["bg_sum_808_e_per_j"][i]
     ratio = b850 / b808 if b808 > 0 and np.isfinite(b808) else 1.0
-    bg_power = float(np.clip(power * ratio, c.min_power_w, c.max_power_w))
+    bg_low = c.min_power_w if c.bg_min_power_w is None else c.bg_min_power_w
+    bg_high = c.max_power_w if c.bg_max_power_w is None else c.bg_max_power_w
+    bg_power = float(np.clip(power * ratio, bg_low, bg_high))
     # both exposures see the sun through both of the filter's bands (ImagerModel.frame_pair)
     sun = sum(signal[f"sun_max_{b}_e_per_s"][i] for b in ("850", "808")) * exposure
     laser = signal["bg_max_850_e_per_j"][i] * exposure * np.array([power, bg_power])
@@ -344,6 +348,7 @@ def generate_oct(
     out=None,
     *,
     config=None,
+    sensor=None,
     iload=None,
     ranges=OCT_RANGES,
     criteria=OctCriteria(),
@@ -354,18 +359,30 @@ def generate_oct(
     progress=None,
 ):
     """Generate an OCT for the scene of ``config`` (an ApproachConfig; default: the demo's)
-    and the sensor of ``iload`` (default: the shipped ILOAD, whose targets and imager the
-    table serves). With ``out``, the sweeps are kept as NetCDF (resumable) and the tables,
-    plots and summary written there. ``progress(stage, done, total)``."""
+    and the sensor description ``sensor`` (default: the shipped one): its camera, imager,
+    lasers (their power limits bound the table) and targets render the signal, and the
+    table goes into ``iload`` (default: the description's ILOAD, whose targets and imager
+    calibration it serves). With ``out``, the sweeps are kept as NetCDF (resumable) and the
+    tables, plots, summary and ``sensor.toml`` written there. ``progress(stage, done,
+    total)``."""
     from avgsim.calibration.config import ApproachConfig
-    from avgsim.optics.imager import ImagerModel
-    from avgsim.pipeline.iload import default_iload
+    from avgsim.calibration.description import default_sensor
 
     cfg = config or ApproachConfig()
-    base = iload or default_iload()
+    sensor = sensor or default_sensor()
+    base = iload or sensor.iload
     ranges = np.asarray(sorted(ranges), float)
-    imager = ImagerModel(rows=base.rows, cols=base.cols)
+    imager = sensor.imager
+    fg, bg = sensor.lasers[850.0], sensor.lasers[808.0]
+    criteria = dataclasses.replace(
+        criteria,
+        max_power_w=fg.max_power_w,
+        min_power_w=fg.min_power_w,
+        bg_max_power_w=None if bg.max_power_w == fg.max_power_w else bg.max_power_w,
+        bg_min_power_w=None if bg.min_power_w == fg.min_power_w else bg.min_power_w,
+    )
     scene = cfg.scene_settings()
+    desc = sensor.to_dict()
     out = None if out is None else Path(out)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -386,7 +403,7 @@ def generate_oct(
                 "tilt_azimuth_deg": [45.0],
             },
             outputs=SIGNAL_OUTPUTS,
-            settings={"iload_toml": base.to_toml(), "scene": scene},
+            settings={"iload_toml": base.to_toml(), "scene": scene, "sensor": desc},
             seed=seed,
         ),
     )
@@ -413,7 +430,7 @@ def generate_oct(
                 "tilt_azimuth_deg": list(criteria.size_tilt_azimuths_deg),
             },
             outputs=ACQUIRE_OUTPUTS,
-            settings={"iload_toml": open_il.to_toml(), "scene": scene},
+            settings={"iload_toml": open_il.to_toml(), "scene": scene, "sensor": desc},
             seed=seed + 1,
         ),
     )
@@ -429,7 +446,11 @@ def generate_oct(
     # tabulated (docs/oct.md). Every fit is plotted.
     bounds = {
         "fg_power_w": {"upper": criteria.max_power_w},
-        "bg_power_w": {"upper": criteria.max_power_w},
+        "bg_power_w": {
+            "upper": criteria.max_power_w
+            if criteria.bg_max_power_w is None
+            else criteria.bg_max_power_w
+        },
         "exposure_s": {"upper": criteria.max_exposure_s},
         "threshold_dn": {"lower": "column"},
     }
@@ -465,6 +486,7 @@ def generate_oct(
             settings={
                 "iload_toml": il_fitted.to_toml(),
                 "scene": scene,
+                "sensor": desc,
                 "max_tilt_deg": criteria.max_tilt_deg,
                 "max_roll_deg": criteria.max_roll_deg,
             },
@@ -476,7 +498,7 @@ def generate_oct(
         table, fitted, il_table, il_fitted, achieved, margin, envelope_m, val, rate, out
     )
     if out is not None:
-        _write(result, ranges, cols, criteria, cfg, seed, fits, deviation)
+        _write(result, ranges, cols, criteria, cfg, seed, fits, deviation, sensor)
     return result
 
 
@@ -491,13 +513,15 @@ def validation_task(range_m, case, *, seed, max_tilt_deg, max_roll_deg, **kw):
     return out | {"tilt_deg": tilt, "tilt_azimuth_deg": azimuth, "roll_deg": roll}
 
 
-def _write(result, ranges, cols, criteria, cfg, seed, fits, deviation):
+def _write(result, ranges, cols, criteria, cfg, seed, fits, deviation, sensor):
     out = result.out
     sun = f"sun at {cfg.sun_phase_deg:g} deg" if cfg.sun else "no sun"
     header = (
         f"# OCT generated by avgsim oct from renders of the {cfg.cube} targets, face "
         f"{cfg.face}, {sun}; criteria {json.dumps(dataclasses.asdict(criteria))}; seed {seed}\n"
+        f"# {sensor.provenance()}\n"
     )
+    sensor.write(out, ["avgsim oct: the sensor description the table was generated for"])
     write_text(out / "iload_oct.toml", header + result.iload.to_toml())
     write_text(out / "iload_oct_fitted.toml", header + result.iload_fitted.to_toml())
     _plot(out / "oct.png", ranges, cols, fits, criteria.split_m, result.fitted.polynomials)
@@ -507,6 +531,8 @@ def _write(result, ranges, cols, criteria, cfg, seed, fits, deviation):
         "",
         f"Ranges {ranges[0]:g}-{ranges[-1]:g} m ({len(ranges)}); scene: {cfg.cube} cubes, "
         f"face {cfg.face}, sun {'on' if cfg.sun else 'off'}; seed {seed}.",
+        "",
+        sensor.provenance() + " (sensor.toml).",
         "",
         "| range (m) | fg power (W) | bg power (W) | exposure (ms) | threshold (DN) | "
         "peak (% FS) | companion margin | SRT gate (px) | LRT gate (px) |",

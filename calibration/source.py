@@ -13,14 +13,20 @@ import time
 
 import numpy as np
 
-from avgsim.optics.spectra import filter_transmittance
 from avgsim.pipeline.attitude import invert_pose
 from avgsim.pipeline.azel import IdentityCorrection
 from avgsim.render.layers import SPOT_BATCH_SPP, SPOT_REL_ERROR, SPP
-from avgsim.scenes.cornercube import LASER_OFFSET_M
+from avgsim.scenes.cornercube import LASER_DIVERGENCE_RAD, LASER_OFFSET_M, LASER_RADIUS_M
 from avgsim.scenes.target import target_meshes
 
-__all__ = ["RecordedLayers", "RenderedFrameSource", "iload_camera", "iload_geometry", "spot_boxes"]
+__all__ = [
+    "RecordedLayers",
+    "RenderedFrameSource",
+    "iload_camera",
+    "iload_geometry",
+    "spot_boxes",
+    "targets_geometry",
+]
 
 
 def iload_camera(iload):
@@ -61,17 +67,35 @@ def spot_boxes(iload, R_sensor_target, t_sensor, rois=None, roles=("srt", "lrt")
 
 
 def iload_geometry(iload, cube, *, plate="black", extra=None):
-    """``geometry(band) -> MeshSpecs`` of an ILOAD's SRT and LRT (both Target Matrices share
-    the target frame, which is the world) with the filter evaluated at the band, plus
-    ``extra(band)`` (spacecraft panels, struts, the Earth) if given."""
+    """``targets_geometry`` of an ILOAD's SRT and LRT, built with their shipped designs and
+    the shipped filter glass."""
+    from avgsim.calibration.description import TargetOptics
+    from avgsim.scenes.target import target_design
+
+    targets = {
+        role: TargetOptics(t, target_design(t.name))
+        for role, t in (("srt", iload.srt), ("lrt", iload.lrt))
+    }
+    return targets_geometry(targets, cube, plate=plate, extra=extra)
+
+
+def targets_geometry(targets, cube, *, plate="black", extra=None):
+    """``geometry(band) -> MeshSpecs`` of targets as built (``{"srt": TargetOptics, "lrt":
+    ...}``; both Target Matrices share the target frame, which is the world): each
+    reflector the template ``cube`` at its target's aperture, with its target's lens and
+    window filter at the band, plus ``extra(band)`` (spacecraft panels, struts, the Earth)
+    if given."""
 
     def geometry(band):
-        c = dataclasses.replace(
-            cube, band_nm=float(band), window_transmittance=float(filter_transmittance(band))
-        )
         specs = []
         for role in ("srt", "lrt"):
-            meshes = target_meshes(getattr(iload, role), c, np.eye(3), np.zeros(3), plate=plate)
+            t = targets[role]
+            c = dataclasses.replace(
+                cube, band_nm=float(band), window_transmittance=t.window_transmittance(band)
+            )
+            meshes = target_meshes(
+                t.target, c, np.eye(3), np.zeros(3), plate=plate, design=t.design
+            )
             for m in meshes:
                 m.name = f"{role}_{m.name}"
             specs += meshes
@@ -96,6 +120,10 @@ class RenderedFrameSource:
     imager : avgsim.optics.imager.ImagerModel, optional
     sun_direction : (3,), optional
         Where sunlight travels, target frame; None: no sun.
+    laser_offset, laser_radius, laser_divergence
+        The lasers (``render_layers``; per band as ``SensorDescription.laser_settings``).
+    sun_bandwidth_nm : float
+        The camera's band-pass per band (how much sunlight it admits).
     spp : int
         Rays per pixel away from the reflector spots.
     spot_rel_error : float
@@ -119,6 +147,9 @@ class RenderedFrameSource:
         imager=None,
         sun_direction=None,
         laser_offset=LASER_OFFSET_M,
+        laser_radius=LASER_RADIUS_M,
+        laser_divergence=LASER_DIVERGENCE_RAD,
+        sun_bandwidth_nm=10.0,
         spp=SPP,
         spot_rel_error=SPOT_REL_ERROR,
         spot_batch_spp=SPOT_BATCH_SPP,
@@ -131,7 +162,12 @@ class RenderedFrameSource:
         self.camera = iload_camera(iload) if camera is None else camera
         self.imager = imager or ImagerModel(rows=iload.rows, cols=iload.cols)
         self.sun_direction = sun_direction
-        self.laser_offset = laser_offset
+        self.lasers = {
+            "laser_offset": laser_offset,
+            "laser_radius": laser_radius,
+            "laser_divergence": laser_divergence,
+        }
+        self.sun_bandwidth_nm = float(sun_bandwidth_nm)
         self.spp, self.spot_rel_error, self.seed = int(spp), float(spot_rel_error), int(seed)
         self.spot_batch_spp = int(spot_batch_spp)
         self.keep_layers = keep_layers
@@ -157,8 +193,9 @@ class RenderedFrameSource:
             self.camera,
             R_world_sensor=R_world_sensor,
             t_world_sensor=t_world_sensor,
-            laser_offset=self.laser_offset,
+            **self.lasers,
             sun_direction=self.sun_direction,
+            sun_bandwidth_nm=self.sun_bandwidth_nm,
             spp=self.spp,
             seed=stream % (2**31),
             rois=request.rois,

@@ -36,11 +36,15 @@ def tilted_pose(range_m, tilt_deg, tilt_azimuth_deg=0.0, roll_deg=0.0):
     return R, np.array([float(range_m), 0.0, 0.0])
 
 
-def task_iload(iload_toml):
-    """The ILOAD a sweep task flies: its settings' TOML text, or the shipped default."""
-    from avgsim.pipeline.iload import Iload, default_iload
+def task_iload(iload_toml, sensor=None):
+    """The ILOAD a sweep task flies: its settings' TOML text, or the ILOAD of ``sensor``
+    (a SensorDescription; default: the shipped one)."""
+    from avgsim.calibration.description import default_sensor
+    from avgsim.pipeline.iload import Iload
 
-    return default_iload() if iload_toml is None else Iload.from_toml(iload_toml)
+    if iload_toml is None:
+        return (sensor or default_sensor()).iload
+    return Iload.from_toml(iload_toml)
 
 
 def match_spots(spots, iload, role, R, t, frame_shape):
@@ -70,15 +74,17 @@ def acquire(
     seed,
     iload_toml=None,
     scene=None,
+    sensor=None,
     source="render",
     range_estimate_factor=1.0,
 ):
     """One Acquisition cycle at a tilted pose: what the sensor found and the spots it saw.
 
-    The sensor (``iload_toml``, default: the shipped ILOAD) starts in Standby, is
+    The sensor (``iload_toml``, default: the description's ILOAD) starts in Standby, is
     commanded to Acquisition with ``range_estimate_factor`` x the true range, and images
-    one frame pair: rendered from ``scene`` (``source="render"``) or drawn as Gaussian
-    spots (``"spots"``, no radiometry; fast). Returns
+    one frame pair: rendered from ``scene`` through the sensor description ``sensor``
+    (its ``to_dict()``; default: the shipped one) with ``source="render"``, or drawn as
+    Gaussian spots (``"spots"``, no radiometry; fast). Returns
 
     - ``success``: 1 if a target was found and every found target's pose is within 5% and
       5 deg of the truth; ``srt_found``, ``lrt_found``, ``srt_correct``, ``lrt_correct``;
@@ -88,17 +94,19 @@ def acquire(
       none is seen;
     - ``range_error_rel`` and ``attitude_error_deg`` of the found pose (SRT if both).
     """
+    from avgsim.calibration.description import settings_sensor
     from avgsim.pipeline import group_spots, line_segments
     from avgsim.pipeline import messages as msg
     from avgsim.pipeline.sensor import Sensor
 
-    il = task_iload(iload_toml)
+    desc = settings_sensor(sensor)
+    il = task_iload(iload_toml, desc)
     R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg, roll_deg)
     if source == "render":
         src = (
             ApproachConfig.from_settings(scene)
             .replace(seed=int(seed) % 2**31)
-            .frame_source(il, lambda time: (R, t))
+            .frame_source(il, lambda time: (R, t), sensor=desc)
         )
     elif source == "spots":
         from avgsim.pipeline.synthetic import SpotFrameSource
@@ -147,10 +155,20 @@ def acquire(
 
 
 def oct_signal(
-    range_m, tilt_deg=0.0, tilt_azimuth_deg=0.0, *, seed, iload_toml=None, scene=None, spp=2
+    range_m,
+    tilt_deg=0.0,
+    tilt_azimuth_deg=0.0,
+    *,
+    seed,
+    iload_toml=None,
+    scene=None,
+    sensor=None,
+    spp=2,
 ):
     """What one range asks of the imaging settings, per unit laser energy: rendered layers
-    of ``scene`` at the tilted pose, as mean signal electrons (the imager's module formula).
+    of ``scene`` at the tilted pose through the sensor description ``sensor`` (its
+    ``to_dict()``; default: the shipped one), as mean signal electrons (the imager's module
+    formula).
 
     Returns, for each target with reflectors in view, ``<role>_peak_e_per_j`` (the
     brightest reflector's brightest pixel in the foreground band, electrons per joule of
@@ -162,28 +180,31 @@ def oct_signal(
     ``leak_808_e_per_j``, the brightest spot pixel in the background band (what the filter
     lets through).
     """
-    from avgsim.calibration.source import iload_camera, spot_boxes
-    from avgsim.optics.imager import ImagerModel
+    from avgsim.calibration.description import settings_sensor
+    from avgsim.calibration.source import spot_boxes
     from avgsim.render.layers import render_layers
 
-    il = task_iload(iload_toml)
+    desc = settings_sensor(sensor)
+    il = task_iload(iload_toml, desc)
     cfg = ApproachConfig.from_settings(scene).replace(spp=int(spp), seed=int(seed) % 2**31)
     R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg)
-    camera = iload_camera(il)
+    camera = desc.camera
     R_world_sensor, t_world_sensor = invert_pose(R, t)  # the target at the world origin
     boxes = {role: spot_boxes(il, R, t, roles=(role,)) for role in ("srt", "lrt")}
     layers = render_layers(
-        cfg.geometry(il),
+        cfg.geometry(desc),
         camera,
         R_world_sensor=R_world_sensor,
         t_world_sensor=t_world_sensor,
+        **desc.laser_settings(),
         sun_direction=cfg.sun_direction(),
+        sun_bandwidth_nm=desc.filter_bandwidth_nm,
         spp=cfg.spp,
         seed=cfg.seed,
         spots=boxes["srt"] + boxes["lrt"],
         spot_rel_error=0.02,
     )
-    imager = ImagerModel(rows=il.rows, cols=il.cols)
+    imager = desc.imager
     e = {
         name: imager.signal_electrons(layer, float(name.split(".", 1)[1]), 1.0, camera)
         for name, layer in layers.items()

@@ -120,6 +120,7 @@ def tilt_study(
     tilts_deg=TILTS_DEG,
     tilt_azimuths_deg=(0.0, 45.0, 90.0),
     config=None,
+    sensor=None,
     iload=None,
     seed=1,
     workers=None,
@@ -129,12 +130,15 @@ def tilt_study(
 ):
     """Run the tilt sweep (spots rendered to ``spot_rel_error``); with ``out``, keep it as
     ``tilt.nc`` (resumable) and write ``tilt.png`` (success maps), ``signal.png`` (the
-    dimmest spot vs tilt) and ``summary.md``. ``progress(done, total)``."""
+    dimmest spot vs tilt), ``summary.md`` and ``sensor.toml``. The frames are rendered
+    through the sensor description ``sensor`` (default: the shipped one) and flown by
+    ``iload`` (default: its ILOAD). ``progress(done, total)``."""
     from avgsim.calibration.config import ApproachConfig
-    from avgsim.pipeline.iload import default_iload
+    from avgsim.calibration.description import default_sensor
 
     cfg = config or ApproachConfig()
-    il = iload or default_iload()
+    sensor = sensor or default_sensor()
+    il = iload or sensor.iload
     scene = cfg.scene_settings(spot_rel_error=spot_rel_error)
     out = None if out is None else Path(out)
     if out is not None:
@@ -149,7 +153,7 @@ def tilt_study(
             "tilt_azimuth_deg": [float(a) for a in tilt_azimuths_deg],
         },
         outputs=TILT_OUTPUTS,
-        settings={"iload_toml": il.to_toml(), "scene": scene},
+        settings={"iload_toml": il.to_toml(), "scene": scene, "sensor": sensor.to_dict()},
         seed=seed,
     )
     ds = run_sweep(
@@ -166,7 +170,7 @@ def tilt_study(
     }
     result = TiltResult(ds, limits, preds, out)
     if out is not None:
-        _write(result, il)
+        _write(result, il, sensor)
     return result
 
 
@@ -175,7 +179,7 @@ def _role(il, r):
     return roles[0] if len(roles) == 1 else "srt+lrt"
 
 
-def _write(result, il):
+def _write(result, il, sensor):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -250,5 +254,8 @@ def _write(result, il):
     lines += [
         "",
         "Sweep: " + json.loads(ds.attrs["sweep"])["name"] + f", {ds['success'].size} poses.",
+        "",
+        sensor.provenance() + " (sensor.toml).",
     ]
+    sensor.write(out, ["avgsim tilt: the sensor description of this study"])
     write_text(out / "summary.md", "\n".join(lines) + "\n")

@@ -60,6 +60,8 @@ class ImagerModel:
     blooming: bool = False
     psf: bool = False
     qe_variant: str = "nir"
+    #: QE at the bands, ((wavelength_nm, qe), ...); empty: the ``qe_variant`` curve
+    qe_bands: tuple = ()
     pattern_seed: int = 0
     exact_poisson: bool = False
     shot_noise: bool = True  # False turns photon and dark shot noise off (for validation)
@@ -80,6 +82,23 @@ class ImagerModel:
                 raise ValueError(f"ImagerModel(): {name} is {getattr(self, name)}; expected >= 0")
         if self.rows <= 0 or self.cols <= 0:
             raise ValueError(f"ImagerModel(): size {self.rows}x{self.cols}; expected positive")
+        for wl, q in self.qe_bands:
+            check_finite("ImagerModel", "qe_bands wavelength", wl, positive=True)
+            if not 0 < check_finite("ImagerModel", "qe_bands", q) <= 1:
+                raise ValueError(f"ImagerModel(): QE at {wl} nm is {q}; expected (0, 1]")
+
+    def quantum_efficiency(self, wavelength_nm):
+        """Electrons per photon at a band: ``qe_bands``'s value there, else the
+        ``qe_variant`` curve (avgsim.optics.qe)."""
+        for wl, q in self.qe_bands:
+            if float(wl) == float(wavelength_nm):
+                return float(q)
+        if self.qe_bands:
+            raise ValueError(
+                f"ImagerModel.quantum_efficiency(): no QE at {wavelength_nm} nm; qe_bands has "
+                f"{[float(wl) for wl, _ in self.qe_bands]}"
+            )
+        return float(qe(wavelength_nm, variant=self.qe_variant))
 
     # -- fixed patterns ---------------------------------------------------------------------
 
@@ -146,7 +165,7 @@ class ImagerModel:
         k = np.float32(
             camera.pupil_area
             * tau
-            * qe(wavelength_nm, variant=self.qe_variant)
+            * self.quantum_efficiency(wavelength_nm)
             * exposure
             / photon_energy(wavelength_nm)
         )

@@ -23,7 +23,7 @@ from importlib import resources
 
 import numpy as np
 
-from avgsim.files import toml_value
+from avgsim.files import toml_document
 from avgsim.pipeline.azel import IdentityCorrection, ImagerCalibration, RadialCorrection
 from avgsim.pipeline.oct import INTERPOLATIONS, OCT_COLUMNS, OpticalCalibrationTable
 from avgsim.pipeline.targets import ROLES, Target
@@ -35,7 +35,14 @@ from avgsim.validation import (
     text_problem,
 )
 
-__all__ = ["MAX_COORDINATE_M", "Iload", "IloadError", "default_iload", "roi_margin_px"]
+__all__ = [
+    "MAX_COORDINATE_M",
+    "Iload",
+    "IloadError",
+    "default_iload",
+    "roi_margin_px",
+    "target_from_dict",
+]
 
 
 class IloadError(ValueError):
@@ -312,7 +319,7 @@ class Iload:
 
     def to_toml(self):
         """The ILOAD as TOML text (every value at full precision)."""
-        return _toml_dumps(self.to_dict())
+        return toml_document(self.to_dict())
 
     @classmethod
     def from_toml(cls, source):
@@ -594,15 +601,18 @@ def _targets_from_dict(d):
         if not isinstance(entry, dict):
             problems.append(f"[targets.{role}] is {describe(entry)}; expected a table")
             continue
-        target, p = _target_from_dict(role, entry)
+        target, p = target_from_dict(role, entry)
         problems += p
         if target is not None:
             targets[role] = target
     return targets, problems
 
 
-def _target_from_dict(role, d):
-    table = f"targets.{role}"
+def target_from_dict(role, d, table=None):
+    """A Target Matrix from its plain-data form (``Target.to_dict`` plus ``name``; its name
+    defaults to ``role``), and the problems found, each naming ``table`` (default
+    ``targets.<role>``): ``(target, [])`` or ``(None, problems)``."""
+    table = table or f"targets.{role}"
     problems = _unknown_keys(d, _TARGET_KEYS, table)
     kwargs, p = _reals(d, ("reflector_diameter", "max_roll_deg"), table)
     problems += p
@@ -774,20 +784,6 @@ def _oct_problems(o):
             if p is not None and (p.shape != (2, 3) or not np.all(np.isfinite(p))):
                 out.append(f"oct.polynomial.{k}: expected two finite rows of 3 coefficients")
     return out
-
-
-def _toml_dumps(d, prefix=""):
-    lines, tables = [], []
-    for k, v in d.items():
-        if isinstance(v, dict):
-            tables.append((k, v))
-        else:
-            lines.append(f"{k} = {toml_value(v)}")
-    out = "\n".join(lines)
-    for k, v in tables:
-        name = f"{prefix}{k}"
-        out += f"\n\n[{name}]\n" + _toml_dumps(v, prefix=name + ".")
-    return out.strip() + "\n"
 
 
 def default_iload():

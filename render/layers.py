@@ -61,6 +61,8 @@ def render_layers(
     laser_offset : (3,)
         Laser position in the sensor frame, metres (beside the lens); it points along the
         boresight with a half-angle ``laser_divergence`` and radiates 1 W.
+        ``laser_offset``, ``laser_radius`` and ``laser_divergence`` may each be a dict
+        ``{band: value}``: one laser per band (SensorDescription.laser_settings).
     sun_direction : (3,), optional
         Direction the sunlight travels, world frame; None renders no sun layers.
     sun_bandwidth_nm : float
@@ -79,13 +81,21 @@ def render_layers(
     R = np.asarray(R_world_sensor, float)
     t = np.asarray(t_world_sensor, float)
     layers = {}
-    laser = disc_emitter(
-        "laser",
-        t + R @ np.asarray(laser_offset, float),
-        R @ [1.0, 0.0, 0.0],
-        laser_radius,
-        laser_radiance(1.0, laser_radius, laser_divergence),
-    )
+
+    def laser_at(band):
+        # one laser per band (a dict of band -> value), or one for both
+        offset, radius, divergence = (
+            v[band] if isinstance(v, dict) else v
+            for v in (laser_offset, laser_radius, laser_divergence)
+        )
+        return disc_emitter(
+            "laser",
+            t + R @ np.asarray(offset, float),
+            R @ [1.0, 0.0, 0.0],
+            radius,
+            laser_radiance(1.0, radius, divergence),
+        )
+
     integrator = {"type": "path", "max_depth": int(max_depth)}
     kw = dict(R_world_sensor=R, t_world_sensor=t, spp=spp, rois=rois)
     first_batches = None
@@ -94,7 +104,7 @@ def render_layers(
         tag = f"{band:g}"
         # scene_from_specs aims the reflector windows' lobes at the laser, the scene's one
         # emitting mesh (near field: docs/render.md)
-        scene = scene_from_specs(specs + [laser], integrator=integrator)
+        scene = scene_from_specs(specs + [laser_at(band)], integrator=integrator)
         image = render_image(scene, camera, seed=seed, **kw)
         if spots:
             # The bands after the first are rendered with the first band's batches and

@@ -15,7 +15,7 @@ import numpy as np
 from avgsim.scenes.cornercube import cube_to_world
 from avgsim.scenes.spacecraft import panel
 
-__all__ = ["designed_cubes", "spacecraft_face", "target_design", "target_meshes"]
+__all__ = ["SHIPPED", "designed_cubes", "spacecraft_face", "target_design", "target_meshes"]
 
 DESIGN_BAND_NM = 850.0  # the lenses are designed for the foreground band
 
@@ -34,18 +34,25 @@ def target_design(name):
     return None if design is None else dict(design)
 
 
-def designed_cubes(target, cube):
+#: ``design=SHIPPED``: the target's design in scenes/data/target_optics.toml, by its name.
+SHIPPED = "shipped"
+
+
+def designed_cubes(target, cube, design=SHIPPED):
     """One CornerCube per reflector of ``target``: the template ``cube`` at the target's
     clear aperture, with the negative lens its design gives it (the focal length for the
     design divergence at 850 nm, the same lens at every band).
 
+    ``design`` is a dict like ``target_design``'s (``divergence_rad``: one value or one per
+    reflector), None (no lens), or ``SHIPPED``: the shipped design of the target's name.
     The template is used as it is (radius aside) when it already has a lens, when it is
     rough (``spread_alpha > 0``: lens-less cubes spread by their surface), or when the
     target has no design.
     """
     n = len(target.p_target)
     base = dataclasses.replace(cube, radius=0.5 * target.reflector_diameter)
-    design = target_design(target.name)
+    if design == SHIPPED:
+        design = target_design(target.name)
     if design is None or cube.lens_focal_length is not None or cube.spread_alpha > 0:
         return [base] * n
     div = np.broadcast_to(np.asarray(design["divergence_rad"], float), (n,))
@@ -66,6 +73,7 @@ def target_meshes(
     plate=None,
     margin=0.02,
     optics="designed",
+    design=SHIPPED,
 ):
     """Mesh specifications of every reflector of ``target`` in the world.
 
@@ -79,6 +87,8 @@ def target_meshes(
     optics : {"designed", "template"}
         "designed": each reflector gets its target's designed lens (``designed_cubes``);
         "template": every reflector is ``cube`` as given.
+    design : dict, None or SHIPPED
+        With "designed": the design ``designed_cubes`` builds the lenses from.
     R_world_target, t_world_target : (3, 3), (3,)
         The target's pose in the world: p_world = R p_target + t.
     plate : str or None
@@ -94,7 +104,7 @@ def target_meshes(
     t = np.asarray(t_world_target, float)
     r = 0.5 * target.reflector_diameter if radius is None else radius
     cube = dataclasses.replace(cube, radius=r)
-    cubes = designed_cubes(target, cube) if optics == "designed" else None
+    cubes = designed_cubes(target, cube, design) if optics == "designed" else None
     if cubes is not None and radius is not None:
         cubes = [dataclasses.replace(c, radius=r) for c in cubes]
     axis = R @ np.array([-1.0, 0.0, 0.0])

@@ -153,6 +153,7 @@ def test_render_writes_layers_frames_and_preview(rendered):
         "fg.png",
         "layers.exr",
         "preview.png",
+        "sensor.toml",
     ]
     layers, meta = read_layers(out / "layers.exr")
     assert set(layers) == {"laser.850", "laser.808", "sun.850", "sun.808"}

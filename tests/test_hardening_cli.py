@@ -293,7 +293,7 @@ def drawn_frames(monkeypatch):
     """The approach command on drawn spots (no renderer), optionally signalled."""
     plan = {"signum": signal.SIGTERM, "at": ()}
 
-    def frame_source(self, iload, pose, *, keep_layers=False):
+    def frame_source(self, iload, pose, *, keep_layers=False, sensor=None):
         return _Signalling(iload, pose, plan["signum"], plan["at"])
 
     monkeypatch.setattr(ApproachConfig, "frame_source", frame_source)

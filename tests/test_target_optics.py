@@ -202,7 +202,7 @@ def test_no_light_slips_out_of_the_glass_past_the_window():
     from avgsim.render.layers import render_layers
 
     il = default_iload()
-    geometry = ApproachConfig(sun=False, face="none").geometry(il)
+    geometry = ApproachConfig(sun=False, face="none").geometry()
     R, t = tilted_pose(2.45, 1.7, 265.0, -164.5)  # where the fireflies were found
     R_ws = np.asarray(R).T
     t_ws = -R_ws @ np.asarray(t)
