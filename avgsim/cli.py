@@ -296,7 +296,7 @@ SensorOption = Annotated[
 ]
 
 
-def _sensor(command, value):
+def _sensor(command, value, flag="--sensor "):
     """The sensor description of ``--sensor`` (default: the shipped one), or a usage error
     listing every problem of the file."""
     from avgsim.calibration.description import SensorDescriptionError, default_sensor, load_sensor
@@ -306,7 +306,7 @@ def _sensor(command, value):
     try:
         return load_sensor(value)
     except SensorDescriptionError as e:
-        _fail(f"{command}: --sensor {e}")
+        _fail(f"{command}: {flag}{e}")
 
 
 #: The scene options several commands share (help, bounds and defaults from ApproachConfig).
@@ -1031,7 +1031,7 @@ def sensor_show(
     listed."""
     from avgsim.calibration.description import SHIPPED_SENSORS, shipped_text
 
-    desc = _sensor("sensor show", sensor)
+    desc = _sensor("sensor show", sensor, flag="")
     if resolved:
         typer.echo(desc.to_toml([f"avgsim sensor show --resolved {sensor}"]), nl=False)
     elif sensor in SHIPPED_SENSORS:

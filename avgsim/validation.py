@@ -12,6 +12,7 @@ import numbers
 import numpy as np
 
 __all__ = [
+    "ProblemsError",
     "check_finite",
     "check_frame",
     "check_integer",
@@ -22,6 +23,21 @@ __all__ = [
     "real_problem",
     "text_problem",
 ]
+
+
+class ProblemsError(ValueError):
+    """An input with problems, all found at once; ``problems`` lists each. Subclasses name
+    the input (``what``): ``<where>: invalid <what> (<n> problems):`` then one line each."""
+
+    what = "input"
+
+    def __init__(self, where, problems):
+        self.problems = list(problems)
+        n = len(self.problems)
+        super().__init__(
+            f"{where}: invalid {self.what} ({n} problem{'s' * (n != 1)}):\n"
+            + "\n".join(f"  - {p}" for p in self.problems)
+        )
 
 
 def _describe(value):

@@ -17,6 +17,7 @@ from pathlib import Path
 from avgsim.calibration.loop import CENTROID_SIGMA_PX
 from avgsim.files import toml_value
 from avgsim.render.layers import SPOT_REL_ERROR, SPP
+from avgsim.validation import ProblemsError
 
 __all__ = ["SCENE_KEYS", "SEED_MAX", "ApproachConfig", "ConfigError", "load_config"]
 
@@ -30,16 +31,10 @@ SCENE_KEYS = (
 SEED_MAX = 2**31 - 1
 
 
-class ConfigError(ValueError):
+class ConfigError(ProblemsError):
     """A configuration with problems; ``problems`` lists each."""
 
-    def __init__(self, where, problems):
-        self.problems = list(problems)
-        n = len(self.problems)
-        super().__init__(
-            f"{where}: invalid configuration ({n} problem{'s' * (n != 1)}):\n"
-            + "\n".join(f"  - {p}" for p in self.problems)
-        )
+    what = "configuration"
 
 
 def _f(default, help, *, unit="", low=None, high=None, choices=None, optional=False):
@@ -214,13 +209,17 @@ class ApproachConfig:
 
     def geometry(self, sensor=None):
         """``geometry(band) -> MeshSpecs``: the two targets of ``sensor`` (a
-        SensorDescription; default: the shipped one) as built (the truth the renderer
-        draws, whatever the flown ILOAD believes), their cubes of ``cube`` kind on
-        ``plate`` plates, and, unless ``face`` is "none", the spacecraft face behind them."""
-        from avgsim.calibration.description import default_sensor
+        SensorDescription, or an ILOAD: ``description.iload_sensor``; default: the shipped
+        description) as built (the truth the renderer draws, whatever the flown ILOAD
+        believes), their cubes of ``cube`` kind on ``plate`` plates, and, unless ``face``
+        is "none", the spacecraft face behind them."""
+        from avgsim.calibration.description import SensorDescription, default_sensor, iload_sensor
         from avgsim.scenes import CornerCube, spacecraft_face
 
-        sensor = sensor or default_sensor()
+        if sensor is None:
+            sensor = default_sensor()
+        elif not isinstance(sensor, SensorDescription):
+            sensor = iload_sensor(sensor)
         extra = None
         if self.face != "none":
             targets = (sensor.targets["srt"].target, sensor.targets["lrt"].target)
@@ -234,12 +233,13 @@ class ApproachConfig:
     def frame_source(self, iload, pose, *, keep_layers=False, sensor=None):
         """The RenderedFrameSource of this configuration's scene for ``pose``
         (``pose(time) -> (R_sensor_target, t_sensor)``, e.g. a Trajectory): the camera,
-        imager, lasers and targets of ``sensor`` (default: the shipped description), flown
-        by ``iload``."""
-        from avgsim.calibration.description import default_sensor
+        imager, lasers and targets of ``sensor`` (default: the sensor ``iload`` implies,
+        ``description.iload_sensor``; the shipped description for the shipped ILOAD),
+        flown by ``iload``."""
+        from avgsim.calibration.description import iload_sensor
         from avgsim.calibration.source import RenderedFrameSource
 
-        sensor = sensor or default_sensor()
+        sensor = sensor or iload_sensor(iload)
         return RenderedFrameSource(
             self.geometry(sensor=sensor),
             iload,
@@ -253,6 +253,7 @@ class ApproachConfig:
             spot_rel_error=self.spot_rel_error,
             seed=self.seed,
             keep_layers=keep_layers,
+            truth=sensor,
         )
 
     def to_toml(self, *, header="avgsim approach configuration", table=None):

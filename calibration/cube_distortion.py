@@ -97,8 +97,8 @@ def distortion_task(
     request = sensor.request()
     fg, bg = src(request)
     spots = group_spots(line_segments(fg, bg, request.threshold))
-    target = getattr(il, role)
-    idx = match_spots(spots, il, role, R, t, fg.shape)
+    target = desc.targets[role].target  # as built (the ILOAD's, unless it is wrong)
+    idx = match_spots(spots, desc, role, R, t, fg.shape)
     out = dict.fromkeys(DISTORTION_OUTPUTS, math.nan)
     out["seen"] = int(np.sum(idx >= 0))
     if np.any(idx < 0):
@@ -120,8 +120,9 @@ def distortion_task(
     model = rng * np.hypot(qa - pa, qe - pe)
     out["offset_measured_mm"] = 1e3 * float(np.mean(measured))
     out["offset_model_mm"] = 1e3 * float(np.mean(model))
-    tri = list(target.triples[0])  # the flight solution's first triple and its check
-    chk = target.check_of(tri)
+    flown = getattr(il, role)  # the flight solution's first triple and its check
+    tri = list(flown.triples[0])
+    chk = flown.check_of(tri)
 
     def solve(p):
         check = None if chk is None else (ae[chk], p[chk])
@@ -135,13 +136,13 @@ def distortion_task(
         att = math.degrees(float(rotation_angle(R_e, R)))
         return (np.linalg.norm(t_e) - range_m) / range_m, att
 
-    pose = solve(np.asarray(target.p_target, float))
+    pose = solve(np.asarray(flown.p_target, float))
     out["range_error_face_rel"], out["attitude_error_face_deg"] = errors(pose)
     corrected = pose
     for _ in range(3):  # pose -> incidence -> apparent points -> pose
         if corrected is None:
             break
-        corrected = solve(apparent_points(target.p_target, *corrected, depth, n, scale))
+        corrected = solve(apparent_points(flown.p_target, *corrected, depth, n, scale))
     out["range_error_corrected_rel"], out["attitude_error_corrected_deg"] = errors(corrected)
     return out
 

@@ -38,7 +38,14 @@ from pathlib import Path
 import numpy as np
 
 from avgsim.files import toml_document
-from avgsim.validation import describe, integer_problem, real_array_problem, real_problem
+from avgsim.pipeline import frames as _frames
+from avgsim.validation import (
+    ProblemsError,
+    describe,
+    integer_problem,
+    real_array_problem,
+    real_problem,
+)
 
 __all__ = [
     "BANDS_NM",
@@ -48,6 +55,7 @@ __all__ = [
     "SensorDescriptionError",
     "TargetOptics",
     "default_sensor",
+    "iload_sensor",
     "load_sensor",
     "sensor_from_dict",
     "settings_sensor",
@@ -67,16 +75,10 @@ SHIPPED_SENSORS = {"oe": "sensor_oe.toml", "dart": "sensor_dart.toml"}
 EQ345 = "eq345"
 
 
-class SensorDescriptionError(ValueError):
+class SensorDescriptionError(ProblemsError):
     """A sensor description with problems; ``problems`` lists each."""
 
-    def __init__(self, where, problems):
-        self.problems = list(problems)
-        n = len(self.problems)
-        super().__init__(
-            f"{where}: invalid sensor description ({n} problem{'s' * (n != 1)}):\n"
-            + "\n".join(f"  - {p}" for p in self.problems)
-        )
+    what = "sensor description"
 
 
 @dataclass(frozen=True)
@@ -93,17 +95,19 @@ class Laser:
 
 @dataclass(frozen=True, eq=False)
 class TargetOptics:
-    """A target as built: its Target Matrix and its reflectors' optics.
+    """A target as built: its Target Matrix, its reflectors' optics and its mounting plate.
 
     ``design``: the negative lens (``{"divergence_rad": ...}``, as scenes.target_design
     gives), None for lens-less cubes. ``filter``: the window's transmittance per band
     ``{808.0: t, 850.0: t}``, or None for the shipped long-pass glass
-    (optics.filter_transmittance).
+    (optics.filter_transmittance). ``plate_margin_m``: how far the mounting plate extends
+    beyond the cubes on each side (scenes.target_meshes' ``margin``).
     """
 
     target: object  # avgsim.pipeline.targets.Target
     design: dict | None = None
     filter: dict | None = None
+    plate_margin_m: float = 0.02  # the mounting plate beyond the cubes, each side
 
     def window_transmittance(self, band):
         from avgsim.optics.spectra import filter_transmittance
@@ -195,6 +199,7 @@ class SensorDescription:
                 entry["divergence_rad"] = float(div) if div.ndim == 0 else div.tolist()
             if t.filter is not None:
                 entry["filter"] = {_band_key(b): float(v) for b, v in t.filter.items()}
+            entry["plate_margin_m"] = float(t.plate_margin_m)
             targets[role] = entry
         return {
             "name": self.name,
@@ -263,9 +268,15 @@ _CAMERA_KEYS = (
     "pixel_pitch_m", "f_number", "focus_distance_m", "transmittance", "filter_bandwidth_nm",
 )  # fmt: skip
 _LASER_KEYS = ("offset_m", "radius_m", "divergence_rad", "max_power_w", "min_power_w")
-_TARGET_KEYS = ("matrix", "lens", "divergence_rad", "filter")
+_TARGET_KEYS = ("matrix", "lens", "divergence_rad", "filter", "plate_margin_m")
 _TOP_KEYS = ("name", "description", "camera", "imager", "laser", "flight", "targets")
-_MAX_PIXELS = 16384  # per side: 256 Mpixel frames are beyond any guidance sensor
+#: The largest imager side, pixels: that of the frames the flight software reads.
+_MAX_PIXELS = _frames.MAX_SIDE
+#: The largest corner-cube aperture a target may be built with, metres.
+MAX_REFLECTOR_DIAMETER_M = 1.0
+#: How closely a generated ILOAD's eq 4 must follow the lens, pixels (at worst over the
+#: imager): half the 0.1 px Az/El residual a lens calibration is held to.
+MAX_CORRECTION_RESIDUAL_PX = 0.05
 
 
 class _Problems(list):
@@ -396,9 +407,10 @@ def _camera(d, base, problems, files):
             ph = problems.table(where, d, "pinhole")
             if ph is not None:
                 problems.unknown(f"{where}.pinhole", ph, ("fl_px", "cx_px", "cy_px"))
-                fl = problems.number(f"{where}.pinhole", ph, "fl_px", None, low=0, open_low=True)
-                cx = problems.number(f"{where}.pinhole", ph, "cx_px", None)
-                cy = problems.number(f"{where}.pinhole", ph, "cy_px", None)
+                w = f"{where}.pinhole"
+                fl = problems.number(w, ph, "fl_px", None, low=0, high=1e6, open_low=True)
+                cx = problems.number(w, ph, "cx_px", None, low=-1e6, high=1e6)
+                cy = problems.number(w, ph, "cy_px", None, low=-1e6, high=1e6)
                 if None not in (fl, cx, cy, size):
                     lens = ("LENSMODEL_PINHOLE", np.array([fl, fl, cx, cy]), tuple(size))
         else:
@@ -420,7 +432,10 @@ def _camera(d, base, problems, files):
             elif n is not None and size is not None:
                 lens = (lm, np.asarray(intr, float), tuple(size))
     if lens is not None:
-        if not (lens[1][0] > 0 and lens[1][1] > 0):
+        if np.abs(lens[1][:4]).max() > 1e6:
+            problems.append(f"{where}: fx, fy, cx, cy are {lens[1][:4]}; expected within 1e6 px")
+            lens = None
+        elif not (lens[1][0] > 0 and lens[1][1] > 0):
             problems.append(f"{where}: focal lengths fx, fy are {lens[1][:2]}; expected > 0")
             lens = None
         elif any(not 1 <= v <= _MAX_PIXELS for v in lens[2]):
@@ -511,6 +526,11 @@ def _imager(d, camera, problems):
     gain = d.get("gain_dn_per_e")
     if gain is None and full_well is not None:
         kw["gain"] = 255.0 / full_well  # the full well at the 8-bit frame's top
+        if kw["gain"] > 1e3:
+            problems.append(
+                f"{where}.full_well_e is {full_well!r}: its gain 255 / full_well_e is above "
+                "1000 DN/e-; expected a full well of at least 0.255 e-"
+            )
     elif gain is not None:
         g = problems.number(where, d, "gain_dn_per_e", None, low=0, high=1e3, open_low=True)
         if g is not None:
@@ -586,7 +606,7 @@ def _matrix(role, v, base, problems, files):
     if isinstance(v, dict):
         target, p = target_from_dict(role, v, table=where)
         problems.extend(p)
-        return target
+        return _built(target, where, problems)
     if not isinstance(v, str):
         problems.append(
             f"{where} is {describe(v)}; expected a shipped target name, a file or a table"
@@ -610,6 +630,18 @@ def _matrix(role, v, base, problems, files):
         data = {"name": name} | data
     target, p = target_from_dict(path.stem, data, table=f"{where} ({path})")
     problems.extend(p)
+    return _built(target, f"{where} ({path})", problems)
+
+
+def _built(target, where, problems):
+    """``target`` if its cubes can be built (the renderer makes each reflector a cube of
+    its clear aperture: at most 1 m), else None with a problem."""
+    if target is not None and target.reflector_diameter > MAX_REFLECTOR_DIAMETER_M:
+        problems.append(
+            f"{where}.reflector_diameter is {target.reflector_diameter!r} m; expected at most "
+            f"{MAX_REFLECTOR_DIAMETER_M:g} m (a corner cube's clear aperture)"
+        )
+        return None
     return target
 
 
@@ -659,12 +691,13 @@ def _targets(d, base, problems, files):
                              open_low=False)  # fmt: skip
             if filt is None:
                 continue
-        if target is not None:
-            out[role] = TargetOptics(target, design, filt)
+        margin = problems.number(where, t, "plate_margin_m", 0.02, low=0.0, high=2.0)
+        if target is not None and margin is not None:
+            out[role] = TargetOptics(target, design, filt, margin)
     return out if len(out) == 2 else None
 
 
-def _flight(d, base, camera, targets, problems, files):
+def _flight(d, base, camera, targets, problems, files, name="sensor"):
     """The flight software's ILOAD and where it came from."""
     from avgsim.pipeline.iload import Iload, IloadError, default_iload
 
@@ -688,6 +721,11 @@ def _flight(d, base, camera, targets, problems, files):
             oct_il = default_iload()
             origin = "generated from this description with the shipped default's OCT"
             if "oct" in d:
+                if not isinstance(d["oct"], str):
+                    problems.append(
+                        f"{where}.oct is {describe(d['oct'])}; expected an ILOAD file path"
+                    )
+                    return None, None
                 oct_il, digest = _read_iload(_path(base, d["oct"]), f"{where}.oct", problems)
                 if oct_il is None:
                     return None, None
@@ -695,7 +733,7 @@ def _flight(d, base, camera, targets, problems, files):
                 origin = f"generated from this description with the OCT of {d['oct']}"
             if camera is None or targets is None:
                 return None, None
-            il = _generate_iload(camera, targets, oct_il.oct, problems)
+            il = _generate_iload(camera, targets, oct_il.oct, problems, name)
             return il, origin
         path = _path(base, spec)
         il, digest = _read_iload(path, f"{where}.iload", problems)
@@ -729,7 +767,7 @@ def _read_iload(path, where, problems):
         return None, None
 
 
-def _generate_iload(camera, targets, oct_, problems):
+def _generate_iload(camera, targets, oct_, problems, name):
     """The ILOAD of a description: its Target Matrices, the imager calibration of its lens
     (eqs 3-5: the focal length, the centre, eq 4's radial correction fitted to the lens),
     its frame size, the ROI margin for its focal length, and the given OCT."""
@@ -744,15 +782,33 @@ def _generate_iload(camera, targets, oct_, problems):
         )
         return None
     fl, cx, cy = camera.fl, float(camera.intrinsics[2]), float(camera.intrinsics[3])
+    fy = float(camera.intrinsics[1])
+    if abs(fy - fl) > 1e-4 * fl:
+        problems.append(
+            f'flight.iload = "generate": the lens has fx {fl:g} and fy {fy:g} px; eqs 3-5 '
+            "have one focal length: give an ILOAD file"
+        )
+        return None
     if camera.lensmodel == "LENSMODEL_PINHOLE":
         correction = IdentityCorrection()
     else:
-        (k1, k2, k3), _ = camera.fit_radial_correction()
+        try:
+            (k1, k2, k3), residual = camera.fit_radial_correction()
+        except ValueError as e:
+            problems.append(f'flight.iload = "generate": eq 4 cannot follow the lens: {e}')
+            return None
+        if residual > MAX_CORRECTION_RESIDUAL_PX:
+            problems.append(
+                f'flight.iload = "generate": eq 4\'s radial polynomial follows the lens to '
+                f"{residual:.3g} px at worst; expected within {MAX_CORRECTION_RESIDUAL_PX:g} px "
+                "(a lens eq 4 cannot correct): give an ILOAD file with your correction"
+            )
+            return None
         correction = RadialCorrection(k1, k2, k3, scale=fl)
     w, h = camera.imagersize
     base = Iload.__dataclass_fields__
     return Iload(
-        name="generated",
+        name=f"{name} (generated)",
         srt=targets["srt"].target,
         lrt=targets["lrt"].target,
         oct=oct_,
@@ -787,7 +843,9 @@ def sensor_from_dict(data, *, where="sensor description", base=None, files=None)
     tar_d = problems.table("top level", data, "targets")
     targets = None if tar_d is None else _targets(tar_d, base, problems, files)
     fl_d = problems.table("top level", data, "flight", required=False)
-    iload, origin = _flight({} if fl_d is None else fl_d, base, camera, targets, problems, files)
+    iload, origin = _flight(
+        {} if fl_d is None else fl_d, base, camera, targets, problems, files, str(name)
+    )
     if iload is not None and camera is not None:
         w, h = camera.imagersize
         if (iload.cols, iload.rows) != (w, h):
@@ -862,6 +920,35 @@ def _shipped(name):
 def default_sensor():
     """The default sensor description (``shipped_sensor("oe")``)."""
     return shipped_sensor("oe")
+
+
+def iload_sensor(iload):
+    """The sensor an ILOAD alone implies, for callers that give an ILOAD and no description:
+    its Target Matrices built with their shipped designs, the pinhole of its imager
+    calibration (``source.iload_camera``), the default imager of its frame and the default
+    lasers. The shipped default ILOAD gives the default description."""
+    from avgsim.calibration.source import iload_camera
+    from avgsim.optics.imager import ImagerModel
+    from avgsim.scenes.target import target_design
+
+    default = default_sensor()
+    if iload == default.iload:
+        return default
+    targets = {
+        role: TargetOptics(getattr(iload, role), target_design(getattr(iload, role).name))
+        for role in ("srt", "lrt")
+    }
+    return SensorDescription(
+        name=f"{iload.name} (its ILOAD's sensor)",
+        description="",
+        camera=iload_camera(iload),
+        imager=ImagerModel(rows=iload.rows, cols=iload.cols),
+        lasers=dict.fromkeys(BANDS_NM, Laser()),
+        filter_bandwidth_nm=default.filter_bandwidth_nm,
+        iload=iload,
+        targets=targets,
+        iload_origin="the ILOAD given",
+    )
 
 
 def settings_sensor(settings):

@@ -28,7 +28,7 @@ import numpy as np
 
 from avgsim.files import save_figure, write_text
 
-__all__ = ["LensResult", "campaign", "fit_lens", "lens_study"]
+__all__ = ["LensResult", "campaign", "fit_lens", "lens_study", "splined_for"]
 
 
 def board_points(nx=14, ny=10, spacing=0.08):
@@ -134,6 +134,17 @@ def fit_lens(observations, spacing, imagersize, lensmodel, fl_seed):
 SPLINED = "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=12_Ny=12_fov_x_deg=18"
 
 
+def splined_for(camera):
+    """The splined model of ``SPLINED``'s order and knots over ``camera``'s horizontal
+    field of view plus 2 deg (the knots must reach the imager's edges: 18 deg for the
+    default 16 deg camera)."""
+    w = camera.imagersize[0]
+    cx = float(camera.intrinsics[2])
+    half = max(cx + 0.5, w - 0.5 - cx)  # the farther edge from the centre, pixels
+    fov = 2.0 * math.degrees(math.atan(half / camera.fl))
+    return SPLINED.replace("fov_x_deg=18", f"fov_x_deg={math.ceil(fov - 0.01) + 2}")
+
+
 @dataclass
 class LensFit:
     """One lens model fitted to the campaign."""
@@ -221,6 +232,8 @@ def lens_study(
     if lensmodels[0] != "LENSMODEL_OPENCV8":
         raise ValueError(f"lens_study(): lensmodels {lensmodels}; the first must be OPENCV8")
     true = camera or CameraModel.default()
+    # SPLINED stands for the splined model over this camera's field of view
+    lensmodels = tuple(splined_for(true) if m == SPLINED else m for m in lensmodels)
     w, h = true.imagersize
     obs, _ = campaign(true, n_frames=n_frames, seed=seed)
     fits = {m: _fit_one(obs, true, m) for m in lensmodels}

@@ -56,6 +56,7 @@ __all__ = [
     "choose_settings",
     "fit_piecewise",
     "generate_oct",
+    "sensor_criteria",
 ]
 
 #: Default table ranges, metres.
@@ -121,7 +122,7 @@ class OctCriteria:
     size_tilts_deg: tuple = (0.0, 15.0)  # tilts of the size sweep
     size_tilt_azimuths_deg: tuple = (0.0, 90.0, 225.0)
     max_tilt_deg: float = 15.0  # validation envelope
-    max_roll_deg: float = 180.0  # roll unrestricted (the OE-like patterns are unique)
+    max_roll_deg: float = 180.0  # and within the Target Matrices' roll envelopes
     required_success: float = 0.99
 
 
@@ -335,6 +336,24 @@ def _open_table(ranges, signal_cols):
     return OpticalCalibrationTable(np.asarray(ranges, float), cols)
 
 
+def sensor_criteria(sensor, criteria, iload=None):
+    """``criteria`` for a sensor description: the power limits of its lasers (the
+    foreground (850 nm) laser's for the foreground power, the background (808 nm) laser's
+    for the background power; None where they are the foreground's), and a validation roll
+    inside the roll envelope of the Target Matrices flown (``iload``, default the
+    description's: DART's targets look alike rolled by 180 deg, so 90 deg)."""
+    fg, bg = sensor.lasers[850.0], sensor.lasers[808.0]
+    il = iload or sensor.iload
+    return dataclasses.replace(
+        criteria,
+        max_power_w=fg.max_power_w,
+        min_power_w=fg.min_power_w,
+        bg_max_power_w=None if bg.max_power_w == fg.max_power_w else bg.max_power_w,
+        bg_min_power_w=None if bg.min_power_w == fg.min_power_w else bg.min_power_w,
+        max_roll_deg=min(criteria.max_roll_deg, il.srt.max_roll_deg, il.lrt.max_roll_deg),
+    )
+
+
 def envelope_draw(seed, max_tilt_deg, max_roll_deg):
     """A random attitude inside the envelope: tilt uniform over the cone's solid angle,
     tilt azimuth uniform, roll uniform in +-max_roll_deg."""
@@ -359,28 +378,22 @@ def generate_oct(
     progress=None,
 ):
     """Generate an OCT for the scene of ``config`` (an ApproachConfig; default: the demo's)
-    and the sensor description ``sensor`` (default: the shipped one): its camera, imager,
-    lasers (their power limits bound the table) and targets render the signal, and the
+    and the sensor description ``sensor`` (default: the shipped one, or the sensor ``iload``
+    implies): its camera, imager, lasers (their power limits replace ``criteria``'s) and
+    targets render the signal, and the
     table goes into ``iload`` (default: the description's ILOAD, whose targets and imager
     calibration it serves). With ``out``, the sweeps are kept as NetCDF (resumable) and the
     tables, plots, summary and ``sensor.toml`` written there. ``progress(stage, done,
     total)``."""
     from avgsim.calibration.config import ApproachConfig
-    from avgsim.calibration.description import default_sensor
+    from avgsim.calibration.description import default_sensor, iload_sensor
 
     cfg = config or ApproachConfig()
-    sensor = sensor or default_sensor()
+    sensor = sensor or (default_sensor() if iload is None else iload_sensor(iload))
     base = iload or sensor.iload
     ranges = np.asarray(sorted(ranges), float)
     imager = sensor.imager
-    fg, bg = sensor.lasers[850.0], sensor.lasers[808.0]
-    criteria = dataclasses.replace(
-        criteria,
-        max_power_w=fg.max_power_w,
-        min_power_w=fg.min_power_w,
-        bg_max_power_w=None if bg.max_power_w == fg.max_power_w else bg.max_power_w,
-        bg_min_power_w=None if bg.min_power_w == fg.min_power_w else bg.min_power_w,
-    )
+    criteria = sensor_criteria(sensor, criteria, base)
     scene = cfg.scene_settings()
     desc = sensor.to_dict()
     out = None if out is None else Path(out)

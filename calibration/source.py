@@ -22,8 +22,10 @@ from avgsim.scenes.target import target_meshes
 __all__ = [
     "RecordedLayers",
     "RenderedFrameSource",
+    "frame_size",
     "iload_camera",
     "iload_geometry",
+    "reflector_images",
     "spot_boxes",
     "targets_geometry",
 ]
@@ -44,16 +46,42 @@ def iload_camera(iload):
     return CameraModel.pinhole(im.fl, cx=im.x0, cy=im.y0, imagersize=(iload.cols, iload.rows))
 
 
-def spot_boxes(iload, R_sensor_target, t_sensor, rois=None, roles=("srt", "lrt")):
-    """Pixel boxes ``(x0, y0, x1, y1)`` around every reflector's projection inside the
-    frame (and inside ``rois`` if given) of the ILOAD's targets ``roles`` at the pose: the
-    spot's image radius plus 3 px of blur and margin. Where adaptive sampling goes."""
-    rows, cols = iload.rows, iload.cols
+def reflector_images(truth, role, R_sensor_target, t_sensor):
+    """Where ``role``'s reflectors image at a pose, ``(x, y, radius_px)``: through the lens
+    of a SensorDescription (its targets as built, the camera model: the truth the renderer
+    draws), or through an ILOAD's imager calibration (its Target Matrices: what the flight
+    software believes). The radius is the aperture's image at the range."""
+    from avgsim.calibration.description import SensorDescription
+
+    r = float(np.linalg.norm(t_sensor))
+    if isinstance(truth, SensorDescription):
+        target, camera = truth.targets[role].target, truth.camera
+        p_sensor = target.p_target @ np.asarray(R_sensor_target, float).T + t_sensor
+        q = camera.project(p_sensor)
+        return q[:, 0], q[:, 1], target.image_radius_px(camera.fl, r)
+    target = getattr(truth, role)
+    x, y = target.project(R_sensor_target, t_sensor, truth.imager)
+    return x, y, target.image_radius_px(truth.imager.fl, r)
+
+
+def frame_size(truth):
+    """``(cols, rows)`` of a SensorDescription's camera or an ILOAD's frame."""
+    from avgsim.calibration.description import SensorDescription
+
+    if isinstance(truth, SensorDescription):
+        return truth.camera.imagersize
+    return truth.cols, truth.rows
+
+
+def spot_boxes(truth, R_sensor_target, t_sensor, rois=None, roles=("srt", "lrt")):
+    """Pixel boxes ``(x0, y0, x1, y1)`` around every reflector's image inside the frame
+    (and inside ``rois`` if given) of the targets ``roles`` at the pose
+    (``reflector_images`` of ``truth``, a SensorDescription or an ILOAD): the spot's image
+    radius plus 3 px of blur and margin. Where adaptive sampling goes."""
+    cols, rows = frame_size(truth)
     boxes = []
     for role in roles:
-        target = getattr(iload, role)
-        x, y = target.project(R_sensor_target, t_sensor, iload.imager)
-        r_px = target.image_radius_px(iload.imager.fl, np.linalg.norm(t_sensor))
+        x, y, r_px = reflector_images(truth, role, R_sensor_target, t_sensor)
         h = int(np.ceil(r_px)) + 3
         for xi, yi in zip(x, y, strict=True):
             box = (np.floor(xi) - h, np.floor(yi) - h, np.ceil(xi) + h, np.ceil(yi) + h)
@@ -94,7 +122,13 @@ def targets_geometry(targets, cube, *, plate="black", extra=None):
                 cube, band_nm=float(band), window_transmittance=t.window_transmittance(band)
             )
             meshes = target_meshes(
-                t.target, c, np.eye(3), np.zeros(3), plate=plate, design=t.design
+                t.target,
+                c,
+                np.eye(3),
+                np.zeros(3),
+                plate=plate,
+                margin=t.plate_margin_m,
+                design=t.design,
             )
             for m in meshes:
                 m.name = f"{role}_{m.name}"
@@ -135,6 +169,9 @@ class RenderedFrameSource:
         gives the same frames.
     keep_layers : bool
         Keep the last request's layers in ``self.layers`` (for EXR output).
+    truth : SensorDescription, optional
+        Where the reflectors really are (``reflector_images``), for the adaptive sampling's
+        boxes; default: where the ILOAD believes they are.
     """
 
     def __init__(
@@ -155,6 +192,7 @@ class RenderedFrameSource:
         spot_batch_spp=SPOT_BATCH_SPP,
         seed=0,
         keep_layers=False,
+        truth=None,
     ):
         from avgsim.optics.imager import ImagerModel
 
@@ -171,12 +209,13 @@ class RenderedFrameSource:
         self.spp, self.spot_rel_error, self.seed = int(spp), float(spot_rel_error), int(seed)
         self.spot_batch_spp = int(spot_batch_spp)
         self.keep_layers = keep_layers
+        self.truth = iload if truth is None else truth
         self.layers = None
         self.timing = {"render_s": 0.0, "compose_s": 0.0}
 
     def spot_boxes(self, R_sensor_target, t_sensor, rois=None, roles=("srt", "lrt")):
-        """``spot_boxes`` of this source's ILOAD at the pose."""
-        return spot_boxes(self.iload, R_sensor_target, t_sensor, rois, roles)
+        """``spot_boxes`` of this source's truth at the pose."""
+        return spot_boxes(self.truth, R_sensor_target, t_sensor, rois, roles)
 
     def __call__(self, request):
         from avgsim.render.layers import render_layers
@@ -252,7 +291,7 @@ class RecordedLayers:
 
     def __call__(self, request):
         from avgsim.optics.imager import ImagerModel
-        from avgsim.render.exr import camera_from_metadata, read_layers
+        from avgsim.render.exr import LayerFileError, camera_from_metadata, read_layers
 
         if self._next >= len(self.paths):
             raise StopIteration("RecordedLayers: no more recorded layer files")
@@ -261,6 +300,11 @@ class RecordedLayers:
         camera = camera_from_metadata(meta, where=f"RecordedLayers(): {path}")
         w, h = camera.imagersize
         imager = self.imager or ImagerModel(rows=h, cols=w)
+        if (imager.cols, imager.rows) != (w, h):
+            raise LayerFileError(
+                f"RecordedLayers(): {path} was rendered at {w}x{h}; the imager is "
+                f"{imager.cols}x{imager.rows} (the sensor description's camera)"
+            )
         fg, bg = imager.frame_pair(
             layers,
             camera,

@@ -47,12 +47,14 @@ def task_iload(iload_toml, sensor=None):
     return Iload.from_toml(iload_toml)
 
 
-def match_spots(spots, iload, role, R, t, frame_shape):
+def match_spots(spots, truth, role, R, t, frame_shape):
     """Indices of the found spots nearest each of ``role``'s reflectors in view (-1: none
-    within the spot radius + 3 px)."""
-    target = getattr(iload, role)
-    x, y = target.project(R, t, iload.imager)
-    r = 3.0 + target.image_radius_px(iload.imager.fl, float(np.linalg.norm(t)))
+    within the spot radius + 3 px; -2: outside the frame), the reflectors placed by
+    ``truth`` (a SensorDescription, or an ILOAD: ``source.reflector_images``)."""
+    from avgsim.calibration.source import reflector_images
+
+    x, y, r = reflector_images(truth, role, R, t)
+    r = 3.0 + r
     out = np.full(len(x), -1)
     for k, (xi, yi) in enumerate(zip(x, y, strict=True)):
         if not (0 <= xi < frame_shape[1] and 0 <= yi < frame_shape[0]) or spots.size == 0:
@@ -134,7 +136,7 @@ def acquire(
     spots = group_spots(line_segments(fg, bg, request.threshold))
     diff = fg.astype(np.int16) - bg
     for role in ("srt", "lrt"):
-        idx = match_spots(spots, il, role, R, t, fg.shape)
+        idx = match_spots(spots, desc if source == "render" else il, role, R, t, fg.shape)
         seen = idx[idx >= 0]
         out[f"{role}_seen"] = int(seen.size)
         if seen.size:
@@ -184,13 +186,13 @@ def oct_signal(
     from avgsim.calibration.source import spot_boxes
     from avgsim.render.layers import render_layers
 
+    del iload_toml  # the signal is the scene's and the sensor's, whatever the ILOAD flies
     desc = settings_sensor(sensor)
-    il = task_iload(iload_toml, desc)
     cfg = ApproachConfig.from_settings(scene).replace(spp=int(spp), seed=int(seed) % 2**31)
     R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg)
     camera = desc.camera
     R_world_sensor, t_world_sensor = invert_pose(R, t)  # the target at the world origin
-    boxes = {role: spot_boxes(il, R, t, roles=(role,)) for role in ("srt", "lrt")}
+    boxes = {role: spot_boxes(desc, R, t, roles=(role,)) for role in ("srt", "lrt")}
     layers = render_layers(
         cfg.geometry(desc),
         camera,
@@ -210,7 +212,7 @@ def oct_signal(
         for name, layer in layers.items()
     }
     out = {}
-    mask = np.ones((il.rows, il.cols), bool)
+    mask = np.ones(camera.imagersize[::-1], bool)
     for role in ("srt", "lrt"):
         peaks = []
         for x0, y0, x1, y1 in boxes[role]:

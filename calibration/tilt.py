@@ -134,10 +134,10 @@ def tilt_study(
     through the sensor description ``sensor`` (default: the shipped one) and flown by
     ``iload`` (default: its ILOAD). ``progress(done, total)``."""
     from avgsim.calibration.config import ApproachConfig
-    from avgsim.calibration.description import default_sensor
+    from avgsim.calibration.description import default_sensor, iload_sensor
 
     cfg = config or ApproachConfig()
-    sensor = sensor or default_sensor()
+    sensor = sensor or (default_sensor() if iload is None else iload_sensor(iload))
     il = iload or sensor.iload
     scene = cfg.scene_settings(spot_rel_error=spot_rel_error)
     out = None if out is None else Path(out)

@@ -292,7 +292,8 @@ class CameraModel:
         """Least-squares polynomial radial correction (eq 4) matching the lens model.
 
         Fits ``ideal = measured * (1 + k1 rho^2 + k2 rho^4 + k3 rho^6)``, ``rho`` the
-        measured radius over FL, on an n x n grid over the imager.
+        measured radius over FL, on an n x n grid over the imager (the points where the
+        lens model inverts).
 
         Returns
         -------
@@ -304,6 +305,15 @@ class CameraModel:
         g = np.stack(np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n)), -1)
         q = g.reshape(-1, 2)
         ideal = self.ideal_from_measured(q) - (cx, cy)
+        # where the lens model does not invert (a polynomial that folds over near the
+        # corners), there is nothing to match: fit the rest
+        valid = np.isfinite(ideal).all(-1)
+        if valid.sum() < 10:
+            raise ValueError(
+                f"CameraModel.fit_radial_correction(): {self.lensmodel} inverts at "
+                f"{int(valid.sum())} of {len(q)} grid points; expected most of the imager"
+            )
+        ideal, q = ideal[valid], q[valid]
         m = q - (cx, cy)
         rho2 = np.sum(m**2, -1) / self.fl**2
         A = np.stack(

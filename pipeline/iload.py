@@ -28,6 +28,7 @@ from avgsim.pipeline.azel import IdentityCorrection, ImagerCalibration, RadialCo
 from avgsim.pipeline.oct import INTERPOLATIONS, OCT_COLUMNS, OpticalCalibrationTable
 from avgsim.pipeline.targets import ROLES, Target
 from avgsim.validation import (
+    ProblemsError,
     describe,
     integer_problem,
     real_array_problem,
@@ -45,14 +46,10 @@ __all__ = [
 ]
 
 
-class IloadError(ValueError):
+class IloadError(ProblemsError):
     """An ILOAD (file, image or object) is invalid; ``problems`` lists every reason."""
 
-    def __init__(self, where, problems):
-        self.problems = list(problems)
-        lines = "\n".join(f"  - {p}" for p in self.problems)
-        n = len(self.problems)
-        super().__init__(f"{where}: invalid ILOAD ({n} problem{'s' * (n != 1)}):\n{lines}")
+    what = "ILOAD"
 
 
 def roi_margin_px(fl_px, tbav_rad_s, cycle_s):

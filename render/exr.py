@@ -144,6 +144,16 @@ def camera_from_metadata(metadata, where="camera_from_metadata()"):
             "attributes render_metadata() writes"
         )
     m = metadata
+    tau = None  # files written before the header carried it: the camera's default
+    if "transmittance_bands_nm" in m and "transmittance" in m:
+        bands = np.atleast_1d(np.asarray(m["transmittance_bands_nm"], float))
+        values = np.atleast_1d(np.asarray(m["transmittance"], float))
+        if bands.shape != values.shape:
+            raise LayerFileError(
+                f"{where}: the header's transmittance has {values.size} values for "
+                f"{bands.size} bands"
+            )
+        tau = {float(b): float(v) for b, v in zip(bands, values, strict=True)}
     return CameraModel(
         m["lensmodel"],
         np.asarray(m["intrinsics"], float),
@@ -152,12 +162,14 @@ def camera_from_metadata(metadata, where="camera_from_metadata()"):
         pixel_pitch=float(m.get("pixel_pitch", 5.5e-6)),
         f_number=float(m["f_number"]),
         focus_distance=float(m.get("focus_distance", 30.0)),
+        **({} if tau is None else {"transmittance": tau}),
     )
 
 
 def render_metadata(*, camera, R_world_sensor, t_world_sensor, spp, seed, variant=None):
     """The header attributes that make a layer file reproducible: the sensor pose, the
-    camera model (lens model, intrinsics, imager size, pupil, focus, axes), the sampling
+    camera model (lens model, intrinsics, imager size, pupil, focus, axes, transmittance
+    per band), the sampling
     and the software versions."""
     from avgsim.provenance import version
     from avgsim.validation import check_integer
@@ -176,6 +188,10 @@ def render_metadata(*, camera, R_world_sensor, t_world_sensor, spp, seed, varian
         "f_number": float(camera.f_number),
         "focus_distance": float(camera.focus_distance),
         "pixel_pitch": float(camera.pixel_pitch),
+        "transmittance_bands_nm": np.asarray(sorted(camera.transmittance), float),
+        "transmittance": np.asarray(
+            [camera.transmittance[b] for b in sorted(camera.transmittance)], float
+        ),
         "spp": spp,
         "seed": seed,
         "variant": variant or "unknown",

@@ -80,20 +80,15 @@ from avgsim.scenes.cornercube import (
 )
 from avgsim.scenes.spacecraft import MATERIALS, earth, panel, strut
 from avgsim.scenes.target import target_meshes
+from avgsim.validation import ProblemsError
 
 __all__ = ["SceneDescription", "SceneError", "load_scene", "single_reflector"]
 
 
-class SceneError(ValueError):
+class SceneError(ProblemsError):
     """A scene description with problems; ``problems`` lists each."""
 
-    def __init__(self, where, problems):
-        self.problems = list(problems)
-        n = len(self.problems)
-        super().__init__(
-            f"{where}: invalid scene ({n} problem{'' if n == 1 else 's'}):\n"
-            + "\n".join(f"  - {p}" for p in self.problems)
-        )
+    what = "scene"
 
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)  # the renderer traces in float32

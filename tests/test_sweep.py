@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from avgsim.calibration.description import shipped_sensor
 from avgsim.calibration.sweep import Sweep, SweepError, run_sweep
 
 OUTPUTS = ("success", "n_spots", "range_error_rel", "attitude_error_deg", "lrt_size_max")
@@ -18,7 +19,7 @@ def spot_sweep(**kw):
         task="avgsim.calibration.tasks:acquire",
         coords={"range_m": [12.0, 40.0], "tilt_deg": [0.0, 8.0], "tilt_azimuth_deg": [30.0]},
         outputs=OUTPUTS,
-        settings={"source": "spots"},
+        settings=kw.pop("settings", {"source": "spots"}),
         seed=kw.pop("seed", 3),
         **kw,
     )
@@ -66,8 +67,16 @@ def test_dask_local_cluster_gives_the_same_dataset(serial):
     ):
         on_dask = run_sweep(spot_sweep(), scheduler=client)
         by_address = run_sweep(spot_sweep(), scheduler=cluster.scheduler_address)
+        # a sensor description travels in the settings, self-contained: the workers read
+        # no file (here the DART example's generated ILOAD, 1280 x 1024, flies the spots)
+        dart = spot_sweep(settings={"source": "spots", "sensor": shipped_sensor("dart").to_dict()})
+        dart_on_dask = run_sweep(dart, scheduler=client)
     assert on_dask.identical(serial.assign_attrs(on_dask.attrs))
     assert by_address.identical(serial.assign_attrs(by_address.attrs))
+    dart_serial = run_sweep(dart, workers=0)
+    assert dart_on_dask.identical(dart_serial.assign_attrs(dart_on_dask.attrs))
+    assert json.loads(dart_serial.attrs["sweep"])["settings"]["sensor"]["name"] == "dart-like"
+    assert not dart_serial.identical(serial.assign_attrs(dart_serial.attrs))
 
 
 def test_resume_skips_what_is_done_and_refuses_another_sweep(tmp_path, serial):

@@ -1,0 +1,616 @@
+"""The sensor description (docs/sensor.md): one file for the camera, imager, lasers, ILOAD
+and targets, which every command reads; each section checked against an independent truth
+(mrcal's projection, the imager's module formula, the closed-form ROI margin, the shipped
+objects the default must equal)."""
+
+import dataclasses
+import math
+import tomllib
+import warnings
+
+import numpy as np
+import pytest
+
+from avgsim.calibration.config import ApproachConfig
+from avgsim.calibration.description import (
+    BANDS_NM,
+    Laser,
+    SensorDescriptionError,
+    default_sensor,
+    load_sensor,
+    sensor_from_dict,
+    shipped_sensor,
+)
+from avgsim.calibration.source import RenderedFrameSource, iload_camera, iload_geometry, spot_boxes
+from avgsim.optics.imager import ImagerModel
+from avgsim.pipeline import group_spots, line_segments
+from avgsim.pipeline.attitude import matrix_from_euler_pyr
+from avgsim.pipeline.azel import azel_from_v_sensor, xy_to_azel
+from avgsim.pipeline.iload import default_iload
+from avgsim.pipeline.sensor import ImagingRequest
+from avgsim.pipeline.targets import load_target
+from avgsim.scenes import CornerCube, spacecraft_face
+from avgsim.scenes.cornercube import LASER_DIVERGENCE_RAD, LASER_OFFSET_M, LASER_RADIUS_M
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    import mrcal
+
+OE, DART = shipped_sensor("oe"), shipped_sensor("dart")
+
+# OpenCV's sample stereo calibration (opencv/samples/data/intrinsics.yml, camera M1/D1): a
+# published 640x480 camera, k1 k2 p1 p2 k3 = D1 (five OpenCV coefficients: LENSMODEL_OPENCV5)
+OPENCV_SAMPLE = (
+    "LENSMODEL_OPENCV5",
+    [534.80326845051309, 534.80326845051309, 335.68643204394891, 240.66183054066337,
+     0.29589439552724328, -1.0354662043042675, 0.0, 0.0, 0.0],
+    (640, 480),
+)  # fmt: skip
+
+
+def write_description(path, text):
+    path.write_text(text)
+    return path
+
+
+def dart_dict(**changes):
+    """The DART example's self-contained dict with sections updated (nested dicts merge)."""
+    d = DART.to_dict()
+    for section, values in changes.items():
+        d[section] = d[section] | values
+    return d
+
+
+# -- the default is the sensor every command simulated ---------------------------------------
+
+
+def test_the_default_description_is_the_built_in_sensor():
+    il = default_iload()
+    assert OE is default_sensor() and OE.iload == il
+    for role in ("srt", "lrt"):
+        assert OE.targets[role].target == getattr(il, role) == load_target(f"oe_{role}")
+    cam, old = OE.camera, iload_camera(il)
+    assert (cam.lensmodel, cam.imagersize) == (old.lensmodel, old.imagersize)
+    np.testing.assert_array_equal(cam.intrinsics, old.intrinsics)
+    np.testing.assert_array_equal(cam.R_camera_sensor, old.R_camera_sensor)
+    for k in ("pixel_pitch", "f_number", "focus_distance", "transmittance"):
+        assert getattr(cam, k) == getattr(old, k), k
+    assert OE.imager == ImagerModel(rows=il.rows, cols=il.cols)
+    built_in = Laser(LASER_OFFSET_M, LASER_RADIUS_M, LASER_DIVERGENCE_RAD, 2.0, 0.001)
+    assert OE.lasers == dict.fromkeys(BANDS_NM, built_in) and OE.filter_bandwidth_nm == 10.0
+
+
+def test_the_default_description_renders_the_same_frames():
+    """Same seed, same frames: the description's source against the one built as before
+    (the ILOAD's targets with their shipped designs, the ILOAD's pinhole, default imager)."""
+    il = default_iload()
+    cfg = ApproachConfig(spp=2)
+    R = matrix_from_euler_pyr(*np.radians([4.0, -3.0, 20.0]))
+    t = np.array([9.0, 0.2, -0.1])
+    cube = CornerCube(0.01, kind=cfg.cube, spread_alpha=cfg.spread_alpha)
+
+    def face(band):
+        return [spacecraft_face((il.srt, il.lrt), cfg.face, band)]
+
+    before = RenderedFrameSource(
+        iload_geometry(il, cube, plate=cfg.plate, extra=face),
+        il,
+        lambda time: (R, t),
+        sun_direction=cfg.sun_direction(),
+        spp=cfg.spp,
+        seed=cfg.seed,
+    )
+    now = cfg.frame_source(il, lambda time: (R, t))
+    boxes = tuple(spot_boxes(il, R, t, roles=("srt",)))
+    request = ImagingRequest(0.0, 0.5, 0.4, 0.004, 8, boxes)
+    for a, b in zip(before(request), now(request), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_descriptions_round_trip_through_their_self_contained_form(tmp_path):
+    for sensor in (OE, DART):
+        d = sensor.to_dict()
+        assert sensor_from_dict(d).to_dict() == d
+        text = sensor.to_toml(["a header"])
+        assert tomllib.loads(text) == d  # every float at full precision
+        sensor.write(tmp_path)
+        again = load_sensor(tmp_path / "sensor.toml")
+        assert again.to_dict() == d and again.files["description"][0].endswith("sensor.toml")
+
+
+# -- each section changes what it should ---------------------------------------------------------
+
+
+def rendered_centroids(sensor, R, t, *, power=0.3, exposure=0.002, threshold=6):
+    """Spot centroids of one Track-like frame rendered through ``sensor``, with the laser
+    emitters it placed (band -> centre, world frame)."""
+    import avgsim.render.layers as layers
+
+    centres = {}
+    emitter = layers.disc_emitter
+
+    def recording(name, centre, *args, **kw):
+        centres[len(centres)] = np.asarray(centre, float)
+        return emitter(name, centre, *args, **kw)
+
+    cfg = ApproachConfig(sun=False, face="none", spp=1)
+    src = cfg.frame_source(sensor.iload, lambda time: (R, t), sensor=sensor)
+    boxes = tuple(spot_boxes(sensor, R, t))
+    mp = pytest.MonkeyPatch()
+    mp.setattr(layers, "disc_emitter", recording)
+    try:
+        fg, bg = src(ImagingRequest(0.0, power, power, exposure, threshold, boxes))
+    finally:
+        mp.undo()
+    spots = group_spots(line_segments(fg, bg, threshold))
+    return np.stack([spots["x_centroid"], spots["y_centroid"]], -1), centres
+
+
+def mrcal_projection(sensor, R, t, camera=None):
+    """Where the description's reflectors image through its lens (or ``camera``'s): mrcal,
+    the truth."""
+    camera = camera or sensor.camera
+    p = np.concatenate([sensor.targets[r].target.p_target for r in ("srt", "lrt")])
+    v_sensor = p @ R.T + t
+    v_camera = v_sensor @ camera.R_camera_sensor.T
+    return mrcal.project(np.ascontiguousarray(v_camera), *_lens(camera))
+
+
+def _lens(camera):
+    return camera.lensmodel, camera.intrinsics
+
+
+@pytest.fixture(scope="module")
+def dart_frame():
+    R = matrix_from_euler_pyr(*np.radians([3.0, -2.0, 10.0]))
+    t = np.array([20.0, 0.6, -0.4])
+    found, centres = rendered_centroids(DART, R, t)
+    return R, t, found, centres
+
+
+def test_the_lens_places_the_rendered_spots_where_mrcal_projects_them(dart_frame):
+    """The DART example's wider, distorted lens: every reflector's rendered spot lies within
+    0.25 px of mrcal's projection through that lens (the apparent-point shift of a solid
+    cube at these incidences is < 0.1 px), far from where the default lens puts it."""
+    R, t, found, _ = dart_frame
+    truth = mrcal_projection(DART, R, t)
+    d = np.linalg.norm(found[:, None, :] - truth[None, :, :], axis=-1)
+    assert found.shape[0] == truth.shape[0] == 6
+    assert d.min(axis=0).max() < 0.25, d.min(axis=0)
+    elsewhere = mrcal_projection(DART, R, t, camera=OE.camera)
+    assert np.linalg.norm(elsewhere - truth, axis=-1).min() > 20.0  # 3643 vs 3011 px
+
+
+def test_each_band_has_its_own_laser(dart_frame):
+    """The two lasers at their own offsets: the emitter of each band sits at the sensor's
+    pose plus R_world_sensor times that laser's offset."""
+    R, t, _, centres = dart_frame
+    R_world_sensor = R.T
+    t_world_sensor = -R.T @ t
+    for k, band in enumerate((850.0, 808.0)):  # render_layers' band order
+        expected = t_world_sensor + R_world_sensor @ np.asarray(DART.lasers[band].offset_m)
+        np.testing.assert_allclose(centres[k], expected, atol=1e-12)
+    assert DART.lasers[850.0].offset_m != DART.lasers[808.0].offset_m
+
+
+def test_the_imager_qe_scales_the_electrons_by_its_ratio():
+    radiance = np.full((1024, 1280), 3.0, np.float32)
+    half = sensor_from_dict(dart_dict(imager={"qe": {"808": 0.16, "850": 0.13}}))
+    for band in BANDS_NM:
+        e = DART.imager.signal_electrons(radiance, band, 1e-3, DART.camera)
+        e_half = half.imager.signal_electrons(radiance, band, 1e-3, half.camera)
+        np.testing.assert_allclose(e_half / e, 0.5, rtol=1e-6)
+    # against the module formula with the datasheet value, independently: N = L A Omega
+    # tau QE t lambda / (h c), A the pupil of FL pitch / N, Omega from the lens model
+    cam = DART.camera
+    area = math.pi * (cam.fl * cam.pixel_pitch / cam.f_number / 2) ** 2
+    omega = cam.pixel_solid_angles()
+    n = 3.0 * area * omega * 0.88 * 0.26 * 1e-3 * 850e-9 / (6.62607015e-34 * 299792458.0)
+    np.testing.assert_allclose(
+        DART.imager.signal_electrons(np.full(omega.shape, 3.0, np.float32), 850.0, 1e-3, cam),
+        n,
+        rtol=1e-5,
+    )
+    # the shipped example's imager is its own: size from its lens, its noise and gain
+    assert (DART.imager.rows, DART.imager.cols) == (1024, 1280)
+    assert DART.imager.gain == pytest.approx(255.0 / 10500.0) and DART.imager.read_noise == 9.0
+
+
+def test_a_generated_iload_is_the_lens_calibration_of_eqs_3_to_5():
+    """``iload = "generate"``: eqs 3-5 with eq 4's fitted correction give every pixel's
+    direction through the true lens (mrcal.unproject) within 0.1 urad; the frame, focal
+    length, centre and ROI margin (ceil(sqrt(2) FL tan(TBAV 0.1 s))) are the lens's."""
+    il, cam = DART.iload, DART.camera
+    assert (il.cols, il.rows) == cam.imagersize == (1280, 1024)
+    assert (il.imager.fl, il.imager.x0, il.imager.y0) == (3011.0, 639.5, 511.5)
+    assert il.roi_margin_px == math.ceil(math.sqrt(2) * 3011.0 * math.tan(il.tbav_rad_s * 0.1))
+    assert il.srt == load_target("dart_srt") and il.lrt == load_target("dart_lrt")
+    q = np.stack(np.meshgrid(np.linspace(0, 1279, 17), np.linspace(0, 1023, 13)), -1)
+    v = mrcal.unproject(np.ascontiguousarray(q), *_lens(cam)) @ cam.R_camera_sensor
+    az_t, el_t = azel_from_v_sensor(v)
+    az, el = xy_to_azel(q[..., 0], q[..., 1], il.imager)
+    assert np.hypot(az - az_t, el - el_t).max() < 1e-7
+    # and the default's pinhole generates the shipped ILOAD's calibration exactly
+    oe = sensor_from_dict(OE.to_dict() | {"flight": {"iload": "generate"}})
+    assert oe.iload.imager == default_iload().imager
+    assert oe.iload.roi_margin_px == default_iload().roi_margin_px == 18
+
+
+def test_the_lasers_power_limits_bound_the_table():
+    from avgsim.calibration.oct_table import OctCriteria, sensor_criteria
+
+    assert sensor_criteria(OE, OctCriteria()) == OctCriteria()
+    c = sensor_criteria(DART, OctCriteria())
+    assert (c.max_power_w, c.bg_max_power_w, c.min_power_w) == (2.0, 1.5, 0.001)
+    table = DART.iload.oct  # the OCT the example flies was generated within them
+    assert table.columns["bg_power_w"].max() <= 1.5 and table.columns["fg_power_w"].max() <= 2.0
+
+
+def test_target_optics_follow_the_description(tmp_path):
+    from avgsim.scenes import designed_cubes
+
+    lrt = DART.targets["lrt"]
+    assert lrt.design == {"divergence_rad": 0.012}
+    template = CornerCube(0.01, kind="solid_metal")
+    cube = designed_cubes(lrt.target, template, lrt.design)[0]
+    expected = dataclasses.replace(template, radius=0.5 * 0.0254).with_divergence(0.012)
+    assert cube.lens_focal_length == pytest.approx(expected.lens_focal_length, rel=1e-12)
+    # no lens, a filter of one's own, a Target Matrix file of one's own
+    matrix = tmp_path / "mine.toml"
+    matrix.write_text(
+        "[my_srt]\ndescription = 'three on a post'\nreflector_diameter = 0.03\n"
+        "roles = ['pole', 'plane', 'plane']\n"
+        "p_target = [[-0.1, 0.0, 0.0], [0.0, 0.0, -0.3], [0.0, 0.2, 0.3]]\n"
+    )
+    d = dart_dict(
+        targets={
+            "srt": {"matrix": str(matrix), "lens": False, "filter": {"808": 0.05, "850": 0.7}},
+            "lrt": {"matrix": "dart_lrt"},
+        },
+        flight={"iload": "generate"},
+    )
+    mine = sensor_from_dict(d)
+    srt = mine.targets["srt"]
+    assert srt.target.name == "my_srt" and srt.target.reflector_diameter == 0.03
+    assert srt.design is None and mine.iload.srt == srt.target  # generated: it flies them
+    specs = mine.geometry(template)(808.0)
+    windows = [s for s in specs if s.name.startswith("srt_") and "front" in s.name]
+    assert windows and all(
+        designed.lens_focal_length is None
+        for designed in designed_cubes(srt.target, template, srt.design)
+    )
+    assert srt.window_transmittance(808.0) == 0.05 and srt.window_transmittance(850.0) == 0.7
+    # the mounting plate: the reflectors' extent plus the cubes' diameter and the margin on
+    # each side (the DART LRT's reflectors lie on a line: its width is all margin)
+    plate = next(m for m in DART.geometry(template)(850.0) if m.name == "lrt_plate")
+    extent = np.ptp(plate.vertices, axis=0)
+    np.testing.assert_allclose(extent[1], 2 * (0.0254 + 0.04), rtol=1e-9)
+    np.testing.assert_allclose(extent[2], 2 * 0.3557 + 2 * (0.0254 + 0.04), rtol=1e-9)
+
+
+def test_a_published_cameramodel_loads_and_renders(tmp_path):
+    """OpenCV's sample camera (written here as an mrcal .cameramodel from its published
+    numbers) under the OE-like targets at 9 m: the description reads it, and the rendered
+    spots land where mrcal projects them (0.5 px: 1.5 px spots through a strongly
+    distorted f/1.4 lens, the LRT near the edge of its narrow return cone). Eq 4's
+    polynomial cannot follow this lens (k2 = -1.04), so "generate" refuses it and the
+    sensor flies an ILOAD of the lens's frame and centre given as a file."""
+    from avgsim.pipeline.azel import ImagerCalibration
+
+    lensmodel, intrinsics, size = OPENCV_SAMPLE
+    model = mrcal.cameramodel(intrinsics=(lensmodel, np.array(intrinsics)), imagersize=size)
+    model.write(str(tmp_path / "opencv-sample.cameramodel"))
+    d = tomllib.loads(DART.to_toml())
+    d["camera"] = {
+        "cameramodel": "opencv-sample.cameramodel",
+        "f_number": 1.4,
+        "pixel_pitch_m": 6e-6,
+    }
+    d["imager"] = {}
+    d["targets"] = {"srt": {"matrix": "oe_srt"}, "lrt": {"matrix": "oe_lrt"}}
+    d["flight"] = {"iload": "generate"}
+    with pytest.raises(SensorDescriptionError, match="radial polynomial follows the lens to"):
+        sensor_from_dict(d, base=tmp_path)
+    imager = ImagerCalibration(fl=intrinsics[0], x0=intrinsics[2], y0=intrinsics[3])
+    il = default_iload().replace(rows=480, cols=640, imager=imager)
+    (tmp_path / "iload.toml").write_text(il.to_toml())
+    d["flight"] = {"iload": "iload.toml"}
+    sensor = sensor_from_dict(d, base=tmp_path)
+    assert sensor.camera.lensmodel == lensmodel and sensor.camera.imagersize == size
+    assert (sensor.imager.cols, sensor.imager.rows) == size and sensor.iload == il
+    assert sensor.files["cameramodel"][0].endswith("opencv-sample.cameramodel")
+    R = matrix_from_euler_pyr(*np.radians([2.0, 3.0, -15.0]))
+    t = np.array([9.0, -0.3, 0.2])
+    found, _ = rendered_centroids(sensor, R, t, power=0.5, exposure=0.004, threshold=5)
+    truth = mrcal_projection(sensor, R, t)
+    d = np.linalg.norm(found[:, None, :] - truth[None, :, :], axis=-1)
+    assert found.shape[0] == truth.shape[0] == 8
+    assert d.min(axis=0).max() < 0.5, d.min(axis=0)
+
+
+# -- bad descriptions --------------------------------------------------------------------------
+
+
+def test_a_bad_description_is_refused_whole_with_every_problem(tmp_path):
+    path = write_description(
+        tmp_path / "bad.toml",
+        """
+name = "bad"
+colour = "red"
+[camera]
+cameramodel = "missing.cameramodel"
+f_number = -1.0
+transmittance = { 808 = 0.9, 850 = 1.5 }
+zoom = 2
+[imager]
+read_noise_e = -3.0
+qe = "infrared"
+[laser.850]
+divergence_rad = 2.0
+[laser.830]
+[flight]
+iload = "no-such-iload.toml"
+[targets.srt]
+matrix = "no_such_target"
+""",
+    )
+    with pytest.raises(SensorDescriptionError) as e:
+        load_sensor(path)
+    text = str(e.value)
+    for expected in (
+        "top level: unknown key 'colour'",
+        "camera: unknown key 'zoom'",
+        "missing.cameramodel does not exist",
+        "camera.f_number is -1.0; expected >= 0.5",
+        "camera.transmittance.850 is 1.5; expected at most 1",
+        "imager.read_noise_e is -3.0; expected >= 0",
+        "imager.qe is 'infrared'",
+        "laser: unknown key '830'",
+        "laser.850.divergence_rad is 2.0",
+        "laser: missing [808] table",
+        "no-such-iload.toml",
+        "targets.srt.matrix is 'no_such_target'",
+        "targets: missing [lrt] table",
+    ):
+        assert expected in text, (expected, text)
+    assert str(path) in text and len(e.value.problems) >= 13
+
+
+@pytest.mark.parametrize(
+    "camera, expected",
+    [
+        ({"lensmodel": "LENSMODEL_FISHBOWL", "intrinsics": [1.0] * 4, "imagersize": [8, 8]},
+         "expected an mrcal lens model"),
+        ({"lensmodel": "LENSMODEL_OPENCV4", "intrinsics": [900.0, 900.0, 4.0, 4.0],
+          "imagersize": [8, 8]}, "has 4 values; LENSMODEL_OPENCV4 takes 8"),
+        ({"pinhole": {"fl_px": 0.0, "cx_px": 1.0, "cy_px": 1.0}, "imagersize": [8, 8]},
+         "fl_px is 0.0; expected > 0"),
+        ({"pinhole": {"fl_px": 900.0, "cx_px": 1.0, "cy_px": 1.0}}, "imagersize is missing"),
+        ({"pinhole": {"fl_px": 900.0, "cx_px": 1.0, "cy_px": 1.0}, "imagersize": [8, 8],
+          "axes": [[1, 0, 0], [0, 1, 0], [0, 1, 0]]}, "not an orthogonal"),
+        ({"pinhole": {"fl_px": 900.0, "cx_px": 1.0, "cy_px": 1.0}, "imagersize": [8, 8],
+          "cameramodel": "x.cameramodel"}, "expected exactly one lens"),
+    ],
+)  # fmt: skip
+def test_bad_lenses_are_named(camera, expected):
+    d = DART.to_dict() | {"camera": camera}
+    with pytest.raises(SensorDescriptionError, match="invalid sensor description") as e:
+        sensor_from_dict(d)
+    assert any(expected in p for p in e.value.problems), e.value.problems
+
+
+def test_unreadable_files_are_named(tmp_path):
+    garbage = tmp_path / "garbage.cameramodel"
+    garbage.write_text("{ 'lensmodel': 'LENSMODEL_OPENCV8', 'intrinsics': [1, 2")
+    d = DART.to_dict() | {"camera": {"cameramodel": str(garbage)}}
+    with pytest.raises(SensorDescriptionError, match="mrcal cannot read"):
+        sensor_from_dict(d)
+    for content, expected in ((b"name = [", "is not TOML"), (b"\xff\xfe", "is not TOML")):
+        (tmp_path / "d.toml").write_bytes(content)
+        with pytest.raises(SensorDescriptionError, match=expected):
+            load_sensor(tmp_path / "d.toml")
+    with pytest.raises(SensorDescriptionError, match="does not exist"):
+        load_sensor(tmp_path / "none.toml")
+    with pytest.raises(SensorDescriptionError, match="is a folder"):
+        load_sensor(tmp_path)
+
+
+def test_an_iload_that_does_not_fit_the_camera_is_refused(tmp_path):
+    (tmp_path / "oe.iload").write_bytes(default_iload().to_bytes())  # 1024x1024
+    d = DART.to_dict() | {"flight": {"iload": str(tmp_path / "oe.iload")}}
+    with pytest.raises(SensorDescriptionError, match="the camera's is 1280x1024"):
+        sensor_from_dict(d)
+    # the binary image is read by its magic, TOML otherwise
+    oe = sensor_from_dict(OE.to_dict() | {"flight": {"iload": str(tmp_path / "oe.iload")}})
+    assert oe.iload == default_iload() and oe.files["iload"][1]
+    (tmp_path / "broken.iload").write_bytes(default_iload().to_bytes()[:-3] + b"xyz")
+    d = OE.to_dict() | {"flight": {"iload": str(tmp_path / "broken.iload")}}
+    with pytest.raises(SensorDescriptionError, match="CRC-32 mismatch"):
+        sensor_from_dict(d)
+    d = OE.to_dict() | {"flight": {"iload": "default", "oct": "x.toml"}}
+    with pytest.raises(SensorDescriptionError, match='only with iload = "generate"'):
+        sensor_from_dict(d)
+    axes = [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]  # a proper mapping
+    d = OE.to_dict()
+    d["camera"] = d["camera"] | {"axes": axes}
+    d["flight"] = {"iload": "generate"}
+    with pytest.raises(SensorDescriptionError, match='axes = "eq345"'):
+        sensor_from_dict(d)
+
+
+# -- the command line --------------------------------------------------------------------------
+
+
+def test_sensor_show_prints_and_validates(tmp_path):
+    from typer.testing import CliRunner
+
+    from avgsim.calibration.description import shipped_text
+    from avgsim.cli import app
+
+    runner = CliRunner()
+    result = runner.invoke(app, ["sensor", "show"])
+    assert result.exit_code == 0 and result.stdout == shipped_text("oe")
+    assert "Sensor: oe-like" in result.stderr
+    mine = write_description(tmp_path / "mine.toml", shipped_text("oe").replace("2.8", "4.0"))
+    result = runner.invoke(app, ["sensor", "show", str(mine), "--resolved"])
+    assert result.exit_code == 0, result.output
+    d = tomllib.loads(result.stdout)
+    assert d["camera"]["f_number"] == 4.0 and d == load_sensor(mine).to_dict()
+    assert tomllib.loads(runner.invoke(app, ["sensor", "show", "dart", "--resolved"]).stdout) == (
+        DART.to_dict()
+    )
+    bad = write_description(tmp_path / "bad.toml", shipped_text("oe").replace("2.8", "-2.8"))
+    result = runner.invoke(app, ["sensor", "show", str(bad)])
+    assert result.exit_code == 2 and "camera.f_number is -2.8; expected >= 0.5" in result.output
+
+
+def test_every_command_refuses_a_bad_sensor_and_writes_nothing(tmp_path):
+    from typer.testing import CliRunner
+
+    from avgsim.cli import app
+
+    runner = CliRunner()
+    bad = write_description(tmp_path / "bad.toml", "[camera]\nf_number = 0\n")
+    out = tmp_path / "refused"
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for args in (
+        ["approach"], ["demo"], ["render"], ["oct"], ["tilt"],
+        ["distortion", "lens"], ["distortion", "cornercube"],
+    ):  # fmt: skip
+        result = runner.invoke(app, [*args, "--out", str(out), "--sensor", str(bad)])
+        assert result.exit_code == 2, (args, result.output)
+        assert "invalid sensor description" in result.output and "f_number is 0" in result.output
+        assert "missing [laser] table" in result.output and not out.exists()
+    responses = tmp_path / "r.jsonl"
+    args = ["process", str(frames), "--range-estimate", "10", "--out", str(responses)]
+    result = runner.invoke(app, [*args, "--sensor", str(bad)])
+    assert result.exit_code == 2 and "invalid sensor description" in result.output
+    assert not responses.exists()
+
+
+# The second example runs every command (``--sensor dart``): each run records the
+# description it simulated (sensor.toml reads back to the example), the frames have its
+# imager's size, the OCT stays inside its lasers' limits, its generated ILOAD follows its
+# lens. One test per pair of commands, so that the suite's workers share them.
+
+CHEAP = 'spp = 1\nsun = false\nface = "none"\n'  # an approach configuration: fast renders
+
+
+def run_dart(*args):
+    from typer.testing import CliRunner
+
+    from avgsim.cli import app
+
+    result = CliRunner().invoke(app, [*map(str, args), "--sensor", "dart"])
+    assert result.exit_code == 0, (args, result.output)
+    return result
+
+
+def recorded(path):
+    """Whether the description a run wrote is the DART example's."""
+    return load_sensor(path).to_dict() == DART.to_dict()
+
+
+def test_the_second_example_renders_and_processes(tmp_path):
+    from avgsim.pipeline.frames import read_frame
+
+    cheap = write_description(tmp_path / "cheap.toml", CHEAP)
+    r = tmp_path / "render"
+    out = run_dart("render", "--out", r, "--range", "15", "--el", "1", "--config", cheap).output
+    assert "dart-like" in out and recorded(r / "sensor.toml")
+    assert read_frame(r / "fg.png").shape == (1024, 1280)
+    responses = tmp_path / "responses.jsonl"
+    run_dart("process", r, "--range-estimate", "15", "--layers", "--out", responses)
+    assert responses.is_file() and recorded(tmp_path / "responses.sensor.toml")
+
+
+def test_the_second_example_flies_an_approach_and_the_demo(tmp_path):
+    cheap = write_description(tmp_path / "cheap.toml", CHEAP)
+    a = tmp_path / "approach"
+    run_dart("approach", "--out", a, "--start-range", "25", "--end-range", "24", "--duration",
+             "0.3", "--config", cheap, "--save-every", "0")  # fmt: skip
+    config = tomllib.loads((a / "config.toml").read_text())
+    assert config["run"]["sensor"] == "dart-like" and recorded(a / "sensor.toml")
+    assert config["run"]["cameramodel sha256"] == DART.files["cameramodel"][1]
+    assert "Sensor: dart-like" in (a / "summary.md").read_text()
+    run_dart("demo", "--out", tmp_path / "demo", "--max-cycles", "1")
+    assert recorded(tmp_path / "demo" / "sensor.toml")
+
+
+def test_the_second_example_runs_the_tilt_and_cornercube_studies(tmp_path):
+    cheap = write_description(tmp_path / "cheap.toml", CHEAP)
+    t = tmp_path / "tilt"
+    run_dart("tilt", "--out", t, "--ranges", "50", "--cubes", "solid_metal", "--tilts", "0",
+             "--azimuths", "0", "--workers", "0", "--config", cheap)  # fmt: skip
+    assert "Sensor: dart-like" in (t / "summary.md").read_text() and recorded(t / "sensor.toml")
+    c = tmp_path / "cornercube"
+    run_dart("distortion", "cornercube", "--out", c, "--ranges", "5", "--tilts", "0",
+             "--azimuths", "0", "--workers", "0", "--config", cheap)  # fmt: skip
+    assert recorded(c / "sensor.toml")
+
+
+def test_the_second_example_generates_an_oct(tmp_path, monkeypatch):
+    """``oct --sensor dart`` sweeps the description: the signal stage's settings carry it
+    whole, with its generated ILOAD (1280 x 1024, the DART matrices), and the criteria take
+    its lasers' limits and its targets' roll envelope. (The whole generation renders ~300
+    full frames; the shipped iload_dart_oct.toml is its result, checked against the limits
+    in test_the_lasers_power_limits_bound_the_table.)"""
+    from typer.testing import CliRunner
+
+    import avgsim.calibration.oct_table as oct_table
+    from avgsim.calibration.sweep import SweepError
+    from avgsim.cli import app
+    from avgsim.pipeline.iload import Iload
+
+    seen = []
+
+    def first_stage_only(sweep, path, **kw):
+        seen.append(sweep)
+        raise SweepError("stopped after the signal sweep's definition")
+
+    monkeypatch.setattr(oct_table, "run_sweep", first_stage_only)
+    out = tmp_path / "oct"
+    result = CliRunner().invoke(app, ["oct", "--out", str(out), "--sensor", "dart"])
+    assert result.exit_code == 2 and "stopped after the signal sweep" in result.output
+    (signal,) = seen
+    assert signal.settings["sensor"] == DART.to_dict()
+    flown = Iload.from_toml(signal.settings["iload_toml"])
+    assert (flown.cols, flown.rows) == (1280, 1024) and flown.lrt == load_target("dart_lrt")
+    criteria = oct_table.sensor_criteria(DART, oct_table.OctCriteria())
+    assert (criteria.max_power_w, criteria.bg_max_power_w, criteria.max_roll_deg) == (2.0, 1.5, 90)
+
+
+def test_the_second_example_calibrates_its_lens(tmp_path):
+    lens = tmp_path / "lens"
+    out = run_dart("distortion", "lens", "--out", lens, "--frames", "8", "--no-splined").output
+    assert "True lens LENSMODEL_OPENCV4" in out and recorded(lens / "sensor.toml")
+    line = next(s for s in out.splitlines() if s.startswith("The flown ILOAD"))
+    assert float(line.split("image offset median")[1].split("px, max")[1].split()[0]) < 0.01
+
+
+def test_layer_files_keep_the_camera_and_refuse_another_imager(tmp_path):
+    """A layer file rendered through the DART lens carries its transmittance per band, so
+    that composing it again gives what the render composed; an imager of another size (the
+    default sensor's) is refused with both sizes named, not a traceback."""
+    from avgsim.calibration.source import RecordedLayers
+    from avgsim.render.exr import (
+        LayerFileError,
+        camera_from_metadata,
+        read_layers,
+        render_metadata,
+        write_layers,
+    )
+
+    layers = {f"laser.{b:g}": np.zeros((1024, 1280), np.float32) for b in BANDS_NM}
+    meta = render_metadata(
+        camera=DART.camera, R_world_sensor=np.eye(3), t_world_sensor=np.zeros(3), spp=1, seed=0
+    )
+    write_layers(tmp_path / "a.exr", layers, metadata=meta)
+    camera = camera_from_metadata(read_layers(tmp_path / "a.exr")[1])
+    assert camera.transmittance == {808.0: 0.85, 850.0: 0.88}
+    request = ImagingRequest(0.0, 1.0, 1.0, 0.001, 8, None)
+    fg, _ = RecordedLayers(tmp_path, imager=DART.imager)(request)
+    assert fg.shape == (1024, 1280)
+    with pytest.raises(LayerFileError, match="rendered at 1280x1024; the imager is 1024x1024"):
+        RecordedLayers(tmp_path, imager=OE.imager)(request)
