@@ -62,12 +62,18 @@ def test_predicted_limits():
 
 
 def test_small_study_on_renders(tmp_path):
+    from avgsim.calibration.config import ApproachConfig
+
+    # the optics alone (no sun, no face, one ray per pixel away from the spots, spot totals
+    # to 8%): what the limits depend on, in a fraction of the render time
     res = tilt_study(
         tmp_path,
         ranges=(5.0,),
         cubes=("hollow", "solid_tir"),
         tilts_deg=(0.0, 22.5, 30.0, 40.0),
         tilt_azimuths_deg=(90.0,),
+        config=ApproachConfig(sun=False, face="none", spp=1),
+        spot_rel_error=0.08,
         workers=0,
     )
     lim, ds = res.limits, res.dataset
