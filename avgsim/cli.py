@@ -978,7 +978,10 @@ def distortion_cornercube(
             **grid,
         )
     typer.echo((out / "summary.md").read_text())
-    typer.echo(f"Wrote {out}/: cornercube.nc, cornercube.png, summary.md, sensor.toml")
+    wrote = "cornercube.nc, cornercube.png, summary.md, sensor.toml"
+    if (out / "iload_cornercube.toml").is_file():
+        wrote += ", iload_cornercube.toml"
+    typer.echo(f"Wrote {out}/: {wrote}")
 
 
 config_app = typer.Typer(

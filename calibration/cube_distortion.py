@@ -28,9 +28,15 @@ import numpy as np
 from avgsim.calibration.config import ApproachConfig
 from avgsim.calibration.sweep import Sweep, run_sweep
 from avgsim.files import save_figure, write_text
-from avgsim.pipeline.attitude import invert_pose, rotation_angle
+from avgsim.pipeline.attitude import rotation_angle
 
-__all__ = ["DISTORTION_OUTPUTS", "apparent_points", "distortion_study", "distortion_task"]
+__all__ = [
+    "DISTORTION_OUTPUTS",
+    "apparent_points",
+    "corrected_iload",
+    "distortion_study",
+    "distortion_task",
+]
 
 DISTORTION_OUTPUTS = (
     "seen",
@@ -44,23 +50,11 @@ DISTORTION_OUTPUTS = (
 
 
 def apparent_points(p_face, R_sensor_target, t_sensor, depth, n, scale=1.0):
-    """Apparent reflection points (target frame) of solid cubes whose front-face centres
-    are ``p_face`` (k, 3) and whose axes point along the target's -X, seen from the sensor
-    at the pose: each moved ``scale`` x d(theta) along +X (into the cube), with d(theta) =
-    L cos(theta) tan(theta_r) / sin(theta) (-> L / n at normal incidence), L = ``depth``."""
-    p = np.asarray(p_face, float)
-    R = np.asarray(R_sensor_target, float)
-    sensor_in_target = invert_pose(R, t_sensor)[1]
-    u = sensor_in_target - p  # toward the sensor
-    u /= np.linalg.norm(u, axis=-1, keepdims=True)
-    cos_t = np.clip(-u[:, 0], -1.0, 1.0)  # the cube axis is -X
-    sin_t = np.sqrt(np.maximum(1.0 - cos_t**2, 0.0))
-    sin_r = sin_t / n
-    cos_r = np.sqrt(1.0 - sin_r**2)
-    d = np.where(
-        sin_t > 1e-9, depth * cos_t * (sin_r / cos_r) / np.maximum(sin_t, 1e-300), depth / n
-    )
-    return p + scale * d[:, None] * np.array([1.0, 0.0, 0.0])
+    """``pose.apparent_points`` (the flight software's corner-cube correction) with the
+    model depth scaled by ``scale``: the study fits that scale."""
+    from avgsim.pipeline.pose import apparent_points as flight_apparent_points
+
+    return flight_apparent_points(p_face, R_sensor_target, t_sensor, scale * depth, n)
 
 
 def distortion_task(
@@ -160,6 +154,24 @@ class DistortionResult:
     dataset: object
     scale: float
     out: Path | None = None
+    #: the sensor's ILOAD with the fitted corner-cube correction on the studied target
+    #: (None when no pose was seen)
+    iload: object = None
+
+
+def corrected_iload(iload, role, cube, scale):
+    """``iload`` with ``role``'s corner-cube correction: the apparent depth ``scale`` x the
+    depth of ``cube`` (a CornerCube of the target's aperture) and its glass index."""
+    import dataclasses
+
+    target = dataclasses.replace(
+        getattr(iload, role),
+        apparent_depth_m=float(scale * cube.depth),
+        refractive_index=float(cube.n_glass),
+    )
+    return iload.replace(
+        name=f"{iload.name}, {role.upper()} corner-cube correction", **{role: target}
+    )
 
 
 def distortion_study(
@@ -212,6 +224,12 @@ def distortion_study(
         progress=progress,
     )
     result = DistortionResult(ds, fit_scale(ds), out)
+    if math.isfinite(result.scale) and result.scale > 0:
+        from avgsim.scenes import CornerCube
+
+        truth = sensor.targets[role].target
+        cube = CornerCube(0.5 * truth.reflector_diameter, kind=cfg.cube)
+        result.iload = corrected_iload(sensor.iload, role, cube, result.scale)
     if out is not None:
         _write(result, role, cfg, sensor)
     return result
@@ -267,5 +285,19 @@ def _write(result, role, cfg, sensor):
         "|---|---|---|---|---|---|---|---|",
         *rows,
     ]
+    if result.iload is not None:
+        t = getattr(result.iload, role)
+        lines += [
+            "",
+            f"The flight correction (iload_cornercube.toml, an extension beyond seed 002): the "
+            f"{role.upper()}'s apparent depth {1e3 * t.apparent_depth_m:.2f} mm (k x the cubes' "
+            f"depth), glass index {t.refractive_index:.4f}; the Sensor's Track solution "
+            "moves each reflector to its apparent point at the last pose, three passes.",
+        ]
+        write_text(
+            out / "iload_cornercube.toml",
+            f"# avgsim distortion cornercube: the {role.upper()} correction fitted to the "
+            f"renders (k = {result.scale:.4f})\n# {sensor.provenance()}\n" + result.iload.to_toml(),
+        )
     sensor.write(out, ["avgsim distortion cornercube: the sensor description of this study"])
     write_text(out / "summary.md", "\n".join(lines) + "\n")

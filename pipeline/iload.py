@@ -104,6 +104,8 @@ _TARGET_KEYS = (
     "p_target",
     "triples",
     "max_roll_deg",
+    "apparent_depth_m",
+    "refractive_index",
 )
 
 
@@ -413,6 +415,7 @@ class Iload:
             out += struct.pack("<H", len(labels)) + labels
             out += struct.pack("<B", len(t.triples)) + bytes(i for tri in t.triples for i in tri)
             out += struct.pack("<d", t.max_roll_deg)
+            out += struct.pack("<2d", t.apparent_depth_m, t.refractive_index)
         o = self.oct
         poly = o.interpolation == "piecewise_polynomial"
         out += struct.pack("<BHd", poly, o.range_m.size, o.split_m)
@@ -446,15 +449,19 @@ class Iload:
 
 
 _MAGIC = b"AVIL"
-_VERSION = 2  # 2: targets carry their solve triples and roll envelope
+_VERSION = 3  # 2: targets carry their solve triples and roll envelope; 3: and the
+# corner-cube correction (apparent depth, glass index). Images of version 2 still load.
+_READS = (2, 3)
 
 
 def _decode_binary(body, where):
     pos = 4
     version, n_name = struct.unpack_from("<HH", body, pos)
     pos += 4
-    if version != _VERSION:
-        raise IloadError(where, [f"format version {version}; this software reads {_VERSION}"])
+    if version not in _READS:
+        raise IloadError(
+            where, [f"format version {version}; this software reads {', '.join(map(str, _READS))}"]
+        )
     name = body[pos : pos + n_name].decode("utf-8")
     pos += n_name
     fmt = "<" + "".join("d" if t is float else "q" for t, _ in _SCALARS.values())
@@ -494,6 +501,11 @@ def _decode_binary(body, where):
         pos += 3 * n_tri
         (max_roll,) = struct.unpack_from("<d", body, pos)
         pos += 8
+        correction = {}
+        if version >= 3:
+            depth, index = struct.unpack_from("<2d", body, pos)
+            pos += 16
+            correction = {"apparent_depth_m": depth, "refractive_index": index}
         targets.append(
             Target(
                 labels[0],
@@ -504,6 +516,7 @@ def _decode_binary(body, where):
                 description=labels[1],
                 triples=triples,
                 max_roll_deg=max_roll,
+                **correction,
             )
         )
     poly, n_oct, split = struct.unpack_from("<BHd", body, pos)
@@ -611,7 +624,9 @@ def target_from_dict(role, d, table=None):
     ``targets.<role>``): ``(target, [])`` or ``(None, problems)``."""
     table = table or f"targets.{role}"
     problems = _unknown_keys(d, _TARGET_KEYS, table)
-    kwargs, p = _reals(d, ("reflector_diameter", "max_roll_deg"), table)
+    kwargs, p = _reals(
+        d, ("reflector_diameter", "max_roll_deg", "apparent_depth_m", "refractive_index"), table
+    )
     problems += p
     for k in ("name", "description"):
         if k in d:

@@ -31,6 +31,7 @@ __all__ = [
     "PoseSolution",
     "PoseStatus",
     "RefinedPose",
+    "apparent_points",
     "inverse_perspective",
     "pose_crlb",
     "predict_azel",
@@ -140,6 +141,29 @@ def spot_tolerance_angle(R_sensor_target, t_sensor, p_target, az_el):
     az_el = np.asarray(az_el, np.float64)
     d_az = np.angle(np.exp(1j * (az_el[..., 0] - az_p)))  # wrap to (-pi, pi]
     return np.hypot(d_az, az_el[..., 1] - el_p)
+
+
+def apparent_points(p_face, R_sensor_target, t_sensor, depth, n):
+    """Apparent reflection points (target frame) of solid cubes whose front-face centres
+    are ``p_face`` (k, 3) and whose axes point along the target's -X, seen from the sensor
+    at the pose: each moved d(theta) along +X (into the cube), with d(theta) =
+    L cos(theta) tan(theta_r) / sin(theta) (-> L / n at normal incidence), L = ``depth``
+    metres, theta_r the refracted angle in glass of index ``n`` (H. D. Eckhardt, Appl. Opt.
+    10, 1559, 1971; docs/distortion.md)."""
+    p = np.asarray(p_face, float)
+    R = np.asarray(R_sensor_target, float)
+    t = np.asarray(t_sensor, float)
+    sensor_in_target = -R.T @ t
+    u = sensor_in_target - p  # toward the sensor
+    u /= np.linalg.norm(u, axis=-1, keepdims=True)
+    cos_t = np.clip(-u[:, 0], -1.0, 1.0)  # the cube axis is -X
+    sin_t = np.sqrt(np.maximum(1.0 - cos_t**2, 0.0))
+    sin_r = sin_t / n
+    cos_r = np.sqrt(1.0 - sin_r**2)
+    d = np.where(
+        sin_t > 1e-9, depth * cos_t * (sin_r / cos_r) / np.maximum(sin_t, 1e-300), depth / n
+    )
+    return p + d[:, None] * np.array([1.0, 0.0, 0.0])
 
 
 def inverse_perspective(

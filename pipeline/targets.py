@@ -18,7 +18,7 @@ from itertools import combinations
 import numpy as np
 
 from avgsim.pipeline.azel import azel_to_xy
-from avgsim.pipeline.pose import predict_azel
+from avgsim.pipeline.pose import apparent_points, predict_azel
 from avgsim.validation import check_finite
 
 __all__ = ["Target", "load_target", "target_names"]
@@ -26,6 +26,7 @@ __all__ = ["Target", "load_target", "target_names"]
 ROLES = ("plane", "pole")
 MIN_SEPARATION_M = 1e-4  # reflectors closer than this are one spot at any range
 MIN_COLLINEARITY_M = 1e-4  # the smallest height of a reflector triangle that still fixes a pose
+MAX_APPARENT_DEPTH_M = 1.0  # the corner-cube correction's largest apparent depth
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,6 +56,12 @@ class Target:
         Roll envelope (|roll|, PYR, degrees) inside which a pose is accepted; 180:
         unrestricted. A target symmetric under some roll (DART's: 180 deg) needs one, or its
         pattern is ambiguous.
+    apparent_depth_m, refractive_index : float
+        The corner-cube correction (an extension beyond seed 002's equations,
+        docs/distortion.md): solid cubes return light from an apparent point behind their
+        front face, ``pose.apparent_points`` with this depth (metres; the cube's depth
+        times the fitted scale) and glass index. 0: no correction (the reflector is its
+        face centre).
 
     Raises
     ------
@@ -71,6 +78,8 @@ class Target:
     description: str = ""
     triples: tuple = ()
     max_roll_deg: float = 180.0
+    apparent_depth_m: float = 0.0
+    refractive_index: float = 1.0
 
     def __post_init__(self):
         where = f"Target({self.name!r})"
@@ -108,6 +117,19 @@ class Target:
                 f"any roll)"
             )
         object.__setattr__(self, "max_roll_deg", float(self.max_roll_deg))
+        depth = float(check_finite(where, "apparent_depth_m", self.apparent_depth_m))
+        if not 0.0 <= depth <= MAX_APPARENT_DEPTH_M:
+            raise ValueError(
+                f"{where}: apparent_depth_m is {depth}; expected 0 (no correction) to "
+                f"{MAX_APPARENT_DEPTH_M} m (a corner cube's depth)"
+            )
+        index = float(check_finite(where, "refractive_index", self.refractive_index))
+        if not 1.0 <= index <= 4.0:
+            raise ValueError(
+                f"{where}: refractive_index is {index}; expected 1 to 4 (a cube's glass)"
+            )
+        object.__setattr__(self, "apparent_depth_m", depth)
+        object.__setattr__(self, "refractive_index", index)
         if self._max_triangle_height() < MIN_COLLINEARITY_M:
             raise ValueError(
                 f"{where}: all reflectors are collinear; expected at least one triangle of "
@@ -172,13 +194,15 @@ class Target:
             and self.description == other.description
             and self.triples == other.triples
             and self.max_roll_deg == other.max_roll_deg
+            and self.apparent_depth_m == other.apparent_depth_m
+            and self.refractive_index == other.refractive_index
         )
 
     __hash__ = None
 
     def to_dict(self):
-        """Plain-data form (as in targets.toml)."""
-        return {
+        """Plain-data form (as in targets.toml); the corner-cube correction only when set."""
+        out = {
             "description": self.description,
             "reflector_diameter": float(self.reflector_diameter),
             "names": list(self.names),
@@ -187,6 +211,20 @@ class Target:
             "triples": [list(t) for t in self.triples],
             "max_roll_deg": float(self.max_roll_deg),
         }
+        if self.apparent_depth_m > 0:
+            out["apparent_depth_m"] = self.apparent_depth_m
+            out["refractive_index"] = self.refractive_index
+        return out
+
+    def apparent_points(self, R_sensor_target, t_sensor):
+        """Where the reflectors return light from at a pose (target frame): their face
+        centres moved by the corner-cube correction (``pose.apparent_points``), or the face
+        centres when it is off."""
+        if self.apparent_depth_m == 0:
+            return self.p_target
+        return apparent_points(
+            self.p_target, R_sensor_target, t_sensor, self.apparent_depth_m, self.refractive_index
+        )
 
     def project(self, R_sensor_target, t_sensor, imager):
         """Where the reflectors image at a pose: pixel coordinates ``(x, y)``, each

@@ -214,8 +214,10 @@ def solve_target(il, role, ae, range_estimate, track=None):
     Az/El (n, 2) averaged over a pair, a NaN row where a reflector is missing. The target's
     triples with their check reflectors; three of four by continuity with ``track``; a
     three-reflector target by continuity (an off-axis point where the last pose put it).
-    The range gate and the roll envelope apply. Returns (R, t, q, tolerance angle, spots
-    used) or None."""
+    With the target's corner-cube correction (``Target.apparent_depth_m``), the pose is
+    solved again from the apparent points of the last pose, three passes (pose -> incidence
+    -> apparent points -> pose). The range gate and the roll envelope apply. Returns (R, t,
+    q, tolerance angle, spots used) or None."""
     target = getattr(il, role)
     p = target.p_target
     present = ~np.isnan(ae).any(axis=-1)
@@ -236,6 +238,16 @@ def solve_target(il, role, ae, range_estimate, track=None):
             sols.quaternion[k],
             float(tol[k]),
         )
+
+        def resolve(points):
+            sol = inverse_perspective(
+                ae[tri[k]],
+                points[tri[k]],
+                range_estimate=range_estimate,
+                check=(ae[chk[k]], points[chk[k]]),
+            )
+            return sol, float(sol.tolerance_angle)
+
     elif target.n_reflectors == 4 and present.sum() == 3 and track is not None:
         # Three of four: the root that keeps the missing reflector nearest where the
         # last pose put it, and inside its ROI.
@@ -254,6 +266,13 @@ def solve_target(il, role, ae, range_estimate, track=None):
             sol.quaternion,
             float("nan"),
         )
+
+        def resolve(points):
+            sol = inverse_perspective(
+                ae[tri], points[tri], range_estimate=range_estimate, check=(last, points[miss])
+            )
+            return sol, float("nan")
+
     elif target.n_reflectors == 3 and present.all():
         check = None
         if track is not None:
@@ -273,8 +292,23 @@ def solve_target(il, role, ae, range_estimate, track=None):
             sol.quaternion,
             float("nan"),
         )
+
+        def resolve(points):
+            # the root nearest the pose just found: its own virtual point as the check
+            near = p.mean(axis=0) + np.array([-0.6, 0.5, 0.4])
+            seen = np.array(predict_azel(R_sensor_target, t_sensor, near))
+            sol = inverse_perspective(ae, points, range_estimate=range_estimate, check=(seen, near))
+            return sol, float("nan")
+
     else:
         return None
+    if target.apparent_depth_m > 0:
+        for _ in range(3):  # pose -> incidence -> apparent points -> pose
+            sol, tol_k = resolve(target.apparent_points(R_sensor_target, t_sensor))
+            if sol.status != PoseStatus.OK:
+                return None
+            R_sensor_target, t_sensor, q = sol.R_sensor_target, sol.t_sensor, sol.quaternion
+            tol = tol_k
     rng = float(np.linalg.norm(t_sensor))
     if abs(rng - range_estimate) > il.range_gate * range_estimate:
         return None  # seed 002: target vectors outside 25% of the estimate are rejected
@@ -284,7 +318,9 @@ def solve_target(il, role, ae, range_estimate, track=None):
     if track is not None and not present.all():
         # look for the missing reflector where this pose says it is
         (miss,) = np.flatnonzero(~present)
-        az, el = predict_azel(R_sensor_target, t_sensor, p[miss])
+        az, el = predict_azel(
+            R_sensor_target, t_sensor, target.apparent_points(R_sensor_target, t_sensor)[miss]
+        )
         x, y = azel_to_xy(az, el, il.imager)
         track.move_missing(miss, float(x), float(y), (float(az), float(el)))
     return R_sensor_target, t_sensor, q, tol, int(present.sum())

@@ -1,0 +1,111 @@
+"""The corner-cube correction in the flight software (docs/distortion.md): ILOAD parameters
+per target (apparent depth, glass index) in TOML and the binary image, and the Track
+solution that moves each reflector to its apparent point. Observations are made with the
+apparent-point model at a known pose (the renders' agreement with the model is
+tests/test_tilt.py's); the corrected solution must return that pose, the uncorrected one
+must not."""
+
+import dataclasses
+import struct
+import zlib
+
+import numpy as np
+import pytest
+
+from avgsim.pipeline.attitude import matrix_from_euler_pyr, rotation_angle
+from avgsim.pipeline.iload import Iload, IloadError, default_iload, spot_iload
+from avgsim.pipeline.pose import apparent_points, predict_azel
+from avgsim.pipeline.track import solve_target
+from avgsim.scenes import CornerCube
+
+IL = default_iload()
+CUBE = CornerCube(0.5 * IL.srt.reflector_diameter, kind="solid_metal")  # the renders' cube
+
+
+def corrected(il, role, depth=CUBE.depth, n=CUBE.n_glass):
+    t = dataclasses.replace(getattr(il, role), apparent_depth_m=depth, refractive_index=n)
+    return il.replace(**{role: t})
+
+
+def test_the_correction_round_trips_and_version_2_images_still_load():
+    il = corrected(corrected(IL, "srt"), "lrt", depth=0.02, n=1.5)
+    assert Iload.from_toml(il.to_toml()) == il and Iload.from_bytes(il.to_bytes()) == il
+    assert il != IL and "apparent_depth_m" not in IL.to_dict()["targets"]["srt"]
+    # a version 2 image (before the correction existed): the same bytes less each target's
+    # two doubles, read with the correction off
+    body = bytearray(IL.to_bytes()[:-4])
+    body[4:6] = struct.pack("<H", 2)
+    v3 = struct.pack("<2d", 0.0, 1.0)
+    assert body.count(v3) == 2
+    v2 = bytes(body).replace(v3, b"")
+    v2 += struct.pack("<I", zlib.crc32(v2) & 0xFFFFFFFF)
+    assert Iload.from_bytes(v2) == IL
+    for bad, message in (
+        ({"apparent_depth_m": -0.01}, "apparent_depth_m is -0.01"),
+        ({"apparent_depth_m": 0.02, "refractive_index": 0.5}, "refractive_index is 0.5"),
+        ({"apparent_depth_m": True}, "apparent_depth_m"),
+    ):
+        d = IL.to_dict()
+        d["targets"]["srt"] |= bad
+        with pytest.raises(IloadError, match=message):
+            Iload.from_dict(d)
+
+
+def test_apparent_points_lie_l_over_n_behind_the_face_at_normal_incidence():
+    # on the boresight, the target facing the sensor: the vertex's image L / n deep
+    # (Eckhardt's d(theta) -> L / n); off normal, d grows as cos(theta) tan(theta_r) / sin
+    p = np.array([[0.0, 0.0, 0.0]])
+    q = apparent_points(p, np.eye(3), np.array([10.0, 0.0, 0.0]), 0.02, 1.45)
+    np.testing.assert_allclose(q, [[0.02 / 1.45, 0.0, 0.0]], rtol=1e-12)
+    theta = np.radians(25.0)
+    R = matrix_from_euler_pyr(theta, 0.0, 0.0)
+    t = np.array([10.0, 0.0, 0.0])
+    sensor_in_target = -R.T @ t
+    u = sensor_in_target / np.linalg.norm(sensor_in_target)
+    th = np.arccos(-u[0])
+    tr = np.arcsin(np.sin(th) / 1.45)
+    d = 0.02 * np.cos(th) * np.tan(tr) / np.sin(th)
+    np.testing.assert_allclose(apparent_points(p, R, t, 0.02, 1.45)[0, 0], d, rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "il, role",
+    [
+        (IL, "srt"),  # four reflectors: the batched triples and their check
+        (spot_iload("dart"), "srt"),  # three reflectors
+    ],
+)
+@pytest.mark.parametrize("pyr_deg", [(20.0, 0.0, 10.0), (-5.0, 25.0, -40.0)])
+def test_the_track_solution_removes_the_apparent_point_bias(il, role, pyr_deg):
+    """Spots where the apparent points image (solid cubes of the renders' depth, tilted
+    20-25 deg, 3 m away): the corrected solution returns the pose within 1e-6 m and
+    1 urad; the face-centre solution is biased by millimetres (the bias the study shows)."""
+    il_c = corrected(il, role)
+    target = getattr(il_c, role)
+    R = matrix_from_euler_pyr(*np.radians(pyr_deg))
+    t = np.array([3.0, 0.05, -0.03])
+    q = target.apparent_points(R, t)
+    ae = np.stack(predict_azel(R, t, q), -1)
+    solved = solve_target(il_c, role, ae, 3.0)
+    assert solved is not None
+    R_c, t_c = solved[:2]
+    assert np.linalg.norm(t_c - t) < 1e-6 and float(rotation_angle(R_c, R)) < 1e-6
+    plain = solve_target(il, role, ae, 3.0)
+    assert plain is not None and np.linalg.norm(plain[1] - t) > 1e-3
+
+
+def test_the_cornercube_study_writes_the_fitted_correction(tmp_path):
+    """The study's ILOAD carries k x the cube depth and the glass index on its target."""
+    from avgsim.calibration.config import ApproachConfig
+    from avgsim.calibration.cube_distortion import distortion_study
+
+    res = distortion_study(
+        tmp_path, ranges=(3.0,), tilts_deg=(20.0,), tilt_azimuths_deg=(90.0,),
+        config=ApproachConfig(sun=False, face="none", spp=1), workers=0,
+    )  # fmt: skip
+    written = Iload.from_toml(tmp_path / "iload_cornercube.toml")
+    assert written == res.iload
+    srt = written.srt
+    assert srt.apparent_depth_m == pytest.approx(res.scale * CUBE.depth, rel=1e-12)
+    assert srt.refractive_index == pytest.approx(CUBE.n_glass) and written.lrt == IL.lrt
+    assert "apparent depth" in (tmp_path / "summary.md").read_text()
