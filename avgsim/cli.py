@@ -364,7 +364,28 @@ def approach(
     for k in ("ctx", "out", "config", "overwrite", "sensor"):
         options.pop(k)
     cfg = _config_from(ctx, config, options)
-    _run_approach(cfg, out, overwrite=overwrite, sensor=_sensor("approach", sensor))
+    desc = _sensor("approach", sensor)
+    _warn_other_sensor(config, desc)
+    _run_approach(cfg, out, overwrite=overwrite, sensor=desc)
+
+
+def _warn_other_sensor(config, desc):
+    """A run's config.toml names the sensor it flew ([run] sensor): say so when this run
+    flies another (the configuration holds no sensor; --sensor OUT/sensor.toml does)."""
+    import tomllib
+
+    if config is None:
+        return
+    try:
+        flown = tomllib.loads(Path(config).read_text()).get("run", {}).get("sensor")
+    except (OSError, ValueError, AttributeError):
+        return  # load_config has already read it; nothing more to say
+    if isinstance(flown, str) and flown != desc.name:
+        typer.echo(
+            f"avgsim: approach: {config} was flown with the sensor {flown!r}; this run flies "
+            f"{desc.name!r} (pass --sensor with that run's sensor.toml to fly the same)",
+            err=True,
+        )
 
 
 def _run_approach(cfg, out, *, overwrite, sensor, title="avgsim approach"):

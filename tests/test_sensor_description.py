@@ -536,6 +536,15 @@ def test_the_second_example_flies_an_approach_and_the_demo(tmp_path):
     assert "Sensor: dart-like" in (a / "summary.md").read_text()
     run_dart("demo", "--out", tmp_path / "demo", "--max-cycles", "1")
     assert recorded(tmp_path / "demo" / "sensor.toml")
+    # flying that run's configuration again without its sensor says so
+    from typer.testing import CliRunner
+
+    from avgsim.cli import app
+
+    again = ["approach", "--out", str(tmp_path / "again"), "--config", str(a / "config.toml")]
+    result = CliRunner().invoke(app, [*again, "--max-cycles", "1"])
+    assert result.exit_code == 0, result.output
+    assert "was flown with the sensor 'dart-like'; this run flies 'oe-like'" in result.stderr
 
 
 def test_the_second_example_runs_the_tilt_and_cornercube_studies(tmp_path):
