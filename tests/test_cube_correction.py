@@ -109,3 +109,33 @@ def test_the_cornercube_study_writes_the_fitted_correction(tmp_path):
     assert srt.apparent_depth_m == pytest.approx(res.scale * CUBE.depth, rel=1e-12)
     assert srt.refractive_index == pytest.approx(CUBE.n_glass) and written.lrt == IL.lrt
     assert "apparent depth" in (tmp_path / "summary.md").read_text()
+
+
+def test_a_corrected_iload_uploads_through_maintenance_and_a_corrupt_one_is_refused():
+    """The correction travels in the uploaded image: staged, activated by reset; the same
+    image corrupted inside a target's correction is refused and the active ILOAD stays."""
+    from avgsim.pipeline import messages as msg
+    from avgsim.pipeline.sensor import Sensor
+
+    new = corrected(corrected(IL, "srt"), "lrt", depth=0.0273).replace(name="calibrated")
+
+    def upload(sensor, image, chunk=256):
+        out = [sensor.command(msg.MaintenanceCommand())]
+        for off in range(0, len(image), chunk):
+            data = image[off : off + chunk]
+            out.append(sensor.command(msg.UploadChunkCommand(offset=off, data=data)))
+        end = msg.UploadEndCommand(length=len(image), crc32=zlib.crc32(image))
+        return out + [sensor.command(end)]
+
+    s = Sensor(IL)
+    assert all(isinstance(r, msg.AckResponse) for r in upload(s, new.to_bytes()))
+    assert isinstance(s.command(msg.ResetCommand(scope=0)), msg.AckResponse)
+    assert s.iload == new and s.iload.srt.apparent_depth_m == CUBE.depth
+    image = bytearray(IL.replace(name="bad").to_bytes())
+    at = bytes(image).index(struct.pack("<2d", 0.0, 1.0))  # the SRT's correction
+    image[at + 3] ^= 0x40
+    s = Sensor(IL)
+    r = upload(s, bytes(image))[-1]
+    assert isinstance(r, msg.ErrorResponse) and "CRC-32 mismatch" in r.reason
+    s.command(msg.ResetCommand(scope=1))
+    assert s.iload == IL and s.staged is None
