@@ -18,13 +18,18 @@ from avgsim.pipeline.pose import apparent_points, predict_azel
 from avgsim.pipeline.track import solve_target
 from avgsim.scenes import CornerCube
 
-IL = default_iload()
-CUBE = CornerCube(0.5 * IL.srt.reflector_diameter, kind="solid_metal")  # the renders' cube
 
-
-def corrected(il, role, depth=CUBE.depth, n=CUBE.n_glass):
+def corrected(il, role, depth=None, n=None):
+    """``il`` with ``role``'s correction (default: the renders' cube, k = 1; depth 0: off)."""
+    depth = CUBE.depth if depth is None else depth
+    n = (1.0 if depth == 0 else CUBE.n_glass) if n is None else n
     t = dataclasses.replace(getattr(il, role), apparent_depth_m=depth, refractive_index=n)
     return il.replace(**{role: t})
+
+
+SHIPPED = default_iload()  # it flies the fitted corrections
+CUBE = CornerCube(0.5 * SHIPPED.srt.reflector_diameter, kind="solid_metal")  # the renders'
+IL = corrected(corrected(SHIPPED, "srt", 0.0), "lrt", 0.0)  # the face centres alone
 
 
 def test_the_correction_round_trips_and_version_2_images_still_load():
@@ -49,6 +54,15 @@ def test_the_correction_round_trips_and_version_2_images_still_load():
         d["targets"]["srt"] |= bad
         with pytest.raises(IloadError, match=message):
             Iload.from_dict(d)
+
+
+def test_the_shipped_iload_flies_the_fitted_corrections():
+    """k x the depth of the cubes as built (fitted k = 1.003 for the SRT, 0.994 for the
+    LRT: within 1% of the model's own depth), fused silica's index."""
+    for t in (SHIPPED.srt, SHIPPED.lrt):
+        cube = CornerCube(0.5 * t.reflector_diameter, kind="solid_metal")
+        assert t.apparent_depth_m == pytest.approx(cube.depth, rel=0.01)
+        assert t.refractive_index == pytest.approx(cube.n_glass, rel=1e-9)
 
 
 def test_apparent_points_lie_l_over_n_behind_the_face_at_normal_incidence():
@@ -107,7 +121,7 @@ def test_the_cornercube_study_writes_the_fitted_correction(tmp_path):
     assert written == res.iload
     srt = written.srt
     assert srt.apparent_depth_m == pytest.approx(res.scale * CUBE.depth, rel=1e-12)
-    assert srt.refractive_index == pytest.approx(CUBE.n_glass) and written.lrt == IL.lrt
+    assert srt.refractive_index == pytest.approx(CUBE.n_glass) and written.lrt == SHIPPED.lrt
     assert "apparent depth" in (tmp_path / "summary.md").read_text()
 
 

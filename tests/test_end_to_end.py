@@ -127,7 +127,8 @@ def test_closed_loop_approach_through_the_hand_over_on_the_demo_scene(tmp_path):
     cubes, MLI spacecraft face, sun at 45 deg phase), from Standby with a range estimate
     10% long. Every Track pose against the Cramer-Rao bound of its cycle at the measured
     noise (helpers.TOL: 5 sigma per cycle, a chi-square over the run), about the pose the
-    spots show (the pair's harmonic-mean range, the cubes' apparent depth); no confident
+    spots show (the pair's harmonic-mean range; the cubes' apparent depth, unless the ILOAD
+    corrects it, as the shipped one does: docs/distortion.md); no confident
     wrong pose; Pattern Confidence as the seed 002 rules give it on this trajectory; the LRT
     tracked at long range and the SRT after the hand-over."""
     from avgsim.calibration import approach, run_approach
@@ -159,7 +160,9 @@ def test_closed_loop_approach_through_the_hand_over_on_the_demo_scene(tmp_path):
         # ray, which they do not deviate, so the apparent point is the lens-less cube's
         r1, r2 = tr.range(rows[i - 1]["time_s"]), tr.range(r["time_s"])
         axis_along_los = R[:, 0] @ t / np.linalg.norm(t)
-        seen = 2.0 / (1.0 / r1 + 1.0 / r2) + apparent_depth(target) * axis_along_los
+        seen = 2.0 / (1.0 / r1 + 1.0 / r2)
+        if target.apparent_depth_m == 0:  # an ILOAD without the corner-cube correction
+            seen += apparent_depth(target) * axis_along_los
         sigma = CENTROID_SIGMA_PX / np.sqrt(2.0) / il.imager.fl  # two exposures averaged
         sigma_range, sigma_rotation = pose_bound(target, R, t, sigma)
         range_z.append((r["range_est_m"] - seen) / sigma_range)

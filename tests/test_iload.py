@@ -1,5 +1,6 @@
 """ILOAD: TOML and binary round trips, validation, OCT interpolation, ROI margin."""
 
+import dataclasses
 import math
 import re
 import zlib
@@ -20,7 +21,11 @@ def test_default_iload_round_trips_through_toml_and_binary(tmp_path):
     assert Iload.from_toml(path) == il
     image = il.to_bytes()
     assert Iload.from_bytes(image) == il
-    assert il.srt == load_target("oe_srt") and il.lrt == load_target("oe_lrt")
+    # the shipped matrices, flown with their corner-cube correction (docs/distortion.md)
+    for role in ("srt", "lrt"):
+        t = getattr(il, role)
+        plain = dataclasses.replace(t, apparent_depth_m=0.0, refractive_index=1.0)
+        assert plain == load_target(f"oe_{role}") and t.apparent_depth_m > 0
 
 
 def test_binary_image_rejects_corruption_and_truncation():

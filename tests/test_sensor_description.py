@@ -68,7 +68,10 @@ def test_the_default_description_is_the_built_in_sensor():
     il = default_iload()
     assert OE is default_sensor() and OE.iload == il
     for role in ("srt", "lrt"):
-        assert OE.targets[role].target == getattr(il, role) == load_target(f"oe_{role}")
+        # built as the shipped matrices; flown with their corner-cube correction on top
+        assert OE.targets[role].target == load_target(f"oe_{role}")
+        flown = dataclasses.replace(getattr(il, role), apparent_depth_m=0.0, refractive_index=1.0)
+        assert flown == load_target(f"oe_{role}") and getattr(il, role).apparent_depth_m > 0
     cam, old = OE.camera, iload_camera(il)
     assert (cam.lensmodel, cam.imagersize) == (old.lensmodel, old.imagersize)
     np.testing.assert_array_equal(cam.intrinsics, old.intrinsics)
