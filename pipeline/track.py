@@ -209,6 +209,11 @@ def pair_average(pair):
     return np.where(np.isnan(b), a, out)
 
 
+def _pose(sol, tolerance=float("nan")):
+    """``(R_sensor_target, t_sensor, quaternion, tolerance)`` of one pose solution."""
+    return sol.R_sensor_target, sol.t_sensor, sol.quaternion, tolerance
+
+
 def solve_target(il, role, ae, range_estimate, track=None):
     """Pose of a tracked target (``role`` of the ILOAD ``il``) from its identified spots:
     Az/El (n, 2) averaged over a pair, a NaN row where a reflector is missing. The target's
@@ -260,12 +265,7 @@ def solve_target(il, role, ae, range_estimate, track=None):
         reach = il.roi_margin_px / il.imager.fl
         if sol.status != PoseStatus.OK or not sol.tolerance_angle <= reach:
             return None
-        R_sensor_target, t_sensor, q, tol = (
-            sol.R_sensor_target,
-            sol.t_sensor,
-            sol.quaternion,
-            float("nan"),
-        )
+        R_sensor_target, t_sensor, q, tol = _pose(sol)
 
         def resolve(points):
             sol = inverse_perspective(
@@ -274,41 +274,35 @@ def solve_target(il, role, ae, range_estimate, track=None):
             return sol, float("nan")
 
     elif target.n_reflectors == 3 and present.all():
+        # Root choice by continuity: a point off the target's axis (so that roll moves it
+        # too), where the last pose put it, picks the root nearest that pose (no facing rule)
+        virtual = p.mean(axis=0) + np.array([-0.6, 0.5, 0.4])
         check = None
         if track is not None:
-            # Root choice by continuity: a point off the target's axis (so that roll
-            # moves it too), where the last pose put it, picks the root nearest that
-            # pose (no facing rule)
-            virtual = p.mean(axis=0) + np.array([-0.6, 0.5, 0.4])
             check = (np.array(predict_azel(track.R, track.t, virtual)), virtual)
         sol = inverse_perspective(ae, p, range_estimate=range_estimate, check=check)
         if sol.status != PoseStatus.OK:
             return None
         if check is not None and not sol.tolerance_angle <= il.roi_margin_px / il.imager.fl:
             return None
-        R_sensor_target, t_sensor, q, tol = (
-            sol.R_sensor_target,
-            sol.t_sensor,
-            sol.quaternion,
-            float("nan"),
-        )
+        R_sensor_target, t_sensor, q, tol = _pose(sol)
 
         def resolve(points):
-            # the root nearest the pose just found: its own virtual point as the check
-            near = p.mean(axis=0) + np.array([-0.6, 0.5, 0.4])
-            seen = np.array(predict_azel(R_sensor_target, t_sensor, near))
-            sol = inverse_perspective(ae, points, range_estimate=range_estimate, check=(seen, near))
+            # the root nearest the pose just found: the virtual point where it puts it
+            seen = np.array(predict_azel(R_sensor_target, t_sensor, virtual))
+            sol = inverse_perspective(
+                ae, points, range_estimate=range_estimate, check=(seen, virtual)
+            )
             return sol, float("nan")
 
     else:
         return None
     if target.apparent_depth_m > 0:
         for _ in range(3):  # pose -> incidence -> apparent points -> pose
-            sol, tol_k = resolve(target.apparent_points(R_sensor_target, t_sensor))
+            sol, tol = resolve(target.apparent_points(R_sensor_target, t_sensor))
             if sol.status != PoseStatus.OK:
                 return None
-            R_sensor_target, t_sensor, q = sol.R_sensor_target, sol.t_sensor, sol.quaternion
-            tol = tol_k
+            R_sensor_target, t_sensor, q, tol = _pose(sol, tol)
     rng = float(np.linalg.norm(t_sensor))
     if abs(rng - range_estimate) > il.range_gate * range_estimate:
         return None  # seed 002: target vectors outside 25% of the estimate are rejected
