@@ -52,7 +52,7 @@ def measure(cube, range_m, *, pupil_groups, batch_spp, seeds=3):
     spp, se, secs = [], [], []
     for seed in range(seeds):
         t0 = time.perf_counter()
-        _, _, rel, n = render_spot(
+        _, _, rel, n, _ = render_spot(
             scene,
             CAM,
             box,

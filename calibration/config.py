@@ -14,7 +14,6 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from avgsim.calibration.loop import CENTROID_SIGMA_PX
 from avgsim.files import toml_value
 from avgsim.render.layers import SPOT_REL_ERROR, SPP
 from avgsim.validation import ProblemsError
@@ -130,11 +129,13 @@ class ApproachConfig:
     save_every: int = _f(20, "Save frames and layers every N cycles (0: none)", low=0)
     max_cycles: int | None = _f(None, "Stop after N cycles", low=1, high=36000, optional=True)
     seed: int = _f(1, "Trajectory, render and noise seed", low=0, high=SEED_MAX)
-    crlb_centroid_px: float = _f(
-        CENTROID_SIGMA_PX,
-        "Centroid noise per axis and exposure the Cramer-Rao bound of the table and plots assumes",
+    crlb_centroid_px: float | None = _f(
+        None,
+        "Centroid noise per axis and exposure the Cramer-Rao bound of the table and plots "
+        "assumes (unset: each cycle's, from each spot's photon and read noise)",
         unit="px",
-        low=0.0,
+        low=1e-6,
+        optional=True,
     )
 
     def problems(self):

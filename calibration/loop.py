@@ -30,10 +30,13 @@ __all__ = [
     "HostModel",
     "crlb_row",
     "cycle_row",
+    "cycle_sigmas",
+    "ideal_pair_error",
     "pose_errors",
     "pose_wrong",
     "run_approach",
     "spot_crop",
+    "spot_sigmas",
     "write_run_inputs",
 ]
 
@@ -68,13 +71,22 @@ COLUMNS = (
     "attitude_error_deg",
     "range_crlb_m",
     "attitude_crlb_deg",
+    "centroid_sigma_px",
+    "render_sigma_px",
+    "range_ideal_error_m",
+    "attitude_ideal_error_deg",
     "wrong_pose",
     "host_range_command_m",
 )
 
-#: Centroid noise per axis and exposure the Cramer-Rao columns assume, pixels: the scatter of
+#: Centroid noise per axis and exposure the Cramer-Rao columns assume for a frame source that
+#: cannot draw its noise again (no ``noise_draws``), or when asked to: the scatter of
 #: rendered spot centroids over render and noise seeds at a fixed pose (docs/approach.md).
 CENTROID_SIGMA_PX = 0.025
+
+#: Read-outs of each spot's window over which the per-cycle centroid noise is measured
+#: (the spread of 48 draws is known to about 10%).
+NOISE_DRAWS = 48
 
 #: A confident pose is "wrong" when it is off by more than this (range relative, attitude).
 WRONG_RANGE, WRONG_ATTITUDE_DEG = 0.05, 5.0
@@ -189,22 +201,139 @@ def cycle_row(cycle, time_s, epoch_s, mode, responses, R_true, t_true, *, srt_be
     return row
 
 
-def crlb_row(iload, role, R_true, t_true, centroid_sigma_px=CENTROID_SIGMA_PX):
+def crlb_row(iload, role, R_true, t_true, centroid_sigma_px=CENTROID_SIGMA_PX, *, exposures=2):
     """The Cramer-Rao bound of a Track estimate of ``role``'s pose at the truth, as the
-    table's ``range_crlb_m`` and ``attitude_crlb_deg``: centroid noise ``centroid_sigma_px``
-    per axis and exposure, averaged over the pair of exposures (so / sqrt 2), the flight
-    solution's reflector triples (the smallest bound of the LRT's three: whichever triple
-    the sensor picks, its error cannot beat it)."""
+    table's ``range_crlb_m`` and ``attitude_crlb_deg``.
+
+    ``centroid_sigma_px`` is the centroid noise per axis and exposure: one value, or one per
+    reflector (NaN: a reflector without a spot, which informs nothing). The estimate averages
+    ``exposures`` exposures (a Track response: its pair), so the noise is divided by their
+    square root. The bound is over the flight solution's reflector triples with every
+    reflector seen, the smallest of them (whichever triple the sensor picks, its error cannot
+    beat it); NaN when no triple is seen whole."""
     from avgsim.pipeline.pose import pose_crlb
 
     target = getattr(iload, role)
     p = np.asarray(target.p_target, float)
-    triples = target.triples  # the ones the flight solution uses (Target.triples)
-    sigma = centroid_sigma_px / iload.imager.fl / math.sqrt(2.0)
-    b = pose_crlb(R_true, t_true, p[np.array(triples)], sigma)
+    sigma = np.broadcast_to(np.asarray(centroid_sigma_px, float), (p.shape[0],))
+    triples = np.array([t for t in target.triples if np.all(np.isfinite(sigma[list(t)]))])
+    if triples.size == 0:
+        return {"range_crlb_m": math.nan, "attitude_crlb_deg": math.nan}
+    sigma_rad = sigma[triples] / iload.imager.fl / math.sqrt(exposures)
+    b = pose_crlb(R_true, t_true, p[triples], sigma_rad, per_reflector=True)
     return {
         "range_crlb_m": float(np.min(b.sigma_range)),
         "attitude_crlb_deg": math.degrees(float(np.min(b.sigma_rotation))),
+    }
+
+
+def spot_sigmas(
+    fg, bg, threshold, source, truth, role, R_sensor_target, t_sensor, *, rois=None, draws=None
+):
+    """Centroid noise of each of ``role``'s reflector spots in a frame pair, pixels per axis.
+
+    The pair's spots (line segments above ``threshold`` inside ``rois``, grouped) are
+    matched to where ``truth`` images the reflectors at the pose of the exposure
+    (``reflector_images``): the spot whose rectangle, grown by 2 px, holds the image, the
+    nearest if several. Each one's noise is the spread of its centroid over ``draws``
+    (default NOISE_DRAWS) more read-outs of its rectangle and a 2 px border with the same
+    mean electrons (``source.noise_draws``; ``pipeline.spots.centroid_scatter``), as the
+    RMS of x and y. NaN for a reflector no spot holds, and for reflectors sharing one spot
+    (merged: no centroid of their own).
+
+    Returns
+    -------
+    (n,) float64 ndarray
+    """
+    from avgsim.calibration.source import reflector_images
+    from avgsim.pipeline import group_spots, line_segments
+    from avgsim.pipeline.spots import centroid_scatter
+
+    draws = NOISE_DRAWS if draws is None else int(draws)
+    x, y, _ = reflector_images(truth, role, R_sensor_target, t_sensor)
+    spots = group_spots(line_segments(fg, bg, threshold, rois=rois))
+    match = np.full(x.shape, -1)
+    for k, (xi, yi) in enumerate(zip(x, y, strict=True)):
+        holds = (
+            (spots["x_min"] - 2 <= xi)
+            & (xi <= spots["x_max"] + 2)
+            & (spots["y_min"] - 2 <= yi)
+            & (yi <= spots["y_max"] + 2)
+        )
+        if holds.any():
+            idx = np.flatnonzero(holds)
+            d = np.hypot(spots["x_centroid"][idx] - xi, spots["y_centroid"][idx] - yi)
+            match[k] = idx[np.argmin(d)]
+    out = np.full(x.shape, np.nan)
+    used, counts = np.unique(match[match >= 0], return_counts=True)
+    rows, cols = fg.shape
+    for m in used[counts == 1]:
+        s = spots[m]
+        box = (
+            max(int(s["x_min"]) - 2, 0),
+            max(int(s["y_min"]) - 2, 0),
+            min(int(s["x_max"]) + 2, cols - 1),
+            min(int(s["y_max"]) + 2, rows - 1),
+        )
+        sigma, _ = centroid_scatter(*source.noise_draws(box, draws), threshold)
+        out[match == m] = np.sqrt(np.mean(sigma**2))
+    return out
+
+
+def cycle_sigmas(fg, bg, request, source, truth, R_sensor_target, t_sensor):
+    """The centroid noise of every reflector spot of a frame pair, per axis and exposure:
+    ``{role: (frame, render)}``, each (n,) pixels. ``frame`` is ``spot_sigmas``'s (photon,
+    dark and read noise, rounding, the threshold: the frame noise as the imager makes it);
+    ``render`` the render noise of a rendered source's spots (``centroid_render_sigma``;
+    zeros for a source without one). NaN where a reflector has no spot of its own."""
+    from avgsim.calibration.source import reflector_images
+
+    render = getattr(source, "centroid_render_sigma", None)
+    out = {}
+    for role in ("srt", "lrt"):
+        frame = spot_sigmas(
+            fg,
+            bg,
+            request.threshold,
+            source,
+            truth,
+            role,
+            R_sensor_target,
+            t_sensor,
+            rois=request.rois,
+        )
+        x, y, _ = reflector_images(truth, role, R_sensor_target, t_sensor)
+        rendered = np.zeros(x.shape) if render is None else render(x, y)
+        out[role] = (frame, np.where(np.isfinite(frame), rendered, np.nan))
+    return out
+
+
+def ideal_pair_error(iload, role, exposures, R_true, t_true):
+    """The error of the flight solution on ideal spots, as the table's
+    ``range_ideal_error_m`` and ``attitude_ideal_error_deg``.
+
+    The spots are where the ILOAD's own model puts the reflectors (the apparent points,
+    through eqs 22-25) at each of the pair's exposures ``[(R, t), (R, t)]``, without noise;
+    their pair average is solved as Track solves it (``track.solve_target``) and compared
+    with the truth at the pair's epoch. What is left is the solution's own error at this
+    motion: the pair average of a closing target measures the harmonic mean of its two
+    ranges (docs/approach.md), not the range at the epoch. NaN when it cannot be solved.
+    """
+    from avgsim.pipeline.pose import predict_azel
+    from avgsim.pipeline.track import pair_average, solve_target
+
+    target = getattr(iload, role)
+    ae = []
+    for R, t in exposures:
+        az, el = predict_azel(R, t, target.apparent_points(R, t))
+        ae.append(np.stack([az, el], -1))
+    rng = float(np.linalg.norm(t_true))
+    sol = solve_target(iload, role, pair_average(ae), rng)
+    if sol is None:
+        return {"range_ideal_error_m": math.nan, "attitude_ideal_error_deg": math.nan}
+    return {
+        "range_ideal_error_m": float(np.linalg.norm(sol[1])) - rng,
+        "attitude_ideal_error_deg": math.degrees(float(rotation_angle(sol[0], R_true))),
     }
 
 
@@ -281,7 +410,7 @@ def run_approach(
     out=None,
     save_every=0,
     progress=None,
-    centroid_sigma_px=CENTROID_SIGMA_PX,
+    centroid_sigma_px=None,
     host=None,
     title=None,
     notes=(),
@@ -307,8 +436,12 @@ def run_approach(
         as EXR when the source keeps them, every ``save_every`` cycles; 0: none).
     progress : callable, optional
         ``progress(cycle, time_s, mode)`` after each cycle.
-    centroid_sigma_px : float
-        The centroid noise the Cramer-Rao columns assume (``crlb_row``).
+    centroid_sigma_px : float, optional
+        The centroid noise per axis and exposure the Cramer-Rao columns assume
+        (``crlb_row``). Default: each cycle's, each spot's own in the frames
+        (``cycle_sigmas``: its frame noise redrawn by the source's ``noise_draws``, and its
+        render noise; a source without ``noise_draws`` gets ``CENTROID_SIGMA_PX``); the
+        table's ``centroid_sigma_px`` is the mean over the target's spots.
     host : HostModel, optional
         When and with what range the host re-sends Acquisition commands (default
         ``HostModel()``: after 10 cycles in Acquisition, its range 5% off at 1 sigma);
@@ -343,6 +476,9 @@ def run_approach(
     host = HostModel() if host is None else host
     host_rng = host.rng()
     in_acquisition = 0
+    fixed_sigma = centroid_sigma_px is not None or not hasattr(source, "noise_draws")
+    truth = getattr(source, "truth", None) or getattr(source, "iload", None) or sensor.iload
+    previous = {}  # role -> the last cycle's spot noise (a Track response averages a pair)
     try:
         while max_cycles is None or cycle < max_cycles:
             request = sensor.request()
@@ -362,7 +498,32 @@ def run_approach(
             R, t = trajectory(epoch)
             row = cycle_row(cycle, t_abs, epoch, mode, responses, R, t)
             role = row["target"] or ("srt" if row["range_true_m"] < 10.0 else "lrt")
-            row.update(crlb_row(sensor.iload, role, R, t, centroid_sigma_px))
+            if fixed_sigma:
+                sigma = CENTROID_SIGMA_PX if centroid_sigma_px is None else centroid_sigma_px
+            else:
+                # the noise of each spot in this pair, at the pose the frames were made at;
+                # a Track response averages its pair: the RMS of its two cycles' noise
+                t3 = time.perf_counter()
+                seen = cycle_sigmas(fg, bg, request, source, truth, *trajectory(t_abs))
+                timing["bound_s"] = timing.get("bound_s", 0.0) + time.perf_counter() - t3
+                pair = previous.get(role) if paired else None
+                frame, rendered = seen[role]
+                if pair is not None:
+                    frame = np.sqrt(0.5 * (pair[0] ** 2 + frame**2))
+                    rendered = np.sqrt(0.5 * (pair[1] ** 2 + rendered**2))
+                sigma = np.hypot(frame, rendered)
+                finite = np.isfinite(sigma)
+                if finite.any():
+                    row["render_sigma_px"] = float(np.mean(rendered[finite]))
+                previous = seen
+            row.update(crlb_row(sensor.iload, role, R, t, sigma))
+            finite = np.isfinite(np.asarray(sigma, float))
+            if finite.any():
+                row["centroid_sigma_px"] = float(np.mean(np.asarray(sigma, float)[finite]))
+            if row["target"]:
+                first = t_prev if paired and t_prev is not None else t_abs
+                exposures = [trajectory(first), trajectory(t_abs)]
+                row.update(ideal_pair_error(sensor.iload, role, exposures, R, t))
             # the host: re-send Acquisition after N cycles without a target
             in_acquisition = in_acquisition + 1 if sensor.mode == "acquisition" else 0
             n_host = host.reacquire_after_cycles
@@ -402,7 +563,9 @@ def run_approach(
 
         write_table(out / "cycles.csv", result.rows)
         write_parquet(out / "cycles.parquet", result.rows)
-        approach_plots(result.rows, out, crops=result.crops, centroid_sigma_px=centroid_sigma_px)
+        fixed = CENTROID_SIGMA_PX if centroid_sigma_px is None else centroid_sigma_px
+        label = f"{fixed:g} px centroids" if fixed_sigma else "each spot's noise in the frames"
+        approach_plots(result.rows, out, crops=result.crops, bound_label=label)
         write_text(out / "timing.json", json.dumps(timing, indent=2) + "\n")
         if title is not None:
             from avgsim.calibration.summary import summary_markdown

@@ -9,10 +9,11 @@ __all__ = ["approach_plots"]
 _MODES = ("standby", "acquisition", "track", "spot", "segment", "diagnostic")
 
 
-def approach_plots(rows, out, *, crops=(), centroid_sigma_px=None):
+def approach_plots(rows, out, *, crops=(), bound_label=None):
     """Write ``range.png`` (estimated and true range vs time), ``errors.png`` (range error
     in % and attitude error in degrees vs true range, with the Cramer-Rao bound of the
-    table's ``*_crlb_*`` columns), ``modes.png`` (the mode timeline) and, given ``crops``
+    table's ``*_crlb_*`` columns; ``bound_label`` says what noise it assumes),
+    ``modes.png`` (the mode timeline) and, given ``crops``
     (``(cycle, range_m, role, image)``, as ``run_approach`` collects them), ``spots.png``
     (up to eight spot images along the run) into the folder ``out``; returns their paths."""
     import matplotlib
@@ -36,7 +37,7 @@ def approach_plots(rows, out, *, crops=(), centroid_sigma_px=None):
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, layout="constrained")
     ok = np.isfinite(re)
     order = np.argsort(rt)
-    sigma_label = "" if centroid_sigma_px is None else f", {centroid_sigma_px:g} px centroids"
+    sigma_label = "" if bound_label is None else f", {bound_label}"
     a1.plot(rt[ok], 100 * col["range_error_m"][ok] / rt[ok], ".", color="C0", label="error")
     if "range_crlb_m" in col:
         bound = 100 * col["range_crlb_m"][order] / rt[order]
@@ -49,6 +50,16 @@ def approach_plots(rows, out, *, crops=(), centroid_sigma_px=None):
             label=f"Cramer-Rao bound (1 sigma){sigma_label}",
         )
         a1.plot(rt[order], -bound, "-", color="k", lw=0.8)
+    if "range_ideal_error_m" in col and np.isfinite(col["range_ideal_error_m"]).any():
+        ideal = np.isfinite(col["range_ideal_error_m"][order])
+        a1.plot(
+            rt[order][ideal],
+            100 * col["range_ideal_error_m"][order][ideal] / rt[order][ideal],
+            "--",
+            color="C3",
+            lw=0.8,
+            label="the solution on ideal spots (the pair's motion)",
+        )
         a2.plot(
             rt[order],
             col["attitude_crlb_deg"][order],

@@ -211,7 +211,34 @@ class RenderedFrameSource:
         self.keep_layers = keep_layers
         self.truth = iload if truth is None else truth
         self.layers = None
+        self.spot_noise = {}  # the last request's render noise of the spots (render_layers)
+        self._means = None  # the last pair's mean electrons, exposures and seed
         self.timing = {"render_s": 0.0, "compose_s": 0.0}
+
+    def noise_draws(self, box, draws):
+        """``draws`` more read-outs of the window ``box`` (x0, y0, x1, y1) of the last pair:
+        the same mean electrons, independent frame noise (``ImagerModel.read_out_window``),
+        as (fg, bg) stacks; seeded by the request and the window."""
+        return _noise_draws(self.imager, self.camera, self._means, box, draws)
+
+    def centroid_render_sigma(self, x, y, band=850.0):
+        """The render noise of the spot centroids at image points ``(x, y)`` in the last
+        request's ``band`` laser layer (the foreground's), pixels per axis (RMS of x and
+        y): the box of ``render_layers``'s adaptive sampling holding the point (the one
+        centred nearest, if several); 0 where none does (no adaptive box there)."""
+        x, y = np.atleast_1d(np.asarray(x, float)), np.atleast_1d(np.asarray(y, float))
+        out = np.zeros(x.shape)
+        entries = self.spot_noise.get(f"laser.{band:g}", [])
+        for k, (xi, yi) in enumerate(zip(x, y, strict=True)):
+            best = None
+            for (x0, y0, x1, y1), se in entries:
+                if x0 <= xi <= x1 and y0 <= yi <= y1:
+                    d = np.hypot(0.5 * (x0 + x1) - xi, 0.5 * (y0 + y1) - yi)
+                    if best is None or d < best[0]:
+                        best = (d, se)
+            if best is not None and np.all(np.isfinite(best[1])):
+                out[k] = float(np.sqrt(0.5 * (best[1][0] ** 2 + best[1][1] ** 2)))
+        return out
 
     def spot_boxes(self, R_sensor_target, t_sensor, rois=None, roles=("srt", "lrt")):
         """``spot_boxes`` of this source's truth at the pose."""
@@ -227,6 +254,7 @@ class RenderedFrameSource:
         # one stream per request: the simulated time in microseconds, mixed with the seed
         stream = self.seed * 1_000_003 + round(request.time * 1e6)
         t0 = time.perf_counter()
+        noise = {}
         layers = render_layers(
             self.geometry,
             self.camera,
@@ -241,16 +269,11 @@ class RenderedFrameSource:
             spots=self.spot_boxes(R_sensor_target, t_sensor, request.rois),
             spot_rel_error=self.spot_rel_error,
             spot_batch_spp=self.spot_batch_spp,
+            spot_noise=noise,
         )
+        self.spot_noise = noise
         t1 = time.perf_counter()
-        fg, bg = self.imager.frame_pair(
-            layers,
-            self.camera,
-            fg_power=request.fg_power,
-            bg_power=request.bg_power,
-            fg_exposure=request.exposure,
-            seed=stream % (2**31),
-        )
+        fg, bg, self._means = _compose(self.imager, layers, self.camera, request, stream % (2**31))
         self.timing["render_s"] += t1 - t0
         self.timing["compose_s"] += time.perf_counter() - t1
         self.layers = layers if self.keep_layers else None
@@ -285,9 +308,15 @@ class RecordedLayers:
         self.paths = [Path(p) for p in paths]
         self.imager, self.seed = imager, int(seed)
         self._next = 0
+        self._imager = self._camera = self._means = None
 
     def __len__(self):
         return len(self.paths)
+
+    def noise_draws(self, box, draws):
+        """``draws`` more read-outs of the window ``box`` of the last pair (as
+        ``RenderedFrameSource.noise_draws``)."""
+        return _noise_draws(self._imager, self._camera, self._means, box, draws)
 
     def __call__(self, request):
         from avgsim.optics.imager import ImagerModel
@@ -305,13 +334,40 @@ class RecordedLayers:
                 f"RecordedLayers(): {path} was rendered at {w}x{h}; the imager is "
                 f"{imager.cols}x{imager.rows} (the sensor description's camera)"
             )
-        fg, bg = imager.frame_pair(
-            layers,
-            camera,
-            fg_power=request.fg_power,
-            bg_power=request.bg_power,
-            fg_exposure=request.exposure,
-            seed=(self.seed * 1_000_003 + self._next) % (2**31),
-        )
+        seed = (self.seed * 1_000_003 + self._next) % (2**31)
+        fg, bg, self._means = _compose(imager, layers, camera, request, seed)
+        self._imager, self._camera = imager, camera
         self._next += 1
         return fg, bg
+
+
+def _compose(imager, layers, camera, request, seed):
+    """The commanded pair of a request from its layers: ``(fg, bg, means)``, ``means`` what
+    ``_noise_draws`` needs to read its windows out again."""
+    kw = dict(fg_power=request.fg_power, bg_power=request.bg_power)
+    means = imager.pair_electrons(layers, camera, fg_exposure=request.exposure, **kw)
+    fg, bg = imager.read_pair(means, camera, fg_exposure=request.exposure, seed=seed)
+    return fg, bg, (*means, float(request.exposure), int(seed))
+
+
+def _noise_draws(imager, camera, means, box, draws):
+    if means is None:
+        raise RuntimeError("noise_draws(): the source has not made a pair yet")
+    e_fg, e_bg, exposure, seed = means
+    x0, y0, x1, y1 = (int(v) for v in box)
+    win = (slice(y0, y1 + 1), slice(x0, x1 + 1))
+    out = []
+    for k, (e, band) in enumerate(((e_fg, 850.0), (e_bg, 808.0))):
+        seeds = [[seed, 2 + k, x0, y0, j] for j in range(int(draws))]
+        out.append(
+            imager.read_out_window(
+                e[win],
+                exposure,
+                seeds,
+                box,
+                wavelength_nm=band,
+                f_number=camera.f_number,
+                pixel_pitch=camera.pixel_pitch,
+            )
+        )
+    return out[0], out[1]

@@ -35,9 +35,35 @@ def band_statistics(rows, bands=RANGE_BANDS):
                 "range_max_pct": float(rel.max()) if p.any() else np.nan,
                 "attitude_rms_deg": float(np.sqrt(np.mean(att[p] ** 2))) if p.any() else np.nan,
                 "attitude_max_deg": float(att[p].max()) if p.any() else np.nan,
+                **_against_bound(rows, m & (conf > 0) & np.isfinite(err)),
             }
         )
     return out
+
+
+def _against_bound(rows, m):
+    """The confident poses of a band against their per-cycle Cramer-Rao bound: RMS error
+    over RMS bound (range, attitude), the mean range error in units of the bound, and the
+    range figures again without the flight solution's own error at the pair's motion
+    (``range_ideal_error_m``)."""
+    keys = ("range_crlb_m", "attitude_crlb_deg", "range_ideal_error_m")
+    if not m.any() or not all(k in rows[0] for k in keys):
+        return {}
+
+    def col(name):
+        return np.array([r[name] for r in rows], float)[m]
+
+    err, bound = col("range_error_m"), col("range_crlb_m")
+    att, att_bound = col("attitude_error_deg"), col("attitude_crlb_deg")
+    still = err - col("range_ideal_error_m")
+    rms = lambda v: float(np.sqrt(np.mean(v**2)))  # noqa: E731
+    return {
+        "range_over_bound": rms(err) / rms(bound),
+        "range_mean_sigma": float(np.mean(err / bound)),
+        "range_still_over_bound": rms(still) / rms(bound),
+        "range_still_mean_sigma": float(np.mean(still / bound)),
+        "attitude_over_bound": rms(att) / rms(att_bound),
+    }
 
 
 def summary_markdown(rows, *, title, timing=None, interrupted=False, notes=()):
@@ -64,6 +90,25 @@ def summary_markdown(rows, *, title, timing=None, interrupted=False, notes=()):
             f"| {s['range_rms_m']:.4f} | {s['range_max_pct']:.3f} | {s['attitude_rms_deg']:.3f} "
             f"| {s['attitude_max_deg']:.3f} |"
         )
+    bounded = [s for s in stats if "range_over_bound" in s]
+    if bounded:
+        lines += [
+            "",
+            "Confident poses against the per-cycle Cramer-Rao bound (`range_crlb_m`, "
+            "`attitude_crlb_deg`; RMS error over RMS bound, mean error in bounds), the range "
+            "also without the solution's own error at the pair's motion "
+            "(`range_ideal_error_m`):",
+            "",
+            "| range band (m) | range / bound | range mean (sigma) | without motion: range / bound "
+            "| mean (sigma) | attitude / bound |",
+            "|" + "---|" * 6,
+        ]
+        for s in bounded:
+            lines.append(
+                f"| {s['band_m']} | {s['range_over_bound']:.2f} | {s['range_mean_sigma']:+.2f} "
+                f"| {s['range_still_over_bound']:.2f} | {s['range_still_mean_sigma']:+.2f} "
+                f"| {s['attitude_over_bound']:.2f} |"
+            )
     if timing:
         n = max(int(timing.get("cycles", len(rows))), 1)
         if "render_s" in timing:
@@ -73,5 +118,13 @@ def summary_markdown(rows, *, title, timing=None, interrupted=False, notes=()):
             )
         else:
             split = f"render and compose {1e3 * timing['render_compose_s'] / n:.0f} ms"
-        lines += ["", f"Per cycle: {split}, pipeline {1e3 * timing['pipeline_s'] / n:.1f} ms."]
+        bound = (
+            f", the per-cycle bound {1e3 * timing['bound_s'] / n:.1f} ms"
+            if "bound_s" in timing
+            else ""
+        )
+        lines += [
+            "",
+            f"Per cycle: {split}, pipeline {1e3 * timing['pipeline_s'] / n:.1f} ms{bound}.",
+        ]
     return "\n".join(lines) + "\n"

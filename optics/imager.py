@@ -186,7 +186,46 @@ class ImagerModel:
         if not np.isfinite(e).all() or (e < 0).any():
             raise ValueError("ImagerModel.read_out(): signal electrons must be finite and >= 0")
         check_finite("ImagerModel.read_out", "exposure", exposure, positive=True)
-        prnu, dsnu, hot = self.patterns()
+        return self._read(e, exposure, seed, self.patterns(), wavelength_nm, f_number, pixel_pitch)
+
+    def read_out_window(
+        self,
+        signal_e,
+        exposure,
+        seeds,
+        box,
+        *,
+        wavelength_nm=850.0,
+        f_number=2.8,
+        pixel_pitch=5.5e-6,
+    ):
+        """Independent read-outs of one window of the imager: ``(len(seeds), h, w)`` uint8.
+
+        ``signal_e`` is the mean signal electrons of the window ``box = (x0, y0, x1, y1)``
+        (inclusive, inside the imager), its fixed patterns those pixels' (so that each draw
+        is what ``read_out`` would give there, with its own noise): Monte Carlo over the
+        frame noise of a few pixels (``pipeline.spots.centroid_scatter``). The optical PSF
+        and blooming act within the window only.
+        """
+        x0, y0, x1, y1 = (int(v) for v in box)
+        if not (0 <= x0 <= x1 < self.cols and 0 <= y0 <= y1 < self.rows):
+            raise ValueError(
+                f"ImagerModel.read_out_window(): box {box} is not inside the "
+                f"{self.cols}x{self.rows} imager"
+            )
+        e = np.ascontiguousarray(signal_e, np.float32)
+        if e.shape != (y1 - y0 + 1, x1 - x0 + 1):
+            raise ValueError(
+                f"ImagerModel.read_out_window(): signal has shape {e.shape}; box {box} is "
+                f"{(y1 - y0 + 1, x1 - x0 + 1)}"
+            )
+        win = (slice(y0, y1 + 1), slice(x0, x1 + 1))
+        patterns = tuple(np.ascontiguousarray(a[win]) for a in self.patterns())
+        optics = (wavelength_nm, f_number, pixel_pitch)
+        return np.stack([self._read(e, exposure, sd, patterns, *optics) for sd in seeds])
+
+    def _read(self, e, exposure, seed, patterns, wavelength_nm, f_number, pixel_pitch):
+        prnu, dsnu, hot = patterns
         if self.psf:
             sigma_px = 0.42 * wavelength_nm * 1e-9 * f_number / pixel_pitch
             e = ndimage.gaussian_filter(e * prnu, sigma_px, mode="constant")
@@ -261,6 +300,62 @@ class ImagerModel:
             Frame noise seed; the two exposures get independent streams.
         """
         bg_exposure = fg_exposure if bg_exposure is None else bg_exposure
+        means = self.pair_electrons(
+            layers,
+            camera,
+            fg_power=fg_power,
+            bg_power=bg_power,
+            fg_exposure=fg_exposure,
+            bg_exposure=bg_exposure,
+            fg_band=fg_band,
+            bg_band=bg_band,
+        )
+        return self.read_pair(
+            means,
+            camera,
+            fg_exposure=fg_exposure,
+            bg_exposure=bg_exposure,
+            seed=seed,
+            fg_band=fg_band,
+            bg_band=bg_band,
+        )
+
+    def read_pair(
+        self, means, camera, *, fg_exposure, bg_exposure=None, seed=0, fg_band=850.0, bg_band=808.0
+    ):
+        """The foreground and background frames of mean electrons ``means = (fg, bg)``
+        (``pair_electrons``), each exposure with its own noise stream of ``seed``."""
+        bg_exposure = fg_exposure if bg_exposure is None else bg_exposure
+        frames = [
+            self.read_out(
+                e,
+                exposure,
+                [seed, k],
+                wavelength_nm=band,
+                f_number=camera.f_number,
+                pixel_pitch=camera.pixel_pitch,
+            )
+            for k, (e, band, exposure) in enumerate(
+                zip(means, (fg_band, bg_band), (fg_exposure, bg_exposure), strict=True)
+            )
+        ]
+        return frames[0], frames[1]
+
+    def pair_electrons(
+        self,
+        layers,
+        camera,
+        *,
+        fg_power,
+        bg_power,
+        fg_exposure,
+        bg_exposure=None,
+        fg_band=850.0,
+        bg_band=808.0,
+    ):
+        """The mean signal electrons ``(fg, bg)`` of the pair ``frame_pair`` reads out (its
+        parameters), before noise and defects."""
+        bg_exposure = fg_exposure if bg_exposure is None else bg_exposure
         ambient_per_s = None  # electrons per second of every non-laser source, all bands
         for name, layer in layers.items():
             source, _, lb = name.partition(".")
@@ -268,10 +363,11 @@ class ImagerModel:
                 continue
             e = self.signal_electrons(layer, float(lb), 1.0, camera)
             ambient_per_s = e if ambient_per_s is None else ambient_per_s + e
-        frames = []
-        for k, (band, power, exposure) in enumerate(
-            [(fg_band, fg_power, fg_exposure), (bg_band, bg_power, bg_exposure)]
-        ):
+        means = []
+        for band, power, exposure in [
+            (fg_band, fg_power, fg_exposure),
+            (bg_band, bg_power, bg_exposure),
+        ]:
             laser = layers.get(f"laser.{band:g}")
             e = (
                 np.zeros((self.rows, self.cols), np.float32)
@@ -280,17 +376,8 @@ class ImagerModel:
             )
             if ambient_per_s is not None:
                 e = e + np.float32(exposure) * ambient_per_s
-            frames.append(
-                self.read_out(
-                    e,
-                    exposure,
-                    [seed, k],
-                    wavelength_nm=band,
-                    f_number=camera.f_number,
-                    pixel_pitch=camera.pixel_pitch,
-                )
-            )
-        return frames[0], frames[1]
+            means.append(e)
+        return means[0], means[1]
 
 
 _SOLID_ANGLE_CACHE = {}

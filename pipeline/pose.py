@@ -653,13 +653,17 @@ class PoseCRLB:
     sigma_range: np.ndarray
 
 
-def pose_crlb(R_sensor_target, t_sensor, p_target, sigma_angle, *, visible=None):
+def pose_crlb(
+    R_sensor_target, t_sensor, p_target, sigma_angle, *, visible=None, per_reflector=False
+):
     """Cramer-Rao bound on the pose of a target seen with isotropic angular noise.
 
     Each visible reflector's direction is measured with independent Gaussian noise of
-    standard deviation ``sigma_angle`` on each of two orthogonal axes. The bound is the
-    inverse Fisher information ``sigma^2 (J^T J)^-1`` at the true pose, with J the Jacobian
-    of the angular measurements with respect to (rotation vector, translation).
+    standard deviation ``sigma_angle`` on each of two orthogonal axes (one value for every
+    reflector, or with ``per_reflector`` one each). The bound is the inverse Fisher
+    information ``(J^T W J)^-1`` at the true pose, with J the Jacobian of the angular
+    measurements with respect to (rotation vector, translation) and W the inverse noise
+    variances (``sigma^2 (J^T J)^-1`` for one sigma).
 
     Parameters
     ----------
@@ -668,9 +672,11 @@ def pose_crlb(R_sensor_target, t_sensor, p_target, sigma_angle, *, visible=None)
         Metres.
     p_target : (..., n, 3) array_like
         Reflector positions, metres (n >= 3).
-    sigma_angle : float or (...) array_like
-        Radians (a centroid noise of s pixels is s / FL radians).
+    sigma_angle : float, (...) or, with ``per_reflector``, (..., n) array_like
+        Radians (a centroid noise of s pixels is s / FL radians), > 0.
     visible : (..., n) bool array_like, optional
+    per_reflector : bool
+        ``sigma_angle``'s last axis is the reflectors'.
 
     Returns
     -------
@@ -688,11 +694,23 @@ def pose_crlb(R_sensor_target, t_sensor, p_target, sigma_angle, *, visible=None)
     q = np.einsum("...ij,...nj->...ni", R, p) + t[..., None, :]
     u = q / np.linalg.norm(q, axis=-1, keepdims=True)
     _, J = _residuals_and_jacobian(R, t, p, u, _tangent_basis(u))
-    if visible is not None:
-        J = J * np.broadcast_to(np.asarray(visible, bool), batch + (n_refl,))[..., None, None]
-    JtJ = np.einsum("...nik,...nil->...kl", J, J)
-    sigma2 = np.asarray(sigma_angle, np.float64) ** 2
-    cov = np.linalg.inv(JtJ) * np.asarray(sigma2)[..., None, None]
+    sigma = np.asarray(sigma_angle, np.float64)
+    sigma = sigma if per_reflector else sigma[..., None]
+    try:
+        sigma = np.broadcast_to(sigma, batch + (n_refl,))
+    except ValueError:
+        raise ValueError(
+            f"{func}(): sigma_angle has shape {np.shape(sigma_angle)}; expected a float, the "
+            f"batch shape {batch}{' + (n,)' if per_reflector else ''}"
+        ) from None
+    with np.errstate(divide="ignore", invalid="ignore"):
+        weight = 1.0 / sigma**2  # Fisher information per reflector and axis
+    if visible is not None:  # an unseen reflector informs nothing, whatever its sigma
+        weight = np.where(
+            np.broadcast_to(np.asarray(visible, bool), batch + (n_refl,)), weight, 0.0
+        )
+    JtJ = np.einsum("...n,...nik,...nil->...kl", weight, J, J)
+    cov = np.linalg.inv(JtJ)
     t_hat = t / np.linalg.norm(t, axis=-1, keepdims=True)
     var_range = np.einsum("...i,...ij,...j->...", t_hat, cov[..., 3:, 3:], t_hat)
     return PoseCRLB(

@@ -7,7 +7,7 @@ import numpy as np
 from avgsim.pipeline import _kernels
 from avgsim.pipeline.segments import SEGMENT_DTYPE
 
-__all__ = ["SPOT_DTYPE", "ClusterCentroid", "cluster_centroid", "group_spots"]
+__all__ = ["SPOT_DTYPE", "ClusterCentroid", "centroid_scatter", "cluster_centroid", "group_spots"]
 
 #: One spot: adjacent lit pixels lumped together (seed 002). Sums are of difference
 #: intensities (DN); the bounding rectangle is inclusive; centroids are eqs 1-2, in imager
@@ -166,3 +166,57 @@ def cluster_centroid(spots):
         x_centroid=sxi / si if si else nan,  # eq 11
         y_centroid=syi / si if si else nan,  # eq 12
     )
+
+
+def centroid_scatter(fg, bg, threshold):
+    """Spread of a spot's centroid (eqs 1-2) over draws of the frame noise of its window.
+
+    Each draw is a foreground/background pair of the same window; its lit pixels
+    (``fg - bg`` above ``threshold``) are lumped as ``group_spots`` does (8-connected), and
+    the brightest spot's centroid is taken (the window is the spot's, grown a little).
+    Draws where nothing is lit do not count.
+
+    Parameters
+    ----------
+    fg, bg : (draws, h, w) uint8 ndarray
+        The draws (``ImagerModel.read_out_window``).
+    threshold : int
+        The Pixel Intensity Threshold.
+
+    Returns
+    -------
+    sigma : (2,) float64 ndarray
+        Standard deviation (x, y) of the centroid, pixels (NaN with under two lit draws).
+    found : int
+        Draws with a spot.
+    """
+    from scipy import ndimage
+
+    fg, bg = np.asarray(fg), np.asarray(bg)
+    if fg.shape != bg.shape or fg.ndim != 3:
+        raise ValueError(
+            f"centroid_scatter(): fg {fg.shape} and bg {bg.shape}; expected equal (draws, h, w) "
+            f"stacks"
+        )
+    d = np.maximum(fg.astype(np.int64) - bg.astype(np.int64), 0)
+    lit = d > threshold
+    structure = np.zeros((3, 3, 3), bool)
+    structure[1] = True  # 8-connected within a draw, never across draws
+    labels, n = ndimage.label(lit, structure=structure)
+    if n == 0:
+        return np.full(2, np.nan), 0
+    flat = labels.ravel()
+    zz, yy, xx = np.indices(d.shape)
+    wgt = np.where(lit, d, 0).ravel().astype(np.float64)
+    total = np.bincount(flat, wgt, n + 1)[1:]
+    sx = np.bincount(flat, wgt * xx.ravel(), n + 1)[1:]
+    sy = np.bincount(flat, wgt * yy.ravel(), n + 1)[1:]
+    draw_of = np.zeros(n + 1, np.int64)
+    draw_of[flat] = zz.ravel()
+    draw_of = draw_of[1:]
+    order = np.lexsort((-total, draw_of))  # by draw, brightest first
+    first = order[np.r_[True, draw_of[order][1:] != draw_of[order][:-1]]]
+    if first.size < 2:
+        return np.full(2, np.nan), int(first.size)
+    cx, cy = sx[first] / total[first], sy[first] / total[first]
+    return np.array([np.std(cx, ddof=1), np.std(cy, ddof=1)]), int(first.size)

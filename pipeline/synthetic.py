@@ -215,6 +215,26 @@ class SpotFrameSource:
         self.extras, self.hidden = extras, hidden
         self.roi_noise_only = bool(roi_noise_only)
         self.rng = np.random.default_rng(seed)
+        self._last, self._count = None, 0
+
+    def noise_draws(self, box, draws):
+        """``draws`` more noise draws of the window ``box`` (x0, y0, x1, y1, inclusive) of
+        the last pair: the same spots, independent frame noise, as (fg, bg) uint8 stacks
+        (draws, h, w); seeded by the window and the pair's count."""
+        if self._last is None:
+            raise RuntimeError("SpotFrameSource.noise_draws(): no pair has been made yet")
+        signal, common, count = self._last
+        x0, y0, x1, y1 = (int(v) for v in box)
+        win = (slice(y0, y1 + 1), slice(x0, x1 + 1))
+        base = np.full(signal[win].shape, float(self.offset_dn))
+        if common is not None:
+            base = base + common[win]
+        rng = np.random.default_rng([count, x0, y0])
+        shape = (int(draws), *base.shape)
+        fg = base + signal[win] + rng.normal(0.0, self.noise_dn, shape)
+        bg = base + rng.normal(0.0, self.noise_dn, shape)
+        to_dn = lambda a: np.clip(np.rint(a), 0, 255).astype(np.uint8)  # noqa: E731
+        return to_dn(fg), to_dn(bg)
 
     def reflector_pixels(self, time):
         """Imager (x, y) of every reflector, ``{"srt": (n, 2), "lrt": (n, 2)}``."""
@@ -258,6 +278,8 @@ class SpotFrameSource:
             else None
         )
         rois = getattr(request, "rois", None) if self.roi_noise_only else None
+        self._count += 1
+        self._last = (signal, common, self._count)
         return synthetic_frame_pair(
             signal,
             common=common,

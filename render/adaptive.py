@@ -6,11 +6,29 @@ projects, so it renders those pixels in independent batches until the spread of 
 totals says the mean is known to a target relative error.
 """
 
+from typing import NamedTuple
+
 import numpy as np
 
 from avgsim.render.trace import render_pixels
 
-__all__ = ["render_spot", "render_spots"]
+__all__ = ["SpotRender", "render_spot", "render_spots"]
+
+#: Pixels of a box below this fraction of its brightest count for nothing in the render
+#: noise of its centroid (a threshold of the difference image cuts them off likewise).
+CENTROID_FLOOR = 0.02
+
+
+class SpotRender(NamedTuple):
+    """One box of ``render_spots``."""
+
+    image: np.ndarray  # (h, w) mean radiance over the batches, W m^-2 sr^-1
+    total: float  # sum of image over the box
+    rel_se: float  # relative standard error of total (batch-to-batch spread)
+    spp: int  # rays per pixel spent
+    #: standard error (x, y) of the radiance-weighted centroid of the box's pixels above
+    #: CENTROID_FLOOR of its peak, pixels (batch-to-batch spread); NaN with one batch
+    centroid_se: tuple = (float("nan"), float("nan"))
 
 
 def render_spot(scene, camera, box, **kwargs):
@@ -19,14 +37,9 @@ def render_spot(scene, camera, box, **kwargs):
 
     Returns
     -------
-    image : (h, w) ndarray
-        Mean radiance of the box's pixels over the batches, W m^-2 sr^-1.
-    total : float
-        Sum of the mean radiance over the box (pixels), W m^-2 sr^-1.
-    rel_se : float
-        Estimated relative standard error of ``total`` (from the batch-to-batch spread).
-    spp : int
-        Rays per pixel spent.
+    SpotRender
+        The mean image, its total, the total's relative standard error, the rays per
+        pixel spent and the render noise of the spot's centroid.
     """
     return render_spots(scene, camera, [box], **kwargs)[0]
 
@@ -77,7 +90,7 @@ def render_spots(
 
     Returns
     -------
-    list of (image, total, rel_se, spp), one per box, as ``render_spot``.
+    list of SpotRender, one per box, as ``render_spot``.
     """
     boxes = [tuple(int(v) for v in b) for b in boxes]
     floor = np.broadcast_to(np.asarray(abs_error, float), (len(boxes),))
@@ -130,10 +143,31 @@ def render_spots(
             still.append(i)
         active = still
     out = []
-    for i, (shape, _) in enumerate(grids):
+    for i, (shape, xy) in enumerate(grids):
         if not batches[i]:
-            out.append((np.zeros(shape), 0.0, float(rel_se[i]), 0))
+            out.append(SpotRender(np.zeros(shape), 0.0, float(rel_se[i]), 0))
             continue
-        image = np.mean(batches[i], axis=0).reshape(shape)
-        out.append((image, float(image.sum()), float(rel_se[i]), len(batches[i]) * int(batch_spp)))
+        stack = np.asarray(batches[i])
+        image = stack.mean(axis=0).reshape(shape)
+        spp = len(batches[i]) * int(batch_spp)
+        out.append(
+            SpotRender(image, float(image.sum()), float(rel_se[i]), spp, _centroid_se(stack, xy))
+        )
     return out
+
+
+def _centroid_se(stack, xy):
+    """Standard error (x, y) of the mean image's centroid from the spread of the batches'
+    centroids, over the pixels above CENTROID_FLOOR of the mean image's peak."""
+    nan = (float("nan"), float("nan"))
+    mean = stack.mean(axis=0)
+    if stack.shape[0] < 2 or not mean.max() > 0:
+        return nan
+    keep = mean >= CENTROID_FLOOR * mean.max()
+    w = stack[:, keep]
+    totals = w.sum(axis=1)
+    if not np.all(totals > 0):
+        return nan
+    c = (w @ xy[keep].astype(float)) / totals[:, None]  # (batches, 2)
+    se = np.std(c, axis=0, ddof=1) / np.sqrt(stack.shape[0])
+    return (float(se[0]), float(se[1]))

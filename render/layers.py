@@ -48,6 +48,7 @@ def render_layers(
     spots=None,
     spot_rel_error=SPOT_REL_ERROR,
     spot_batch_spp=SPOT_BATCH_SPP,
+    spot_noise=None,
 ):
     """Render the layer set ``{"laser.<band>", "sun.<band>"}`` of a scene.
 
@@ -73,6 +74,10 @@ def render_layers(
         standard error is below ``spot_rel_error``, ``spot_batch_spp`` rays per pixel per
         batch (the bands after the first with the first band's batches and seeds: common
         random numbers); elsewhere ``spp`` rays per pixel are used.
+    spot_noise : dict, optional
+        Filled with the render noise of the spots: ``{"laser.<band>": [(box,
+        (se_x, se_y)), ...]}``, the standard error of each box's centroid in pixels
+        (``SpotRender.centroid_se``).
 
     Returns
     -------
@@ -122,8 +127,12 @@ def render_layers(
                 seed=seed * 1009 + 1,
                 batches=first_batches,
             )
-            for (x0, y0, x1, y1), (box_image, *_) in zip(spots, results, strict=True):
-                image[y0 : y1 + 1, x0 : x1 + 1] = box_image
+            for (x0, y0, x1, y1), r in zip(spots, results, strict=True):
+                image[y0 : y1 + 1, x0 : x1 + 1] = r.image
+            if spot_noise is not None:
+                spot_noise[f"laser.{tag}"] = [
+                    (box, r.centroid_se) for box, r in zip(spots, results, strict=True)
+                ]
             if first_batches is None:
                 first_batches = [r[3] // int(spot_batch_spp) for r in results]
         layers[f"laser.{tag}"] = image

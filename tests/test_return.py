@@ -64,7 +64,7 @@ def adaptive_total(cube, range_m, *, tilt_deg=15.0, rel_error=0.01, seed=1):
     scene, t_ws, (x0, y0) = cube_scene(cube, range_m, tilt_deg=tilt_deg)
     r_px = cube.radius / range_m * CAM.fl
     h = 3 + int(np.ceil(r_px))
-    _, total, rel_se, _ = render_spot(
+    _, total, rel_se, *_ = render_spot(
         scene,
         CAM,
         (x0 - h, y0 - h, x0 + h, y0 + h),
@@ -148,7 +148,7 @@ def test_adaptive_spot_sampling_reaches_1_percent_and_is_unbiased():
     scene, t_ws, (x0, y0) = cube_scene(cube, 100.0)
     box = (x0 - 2, y0 - 2, x0 + 2, y0 + 2)
     kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=t_ws)
-    _, ref, ref_se, _ = render_spot(
+    _, ref, ref_se, *_ = render_spot(
         scene,
         CAM,
         box,
@@ -160,10 +160,10 @@ def test_adaptive_spot_sampling_reaches_1_percent_and_is_unbiased():
         **kw,
     )
     results = [render_spot(scene, CAM, box, rel_error=0.01, seed=s, **kw) for s in range(6)]
-    for _, total, rel_se, spp in results:
+    for _, total, rel_se, spp, _ in results:
         assert rel_se <= 0.01 and spp <= 65536
         assert abs(total - ref) < 3 * np.hypot(rel_se * total, ref_se * ref)
-    devs = np.array([(t - ref) / ref for _, t, _, _ in results])
+    devs = np.array([(r.total - ref) / ref for r in results])
     assert abs(devs.mean()) < 3 * 0.01 / np.sqrt(len(devs)) + ref_se
 
 
@@ -178,7 +178,7 @@ def test_layer_sets_sample_the_reflector_spots_adaptively():
     scene, t_ws, (x0, y0) = cube_scene(cube, 100.0, offset=LASER_OFFSET)
     box = (x0 - 2, y0 - 2, x0 + 2, y0 + 2)
     kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=t_ws)
-    _, ref, ref_se, _ = render_spot(
+    _, ref, ref_se, *_ = render_spot(
         scene, CAM, box, rel_error=0.0, batch_spp=1024, min_batches=64, max_batches=64, seed=7, **kw
     )
     tilt = np.radians(15.0)
@@ -210,14 +210,14 @@ def test_shared_batches_give_each_spot_its_own_stopping_rule():
     kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=t_ws, batch_spp=64, max_batches=64)
     spot = (x0 - 3, y0 - 3, x0 + 3, y0 + 3)
     sky = (x0 + 100, y0 + 100, x0 + 104, y0 + 104)
-    (img, total, rel_se, _), (_, sky_total, _, sky_spp) = render_spots(
+    (img, total, rel_se, _, _), (_, sky_total, _, sky_spp, _) = render_spots(
         scene, CAM, [spot, sky], rel_error=0.02, seed=2, **kw
     )
-    _, alone, alone_se, _ = render_spot(scene, CAM, spot, rel_error=0.02, seed=7, **kw)
+    _, alone, alone_se, *_ = render_spot(scene, CAM, spot, rel_error=0.02, seed=7, **kw)
     assert rel_se <= 0.02 and img.shape == (7, 7)
     assert abs(total - alone) < 3 * np.hypot(rel_se * total, alone_se * alone)
     assert sky_total == 0.0 and sky_spp == 4 * 64
-    (_, _, _, floored), (_, _, _, limit) = render_spots(
+    (_, _, _, floored, _), (_, _, _, limit, _) = render_spots(
         scene,
         CAM,
         [spot, spot],

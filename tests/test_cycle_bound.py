@@ -1,0 +1,169 @@
+"""The per-cycle Cramer-Rao bound: each spot's centroid noise from the frames' own photon,
+dark and read noise and their render noise, the pose bound with a noise per reflector, and
+the flight solution's own error at the pair's motion (docs/approach.md, "The Cramer-Rao
+columns")."""
+
+import math
+
+import numpy as np
+import pytest
+
+from avgsim.calibration import approach
+from avgsim.calibration.loop import crlb_row, ideal_pair_error, run_approach
+from avgsim.optics.imager import ImagerModel
+from avgsim.pipeline import group_spots, line_segments, load_target
+from avgsim.pipeline.pose import pose_crlb
+from avgsim.pipeline.sensor import Sensor
+from avgsim.pipeline.spots import centroid_scatter
+from avgsim.pipeline.synthetic import SpotFrameSource, gaussian_spots, random_poses
+from helpers import drawn_spot_centroid_error, spot_iload
+
+IL = spot_iload()
+
+
+def test_window_read_outs_are_the_imagers_read_out_there():
+    """300 window read-outs against 300 full read-outs of the same mean electrons: the same
+    per-pixel mean (fixed patterns included: a hot pixel is put in the window) within 4
+    standard errors and the same variance within 20% per pixel, and the window of a seeded
+    draw is reproducible."""
+    imager = ImagerModel(rows=32, cols=40, hot_pixel_fraction=0.02, pattern_seed=3)
+    e = gaussian_spots((32, 40), [21.4], [14.2], sigma=1.6, total=[60000.0]).astype(np.float32)
+    box = (15, 8, 28, 21)
+    win = (slice(8, 22), slice(15, 29))
+    assert imager.patterns()[2][win].any()  # a hot pixel in the window
+    full = np.array([imager.read_out(e, 5e-3, [1, k])[win] for k in range(300)], float)
+    draws = imager.read_out_window(e[win], 5e-3, [[2, k] for k in range(300)], box).astype(float)
+    se = np.sqrt((full.var(0) + draws.var(0)) / 300) + 1e-9
+    assert np.all(np.abs(full.mean(0) - draws.mean(0)) < 4 * se + 0.05)
+    bright = full.var(0) > 0.5
+    np.testing.assert_allclose(draws.var(0)[bright], full.var(0)[bright], rtol=0.2)
+    again = imager.read_out_window(e[win], 5e-3, [[2, 7]], box)[0]
+    np.testing.assert_array_equal(again, draws[7])
+    with pytest.raises(ValueError, match=r"read_out_window\(\): box \(30, 8, 45, 21\) is not"):
+        imager.read_out_window(e[:14, :16], 5e-3, [[0]], (30, 8, 45, 21))
+    with pytest.raises(ValueError, match=r"read_out_window\(\): signal has shape \(3, 3\)"):
+        imager.read_out_window(e[:3, :3], 5e-3, [[0]], box)
+
+
+@pytest.mark.parametrize("threshold", [2, 25], ids=["low threshold", "through the wings"])
+def test_centroid_scatter_is_the_spread_of_the_pipelines_centroid(threshold):
+    """On the same draws, centroid_scatter's spread is that of the flight pipeline's own
+    centroids (line_segments, group_spots: a second implementation of eqs 1-2 and the
+    grouping), to round-off; a second spot in the window is not the brightest and is left
+    out."""
+    imager = ImagerModel(rows=24, cols=24)
+    e = gaussian_spots((24, 24), [11.3, 3.0], [12.6, 3.0], sigma=1.4, total=[60000.0, 9000.0])
+    e = e.astype(np.float32)
+    box = (0, 0, 23, 23)
+    fg = imager.read_out_window(e, 1e-3, [[k, 0] for k in range(200)], box)
+    bg = imager.read_out_window(np.zeros_like(e), 1e-3, [[k, 1] for k in range(200)], box)
+    sigma, found = centroid_scatter(fg, bg, threshold)
+    c = []
+    for f, b in zip(fg, bg, strict=True):
+        spots = group_spots(line_segments(f, b, threshold))
+        best = spots[np.argmax(spots["sum_i"])]
+        c.append((best["x_centroid"], best["y_centroid"]))
+    assert found == 200
+    np.testing.assert_allclose(sigma, np.std(np.array(c), axis=0, ddof=1), rtol=1e-9)
+
+
+def test_centroid_scatter_without_a_spot_and_bad_input():
+    dark = np.zeros((5, 6, 6), np.uint8)
+    sigma, found = centroid_scatter(dark, dark, 3)
+    assert np.isnan(sigma).all() and found == 0
+    with pytest.raises(ValueError, match=r"centroid_scatter\(\): fg \(5, 6, 6\) and bg \(6, 6\)"):
+        centroid_scatter(dark, dark[0], 3)
+
+
+def test_pose_crlb_with_a_noise_per_reflector():
+    """Against the Fisher information summed by hand (each reflector's Jacobian rows over
+    its variance), the one-sigma bound when every reflector has the same noise, and an
+    infinite noise that is a reflector unseen."""
+    t = load_target("oe_lrt")
+    R, tt = random_poses(4, range_m=(10.0, 80.0), seed=31)
+    sigma = np.array([2e-6, 5e-6, 1e-5, 3e-6])
+    per = pose_crlb(R, tt, t.p_target, sigma, per_reflector=True)
+    one = pose_crlb(R, tt, t.p_target, 4e-6)
+    same = pose_crlb(R, tt, t.p_target, np.full(4, 4e-6), per_reflector=True)
+    np.testing.assert_allclose(same.covariance, one.covariance, rtol=1e-9)
+    # each reflector's information J_k^T J_k (unit noise), as what leaving it out removes
+    # (tests/test_refine.py checks J by finite differences); weighted by hand
+    everyone = np.linalg.inv(pose_crlb(R, tt, t.p_target, 1.0).covariance)
+    info = np.zeros((4, 6, 6))
+    for k in range(4):
+        rest = pose_crlb(R, tt, t.p_target, 1.0, visible=np.arange(4) != k)
+        info += (everyone - np.linalg.inv(rest.covariance)) / sigma[k] ** 2
+    np.testing.assert_allclose(per.covariance, np.linalg.inv(info), rtol=1e-6)
+    unseen = pose_crlb(R, tt, t.p_target, [2e-6, np.inf, 1e-5, 3e-6], per_reflector=True)
+    masked = pose_crlb(
+        R, tt, t.p_target, [2e-6, 1.0, 1e-5, 3e-6], per_reflector=True, visible=[1, 0, 1, 1]
+    )
+    np.testing.assert_allclose(unseen.covariance, masked.covariance, rtol=1e-9)
+    with pytest.raises(ValueError, match=r"pose_crlb\(\): sigma_angle has shape \(3,\)"):
+        pose_crlb(R, tt, t.p_target, sigma[:3], per_reflector=True)
+
+
+def test_crlb_row_takes_the_triples_it_sees():
+    """A reflector without a spot (NaN) leaves the triples without it; none seen whole: NaN.
+    A noise one reflector has twice over tightens nothing it is not in."""
+    R, tt = random_poses(1, range_m=(20.0, 40.0), seed=32)
+    full = crlb_row(IL, "lrt", R[0], tt[0], [0.01, 0.01, 0.01, 0.01])
+    fixed = crlb_row(IL, "lrt", R[0], tt[0], 0.01)
+    assert full == pytest.approx(fixed, rel=1e-12)
+    # 4-1-2, 4-1-3, 4-2-3 (indices 3-0-1, 3-0-2, 3-1-2): without reflector 2, only 3-0-1
+    one = crlb_row(IL, "lrt", R[0], tt[0], [0.01, 0.01, np.nan, 0.01])
+    alone = pose_crlb(R[0], tt[0], IL.lrt.p_target[[3, 0, 1]], 0.01 / IL.imager.fl / math.sqrt(2))
+    assert one["range_crlb_m"] == pytest.approx(float(alone.sigma_range), rel=1e-9)
+    assert one["range_crlb_m"] >= full["range_crlb_m"]
+    gone = crlb_row(IL, "lrt", R[0], tt[0], [np.nan, 0.01, np.nan, 0.01])
+    assert math.isnan(gone["range_crlb_m"]) and math.isnan(gone["attitude_crlb_deg"])
+
+
+@pytest.mark.parametrize("role", ["srt", "lrt"])
+def test_ideal_pair_error_is_the_harmonic_mean_of_a_closing_pair(role):
+    """On an exponential approach r = r0 exp(-k t), the pair average of two exposures dt
+    apart measures the harmonic mean of their ranges (angles between reflectors go as
+    1 / range), the truth at the mid epoch is their geometric mean: the relative error is
+    1 / cosh(k dt / 2) - 1, about -(k dt)^2 / 8, the same at every range (to 5% at 5 m and
+    beyond: the reflectors' depths along the line of sight make the angles go as
+    1 / (range + depth), not quite 1 / range)."""
+    dt = 0.1
+    start, end = (20.0, 5.0) if role == "srt" else (110.0, 12.0)
+    tr = approach(start, end, 6.0, tilt_amplitude=0.0, roll_amplitude=0.0, seed=3)
+    for t0 in np.linspace(tr.start + 0.5, tr.end - 0.5, 4):
+        r1, r2 = tr.range(t0), tr.range(t0 + dt)
+        rate = math.log(r1 / r2) / dt
+        R, t = tr(t0 + dt / 2)
+        out = ideal_pair_error(IL, role, [tr(t0), tr(t0 + dt)], R, t)
+        expected = (1.0 / math.cosh(rate * dt / 2) - 1.0) * np.linalg.norm(t)
+        assert out["range_ideal_error_m"] == pytest.approx(expected, rel=0.05)
+        assert out["attitude_ideal_error_deg"] < 0.01
+
+
+def test_the_approach_table_carries_the_bound_of_each_cycle():
+    """On drawn spots (SpotFrameSource: 1 DN Gaussian noise per frame, no render noise) the
+    per-cycle centroid noise agrees with the delta method over the spots' sub-pixel
+    positions (helpers.drawn_spot_centroid_error, truncated-normal moments of the expected
+    spot: a second computation) within 20%; the render column is 0; a fixed noise asked for
+    is the one in the table; the ideal-spot error is the harmonic-mean shortfall."""
+    tr = approach(60.0, 20.0, 3.0, seed=5)
+    rows = run_approach(tr, SpotFrameSource(IL, tr, seed=5), Sensor(IL)).rows
+    tracked = [r for r in rows if r["target"]]
+    assert len(tracked) > 8
+    sigma = np.array([r["centroid_sigma_px"] for r in tracked])
+    expected = []
+    for r in tracked:
+        threshold = IL.settings(r["range_true_m"]).threshold_dn
+        expected.append(drawn_spot_centroid_error(threshold)[0])
+    assert np.sqrt(np.mean(sigma**2)) == pytest.approx(
+        np.sqrt(np.mean(np.square(expected))), rel=0.2
+    )
+    assert all(r["render_sigma_px"] == 0.0 for r in tracked)
+    for i, r in enumerate(rows):
+        if r["target"]:
+            r1, r2 = tr.range(rows[i - 1]["time_s"]), tr.range(r["time_s"])
+            harmonic = 2.0 / (1.0 / r1 + 1.0 / r2)
+            assert r["range_true_m"] + r["range_ideal_error_m"] == pytest.approx(harmonic, abs=2e-4)
+    fixed = run_approach(tr, SpotFrameSource(IL, tr, seed=5), Sensor(IL), centroid_sigma_px=0.03)
+    assert {r["centroid_sigma_px"] for r in fixed.rows} == {0.03}
+    assert all(math.isnan(r["render_sigma_px"]) for r in fixed.rows)
