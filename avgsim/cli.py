@@ -143,7 +143,14 @@ APPROACH_FILES = (
     "spots.png", "config.toml", "sensor.toml", "trajectory.csv", "timing.json", "frames",
 )  # fmt: skip
 RENDER_FILES = ("layers.exr", "fg.png", "bg.png", "preview.png", "sensor.toml")
-LENS_FILES = ("summary.md", "lens.png", "fitted-*.cameramodel", "sensor.toml")
+LENS_FILES = (
+    "summary.md",
+    "lens.png",
+    "fitted-*.cameramodel",
+    "sensor.toml",
+    "iload_lens.toml",
+    "iload_lens_board_frame.toml",
+)
 
 
 def _out_folder(command, out, *, run_files=None, overwrite=False):
@@ -923,6 +930,20 @@ def distortion_lens(
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("lens-out"),
     frames: Annotated[int, typer.Option(min=4, max=1000, help="Board poses in the campaign.")] = 24,
     splined: Annotated[bool, typer.Option(help="Also fit a splined model.")] = True,
+    board: Annotated[
+        str,
+        typer.Option(
+            help="drawn: Gaussian spots at the dots' true projections; rendered: the backlit "
+            "board rendered through the lens, its pupil and focus."
+        ),
+    ] = "drawn",
+    disc_radius: Annotated[
+        float, _float("Dot radius of the rendered board, m.", min=0.001, max=0.039)
+    ] = 0.015,
+    focus: Annotated[
+        float | None,
+        _float("Focus distance for the rendered board, m (default: the camera's).", min=0.1),
+    ] = None,
     seed: Annotated[int, _seed("Campaign seed.")] = 1,
     sensor: SensorOption = None,
     overwrite: Annotated[
@@ -930,28 +951,45 @@ def distortion_lens(
     ] = False,
 ):
     """Lens distortion (docs/distortion.md): a simulated dot-board campaign through the
-    sensor description's lens, dots found by the pipeline's centroids, fitted with mrcal
-    (OPENCV8 and a splined model): reprojection error, difference from the true lens,
-    projection uncertainty; eq 4's flight correction from the fit, and the description's
-    ILOAD calibration against the true lens; Az/El residual maps. Writes OUT/summary.md,
-    lens.png, fitted-*.cameramodel, sensor.toml."""
+    sensor description's lens (drawn dots, or the board rendered), dots found by the
+    pipeline's centroids, fitted with mrcal (OPENCV8 and a splined model): reprojection
+    error, difference from the true lens, projection uncertainty, the dots' feature bias;
+    eq 4's flight correction from the fit, the description's ILOAD calibration and the
+    fitted one against the true lens; Az/El residual maps. Writes OUT/summary.md,
+    lens.png, fitted-*.cameramodel, iload_lens.toml, iload_lens_board_frame.toml,
+    sensor.toml."""
     from avgsim.calibration.lens import SPLINED, lens_study
 
     desc = _sensor("distortion lens", sensor)
+    if board not in ("drawn", "rendered"):
+        _fail(f"distortion lens: --board is {board!r}; expected drawn or rendered")
     models = ("LENSMODEL_OPENCV8", SPLINED) if splined else ("LENSMODEL_OPENCV8",)
     _out_folder("distortion lens", out, run_files=LENS_FILES, overwrite=overwrite)
     desc.write(out, ["avgsim distortion lens: the sensor description of this study"])
-    lens_study(
-        desc.camera,
-        iload=desc.iload,
-        lensmodels=models,
-        n_frames=frames,
-        seed=seed,
-        out=out,
-        notes=[desc.provenance() + " (sensor.toml)."],
-    )
+    if board == "rendered":
+        from avgsim.render import use_variant
+
+        use_variant()
+    try:
+        lens_study(
+            desc.camera,
+            iload=desc.iload,
+            lensmodels=models,
+            n_frames=frames,
+            seed=seed,
+            out=out,
+            notes=[desc.provenance() + " (sensor.toml)."],
+            board=board,
+            disc_radius=disc_radius,
+            focus_m=focus,
+        )
+    except ValueError as e:
+        _fail(f"distortion lens: {e}")
     typer.echo((out / "summary.md").read_text())
-    typer.echo(f"Wrote {out}/: summary.md, lens.png, fitted-*.cameramodel, sensor.toml")
+    typer.echo(
+        f"Wrote {out}/: summary.md, lens.png, fitted-*.cameramodel, iload_lens.toml, "
+        "iload_lens_board_frame.toml, sensor.toml"
+    )
 
 
 @distortion_app.command("cornercube")

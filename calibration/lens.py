@@ -19,16 +19,28 @@ with mrcal, compared with the true lens, and turned into the flight corrections 
 4. **The flown ILOAD** (``iload=``, e.g. a sensor description's): its imager calibration
    (eqs 3-5 with its eq 4 correction) against the true lens, in the sensor frame: the
    Az/El residual and the image offset in pixels over the imager.
+5. **The fitted ILOAD** (``lens_iload``): an ILOAD whose imager calibration is the fit's
+   (FL, centre, eq 4), against the true lens in the sensor frame once the boresight is
+   aligned (a board does not measure it), and as the board leaves it.
+
+``board="rendered"`` runs the campaign on frames rendered by Mitsuba
+(``calibration.lens_board``: emissive discs through the lens, its pupil and focus) instead
+of drawn spots, and measures the feature bias that real dots carry (detected centroid
+minus the true projection of the dot centre) next to the drawn spots' on the same poses.
 """
 
 import math
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from avgsim.files import save_figure, write_text
 
-__all__ = ["LensResult", "campaign", "fit_lens", "lens_study", "splined_for"]
+__all__ = ["LensResult", "campaign", "fit_lens", "lens_iload", "lens_study", "splined_for"]
+
+#: The campaigns ``lens_study(board=...)`` runs.
+BOARDS = ("drawn", "rendered")
 
 
 def board_points(nx=14, ny=10, spacing=0.08):
@@ -37,9 +49,11 @@ def board_points(nx=14, ny=10, spacing=0.08):
     return np.stack([x, y, np.zeros_like(x)], -1)
 
 
-def campaign(camera, *, n_frames=24, nx=14, ny=10, spacing=0.08, noise_dn=1.0, seed=1):
+def campaign(camera, *, n_frames=24, nx=14, ny=10, spacing=0.08, noise_dn=1.0, seed=1, poses=None):
     """Simulated observations: (observations (n, ny, nx, 3) [x, y, weight],
-    rt_cam_board_true (n, 6)). Camera frame = mrcal's (x right, y down, z forward)."""
+    rt_cam_board_true (n, 6)). Camera frame = mrcal's (x right, y down, z forward).
+    ``poses``: (n, 6) mrcal rt_cam_board to draw the board at instead of drawing poses
+    (``n_frames`` is then ``len(poses)``; the noise still comes from ``seed``)."""
     import mrcal
     from scipy.spatial.transform import Rotation
 
@@ -51,15 +65,26 @@ def campaign(camera, *, n_frames=24, nx=14, ny=10, spacing=0.08, noise_dn=1.0, s
     pts = board_points(nx, ny, spacing)
     centre = pts.reshape(-1, 3).mean(0)
     half_fov = math.atan(0.5 * w / camera.intrinsics[0])
+    if poses is not None:
+        poses = np.asarray(poses, float)
+        if poses.ndim != 2 or poses.shape[1] != 6:
+            raise ValueError(
+                f"campaign(): poses has shape {poses.shape}; expected (n, 6) rt_cam_board"
+            )
+        n_frames = len(poses)
     obs = np.zeros((n_frames, ny, nx, 3))
     rts = np.zeros((n_frames, 6))
     for k in range(n_frames):
-        dist = rng.uniform(2.5, 5.0)
-        ax, ay = rng.uniform(-0.6, 0.6, 2) * half_fov  # board centre over the field
-        target = dist * np.array([math.tan(ax), math.tan(ay), 1.0])
-        tilt = Rotation.from_euler("xyz", rng.uniform(-30, 30, 3) * [1, 1, 0.3], degrees=True)
-        R = tilt.as_matrix()
-        t = target - R @ centre
+        if poses is not None:
+            R = Rotation.from_rotvec(poses[k, :3]).as_matrix()
+            t = poses[k, 3:]
+        else:
+            dist = rng.uniform(2.5, 5.0)
+            ax, ay = rng.uniform(-0.6, 0.6, 2) * half_fov  # board centre over the field
+            target = dist * np.array([math.tan(ax), math.tan(ay), 1.0])
+            euler = rng.uniform(-30, 30, 3) * [1, 1, 0.3]
+            R = Rotation.from_euler("xyz", euler, degrees=True).as_matrix()
+            t = target - R @ centre
         p_cam = pts.reshape(-1, 3) @ R.T + t
         q = mrcal.project(np.ascontiguousarray(p_cam), camera.lensmodel, camera.intrinsics)
         inside = (q[:, 0] > 3) & (q[:, 0] < w - 4) & (q[:, 1] > 3) & (q[:, 1] < h - 4)
@@ -170,19 +195,50 @@ class LensResult:
     azel_iload_urad: np.ndarray | None = None
     xy_iload_px: np.ndarray | None = None
     iload_name: str = ""
+    #: which campaign: "drawn" (Gaussian spots at the true projections) or "rendered"
+    board: str = "drawn"
+    #: what the campaign drew or rendered (dots, pitch, disc radius, focus, spp, ...)
+    board_settings: dict = field(default_factory=dict)
+    #: lens_board.FeatureBias of this campaign's features, and (board "rendered") of the
+    #: drawn spots on the same poses and board (noise and the pixel-phase bias of a small
+    #: spot cut by the threshold; no perspective)
+    feature_bias: object = None
+    feature_bias_drawn: object = None
+    #: lens_iload of the fit: the board's frame taken as the sensor frame, and the same
+    #: with the boresight aligned (the fit's R10, which a separate alignment measures)
+    iload_fitted: object = None
+    iload_fitted_aligned: object = None
+    #: their imager calibrations against the true lens in the sensor frame, (33, 33):
+    #: aligned, Az/El residual (urad) and image offset (px); as the board leaves it (urad)
+    azel_fitted_iload_urad: np.ndarray | None = None
+    xy_fitted_iload_px: np.ndarray | None = None
+    azel_fitted_iload_unaligned_urad: np.ndarray | None = None
+    timings_s: dict = field(default_factory=dict)  # "campaign", "fits", "total"
 
 
-def _fit_one(obs, true, lensmodel):
+#: The draw ``_fit_one`` gives ``mrcal.projection_diff``'s rotation fit to start from.
+PROJECTION_DIFF_SEED = 0
+
+
+def _fit_one(obs, true, lensmodel, *, spacing=0.08):
     import mrcal
     from scipy.spatial.transform import Rotation
 
     w, h = true.imagersize
-    _, rms, inputs = fit_lens(obs, 0.08, true.imagersize, lensmodel, true.intrinsics[0])
+    _, rms, inputs = fit_lens(obs, spacing, true.imagersize, lensmodel, true.intrinsics[0])
     m_fit = mrcal.cameramodel(optimization_inputs=inputs, icam_intrinsics=0)
     m_true = mrcal.cameramodel(intrinsics=(true.lensmodel, true.intrinsics), imagersize=(w, h))
-    difflen, _, _, Rt10 = mrcal.projection_diff(
-        (m_fit, m_true), gridn_width=32, use_uncertainties=False
-    )
+    # mrcal.projection_diff starts its fit of the implied rotation at a draw of numpy's
+    # global generator (np.random.random), and where that fit stops moves the figures by
+    # several percent from run to run: a fixed draw, the caller's generator left as it was
+    state = np.random.get_state()  # noqa: NPY002 (the generator mrcal draws from)
+    try:
+        np.random.seed(PROJECTION_DIFF_SEED)  # noqa: NPY002
+        difflen, _, _, Rt10 = mrcal.projection_diff(
+            (m_fit, m_true), gridn_width=32, use_uncertainties=False
+        )
+    finally:
+        np.random.set_state(state)  # noqa: NPY002
     # A board fixes the lens, not where the camera frame points: the fit may come out turned
     # by a small rotation (absorbed by the board poses) that projection_diff finds and
     # removes; the boresight's alignment to the sensor frame is a calibration of its own.
@@ -203,6 +259,101 @@ def _fit_one(obs, true, lensmodel):
     )
 
 
+def lens_iload(iload, result, *, R_camera_fit=None, name=None):
+    """``iload`` with its imager calibration (eqs 3-5) replaced by the lens fit's.
+
+    FL is the OPENCV8 fit's fx, eq 4 its radial correction (``result.radial``,
+    ``RadialCorrection(k1, k2, k3, scale=FL)``), the frame size its imager's. The centre
+    and roll (X_0, Y_0, theta) carry the boresight, which a board does not measure: the
+    fit's camera frame is only known up to a small rotation that the board poses absorb
+    (``LensFit.R10``, found by ``mrcal.projection_diff`` against the true lens).
+
+    - ``R_camera_fit`` None: the board's frame is taken as the sensor frame, as a lab
+      board alone leaves it: (X_0, Y_0) is the fit's optical centre, theta 0. The
+      boresight is then off by the fit's frame rotation (``LensFit.alignment_urad``).
+    - ``R_camera_fit`` given (a boresight alignment measured otherwise; in a simulation
+      the fit's R10): X_0, Y_0 and theta are fitted (least squares over the imager, FL and
+      eq 4 held) so that eqs 3-5 give the fitted lens's directions rotated by it, i.e. the
+      alignment is folded into eq 3's offset and roll, the only boresight terms the
+      ILOAD has. Eq 4 stays centred on (X_0, Y_0), as eqs 3-4 put it.
+
+    Parameters
+    ----------
+    iload : avgsim.pipeline.iload.Iload
+        The ILOAD to start from (targets, OCT, parameters are kept).
+    result : LensResult
+        ``lens_study``'s result (its OPENCV8 fit).
+    R_camera_fit : (3, 3) array_like, optional
+        Rotation from the fitted camera frame to the sensor's camera frame (camera axes
+        of eqs 3-5: ``EQ345_CAMERA_FROM_SENSOR``), p_camera = R p_fit.
+    name : str, optional
+        The new ILOAD's name (default: the old one's, with what changed).
+
+    Returns
+    -------
+    avgsim.pipeline.iload.Iload
+    """
+    import mrcal
+    from scipy.optimize import least_squares
+
+    from avgsim.optics.camera import EQ345_CAMERA_FROM_SENSOR
+    from avgsim.pipeline.azel import (
+        ImagerCalibration,
+        RadialCorrection,
+        azel_from_v_sensor,
+        xy_to_azel,
+    )
+    from avgsim.pipeline.iload import Iload
+
+    func = "lens_iload"
+    if not isinstance(iload, Iload):
+        raise TypeError(f"{func}(): iload is {type(iload).__name__}; expected an Iload")
+    fit = getattr(result, "fits", {}).get("LENSMODEL_OPENCV8")
+    if fit is None:
+        raise ValueError(
+            f"{func}(): result has no LENSMODEL_OPENCV8 fit; expected lens_study()'s result "
+            f"(eq 4 comes from the OPENCV8 fit)"
+        )
+    lensmodel, intr = fit.fitted.intrinsics()
+    w, h = (int(v) for v in fit.fitted.imagersize())
+    fl, cx, cy = float(intr[0]), float(intr[2]), float(intr[3])
+    k1, k2, k3 = result.radial
+    cal = ImagerCalibration(fl=fl, x0=cx, y0=cy, correction=RadialCorrection(k1, k2, k3, scale=fl))
+    what = "imager calibration from the lens fit"
+    if R_camera_fit is not None:
+        R = np.asarray(R_camera_fit, float)
+        if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-9):
+            raise ValueError(
+                f"{func}(): R_camera_fit has shape {R.shape} or is not a rotation; expected "
+                f"a (3, 3) orthogonal matrix (LensFit.R10)"
+            )
+        gx, gy = np.meshgrid(np.linspace(0, w - 1, 17), np.linspace(0, h - 1, 17))
+        q = np.stack([gx, gy], -1).reshape(-1, 2)
+        v_fit = mrcal.unproject(np.ascontiguousarray(q), lensmodel, intr, normalize=True)
+        az_t, el_t = azel_from_v_sensor((v_fit @ R.T) @ EQ345_CAMERA_FROM_SENSOR)
+
+        def residual(p):
+            c = replace(cal, x0=p[0], y0=p[1], theta=p[2])
+            az, el = xy_to_azel(q[:, 0], q[:, 1], c)
+            return fl * np.concatenate([az - az_t, el - el_t])  # ~ pixels
+
+        x0, y0, theta = least_squares(residual, [cx, cy, 0.0], x_scale=[1, 1, 1e-3]).x
+        cal = replace(cal, x0=float(x0), y0=float(y0), theta=float(theta))
+        what += ", boresight aligned"
+    return iload.replace(name=name or f"{iload.name}, {what}", imager=cal, rows=h, cols=w)
+
+
+def _iload_residual(imager, v_sensor, q):
+    """Eqs 3-5 of ``imager`` against true sensor directions ``v_sensor`` at pixels ``q``:
+    Az/El residual magnitude (urad) and image offset (px)."""
+    from avgsim.pipeline.azel import azel_from_v_sensor, azel_to_xy, xy_to_azel
+
+    az_t, el_t = azel_from_v_sensor(v_sensor)
+    az, el = xy_to_azel(q[..., 0], q[..., 1], imager)
+    x, y = azel_to_xy(az_t, el_t, imager)
+    return 1e6 * np.hypot(az - az_t, el - el_t), np.hypot(x - q[..., 0], y - q[..., 1])
+
+
 def lens_study(
     camera=None,
     *,
@@ -212,31 +363,116 @@ def lens_study(
     seed=1,
     out=None,
     notes=(),
+    board="drawn",
+    nx=14,
+    ny=10,
+    spacing=0.08,
+    disc_radius=0.015,
+    focus_m=None,
+    spp=64,
 ):
-    """Campaign, fits (the first model must be OPENCV8: the flight correction comes from
-    it), comparison with the true ``camera`` (default: CameraModel.default()), flight
-    corrections, and with ``iload`` the residuals of its imager calibration against the
-    true lens; with ``out``, ``lens.png``, ``fitted-*.cameramodel`` and ``summary.md``
-    (``notes``: lines added to it)."""
-    import mrcal
+    """Campaign, fits, comparison with the true lens, flight corrections, fitted ILOAD.
 
+    Parameters
+    ----------
+    camera : CameraModel, optional
+        The true lens; default ``CameraModel.default()``.
+    iload : Iload, optional
+        The flown ILOAD: its imager calibration is compared with the true lens, and the
+        fitted ILOADs (``lens_iload``) start from it (default: the shipped one).
+    lensmodels : tuple of str
+        mrcal models to fit; the first must be OPENCV8 (eq 4 comes from it); ``SPLINED``
+        stands for ``splined_for(camera)``.
+    n_frames : int
+        Board poses.
+    seed : int
+        Every random draw of the campaign derives from it.
+    out : path, optional
+        Folder for ``lens.png``, ``fitted-*.cameramodel`` and ``summary.md``.
+    notes : sequence of str
+        Lines added to the summary.
+    board : {"drawn", "rendered"}
+        The campaign: ``campaign`` (Gaussian spots at the dots' true projections) or
+        ``lens_board.rendered_campaign`` (discs rendered through the lens, its pupil and
+        focus); with "rendered" the drawn campaign also runs on the same poses and board,
+        for its feature bias.
+    nx, ny, spacing : int, int, float
+        The board's dots per row and column, and its pitch, metres.
+    disc_radius : float
+        Rendered discs' radius, metres (< spacing / 2).
+    focus_m : float, optional
+        Rendered: the focus distance, metres; None: the camera's own (as flown).
+    spp : int
+        Rendered: rays per pixel.
+
+    Returns
+    -------
+    LensResult
+    """
+    import mrcal
+    from scipy.spatial.transform import Rotation
+
+    from avgsim.calibration import lens_board
     from avgsim.optics.camera import CameraModel
     from avgsim.pipeline.azel import (
         ImagerCalibration,
         RadialCorrection,
         azel_from_v_sensor,
-        azel_to_xy,
         xy_to_azel,
     )
+    from avgsim.pipeline.iload import default_iload
+    from avgsim.validation import check_integer
 
+    t_start = time.perf_counter()
     if lensmodels[0] != "LENSMODEL_OPENCV8":
         raise ValueError(f"lens_study(): lensmodels {lensmodels}; the first must be OPENCV8")
+    if board not in BOARDS:
+        raise ValueError(f"lens_study(): board is {board!r}; expected one of {BOARDS}")
+    n_frames = check_integer("lens_study", "n_frames", n_frames, low=1)
     true = camera or CameraModel.default()
     # SPLINED stands for the splined model over this camera's field of view
     lensmodels = tuple(splined_for(true) if m == SPLINED else m for m in lensmodels)
     w, h = true.imagersize
-    obs, _ = campaign(true, n_frames=n_frames, seed=seed)
-    fits = {m: _fit_one(obs, true, m) for m in lensmodels}
+    board_kw = dict(nx=nx, ny=ny, spacing=spacing)
+    drawn = {"spot_sigma_px": 1.2, "spot_total_dn": 2500.0, "noise_dn": 1.0}
+    if board == "rendered":
+        focus = true.focus_distance if focus_m is None else float(focus_m)
+        obs, rts = lens_board.rendered_campaign(
+            true,
+            n_frames=n_frames,
+            radius=disc_radius,
+            focus_m=focus_m,
+            spp=spp,
+            seed=seed,
+            **board_kw,
+        )
+        t_campaign = time.perf_counter() - t_start
+        bias = lens_board.feature_bias(obs, rts, true, spacing=spacing, radius=disc_radius)
+        obs_drawn, _ = campaign(true, poses=rts, seed=seed, **board_kw)
+        bias_drawn = lens_board.feature_bias(obs_drawn, rts, true, spacing=spacing)
+        R = Rotation.from_rotvec(rts[:, :3]).as_matrix()
+        pts = board_points(nx, ny, spacing).reshape(-1, 3)
+        z = (np.einsum("fij,kj->fki", R, pts) + rts[:, None, 3:])[..., 2]  # dot depths
+        focused = replace(true, focus_distance=focus)
+        blur = [2 * lens_board.blur_radius_px(focused, d) for d in (z.min(), z.max())]
+        settings = {
+            "disc_radius_m": float(disc_radius),
+            "focus_m": focus,
+            "focus_as_flown": focus_m is None or focus == true.focus_distance,
+            "f_number": true.f_number,
+            "pupil_mm": 1e3 * true.pupil_diameter,
+            "blur_diameter_px": tuple(float(b) for b in blur),
+            "spp": int(spp),
+        }
+    else:
+        obs, rts = campaign(true, n_frames=n_frames, seed=seed, **board_kw)
+        t_campaign = time.perf_counter() - t_start
+        bias = lens_board.feature_bias(obs, rts, true, spacing=spacing)
+        bias_drawn, settings = None, dict(drawn)
+    settings = {"dots": (int(nx), int(ny)), "spacing_m": float(spacing), **settings}
+    t_fits = time.perf_counter()
+    fits = {m: _fit_one(obs, true, m, spacing=spacing) for m in lensmodels}
+    t_fits = time.perf_counter() - t_fits
     base = fits["LENSMODEL_OPENCV8"]
     intr = base.fitted.intrinsics()[1]
     fitted = CameraModel(
@@ -255,16 +491,35 @@ def lens_study(
         kw = {} if corr is None else {"correction": corr}
         az, el = xy_to_azel(qm[..., 0], qm[..., 1], ImagerCalibration(fl=fl, x0=cx, y0=cy, **kw))
         maps.append(1e6 * np.hypot(az - az_t, el - el_t))
-    result = LensResult(fits, (k1, k2, k3), maps[0], maps[1])
+    result = LensResult(
+        fits,
+        (k1, k2, k3),
+        maps[0],
+        maps[1],
+        board=board,
+        board_settings=settings,
+        feature_bias=bias,
+        feature_bias_drawn=bias_drawn,
+    )
+    # the ILOAD flies eqs 3-5 in the sensor frame: compare with the true lens there
+    v_sensor = v_true_cam @ true.R_camera_sensor
     if iload is not None:
-        # the ILOAD flies eqs 3-5 in the sensor frame: compare with the true lens there
-        v_sensor = v_true_cam @ true.R_camera_sensor
-        az_t, el_t = azel_from_v_sensor(v_sensor)
-        az, el = xy_to_azel(qm[..., 0], qm[..., 1], iload.imager)
-        result.azel_iload_urad = 1e6 * np.hypot(az - az_t, el - el_t)
-        x, y = azel_to_xy(az_t, el_t, iload.imager)
-        result.xy_iload_px = np.hypot(x - qm[..., 0], y - qm[..., 1])
+        result.azel_iload_urad, result.xy_iload_px = _iload_residual(iload.imager, v_sensor, qm)
         result.iload_name = iload.name
+    start = iload if iload is not None else default_iload()
+    result.iload_fitted = lens_iload(start, result)
+    result.iload_fitted_aligned = lens_iload(start, result, R_camera_fit=base.R10)
+    result.azel_fitted_iload_urad, result.xy_fitted_iload_px = _iload_residual(
+        result.iload_fitted_aligned.imager, v_sensor, qm
+    )
+    result.azel_fitted_iload_unaligned_urad, _ = _iload_residual(
+        result.iload_fitted.imager, v_sensor, qm
+    )
+    result.timings_s = {
+        "campaign": t_campaign,
+        "fits": t_fits,
+        "total": time.perf_counter() - t_start,
+    }
     if out is not None:
         _write(result, out, true, notes)
     return result
@@ -286,6 +541,8 @@ def _write(result, out, true, notes=()):
     ]
     if result.azel_iload_urad is not None:
         maps.append((result.azel_iload_urad, "the flown ILOAD's calibration"))
+    if result.azel_fitted_iload_urad is not None:
+        maps.append((result.azel_fitted_iload_urad, "the fitted ILOAD, boresight aligned"))
     fig, axes = plt.subplots(1, len(maps), figsize=(5 * len(maps), 4.2), layout="constrained")
     vmax = max(float(np.max(img)) for img, _ in maps)
     for ax, (img, title) in zip(axes, maps, strict=True):
@@ -300,6 +557,8 @@ def _write(result, out, true, notes=()):
         "# avgsim distortion lens",
         "",
         f"True lens {true.lensmodel} {true.intrinsics[4:]}.",
+        "",
+        _board_line(result),
         "",
     ]
     lines += [
@@ -331,5 +590,116 @@ def _write(result, out, true, notes=()):
             f"residual median {np.median(a):.2f} urad, max {a.max():.2f} urad; image offset "
             f"median {np.median(p):.3f} px, max {p.max():.3f} px.",
         ]
+    lines += _fitted_iload_lines(result)
+    lines += _feature_bias_lines(result)
+    t = result.timings_s
+    if t:
+        lines += [
+            "",
+            f"Run time: campaign {t['campaign']:.1f} s, fits {t['fits']:.1f} s, "
+            f"total {t['total']:.1f} s.",
+        ]
+    if result.iload_fitted_aligned is not None:
+        lines += [
+            "",
+            "The fitted imager calibration as ILOADs: iload_lens.toml (the boresight aligned: "
+            "the fit's frame rotation folded into X_0, Y_0 and theta, standing for an alignment "
+            "measured apart from the board) and iload_lens_board_frame.toml (the board's frame "
+            "taken as the sensor's).",
+        ]
+        head = f"# avgsim distortion lens ({result.board} board): the fitted imager calibration"
+        write_text(
+            out / "iload_lens.toml",
+            f"{head}, the boresight aligned\n" + result.iload_fitted_aligned.to_toml(),
+        )
+        write_text(
+            out / "iload_lens_board_frame.toml",
+            f"{head}, the board's frame as the sensor's\n" + result.iload_fitted.to_toml(),
+        )
     lines += ["", *notes] if notes else []
     write_text(out / "summary.md", "\n".join(lines) + "\n")
+
+
+def _board_line(result):
+    s = result.board_settings
+    nx, ny = s.get("dots", (14, 10))
+    pitch = 1e3 * s.get("spacing_m", 0.08)
+    if result.board != "rendered":
+        return (
+            f"Board: drawn, {nx} x {ny} dots at {pitch:g} mm: each dot a pixel-integrated "
+            f"Gaussian spot (sigma {s.get('spot_sigma_px', 1.2):g} px, "
+            f"{s.get('spot_total_dn', 2500):g} DN, {s.get('noise_dn', 1):g} DN of noise) at "
+            "its true projection."
+        )
+    focus = "as flown" if s["focus_as_flown"] else "refocused for the board"
+    b0, b1 = s["blur_diameter_px"]
+    return (
+        f"Board: rendered (Mitsuba), {nx} x {ny} emissive discs of "
+        f"{1e3 * s['disc_radius_m']:g} mm radius at {pitch:g} mm, through the lens with its "
+        f"thin-lens pupil (f/{s['f_number']:g}, {s['pupil_mm']:.1f} mm), focused at "
+        f"{s['focus_m']:g} m ({focus}; blur circle {b0:.1f} px across at the nearest dot, "
+        f"{b1:.1f} px at the farthest), {s['spp']} rays per pixel; the imager model's "
+        "electrons, noise and 8-bit frames, the board's light on and off."
+    )
+
+
+def _fitted_iload_lines(result):
+    if result.azel_fitted_iload_urad is None:
+        return []
+    il, ila = result.iload_fitted, result.iload_fitted_aligned
+    c, ca = il.imager, ila.imager
+    a, p = result.azel_fitted_iload_urad, result.xy_fitted_iload_px
+    u = result.azel_fitted_iload_unaligned_urad
+    k = c.correction
+    return [
+        "",
+        f"The fitted ILOAD (`lens_iload`): FL {c.fl:.2f} px, eq 4 k1 {k.k1:.5g}, k2 "
+        f"{k.k2:.5g}, k3 {k.k3:.5g}. The board's frame as the sensor frame (X_0 {c.x0:.3f}, "
+        f"Y_0 {c.y0:.3f} px, theta 0): Az/El residual against the true lens median "
+        f"{np.median(u):.1f} urad, max {u.max():.1f} urad, the boresight the board does not "
+        f"measure. Boresight aligned (the fit's frame rotation folded into X_0 {ca.x0:.3f}, "
+        f"Y_0 {ca.y0:.3f} px, theta {1e6 * ca.theta:.1f} urad): median {np.median(a):.2f} "
+        f"urad, max {a.max():.2f} urad ({a.max() * c.fl / 1e6:.3f} px); image offset median "
+        f"{np.median(p):.3f} px, max {p.max():.3f} px.",
+    ]
+
+
+def _num(v, digits):
+    return "-" if not np.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _feature_bias_lines(result):
+    fb, fd = result.feature_bias, result.feature_bias_drawn
+    if fb is None:
+        return []
+    cols = [(result.board, fb)] + ([("drawn, same poses", fd)] if fd is not None else [])
+    lines = [
+        "",
+        "Feature bias: detected centroid minus the true projection of the dot centre "
+        "(|.|, px, matched dots); the perspective prediction is the area centroid of the "
+        "disc's image (`lens_board.disc_image_centroid`), 0 for drawn spots.",
+        "",
+        "| board | dots | median | RMS | max | perspective prediction, median | "
+        "slope on it | RMS after it |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, f in cols:
+        lines.append(
+            f"| {name} | {f.n} | {f.median_px:.4f} | {f.rms_px:.4f} | {f.max_px:.4f} | "
+            f"{f.perspective_median_px:.4f} | {_num(f.perspective_slope, 3)} | "
+            f"{_num(f.residual_rms_px, 4)} |"
+        )
+    for title, key in (
+        ("incidence (deg)", "by_incidence"),
+        ("distance from the centre (px)", "by_field"),
+    ):
+        rows = [getattr(f, key) for _, f in cols]
+        head = " | ".join(
+            f"{lo:g}-{hi:g}" if np.isfinite(hi) else f"over {lo:g}" for lo, hi, _, _ in rows[0]
+        )
+        lines += ["", f"| median bias (px) by {title} | {head} |"]
+        lines.append("|---" * (len(rows[0]) + 1) + "|")
+        for (name, _), r in zip(cols, rows, strict=True):
+            cells = " | ".join(f"{_num(m, 4)} ({n})" for *_, n, m in r)
+            lines.append(f"| {name} | {cells} |")
+    return lines

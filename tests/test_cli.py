@@ -259,7 +259,15 @@ def test_distortion_commands(tmp_path):
     assert "| LENSMODEL_OPENCV8 |" in result.output
     for name in ("summary.md", "lens.png", "fitted-0.cameramodel"):
         assert (out / name).is_file()
+    from avgsim.pipeline.iload import Iload, default_iload
+
+    # the fitted ILOAD loads, keeps the targets and OCT, and its FL is the fit's
+    fitted = Iload.from_toml(out / "iload_lens.toml")
+    assert fitted.srt == default_iload().srt and fitted.oct == default_iload().oct
+    assert fitted.imager.fl == pytest.approx(3643.0, rel=1e-3)
     for bad, message in (
+        (["distortion", "lens", "--board", "painted"], "expected drawn or rendered"),
+        (["distortion", "lens", "--disc-radius", "0.05"], "--disc-radius"),
         (["distortion", "cornercube", "--target", "xrt"], "expected srt or lrt"),
         (["distortion", "cornercube", "--cube", "hollow"], "no refraction"),
         (["distortion", "cornercube", "--tilts", "a"], "--tilts is 'a'"),
