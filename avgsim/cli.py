@@ -802,6 +802,93 @@ def oct_command(
         raise typer.Exit(1)
 
 
+@app.command()
+def calibrate(
+    ctx: typer.Context,
+    out: ResumedOut = Path("calibrate-out"),
+    config: SceneConfigOption = None,
+    board: Annotated[
+        str, typer.Option(help="Lens stage: rendered (the board through the lens) or drawn.")
+    ] = "rendered",
+    lens_frames: Annotated[
+        int, typer.Option(min=4, max=1000, help="Lens stage: board poses.")
+    ] = 24,
+    oct_ranges: Annotated[
+        str | None,
+        typer.Option(help="OCT stage: table ranges, m (default: 19 from 1.5 to 300 m)."),
+    ] = None,
+    validation_poses: Annotated[
+        int, typer.Option(min=1, max=100_000, help="OCT stage: acquisitions between ranges.")
+    ] = 160,
+    max_tilt_deg: Annotated[
+        float, _float("OCT stage: tilt envelope, deg.", min=0.0, max=60.0)
+    ] = 15.0,
+    srt_ranges: Annotated[str, typer.Option(help="SRT corner-cube stage: ranges, m.")] = "3,6",
+    lrt_ranges: Annotated[str, typer.Option(help="LRT corner-cube stage: ranges, m.")] = "10,30",
+    tilts: Annotated[str, typer.Option(help="Corner-cube stages: tilts, deg.")] = "0,10,20,30",
+    azimuths: Annotated[str, typer.Option(help="Corner-cube stages: tilt azimuths, deg.")] = "0,90",
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
+    cube: CubeOption = _D.cube,
+    face: FaceOption = _D.face,
+    sun: SunOption = _D.sun,
+    sun_phase_deg: SunPhaseOption = _D.sun_phase_deg,
+    seed: Annotated[int, _seed("Every stage's seed.")] = 1,
+    sensor: SensorOption = None,
+):
+    """The calibration campaign (docs/calibrate.md): lens calibration on a board, OCT
+    generation and the corner-cube corrections of both targets for one sensor description,
+    each stage on the ILOAD the ones before made, into one validated ILOAD with
+    provenance. Each stage has its folder under OUT and resumes (the same command picks
+    up where it stopped; local workers or Dask). Writes OUT/iload_calibrated.toml,
+    iload_calibrated.bin, summary.md, sensor.toml."""
+    from avgsim.calibration.calibrate import CalibrationError, CalibrationPlan
+    from avgsim.calibration.calibrate import calibrate as run_calibration
+
+    options = {"cube": cube, "face": face, "sun": sun, "sun_phase_deg": sun_phase_deg}
+    cfg = _config_from(ctx, config, options)
+    desc = _sensor("calibrate", sensor)
+    if cfg.cube == "hollow":
+        _fail("calibrate: hollow cubes have no refraction to correct; choose a solid --cube")
+    try:
+        plan = CalibrationPlan(
+            lens_board=board,
+            lens_frames=lens_frames,
+            oct_ranges=None
+            if oct_ranges is None
+            else _floats("calibrate: --oct-ranges", oct_ranges, positive=True),
+            oct_validation_poses=validation_poses,
+            oct_max_tilt_deg=max_tilt_deg,
+            srt_ranges=_floats("calibrate: --srt-ranges", srt_ranges, positive=True),
+            lrt_ranges=_floats("calibrate: --lrt-ranges", lrt_ranges, positive=True),
+            cube_tilts_deg=_floats("calibrate: --tilts", tilts),
+            cube_tilt_azimuths_deg=_floats("calibrate: --azimuths", azimuths),
+            seed=seed,
+        )
+    except CalibrationError as e:
+        _fail(f"calibrate: {e}")
+    _out_folder("calibrate", out)
+
+    def progress(stage, message):
+        typer.echo(f"calibrate {stage}: {message}", err=True)
+
+    with _study("calibrate", out, errors=(CalibrationError,)):
+        run_calibration(
+            out,
+            sensor=desc,
+            config=cfg,
+            plan=plan,
+            workers=workers,
+            scheduler=scheduler,
+            progress=progress,
+        )
+    typer.echo((out / "summary.md").read_text())
+    typer.echo(
+        f"Wrote {out}/: iload_calibrated.toml, iload_calibrated.bin, summary.md, sensor.toml, "
+        "and a folder per stage (lens, oct, cornercube-srt, cornercube-lrt)"
+    )
+
+
 #: The most values one grid option (--ranges, --tilts, ...) takes.
 MAX_GRID = 1000
 

@@ -32,6 +32,7 @@ __all__ = [
     "cycle_row",
     "cycle_sigmas",
     "ideal_pair_error",
+    "pair_sigma",
     "pose_errors",
     "pose_wrong",
     "run_approach",
@@ -215,16 +216,32 @@ def crlb_row(iload, role, R_true, t_true, centroid_sigma_px=CENTROID_SIGMA_PX, *
 
     target = getattr(iload, role)
     p = np.asarray(target.p_target, float)
-    sigma = np.broadcast_to(np.asarray(centroid_sigma_px, float), (p.shape[0],))
+    given = np.asarray(centroid_sigma_px, float)
+    if given.ndim > 1 or given.size not in (1, p.shape[0]) or np.any(given < 0):
+        raise ValueError(
+            f"crlb_row(): centroid_sigma_px is {given!r}; expected one noise >= 0 px or one per "
+            f"reflector of the {role.upper()} ({p.shape[0]})"
+        )
+    # noiseless spots (0) are floored far below any noise a frame has: the bound stays defined
+    sigma = np.maximum(np.broadcast_to(given, (p.shape[0],)), 1e-9)
     triples = np.array([t for t in target.triples if np.all(np.isfinite(sigma[list(t)]))])
     if triples.size == 0:
         return {"range_crlb_m": math.nan, "attitude_crlb_deg": math.nan}
     sigma_rad = sigma[triples] / iload.imager.fl / math.sqrt(exposures)
     b = pose_crlb(R_true, t_true, p[triples], sigma_rad, per_reflector=True)
     return {
-        "range_crlb_m": float(np.min(b.sigma_range)),
-        "attitude_crlb_deg": math.degrees(float(np.min(b.sigma_rotation))),
+        "range_crlb_m": float(np.nanmin(b.sigma_range)),
+        "attitude_crlb_deg": math.degrees(float(np.nanmin(b.sigma_rotation))),
     }
+
+
+def pair_sigma(first, second):
+    """Per reflector, the noise of the pair average of two cycles' centroids (Track's
+    ``pair_average``): ``sqrt(s1^2 + s2^2) / 2`` where both cycles saw it, the one cycle's
+    ``s`` where only one did (the average takes that one), NaN where neither did."""
+    a, b = np.asarray(first, float), np.asarray(second, float)
+    both = 0.5 * np.sqrt(a**2 + b**2)
+    return np.where(np.isnan(a), b, np.where(np.isnan(b), a, both))
 
 
 def spot_sigmas(
@@ -506,17 +523,19 @@ def run_approach(
                 t3 = time.perf_counter()
                 seen = cycle_sigmas(fg, bg, request, source, truth, *trajectory(t_abs))
                 timing["bound_s"] = timing.get("bound_s", 0.0) + time.perf_counter() - t3
-                pair = previous.get(role) if paired else None
                 frame, rendered = seen[role]
-                if pair is not None:
-                    frame = np.sqrt(0.5 * (pair[0] ** 2 + frame**2))
-                    rendered = np.sqrt(0.5 * (pair[1] ** 2 + rendered**2))
-                sigma = np.hypot(frame, rendered)
-                finite = np.isfinite(sigma)
+                first = previous.get(role) if paired else None
+                first = (frame, rendered) if first is None else first  # alike, if unknown
+                total = pair_sigma(np.hypot(*first), np.hypot(frame, rendered))
+                sigma = np.sqrt(2.0) * total  # per exposure, as the column gives it
+                finite = np.isfinite(total)
                 if finite.any():
-                    row["render_sigma_px"] = float(np.mean(rendered[finite]))
+                    render = np.sqrt(2.0) * pair_sigma(first[1], rendered)
+                    row["render_sigma_px"] = float(np.mean(render[finite]))
                 previous = seen
-            row.update(crlb_row(sensor.iload, role, R, t, sigma))
+            row.update(
+                crlb_row(sensor.iload, role, R, t, np.asarray(sigma) / np.sqrt(2.0), exposures=1)
+            )
             finite = np.isfinite(np.asarray(sigma, float))
             if finite.any():
                 row["centroid_sigma_px"] = float(np.mean(np.asarray(sigma, float)[finite]))

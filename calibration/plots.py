@@ -50,6 +50,14 @@ def approach_plots(rows, out, *, crops=(), bound_label=None):
             label=f"Cramer-Rao bound (1 sigma){sigma_label}",
         )
         a1.plot(rt[order], -bound, "-", color="k", lw=0.8)
+        a2.plot(
+            rt[order],
+            col["attitude_crlb_deg"][order],
+            "-",
+            color="k",
+            lw=0.8,
+            label="Cramer-Rao bound (RMS)",
+        )
     if "range_ideal_error_m" in col and np.isfinite(col["range_ideal_error_m"]).any():
         ideal = np.isfinite(col["range_ideal_error_m"][order])
         a1.plot(
@@ -59,14 +67,6 @@ def approach_plots(rows, out, *, crops=(), bound_label=None):
             color="C3",
             lw=0.8,
             label="the solution on ideal spots (the pair's motion)",
-        )
-        a2.plot(
-            rt[order],
-            col["attitude_crlb_deg"][order],
-            "-",
-            color="k",
-            lw=0.8,
-            label="Cramer-Rao bound (RMS)",
         )
     a1.axhline(0, color="0.5", lw=0.8)
     a1.set(ylabel="range error (%)", xscale="log", title="Errors vs range")

@@ -45,24 +45,32 @@ def _against_bound(rows, m):
     """The confident poses of a band against their per-cycle Cramer-Rao bound: RMS error
     over RMS bound (range, attitude), the mean range error in units of the bound, and the
     range figures again without the flight solution's own error at the pair's motion
-    (``range_ideal_error_m``)."""
+    (``range_ideal_error_m``); each over the poses whose bound (and ideal error) is known,
+    ``bounded`` of them."""
     keys = ("range_crlb_m", "attitude_crlb_deg", "range_ideal_error_m")
     if not m.any() or not all(k in rows[0] for k in keys):
         return {}
 
     def col(name):
-        return np.array([r[name] for r in rows], float)[m]
+        return np.array([r[name] for r in rows], float)
 
-    err, bound = col("range_error_m"), col("range_crlb_m")
+    err, bound, ideal = col("range_error_m"), col("range_crlb_m"), col("range_ideal_error_m")
     att, att_bound = col("attitude_error_deg"), col("attitude_crlb_deg")
-    still = err - col("range_ideal_error_m")
-    rms = lambda v: float(np.sqrt(np.mean(v**2)))  # noqa: E731
+    known = m & np.isfinite(bound) & (bound > 0)
+    if not known.any():
+        return {}
+    still = known & np.isfinite(ideal)
+    att_known = m & np.isfinite(att_bound) & (att_bound > 0)
+    rms = lambda v: float(np.sqrt(np.mean(v**2))) if v.size else np.nan  # noqa: E731
     return {
-        "range_over_bound": rms(err) / rms(bound),
-        "range_mean_sigma": float(np.mean(err / bound)),
-        "range_still_over_bound": rms(still) / rms(bound),
-        "range_still_mean_sigma": float(np.mean(still / bound)),
-        "attitude_over_bound": rms(att) / rms(att_bound),
+        "bounded": int(known.sum()),
+        "range_over_bound": rms(err[known]) / rms(bound[known]),
+        "range_mean_sigma": float(np.mean(err[known] / bound[known])),
+        "range_still_over_bound": rms((err - ideal)[still]) / rms(bound[still]),
+        "range_still_mean_sigma": float(np.mean(((err - ideal) / bound)[still]))
+        if still.any()
+        else np.nan,
+        "attitude_over_bound": rms(att[att_known]) / rms(att_bound[att_known]),
     }
 
 
@@ -99,13 +107,14 @@ def summary_markdown(rows, *, title, timing=None, interrupted=False, notes=()):
             "also without the solution's own error at the pair's motion "
             "(`range_ideal_error_m`):",
             "",
-            "| range band (m) | range / bound | range mean (sigma) | without motion: range / bound "
-            "| mean (sigma) | attitude / bound |",
-            "|" + "---|" * 6,
+            "| range band (m) | poses | range / bound | range mean (sigma) | without motion: "
+            "range / bound | mean (sigma) | attitude / bound |",
+            "|" + "---|" * 7,
         ]
         for s in bounded:
             lines.append(
-                f"| {s['band_m']} | {s['range_over_bound']:.2f} | {s['range_mean_sigma']:+.2f} "
+                f"| {s['band_m']} | {s['bounded']} | {s['range_over_bound']:.2f} "
+                f"| {s['range_mean_sigma']:+.2f} "
                 f"| {s['range_still_over_bound']:.2f} | {s['range_still_mean_sigma']:+.2f} "
                 f"| {s['attitude_over_bound']:.2f} |"
             )

@@ -219,6 +219,11 @@ class ImagerModel:
                 f"ImagerModel.read_out_window(): signal has shape {e.shape}; box {box} is "
                 f"{(y1 - y0 + 1, x1 - x0 + 1)}"
             )
+        if not np.isfinite(e).all() or (e < 0).any():
+            raise ValueError(
+                "ImagerModel.read_out_window(): signal electrons must be finite and >= 0"
+            )
+        check_finite("ImagerModel.read_out_window", "exposure", exposure, positive=True)
         win = (slice(y0, y1 + 1), slice(x0, x1 + 1))
         patterns = tuple(np.ascontiguousarray(a[win]) for a in self.patterns())
         optics = (wavelength_nm, f_number, pixel_pitch)

@@ -673,7 +673,8 @@ def pose_crlb(
     p_target : (..., n, 3) array_like
         Reflector positions, metres (n >= 3).
     sigma_angle : float, (...) or, with ``per_reflector``, (..., n) array_like
-        Radians (a centroid noise of s pixels is s / FL radians), > 0.
+        Radians (a centroid noise of s pixels is s / FL radians), > 0; inf for a reflector
+        that informs nothing.
     visible : (..., n) bool array_like, optional
     per_reflector : bool
         ``sigma_angle``'s last axis is the reflectors'.
@@ -703,6 +704,11 @@ def pose_crlb(
             f"{func}(): sigma_angle has shape {np.shape(sigma_angle)}; expected a float, the "
             f"batch shape {batch}{' + (n,)' if per_reflector else ''}"
         ) from None
+    if not np.all(sigma > 0):  # NaN fails too
+        raise ValueError(
+            f"{func}(): sigma_angle has values <= 0 or NaN; expected noise > 0 rad (inf: a "
+            f"reflector that informs nothing; or pass visible)"
+        )
     with np.errstate(divide="ignore", invalid="ignore"):
         weight = 1.0 / sigma**2  # Fisher information per reflector and axis
     if visible is not None:  # an unseen reflector informs nothing, whatever its sigma

@@ -216,11 +216,12 @@ class SpotFrameSource:
         self.roi_noise_only = bool(roi_noise_only)
         self.rng = np.random.default_rng(seed)
         self._last, self._count = None, 0
+        self._draw_key = int(seed) if isinstance(seed, int | np.integer) else 0
 
     def noise_draws(self, box, draws):
         """``draws`` more noise draws of the window ``box`` (x0, y0, x1, y1, inclusive) of
         the last pair: the same spots, independent frame noise, as (fg, bg) uint8 stacks
-        (draws, h, w); seeded by the window and the pair's count."""
+        (draws, h, w); seeded by the source's seed, the pair's count and the window."""
         if self._last is None:
             raise RuntimeError("SpotFrameSource.noise_draws(): no pair has been made yet")
         signal, common, count = self._last
@@ -229,7 +230,7 @@ class SpotFrameSource:
         base = np.full(signal[win].shape, float(self.offset_dn))
         if common is not None:
             base = base + common[win]
-        rng = np.random.default_rng([count, x0, y0])
+        rng = np.random.default_rng([self._draw_key, count, x0, y0])
         shape = (int(draws), *base.shape)
         fg = base + signal[win] + rng.normal(0.0, self.noise_dn, shape)
         bg = base + rng.normal(0.0, self.noise_dn, shape)

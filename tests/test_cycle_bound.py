@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from avgsim.calibration import approach
-from avgsim.calibration.loop import crlb_row, ideal_pair_error, run_approach
+from avgsim.calibration.loop import crlb_row, ideal_pair_error, pair_sigma, run_approach
 from avgsim.optics.imager import ImagerModel
 from avgsim.pipeline import group_spots, line_segments, load_target
 from avgsim.pipeline.pose import pose_crlb
@@ -167,3 +167,32 @@ def test_the_approach_table_carries_the_bound_of_each_cycle():
     fixed = run_approach(tr, SpotFrameSource(IL, tr, seed=5), Sensor(IL), centroid_sigma_px=0.03)
     assert {r["centroid_sigma_px"] for r in fixed.rows} == {0.03}
     assert all(math.isnan(r["render_sigma_px"]) for r in fixed.rows)
+
+
+def test_pair_sigma_follows_the_pair_average():
+    """Track averages a reflector's two cycles (a NaN in one takes the other's): the noise
+    of a mean of two, the one cycle's where only one saw it, NaN where neither did; against
+    the spread of pair_average on random draws."""
+    from avgsim.pipeline.track import pair_average
+
+    s1 = np.array([0.01, 0.02, np.nan, np.nan])
+    s2 = np.array([0.03, np.nan, 0.04, np.nan])
+    out = pair_sigma(s1, s2)
+    np.testing.assert_allclose(out[:3], [np.hypot(0.01, 0.03) / 2, 0.02, 0.04])
+    assert np.isnan(out[3])
+    rng = np.random.default_rng(2)
+    a = rng.normal(0, 1, (20000, 4, 2)) * np.nan_to_num(s1, nan=1.0)[None, :, None]
+    b = rng.normal(0, 1, (20000, 4, 2)) * np.nan_to_num(s2, nan=1.0)[None, :, None]
+    a[:, 2:], b[:, 1], b[:, 3] = np.nan, np.nan, np.nan
+    avg = np.array([pair_average((x, y)) for x, y in zip(a[:4000], b[:4000], strict=True)])
+    np.testing.assert_allclose(np.std(avg[:, :3, 0], axis=0), out[:3], rtol=0.05)
+
+
+def test_crlb_row_with_noiseless_spots_and_a_wrong_noise():
+    R, tt = random_poses(1, range_m=(20.0, 40.0), seed=33)
+    zero = crlb_row(IL, "lrt", R[0], tt[0], 0.0)
+    assert zero["range_crlb_m"] < 1e-8 and zero["attitude_crlb_deg"] < 1e-7  # floored, 1e-9 px
+    with pytest.raises(ValueError, match=r"crlb_row\(\): centroid_sigma_px is .*one per"):
+        crlb_row(IL, "lrt", R[0], tt[0], [0.01, 0.01])
+    with pytest.raises(ValueError, match=r"pose_crlb\(\): sigma_angle has values <= 0"):
+        pose_crlb(R[0], tt[0], IL.lrt.p_target, 0.0)
