@@ -889,6 +889,55 @@ def calibrate(
     )
 
 
+@app.command("serve")
+def serve_command(
+    ctx: typer.Context,
+    bind: Annotated[
+        str, typer.Option(help="ZeroMQ endpoint to bind, e.g. tcp://127.0.0.1:5555.")
+    ] = "tcp://127.0.0.1:5555",
+    config: SceneConfigOption = None,
+    frames: Annotated[
+        str,
+        typer.Option(help="rendered (Mitsuba, the sensor's camera and imager) or drawn spots."),
+    ] = "rendered",
+    seed: Annotated[int, typer.Option(help=_help("seed"))] = _default("seed"),
+    sensor: SensorOption = None,
+):
+    """Serve the simulated sensor to GN&C simulations (docs/interface.md): lockstep over
+    ZeroMQ REQ/REP, each request the truth of the next exposure and AVGS command packets,
+    each reply the sensor's response packets. Runs until SIGINT or SIGTERM."""
+    import threading
+
+    from avgsim.serve import SensorService, ServeError, serve
+
+    cfg = _config_from(ctx, config, {"seed": seed})
+    desc = _sensor("serve", sensor)
+    try:
+        service = SensorService(desc, cfg, frames=frames)
+    except ServeError as e:
+        _fail(str(e))
+    stop = threading.Event()
+    old = {sg: signal.signal(sg, lambda *_: stop.set()) for sg in (signal.SIGINT, signal.SIGTERM)}
+
+    def bound(endpoint):
+        typer.echo(
+            f"avgsim serve: {desc.name} ({frames} frames, seed {cfg.seed}) on {endpoint}; "
+            "SIGINT or SIGTERM stops it",
+            err=True,
+        )
+
+    try:
+        serve(service, bind, stop=stop, on_bound=bound)
+    except Exception as e:  # a bind that fails: the address in use, a bad endpoint
+        if type(e).__module__.startswith("zmq"):
+            _fail(f"serve: cannot serve on {bind}: {e}")
+        raise
+    finally:
+        for sg, h in old.items():
+            signal.signal(sg, h)
+    typer.echo(f"avgsim serve: stopped after {service.requests} requests", err=True)
+
+
 #: The most values one grid option (--ranges, --tilts, ...) takes.
 MAX_GRID = 1000
 

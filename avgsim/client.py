@@ -1,0 +1,131 @@
+"""A Python client of ``avgsim serve`` (docs/interface.md).
+
+from avgsim.client import SensorClient
+from avgsim.pipeline import messages as msg
+
+with SensorClient("tcp://127.0.0.1:5555") as sensor:
+    sensor.step(commands=[msg.AcquisitionCommand(range_estimate=50.0)])
+    reply = sensor.step(pose=(R_sensor_target, t_sensor))
+    for response in reply.responses:
+        ...
+"""
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from avgsim.pipeline import messages as msg
+
+__all__ = ["ClientError", "SensorClient", "StepReply"]
+
+
+class ClientError(RuntimeError):
+    """The server refused a request, sent something that is not a reply, or did not answer."""
+
+
+@dataclass
+class StepReply:
+    """What one step produced: the responses (decoded messages, in order: the commands'
+    then the cycle's), the sensor's mode and clock after it, the exposure it imaged (None
+    when it did not image), the server's timing (ms), and the raw reply frames."""
+
+    responses: list
+    mode: str
+    time_s: float
+    imaged: dict | None
+    timing: dict = field(default_factory=dict)
+    frames: list = field(default_factory=list, repr=False)
+
+
+class SensorClient:
+    """A REQ socket to one ``avgsim serve`` server.
+
+    Parameters
+    ----------
+    address : str
+        The server's endpoint, e.g. ``tcp://127.0.0.1:5555``.
+    timeout_s : float
+        How long a reply may take (a rendered step at the demo's quality takes ~0.5 s; the
+        first one compiles kernels, a few seconds). On a timeout the socket is reopened, so
+        the client can go on.
+    """
+
+    def __init__(self, address, *, timeout_s=60.0):
+        import zmq
+
+        self.address, self.timeout_s = address, float(timeout_s)
+        self._ctx = zmq.Context.instance()
+        self._sock = None
+        self._open()
+
+    def _open(self):
+        import zmq
+
+        if self._sock is not None:
+            self._sock.close(linger=0)
+        self._sock = self._ctx.socket(zmq.REQ)
+        self._sock.setsockopt(zmq.LINGER, 0)
+        self._sock.setsockopt(zmq.RCVTIMEO, int(1e3 * self.timeout_s))
+        self._sock.connect(self.address)
+
+    def request(self, header, packets=()):
+        """Send one request (a header dict and packets, bytes); return the reply's frames."""
+        import zmq
+
+        self._sock.send_multipart([json.dumps(header).encode("utf-8"), *packets])
+        try:
+            frames = self._sock.recv_multipart()
+        except zmq.Again:
+            self._open()  # a REQ socket that missed its reply cannot send again
+            raise ClientError(
+                f"SensorClient: no reply from {self.address} within {self.timeout_s:g} s"
+            ) from None
+        try:
+            head = json.loads(frames[0].decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError, IndexError):
+            raise ClientError(
+                f"SensorClient: {self.address} sent a reply without a JSON header"
+            ) from None
+        if not head.get("ok"):
+            raise ClientError(f"SensorClient: the server refused the request: {head.get('error')}")
+        return head, frames[1:]
+
+    def info(self):
+        """The server's ``info``: protocol, sensor, ILOAD, frames, seed, mode, versions."""
+        return self.request({"op": "info"})[0]
+
+    def step(self, *, pose=None, time=None, commands=()):
+        """Send ``commands`` (Messages or packets) and, with the truth of the next exposure
+        (``pose = (R_sensor_target, t_sensor)``, or ``time`` into the server's trajectory),
+        let the sensor image once if it wants to."""
+        header = {"op": "step"}
+        if pose is not None:
+            R, t = pose
+            header["pose"] = {
+                "R_sensor_target": np.asarray(R, float).tolist(),
+                "t_sensor": np.asarray(t, float).tolist(),
+            }
+        if time is not None:
+            header["time"] = float(time)
+        packets = [c if isinstance(c, bytes | bytearray) else msg.encode(c) for c in commands]
+        head, frames = self.request(header, packets)
+        return StepReply(
+            responses=[msg.decode(f) for f in frames],
+            mode=head["mode"],
+            time_s=head["time_s"],
+            imaged=head["imaged"],
+            timing=head.get("timing", {}),
+            frames=[*frames],
+        )
+
+    def close(self):
+        if self._sock is not None:
+            self._sock.close(linger=0)
+            self._sock = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()

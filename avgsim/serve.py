@@ -1,0 +1,262 @@
+"""The simulated sensor as a service (``avgsim serve``): lockstep over ZeroMQ REQ/REP.
+
+One server owns one simulated sensor: the flight software (``pipeline.Sensor`` with the
+description's ILOAD), the frames it images (rendered by Mitsuba through the description's
+camera and imager, or drawn spots for logic tests) and the scene. A client steps it: each
+request carries the truth for the next exposure and any AVGS command packets; the reply
+carries every response produced, as the sensor's own CRC-checked packets
+(``pipeline.messages``). Nothing runs between requests, so a session is deterministic: the
+same requests to a server started with the same settings give the same replies, bit for
+bit (docs/interface.md).
+
+A request is a multipart message: a JSON header, then zero or more command packets. A
+reply is a JSON header, then the response packets. The transport-free part,
+:class:`SensorService`, is what the tests and an in-process caller use; :func:`serve` puts
+it behind a REP socket.
+"""
+
+import json
+import math
+import time
+
+import numpy as np
+
+from avgsim.pipeline import messages as msg
+
+__all__ = ["OPS", "PROTOCOL", "SensorService", "ServeError", "serve"]
+
+#: The protocol's name and version, in every reply to ``info``.
+PROTOCOL = "avgsim-serve/1"
+#: The requests a header's ``op`` may name.
+OPS = ("step", "info")
+#: The largest request accepted, bytes (a command packet is at most an ILOAD chunk).
+MAX_REQUEST_BYTES = 1 << 20
+
+
+class ServeError(ValueError):
+    """A request the service cannot carry out (its reply says why)."""
+
+
+class SensorService:
+    """One simulated sensor stepped by requests (the protocol without a transport).
+
+    Parameters
+    ----------
+    sensor : SensorDescription, optional
+        Default: the shipped default description.
+    config : ApproachConfig, optional
+        The scene (cube, plate, face, sun), rendering quality and seed, and the trajectory a
+        request's ``time`` refers to; default the demo's.
+    frames : str
+        ``"rendered"`` (Mitsuba, the description's camera and imager) or ``"drawn"``
+        (Gaussian spots at the reflectors' projections: the flight logic without radiometry).
+    """
+
+    def __init__(self, sensor=None, config=None, *, frames="rendered"):
+        from avgsim.calibration.config import ApproachConfig
+        from avgsim.calibration.description import default_sensor
+        from avgsim.pipeline.sensor import Sensor
+
+        if frames not in ("rendered", "drawn"):
+            raise ServeError(f"SensorService(): frames is {frames!r}; expected rendered or drawn")
+        self.description = sensor or default_sensor()
+        self.config = config or ApproachConfig()
+        self.frames = frames
+        self.sensor = Sensor(self.description.iload)
+        self._trajectory = None
+        self._pose = None  # the truth of the next exposure, (R_sensor_target, t_sensor)
+        if frames == "rendered":
+            from avgsim.render import use_variant
+
+            self.variant = use_variant()
+            self._source = self.config.frame_source(
+                self.description.iload, self._truth, sensor=self.description
+            )
+        else:
+            from avgsim.pipeline.synthetic import SpotFrameSource
+
+            self.variant = None
+            self._source = SpotFrameSource(
+                self.description.iload, self._truth, seed=self.config.seed
+            )
+        self.requests = 0
+
+    # -- the protocol -----------------------------------------------------------------------
+
+    def handle(self, frames):
+        """Carry out one request (a list of byte frames); return the reply's frames. Never
+        raises on bad input: a request that cannot be carried out gets ``{"ok": false,
+        "error": ...}`` and changes nothing."""
+        self.requests += 1
+        try:
+            header, packets = self._parse(frames)
+            if header["op"] == "info":
+                return [_json(self.info())]
+            return self._step(header, packets)
+        except ServeError as e:
+            return [_json({"ok": False, "error": str(e)})]
+
+    def info(self):
+        """What this server is: protocol, sensor, ILOAD, frames, scene and versions."""
+        from avgsim.provenance import versions
+
+        return {
+            "ok": True,
+            "protocol": PROTOCOL,
+            "sensor": self.description.name,
+            "iload": self.description.iload.name,
+            "frames": self.frames,
+            "variant": self.variant,
+            "seed": self.config.seed,
+            "mode": str(self.sensor.mode),
+            "time_s": self.sensor.time,
+            "versions": versions(),
+        }
+
+    def _parse(self, frames):
+        if not isinstance(frames, list | tuple) or not frames:
+            raise ServeError("serve: a request is a JSON header and command packets; got none")
+        if sum(len(f) for f in frames) > MAX_REQUEST_BYTES:
+            raise ServeError(f"serve: the request is over {MAX_REQUEST_BYTES} bytes")
+        try:
+            header = json.loads(bytes(frames[0]).decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ServeError(f"serve: the request's header is not JSON ({e})") from None
+        if not isinstance(header, dict):
+            raise ServeError(
+                f"serve: the request's header is {type(header).__name__}; expected an object"
+            )
+        op = header.get("op", "step")
+        if op not in OPS:
+            raise ServeError(f"serve: op is {op!r}; expected one of {', '.join(OPS)}")
+        unknown = sorted(set(header) - {"op", "pose", "time"})
+        if unknown:
+            raise ServeError(f"serve: unknown header keys {unknown}; expected op, pose, time")
+        return {**header, "op": op}, [bytes(f) for f in frames[1:]]
+
+    def _step(self, header, packets):
+        pose = self._pose_of(header)
+        t0 = time.perf_counter()
+        responses = [self.sensor.command(p) for p in packets]
+        timing = {"render_compose_ms": 0.0, "flight_software_ms": 0.0}
+        # a request without a truth only commands: the sensor images on the next with one
+        request = None if pose is None else self.sensor.request()
+        imaged = None
+        if request is not None:
+            self._pose = pose
+            t1 = time.perf_counter()
+            fg, bg = self._source(request)
+            t2 = time.perf_counter()
+            responses += self.sensor.step(fg, bg)
+            t3 = time.perf_counter()
+            timing = {
+                "render_compose_ms": 1e3 * (t2 - t1),
+                "flight_software_ms": 1e3 * (t3 - t2 + t1 - t0),
+            }
+            imaged = {
+                "time_s": request.time,
+                "fg_power_w": request.fg_power,
+                "bg_power_w": request.bg_power,
+                "exposure_s": request.exposure,
+                "threshold_dn": request.threshold,
+            }
+        reply = {
+            "ok": True,
+            "mode": str(self.sensor.mode),
+            "time_s": self.sensor.time,
+            "imaged": imaged,
+            "responses": len(responses),
+            "timing": timing,
+        }
+        return [_json(reply), *(msg.encode(r) for r in responses)]
+
+    def _pose_of(self, header):
+        """The truth of the next exposure: ``pose`` (R_sensor_target, t_sensor) or ``time``
+        into the configuration's trajectory; None if the request gives neither."""
+        if "pose" in header and "time" in header:
+            raise ServeError("serve: the request gives both pose and time; expected one")
+        if "time" in header:
+            t = header["time"]
+            if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
+                raise ServeError(f"serve: time is {t!r}; expected seconds into the trajectory")
+            tr = self._trajectory_of()
+            if not tr.start <= tr.start + t <= tr.end:
+                raise ServeError(
+                    f"serve: time {t} s is outside the trajectory's 0-{tr.end - tr.start:g} s"
+                )
+            return tr(tr.start + t)
+        if "pose" not in header:
+            return None
+        pose = header["pose"]
+        try:
+            R = np.asarray(pose["R_sensor_target"], float)
+            t = np.asarray(pose["t_sensor"], float)
+        except (TypeError, KeyError, ValueError):
+            raise ServeError(
+                "serve: pose is not {R_sensor_target: 3x3, t_sensor: [x, y, z]} (metres)"
+            ) from None
+        if (
+            R.shape != (3, 3)
+            or t.shape != (3,)
+            or not (np.isfinite(R).all() and np.isfinite(t).all())
+        ):
+            raise ServeError(
+                f"serve: pose has R_sensor_target {R.shape} and t_sensor {t.shape}; expected a "
+                f"finite 3x3 rotation and 3-vector"
+            )
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            raise ServeError("serve: pose's R_sensor_target is not a rotation (R R^T != I)")
+        if not t[0] > 0:
+            raise ServeError(
+                f"serve: pose's t_sensor {t.tolist()} is not in front of the sensor (+X)"
+            )
+        return R, t
+
+    def _trajectory_of(self):
+        if self._trajectory is None:
+            from avgsim.calibration import approach
+            from avgsim.calibration.trajectory import load_trajectory
+
+            c = self.config
+            self._trajectory = (
+                load_trajectory(c.trajectory)
+                if c.trajectory is not None
+                else approach(c.start_range, c.end_range, c.duration, seed=c.seed)
+            )
+        return self._trajectory
+
+    def _truth(self, t):
+        return self._pose
+
+
+def _json(obj):
+    return json.dumps(obj, sort_keys=True, allow_nan=True).encode("utf-8")
+
+
+def serve(service, bind="tcp://127.0.0.1:5555", *, stop=None, poll_ms=100, on_bound=None):
+    """Serve ``service`` on a ZeroMQ REP socket bound to ``bind`` until ``stop`` (a
+    ``threading.Event``) is set or the process is interrupted.
+
+    Requests are carried out one at a time, in order. A client that disappears leaves its
+    reply undelivered and the server waiting for the next request. ``on_bound(endpoint)`` is
+    called once the socket is bound (with ``tcp://127.0.0.1:*`` the port is chosen then).
+    """
+    import zmq
+
+    ctx = zmq.Context.instance()
+    sock = ctx.socket(zmq.REP)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.MAXMSGSIZE, MAX_REQUEST_BYTES + 4096)
+    try:
+        sock.bind(bind)
+        if on_bound is not None:
+            on_bound(sock.getsockopt_string(zmq.LAST_ENDPOINT))
+        poller = zmq.Poller()
+        poller.register(sock, zmq.POLLIN)
+        while stop is None or not stop.is_set():
+            if not poller.poll(poll_ms):
+                continue
+            frames = sock.recv_multipart(copy=True)
+            sock.send_multipart(service.handle(frames))
+    finally:
+        sock.close(linger=0)

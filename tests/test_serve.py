@@ -1,0 +1,181 @@
+"""`avgsim serve` and its client (loopback only): a lockstep session replays bit for bit,
+the sensor it serves estimates the truth it is given, bad requests get named errors and
+never stop the server, a client that vanishes does not hang it (docs/interface.md)."""
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import zmq
+
+from avgsim.calibration import approach
+from avgsim.calibration.config import ApproachConfig
+from avgsim.calibration.description import default_sensor
+from avgsim.client import ClientError, SensorClient
+from avgsim.pipeline import messages as msg
+from avgsim.pipeline.iload import spot_iload
+from avgsim.serve import PROTOCOL, SensorService, serve
+
+DRAWN = default_sensor().replace(iload=spot_iload())  # the OCT that suits drawn spots
+TRAJECTORY = approach(60.0, 20.0, 3.0, seed=5)
+
+
+class Server:
+    """A server in a thread, bound to a free loopback port."""
+
+    def __init__(self, service):
+        self.service, self.stop, self._ep = service, threading.Event(), []
+        self.thread = threading.Thread(
+            target=serve,
+            args=(service, "tcp://127.0.0.1:*"),
+            kwargs={"stop": self.stop, "on_bound": self._ep.append},
+            daemon=True,
+        )
+
+    def __enter__(self):
+        self.thread.start()
+        deadline = time.monotonic() + 10
+        while not self._ep and time.monotonic() < deadline:
+            time.sleep(0.01)
+        self.endpoint = self._ep[0]
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join(timeout=10)
+        assert not self.thread.is_alive()
+
+
+def session(endpoint, steps=14):
+    """Acquisition with the start range, then one step per exposure at the truth of the
+    sensor's next exposure time; returns the replies."""
+    replies = []
+    with SensorClient(endpoint, timeout_s=20) as client:
+        replies.append(client.step(commands=[msg.AcquisitionCommand(range_estimate=60.0)]))
+        t = replies[-1].time_s
+        for _ in range(steps):
+            replies.append(client.step(pose=TRAJECTORY(TRAJECTORY.start + t)))
+            t = replies[-1].time_s
+    return replies
+
+
+def test_a_session_replays_bit_for_bit_and_tracks_the_truth():
+    runs = []
+    for _ in range(2):
+        with Server(SensorService(DRAWN, ApproachConfig(seed=3), frames="drawn")) as server:
+            runs.append(session(server.endpoint))
+    a, b = runs
+    assert [r.frames for r in a] == [r.frames for r in b]  # every response packet
+    assert [(r.mode, r.time_s, r.imaged) for r in a] == [(r.mode, r.time_s, r.imaged) for r in b]
+    tracks = [x for r in a for x in r.responses if isinstance(x, msg.TrackResponse)]
+    assert len(tracks) >= 5
+    # the Track estimates against the truth at each pair's mid epoch (docs/approach.md)
+    for r in tracks:
+        _, t = TRAJECTORY(TRAJECTORY.start + r.time - 0.05)
+        est = r.lrt if r.lrt.found else r.srt
+        assert est.found and est.range == pytest.approx(np.linalg.norm(t), rel=0.01)
+
+
+def test_bad_requests_get_named_errors_and_the_server_goes_on():
+    with Server(SensorService(DRAWN, ApproachConfig(), frames="drawn")) as server:
+        ctx = zmq.Context.instance()
+
+        def raw(*frames):
+            s = ctx.socket(zmq.REQ)
+            s.setsockopt(zmq.RCVTIMEO, 5000)
+            s.connect(server.endpoint)
+            s.send_multipart(list(frames))
+            reply = s.recv_multipart()
+            s.close(linger=0)
+            return json.loads(reply[0]), reply[1:]
+
+        for frames, message in (
+            ((b"{not json",), "header is not JSON"),
+            ((b"[1, 2]",), "header is list; expected an object"),
+            ((b'{"op": "fly"}',), "op is 'fly'; expected one of step, info"),
+            ((b'{"op": "step", "speed": 3}',), "unknown header keys ['speed']"),
+            ((b'{"pose": {"R_sensor_target": [[1, 0], [0, 1]], "t_sensor": [1, 0, 0]}}',),
+             "pose has R_sensor_target (2, 2)"),
+            ((b'{"pose": {"R_sensor_target": [[2, 0, 0], [0, 1, 0], [0, 0, 1]], '
+              b'"t_sensor": [10, 0, 0]}}',), "not a rotation"),
+            ((b'{"time": 99.0}',), "outside the trajectory"),
+            ((b'{"time": 1.0, "pose": {}}',), "both pose and time"),
+        ):  # fmt: skip
+            head, rest = raw(*frames)
+            assert head["ok"] is False and message in head["error"], (frames, head)
+            assert rest == []
+        # a malformed command packet is the sensor's own ErrorResponse, in an ok reply
+        head, rest = raw(b'{"op": "step"}', b"\xa5\x5a\x01garbage")
+        assert head["ok"] and isinstance(msg.decode(rest[0]), msg.ErrorResponse)
+        # a client that sends and vanishes does not hang the server
+        s = ctx.socket(zmq.REQ)
+        s.connect(server.endpoint)
+        s.send_multipart([b'{"op": "info"}'])
+        s.close(linger=0)
+        with SensorClient(server.endpoint, timeout_s=5) as client:
+            info = client.info()
+            assert info["protocol"] == PROTOCOL and info["mode"] == "standby"
+            with pytest.raises(ClientError, match="refused the request: serve: op is"):
+                client.request({"op": "fly"})
+            assert client.info()["ok"]  # the client goes on after a refusal
+
+
+def test_a_client_without_a_server_times_out_and_can_go_on():
+    ctx = zmq.Context.instance()
+    s = ctx.socket(zmq.REP)
+    port = s.bind_to_random_port("tcp://127.0.0.1")
+    with SensorClient(f"tcp://127.0.0.1:{port}", timeout_s=0.3) as client:
+        with pytest.raises(ClientError, match=r"no reply from .* within 0.3 s"):
+            client.info()
+        with pytest.raises(ClientError, match="no reply"):
+            client.info()  # the socket was reopened: it can send again
+    s.close(linger=0)
+
+
+def test_rendered_frames_are_served():
+    """The rendered service (Mitsuba, the description's camera and imager) acquires the
+    target from the range it is given."""
+    cfg = ApproachConfig(sun=False, face="none", spp=1, seed=2)
+    service = SensorService(default_sensor(), cfg, frames="rendered")
+    tr = approach(30.0, 25.0, 1.0, seed=2)
+    head = json.loads(service.handle([b'{"op": "step"}', msg.encode(
+        msg.AcquisitionCommand(range_estimate=30.0))])[0])  # fmt: skip
+    assert head["ok"] and head["mode"] == "acquisition" and head["imaged"] is None
+    R, t = tr(tr.start)
+    pose = {"R_sensor_target": R.tolist(), "t_sensor": t.tolist()}
+    reply = service.handle([json.dumps({"pose": pose}).encode()])
+    head, responses = json.loads(reply[0]), [msg.decode(f) for f in reply[1:]]
+    assert head["ok"] and head["imaged"]["time_s"] == 0.0
+    acq = [r for r in responses if isinstance(r, msg.AcquisitionResponse)]
+    assert acq and acq[0].lrt_found and head["mode"] == "track"
+    assert head["timing"]["render_compose_ms"] > 0
+
+
+def test_the_command_serves_until_sigterm(tmp_path):
+    bad = subprocess.run(
+        [sys.executable, "-m", "avgsim", "serve", "--frames", "painted"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "frames is 'painted'" in bad.stderr
+    ctx = zmq.Context.instance()
+    probe = ctx.socket(zmq.REP)
+    port = probe.bind_to_random_port("tcp://127.0.0.1")
+    probe.close(linger=0)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "avgsim", "serve", "--frames", "drawn", "--bind",
+         f"tcp://127.0.0.1:{port}"],
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        with SensorClient(f"tcp://127.0.0.1:{port}", timeout_s=60) as client:
+            assert client.info()["frames"] == "drawn"
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0 and "stopped after 1 requests" in err
