@@ -397,14 +397,16 @@ class Sensor:
         boxes = [tr.boxes for tr in self._tracks.values()] + list(self._pickup().values())
         rects = []
         for box in (b for group in boxes for b in group):
-            rects.append(
-                (
-                    max(box[0] - m, 0),
-                    max(box[1] - m, 0),
-                    min(box[2] + m, il.cols - 1),
-                    min(box[3] + m, il.rows - 1),
-                )
+            rect = (
+                max(box[0] - m, 0),
+                max(box[1] - m, 0),
+                min(box[2] + m, il.cols - 1),
+                min(box[3] + m, il.rows - 1),
             )
+            # a reflector predicted beyond the frame (leaving the field, or a missing one
+            # moved off it) has nothing to image there
+            if rect[0] <= rect[2] and rect[1] <= rect[3]:
+                rects.append(rect)
         return merge_rois(rects, 4)
 
     def step(self, fg, bg):

@@ -208,3 +208,22 @@ def test_the_host_re_sends_acquisition_when_the_sensor_cannot_recover():
     assert helped.column("wrong_pose").sum() == 0
     # the host commands every 10 Acquisition cycles, not more often
     assert np.all(np.diff(commands) >= 10 * 0.2 - 1e-9)
+
+
+def test_a_tracked_box_beyond_the_frame_asks_for_no_roi():
+    """A tracked reflector whose box lies beyond the frame (leaving the field as the range
+    closes: the LRT's reflectors below ~9 m on the docking example's approach) images
+    nothing: Track asks for no ROI there. Before, the box clipped to the frame became an
+    ROI with y_min > y_max, which line_segments refused, and the flight software stopped."""
+    from types import SimpleNamespace
+
+    s = Sensor(IL)
+    inside = np.array([[500, 500, 506, 506]])
+    s._tracks = {  # white box: two tracks, one of them partly beyond the bottom and left
+        "srt": SimpleNamespace(boxes=inside),
+        "lrt": SimpleNamespace(boxes=np.array([[380, 1044, 390, 1050], [-40, 10, -30, 16]])),
+    }
+    s._pickup = dict
+    rois = s._track_rois()
+    m = IL.roi_margin_px
+    assert rois == [(500 - m, 500 - m, 506 + m, 506 + m)]

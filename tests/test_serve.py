@@ -179,3 +179,55 @@ def test_the_command_serves_until_sigterm(tmp_path):
     finally:
         proc.kill()
     assert proc.returncode == 0 and "stopped after 1 requests" in err
+
+
+def _docking():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "scripts" / "docking_example.py"
+    spec = importlib.util.spec_from_file_location("docking_example", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_docking_example_dynamics_are_clohessy_wiltshire():
+    """cw_step (the matrix exponential) against the closed-form CW solution of free motion
+    (Vallado, eq. 6-66), over a quarter orbit in one step and in 100."""
+    d = _docking()
+    n = d.N_LEO
+    r0, v0 = np.array([10.0, -50.0, 3.0]), np.array([0.01, 0.02, -0.005])
+    t = 0.25 * 2 * np.pi / n
+    s, c = np.sin(n * t), np.cos(n * t)
+    x = (4 - 3 * c) * r0[0] + s / n * v0[0] + 2 / n * (1 - c) * v0[1]
+    y = 6 * (s - n * t) * r0[0] + r0[1] - 2 / n * (1 - c) * v0[0] + (4 * s - 3 * n * t) / n * v0[1]
+    z = c * r0[2] + s / n * v0[2]
+    one, _ = d.cw_step(r0, v0, np.zeros(3), t)
+    r, v = r0, v0
+    for _ in range(100):
+        r, v = d.cw_step(r, v, np.zeros(3), t / 100)
+    np.testing.assert_allclose(one, [x, y, z], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(r, [x, y, z], rtol=1e-9, atol=1e-9)
+
+
+def test_the_docking_example_closes_on_the_sensors_measurements(tmp_path):
+    """A short approach (12 to 4 m, drawn spots, in process): it reaches the end range on
+    the axis, every second cycle has a Track solution, and the solutions' range error at
+    their pairs' epochs is millimetres."""
+    import csv
+
+    d = _docking()
+    code = d.main(["--start", "12", "--end", "4", "--out", str(tmp_path), "--max-time", "40"])
+    assert code == 0
+    with open(tmp_path / "docking.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    last = rows[-1]
+    assert float(last["range_m"]) <= 4.2
+    assert np.hypot(float(last["r_x_m"]), float(last["r_z_m"])) < 0.05
+    est = np.array([float(r["range_est_m"]) for r in rows])
+    epoch = np.array([float(r["range_epoch_m"]) for r in rows])
+    ok = np.isfinite(est)
+    assert ok.sum() >= 0.45 * len(rows)
+    assert np.sqrt(np.mean((est - epoch)[ok] ** 2)) < 0.01
+    assert (tmp_path / "docking.png").is_file()
