@@ -76,8 +76,9 @@ class SensorService:
             from avgsim.pipeline.synthetic import SpotFrameSource
 
             self.variant = None
+            # noise only inside Track's ROIs: the sensor reads nothing else there
             self._source = SpotFrameSource(
-                self.description.iload, self._truth, seed=self.config.seed
+                self.description.iload, self._truth, seed=self.config.seed, roi_noise_only=True
             )
         self.requests = 0
 

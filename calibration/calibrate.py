@@ -61,6 +61,8 @@ class CalibrationPlan:
         Acquisitions between the table's ranges.
     oct_max_tilt_deg : float
         Tilt envelope of the table's sizes and validation.
+    oct_size_tilt_azimuths_deg : tuple of float
+        Tilt azimuths of its size sweep.
     srt_ranges, lrt_ranges : tuple of float
         Ranges of each target's corner-cube study, m.
     cube_tilts_deg, cube_tilt_azimuths_deg : tuple of float
@@ -74,6 +76,7 @@ class CalibrationPlan:
     oct_ranges: tuple = None
     oct_validation_poses: int = 160
     oct_max_tilt_deg: float = 15.0
+    oct_size_tilt_azimuths_deg: tuple = (0.0, 90.0, 225.0)
     srt_ranges: tuple = (3.0, 6.0)
     lrt_ranges: tuple = (10.0, 30.0)
     cube_tilts_deg: tuple = (0.0, 10.0, 20.0, 30.0)
@@ -103,6 +106,7 @@ class CalibrationPlan:
             ("lrt_ranges", 0.0, 1e4, "ranges > 0 m"),
             ("cube_tilts_deg", -1e-9, 90.0, "tilts from 0 to below 90 deg"),
             ("cube_tilt_azimuths_deg", -360.0, 360.0, "azimuths inside +-360 deg"),
+            ("oct_size_tilt_azimuths_deg", -360.0, 360.0, "azimuths inside +-360 deg"),
         ):
             try:
                 v = tuple(float(r) for r in getattr(self, name))
@@ -133,6 +137,7 @@ class CalibrationPlan:
                 "ranges": list(self.oct_ranges),
                 "validation_poses": self.oct_validation_poses,
                 "max_tilt_deg": self.oct_max_tilt_deg,
+                "size_tilt_azimuths_deg": list(self.oct_size_tilt_azimuths_deg),
             }
         role = stage.removeprefix("cornercube-")
         return common | {
@@ -340,7 +345,11 @@ def _run_oct(folder, sensor, config, plan, workers, scheduler):
         config=config,
         sensor=sensor,
         ranges=plan.oct_ranges,
-        criteria=dataclasses.replace(OctCriteria(), max_tilt_deg=plan.oct_max_tilt_deg),
+        criteria=dataclasses.replace(
+            OctCriteria(),
+            max_tilt_deg=plan.oct_max_tilt_deg,
+            size_tilt_azimuths_deg=plan.oct_size_tilt_azimuths_deg,
+        ),
         validation_poses=plan.oct_validation_poses,
         seed=plan.seed,
         workers=workers,

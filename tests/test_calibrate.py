@@ -25,6 +25,7 @@ PLAN = CalibrationPlan(
     lens_frames=8,
     oct_ranges=(5.0, 20.0, 60.0),
     oct_validation_poses=4,
+    oct_size_tilt_azimuths_deg=(45.0,),
     srt_ranges=(3.0,),
     lrt_ranges=(20.0,),
     cube_tilts_deg=(20.0,),
@@ -32,9 +33,16 @@ PLAN = CalibrationPlan(
 )
 
 
-@pytest.fixture(scope="module")
-def campaign(tmp_path_factory):
-    out = tmp_path_factory.mktemp("calibrate")
+def test_the_campaign(tmp_path):
+    """One small campaign, every check on it in turn (one test, so that parallel workers do
+    not each run the campaign)."""
+    campaign = run_campaign(tmp_path / "campaign")
+    for k, check in enumerate(CHECKS):
+        (tmp_path / str(k)).mkdir()
+        check(campaign, tmp_path / str(k))
+
+
+def run_campaign(out):
     messages = []
     result = calibrate(
         out,
@@ -47,7 +55,7 @@ def campaign(tmp_path_factory):
     return out, result, messages
 
 
-def test_the_calibrated_iload_carries_every_stage(campaign):
+def check_the_calibrated_iload_carries_every_stage(campaign, _tmp_path):
     out, result, messages = campaign
     il = result.iload
     assert [s for s, m in messages if m == "running"] == list(STAGES) and result.resumed == ()
@@ -66,7 +74,7 @@ def test_the_calibrated_iload_carries_every_stage(campaign):
     assert il.range_gate == SENSOR.iload.range_gate and il.rows == SENSOR.iload.rows
 
 
-def test_its_figures_against_the_truths_behind_them(campaign):
+def check_its_figures_against_the_truths_behind_them(campaign, _tmp_path):
     """The lens fit against the pinhole the description renders with (FL 3643 px, centre
     511.5: 0.05% and 0.05 px), each target's apparent depth against its cubes as built
     (L / n of the description's cube: the study's scale k within 3% of 1)."""
@@ -83,7 +91,7 @@ def test_its_figures_against_the_truths_behind_them(campaign):
         assert k == pytest.approx(1.0, abs=0.03), (role, k)
 
 
-def test_the_products_read_back_and_upload(campaign):
+def check_the_products_read_back_and_upload(campaign, _tmp_path):
     """TOML and binary read back to the ILOAD; the self-contained sensor.toml flies it; the
     binary uploads through Maintenance and activates on reset."""
     from avgsim.pipeline import messages as msg
@@ -108,7 +116,7 @@ def test_the_products_read_back_and_upload(campaign):
     assert s.iload == il
 
 
-def test_a_finished_campaign_resumes_and_a_changed_one_is_refused(campaign, tmp_path):
+def check_a_finished_campaign_resumes_and_a_changed_one_is_refused(campaign, tmp_path):
     out, result, _ = campaign
     again = calibrate(out, sensor=SENSOR, config=CONFIG, plan=PLAN, workers=0)
     assert again.resumed == STAGES and again.iload == result.iload
@@ -125,7 +133,7 @@ def test_a_finished_campaign_resumes_and_a_changed_one_is_refused(campaign, tmp_
     assert (tmp_path / "lens" / "notes.txt").read_text() == "mine"
 
 
-def test_a_damaged_stage_product_is_named(campaign, tmp_path):
+def check_a_damaged_stage_product_is_named(campaign, tmp_path):
     """A stage whose product no longer reads is refused with the file and the ILOAD's
     problem, and the campaign's own products are not rewritten."""
     import shutil
@@ -140,7 +148,7 @@ def test_a_damaged_stage_product_is_named(campaign, tmp_path):
     assert (out / "iload_calibrated.toml").read_text() == before
 
 
-def test_an_interrupted_stage_runs_again_and_a_stranger_record_is_refused(campaign, tmp_path):
+def check_an_interrupted_stage_runs_again_and_a_stranger_record_is_refused(campaign, tmp_path):
     """A stage recorded as not done (the run stopped inside it) is run again, not read
     back; a stage.json that is not a stage record is refused with what is expected."""
     import shutil
@@ -161,6 +169,16 @@ def test_an_interrupted_stage_runs_again_and_a_stranger_record_is_refused(campai
     record.write_text("[1, 2]")
     with pytest.raises(CalibrationError, match=r"stage.json is not a stage record.*remove"):
         calibrate(out, sensor=SENSOR, config=CONFIG, plan=PLAN, workers=0)
+
+
+CHECKS = (
+    check_the_calibrated_iload_carries_every_stage,
+    check_its_figures_against_the_truths_behind_them,
+    check_the_products_read_back_and_upload,
+    check_a_finished_campaign_resumes_and_a_changed_one_is_refused,
+    check_a_damaged_stage_product_is_named,
+    check_an_interrupted_stage_runs_again_and_a_stranger_record_is_refused,
+)
 
 
 def test_hollow_cubes_and_the_order_of_a_grid():

@@ -6,7 +6,6 @@ trajectory's truth."""
 import math
 
 import numpy as np
-import pytest
 
 from avgsim.calibration.campaign import (
     FAULTS,
@@ -20,13 +19,18 @@ from avgsim.calibration.campaign import (
 SUBSET_S = 5.0
 
 
-@pytest.fixture(scope="module")
-def subset(tmp_path_factory):
-    out = tmp_path_factory.mktemp("campaign")
-    return out, run_campaign(out, 2 * len(FAULTS), seed=7, duration_s=SUBSET_S, workers=0)
+def test_a_subset_campaign(tmp_path):
+    """Two approaches per fault class, its checks in turn (one test, so that parallel
+    workers do not each run the campaign)."""
+    subset = (
+        tmp_path,
+        run_campaign(tmp_path, 2 * len(FAULTS), seed=7, duration_s=SUBSET_S, workers=0),
+    )
+    check_no_confident_pose_is_wrong_under_any_fault(subset)
+    check_the_summary_names_every_fault_and_the_run_resumes(subset)
 
 
-def test_no_confident_pose_is_wrong_under_any_fault(subset):
+def check_no_confident_pose_is_wrong_under_any_fault(subset):
     _, ds = subset
     assert set(ds["fault_name"].values) == set(FAULTS)  # every class ran
     assert int(ds["frames"].sum()) > 700
@@ -38,7 +42,7 @@ def test_no_confident_pose_is_wrong_under_any_fault(subset):
     assert float(ds["max_attitude_error_deg"].max()) < 5.0
 
 
-def test_the_summary_names_every_fault_and_the_run_resumes(subset):
+def check_the_summary_names_every_fault_and_the_run_resumes(subset):
     out, ds = subset
     text = (out / "summary.md").read_text()
     for name in FAULTS:

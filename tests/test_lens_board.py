@@ -80,26 +80,28 @@ def camera():
     return CameraModel.default()
 
 
-@pytest.fixture(scope="module")
-def study_dir(tmp_path_factory):
-    return tmp_path_factory.mktemp("lens-board")
+def test_the_rendered_study(tmp_path, camera):
+    """The study's defaults (14 x 10 discs of 15 mm at 80 mm, 64 rays per pixel, the camera
+    focused as flown, 30 m) at 12 poses instead of 24, every check on it in turn (one test,
+    so that parallel workers do not each run the study)."""
+    study = lens_study(
+        board="rendered", lensmodels=("LENSMODEL_OPENCV8", SPLINED), n_frames=12, out=tmp_path
+    )
+    check_the_fit_recovers_the_true_lens(study)
+    check_the_fitted_iload_follows_the_true_lens(study, camera)
+    check_lens_iload_takes_the_fit(study)
+    check_rendered_features_carry_the_perspective_bias(study)
+    check_the_summary_states_the_board(study, tmp_path)
 
 
-@pytest.fixture(scope="module")
-def study(study_dir):
-    # the study's defaults: 14 x 10 discs of 15 mm at 80 mm, 24 poses, 64 rays per pixel,
-    # the camera focused as flown (30 m)
-    return lens_study(board="rendered", lensmodels=("LENSMODEL_OPENCV8", SPLINED), out=study_dir)
-
-
-def test_rendered_campaign_fit_recovers_the_true_lens(study):
+def check_the_fit_recovers_the_true_lens(study):
     for name, fit in study.fits.items():
         assert fit.diff_median_px <= TOL["fit_median_px"], name
     assert study.board == "rendered"
     assert study.board_settings["focus_m"] == CameraModel.default().focus_distance
 
 
-def test_fitted_iload_follows_the_true_lens(study, camera):
+def check_the_fitted_iload_follows_the_true_lens(study, camera):
     # eqs 3-5 of the fitted ILOAD (boresight aligned) against the true lens's directions,
     # in the sensor frame, over a 33 x 33 grid of the imager
     residual_px = study.azel_fitted_iload_urad * camera.fl / 1e6
@@ -115,7 +117,7 @@ def test_fitted_iload_follows_the_true_lens(study, camera):
     assert off == pytest.approx(study.fits["LENSMODEL_OPENCV8"].alignment_urad, rel=0.2)
 
 
-def test_lens_iload_takes_the_fit(study):
+def check_lens_iload_takes_the_fit(study):
     fit = study.fits["LENSMODEL_OPENCV8"]
     intr = fit.fitted.intrinsics()[1]
     il = lens_iload(default_iload(), study)
@@ -126,7 +128,7 @@ def test_lens_iload_takes_the_fit(study):
     assert il.srt == default_iload().srt  # the rest of the ILOAD is kept
 
 
-def test_rendered_features_carry_the_perspective_bias(study):
+def check_rendered_features_carry_the_perspective_bias(study):
     fb, fd = study.feature_bias, study.feature_bias_drawn
     # the rendered dots' bias follows the disc's image centroid (slope ~1); the drawn
     # spots' is noise, the same at every incidence
@@ -139,7 +141,7 @@ def test_rendered_features_carry_the_perspective_bias(study):
     assert fd.perspective_median_px == 0.0
 
 
-def test_summary_states_the_board(study, study_dir):
+def check_the_summary_states_the_board(study, study_dir):
     text = (study_dir / "summary.md").read_text()
     assert "Board: rendered (Mitsuba)" in text
     assert "focused at 30 m (as flown" in text

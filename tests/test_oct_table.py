@@ -98,16 +98,20 @@ def test_the_companion_lifts_the_energy_where_the_srt_is_faint():
     assert achieved[0] == pytest.approx(0.8) and np.isnan(margin[0])
 
 
-@pytest.fixture(scope="module")
-def small(tmp_path_factory):
-    out = tmp_path_factory.mktemp("oct")
+def test_a_small_generated_table(tmp_path):
+    """One small table (5, 20, 60 m), its checks in turn (one test, so that parallel
+    workers do not each generate it)."""
     crit = dataclasses.replace(
         OctCriteria(), size_tilts_deg=(0.0, 12.0), size_tilt_azimuths_deg=(45.0,)
     )
-    return generate_oct(out, ranges=(5.0, 20.0, 60.0), criteria=crit, validation_poses=4, workers=0)
+    small = generate_oct(
+        tmp_path, ranges=(5.0, 20.0, 60.0), criteria=crit, validation_poses=4, workers=0
+    )
+    check_small_table_physics(small)
+    check_background_power_nulls_the_face_and_the_threshold_keeps_it_dark(small)
 
 
-def test_small_table_physics(small):
+def check_small_table_physics(small):
     t = small.table
     energy = t.columns["fg_power_w"] * t.columns["exposure_s"]
     assert np.all(np.diff(energy) > 0)  # farther needs more laser energy
@@ -124,7 +128,7 @@ def test_small_table_physics(small):
     assert Iload.from_toml(text).oct == small.fitted  # the file is a loadable ILOAD
 
 
-def test_background_power_nulls_the_face_and_the_threshold_keeps_it_dark(small):
+def check_background_power_nulls_the_face_and_the_threshold_keeps_it_dark(small):
     """Frames composed at the table's settings (independent of how they were chosen).
     Without sun, at 5 m (20x the table's exposure), the laser-lit face (1-2 DN above the
     offset, a million pixels)
