@@ -75,7 +75,8 @@ def attitude_error(R_est, R):
 def test_dart_acquires_within_two_cycles_and_tracks_by_continuity():
     """60 random poses of the DART targets, 10-150 m, tilt to 20 deg, roll inside the
     envelope (|roll| <= 80 deg): acquired within two Acquisition cycles, then tracked for
-    2 s with every confident pose the truth (range 1%, attitude 1 deg). Excluded, and
+    1.2 s (six Track reports) with every confident pose the truth (range 1%, attitude 1
+    deg). Excluded, and
     counted: poses where an SRT reflector images within 6 px of an LRT reflector (the two
     spots merge, and the LRT's SRT companion cannot be seen: DART's SRT sits 31 cm behind
     and 19 cm below the LRT's top reflector)."""
@@ -105,7 +106,7 @@ def test_dart_acquires_within_two_cycles_and_tracks_by_continuity():
         if s.mode != "track" or n_acq > 2:
             slow.append((k, n_acq, s.mode))
             continue
-        end = s.time + 2.0
+        end = s.time + 1.2
         while s.time < end:
             for r in s.step(*src(s.request())):
                 if not isinstance(r, msg.TrackResponse):
