@@ -17,7 +17,7 @@ import numpy as np
 
 from avgsim.pipeline import messages as msg
 
-__all__ = ["ClientError", "SensorClient", "StepReply"]
+__all__ = ["ClientError", "LocalClient", "SensorClient", "StepReply"]
 
 
 class ClientError(RuntimeError):
@@ -70,7 +70,8 @@ class SensorClient:
         self._sock.connect(self.address)
 
     def request(self, header, packets=()):
-        """Send one request (a header dict and packets, bytes); return the reply's frames."""
+        """Send one request (a header dict and packets, bytes); return the reply's header
+        and packets."""
         import zmq
 
         self._sock.send_multipart([json.dumps(header).encode("utf-8"), *packets])
@@ -81,15 +82,7 @@ class SensorClient:
             raise ClientError(
                 f"SensorClient: no reply from {self.address} within {self.timeout_s:g} s"
             ) from None
-        try:
-            head = json.loads(frames[0].decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError, IndexError):
-            raise ClientError(
-                f"SensorClient: {self.address} sent a reply without a JSON header"
-            ) from None
-        if not head.get("ok"):
-            raise ClientError(f"SensorClient: the server refused the request: {head.get('error')}")
-        return head, frames[1:]
+        return _reply(frames, self.address)
 
     def info(self):
         """The server's ``info``: protocol, sensor, ILOAD, frames, seed, mode, versions."""
@@ -129,3 +122,25 @@ class SensorClient:
 
     def __exit__(self, *exc):
         self.close()
+
+
+class LocalClient(SensorClient):
+    """The same client on a ``SensorService`` in this process (no socket, no server)."""
+
+    def __init__(self, service):
+        self.service, self.address, self._sock = service, "in-process", None
+
+    def request(self, header, packets=()):
+        frames = self.service.handle([json.dumps(header).encode("utf-8"), *packets])
+        return _reply(frames, self.address)
+
+
+def _reply(frames, address):
+    """The header and packets of a reply, or ClientError for a refusal or a non-reply."""
+    try:
+        head = json.loads(frames[0].decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, IndexError):
+        raise ClientError(f"SensorClient: {address} sent a reply without a JSON header") from None
+    if not head.get("ok"):
+        raise ClientError(f"SensorClient: the server refused the request: {head.get('error')}")
+    return head, frames[1:]

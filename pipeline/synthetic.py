@@ -6,6 +6,7 @@ precision. This is a test and demo source, not a sensor model: the physical imag
 ``avgsim.optics``.
 """
 
+import numba
 import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.special import erf
@@ -110,18 +111,43 @@ def synthetic_frame_pair(
             )
         base = base + common
     rng = np.random.default_rng(seed)
+    fg_dn = np.empty(signal.shape, np.uint8)
+    bg_dn = np.empty(signal.shape, np.uint8)
+    if noise_dn > 0 and noise_rois is None:
+        # the same draws, in the same order, as adding them to each frame in turn
+        n_fg = rng.normal(0.0, noise_dn, signal.shape)
+        n_bg = rng.normal(0.0, noise_dn, signal.shape)
+        _digitise_pair(base, signal, n_fg, n_bg, fg_dn, bg_dn)
+        return fg_dn, bg_dn
     fg = base + signal
     bg = base.copy()
-    if noise_dn > 0 and noise_rois is None:
-        fg += rng.normal(0.0, noise_dn, fg.shape)
-        bg += rng.normal(0.0, noise_dn, bg.shape)
-    elif noise_dn > 0:
+    if noise_dn > 0:
         for x0, y0, x1, y1 in noise_rois:
             win = (slice(int(y0), int(y1) + 1), slice(int(x0), int(x1) + 1))
             fg[win] += rng.normal(0.0, noise_dn, fg[win].shape)
             bg[win] += rng.normal(0.0, noise_dn, bg[win].shape)
-    to_dn = lambda a: np.clip(np.rint(a), 0, 255).astype(np.uint8)  # noqa: E731
-    return to_dn(fg), to_dn(bg)
+    _dn(fg, fg_dn)
+    _dn(bg, bg_dn)
+    return fg_dn, bg_dn
+
+
+@numba.njit(cache=True, nogil=True)
+def _dn(a, out):
+    """8-bit counts of a frame: rounded half to even (as np.rint), clipped to 0-255."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            out[i, j] = np.uint8(min(max(np.rint(a[i, j]), 0.0), 255.0))
+
+
+@numba.njit(cache=True, nogil=True)
+def _digitise_pair(base, signal, n_fg, n_bg, fg, bg):
+    """``fg = dn(base + signal + n_fg)``, ``bg = dn(base + n_bg)`` in one pass (``_dn``),
+    summed in the order the frames were built in, so the counts are the same."""
+    for i in range(base.shape[0]):
+        for j in range(base.shape[1]):
+            b = base[i, j]
+            fg[i, j] = np.uint8(min(max(np.rint(b + signal[i, j] + n_fg[i, j]), 0.0), 255.0))
+            bg[i, j] = np.uint8(min(max(np.rint(b + n_bg[i, j]), 0.0), 255.0))
 
 
 _DEG = np.pi / 180.0

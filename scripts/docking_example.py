@@ -209,34 +209,17 @@ def main(argv=None):
 
 
 def _in_process(frames):
-    """A stand-in for SensorClient: the service called directly (no socket)."""
+    """A client of a SensorService in this process (the same protocol, no socket)."""
     from avgsim.calibration.config import ApproachConfig
     from avgsim.calibration.description import default_sensor
-    from avgsim.client import StepReply
-    from avgsim.pipeline import messages as msg
+    from avgsim.client import LocalClient
     from avgsim.pipeline.iload import spot_iload
     from avgsim.serve import SensorService
 
     desc = default_sensor()
     if frames == "drawn":  # drawn spots want the OCT made for them
         desc = desc.replace(iload=spot_iload())
-    service = SensorService(desc, ApproachConfig(), frames=frames)
-
-    class InProcess:
-        def step(self, *, pose=None, commands=()):
-            header = {"op": "step"}
-            if pose is not None:
-                header["pose"] = {"R_sensor_target": pose[0].tolist(), "t_sensor": pose[1].tolist()}
-            reply = service.handle(
-                [json.dumps(header).encode(), *(msg.encode(c) for c in commands)]
-            )
-            head = json.loads(reply[0])
-            if not head["ok"]:
-                raise RuntimeError(head["error"])
-            return StepReply([msg.decode(f) for f in reply[1:]], head["mode"], head["time_s"],
-                             head["imaged"], head["timing"], reply[1:])  # fmt: skip
-
-    return InProcess()
+    return LocalClient(SensorService(desc, ApproachConfig(), frames=frames))
 
 
 if __name__ == "__main__":
