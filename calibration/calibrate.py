@@ -210,7 +210,7 @@ def calibrate(
         folder = out / stage
         settings = plan.stage_settings(stage) | {"scene": scene, "sensor": sensor.to_dict()}
         settings["iload"] = iload.to_dict()  # what the stage starts from
-        product = folder / _PRODUCT[stage]
+        product = folder / _STAGES[stage][0]
         text = _settings_text(settings, stage)
         if _done(folder, product, text, stage):
             say(stage, f"read back from {folder}")
@@ -221,7 +221,7 @@ def calibrate(
             # the settings first (so a rerun knows the folder), "done" once it has finished
             write_text(folder / "stage.json", _record(text, done=False))
             so_far = sensor.replace(iload=iload, iload_origin="the campaign's stages so far")
-            _RUN[stage](folder, so_far, config, plan, workers, scheduler)
+            _STAGES[stage][1](folder, so_far, config, plan, workers, scheduler)
             if not product.is_file():
                 raise CalibrationError(
                     f"calibrate(): the {stage} stage wrote no {product.name} in {folder}; see "
@@ -230,7 +230,7 @@ def calibrate(
             write_text(folder / "stage.json", _record(text, done=True))
             say(stage, "done")
         made = _load_iload(product, stage)
-        iload, figures[stage] = _MERGE[stage](iload, made, folder)
+        iload, figures[stage] = _STAGES[stage][2](iload, made, folder)
         made_by[stage] = made.name
         if figures[stage].get("warning"):
             say(stage, figures[stage]["warning"])
@@ -238,14 +238,6 @@ def calibrate(
     iload = iload.replace(name=name)
     _write_products(out, iload, sensor, plan, figures, made_by)
     return CalibrationResult(iload, figures, tuple(resumed), out)
-
-
-_PRODUCT = {
-    "lens": "iload_lens.toml",
-    "oct": "iload_oct.toml",
-    "cornercube-srt": "iload_cornercube.toml",
-    "cornercube-lrt": "iload_cornercube.toml",
-}
 
 
 def _settings_text(settings, stage):
@@ -377,14 +369,6 @@ def _run_cube(role):
     return run
 
 
-_RUN = {
-    "lens": _run_lens,
-    "oct": _run_oct,
-    "cornercube-srt": _run_cube("srt"),
-    "cornercube-lrt": _run_cube("lrt"),
-}
-
-
 def _merge_lens(iload, made, folder):
     im = made.imager
     figures = {"fl_px": im.fl, "x0_px": im.x0, "y0_px": im.y0, "theta_rad": im.theta}
@@ -436,11 +420,12 @@ def _merge_cube(role):
     return merge
 
 
-_MERGE = {
-    "lens": _merge_lens,
-    "oct": _merge_oct,
-    "cornercube-srt": _merge_cube("srt"),
-    "cornercube-lrt": _merge_cube("lrt"),
+#: Per stage: its product file, how it runs, and how its product goes into the ILOAD.
+_STAGES = {
+    "lens": ("iload_lens.toml", _run_lens, _merge_lens),
+    "oct": ("iload_oct.toml", _run_oct, _merge_oct),
+    "cornercube-srt": ("iload_cornercube.toml", _run_cube("srt"), _merge_cube("srt")),
+    "cornercube-lrt": ("iload_cornercube.toml", _run_cube("lrt"), _merge_cube("lrt")),
 }
 
 
