@@ -69,8 +69,9 @@ class SensorService:
             from avgsim.render import use_variant
 
             self.variant = use_variant()
+            # frames read out inside Track's ROIs only: the sensor reads nothing else there
             self._source = self.config.frame_source(
-                self.description.iload, self._truth, sensor=self.description
+                self.description.iload, self._truth, sensor=self.description, roi_noise_only=True
             )
         else:
             from avgsim.pipeline.synthetic import SpotFrameSource

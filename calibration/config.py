@@ -231,12 +231,12 @@ class ApproachConfig:
         cube = CornerCube(0.01, kind=self.cube, spread_alpha=self.spread_alpha)
         return sensor.geometry(cube, plate=self.plate, extra=extra)
 
-    def frame_source(self, iload, pose, *, keep_layers=False, sensor=None):
+    def frame_source(self, iload, pose, *, keep_layers=False, sensor=None, roi_noise_only=False):
         """The RenderedFrameSource of this configuration's scene for ``pose``
         (``pose(time) -> (R_sensor_target, t_sensor)``, e.g. a Trajectory): the camera,
         imager, lasers and targets of ``sensor`` (default: the sensor ``iload`` implies,
         ``description.iload_sensor``; the shipped description for the shipped ILOAD),
-        flown by ``iload``."""
+        flown by ``iload``; ``roi_noise_only`` as RenderedFrameSource's."""
         from avgsim.calibration.description import iload_sensor
         from avgsim.calibration.source import RenderedFrameSource
 
@@ -255,6 +255,7 @@ class ApproachConfig:
             seed=self.seed,
             keep_layers=keep_layers,
             truth=sensor,
+            roi_noise_only=roi_noise_only,
         )
 
     def to_toml(self, *, header="avgsim approach configuration", table=None):

@@ -172,6 +172,11 @@ class RenderedFrameSource:
     truth : SensorDescription, optional
         Where the reflectors really are (``reflector_images``), for the adaptive sampling's
         boxes; default: where the ILOAD believes they are.
+    roi_noise_only : bool
+        When the request has ROIs (Track), compose and read out the frames inside them
+        only (``ImagerModel.read_pair_windows``: the same statistics, the frame elsewhere
+        at the dark level): the flight sensor reads nothing else there, and the full
+        frames' composition is ~30 ms of a request (``avgsim serve``).
     """
 
     def __init__(
@@ -193,6 +198,7 @@ class RenderedFrameSource:
         seed=0,
         keep_layers=False,
         truth=None,
+        roi_noise_only=False,
     ):
         from avgsim.optics.imager import ImagerModel
 
@@ -209,11 +215,13 @@ class RenderedFrameSource:
         self.spp, self.spot_rel_error, self.seed = int(spp), float(spot_rel_error), int(seed)
         self.spot_batch_spp = int(spot_batch_spp)
         self.keep_layers = keep_layers
+        self.roi_noise_only = bool(roi_noise_only)
         self.truth = iload if truth is None else truth
         self.layers = None
         self.spot_noise = {}  # the last request's render noise of the spots (render_layers)
         self._means = None  # the last pair's mean electrons, exposures and seed
         self.timing = {"render_s": 0.0, "compose_s": 0.0}
+        self._scenes = None  # render.layers.LayerScenes, built on the first request
 
     def noise_draws(self, box, draws):
         """``draws`` more read-outs of the window ``box`` (x0, y0, x1, y1) of the last pair:
@@ -245,7 +253,7 @@ class RenderedFrameSource:
         return spot_boxes(self.truth, R_sensor_target, t_sensor, rois, roles)
 
     def __call__(self, request):
-        from avgsim.render.layers import render_layers
+        from avgsim.render.layers import LayerScenes, render_layers
 
         R_sensor_target, t_sensor = self.pose(request.time)
         R_world_sensor, t_world_sensor = invert_pose(
@@ -255,6 +263,13 @@ class RenderedFrameSource:
         stream = self.seed * 1_000_003 + round(request.time * 1e6)
         t0 = time.perf_counter()
         noise = {}
+        if self._scenes is None:  # one scene per band and source, moved with the sensor
+            self._scenes = LayerScenes(
+                self.geometry,
+                **self.lasers,
+                sun_direction=self.sun_direction,
+                sun_bandwidth_nm=self.sun_bandwidth_nm,
+            )
         layers = render_layers(
             self.geometry,
             self.camera,
@@ -270,10 +285,14 @@ class RenderedFrameSource:
             spot_rel_error=self.spot_rel_error,
             spot_batch_spp=self.spot_batch_spp,
             spot_noise=noise,
+            scenes=self._scenes,
         )
         self.spot_noise = noise
         t1 = time.perf_counter()
-        fg, bg, self._means = _compose(self.imager, layers, self.camera, request, stream % (2**31))
+        windows = request.rois if self.roi_noise_only else None
+        fg, bg, self._means = _compose(
+            self.imager, layers, self.camera, request, stream % (2**31), windows
+        )
         self.timing["render_s"] += t1 - t0
         self.timing["compose_s"] += time.perf_counter() - t1
         self.layers = layers if self.keep_layers else None
@@ -341,10 +360,16 @@ class RecordedLayers:
         return fg, bg
 
 
-def _compose(imager, layers, camera, request, seed):
+def _compose(imager, layers, camera, request, seed, windows=None):
     """The commanded pair of a request from its layers: ``(fg, bg, means)``, ``means`` what
-    ``_noise_draws`` needs to read its windows out again."""
+    ``_noise_draws`` needs to read its windows out again; read out inside ``windows`` only
+    if given (``ImagerModel.read_pair_windows``)."""
     kw = dict(fg_power=request.fg_power, bg_power=request.bg_power)
+    if windows is not None:
+        fg, bg, means = imager.read_pair_windows(
+            layers, camera, windows, fg_exposure=request.exposure, seed=seed, **kw
+        )
+        return fg, bg, (*means, float(request.exposure), int(seed))
     means = imager.pair_electrons(layers, camera, fg_exposure=request.exposure, **kw)
     fg, bg = imager.read_pair(means, camera, fg_exposure=request.exposure, seed=seed)
     return fg, bg, (*means, float(request.exposure), int(seed))

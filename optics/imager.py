@@ -134,8 +134,9 @@ class ImagerModel:
 
     # -- radiometry ------------------------------------------------------------------------
 
-    def signal_electrons(self, radiance, wavelength_nm, exposure, camera):
-        """Mean signal electrons per pixel (the module formula), (rows, cols).
+    def signal_electrons(self, radiance, wavelength_nm, exposure, camera, *, window=None):
+        """Mean signal electrons per pixel (the module formula), (rows, cols), or of the
+        pixels of ``window`` (x0, y0, x1, y1, inclusive) when ``radiance`` is that window's.
 
         Parameters
         ----------
@@ -162,6 +163,9 @@ class ImagerModel:
                 f"{wavelength_nm} nm; it has {sorted(camera.transmittance)}"
             )
         omega = _solid_angles(camera)
+        if window is not None:
+            x0, y0, x1, y1 = (int(v) for v in window)
+            omega = omega[y0 : y1 + 1, x0 : x1 + 1]
         k = np.float32(
             camera.pupil_area
             * tau
@@ -346,6 +350,73 @@ class ImagerModel:
         ]
         return frames[0], frames[1]
 
+    def read_pair_windows(
+        self,
+        layers,
+        camera,
+        boxes,
+        *,
+        fg_power,
+        bg_power,
+        fg_exposure,
+        bg_exposure=None,
+        seed=0,
+        fg_band=850.0,
+        bg_band=808.0,
+    ):
+        """The pair of ``frame_pair`` read out inside ``boxes`` only (x0, y0, x1, y1,
+        inclusive; clipped to the imager), for a reader of those windows alone (the flight
+        sensor in Track reads its ROIs and nothing else): ``(fg, bg, means)``.
+
+        Each window is composed and read out as ``read_out_window`` does (its own noise
+        stream of ``seed``, the window and the exposure; the optical PSF and blooming act
+        within it); a pixel in several windows is the last one's. Outside them a frame holds
+        the noiseless level of the dark signal. ``means`` are the mean electrons
+        ``(fg, bg)``, full frames that are 0 outside the windows. Four full-frame layers
+        cost ~30 ms to compose; a few ROIs, a millisecond.
+        """
+        bg_exposure = fg_exposure if bg_exposure is None else bg_exposure
+        shape = (self.rows, self.cols)
+        means = (np.zeros(shape, np.float32), np.zeros(shape, np.float32))
+        frames = []
+        for exposure in (fg_exposure, bg_exposure):
+            level = np.empty((1, 1), np.uint8)
+            dark = np.full((1, 1), self.dark_current * exposure, np.float32)
+            _digitise(dark, np.float32(self.full_well), np.float32(self.gain),
+                      np.float32(self.offset), level)  # fmt: skip
+            frames.append(np.full(shape, level[0, 0], np.uint8))
+        for box in boxes:
+            x0, y0 = max(int(box[0]), 0), max(int(box[1]), 0)
+            x1, y1 = min(int(box[2]), self.cols - 1), min(int(box[3]), self.rows - 1)
+            if x1 < x0 or y1 < y0:
+                continue
+            win = (slice(y0, y1 + 1), slice(x0, x1 + 1))
+            e_pair = self.pair_electrons(
+                {name: np.asarray(layer)[win] for name, layer in layers.items()},
+                camera,
+                fg_power=fg_power,
+                bg_power=bg_power,
+                fg_exposure=fg_exposure,
+                bg_exposure=bg_exposure,
+                fg_band=fg_band,
+                bg_band=bg_band,
+                window=(x0, y0, x1, y1),
+            )
+            for k, (e, band, exposure) in enumerate(
+                zip(e_pair, (fg_band, bg_band), (fg_exposure, bg_exposure), strict=True)
+            ):
+                means[k][win] = e
+                frames[k][win] = self.read_out_window(
+                    e,
+                    exposure,
+                    [[*np.atleast_1d(seed).tolist(), k, x0, y0]],
+                    (x0, y0, x1, y1),
+                    wavelength_nm=band,
+                    f_number=camera.f_number,
+                    pixel_pitch=camera.pixel_pitch,
+                )[0]
+        return frames[0], frames[1], means
+
     def pair_electrons(
         self,
         layers,
@@ -357,16 +428,23 @@ class ImagerModel:
         bg_exposure=None,
         fg_band=850.0,
         bg_band=808.0,
+        window=None,
     ):
         """The mean signal electrons ``(fg, bg)`` of the pair ``frame_pair`` reads out (its
-        parameters), before noise and defects."""
+        parameters), before noise and defects; of the pixels of ``window`` (x0, y0, x1, y1)
+        when the layers are that window's."""
         bg_exposure = fg_exposure if bg_exposure is None else bg_exposure
+        shape = (
+            (self.rows, self.cols)
+            if window is None
+            else (int(window[3]) - int(window[1]) + 1, int(window[2]) - int(window[0]) + 1)
+        )
         ambient_per_s = None  # electrons per second of every non-laser source, all bands
         for name, layer in layers.items():
             source, _, lb = name.partition(".")
             if source == "laser":
                 continue
-            e = self.signal_electrons(layer, float(lb), 1.0, camera)
+            e = self.signal_electrons(layer, float(lb), 1.0, camera, window=window)
             ambient_per_s = e if ambient_per_s is None else ambient_per_s + e
         means = []
         for band, power, exposure in [
@@ -375,9 +453,11 @@ class ImagerModel:
         ]:
             laser = layers.get(f"laser.{band:g}")
             e = (
-                np.zeros((self.rows, self.cols), np.float32)
+                np.zeros(shape, np.float32)
                 if laser is None
-                else self.signal_electrons(np.float32(power) * laser, band, exposure, camera)
+                else self.signal_electrons(
+                    np.float32(power) * laser, band, exposure, camera, window=window
+                )
             )
             if ambient_per_s is not None:
                 e = e + np.float32(exposure) * ambient_per_s

@@ -19,7 +19,7 @@ from avgsim.scenes.cornercube import (
 )
 from avgsim.scenes.spacecraft import sun_emitter
 
-__all__ = ["SPOT_BATCH_SPP", "SPOT_REL_ERROR", "SPP", "render_layers"]
+__all__ = ["SPOT_BATCH_SPP", "SPOT_REL_ERROR", "SPP", "LayerScenes", "render_layers"]
 
 #: Rays per pixel away from the reflector spots.
 SPP = 4
@@ -49,6 +49,7 @@ def render_layers(
     spot_rel_error=SPOT_REL_ERROR,
     spot_batch_spp=SPOT_BATCH_SPP,
     spot_noise=None,
+    scenes=None,
 ):
     """Render the layer set ``{"laser.<band>", "sun.<band>"}`` of a scene.
 
@@ -78,6 +79,10 @@ def render_layers(
         Filled with the render noise of the spots: ``{"laser.<band>": [(box,
         (se_x, se_y)), ...]}``, the standard error of each box's centroid in pixels
         (``SpotRender.centroid_se``).
+    scenes : LayerScenes, optional
+        Scenes built by an earlier call, to reuse at this pose: they then give the geometry,
+        the lasers, the sun and ``max_depth``, and those arguments are not used. None
+        builds them for this call.
 
     Returns
     -------
@@ -86,30 +91,21 @@ def render_layers(
     R = np.asarray(R_world_sensor, float)
     t = np.asarray(t_world_sensor, float)
     layers = {}
-
-    def laser_at(band):
-        # one laser per band (a dict of band -> value), or one for both
-        offset, radius, divergence = (
-            v[band] if isinstance(v, dict) else v
-            for v in (laser_offset, laser_radius, laser_divergence)
+    if scenes is None:
+        scenes = LayerScenes(
+            geometry,
+            laser_offset=laser_offset,
+            laser_radius=laser_radius,
+            laser_divergence=laser_divergence,
+            sun_direction=sun_direction,
+            sun_bandwidth_nm=sun_bandwidth_nm,
+            max_depth=max_depth,
         )
-        return disc_emitter(
-            "laser",
-            t + R @ np.asarray(offset, float),
-            R @ [1.0, 0.0, 0.0],
-            radius,
-            laser_radiance(1.0, radius, divergence),
-        )
-
-    integrator = {"type": "path", "max_depth": int(max_depth)}
     kw = dict(R_world_sensor=R, t_world_sensor=t, spp=spp, rois=rois)
     first_batches = None
     for band in bands:
-        specs = list(geometry(band))
         tag = f"{band:g}"
-        # scene_from_specs aims the reflector windows' lobes at the laser, the scene's one
-        # emitting mesh (near field: docs/render.md)
-        scene = scene_from_specs(specs + [laser_at(band)], integrator=integrator)
+        scene = scenes.laser(band, R, t)
         image = render_image(scene, camera, seed=seed, **kw)
         if spots:
             # The bands after the first are rendered with the first band's batches and
@@ -136,8 +132,94 @@ def render_layers(
             if first_batches is None:
                 first_batches = [r[3] // int(spot_batch_spp) for r in results]
         layers[f"laser.{tag}"] = image
-        if sun_direction is not None:
-            sun = {"sun": sun_emitter(sun_direction, band, sun_bandwidth_nm)}
-            scene = scene_from_specs(specs, emitters=sun, integrator=integrator)
-            layers[f"sun.{tag}"] = render_image(scene, camera, seed=seed + 1, **kw)
+        if scenes.sun_direction is not None:
+            layers[f"sun.{tag}"] = render_image(scenes.sun(band), camera, seed=seed + 1, **kw)
     return layers
+
+
+class LayerScenes:
+    """The Mitsuba scenes of ``render_layers``, built once and reused across poses.
+
+    Per band, one scene lit by the laser (the geometry and the laser's disc) and one lit by
+    the sun. Building a scene costs ~25 ms and hundreds of small kernel launches; moving
+    the laser does not need a new one: ``laser(band, R, t)`` moves the disc's vertices
+    (``mi.traverse``, which rebuilds the acceleration structure) and aims the reflector
+    windows' near-field lobes at its new centre (``render.retrolobe.aim_scene``). The
+    path tracer's kernels are the same for every pose (their pose-dependent inputs are
+    opaque), so a new pose neither builds nor compiles anything (docs/render.md).
+
+    ``geometry`` must not change while the scenes are in use (a new geometry, a new
+    LayerScenes). Parameters as ``render_layers``.
+    """
+
+    def __init__(
+        self,
+        geometry,
+        *,
+        laser_offset=LASER_OFFSET_M,
+        laser_radius=LASER_RADIUS_M,
+        laser_divergence=LASER_DIVERGENCE_RAD,
+        sun_direction=None,
+        sun_bandwidth_nm=10.0,
+        max_depth=8,
+    ):
+        self.geometry = geometry
+        self.lasers = (laser_offset, laser_radius, laser_divergence)
+        self.sun_direction = None if sun_direction is None else np.asarray(sun_direction, float)
+        self.sun_bandwidth_nm = float(sun_bandwidth_nm)
+        self.integrator = {"type": "path", "max_depth": int(max_depth)}
+        self._specs, self._laser, self._sun = {}, {}, {}
+
+    def _laser_spec(self, band, R, t):
+        # one laser per band (a dict of band -> value), or one for both
+        offset, radius, divergence = (v[band] if isinstance(v, dict) else v for v in self.lasers)
+        return disc_emitter(
+            "laser",
+            t + R @ np.asarray(offset, float),
+            R @ [1.0, 0.0, 0.0],
+            radius,
+            laser_radiance(1.0, radius, divergence),
+        )
+
+    def specs(self, band):
+        """The geometry's mesh specifications at ``band`` (computed once)."""
+        if band not in self._specs:
+            self._specs[band] = list(self.geometry(band))
+        return self._specs[band]
+
+    def laser(self, band, R_world_sensor, t_world_sensor):
+        """The scene of ``band`` lit by the laser of a sensor at this pose (world frame)."""
+        import drjit as dr
+
+        from avgsim.render.retrolobe import aim_scene
+        from avgsim.render.trace import _mi
+
+        R = np.asarray(R_world_sensor, float)
+        t = np.asarray(t_world_sensor, float)
+        laser = self._laser_spec(band, R, t)
+        entry = self._laser.get(band)
+        if entry is None:
+            # scene_from_specs aims the reflector windows' lobes at the laser, the scene's
+            # one emitting mesh (near field: docs/render.md)
+            scene = scene_from_specs(self.specs(band) + [laser], integrator=self.integrator)
+            (shape,) = (s for s in scene.shapes() if s.is_emitter())  # the laser's disc
+            self._laser[band] = (scene, _mi().traverse(scene), f"{shape.id()}.vertex_positions")
+            return scene
+        scene, params, key = entry
+        mi = _mi()
+        v = np.asarray(laser.vertices, np.float32)
+        params[key] = dr.ravel(mi.Point3f(v[:, 0], v[:, 1], v[:, 2]))
+        params.update()
+        aim_scene(scene, np.asarray(laser.vertices, float).mean(axis=0))
+        return scene
+
+    def sun(self, band):
+        """The scene of ``band`` lit by the sun (None without a sun direction)."""
+        if self.sun_direction is None:
+            return None
+        if band not in self._sun:
+            sun = {"sun": sun_emitter(self.sun_direction, band, self.sun_bandwidth_nm)}
+            self._sun[band] = scene_from_specs(
+                self.specs(band), emitters=sun, integrator=self.integrator
+            )
+        return self._sun[band]

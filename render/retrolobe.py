@@ -35,9 +35,11 @@ laser's position, world frame, metres; optional).
 
 from avgsim.render.trace import _mi
 
-__all__ = ["PLUGIN", "aim_lobes", "register"]
+__all__ = ["PLUGIN", "aim_lobes", "aim_scene", "register"]
 
 PLUGIN = "avgsim_retrolobe"
+#: The BSDF's class once registered (``register``): ``aim_scene`` finds its instances.
+RETROLOBE = None
 #: The overlap's area is floored at this fraction of the aperture's (the density capped at
 #: 1 / AREA_FLOOR times the face-on value): within a degree of the active area's cut-off.
 AREA_FLOOR = 0.02
@@ -46,7 +48,7 @@ _REGISTERED = False
 
 def register():
     """Register the ``avgsim_retrolobe`` BSDF with Mitsuba (once per process and variant)."""
-    global _REGISTERED
+    global _REGISTERED, RETROLOBE
     if _REGISTERED:
         return
     mi = _mi()
@@ -69,7 +71,7 @@ def register():
             self.radius = dr.opaque(mi.Float, get("radius", 1.0))
             self.depth = dr.opaque(mi.Float, get("depth", 0.0))
             self.has_source = "source_x" in props
-            self.source = mi.Point3f(*(dr.opaque(mi.Float, get(f"source_{c}", 0.0)) for c in "xyz"))
+            self.aim([get(f"source_{c}", 0.0) for c in "xyz"])
             self.lobe = get("lobe_k", 0.0) > 0.0
             delta_r = mi.BSDFFlags.DeltaReflection | mi.BSDFFlags.FrontSide
             delta_r |= mi.BSDFFlags.BackSide
@@ -80,6 +82,11 @@ def register():
             self.m_components = [delta_r, delta_t, glossy_t] if self.lobe else [delta_r, delta_t]
             flags = delta_r | delta_t
             self.m_flags = (flags | glossy_t) if self.lobe else flags
+
+        def aim(self, source_world):
+            """Aim the near-field lobe at a source moved to ``source_world`` (metres): an
+            opaque variable, so the compiled kernels stay valid."""
+            self.source = mi.Point3f(*(dr.opaque(mi.Float, float(v)) for v in source_world))
 
         # -- the lobe ---------------------------------------------------------------------
         def _scale(self, si):
@@ -214,7 +221,21 @@ def register():
             return f"RetroLobe[eta={self.eta}, lobe={self.lobe}]"
 
     mi.register_bsdf(PLUGIN, lambda props: RetroLobe(props))
+    RETROLOBE = RetroLobe
     _REGISTERED = True
+
+
+def aim_scene(scene, source_world):
+    """Aim every reflector window of a built ``scene`` that was aimed at a source (its
+    specification had ``source_x/y/z``: ``aim_lobes``) at the source moved to
+    ``source_world``; return how many windows were aimed. The scene's kernels are reused."""
+    count = 0
+    for shape in scene.shapes():
+        bsdf = shape.bsdf()
+        if RETROLOBE is not None and isinstance(bsdf, RETROLOBE) and bsdf.has_source:
+            bsdf.aim(source_world)
+            count += 1
+    return count
 
 
 def aim_lobes(specs, source_world):

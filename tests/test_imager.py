@@ -108,6 +108,44 @@ def test_frame_pair_is_linear_in_the_laser_power():
     assert fg1.mean() > bg1.mean()
 
 
+def test_windowed_read_out_has_the_full_frames_statistics_inside_and_dark_outside():
+    """read_pair_windows composes and reads out the ROIs alone: inside, the mean electrons
+    are the full pair's, and over many pixels the DN mean and spread are the full frames'
+    (other noise draws, the same distribution); outside, every pixel is the noiseless dark
+    level, round(offset + gain * dark_current * t)."""
+    im = ImagerModel(dark_current=4000.0, offset=3.0)
+    t = 2e-3
+    rng = np.random.default_rng(5)
+    layers = {
+        "laser.850": np.full((1024, 1024), 0.4, np.float32),  # ~100 DN
+        "laser.808": np.full((1024, 1024), 0.1, np.float32),
+        "sun.850": rng.uniform(0.0, 2e-4, (1024, 1024)).astype(np.float32),
+    }
+    kw = dict(fg_power=2.0, bg_power=1.5, fg_exposure=t)
+    boxes = [
+        (100, 200, 179, 259),
+        (700, 650, 759, 739),
+        (1000, 1000, 1100, 1100),
+    ]  # the last clipped
+    fg, bg, means = im.read_pair_windows(layers, CAM, boxes, seed=9, **kw)
+    full_means = im.pair_electrons(layers, CAM, **kw)
+    full_fg, full_bg = im.frame_pair(layers, CAM, seed=9, **kw)
+    dark_dn = int(np.floor(4000.0 * t * im.gain + 3.0 + 0.5))
+    inside = np.zeros((1024, 1024), bool)
+    for x0, y0, x1, y1 in boxes:
+        inside[y0 : y1 + 1, x0 : x1 + 1] = True
+    for e, e_full, frame, frame_full in zip(means, full_means, (fg, bg), (full_fg, full_bg)):
+        np.testing.assert_allclose(e[inside], e_full[inside], rtol=1e-6)
+        assert np.all(e[~inside] == 0)
+        assert np.all(frame[~inside] == dark_dn)
+        a, b = frame[inside].astype(float), frame_full[inside].astype(float)
+        assert not np.array_equal(a, b)  # independent draws...
+        assert abs(a.mean() - b.mean()) < 4 * np.hypot(a.std(), b.std()) / np.sqrt(a.size)
+        assert a.std() == pytest.approx(b.std(), rel=0.1)  # ...of the same distribution
+    again = im.read_pair_windows(layers, CAM, boxes, seed=9, **kw)
+    assert np.array_equal(again[0], fg) and np.array_equal(again[1], bg)
+
+
 def test_ambient_light_is_the_same_in_both_exposures():
     """One camera behind one dual-band filter takes both exposures: the sun (any band it is
     rendered in) adds the same electrons to the foreground and the background, so without

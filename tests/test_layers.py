@@ -120,3 +120,47 @@ def test_layers_round_trip_through_exr_with_their_provenance(layers, tmp_path):
     q = np.array([[10.0, 900.0]])
     np.testing.assert_allclose(cam.unproject(q), CAM.unproject(q), atol=1e-12)
     assert meta["avgsim_version"] != "not installed"
+
+
+def test_scenes_reused_across_poses_render_what_fresh_scenes_do():
+    """LayerScenes keeps one scene per band and moves the laser (its disc and the windows'
+    near-field aim) to each new pose: at a second pose, the reused scenes must render what
+    scenes built there render, for both lasers' layers, the spots' adaptive sampling and the
+    sun's layers (bit for bit: the same rays meet the same triangles); and the first pose's
+    scene, left where it was, must not."""
+    from avgsim.calibration.config import ApproachConfig
+    from avgsim.calibration.source import iload_camera, spot_boxes
+    from avgsim.calibration.tasks import tilted_pose
+    from avgsim.pipeline.attitude import invert_pose
+    from avgsim.pipeline.iload import default_iload
+    from avgsim.render.layers import LayerScenes
+    from avgsim.render.trace import render_image
+
+    il = default_iload()
+    geometry = ApproachConfig(face="none").geometry()
+    cam = iload_camera(il)
+    sun = np.array([0.2, -0.5, 0.8])
+    first, second = tilted_pose(6.0, 4.0, 30.0, 10.0), tilted_pose(3.0, 9.0, 200.0, -25.0)
+
+    def render(scenes, pose):
+        R_ws, t_ws = invert_pose(*pose)
+        boxes = spot_boxes(il, *pose)
+        kw = dict(R_world_sensor=R_ws, t_world_sensor=t_ws, spp=4, seed=11, rois=boxes)
+        return render_layers(geometry, cam, sun_direction=sun, spots=boxes, scenes=scenes, **kw), kw
+
+    reused = LayerScenes(geometry, sun_direction=sun)
+    render(reused, first)
+    stale_scene = reused._laser[850.0][0]
+    again, kw = render(reused, second)
+    fresh, _ = render(LayerScenes(geometry, sun_direction=sun), second)
+    assert set(again) == set(fresh) == {"laser.850", "laser.808", "sun.850", "sun.808"}
+    for name in fresh:
+        assert fresh[name].max() > 0
+        np.testing.assert_array_equal(again[name], fresh[name])  # the same rays and hits
+    # the control: the laser's scene of the first pose (moved back there), at the second
+    reused.laser(850.0, *invert_pose(*first))
+    stale = render_image(stale_scene, cam, **kw)
+    lit = fresh["laser.850"] > 0.1 * fresh["laser.850"].max()
+    assert (
+        np.abs(stale[lit] - fresh["laser.850"][lit]).mean() > 0.05 * fresh["laser.850"][lit].mean()
+    )
