@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.avgsim-bootstrap
 
-.PHONY: demo test test-quick lint bench setup constraints clean
+.PHONY: demo test test-quick test-basilisk lint bench setup constraints clean
 
 $(STAMP): pyproject.toml constraints.txt scripts/bootstrap.sh scripts/install_deps.py
 	AVGSIM_VENV=$(VENV) bash scripts/bootstrap.sh
@@ -22,6 +22,12 @@ test: $(STAMP) lint
 test-quick: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 
+# The Basilisk adapter in Basilisk (tests_basilisk/, docs/basilisk.md), in an environment of
+# its own: bsk needs older numpy, matplotlib, pandas and pillow than constraints.txt pins.
+test-basilisk:
+	AVGSIM_VENV=.venv-bsk AVGSIM_EXTRAS=basilisk bash scripts/bootstrap.sh
+	.venv-bsk/bin/python -m pytest -q tests_basilisk tests/test_basilisk.py
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
@@ -36,4 +42,4 @@ constraints: $(STAMP)
 	touch $(STAMP)
 
 clean:
-	rm -rf $(VENV) build dist *.egg-info
+	rm -rf $(VENV) .venv-bsk build dist *.egg-info

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from avgsim.files import toml_value
-from avgsim.render.layers import SPOT_REL_ERROR, SPP
+from avgsim.render.layers import SPOT_BATCH_SPP, SPOT_REL_ERROR, SPP
 from avgsim.validation import ProblemsError
 
 __all__ = ["SCENE_KEYS", "SEED_MAX", "ApproachConfig", "ConfigError", "load_config"]
@@ -112,6 +112,13 @@ class ApproachConfig:
         "stops at",
         low=0.001,
         high=0.5,
+    )
+    spot_batch_spp: int = _f(
+        SPOT_BATCH_SPP,
+        "Rays per pixel per adaptive batch over a spot, four batches at least (approach and "
+        "serve frames)",
+        low=1,
+        high=4096,
     )
     host_reacquire_cycles: int = _f(
         10,
@@ -252,6 +259,7 @@ class ApproachConfig:
             sun_direction=self.sun_direction(),
             spp=self.spp,
             spot_rel_error=self.spot_rel_error,
+            spot_batch_spp=self.spot_batch_spp,
             seed=self.seed,
             keep_layers=keep_layers,
             truth=sensor,

@@ -7,6 +7,10 @@ mrcal with --no-deps, then avgsim itself with --no-deps.
 
 Every step runs under constraints.txt, the exact versions CI and fresh clones install
 (``make constraints`` rewrites it from the current environment).
+
+``AVGSIM_EXTRAS=basilisk`` adds the ``basilisk`` extra (``bsk``, for ``make
+test-basilisk``): its wheel caps numpy, matplotlib, pandas and pillow below the versions
+constraints.txt pins, so those four are left to the resolver there.
 """
 
 import os
@@ -23,6 +27,9 @@ project = tomllib.loads((root / "pyproject.toml").read_text())["project"]
 # mrcal's Requires-Dist without pyfltk; numpy, scipy and opencv-python-headless are avgsim's own.
 MRCAL_NEEDS = ["numpysane>=0.35", "gnuplotlib>=0.38", "shapely>=2.0", "pyyaml>=6.0"]
 requirements = project["dependencies"] + MRCAL_NEEDS + project["optional-dependencies"]["dev"]
+extras = [e for e in os.environ.get("AVGSIM_EXTRAS", "").split(",") if e]
+#: the pins of constraints.txt that bsk's wheel caps lower (bsk 2.12.1: numpy<=2.4.6, ...)
+UNPINNED = {"basilisk": {"numpy", "matplotlib", "pandas", "pillow"}}
 
 
 def name(req):
@@ -32,12 +39,21 @@ def name(req):
 def pip(*args, env=None):
     cmd = [sys.executable, "-m", "pip", "install", "--disable-pip-version-check", "-q"]
     cmd += ["-c", str(constraints), *args]
+    if extras:  # constraints.txt less the pins an extra cannot live with
+        free = set().union(*(UNPINNED.get(e, set()) for e in extras))
+        lines = constraints.read_text().splitlines()
+        kept = [ln for ln in lines if name(ln.strip()) not in free]
+        own = Path(sys.prefix) / "avgsim-constraints.txt"
+        own.write_text("\n".join(kept) + "\n")
+        cmd[cmd.index(str(constraints))] = str(own)
     print("install_deps:", " ".join(args[:6]), "..." if len(args) > 6 else "", flush=True)
     subprocess.run(cmd, check=True, env=env)
 
 
 if __name__ == "__main__":
     pip("--upgrade", "pip", "setuptools>=77")
+    for e in extras:
+        requirements += project["optional-dependencies"][e]
     pip(*[r for r in requirements if name(r) != "mrcal"])
     pip("--no-deps", *[r for r in requirements if name(r) == "mrcal"])
     # setuptools reports every editable install of a mapped layout (avgsim.optics from optics/,

@@ -134,7 +134,9 @@ def test_windowed_read_out_has_the_full_frames_statistics_inside_and_dark_outsid
     inside = np.zeros((1024, 1024), bool)
     for x0, y0, x1, y1 in boxes:
         inside[y0 : y1 + 1, x0 : x1 + 1] = True
-    for e, e_full, frame, frame_full in zip(means, full_means, (fg, bg), (full_fg, full_bg)):
+    for e, e_full, frame, frame_full in zip(
+        means, full_means, (fg, bg), (full_fg, full_bg), strict=True
+    ):
         np.testing.assert_allclose(e[inside], e_full[inside], rtol=1e-6)
         assert np.all(e[~inside] == 0)
         assert np.all(frame[~inside] == dark_dn)
