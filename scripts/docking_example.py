@@ -1,16 +1,17 @@
 """A docking approach closed on the simulated sensor's measurements (docs/interface.md).
 
     .venv/bin/python scripts/docking_example.py [--server tcp://127.0.0.1:5555]
-        [--frames drawn|rendered] [--start 100] [--end 2] [--out docking-out]
+        [--frames drawn|rendered] [--start 100] [--end 1] [--out docking-out]
 
 The chaser starts on the target's V-bar, ``--start`` metres behind it, and flies the
 Clohessy-Wiltshire relative dynamics of a circular low Earth orbit (mean motion 0.00113
 rad/s) in the target's Hill frame (x radial, y along-track, z cross-track). Its sensor looks
 along +y at the target's docking face. A guidance law closes it on the sensor's Track
-solutions alone: the closing speed commanded in proportion to the measured range (a 10%
-per second exponential approach, at most 1 m/s), the lateral offset and its rate by a PD
-law, accelerations limited to 0.05 m/s^2 per axis; the velocity comes from an alpha-beta
-filter on the measured positions. It ends at ``--end`` metres (the capture range) or after
+solutions alone: the closing speed commanded from the measured range (0.05 m/s plus 4% of
+the range per second, at most 1 m/s: it brakes to 0.09 m/s at 1 m), the lateral offset and
+its rate by a PD law, accelerations limited to 0.05 m/s^2 per axis; the velocity comes from
+an alpha-beta filter on the measured positions. It ends at ``--end`` metres from the
+target's origin (1 m, the near end of the sensor's range: contact for the ports) or after
 ``--max-time`` seconds.
 
 Without ``--server`` the sensor is served in this process (``SensorService``, the same
@@ -31,6 +32,8 @@ import numpy as np
 N_LEO = 0.00113  # mean motion, rad/s (a ~92 min orbit)
 PERIOD_S = 0.1  # the sensor's Track cycle
 A_MAX = 0.05  # m/s^2 per axis
+#: the closing speed commanded at range d: min(V_MAX, V_CONTACT + K_BRAKE d)
+V_MAX, V_CONTACT, K_BRAKE = 1.0, 0.05, 0.04  # m/s, m/s, 1/s
 #: sensor axes in the Hill frame: +X (boresight) along +y, +Y along +z, +Z along +x
 R_SENSOR_HILL = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 
@@ -71,12 +74,12 @@ def measured_position(est):
 
 
 def guidance(r_est, v_est, n=N_LEO):
-    """The acceleration command: close along y at 10% of the range per second (at most 1
-    m/s), hold x and z on the approach axis by PD, the Clohessy-Wiltshire accelerations
-    of the estimated state cancelled (so the radial coupling 2 n v_y leaves no offset),
-    limited to A_MAX per axis."""
+    """The acceleration command: close along y at V_CONTACT plus K_BRAKE of the range per
+    second (at most V_MAX: 1 m/s down to 24 m, 0.09 m/s at 1 m), hold x and z on the
+    approach axis by PD, the Clohessy-Wiltshire accelerations of the estimated state
+    cancelled (so the radial coupling 2 n v_y leaves no offset), limited to A_MAX per axis."""
     rng = float(np.linalg.norm(r_est))
-    v_close = min(0.1 * rng, 1.0)
+    v_close = min(V_CONTACT + K_BRAKE * rng, V_MAX)
     cw = np.array([3 * n * n * r_est[0] + 2 * n * v_est[1], -2 * n * v_est[0], -n * n * r_est[2]])
     a = np.array(
         [
@@ -88,7 +91,7 @@ def guidance(r_est, v_est, n=N_LEO):
     return np.clip(a - cw, -A_MAX, A_MAX)
 
 
-def fly(step, *, start=100.0, end=2.0, max_time=120.0, seed=0):
+def fly(step, *, start=100.0, end=1.0, max_time=240.0, seed=0):
     """Fly the approach with ``step(pose=..., commands=...)`` (a SensorClient's, or the
     in-process equivalent); return the per-cycle rows."""
     from avgsim.pipeline import messages as msg
@@ -178,8 +181,8 @@ def main(argv=None):
     p.add_argument("--server", help="an avgsim serve endpoint (default: in this process)")
     p.add_argument("--frames", choices=("drawn", "rendered"), default="drawn")
     p.add_argument("--start", type=float, default=100.0)
-    p.add_argument("--end", type=float, default=2.0)
-    p.add_argument("--max-time", type=float, default=120.0)
+    p.add_argument("--end", type=float, default=1.0)
+    p.add_argument("--max-time", type=float, default=240.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="docking-out")
     args = p.parse_args(argv)

@@ -214,8 +214,8 @@ def test_the_docking_example_dynamics_are_clohessy_wiltshire():
 
 def test_the_docking_example_closes_on_the_sensors_measurements(tmp_path):
     """A short approach (10 to 4 m, drawn spots, in process): it reaches the end range,
-    closing on the axis, every second cycle has a Track solution, and the solutions' range error at
-    their pairs' epochs is millimetres."""
+    closing on the axis at the braking law's speed, every second cycle has a Track solution,
+    and the solutions' range error at their pairs' epochs is millimetres."""
     import csv
 
     d = _docking()
@@ -228,6 +228,8 @@ def test_the_docking_example_closes_on_the_sensors_measurements(tmp_path):
     first = rows[0]
     lateral = [np.hypot(float(r["r_x_m"]), float(r["r_z_m"])) for r in (first, last)]
     assert lateral[1] < 0.25 * lateral[0]  # the PD law brings it to the axis (0.36 m at start)
+    # and it brakes: the closing speed at 4 m is the law's, 0.05 + 0.04 * 4 m/s
+    assert float(last["v_y_m_s"]) == pytest.approx(d.V_CONTACT + d.K_BRAKE * 4.0, rel=0.15)
     est = np.array([float(r["range_est_m"]) for r in rows])
     epoch = np.array([float(r["range_epoch_m"]) for r in rows])
     ok = np.isfinite(est)
