@@ -902,16 +902,33 @@ def serve_command(
     ] = "rendered",
     seed: Annotated[int, typer.Option(help=_help("seed"))] = _default("seed"),
     sensor: SensorOption = None,
+    paced: Annotated[
+        str | None,
+        typer.Option(
+            metavar="HOST:PORT[,HOST:PORT]",
+            help="Paced instead of lockstep: the sensor on its own clock, CCSDS space packets "
+            "over UDP bound to HOST:PORT; telemetry to the second address if given, else to "
+            "the last sender (docs/interface.md, Paced).",
+        ),
+    ] = None,
 ):
     """Serve the simulated sensor to GN&C simulations (docs/interface.md): lockstep over
     ZeroMQ REQ/REP, each request the truth of the next exposure and AVGS command packets,
-    each reply the sensor's response packets. Runs until SIGINT or SIGTERM."""
+    each reply the sensor's response packets; or, with --paced, on the sensor's own clock
+    over UDP. Runs until SIGINT or SIGTERM."""
     import threading
 
     from avgsim.serve import SensorService, ServeError, serve
 
     cfg = _config_from(ctx, config, {"seed": seed})
     desc = _sensor("serve", sensor)
+    if paced is not None:
+        from avgsim.paced import parse_addresses
+
+        try:
+            paced_bind, paced_to = parse_addresses(paced)
+        except ValueError as e:
+            _fail(f"serve: {e}")
     try:
         service = SensorService(desc, cfg, frames=frames)
     except ServeError as e:
@@ -927,10 +944,20 @@ def serve_command(
         )
 
     try:
+        if paced is not None:
+            from avgsim.paced import serve_paced
+
+            hk = serve_paced(service, paced_bind, telemetry_to=paced_to, stop=stop, on_bound=bound)
+            typer.echo(
+                f"avgsim serve: stopped after {hk.exposures} exposures, {hk.commands} commands, "
+                f"{hk.overruns} overruns, {hk.rejected} datagrams rejected",
+                err=True,
+            )
+            return
         serve(service, bind, stop=stop, on_bound=bound)
     except Exception as e:  # a bind that fails: the address in use, a bad endpoint
-        if type(e).__module__.startswith("zmq"):
-            _fail(f"serve: cannot serve on {bind}: {e}")
+        if type(e).__module__.startswith("zmq") or (paced and isinstance(e, OSError)):
+            _fail(f"serve: cannot serve on {paced or bind}: {e}")
         raise
     finally:
         for sg, h in old.items():

@@ -16,6 +16,7 @@ Modes and rates (docs/flight-sensor.md): Spot, Acquisition, Segment and Diagnost
 and it falls back to Acquisition on the cycle after neither target is found.
 """
 
+import math
 import zlib
 from dataclasses import dataclass
 from enum import StrEnum
@@ -217,8 +218,17 @@ class Sensor:
 
     @property
     def time(self):
-        """Simulated time, s."""
+        """Simulated time, s: it advances by each imaging period. A host that runs the
+        sensor on a clock of its own (``avgsim serve --paced``) sets it: the time of the
+        next exposure, and of the responses made until then."""
         return self._time
+
+    @time.setter
+    def time(self, t):
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"Sensor.time: {t!r} is not a finite time in seconds")
+        self._time = t
 
     @property
     def iload(self):

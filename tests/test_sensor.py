@@ -493,3 +493,21 @@ def test_monte_carlo_faulted_frames_give_no_confident_wrong_pose():
         sequences_confident += reached
     assert confident_wrong == 0
     assert sequences_confident >= 60, sequences_confident
+
+
+def test_a_host_sets_the_sensors_clock_and_its_responses_follow():
+    """Sensor.time can be set by a host that runs the sensor on its own clock (the paced
+    server): the next Ack and the next ImagingRequest carry the time set, and a time that
+    is not finite is refused and leaves the clock as it was."""
+    from avgsim.pipeline import messages as msg
+    from avgsim.pipeline.iload import default_iload
+    from avgsim.pipeline.sensor import Sensor
+
+    s = Sensor(default_iload())
+    s.time = 12.3
+    ack = s.command(msg.encode(msg.AcquisitionCommand(range_estimate=20.0)))
+    assert ack.time == 12.3 and s.request().time == 12.3
+    for bad in (float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="finite"):
+            s.time = bad
+    assert s.time == 12.3
