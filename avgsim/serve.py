@@ -16,6 +16,7 @@ it behind a REP socket.
 """
 
 import json
+import logging
 import math
 import time
 
@@ -24,6 +25,8 @@ import numpy as np
 from avgsim.pipeline import messages as msg
 
 __all__ = ["OPS", "PROTOCOL", "SensorService", "ServeError", "serve"]
+
+_log = logging.getLogger("avgsim.serve")
 
 #: The protocol's name and version, in every reply to ``info``.
 PROTOCOL = "avgsim-serve/1"
@@ -60,7 +63,7 @@ class SensorService:
         if frames not in ("rendered", "drawn"):
             raise ServeError(f"SensorService(): frames is {frames!r}; expected rendered or drawn")
         self.description = sensor or default_sensor()
-        self.config = config or ApproachConfig()
+        self.config = (config or ApproachConfig()).validated("SensorService()")
         self.frames = frames
         self.sensor = Sensor(self.description.iload)
         self._trajectory = None
@@ -82,13 +85,17 @@ class SensorService:
                 self.description.iload, self._truth, seed=self.config.seed, roi_noise_only=True
             )
         self.requests = 0
+        self.failures = 0  # requests that failed inside the step (not bad requests)
 
     # -- the protocol -----------------------------------------------------------------------
 
     def handle(self, frames):
         """Carry out one request (a list of byte frames); return the reply's frames. Never
-        raises on bad input: a request that cannot be carried out gets ``{"ok": false,
-        "error": ...}`` and changes nothing."""
+        raises: a request that cannot be carried out gets ``{"ok": false, "error": ...}``
+        and changes nothing; one that fails inside its step (the frame source or the flight
+        software raising) gets the same with the exception named, is logged (the
+        ``avgsim.serve`` logger) and counted in ``failures``: the commands it carried were
+        handled, its exposure not made, and the service goes on."""
         self.requests += 1
         try:
             header, packets = self._parse(frames)
@@ -97,6 +104,11 @@ class SensorService:
             return self._step(header, packets)
         except ServeError as e:
             return [_json({"ok": False, "error": str(e)})]
+        except Exception as e:  # a failure of the frames or the sensor: said, and served on
+            self.failures += 1
+            _log.exception("serve: request %d failed", self.requests)
+            error = f"serve: the step failed: {type(e).__name__}: {e}"
+            return [_json({"ok": False, "error": error})]
 
     def info(self):
         """What this server is: protocol, sensor, ILOAD, frames, scene and versions."""

@@ -115,9 +115,9 @@ class ApproachConfig:
     )
     spot_batch_spp: int = _f(
         SPOT_BATCH_SPP,
-        "Rays per pixel per adaptive batch over a spot, four batches at least (approach and "
-        "serve frames)",
-        low=1,
+        "Rays per pixel per adaptive batch over a spot, four batches at least, an even number "
+        "(the batches share pupil points in antithetic pairs; approach and serve frames)",
+        low=2,
         high=4096,
     )
     host_reacquire_cycles: int = _f(
@@ -150,6 +150,12 @@ class ApproachConfig:
         out = []
         for f in dataclasses.fields(self):
             out += _check(f, getattr(self, f.name))
+        b = self.spot_batch_spp
+        if isinstance(b, int) and not isinstance(b, bool) and b >= 2 and b % 2:
+            out.append(
+                f"spot_batch_spp is {b}; expected an even number (the adaptive batches' rays "
+                f"share pupil points in antithetic pairs)"
+            )
         return out
 
     def validated(self, where="ApproachConfig"):

@@ -80,6 +80,12 @@ def test_validated_refuses_values_set_in_code():
         ApproachConfig(seed=1.0).validated()
     with pytest.raises(ConfigError, match="duration is nan"):
         ApproachConfig(duration=math.nan).validated()
+    # the adaptive batches share pupil points in antithetic pairs: an even count, 2 or more
+    with pytest.raises(ConfigError, match="spot_batch_spp is 1; expected at least 2"):
+        ApproachConfig(spot_batch_spp=1).validated()
+    with pytest.raises(ConfigError, match="spot_batch_spp is 7; expected an even number"):
+        ApproachConfig(spot_batch_spp=7).validated()
+    assert ApproachConfig(spot_batch_spp=2).validated().spot_batch_spp == 2
 
 
 @pytest.mark.parametrize("phase", [0.0, 30.0, 90.0, 150.0])

@@ -125,6 +125,39 @@ def test_bad_requests_get_named_errors_and_the_server_goes_on():
             assert client.info()["ok"]  # the client goes on after a refusal
 
 
+def test_a_step_that_fails_inside_is_an_error_reply_and_the_server_goes_on(caplog):
+    """A frame source that raises (a render that fails) gets an error reply naming the
+    exception, logged and counted; the server is still there, and the next step images."""
+    service = SensorService(DRAWN, ApproachConfig(), frames="drawn")
+    drawn, calls = service._source, []
+
+    def flaky(request):
+        calls.append(request.time)
+        if len(calls) == 2:
+            raise RuntimeError("the renderer ran out of memory")
+        return drawn(request)
+
+    service._source = flaky
+    pose = TRAJECTORY(TRAJECTORY.start)
+    with Server(service) as server, SensorClient(server.endpoint, timeout_s=10) as client:
+        client.step(commands=[msg.AcquisitionCommand(range_estimate=60.0)])
+        first = client.step(pose=pose)
+        with pytest.raises(ClientError, match="step failed: RuntimeError: the renderer ran out"):
+            client.step(pose=pose)
+        again = client.step(pose=pose)
+        assert first.imaged and again.imaged
+        assert again.imaged["time_s"] == pytest.approx(first.time_s)  # the failed one not made
+    assert service.failures == 1 and len(calls) == 3
+    assert "request 3 failed" in caplog.text
+
+
+def test_a_service_refuses_a_configuration_with_problems():
+    from avgsim.calibration.config import ConfigError
+
+    with pytest.raises(ConfigError, match="spot_batch_spp is 3; expected an even number"):
+        SensorService(DRAWN, ApproachConfig(spot_batch_spp=3), frames="drawn")
+
+
 def test_a_client_without_a_server_times_out_and_can_go_on():
     ctx = zmq.Context.instance()
     s = ctx.socket(zmq.REP)
