@@ -64,36 +64,67 @@ def run(service, cycles, tr):
     return np.array(rows), np.array(errors)
 
 
+#: name, frames, configuration changes from the demo's
+CASES = [
+    ("rendered, the demo's quality", "rendered", {}),
+    (
+        "rendered, fast (spp 1, spots to 10% in batches of 16, no sun)",
+        "rendered",
+        {"spp": 1, "spot_rel_error": 0.1, "spot_batch_spp": 16, "sun": False},
+    ),
+    ("drawn spots", "drawn", {}),
+]
+
+
+def case(index, cycles):
+    """One quality's rows, in this process: (median, p99) of each column and the range
+    error."""
+    _, frames, changes = CASES[index]
+    desc = default_sensor()
+    if frames == "drawn":  # drawn spots want the OCT made for them
+        desc = desc.replace(iload=spot_iload())
+    service = SensorService(desc, ApproachConfig().replace(**changes), frames=frames)
+    a, err = run(service, cycles, approach(40.0, 10.0, 8.0, seed=1))
+    return {
+        "n": len(a),
+        "median": np.median(a, axis=0).tolist(),
+        "p99": np.percentile(a, 99, axis=0).tolist(),
+        "error_mm": float(np.median(err)),
+        "reports": len(err),
+    }
+
+
 def main(argv=None):
+    import json
+    import subprocess
+    import sys
+
     p = argparse.ArgumentParser()
     p.add_argument("--cycles", type=int, default=30)
+    p.add_argument("--case", type=int, help=argparse.SUPPRESS)  # one case, as JSON
     args = p.parse_args(argv)
-    tr = approach(40.0, 10.0, 8.0, seed=1)
-    demo = ApproachConfig()
-    fast = demo.replace(spp=1, spot_rel_error=0.1, spot_batch_spp=16, sun=False)
-    cases = [
-        ("rendered, the demo's quality", SensorService(default_sensor(), demo)),
-        (
-            "rendered, fast (spp 1, spots to 10% in batches of 16, no sun)",
-            SensorService(default_sensor(), fast),
-        ),
-        (
-            "drawn spots",
-            SensorService(default_sensor().replace(iload=spot_iload()), demo, frames="drawn"),
-        ),
-    ]
+    if args.case is not None:
+        print(json.dumps(case(args.case, args.cycles)))
+        return
     print(
         "| quality | requests | request median / p99 (ms) | render + compose | flight software "
         "| transport and packets | real-time factor | range error, median (mm) |"
     )
     print("|---|---|---|---|---|---|---|---|")
-    for name, service in cases:
-        a, err = run(service, args.cycles, tr)
-        med, p99 = np.median(a, axis=0), np.percentile(a, 99, axis=0)
+    for k, (name, _, _) in enumerate(CASES):
+        # Each quality in a process of its own: Dr.Jit traces a virtual call (a BSDF, an
+        # emitter) over every live instance of its kind, so one service's scenes alive
+        # beside another's make the other's launches slower (110 against 76 ms measured).
+        out = subprocess.run(
+            [sys.executable, __file__, "--case", str(k), "--cycles", str(args.cycles)],
+            check=True, capture_output=True, text=True,
+        )  # fmt: skip
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        med, p99 = r["median"], r["p99"]
         print(
-            f"| {name} | {len(a)} | {med[0]:.1f} / {p99[0]:.1f} | {med[1]:.1f} / {p99[1]:.1f} "
+            f"| {name} | {r['n']} | {med[0]:.1f} / {p99[0]:.1f} | {med[1]:.1f} / {p99[1]:.1f} "
             f"| {med[2]:.1f} / {p99[2]:.1f} | {med[3]:.2f} / {p99[3]:.2f} "
-            f"| {PERIOD_MS / med[0]:.2f} | {np.median(err):.1f} ({len(err)} reports) |"
+            f"| {PERIOD_MS / med[0]:.2f} | {r['error_mm']:.1f} ({r['reports']} reports) |"
         )
 
 
