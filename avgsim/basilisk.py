@@ -305,6 +305,7 @@ class SensorAdapter:
         self.errors = []  # ErrorResponses the sensor sent
         self.truth = None  # (R_sensor_target, t_sensor) of the latest step
         self._next_s = None  # simulation time of the next exposure
+        self._last_imaged_s = None  # simulation time of the latest step that imaged
         self._acquiring = 0
         self._started = False
 
@@ -336,19 +337,27 @@ class SensorAdapter:
         self.steps += 1
         self.mode = reply.mode
         self._acquiring = self._acquiring + 1 if reply.mode == "acquisition" else 0
+        pair_epoch = None
         if reply.imaged is None:
             self._next_s = None  # the next call
-            offset = None
         else:
             exposed = float(reply.imaged["time_s"])
-            offset = time_s - exposed  # simulation time minus the sensor's
-            self._next_s = time_s + (float(reply.time_s) - exposed)
+            period = float(reply.time_s) - exposed
+            # the next exposure on the grid of the one that was due (a task whose period
+            # does not divide the sensor's then steps it on the first call at or after
+            # each), or one period on if the calls have fallen behind the grid
+            due = time_s if self._next_s is None else self._next_s
+            self._next_s = due + period if due + period > time_s + 1e-6 else time_s + period
+            # a Track report averages its pair: this step's exposure and the one before
+            before = time_s if self._last_imaged_s is None else self._last_imaged_s
+            pair_epoch = 0.5 * (before + time_s)
+            self._last_imaged_s = time_s
         solution = None
         for r in reply.responses:
             if isinstance(r, msg.ErrorResponse):
                 self.errors.append(r)
-            elif isinstance(r, msg.TrackResponse) and offset is not None:
-                solution = _track_solution(r, offset, reply.mode)
+            elif isinstance(r, msg.TrackResponse) and pair_epoch is not None:
+                solution = _track_solution(r, pair_epoch, reply.mode)
             elif isinstance(r, msg.AcquisitionResponse):
                 solution = Solution(False, time_s, float(r.time), reply.mode)
         if solution is None and reply.mode not in ("track", "acquisition"):
@@ -358,10 +367,11 @@ class SensorAdapter:
         return solution
 
 
-def _track_solution(track, offset, mode):
+def _track_solution(track, epoch, mode):
+    """The Solution of a TrackResponse, at ``epoch`` (simulation time: the middle of the
+    two steps whose exposures it averages)."""
     from avgsim.pipeline.azel import v_sensor_from_azel
 
-    epoch = float(track.time) - 0.5 * TRACK_CYCLE_S + offset
     chosen = select_target(track)
     if chosen is None:
         return Solution(False, epoch, float(track.time), mode)

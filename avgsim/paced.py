@@ -428,6 +428,8 @@ class PacedServer:
             )
         if not (math.isfinite(housekeeping_s) and housekeeping_s > 0):
             raise ValueError(f"PacedServer(): housekeeping_s is {housekeeping_s}; expected > 0")
+        if not (math.isfinite(poll_s) and poll_s > 0):
+            raise ValueError(f"PacedServer(): poll_s is {poll_s}; expected seconds > 0")
         self.service = service
         self.stop = stop if stop is not None else threading.Event()
         self._clock = clock or _time.monotonic
@@ -600,11 +602,12 @@ class PacedServer:
         packet the sensor cannot decode gets the sensor's own ErrorResponse)."""
         self.commands += 1
         self._hold_sensor_clock(now)
-        try:
-            frames = self.service.handle([b'{"op": "step"}', packet.data])
-        except Exception as e:  # the sensor refuses bad commands itself; anything else
-            why = f"command at t={now:.3f} s: {type(e).__name__}: {e}"
-            self._event(Event.STEP_FAILED, why, now)
+        # the sensor refuses bad commands itself (its ErrorResponse); a failure inside it is
+        # the service's error reply (SensorService.handle never raises), sent as an event
+        frames = self.service.handle([b'{"op": "step"}', packet.data])
+        head = json.loads(frames[0])
+        if not head.get("ok"):
+            self._event(Event.STEP_FAILED, f"command at t={now:.3f} s: {head.get('error')}", now)
             return
         for response in frames[1:]:
             self._send(APID_AVGS, now, response)

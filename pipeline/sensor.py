@@ -228,6 +228,8 @@ class Sensor:
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"Sensor.time: {t!r} is not a finite time in seconds")
+        if t != self._time:
+            self._request = None  # the next exposure's request carries its time
         self._time = t
 
     @property

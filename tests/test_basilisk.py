@@ -214,6 +214,33 @@ def test_the_adapter_steps_the_sensor_on_its_own_clock():
         assert np.degrees(angle) < 0.2
 
 
+@pytest.mark.parametrize("dt", [0.03, 0.04, 0.07])
+def test_a_task_whose_period_does_not_divide_the_cycle_keeps_the_sensors_rate(dt):
+    """A task at a period that does not divide 0.1 s: the sensor is stepped on the first
+    call at or after each exposure of its own grid (0.1 s in Track), so over 4 s it images
+    at 10 Hz on average (not once per rounded-up gap), and each Track solution is tagged
+    at the middle of the two calls whose exposures it averages."""
+    chaser, target, sm, tm = _v_bar_scene(np.eye(3))
+    adapter = bsk.SensorAdapter(bsk.in_process_client("drawn"), sm, tm)
+    stepped, reports = [], []
+    for k in range(round(4.0 / dt) + 1):
+        t = k * dt
+        due = adapter.due(t)
+        s = adapter.update(t, chaser, target)
+        if due:
+            stepped.append(t)
+        if s is not None and s.valid:
+            reports.append((t, s))
+    track = [t for t in stepped if t >= 1.0]  # in Track by then
+    rate = (len(track) - 1) / (track[-1] - track[0])
+    assert rate == pytest.approx(10.0, rel=0.05)
+    assert np.diff(track).max() < 0.1 + dt + 1e-9  # never more than one task period late
+    assert len(reports) >= 12
+    for t, s in reports:
+        before = max(x for x in stepped if x < t - 1e-9)
+        assert s.time_s == pytest.approx(0.5 * (before + t), abs=1e-9)
+
+
 def test_the_adapter_does_not_image_a_target_behind_the_sensor():
     """The chaser ahead of the target (its sensor looking away): each call only commands
     (no exposure, the sensor's clock still), and nothing valid is reported."""

@@ -298,8 +298,34 @@ def test_bad_packets_get_named_errors_and_the_server_goes_on():
         assert len(events) == 1 and events[0].message.event == Event.STEP_FAILED
         assert "RuntimeError: the renderer fell over" in events[0].message.text
         assert len([tm for tm in responses(tms) if tm.time > events[0].time]) >= 2
+        # a command that fails inside the flight software is an event too
+        sensor = server.service.sensor
+        command = sensor.command
+
+        def broken(packet):
+            sensor.command = command
+            raise RuntimeError("the flight software fell over")
+
+        sensor.command = broken
+        client.command(msg.AcquisitionCommand(range_estimate=40.0))
+        tm = collect(client, lambda got: got[-1].kind == "event")[-1]
+        assert tm.message.event == Event.STEP_FAILED and "command at" in tm.message.text
+        assert "RuntimeError: the flight software fell over" in tm.message.text
     assert [e[1] for e in server.events] == [e for _, e, _ in bad] + [
-        Event.STALE_STATE, Event.STEP_FAILED]  # fmt: skip
+        Event.STALE_STATE, Event.STEP_FAILED, Event.STEP_FAILED]  # fmt: skip
+
+
+def test_the_server_refuses_settings_it_cannot_run_with():
+    """A poll or housekeeping interval that is not a positive number of seconds would spin
+    the loop or stop it: refused when the server is made."""
+    service = SensorService(DRAWN, ApproachConfig(seed=3), frames="drawn")
+    for kw, text in (
+        ({"poll_s": 0.0}, "poll_s is 0.0"),
+        ({"poll_s": float("nan")}, "poll_s is nan"),
+        ({"housekeeping_s": -1.0}, "housekeeping_s is -1.0"),
+    ):
+        with pytest.raises(ValueError, match=text):
+            PacedServer(service, **kw)
 
 
 def test_a_peer_that_goes_away_does_not_stop_the_server():

@@ -507,7 +507,9 @@ def test_a_host_sets_the_sensors_clock_and_its_responses_follow():
     s.time = 12.3
     ack = s.command(msg.encode(msg.AcquisitionCommand(range_estimate=20.0)))
     assert ack.time == 12.3 and s.request().time == 12.3
+    s.time = 12.5  # a request made before the clock moved is made again
+    assert s.request().time == 12.5
     for bad in (float("nan"), float("inf")):
         with pytest.raises(ValueError, match="finite"):
             s.time = bad
-    assert s.time == 12.3
+    assert s.time == 12.5
