@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from avgsim.client import in_process_client
+
 __all__ = [
     "TRACK_CYCLE_S",
     "Mount",
@@ -245,23 +247,6 @@ def navatt_fields(solution, sensor_mount):
 
 
 # -- the sensor on a simulation's clock (no Basilisk) --------------------------------------------
-
-
-def in_process_client(frames="drawn", seed=None):
-    """A ``LocalClient`` on a ``SensorService`` in this process: the default sensor, the
-    default scene; ``frames="drawn"`` (Gaussian spots, with the OCT made for them) or
-    ``"rendered"`` (Mitsuba)."""
-    from avgsim.calibration.config import ApproachConfig
-    from avgsim.calibration.description import default_sensor
-    from avgsim.client import LocalClient
-    from avgsim.pipeline.iload import spot_iload
-    from avgsim.serve import SensorService
-
-    desc = default_sensor()
-    if frames == "drawn":
-        desc = desc.replace(iload=spot_iload())
-    config = ApproachConfig() if seed is None else ApproachConfig(seed=seed)
-    return LocalClient(SensorService(desc, config, frames=frames))
 
 
 class SensorAdapter:

@@ -17,7 +17,7 @@ import numpy as np
 
 from avgsim.pipeline import messages as msg
 
-__all__ = ["ClientError", "LocalClient", "SensorClient", "StepReply"]
+__all__ = ["ClientError", "LocalClient", "SensorClient", "StepReply", "in_process_client"]
 
 
 class ClientError(RuntimeError):
@@ -144,3 +144,16 @@ def _reply(frames, address):
     if not head.get("ok"):
         raise ClientError(f"SensorClient: the server refused the request: {head.get('error')}")
     return head, frames[1:]
+
+
+def in_process_client(frames="drawn", seed=None, config=None):
+    """A ``LocalClient`` on a ``SensorService`` in this process: the default sensor and
+    ``config`` (default: the demo's scene, with ``seed`` if given); ``frames="drawn"``
+    (Gaussian spots, flown with the OCT made for them) or ``"rendered"`` (Mitsuba)."""
+    from avgsim.calibration.config import ApproachConfig
+    from avgsim.serve import SensorService
+
+    config = config or ApproachConfig()
+    if seed is not None:
+        config = config.replace(seed=seed)
+    return LocalClient(SensorService(None, config, frames=frames))

@@ -627,7 +627,7 @@ class PacedServer:
         values = np.array(STATE.unpack(packet.data))
         R, t = values[:9].reshape(3, 3).tolist(), values[9:].tolist()
         try:
-            self.service._pose_of({"pose": {"R_sensor_target": R, "t_sensor": t}})
+            self.service.pose_of({"pose": {"R_sensor_target": R, "t_sensor": t}})
         except ServeError as e:
             self._reject(PacedError(Event.STATE, str(e)), addr, now)
             return

@@ -52,7 +52,8 @@ class SensorService:
         request's ``time`` refers to; default the demo's.
     frames : str
         ``"rendered"`` (Mitsuba, the description's camera and imager) or ``"drawn"``
-        (Gaussian spots at the reflectors' projections: the flight logic without radiometry).
+        (Gaussian spots at the reflectors' projections: the flight logic without radiometry;
+        the sensor then flies the drawn-spot OCT, ``spot_iload``'s, with its own targets).
     """
 
     def __init__(self, sensor=None, config=None, *, frames="rendered"):
@@ -63,6 +64,8 @@ class SensorService:
         if frames not in ("rendered", "drawn"):
             raise ServeError(f"SensorService(): frames is {frames!r}; expected rendered or drawn")
         self.description = sensor or default_sensor()
+        if frames == "drawn":
+            self.description = self.description.replace(iload=_drawn_iload(self.description.iload))
         self.config = (config or ApproachConfig()).validated("SensorService()")
         self.frames = frames
         self.sensor = Sensor(self.description.iload)
@@ -149,7 +152,7 @@ class SensorService:
         return {**header, "op": op}, [bytes(f) for f in frames[1:]]
 
     def _step(self, header, packets):
-        pose = self._pose_of(header)
+        pose = self.pose_of(header)
         t0 = time.perf_counter()
         responses = [self.sensor.command(p) for p in packets]
         timing = {"render_compose_ms": 0.0, "flight_software_ms": 0.0}
@@ -184,7 +187,7 @@ class SensorService:
         }
         return [_json(reply), *(msg.encode(r) for r in responses)]
 
-    def _pose_of(self, header):
+    def pose_of(self, header):
         """The truth of the next exposure: ``pose`` (R_sensor_target, t_sensor) or ``time``
         into the configuration's trajectory; None if the request gives neither."""
         if "pose" in header and "time" in header:
@@ -241,6 +244,24 @@ class SensorService:
 
     def _truth(self, t):
         return self._pose
+
+
+def _drawn_iload(iload):
+    """The ILOAD a sensor flies on drawn spots: ``spot_iload``'s (an OCT whose size gates
+    and thresholds suit spots of one total and width at every range), for the shipped
+    target set of ``iload``'s targets (OE-like or DART), else with ``iload``'s own Target
+    Matrices. A sensor's own OCT expects its rendered spots and may refuse drawn ones (the
+    DART-like sensor never left Acquisition on them)."""
+    from avgsim.pipeline.iload import spot_iload
+
+    for target_set in ("oe", "dart"):
+        drawn = spot_iload(target_set)
+        if (iload.srt.name, iload.lrt.name) == (drawn.srt.name, drawn.lrt.name):
+            return drawn
+    drawn = spot_iload()
+    return drawn.replace(
+        name=f"{drawn.name}, the targets of {iload.name!r}", srt=iload.srt, lrt=iload.lrt
+    )
 
 
 def _json(obj):

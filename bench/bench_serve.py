@@ -20,11 +20,9 @@ import numpy as np
 
 from avgsim.calibration import approach
 from avgsim.calibration.config import ApproachConfig
-from avgsim.calibration.description import default_sensor
-from avgsim.client import SensorClient
+from avgsim.client import SensorClient, in_process_client
 from avgsim.pipeline import messages as msg
-from avgsim.pipeline.iload import spot_iload
-from avgsim.serve import SensorService, serve
+from avgsim.serve import serve
 
 PERIOD_MS = 100.0
 
@@ -80,10 +78,7 @@ def case(index, cycles):
     """One quality's rows, in this process: (median, p99) of each column and the range
     error."""
     _, frames, changes = CASES[index]
-    desc = default_sensor()
-    if frames == "drawn":  # drawn spots want the OCT made for them
-        desc = desc.replace(iload=spot_iload())
-    service = SensorService(desc, ApproachConfig().replace(**changes), frames=frames)
+    service = in_process_client(frames, config=ApproachConfig().replace(**changes)).service
     a, err = run(service, cycles, approach(40.0, 10.0, 8.0, seed=1))
     return {
         "n": len(a),

@@ -195,7 +195,9 @@ def main(argv=None):
         )
         client.close()
     else:
-        rows = fly(_in_process(args.frames).step, start=args.start, end=args.end,
+        from avgsim.client import in_process_client
+
+        rows = fly(in_process_client(args.frames).step, start=args.start, end=args.end,
                    max_time=args.max_time, seed=args.seed)  # fmt: skip
     write(rows, args.out)
     last = rows[-1]
@@ -209,20 +211,6 @@ def main(argv=None):
     }
     print(json.dumps(summary))
     return 0 if last["range_m"] <= args.end + 0.2 else 1
-
-
-def _in_process(frames):
-    """A client of a SensorService in this process (the same protocol, no socket)."""
-    from avgsim.calibration.config import ApproachConfig
-    from avgsim.calibration.description import default_sensor
-    from avgsim.client import LocalClient
-    from avgsim.pipeline.iload import spot_iload
-    from avgsim.serve import SensorService
-
-    desc = default_sensor()
-    if frames == "drawn":  # drawn spots want the OCT made for them
-        desc = desc.replace(iload=spot_iload())
-    return LocalClient(SensorService(desc, ApproachConfig(), frames=frames))
 
 
 if __name__ == "__main__":

@@ -269,3 +269,26 @@ def test_the_docking_example_closes_on_the_sensors_measurements(tmp_path):
     assert ok.sum() >= 0.45 * len(rows)
     assert np.sqrt(np.mean((est - epoch)[ok] ** 2)) < 0.01
     assert (tmp_path / "docking.png").is_file()
+
+
+def test_drawn_frames_fly_the_drawn_spot_oct_with_the_sensors_own_targets():
+    """Drawn spots have one total and width at every range, which a sensor's own OCT (made
+    for its rendered spots) refuses: a drawn service flies spot_iload's OCT with the
+    description's Target Matrices. The DART-like sensor, whose shipped ILOAD never left
+    Acquisition on drawn spots, then tracks a still target at 30 m to a centimetre."""
+    from avgsim.calibration.description import shipped_sensor
+    from avgsim.client import LocalClient
+
+    dart = shipped_sensor("dart")
+    service = SensorService(dart, ApproachConfig(), frames="drawn")
+    il = service.sensor.iload
+    assert il.oct == spot_iload().oct and il.srt.name == "dart_srt" and il.lrt.name == "dart_lrt"
+    client = LocalClient(service)
+    client.step(commands=[msg.AcquisitionCommand(range_estimate=30.0)])
+    t = np.array([30.0, 0.3, -0.2])
+    tracks = []
+    for _ in range(12):
+        tracks += [r for r in client.step(pose=(np.eye(3), t)).responses
+                   if isinstance(r, msg.TrackResponse)]  # fmt: skip
+    assert service.sensor.mode == "track" and tracks
+    assert tracks[-1].lrt.range == pytest.approx(np.linalg.norm(t), abs=0.01)
