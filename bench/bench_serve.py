@@ -18,11 +18,11 @@ import time
 
 import numpy as np
 
-from avgsim.calibration import approach
-from avgsim.calibration.config import ApproachConfig
-from avgsim.client import SensorClient, in_process_client
+from avgsim.interfaces.client import SensorClient, in_process_client
+from avgsim.interfaces.serve import serve
 from avgsim.pipeline import messages as msg
-from avgsim.serve import serve
+from avgsim.sim import approach
+from avgsim.sim.config import ApproachConfig
 
 PERIOD_MS = 100.0
 

@@ -1,6 +1,9 @@
-"""Studies that run the flight sensor against rendered frames: the closed-loop approach
-(the main job) and, on the same pieces, OCT fitting, tilt limits and distortion fits."""
+"""What fits and studies on top of the simulated sensor (``avgsim.sim``): the closed-loop
+approach run with its table, bound and summary (the main job), the sweep engine and its
+tasks, OCT generation, tilt limits, lens and corner-cube distortion, the link budget, the
+fault campaign and the calibration campaign (docs/architecture.md)."""
 
+from avgsim.calibration.approach import COLUMNS, ApproachResult, run_approach
 from avgsim.calibration.link_budget import (
     LensDesign,
     LinkBudget,
@@ -11,21 +14,14 @@ from avgsim.calibration.link_budget import (
     throughput,
     transition_range,
 )
-from avgsim.calibration.loop import COLUMNS, ApproachResult, HostModel, run_approach
-from avgsim.calibration.trajectory import Trajectory, TrajectoryError, approach, load_trajectory
 
 __all__ = [
     "COLUMNS",
     "ApproachResult",
-    "HostModel",
     "LensDesign",
     "LinkBudget",
-    "Trajectory",
-    "TrajectoryError",
-    "approach",
     "design_lens",
     "fraunhofer_range",
-    "load_trajectory",
     "return_irradiance",
     "run_approach",
     "spot_electrons",

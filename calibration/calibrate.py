@@ -32,7 +32,15 @@ from pathlib import Path
 
 import numpy as np
 
-from avgsim.files import write_text
+from avgsim.calibration.cube_distortion import distortion_study
+from avgsim.calibration.lens import lens_study
+from avgsim.calibration.oct_table import OCT_RANGES, OctCriteria, generate_oct
+from avgsim.files import atomic_path, write_text
+from avgsim.pipeline.iload import Iload, IloadError
+from avgsim.provenance import versions
+from avgsim.render import use_variant
+from avgsim.sim.config import ApproachConfig
+from avgsim.sim.description import default_sensor
 
 __all__ = ["STAGES", "CalibrationError", "CalibrationPlan", "CalibrationResult", "calibrate"]
 
@@ -84,7 +92,6 @@ class CalibrationPlan:
     seed: int = 1
 
     def __post_init__(self):
-        from avgsim.calibration.oct_table import OCT_RANGES
 
         if self.oct_ranges is None:
             object.__setattr__(self, "oct_ranges", tuple(float(r) for r in OCT_RANGES))
@@ -189,8 +196,6 @@ def calibrate(
     -------
     CalibrationResult
     """
-    from avgsim.calibration.config import ApproachConfig
-    from avgsim.calibration.description import default_sensor
 
     sensor = sensor or default_sensor()
     config = config or ApproachConfig()
@@ -299,7 +304,6 @@ def _differences(a, b, where=""):
 
 
 def _load_iload(path, stage):
-    from avgsim.pipeline.iload import Iload, IloadError
 
     try:
         return Iload.from_toml(path)
@@ -311,11 +315,8 @@ def _load_iload(path, stage):
 
 
 def _run_lens(folder, sensor, config, plan, workers, scheduler):
-    from avgsim.calibration.lens import lens_study
 
     if plan.lens_board == "rendered":
-        from avgsim.render import use_variant
-
         use_variant()
     sensor.write(folder, ["avgsim calibrate: the sensor description of the lens stage"])
     lens_study(
@@ -330,7 +331,6 @@ def _run_lens(folder, sensor, config, plan, workers, scheduler):
 
 
 def _run_oct(folder, sensor, config, plan, workers, scheduler):
-    from avgsim.calibration.oct_table import OctCriteria, generate_oct
 
     generate_oct(
         folder,
@@ -351,7 +351,6 @@ def _run_oct(folder, sensor, config, plan, workers, scheduler):
 
 def _run_cube(role):
     def run(folder, sensor, config, plan, workers, scheduler):
-        from avgsim.calibration.cube_distortion import distortion_study
 
         distortion_study(
             folder,
@@ -385,8 +384,6 @@ def _oct_validation(path):
     """The OCT stage's validation: Acquisitions tried and succeeded inside its envelope,
     and a warning when they miss the share the table is held to."""
     import xarray as xr
-
-    from avgsim.calibration.oct_table import OctCriteria
 
     try:
         with xr.open_dataset(path, engine="h5netcdf") as ds:
@@ -431,8 +428,6 @@ _STAGES = {
 
 def _write_products(out, iload, sensor, plan, figures, made_by):
     """The calibrated ILOAD as TOML and binary, each read back and compared first."""
-    from avgsim.pipeline.iload import Iload
-    from avgsim.provenance import versions
 
     image = iload.to_bytes()
     if Iload.from_bytes(image) != iload or Iload.from_toml(iload.to_toml()) != iload:
@@ -456,7 +451,6 @@ def _write_products(out, iload, sensor, plan, figures, made_by):
     ]
     header = "".join(f"# {line}\n" for line in lines)
     write_text(out / "iload_calibrated.toml", header + iload.to_toml())
-    from avgsim.files import atomic_path
 
     with atomic_path(out / "iload_calibrated.bin") as tmp:
         Path(tmp).write_bytes(image)

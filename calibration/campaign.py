@@ -29,13 +29,20 @@ from the truth (the approach table's ``wrong_pose``).
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 
-from avgsim.calibration.loop import HostModel, pose_wrong
-from avgsim.calibration.trajectory import approach
+from avgsim.calibration.sweep import Sweep, run_sweep
 from avgsim.files import write_text
+from avgsim.pipeline import messages as msg
 from avgsim.pipeline.attitude import rotation_angle
+from avgsim.pipeline.iload import spot_iload
+from avgsim.pipeline.sensor import PERIOD, Mode, Sensor
+from avgsim.pipeline.synthetic import SpotFrameSource
+from avgsim.sim.host import HostModel
+from avgsim.sim.trajectory import approach
+from avgsim.sim.truth import pose_wrong
 
 __all__ = [
     "FAULTS",
@@ -83,10 +90,6 @@ OUTPUTS = (
 def campaign_task(case, *, seed, duration_s=DURATION_S):
     """One seeded approach with one fault class; returns the scalar outcomes of OUTPUTS
     (``target_set`` and ``fault`` as indices into TARGET_SETS and FAULTS)."""
-    from avgsim.pipeline import messages as msg
-    from avgsim.pipeline.iload import spot_iload
-    from avgsim.pipeline.sensor import PERIOD, Mode, Sensor
-    from avgsim.pipeline.synthetic import SpotFrameSource
 
     rng = np.random.default_rng(seed)
     kind = int(rng.integers(len(TARGET_SETS)))
@@ -257,7 +260,6 @@ def campaign_task(case, *, seed, duration_s=DURATION_S):
 def campaign_sweep(n_approaches, *, seed=0, duration_s=DURATION_S):
     """The campaign as a Sweep: ``n_approaches`` cases, the fault classes in turn, each
     approach ``duration_s`` simulated seconds long."""
-    from avgsim.calibration.sweep import Sweep
 
     return Sweep(
         name="fault campaign",
@@ -324,9 +326,6 @@ def run_campaign(
     """Run (or resume) the campaign into the folder ``out``: ``campaign.nc`` (one row per
     approach, OUTPUTS, with the fault and target-set names as coordinates) and
     ``summary.md`` (``campaign_table``). Returns the Dataset."""
-    from pathlib import Path
-
-    from avgsim.calibration.sweep import run_sweep
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -19,16 +19,26 @@ solution (pose -> incidence per reflector -> apparent points -> pose, three pass
 ``fit_scale`` fits k on the offsets; the report is the pose error with and without.
 """
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from avgsim.calibration.config import ApproachConfig
 from avgsim.calibration.sweep import Sweep, run_sweep
+from avgsim.calibration.tasks import match_spots, task_iload, tilted_pose
 from avgsim.files import save_figure, write_text
+from avgsim.pipeline import group_spots, line_segments
+from avgsim.pipeline import messages as msg
 from avgsim.pipeline.attitude import rotation_angle
+from avgsim.pipeline.azel import xy_to_azel
+from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
+from avgsim.pipeline.pose import apparent_points as flight_apparent_points
+from avgsim.pipeline.sensor import Sensor
+from avgsim.scenes import CornerCube
+from avgsim.sim.config import ApproachConfig
+from avgsim.sim.description import default_sensor, settings_sensor
 
 __all__ = [
     "DISTORTION_OUTPUTS",
@@ -52,7 +62,6 @@ DISTORTION_OUTPUTS = (
 def apparent_points(p_face, R_sensor_target, t_sensor, depth, n, scale=1.0):
     """``pose.apparent_points`` (the flight software's corner-cube correction) with the
     model depth scaled by ``scale``: the study fits that scale."""
-    from avgsim.pipeline.pose import apparent_points as flight_apparent_points
 
     return flight_apparent_points(p_face, R_sensor_target, t_sensor, scale * depth, n)
 
@@ -73,13 +82,6 @@ def distortion_task(
     errors from face centres and from apparent points (``scale`` x the model depth), on
     frames rendered through the sensor description ``sensor`` (its ``to_dict()``;
     default: the shipped one)."""
-    from avgsim.calibration.description import settings_sensor
-    from avgsim.calibration.tasks import match_spots, task_iload, tilted_pose
-    from avgsim.pipeline import group_spots, line_segments
-    from avgsim.pipeline import messages as msg
-    from avgsim.pipeline.azel import xy_to_azel
-    from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
-    from avgsim.pipeline.sensor import Sensor
 
     desc = settings_sensor(sensor)
     il = task_iload(iload_toml, desc)
@@ -100,7 +102,6 @@ def distortion_task(
     s = spots[idx]
     az, el = xy_to_azel(s["x_centroid"], s["y_centroid"], il.imager)
     ae = np.stack([az, el], -1)
-    from avgsim.scenes import CornerCube
 
     # the cubes target_meshes builds: radius half the reflector diameter, and their depth
     # L = sqrt(2) R (1 + BEZEL) with the bezel between the window's rim and the faces
@@ -162,7 +163,6 @@ class DistortionResult:
 def corrected_iload(iload, role, cube, scale):
     """``iload`` with ``role``'s corner-cube correction: the apparent depth ``scale`` x the
     depth of ``cube`` (a CornerCube of the target's aperture) and its glass index."""
-    import dataclasses
 
     target = dataclasses.replace(
         getattr(iload, role),
@@ -191,7 +191,6 @@ def distortion_study(
 ):
     """Run the sweep on the sensor description ``sensor`` (default: the shipped one); with
     ``out``, keep it as ``cornercube.nc`` and write ``cornercube.png`` and ``summary.md``."""
-    from avgsim.calibration.description import default_sensor
 
     cfg = config or ApproachConfig()
     sensor = sensor or default_sensor()
@@ -225,8 +224,6 @@ def distortion_study(
     )
     result = DistortionResult(ds, fit_scale(ds), out)
     if math.isfinite(result.scale) and result.scale > 0:
-        from avgsim.scenes import CornerCube
-
         truth = sensor.targets[role].target
         cube = CornerCube(0.5 * truth.reflector_diameter, kind=cfg.cube)
         result.iload = corrected_iload(sensor.iload, role, cube, result.scale)

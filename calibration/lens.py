@@ -32,21 +32,32 @@ minus the true projection of the dot centre) next to the drawn spots' on the sam
 import math
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
+from avgsim.calibration import lens_board
+from avgsim.calibration.lens_board import board_points
 from avgsim.files import save_figure, write_text
+from avgsim.optics.camera import EQ345_CAMERA_FROM_SENSOR, CameraModel
+from avgsim.pipeline import group_spots, line_segments
+from avgsim.pipeline.azel import (
+    ImagerCalibration,
+    RadialCorrection,
+    azel_from_v_sensor,
+    azel_to_xy,
+    xy_to_azel,
+)
+from avgsim.pipeline.iload import Iload, default_iload
+from avgsim.pipeline.synthetic import gaussian_spots
+from avgsim.validation import check_integer
 
 __all__ = ["LensResult", "campaign", "fit_lens", "lens_iload", "lens_study", "splined_for"]
 
 #: The campaigns ``lens_study(board=...)`` runs.
 BOARDS = ("drawn", "rendered")
-
-
-def board_points(nx=14, ny=10, spacing=0.08):
-    """Dot centres in the board frame (ny, nx, 3), metres, z = 0."""
-    x, y = np.meshgrid(np.arange(nx) * spacing, np.arange(ny) * spacing)
-    return np.stack([x, y, np.zeros_like(x)], -1)
 
 
 def campaign(camera, *, n_frames=24, nx=14, ny=10, spacing=0.08, noise_dn=1.0, seed=1, poses=None):
@@ -55,10 +66,6 @@ def campaign(camera, *, n_frames=24, nx=14, ny=10, spacing=0.08, noise_dn=1.0, s
     ``poses``: (n, 6) mrcal rt_cam_board to draw the board at instead of drawing poses
     (``n_frames`` is then ``len(poses)``; the noise still comes from ``seed``)."""
     import mrcal
-    from scipy.spatial.transform import Rotation
-
-    from avgsim.pipeline import group_spots, line_segments
-    from avgsim.pipeline.synthetic import gaussian_spots
 
     rng = np.random.default_rng(seed)
     w, h = camera.imagersize
@@ -222,7 +229,6 @@ PROJECTION_DIFF_SEED = 0
 
 def _fit_one(obs, true, lensmodel, *, spacing=0.08):
     import mrcal
-    from scipy.spatial.transform import Rotation
 
     w, h = true.imagersize
     _, rms, inputs = fit_lens(obs, spacing, true.imagersize, lensmodel, true.intrinsics[0])
@@ -294,16 +300,6 @@ def lens_iload(iload, result, *, R_camera_fit=None, name=None):
     avgsim.pipeline.iload.Iload
     """
     import mrcal
-    from scipy.optimize import least_squares
-
-    from avgsim.optics.camera import EQ345_CAMERA_FROM_SENSOR
-    from avgsim.pipeline.azel import (
-        ImagerCalibration,
-        RadialCorrection,
-        azel_from_v_sensor,
-        xy_to_azel,
-    )
-    from avgsim.pipeline.iload import Iload
 
     func = "lens_iload"
     if not isinstance(iload, Iload):
@@ -346,7 +342,6 @@ def lens_iload(iload, result, *, R_camera_fit=None, name=None):
 def _iload_residual(imager, v_sensor, q):
     """Eqs 3-5 of ``imager`` against true sensor directions ``v_sensor`` at pixels ``q``:
     Az/El residual magnitude (urad) and image offset (px)."""
-    from avgsim.pipeline.azel import azel_from_v_sensor, azel_to_xy, xy_to_azel
 
     az_t, el_t = azel_from_v_sensor(v_sensor)
     az, el = xy_to_azel(q[..., 0], q[..., 1], imager)
@@ -410,18 +405,6 @@ def lens_study(
     LensResult
     """
     import mrcal
-    from scipy.spatial.transform import Rotation
-
-    from avgsim.calibration import lens_board
-    from avgsim.optics.camera import CameraModel
-    from avgsim.pipeline.azel import (
-        ImagerCalibration,
-        RadialCorrection,
-        azel_from_v_sensor,
-        xy_to_azel,
-    )
-    from avgsim.pipeline.iload import default_iload
-    from avgsim.validation import check_integer
 
     t_start = time.perf_counter()
     if lensmodels[0] != "LENSMODEL_OPENCV8":
@@ -526,7 +509,6 @@ def lens_study(
 
 
 def _write(result, out, true, notes=()):
-    from pathlib import Path
 
     import matplotlib
 

@@ -30,12 +30,19 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from avgsim.optics.imager import ImagerModel
+from avgsim.pipeline import group_spots, line_segments
+from avgsim.render.build import scene_from_specs
+from avgsim.render.trace import render_pixels
+from avgsim.scenes.cornercube import MeshSpec
 from avgsim.validation import check_finite, check_integer
 
 __all__ = [
     "FeatureBias",
     "blur_radius_px",
+    "board_points",
     "board_poses",
     "board_scene",
     "disc_image_centroid",
@@ -53,10 +60,10 @@ MATCH_PX = 3.0
 EDGE_PX = 1.0
 
 
-def _board_points(nx, ny, spacing):
-    from avgsim.calibration.lens import board_points
-
-    return board_points(nx, ny, spacing)
+def board_points(nx=14, ny=10, spacing=0.08):
+    """Dot centres in the board frame (ny, nx, 3), metres, z = 0."""
+    x, y = np.meshgrid(np.arange(nx) * spacing, np.arange(ny) * spacing)
+    return np.stack([x, y, np.zeros_like(x)], -1)
 
 
 def _check_board(func, nx, ny, spacing, radius):
@@ -93,14 +100,13 @@ def dot_board_mesh(nx=14, ny=10, spacing=0.08, radius=0.015, *, segments=256, ra
     Returns
     -------
     avgsim.scenes.cornercube.MeshSpec
-        World frame = board frame (``lens.board_points``) minus the board's centre (the
+        World frame = board frame (``board_points``) minus the board's centre (the
         mean of the dot centres): p_world = p_board - centre.
     """
-    from avgsim.scenes.cornercube import MeshSpec
 
     nx, ny, spacing, radius = _check_board("dot_board_mesh", nx, ny, spacing, radius)
     segments = check_integer("dot_board_mesh", "segments", segments, low=8)
-    pts = _board_points(nx, ny, spacing).reshape(-1, 3)
+    pts = board_points(nx, ny, spacing).reshape(-1, 3)
     centres = pts - pts.mean(0)
     step = 2.0 * math.pi / segments
     r_poly = radius * math.sqrt(step / math.sin(step))  # the polygon of the disc's area
@@ -123,7 +129,6 @@ def dot_board_mesh(nx=14, ny=10, spacing=0.08, radius=0.015, *, segments=256, ra
 def board_scene(nx=14, ny=10, spacing=0.08, radius=0.015, *, radiance=1.0):
     """The Mitsuba scene of ``dot_board_mesh``: the discs alone, traced for their emission
     (a path tracer of depth 1: nothing else reaches the camera)."""
-    from avgsim.render.build import scene_from_specs
 
     return scene_from_specs(
         [dot_board_mesh(nx, ny, spacing, radius, radiance=radiance)],
@@ -154,7 +159,7 @@ def board_poses(
     camera : CameraModel
     n_frames : int
     nx, ny, spacing
-        The board (``lens.board_points``).
+        The board (``board_points``).
     distance_m : (float, float)
         Range of the board centre's distance along the boresight, metres.
     tilt_deg : float
@@ -166,14 +171,13 @@ def board_poses(
     rt_cam_board : (n_frames, 6) ndarray
         mrcal rt (Rodrigues vector, translation in metres): p_cam = R p_board + t.
     """
-    from scipy.spatial.transform import Rotation
 
     n_frames = check_integer("board_poses", "n_frames", n_frames, low=1)
     lo, hi = (float(v) for v in check_finite("board_poses", "distance_m", distance_m))
     if not 0 < lo <= hi:
         raise ValueError(f"board_poses(): distance_m is {distance_m}; expected 0 < near <= far")
     rng = np.random.default_rng(seed)
-    centre = _board_points(nx, ny, spacing).reshape(-1, 3).mean(0)
+    centre = board_points(nx, ny, spacing).reshape(-1, 3).mean(0)
     half_fov = math.atan(0.5 * camera.imagersize[0] / camera.intrinsics[0])
     rts = np.zeros((n_frames, 6))
     for k in range(n_frames):
@@ -187,7 +191,6 @@ def board_poses(
 
 
 def _R_t(rt):
-    from scipy.spatial.transform import Rotation
 
     rt = np.asarray(rt, float)
     return Rotation.from_rotvec(rt[..., :3].reshape(-1, 3)).as_matrix().reshape(
@@ -295,7 +298,7 @@ def render_board(
     rt_cam_board : (6,) array_like
         The board's pose, mrcal rt (p_cam = R p_board + t).
     points_board : (n, 3) array_like
-        Dot centres, board frame (``lens.board_points``); the world frame of ``scene`` is
+        Dot centres, board frame (``board_points``); the world frame of ``scene`` is
         this frame moved to their mean.
     radius : float
         Disc radius, metres.
@@ -320,7 +323,6 @@ def render_board(
         Dots in front of the camera whose whole traced disc lies on the imager; only these
         are traced.
     """
-    from avgsim.render.trace import render_pixels
 
     w, h = camera.imagersize
     pts = np.asarray(points_board, float).reshape(-1, 3)
@@ -446,8 +448,6 @@ def rendered_campaign(
     rt_cam_board : (n, 6) ndarray
         The true board poses.
     """
-    from avgsim.optics.imager import ImagerModel
-    from avgsim.pipeline import group_spots, line_segments
 
     func = "rendered_campaign"
     nx, ny, spacing, radius = _check_board(func, nx, ny, spacing, radius)
@@ -488,7 +488,7 @@ def rendered_campaign(
     per_radiance = imager.signal_electrons(np.ones((h, w)), band_nm, exposure_s, camera)
     radiance = fill * imager.full_well / float(per_radiance[h // 2, w // 2])
     scene = board_scene(nx, ny, spacing, radius)
-    pts = _board_points(nx, ny, spacing).reshape(-1, 3)
+    pts = board_points(nx, ny, spacing).reshape(-1, 3)
     n = len(poses)
     obs = np.zeros((n, ny, nx, 3))
     dark = np.zeros((h, w), np.float32)
@@ -574,7 +574,7 @@ def feature_bias(observations, rt_cam_board, camera, *, spacing=0.08, radius=Non
     """
     obs = np.asarray(observations, float)
     n, ny, nx, _ = obs.shape
-    pts = _board_points(nx, ny, spacing).reshape(-1, 3)
+    pts = board_points(nx, ny, spacing).reshape(-1, 3)
     R, t = _R_t(rt_cam_board)
     p_cam = np.einsum("fij,kj->fki", R, pts) + t[:, None, :]  # (n, dots, 3)
     used = obs.reshape(n, -1, 3)[..., 2] > 0

@@ -44,10 +44,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import LinearConstraint, minimize
 
 from avgsim.calibration.sweep import Sweep, run_sweep
+from avgsim.calibration.tasks import acquire
 from avgsim.files import save_figure, write_text
 from avgsim.pipeline.oct import OCT_COLUMNS, OpticalCalibrationTable
+from avgsim.sim.config import ApproachConfig
+from avgsim.sim.description import default_sensor, iload_sensor
 
 __all__ = [
     "OCT_RANGES",
@@ -240,7 +244,6 @@ def fit_piecewise(range_m, values, split_m=100.0, *, lower=None, upper=None):
     allows), enforced on a dense grid over each piece. A piece with fewer than three
     ranges borrows the other piece's ranges nearest the split.
     """
-    from scipy.optimize import LinearConstraint, minimize
 
     r = np.asarray(range_m, float)
     v = np.asarray(values, float)
@@ -385,8 +388,6 @@ def generate_oct(
     calibration it serves). With ``out``, the sweeps are kept as NetCDF (resumable) and the
     tables, plots, summary and ``sensor.toml`` written there. ``progress(stage, done,
     total)``."""
-    from avgsim.calibration.config import ApproachConfig
-    from avgsim.calibration.description import default_sensor, iload_sensor
 
     cfg = config or ApproachConfig()
     sensor = sensor or (default_sensor() if iload is None else iload_sensor(iload))
@@ -519,7 +520,6 @@ def validation_task(range_m, case, *, seed, max_tilt_deg, max_roll_deg, **kw):
     """``tasks.acquire`` at a random envelope attitude drawn from the task's seed (``case``
     only numbers the poses of a range: the grid axis that gives each its own seed)."""
     del case
-    from avgsim.calibration.tasks import acquire
 
     tilt, azimuth, roll = envelope_draw(seed, max_tilt_deg, max_roll_deg)
     out = acquire(range_m, tilt, azimuth, roll, seed=seed, **kw)

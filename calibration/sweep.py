@@ -25,10 +25,14 @@ of scalar outputs, and gathers them into an xarray Dataset with the grid as dime
 import dataclasses
 import importlib
 import json
+import multiprocessing as mp
 import os
+import signal
+import socket
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -132,7 +136,6 @@ def _setup_process(threads):
     _SETUP["done"] = True
     if threads:
         os.environ.setdefault("OMP_NUM_THREADS", str(threads))
-        import avgsim  # noqa: F401  (finds LLVM before Dr.Jit loads)
 
         try:
             import drjit as dr
@@ -321,7 +324,6 @@ def _run_task_packed(a):
 def _run_local(args, record, workers, tasks_per_worker):
     # multiprocessing.Pool, not ProcessPoolExecutor: the executor's max_tasks_per_child
     # deadlocks once a worker retires with tasks still queued (CPython gh-115634, 3.11-3.14)
-    import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
     pool = ctx.Pool(
@@ -343,7 +345,6 @@ def _run_local(args, record, workers, tasks_per_worker):
 def _ignore_sigint():
     # Ctrl-C reaches the whole process group: the parent stops the pool and saves what is
     # done; the workers must not die first with tracebacks of their own
-    import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -351,8 +352,6 @@ def _ignore_sigint():
 def _check_scheduler(address):
     """Raise SweepError unless a TCP scheduler answers at ``address`` (checked with a plain
     socket first: a distributed.Client that fails to connect lingers and blocks on exit)."""
-    import socket
-    from urllib.parse import urlsplit
 
     where = f"run_sweep(): the Dask scheduler {address!r}"
     parts = urlsplit(address if "://" in str(address) else f"tcp://{address}")

@@ -14,10 +14,18 @@ the line of sight; the target sits on the sensor boresight at ``range_m``.
 import math
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from avgsim.calibration.config import ApproachConfig
-from avgsim.calibration.loop import pose_errors, pose_wrong
+from avgsim.pipeline import group_spots, line_segments
+from avgsim.pipeline import messages as msg
 from avgsim.pipeline.attitude import invert_pose
+from avgsim.pipeline.iload import Iload
+from avgsim.pipeline.sensor import Sensor
+from avgsim.pipeline.synthetic import SpotFrameSource
+from avgsim.render.layers import render_layers
+from avgsim.sim.config import ApproachConfig
+from avgsim.sim.description import default_sensor, settings_sensor
+from avgsim.sim.truth import pose_errors, pose_wrong, reflector_images, spot_boxes
 
 __all__ = ["acquire", "match_spots", "oct_signal", "task_iload", "tilted_pose"]
 
@@ -25,7 +33,6 @@ __all__ = ["acquire", "match_spots", "oct_signal", "task_iload", "tilted_pose"]
 def tilted_pose(range_m, tilt_deg, tilt_azimuth_deg=0.0, roll_deg=0.0):
     """``(R_sensor_target, t_sensor)`` of a target on the boresight at ``range_m``, tilted
     by ``tilt_deg`` about the axis at ``tilt_azimuth_deg`` and rolled by ``roll_deg``."""
-    from scipy.spatial.transform import Rotation
 
     phi = math.radians(tilt_azimuth_deg)
     axis = np.array([0.0, math.cos(phi), math.sin(phi)])
@@ -39,8 +46,6 @@ def tilted_pose(range_m, tilt_deg, tilt_azimuth_deg=0.0, roll_deg=0.0):
 def task_iload(iload_toml, sensor=None):
     """The ILOAD a sweep task flies: its settings' TOML text, or the ILOAD of ``sensor``
     (a SensorDescription; default: the shipped one)."""
-    from avgsim.calibration.description import default_sensor
-    from avgsim.pipeline.iload import Iload
 
     if iload_toml is None:
         return (sensor or default_sensor()).iload
@@ -51,7 +56,6 @@ def match_spots(spots, truth, role, R, t, frame_shape):
     """Indices of the found spots nearest each of ``role``'s reflectors in view (-1: none
     within the spot radius + 3 px; -2: outside the frame), the reflectors placed by
     ``truth`` (a SensorDescription, or an ILOAD: ``source.reflector_images``)."""
-    from avgsim.calibration.source import reflector_images
 
     x, y, r = reflector_images(truth, role, R, t)
     r = 3.0 + r
@@ -96,10 +100,6 @@ def acquire(
       none is seen;
     - ``range_error_rel`` and ``attitude_error_deg`` of the found pose (SRT if both).
     """
-    from avgsim.calibration.description import settings_sensor
-    from avgsim.pipeline import group_spots, line_segments
-    from avgsim.pipeline import messages as msg
-    from avgsim.pipeline.sensor import Sensor
 
     desc = settings_sensor(sensor)
     il = task_iload(iload_toml, desc)
@@ -111,8 +111,6 @@ def acquire(
             .frame_source(il, lambda time: (R, t), sensor=desc)
         )
     elif source == "spots":
-        from avgsim.pipeline.synthetic import SpotFrameSource
-
         src = SpotFrameSource(il, lambda time: (R, t), seed=seed)
     else:
         raise ValueError(f"acquire(): source is {source!r}; expected 'render' or 'spots'")
@@ -182,9 +180,6 @@ def oct_signal(
     ``leak_808_e_per_j``, the brightest spot pixel in the background band (what the filter
     lets through).
     """
-    from avgsim.calibration.description import settings_sensor
-    from avgsim.calibration.source import spot_boxes
-    from avgsim.render.layers import render_layers
 
     del iload_toml  # the signal is the scene's and the sensor's, whatever the ILOAD flies
     desc = settings_sensor(sensor)

@@ -23,7 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from avgsim.calibration.sweep import Sweep, run_sweep
+from avgsim.calibration.tasks import acquire, tilted_pose
 from avgsim.files import save_figure, write_text
+from avgsim.scenes import CornerCube, cube_to_world, tir_holds
+from avgsim.sim.config import ApproachConfig
+from avgsim.sim.description import default_sensor, iload_sensor
 
 __all__ = ["TILT_OUTPUTS", "TiltResult", "cube_limits", "tilt_limits", "tilt_study", "tir_limit"]
 
@@ -48,7 +52,6 @@ SEED_LIMITS_DEG = {"srt": 18.0, "lrt": 27.0}
 
 def tilt_task(cube, range_m, tilt_deg, tilt_azimuth_deg, *, seed, scene=None, **kw):
     """``tasks.acquire`` with the scene's cube kind replaced by ``cube``."""
-    from avgsim.calibration.tasks import acquire
 
     scene = dict(scene or {}) | {"cube": cube}
     return acquire(range_m, tilt_deg, tilt_azimuth_deg, seed=seed, scene=scene, **kw)
@@ -60,8 +63,6 @@ def tir_limit(tilt_azimuth_deg, n, *, step_deg=0.05, max_deg=60.0):
     ``tilt_azimuth_deg`` (``tasks.tilted_pose``), for glass of index ``n``; None if it
     holds to ``max_deg``. The incoming ray is refracted at the front face, then each face's
     incidence is checked (``scenes.tir_holds``)."""
-    from avgsim.calibration.tasks import tilted_pose
-    from avgsim.scenes import cube_to_world, tir_holds
 
     R_cube = cube_to_world(np.array([-1.0, 0.0, 0.0]))  # world (target) <- cube frame
     axis_cube = np.ones(3) / np.sqrt(3.0)
@@ -84,7 +85,6 @@ def tir_limit(tilt_azimuth_deg, n, *, step_deg=0.05, max_deg=60.0):
 def cube_limits(cube, tilt_azimuths_deg, band_nm=850.0, max_tilt_deg=40.0):
     """Predicted limits of one cube kind (deg): ``geometric`` (active-area cut-off),
     ``tir`` (per azimuth; None where it does not apply or holds), ``envelope``."""
-    from avgsim.scenes import CornerCube
 
     c = CornerCube(0.01, kind=cube, band_nm=band_nm)
     n = c.n_glass
@@ -133,8 +133,6 @@ def tilt_study(
     dimmest spot vs tilt), ``summary.md`` and ``sensor.toml``. The frames are rendered
     through the sensor description ``sensor`` (default: the shipped one) and flown by
     ``iload`` (default: its ILOAD). ``progress(done, total)``."""
-    from avgsim.calibration.config import ApproachConfig
-    from avgsim.calibration.description import default_sensor, iload_sensor
 
     cfg = config or ApproachConfig()
     sensor = sensor or (default_sensor() if iload is None else iload_sensor(iload))

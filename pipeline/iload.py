@@ -26,7 +26,7 @@ import numpy as np
 from avgsim.files import toml_document
 from avgsim.pipeline.azel import IdentityCorrection, ImagerCalibration, RadialCorrection
 from avgsim.pipeline.oct import INTERPOLATIONS, OCT_COLUMNS, OpticalCalibrationTable
-from avgsim.pipeline.targets import ROLES, Target
+from avgsim.pipeline.targets import ROLES, Target, load_target
 from avgsim.validation import (
     ProblemsError,
     describe,
@@ -810,7 +810,6 @@ def spot_iload(target_set="oe"):
     thresholds suit those spots. It tests and exercises the flight logic (unit tests, the
     sequence fault campaign), not the radiometry. ``target_set="dart"`` puts the published
     DART Target Matrices in it (three reflectors each, roll envelope 90 deg)."""
-    from avgsim.pipeline.targets import load_target
 
     text = resources.files("avgsim.pipeline").joinpath("data/iload_spots.toml").read_text()
     il = Iload.from_toml(text)

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from avgsim.pipeline.attitude import matrix_from_quaternion
 from avgsim.validation import (
     describe,
     integer_problem,
@@ -275,7 +276,6 @@ class TargetVector:
 
     @property
     def R_sensor_target(self):
-        from avgsim.pipeline.attitude import matrix_from_quaternion
 
         return matrix_from_quaternion(self.quaternion)
 

@@ -3,6 +3,7 @@
 from typing import NamedTuple
 
 import numpy as np
+from scipy import ndimage
 
 from avgsim.pipeline import _kernels
 from avgsim.pipeline.segments import SEGMENT_DTYPE
@@ -190,7 +191,6 @@ def centroid_scatter(fg, bg, threshold):
     found : int
         Draws with a spot.
     """
-    from scipy import ndimage
 
     fg, bg = np.asarray(fg), np.asarray(bg)
     if fg.shape != bg.shape or fg.ndim != 3:

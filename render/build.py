@@ -1,9 +1,13 @@
 """Mitsuba objects from the plain scene descriptions of ``avgsim.scenes``."""
 
+import json
+
 import numpy as np
 
+from avgsim.render.retrolobe import PLUGIN, aim_lobes
 from avgsim.render.retrolobe import register as register_plugins
 from avgsim.render.trace import _mi
+from avgsim.scenes.cornercube import MeshSpec
 
 __all__ = ["merge_by_surface", "mesh_from_spec", "scene_from_specs"]
 
@@ -46,9 +50,6 @@ def merge_by_surface(specs):
     OE-like targets are 42 meshes of 4 surfaces (launch tracing 120 -> 40 ms).
     Emitting meshes and analytic shapes (dicts) are kept as they are, in order.
     """
-    import json
-
-    from avgsim.scenes.cornercube import MeshSpec
 
     groups, out = {}, []
     for spec in specs:
@@ -77,7 +78,6 @@ def _aim_at_the_laser(specs):
     """Reflector windows not yet aimed (``aim_lobes``) are aimed at the scene's one
     emitting mesh (the laser disc: the mean of its vertices is its centre), if it has
     exactly one; otherwise they are left with the far-field lobe."""
-    from avgsim.render.retrolobe import PLUGIN, aim_lobes
 
     lasers = [s for s in specs if not isinstance(s, dict) and s.emitter is not None]
     unaimed = [

@@ -15,6 +15,10 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 
+from avgsim.optics.camera import CameraModel
+from avgsim.provenance import version
+from avgsim.validation import check_integer
+
 __all__ = [
     "LayerFileError",
     "camera_from_metadata",
@@ -134,7 +138,6 @@ def read_layers(path):
 
 def camera_from_metadata(metadata, where="camera_from_metadata()"):
     """The CameraModel a layer file was rendered with, from its header (``render_metadata``)."""
-    from avgsim.optics.camera import CameraModel
 
     need = ("lensmodel", "intrinsics", "imagersize", "R_camera_sensor", "f_number")
     missing = [k for k in need if k not in metadata]
@@ -171,8 +174,6 @@ def render_metadata(*, camera, R_world_sensor, t_world_sensor, spp, seed, varian
     camera model (lens model, intrinsics, imager size, pupil, focus, axes, transmittance
     per band), the sampling
     and the software versions."""
-    from avgsim.provenance import version
-    from avgsim.validation import check_integer
 
     # the header holds 32-bit integers: a larger value would wrap, and the file would name
     # another seed than the one it was rendered with

@@ -9,7 +9,8 @@ import numpy as np
 
 from avgsim.render.adaptive import render_spots
 from avgsim.render.build import scene_from_specs
-from avgsim.render.trace import render_image
+from avgsim.render.retrolobe import aim_scene
+from avgsim.render.trace import _mi, render_image
 from avgsim.scenes.cornercube import (
     LASER_DIVERGENCE_RAD,
     LASER_OFFSET_M,
@@ -190,9 +191,6 @@ class LayerScenes:
     def laser(self, band, R_world_sensor, t_world_sensor):
         """The scene of ``band`` lit by the laser of a sensor at this pose (world frame)."""
         import drjit as dr
-
-        from avgsim.render.retrolobe import aim_scene
-        from avgsim.render.trace import _mi
 
         R = np.asarray(R_world_sensor, float)
         t = np.asarray(t_world_sensor, float)

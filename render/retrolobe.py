@@ -33,6 +33,8 @@ and ``depth`` (the aperture radius and the cube depth, metres), ``source_x/y/z``
 laser's position, world frame, metres; optional).
 """
 
+import dataclasses
+
 from avgsim.render.trace import _mi
 
 __all__ = ["PLUGIN", "aim_lobes", "aim_scene", "register"]
@@ -243,7 +245,6 @@ def aim_lobes(specs, source_world):
     ``source_world`` (the laser's centre, world frame, metres): copies of the windows'
     specifications get its position, for the near-field scale ``k + 2 / D``. Other
     specifications are returned as they are. ``None``: a source at infinity (the sun)."""
-    import dataclasses
 
     if source_world is None:
         return list(specs)

@@ -11,6 +11,7 @@ import os
 import numpy as np
 
 from avgsim.llvm import require_llvm
+from avgsim.optics.camera import _concentric_disc
 
 __all__ = ["render_image", "render_pixels", "trace_rays", "use_variant"]
 
@@ -188,7 +189,6 @@ def _pupil_points(count, groups, seed):
     """(count * groups, 2) points of the unit disc: per block, ``groups`` points
     stratified over the disc (concentric map of a stratified square) in antithetic pairs
     (p, -p), so that their mean is the pupil's centre."""
-    from avgsim.optics.camera import _concentric_disc
 
     rng = np.random.default_rng([int(seed) % 2**63, 7451])
     half = max(groups // 2, 1)

@@ -22,9 +22,12 @@ Metals and glass are evaluated at the band wavelength; ``metal=None`` gives perf
 (for geometric validation).
 """
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import brentq
+from scipy.spatial.transform import Rotation
 
 from avgsim.optics.spectra import glass_index, metal_ior
 from avgsim.validation import check_finite
@@ -220,9 +223,6 @@ class CornerCube:
     def with_divergence(self, divergence):
         """This cube with the negative lens whose return half-angle is ``divergence``
         (radians, > 0): the focal length that inverts ``lobe_scale`` exactly."""
-        import dataclasses
-
-        from scipy.optimize import brentq
 
         theta = check_finite("CornerCube.with_divergence", "divergence", divergence, positive=True)
         if theta >= 0.3:
@@ -448,8 +448,6 @@ def face_normals(dihedral_offset=0.0):
     def tilted(eps):
         return np.cos(eps) * e + np.sin(eps) * w
 
-    from scipy.optimize import brentq
-
     # dihedral 90 deg + offset <=> n_0 . n_1 = sin(offset); tilting toward the axis
     # (eps > 0) closes the corner (n_0 . n_1 > 0 means the faces open wider than 90 deg)
     eps = brentq(lambda x: tilted(x)[0] @ tilted(x)[1] - np.sin(offset), -0.2, 0.2, xtol=1e-15)
@@ -459,7 +457,6 @@ def face_normals(dihedral_offset=0.0):
 def cube_to_world(axis_world, roll=0.0):
     """Rotation taking the cube axis (1, 1, 1) / sqrt(3) to ``axis_world`` (unit), then
     rolling the cube about it by ``roll`` radians (the tilt azimuth of its faces)."""
-    from scipy.spatial.transform import Rotation
 
     axis_world = np.asarray(axis_world, float)
     axis_world = axis_world / np.linalg.norm(axis_world)

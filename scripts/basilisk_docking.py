@@ -8,7 +8,7 @@ Needs Basilisk (``pip install bsk``). Two ``spacecraft.Spacecraft`` in a 400 km 
 orbit (51.6 deg) under Earth's point-mass gravity (``simIncludeGravBody``): the target, and
 the chaser ``--start`` metres behind it on V-bar (port to port). Both hold their Hill frame
 (x radial, y along-track, z orbit normal): each spins at the orbit rate about its orbit
-normal, a principal axis. The chaser's sensor (``avgsim.basilisk.AvgsimSensorModule``)
+normal, a principal axis. The chaser's sensor (``avgsim.interfaces.basilisk.AvgsimSensorModule``)
 looks along +y at the target's reflectors; a guidance module flies the chaser's
 ``extForceTorque`` on the sensor's solutions (its ``opNavOutMsg`` and ``attOutMsg``), the
 chaser's own attitude and orbit (its state message, standing for a star tracker and GPS)
@@ -97,7 +97,7 @@ def _guidance_class():
     from Basilisk.architecture import messaging, sysModel
     from Basilisk.utilities import orbitalMotion
 
-    from avgsim.basilisk import dcm_from_mrp
+    from avgsim.interfaces.basilisk import dcm_from_mrp
 
     class DockingGuidance(sysModel.SysModel):
         """Reads the sensor's opNav and att messages and the chaser's state; writes the
@@ -152,7 +152,7 @@ def build(client, *, start=100.0, seed=0, dyn_step=0.05, fsw_step=0.1):
     from Basilisk.simulation import extForceTorque, spacecraft
     from Basilisk.utilities import SimulationBaseClass, macros, orbitalMotion, simIncludeGravBody
 
-    from avgsim.basilisk import AvgsimSensorModule, Mount, mrp_from_dcm
+    from avgsim.interfaces.basilisk import AvgsimSensorModule, Mount, mrp_from_dcm
 
     R_body_hill = np.eye(3)  # both bodies hold their Hill frame
     R_sensor_body = DOCKING.R_SENSOR_HILL @ R_body_hill.T  # boresight +y, +Y along +z
@@ -220,7 +220,7 @@ def ports_hill(parts):
     (position, and the rate of the bodies' centres, both bodies being Hill-fixed)."""
     from Basilisk.utilities import orbitalMotion
 
-    from avgsim.basilisk import dcm_from_mrp
+    from avgsim.interfaces.basilisk import dcm_from_mrp
 
     t, c = parts["target"].scStateOutMsg.read(), parts["chaser"].scStateOutMsg.read()
     r_t, v_t, r_c, v_c = (np.array(x) for x in (t.r_BN_N, t.v_BN_N, c.r_BN_N, c.v_BN_N))
@@ -282,11 +282,11 @@ def main(argv=None):
     p.add_argument("--out", default="basilisk-docking-out")
     args = p.parse_args(argv)
     if args.server:
-        from avgsim.client import SensorClient
+        from avgsim.interfaces.client import SensorClient
 
         client = SensorClient(args.server)
     else:
-        from avgsim.basilisk import in_process_client
+        from avgsim.interfaces.basilisk import in_process_client
 
         client = in_process_client(args.frames)
     wall = time.perf_counter()

@@ -187,7 +187,7 @@ def main(argv=None):
     p.add_argument("--out", default="docking-out")
     args = p.parse_args(argv)
     if args.server:
-        from avgsim.client import SensorClient
+        from avgsim.interfaces.client import SensorClient
 
         client = SensorClient(args.server)
         rows = fly(
@@ -195,7 +195,7 @@ def main(argv=None):
         )
         client.close()
     else:
-        from avgsim.client import in_process_client
+        from avgsim.interfaces.client import in_process_client
 
         rows = fly(in_process_client(args.frames).step, start=args.start, end=args.end,
                    max_time=args.max_time, seed=args.seed)  # fmt: skip

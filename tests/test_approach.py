@@ -5,11 +5,11 @@ import csv
 import numpy as np
 import pytest
 
-from avgsim.calibration import approach
-from avgsim.calibration.loop import COLUMNS, run_approach
+from avgsim.calibration.approach import COLUMNS, run_approach
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.sensor import Sensor
 from avgsim.pipeline.synthetic import SpotFrameSource
+from avgsim.sim import approach
 from helpers import assert_within_crlb, drawn_spot_centroid_error, pose_bound, spot_iload
 
 IL = spot_iload()  # drawn spots: the OCT that suits them
@@ -134,7 +134,7 @@ def test_crlb_row_is_the_spread_of_the_flight_solution_under_centroid_noise():
     true directions plus Gaussian pixel noise (sigma per axis and exposure, two exposures
     averaged). Exactly determined, the solution is efficient at this noise: its RMS errors
     must match crlb_row's bound (2,000 draws: the RMS is known to ~2%; 10% tolerance)."""
-    from avgsim.calibration.loop import crlb_row
+    from avgsim.calibration.approach import crlb_row
     from avgsim.pipeline.attitude import matrix_from_euler_pyr
     from avgsim.pipeline.azel import azel_to_xy, xy_to_azel
     from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
@@ -166,7 +166,7 @@ def test_crlb_row_is_the_spread_of_the_flight_solution_under_centroid_noise():
 
 
 def test_spot_crop_holds_every_lit_pixel_of_the_target():
-    from avgsim.calibration.loop import spot_crop
+    from avgsim.calibration.approach import spot_crop
     from avgsim.pipeline.azel import azel_to_xy
     from avgsim.pipeline.pose import predict_azel
     from avgsim.pipeline.synthetic import gaussian_spots

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from avgsim import basilisk as bsk
+from avgsim.interfaces import basilisk as bsk
 from avgsim.pipeline import messages as msg
 
 #: sensor (and target) axes of a Hill-aligned body: +X along +y, +Y along +z, +Z along +x
@@ -255,7 +255,7 @@ def test_the_adapter_does_not_image_a_target_behind_the_sensor():
 
 
 def test_the_module_needs_basilisk_only_when_used():
-    """avgsim.basilisk imports without Basilisk; AvgsimSensorModule is a SysModel where
+    """avgsim.interfaces.basilisk imports without Basilisk; AvgsimSensorModule is a SysModel where
     Basilisk is installed and an ImportError naming 'pip install bsk' where it is not."""
     if importlib.util.find_spec("Basilisk") is None:
         with pytest.raises(ImportError, match="pip install bsk"):

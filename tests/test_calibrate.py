@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from avgsim.calibration.calibrate import STAGES, CalibrationError, CalibrationPlan, calibrate
-from avgsim.calibration.config import ApproachConfig
-from avgsim.calibration.description import default_sensor, load_sensor
 from avgsim.pipeline.iload import Iload
+from avgsim.sim.config import ApproachConfig
+from avgsim.sim.description import default_sensor, load_sensor
 
 SENSOR = default_sensor()
 CONFIG = ApproachConfig(sun=False, face="none", spp=1)

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from avgsim.calibration.config import ApproachConfig, load_config
 from avgsim.cli import app
 from avgsim.pipeline import messages
 from avgsim.pipeline.attitude import matrix_from_euler_pyr
 from avgsim.pipeline.frames import read_frame
 from avgsim.render.exr import camera_from_metadata, read_layers
+from avgsim.sim.config import ApproachConfig, load_config
 
 runner = CliRunner()
 

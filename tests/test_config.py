@@ -7,7 +7,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from avgsim.calibration.config import ApproachConfig, ConfigError, load_config
+from avgsim.sim.config import ApproachConfig, ConfigError, load_config
 
 
 def test_defaults_are_valid_and_round_trip_through_toml(tmp_path):

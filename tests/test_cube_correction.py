@@ -110,8 +110,8 @@ def test_the_track_solution_removes_the_apparent_point_bias(il, role, pyr_deg):
 
 def test_the_cornercube_study_writes_the_fitted_correction(tmp_path):
     """The study's ILOAD carries k x the cube depth and the glass index on its target."""
-    from avgsim.calibration.config import ApproachConfig
     from avgsim.calibration.cube_distortion import distortion_study
+    from avgsim.sim.config import ApproachConfig
 
     res = distortion_study(
         tmp_path, ranges=(3.0,), tilts_deg=(20.0,), tilt_azimuths_deg=(90.0,),

@@ -8,14 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from avgsim.calibration import approach
-from avgsim.calibration.loop import crlb_row, ideal_pair_error, pair_sigma, run_approach
+from avgsim.calibration.approach import crlb_row, ideal_pair_error, pair_sigma, run_approach
 from avgsim.optics.imager import ImagerModel
 from avgsim.pipeline import group_spots, line_segments, load_target
 from avgsim.pipeline.pose import pose_crlb
 from avgsim.pipeline.sensor import Sensor
 from avgsim.pipeline.spots import centroid_scatter
 from avgsim.pipeline.synthetic import SpotFrameSource, gaussian_spots, random_poses
+from avgsim.sim import approach
 from helpers import drawn_spot_centroid_error, spot_iload
 
 IL = spot_iload()

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from avgsim.calibration.loop import CENTROID_SIGMA_PX
+from avgsim.calibration.approach import CENTROID_SIGMA_PX
 from avgsim.optics import filter_transmittance
 from avgsim.optics.camera import CameraModel
 from avgsim.optics.imager import ImagerModel
@@ -131,10 +131,11 @@ def test_closed_loop_approach_through_the_hand_over_on_the_demo_scene(tmp_path):
     corrects it, as the shipped one does: docs/distortion.md); no confident
     wrong pose; Pattern Confidence as the seed 002 rules give it on this trajectory; the LRT
     tracked at long range and the SRT after the hand-over."""
-    from avgsim.calibration import approach, run_approach
-    from avgsim.calibration.config import ApproachConfig
+    from avgsim.calibration import run_approach
     from avgsim.pipeline.iload import default_iload
     from avgsim.pipeline.sensor import Sensor
+    from avgsim.sim import approach
+    from avgsim.sim.config import ApproachConfig
 
     il = default_iload()
     tr = approach(40.0, 6.0, 3.0, seed=4)

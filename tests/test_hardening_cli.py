@@ -17,9 +17,9 @@ import pytest
 from typer.testing import CliRunner
 
 from avgsim.calibration import sweep
-from avgsim.calibration.config import SEED_MAX, ApproachConfig, ConfigError, load_config
 from avgsim.cli import app
 from avgsim.pipeline.synthetic import SpotFrameSource
+from avgsim.sim.config import SEED_MAX, ApproachConfig, ConfigError, load_config
 
 runner = CliRunner()
 

@@ -10,8 +10,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from avgsim.calibration.config import ApproachConfig, ConfigError, load_config
-from avgsim.calibration.trajectory import COLUMNS, TrajectoryError, load_trajectory
+from avgsim.sim.config import ApproachConfig, ConfigError, load_config
+from avgsim.sim.trajectory import COLUMNS, TrajectoryError, load_trajectory
 
 FIELDS = [f.name for f in dataclasses.fields(ApproachConfig)]
 SETTINGS = settings(

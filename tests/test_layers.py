@@ -128,13 +128,14 @@ def test_scenes_reused_across_poses_render_what_fresh_scenes_do():
     scenes built there render, for both lasers' layers, the spots' adaptive sampling and the
     sun's layers (bit for bit: the same rays meet the same triangles); and the first pose's
     scene, left where it was, must not."""
-    from avgsim.calibration.config import ApproachConfig
-    from avgsim.calibration.source import iload_camera, spot_boxes
     from avgsim.calibration.tasks import tilted_pose
     from avgsim.pipeline.attitude import invert_pose
     from avgsim.pipeline.iload import default_iload
     from avgsim.render.layers import LayerScenes
     from avgsim.render.trace import render_image
+    from avgsim.sim.config import ApproachConfig
+    from avgsim.sim.description import iload_camera
+    from avgsim.sim.truth import spot_boxes
 
     il = default_iload()
     geometry = ApproachConfig(face="none").geometry()

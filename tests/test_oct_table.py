@@ -39,11 +39,15 @@ def test_fit_piecewise_recovers_two_quadratics_and_respects_its_bounds():
     ref = np.interp(np.log(dense), np.log(r), sizes)
     assert np.all(curve(fit_piecewise(r, sizes, lower="column")) >= ref * (1 - 1e-6))
     assert np.all(curve(fit_piecewise(r, sizes, upper="column")) <= ref * (1 + 1e-6))
-    # a hardware cap: an exposure that saturates at 50 ms is never fitted above it
-    exposure = np.minimum(1e-6 * r**2, 0.05)
-    capped = curve(fit_piecewise(r, exposure, upper=0.05))
-    assert capped.max() <= 0.05 * (1 + 1e-6)
-    assert curve(fit_piecewise(r, exposure)).max() > 0.05  # unbounded, it would overshoot
+    # a hardware cap: an exposure that saturates at 20 ms from 150 m on is never fitted
+    # above it, though the quadratic through its last three ranges (the exact, unbounded
+    # fit of the far piece) peaks 28% above the cap between 150 and 300 m
+    exposure = np.minimum(1e-6 * r**2, 0.02)
+    capped = curve(fit_piecewise(r, exposure, upper=0.02))
+    assert capped.max() <= 0.02 * (1 + 1e-6)
+    far = np.polyfit(r[-3:], exposure[-3:], 2)
+    assert np.polyval(far, -far[1] / (2 * far[0])) > 1.25 * 0.02  # the peak, by hand
+    assert curve(fit_piecewise(r, exposure)).max() > 1.2 * 0.02  # unbounded, it overshoots
 
 
 def signal_of(n, **values):
@@ -138,9 +142,9 @@ def check_background_power_nulls_the_face_and_the_threshold_keeps_it_dark(small)
     reflector boxes is lit above the threshold at 20 m."""
     import dataclasses
 
-    from avgsim.calibration.config import ApproachConfig
     from avgsim.calibration.tasks import tilted_pose
     from avgsim.pipeline.sensor import ImagingRequest
+    from avgsim.sim.config import ApproachConfig
 
     il = small.iload
 

@@ -19,10 +19,7 @@ import pytest
 from spacepackets.ccsds import PacketType
 from spacepackets.ccsds.time import CdsShortTimestamp
 
-from avgsim.calibration import approach
-from avgsim.calibration.config import ApproachConfig
-from avgsim.calibration.description import default_sensor
-from avgsim.paced import (
+from avgsim.interfaces.paced import (
     APID_AVGS,
     APID_EVENT,
     APID_HOUSEKEEPING,
@@ -37,9 +34,12 @@ from avgsim.paced import (
     parse_addresses,
     parse_packet,
 )
+from avgsim.interfaces.serve import SensorService
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.iload import spot_iload
-from avgsim.serve import SensorService
+from avgsim.sim import approach
+from avgsim.sim.config import ApproachConfig
+from avgsim.sim.description import default_sensor
 
 EPOCH = datetime.datetime(2030, 1, 1, tzinfo=datetime.UTC)
 DRAWN = default_sensor().replace(iload=spot_iload())  # the OCT that suits drawn spots

@@ -182,7 +182,8 @@ def test_the_host_re_sends_acquisition_when_the_sensor_cannot_recover():
     range (~53 m) is then >25% above the truth (~40 m) and seed 002's sensor alone stays in
     Acquisition for good. The host model re-sends its navigation range after 10 cycles in
     Acquisition, and the sensor tracks again within the next few cycles."""
-    from avgsim.calibration import HostModel, approach, run_approach
+    from avgsim.calibration import run_approach
+    from avgsim.sim import HostModel, approach
 
     tr = approach(60.0, 20.0, 12.0, seed=3)
 

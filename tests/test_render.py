@@ -188,10 +188,10 @@ def test_one_scene_rendered_from_successive_poses_follows_each_pose():
 
 
 def test_merging_meshes_of_one_surface_leaves_the_image_unchanged():
-    from avgsim.calibration.source import iload_geometry
     from avgsim.pipeline.iload import default_iload
     from avgsim.render.build import merge_by_surface, scene_from_specs
     from avgsim.scenes import CornerCube, disc_emitter, laser_radiance
+    from avgsim.sim.description import iload_geometry
 
     il = default_iload()
     specs = iload_geometry(il, CornerCube(0.01, kind="solid_metal", spread_alpha=0.06))(850.0)

@@ -6,9 +6,7 @@ import csv
 import numpy as np
 import pytest
 
-from avgsim.calibration import approach
-from avgsim.calibration.loop import COLUMNS, run_approach
-from avgsim.calibration.source import RenderedFrameSource, iload_geometry
+from avgsim.calibration.approach import COLUMNS, run_approach
 from avgsim.pipeline.azel import azel_to_xy
 from avgsim.pipeline.frames import read_frame
 from avgsim.pipeline.iload import default_iload
@@ -16,6 +14,9 @@ from avgsim.pipeline.pose import predict_azel
 from avgsim.pipeline.sensor import Sensor
 from avgsim.render import read_layers
 from avgsim.scenes import CornerCube
+from avgsim.sim import approach
+from avgsim.sim.description import iload_geometry
+from avgsim.sim.source import RenderedFrameSource
 
 IL = default_iload()
 CUBE = CornerCube(0.01, kind="solid_metal", spread_alpha=0.06)

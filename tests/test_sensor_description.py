@@ -11,17 +11,6 @@ import warnings
 import numpy as np
 import pytest
 
-from avgsim.calibration.config import ApproachConfig
-from avgsim.calibration.description import (
-    BANDS_NM,
-    Laser,
-    SensorDescriptionError,
-    default_sensor,
-    load_sensor,
-    sensor_from_dict,
-    shipped_sensor,
-)
-from avgsim.calibration.source import RenderedFrameSource, iload_camera, iload_geometry, spot_boxes
 from avgsim.optics.imager import ImagerModel
 from avgsim.pipeline import group_spots, line_segments
 from avgsim.pipeline.attitude import matrix_from_euler_pyr
@@ -31,6 +20,20 @@ from avgsim.pipeline.sensor import ImagingRequest
 from avgsim.pipeline.targets import load_target
 from avgsim.scenes import CornerCube, spacecraft_face
 from avgsim.scenes.cornercube import LASER_DIVERGENCE_RAD, LASER_OFFSET_M, LASER_RADIUS_M
+from avgsim.sim.config import ApproachConfig
+from avgsim.sim.description import (
+    BANDS_NM,
+    Laser,
+    SensorDescriptionError,
+    default_sensor,
+    iload_camera,
+    iload_geometry,
+    load_sensor,
+    sensor_from_dict,
+    shipped_sensor,
+)
+from avgsim.sim.source import RenderedFrameSource
+from avgsim.sim.truth import spot_boxes
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -447,8 +450,8 @@ def test_an_iload_that_does_not_fit_the_camera_is_refused(tmp_path):
 def test_sensor_show_prints_and_validates(tmp_path):
     from typer.testing import CliRunner
 
-    from avgsim.calibration.description import shipped_text
     from avgsim.cli import app
+    from avgsim.sim.description import shipped_text
 
     runner = CliRunner()
     result = runner.invoke(app, ["sensor", "show"])
@@ -605,7 +608,6 @@ def test_layer_files_keep_the_camera_and_refuse_another_imager(tmp_path):
     """A layer file rendered through the DART lens carries its transmittance per band, so
     that composing it again gives what the render composed; an imager of another size (the
     default sensor's) is refused with both sizes named, not a traceback."""
-    from avgsim.calibration.source import RecordedLayers
     from avgsim.render.exr import (
         LayerFileError,
         camera_from_metadata,
@@ -613,6 +615,7 @@ def test_layer_files_keep_the_camera_and_refuse_another_imager(tmp_path):
         render_metadata,
         write_layers,
     )
+    from avgsim.sim.source import RecordedLayers
 
     layers = {f"laser.{b:g}": np.zeros((1024, 1280), np.float32) for b in BANDS_NM}
     meta = render_metadata(

@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 import zmq
 
-from avgsim.calibration import approach
-from avgsim.calibration.config import ApproachConfig
-from avgsim.calibration.description import default_sensor
-from avgsim.client import ClientError, SensorClient
+from avgsim.interfaces.client import ClientError, SensorClient
+from avgsim.interfaces.serve import PROTOCOL, SensorService, serve
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.iload import spot_iload
-from avgsim.serve import PROTOCOL, SensorService, serve
+from avgsim.sim import approach
+from avgsim.sim.config import ApproachConfig
+from avgsim.sim.description import default_sensor
 
 DRAWN = default_sensor().replace(iload=spot_iload())  # the OCT that suits drawn spots
 TRAJECTORY = approach(60.0, 20.0, 3.0, seed=5)
@@ -152,7 +152,7 @@ def test_a_step_that_fails_inside_is_an_error_reply_and_the_server_goes_on(caplo
 
 
 def test_a_service_refuses_a_configuration_with_problems():
-    from avgsim.calibration.config import ConfigError
+    from avgsim.sim.config import ConfigError
 
     with pytest.raises(ConfigError, match="spot_batch_spp is 3; expected an even number"):
         SensorService(DRAWN, ApproachConfig(spot_batch_spp=3), frames="drawn")
@@ -276,8 +276,8 @@ def test_drawn_frames_fly_the_drawn_spot_oct_with_the_sensors_own_targets():
     for its rendered spots) refuses: a drawn service flies spot_iload's OCT with the
     description's Target Matrices. The DART-like sensor, whose shipped ILOAD never left
     Acquisition on drawn spots, then tracks a still target at 30 m to a centimetre."""
-    from avgsim.calibration.description import shipped_sensor
-    from avgsim.client import LocalClient
+    from avgsim.interfaces.client import LocalClient
+    from avgsim.sim.description import shipped_sensor
 
     dart = shipped_sensor("dart")
     service = SensorService(dart, ApproachConfig(), frames="drawn")

@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from avgsim.calibration.description import shipped_sensor
 from avgsim.calibration.sweep import Sweep, SweepError, run_sweep
+from avgsim.sim.description import shipped_sensor
 
 OUTPUTS = ("success", "n_spots", "range_error_rel", "attitude_error_deg", "lrt_size_max")
 

@@ -195,11 +195,11 @@ def test_no_light_slips_out_of_the_glass_past_the_window():
     offset of it) started rays outside the glass: one camera ray in 1e5 went straight to
     the laser, unfiltered, and those fireflies (2,990 W m^-2 sr^-1 in a pixel of this pose
     against the return's ~130) moved the SRT's centroids by a pixel at 2.5 m."""
-    from avgsim.calibration.config import ApproachConfig
     from avgsim.calibration.tasks import tilted_pose
     from avgsim.optics.camera import CameraModel
     from avgsim.pipeline.iload import default_iload
     from avgsim.render.layers import render_layers
+    from avgsim.sim.config import ApproachConfig
 
     il = default_iload()
     geometry = ApproachConfig(sun=False, face="none").geometry()

@@ -62,7 +62,7 @@ def test_predicted_limits():
 
 
 def test_small_study_on_renders(tmp_path):
-    from avgsim.calibration.config import ApproachConfig
+    from avgsim.sim.config import ApproachConfig
 
     # the optics alone (no sun, no face, one ray per pixel away from the spots, spot totals
     # to 8%): what the limits depend on, in a fraction of the render time

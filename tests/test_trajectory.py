@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from avgsim.calibration import Trajectory, TrajectoryError, approach, load_trajectory
 from avgsim.pipeline import euler_pyr_from_matrix
 from avgsim.pipeline.azel import azel_from_v_sensor
+from avgsim.sim import Trajectory, TrajectoryError, approach, load_trajectory
 
 
 def test_approach_closes_along_its_line_of_sight_within_its_envelope():

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from avgsim import basilisk as bsk
+from avgsim.interfaces import basilisk as bsk
 
 #: sensor (and target) axes of a Hill-aligned body: +X along +y, +Y along +z, +Z along +x
 R_SH = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])

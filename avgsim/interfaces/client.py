@@ -1,6 +1,6 @@
 """A Python client of ``avgsim serve`` (docs/interface.md).
 
-from avgsim.client import SensorClient
+from avgsim.interfaces.client import SensorClient
 from avgsim.pipeline import messages as msg
 
 with SensorClient("tcp://127.0.0.1:5555") as sensor:
@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from avgsim.interfaces.serve import SensorService
 from avgsim.pipeline import messages as msg
+from avgsim.sim.config import ApproachConfig
 
 __all__ = ["ClientError", "LocalClient", "SensorClient", "StepReply", "in_process_client"]
 
@@ -150,8 +152,6 @@ def in_process_client(frames="drawn", seed=None, config=None):
     """A ``LocalClient`` on a ``SensorService`` in this process: the default sensor and
     ``config`` (default: the demo's scene, with ``seed`` if given); ``frames="drawn"``
     (Gaussian spots, flown with the OCT made for them) or ``"rendered"`` (Mitsuba)."""
-    from avgsim.calibration.config import ApproachConfig
-    from avgsim.serve import SensorService
 
     config = config or ApproachConfig()
     if seed is not None:

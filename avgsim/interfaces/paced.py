@@ -1,7 +1,7 @@
 """The paced mode of ``avgsim serve``: the sensor on its own clock, CCSDS space packets
 over UDP (docs/interface.md, "Paced").
 
-Where the lockstep server (:mod:`avgsim.serve`) images only when a client asks, a
+Where the lockstep server (:mod:`avgsim.interfaces.serve`) images only when a client asks, a
 :class:`PacedServer` runs the sensor as hardware runs: on a clock of its own, at the
 imaging period of its mode (0.1 s in Track, 0.2 s in the other imaging modes), each
 exposure taken at the truth of the latest state message. Everything on the link is a CCSDS
@@ -42,9 +42,9 @@ import numpy as np
 from spacepackets.ccsds import PacketType, SequenceFlags, SpacePacket, SpacePacketHeader
 from spacepackets.ccsds.time import CdsShortTimestamp
 
+from avgsim.interfaces.serve import SensorService, ServeError
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.sensor import MODES, PERIOD
-from avgsim.serve import SensorService, ServeError
 
 __all__ = [
     "APID_AVGS",
@@ -69,7 +69,7 @@ __all__ = [
     "serve_paced",
 ]
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("avgsim.paced")
 
 #: TC: one AVGS command packet; TM: one AVGS response packet.
 APID_AVGS = 0x0A1

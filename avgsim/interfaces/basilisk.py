@@ -23,8 +23,11 @@ frame's origin ``r_body`` in body components.
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from avgsim.client import in_process_client
+from avgsim.interfaces.client import in_process_client
+from avgsim.pipeline import messages as msg
+from avgsim.pipeline.azel import v_sensor_from_azel
 
 __all__ = [
     "TRACK_CYCLE_S",
@@ -77,7 +80,6 @@ def mrp_from_dcm(C):
     """The MRP set (``|sigma| <= 1``, the short rotation) of a direction cosine matrix
     ``[BN]``: the inverse of :func:`dcm_from_mrp`. Basilisk's MRPs of ``[BN]`` are scipy's
     of the active rotation ``[BN]^T`` (both ``e tan(theta / 4)``)."""
-    from scipy.spatial.transform import Rotation
 
     C = np.asarray(C, float)
     if C.shape != (3, 3):
@@ -302,7 +304,6 @@ class SensorAdapter:
         """Step the sensor if it is due at ``time_s`` with the truth of these states
         (``(r_BN_N, sigma_BN)`` each); return the new :class:`Solution` (valid or not) of
         a step that produced a report, else None."""
-        from avgsim.pipeline import messages as msg
 
         if not self.due(time_s):
             return None
@@ -355,7 +356,6 @@ class SensorAdapter:
 def _track_solution(track, epoch, mode):
     """The Solution of a TrackResponse, at ``epoch`` (simulation time: the middle of the
     two steps whose exposures it averages)."""
-    from avgsim.pipeline.azel import v_sensor_from_azel
 
     chosen = select_target(track)
     if chosen is None:
@@ -462,7 +462,7 @@ def __getattr__(name):
                 _CLASSES[name] = _module_class()
             except ImportError as e:
                 raise ImportError(
-                    f"avgsim.basilisk.AvgsimSensorModule needs Basilisk ({e}); "
+                    f"avgsim.interfaces.basilisk.AvgsimSensorModule needs Basilisk ({e}); "
                     "install it with 'pip install bsk'"
                 ) from e
         return _CLASSES[name]

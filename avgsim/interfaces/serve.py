@@ -23,6 +23,14 @@ import time
 import numpy as np
 
 from avgsim.pipeline import messages as msg
+from avgsim.pipeline.iload import spot_iload
+from avgsim.pipeline.sensor import Sensor
+from avgsim.pipeline.synthetic import SpotFrameSource
+from avgsim.provenance import versions
+from avgsim.render import use_variant
+from avgsim.sim.config import ApproachConfig
+from avgsim.sim.description import default_sensor
+from avgsim.sim.trajectory import approach, load_trajectory
 
 __all__ = ["OPS", "PROTOCOL", "SensorService", "ServeError", "serve"]
 
@@ -57,9 +65,6 @@ class SensorService:
     """
 
     def __init__(self, sensor=None, config=None, *, frames="rendered"):
-        from avgsim.calibration.config import ApproachConfig
-        from avgsim.calibration.description import default_sensor
-        from avgsim.pipeline.sensor import Sensor
 
         if frames not in ("rendered", "drawn"):
             raise ServeError(f"SensorService(): frames is {frames!r}; expected rendered or drawn")
@@ -72,16 +77,12 @@ class SensorService:
         self._trajectory = None
         self._pose = None  # the truth of the next exposure, (R_sensor_target, t_sensor)
         if frames == "rendered":
-            from avgsim.render import use_variant
-
             self.variant = use_variant()
             # frames read out inside Track's ROIs only: the sensor reads nothing else there
             self._source = self.config.frame_source(
                 self.description.iload, self._truth, sensor=self.description, roi_noise_only=True
             )
         else:
-            from avgsim.pipeline.synthetic import SpotFrameSource
-
             self.variant = None
             # noise only inside Track's ROIs: the sensor reads nothing else there
             self._source = SpotFrameSource(
@@ -97,8 +98,8 @@ class SensorService:
         raises: a request that cannot be carried out gets ``{"ok": false, "error": ...}``
         and changes nothing; one that fails inside its step (the frame source or the flight
         software raising) gets the same with the exception named, is logged (the
-        ``avgsim.serve`` logger) and counted in ``failures``: the commands it carried were
-        handled, its exposure not made, and the service goes on."""
+        ``avgsim.serve`` logger) and counted in ``failures``: the commands it carried
+        were handled, its exposure not made, and the service goes on."""
         self.requests += 1
         try:
             header, packets = self._parse(frames)
@@ -115,7 +116,6 @@ class SensorService:
 
     def info(self):
         """What this server is: protocol, sensor, ILOAD, frames, scene and versions."""
-        from avgsim.provenance import versions
 
         return {
             "ok": True,
@@ -231,9 +231,6 @@ class SensorService:
 
     def _trajectory_of(self):
         if self._trajectory is None:
-            from avgsim.calibration import approach
-            from avgsim.calibration.trajectory import load_trajectory
-
             c = self.config
             self._trajectory = (
                 load_trajectory(c.trajectory)
@@ -252,7 +249,6 @@ def _drawn_iload(iload):
     target set of ``iload``'s targets (OE-like or DART), else with ``iload``'s own Target
     Matrices. A sensor's own OCT expects its rendered spots and may refuse drawn ones (the
     DART-like sensor never left Acquisition on them)."""
-    from avgsim.pipeline.iload import spot_iload
 
     for target_set in ("oe", "dart"):
         drawn = spot_iload(target_set)

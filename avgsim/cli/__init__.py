@@ -13,8 +13,8 @@ from typing import Annotated
 
 import typer
 
-from avgsim.calibration.config import SEED_MAX, ApproachConfig
 from avgsim.files import save_figure, write_text
+from avgsim.sim.config import SEED_MAX, ApproachConfig
 
 __all__ = ["app", "main"]
 
@@ -258,7 +258,7 @@ def _help(name):
 
 def _config_from(ctx, config, options):
     """The run's configuration: defaults, then the file, then the options given explicitly."""
-    from avgsim.calibration.config import ConfigError, load_config
+    from avgsim.sim.config import ConfigError, load_config
 
     try:
         cfg = load_config(config) if config is not None else ApproachConfig()
@@ -306,7 +306,7 @@ SensorOption = Annotated[
 def _sensor(command, value, flag="--sensor "):
     """The sensor description of ``--sensor`` (default: the shipped one), or a usage error
     listing every problem of the file."""
-    from avgsim.calibration.description import SensorDescriptionError, default_sensor, load_sensor
+    from avgsim.sim.description import SensorDescriptionError, default_sensor, load_sensor
 
     if value is None:
         return default_sensor()
@@ -396,10 +396,11 @@ def _warn_other_sensor(config, desc):
 
 
 def _run_approach(cfg, out, *, overwrite, sensor, title="avgsim approach"):
-    from avgsim.calibration import HostModel, TrajectoryError, load_trajectory, run_approach
-    from avgsim.calibration import approach as make_approach
-    from avgsim.calibration.loop import write_run_inputs
+    from avgsim.calibration import run_approach
+    from avgsim.calibration.approach import write_run_inputs
     from avgsim.pipeline.sensor import PERIOD, Mode, Sensor
+    from avgsim.sim import HostModel, TrajectoryError, load_trajectory
+    from avgsim.sim import approach as make_approach
 
     command = title.removeprefix("avgsim ")
     try:
@@ -668,8 +669,8 @@ def process(
         _fail(f"process: --layers: {frames} holds no .exr layer files")
     try:
         if layers:
-            from avgsim.calibration.source import RecordedLayers
             from avgsim.render.exr import LayerFileError
+            from avgsim.sim.source import RecordedLayers
 
             source = RecordedLayers(exr, imager=desc.imager, seed=seed)
             errors = (FrameError, LayerFileError)
@@ -918,12 +919,12 @@ def serve_command(
     over UDP. Runs until SIGINT or SIGTERM."""
     import threading
 
-    from avgsim.serve import SensorService, ServeError, serve
+    from avgsim.interfaces.serve import SensorService, ServeError, serve
 
     cfg = _config_from(ctx, config, {"seed": seed})
     desc = _sensor("serve", sensor)
     if paced is not None:
-        from avgsim.paced import parse_addresses
+        from avgsim.interfaces.paced import parse_addresses
 
         try:
             paced_bind, paced_to = parse_addresses(paced)
@@ -945,7 +946,7 @@ def serve_command(
 
     try:
         if paced is not None:
-            from avgsim.paced import serve_paced
+            from avgsim.interfaces.paced import serve_paced
 
             hk = serve_paced(service, paced_bind, telemetry_to=paced_to, stop=stop, on_bound=bound)
             typer.echo(
@@ -1220,7 +1221,7 @@ def config_show(
 ):
     """Print the approach configuration as TOML: every key with its default, unit, bounds
     and meaning (with --config: the file's values, after validation)."""
-    from avgsim.calibration.config import ConfigError, load_config
+    from avgsim.sim.config import ConfigError, load_config
 
     try:
         cfg = load_config(config) if config is not None else ApproachConfig()
@@ -1254,7 +1255,7 @@ def sensor_show(
     default with no argument; copy it to start your own), or with --resolved everything
     it refers to inline. A description with problems is refused with every problem
     listed."""
-    from avgsim.calibration.description import SHIPPED_SENSORS, shipped_text
+    from avgsim.sim.description import SHIPPED_SENSORS, shipped_text
 
     desc = _sensor("sensor show", sensor, flag="")
     if resolved:

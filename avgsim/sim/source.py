@@ -8,134 +8,20 @@ sampled adaptively, and ``ImagerModel.frame_pair`` composes them with the comman
 laser powers and exposure (docs/approach.md).
 """
 
-import dataclasses
 import time
+from pathlib import Path
 
 import numpy as np
 
+from avgsim.optics.imager import ImagerModel
 from avgsim.pipeline.attitude import invert_pose
-from avgsim.pipeline.azel import IdentityCorrection
-from avgsim.render.layers import SPOT_BATCH_SPP, SPOT_REL_ERROR, SPP
+from avgsim.render.exr import LayerFileError, camera_from_metadata, read_layers
+from avgsim.render.layers import SPOT_BATCH_SPP, SPOT_REL_ERROR, SPP, LayerScenes, render_layers
 from avgsim.scenes.cornercube import LASER_DIVERGENCE_RAD, LASER_OFFSET_M, LASER_RADIUS_M
-from avgsim.scenes.target import target_meshes
+from avgsim.sim.description import iload_camera
+from avgsim.sim.truth import spot_boxes
 
-__all__ = [
-    "RecordedLayers",
-    "RenderedFrameSource",
-    "frame_size",
-    "iload_camera",
-    "iload_geometry",
-    "reflector_images",
-    "spot_boxes",
-    "targets_geometry",
-]
-
-
-def iload_camera(iload):
-    """The camera model an ILOAD's imager calibration describes: the pinhole of its focal
-    length and centre over its frame. An imager with a rotation or a distortion correction
-    was calibrated from a real lens, whose model must be given instead (ValueError)."""
-    from avgsim.optics.camera import CameraModel
-
-    im = iload.imager
-    if im.theta != 0.0 or not isinstance(im.correction, IdentityCorrection):
-        raise ValueError(
-            "iload_camera(): the ILOAD's imager has a rotation or a distortion correction; "
-            "pass the camera model it was calibrated from"
-        )
-    return CameraModel.pinhole(im.fl, cx=im.x0, cy=im.y0, imagersize=(iload.cols, iload.rows))
-
-
-def reflector_images(truth, role, R_sensor_target, t_sensor):
-    """Where ``role``'s reflectors image at a pose, ``(x, y, radius_px)``: through the lens
-    of a SensorDescription (its targets as built, the camera model: the truth the renderer
-    draws), or through an ILOAD's imager calibration (its Target Matrices: what the flight
-    software believes). The radius is the aperture's image at the range."""
-    from avgsim.calibration.description import SensorDescription
-
-    r = float(np.linalg.norm(t_sensor))
-    if isinstance(truth, SensorDescription):
-        target, camera = truth.targets[role].target, truth.camera
-        p_sensor = target.p_target @ np.asarray(R_sensor_target, float).T + t_sensor
-        q = camera.project(p_sensor)
-        return q[:, 0], q[:, 1], target.image_radius_px(camera.fl, r)
-    target = getattr(truth, role)
-    x, y = target.project(R_sensor_target, t_sensor, truth.imager)
-    return x, y, target.image_radius_px(truth.imager.fl, r)
-
-
-def frame_size(truth):
-    """``(cols, rows)`` of a SensorDescription's camera or an ILOAD's frame."""
-    from avgsim.calibration.description import SensorDescription
-
-    if isinstance(truth, SensorDescription):
-        return truth.camera.imagersize
-    return truth.cols, truth.rows
-
-
-def spot_boxes(truth, R_sensor_target, t_sensor, rois=None, roles=("srt", "lrt")):
-    """Pixel boxes ``(x0, y0, x1, y1)`` around every reflector's image inside the frame
-    (and inside ``rois`` if given) of the targets ``roles`` at the pose
-    (``reflector_images`` of ``truth``, a SensorDescription or an ILOAD): the spot's image
-    radius plus 3 px of blur and margin. Where adaptive sampling goes."""
-    cols, rows = frame_size(truth)
-    boxes = []
-    for role in roles:
-        x, y, r_px = reflector_images(truth, role, R_sensor_target, t_sensor)
-        h = int(np.ceil(r_px)) + 3
-        for xi, yi in zip(x, y, strict=True):
-            box = (np.floor(xi) - h, np.floor(yi) - h, np.ceil(xi) + h, np.ceil(yi) + h)
-            for r in rois if rois is not None else [(0, 0, cols - 1, rows - 1)]:
-                b = tuple(
-                    int(v) for v in (*np.maximum(box[:2], r[:2]), *np.minimum(box[2:], r[2:]))
-                )
-                if b[0] <= b[2] and b[1] <= b[3]:
-                    boxes.append(b)
-    return boxes
-
-
-def iload_geometry(iload, cube, *, plate="black", extra=None):
-    """``targets_geometry`` of an ILOAD's SRT and LRT, built with their shipped designs and
-    the shipped filter glass."""
-    from avgsim.calibration.description import TargetOptics
-    from avgsim.scenes.target import target_design
-
-    targets = {
-        role: TargetOptics(t, target_design(t.name))
-        for role, t in (("srt", iload.srt), ("lrt", iload.lrt))
-    }
-    return targets_geometry(targets, cube, plate=plate, extra=extra)
-
-
-def targets_geometry(targets, cube, *, plate="black", extra=None):
-    """``geometry(band) -> MeshSpecs`` of targets as built (``{"srt": TargetOptics, "lrt":
-    ...}``; both Target Matrices share the target frame, which is the world): each
-    reflector the template ``cube`` at its target's aperture, with its target's lens and
-    window filter at the band, plus ``extra(band)`` (spacecraft panels, struts, the Earth)
-    if given."""
-
-    def geometry(band):
-        specs = []
-        for role in ("srt", "lrt"):
-            t = targets[role]
-            c = dataclasses.replace(
-                cube, band_nm=float(band), window_transmittance=t.window_transmittance(band)
-            )
-            meshes = target_meshes(
-                t.target,
-                c,
-                np.eye(3),
-                np.zeros(3),
-                plate=plate,
-                margin=t.plate_margin_m,
-                design=t.design,
-            )
-            for m in meshes:
-                m.name = f"{role}_{m.name}"
-            specs += meshes
-        return specs + (list(extra(band)) if extra is not None else [])
-
-    return geometry
+__all__ = ["RecordedLayers", "RenderedFrameSource"]
 
 
 class RenderedFrameSource:
@@ -200,7 +86,6 @@ class RenderedFrameSource:
         truth=None,
         roi_noise_only=False,
     ):
-        from avgsim.optics.imager import ImagerModel
 
         self.geometry, self.iload, self.pose = geometry, iload, pose
         self.camera = iload_camera(iload) if camera is None else camera
@@ -253,7 +138,6 @@ class RenderedFrameSource:
         return spot_boxes(self.truth, R_sensor_target, t_sensor, rois, roles)
 
     def __call__(self, request):
-        from avgsim.render.layers import LayerScenes, render_layers
 
         R_sensor_target, t_sensor = self.pose(request.time)
         R_world_sensor, t_world_sensor = invert_pose(
@@ -315,9 +199,6 @@ class RecordedLayers:
     """
 
     def __init__(self, paths, *, imager=None, seed=0):
-        from pathlib import Path
-
-        from avgsim.render.exr import LayerFileError
 
         if isinstance(paths, str | Path):
             folder = Path(paths)
@@ -338,8 +219,6 @@ class RecordedLayers:
         return _noise_draws(self._imager, self._camera, self._means, box, draws)
 
     def __call__(self, request):
-        from avgsim.optics.imager import ImagerModel
-        from avgsim.render.exr import LayerFileError, camera_from_metadata, read_layers
 
         if self._next >= len(self.paths):
             raise StopIteration("RecordedLayers: no more recorded layer files")

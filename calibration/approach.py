@@ -10,6 +10,7 @@ the table, selected frames and layers, the trajectory, the inputs and a summary
 """
 
 import csv
+import dataclasses
 import json
 import math
 import time
@@ -18,23 +19,31 @@ from pathlib import Path
 
 import numpy as np
 
+from avgsim.calibration.plots import approach_plots
+from avgsim.calibration.summary import summary_markdown
 from avgsim.files import atomic_path, toml_value, write_text
+from avgsim.pipeline import group_spots, line_segments
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.attitude import euler_pyr_from_matrix, invert_pose, rotation_angle
 from avgsim.pipeline.azel import azel_from_v_sensor
+from avgsim.pipeline.frames import write_png
+from avgsim.pipeline.pose import pose_crlb, predict_azel
+from avgsim.pipeline.spots import centroid_scatter
+from avgsim.pipeline.track import pair_average, solve_target
+from avgsim.provenance import versions
+from avgsim.render.exr import render_metadata, write_layers
+from avgsim.sim.host import HostModel
+from avgsim.sim.truth import pose_wrong, reflector_images
 
 __all__ = [
     "CENTROID_SIGMA_PX",
     "COLUMNS",
     "ApproachResult",
-    "HostModel",
     "crlb_row",
     "cycle_row",
     "cycle_sigmas",
     "ideal_pair_error",
     "pair_sigma",
-    "pose_errors",
-    "pose_wrong",
     "run_approach",
     "spot_crop",
     "spot_sigmas",
@@ -88,60 +97,6 @@ CENTROID_SIGMA_PX = 0.025
 #: Read-outs of each spot's window over which the per-cycle centroid noise is measured
 #: (the spread of 48 draws is known to about 10%).
 NOISE_DRAWS = 48
-
-#: A confident pose is "wrong" when it is off by more than this (range relative, attitude).
-WRONG_RANGE, WRONG_ATTITUDE_DEG = 0.05, 5.0
-
-
-def pose_errors(R_est, t_est, R_true, t_true):
-    """``(relative range error, attitude error in degrees)`` of an estimated pose."""
-    r_est, r_true = float(np.linalg.norm(t_est)), float(np.linalg.norm(t_true))
-    return abs(r_est - r_true) / r_true, math.degrees(float(rotation_angle(R_est, R_true)))
-
-
-def pose_wrong(range_error_rel, attitude_error_deg):
-    """Whether a pose with these errors is wrong (WRONG_RANGE, WRONG_ATTITUDE_DEG): the one
-    test of correctness of the approach table, the studies and the fault campaign."""
-    return range_error_rel > WRONG_RANGE or attitude_error_deg > WRONG_ATTITUDE_DEG
-
-
-@dataclass(frozen=True)
-class HostModel:
-    """The GN&C host's side of the command link during an approach.
-
-    Seed 002's sensor, once in Acquisition, keeps the range it was given (or, after a loss
-    in Track, the last confident range) until the host sends another. A host that sees
-    ``reacquire_after_cycles`` consecutive Acquisition cycles without a target re-sends an
-    Acquisition command with its own navigation range: the true range times
-    ``1 + range_error * N(0, 1)`` (clipped at 3 sigma), drawn from ``seed``. 0 cycles:
-    the host never re-sends (the sensor alone).
-    """
-
-    reacquire_after_cycles: int = 10
-    range_error: float = 0.05
-    seed: int = 0
-
-    def __post_init__(self):
-        if int(self.reacquire_after_cycles) != self.reacquire_after_cycles or (
-            self.reacquire_after_cycles < 0
-        ):
-            raise ValueError(
-                f"HostModel(): reacquire_after_cycles is {self.reacquire_after_cycles!r}; "
-                f"expected an integer >= 0"
-            )
-        if not (math.isfinite(self.range_error) and 0 <= self.range_error < 0.25 / 3):
-            raise ValueError(
-                f"HostModel(): range_error is {self.range_error!r}; expected 0 <= it < 1/12 "
-                f"(3 sigma inside seed 002's 25% range gate)"
-            )
-
-    def rng(self):
-        return np.random.default_rng(self.seed)
-
-    def estimate(self, true_range, rng):
-        """The host's navigation range for an Acquisition command, metres."""
-        z = float(np.clip(rng.standard_normal(), -3.0, 3.0))
-        return float(true_range) * (1.0 + self.range_error * z)
 
 
 def cycle_row(cycle, time_s, epoch_s, mode, responses, R_true, t_true, *, srt_below_m=10.0):
@@ -212,7 +167,6 @@ def crlb_row(iload, role, R_true, t_true, centroid_sigma_px=CENTROID_SIGMA_PX, *
     square root. The bound is over the flight solution's reflector triples with every
     reflector seen, the smallest of them (whichever triple the sensor picks, its error cannot
     beat it); NaN when no triple is seen whole."""
-    from avgsim.pipeline.pose import pose_crlb
 
     target = getattr(iload, role)
     p = np.asarray(target.p_target, float)
@@ -262,9 +216,6 @@ def spot_sigmas(
     -------
     (n,) float64 ndarray
     """
-    from avgsim.calibration.source import reflector_images
-    from avgsim.pipeline import group_spots, line_segments
-    from avgsim.pipeline.spots import centroid_scatter
 
     draws = NOISE_DRAWS if draws is None else int(draws)
     x, y, _ = reflector_images(truth, role, R_sensor_target, t_sensor)
@@ -303,7 +254,6 @@ def cycle_sigmas(fg, bg, request, source, truth, R_sensor_target, t_sensor):
     dark and read noise, rounding, the threshold: the frame noise as the imager makes it);
     ``render`` the render noise of a rendered source's spots (``centroid_render_sigma``;
     zeros for a source without one). NaN where a reflector has no spot of its own."""
-    from avgsim.calibration.source import reflector_images
 
     render = getattr(source, "centroid_render_sigma", None)
     out = {}
@@ -336,8 +286,6 @@ def ideal_pair_error(iload, role, exposures, R_true, t_true):
     motion: the pair average of a closing target measures the harmonic mean of its two
     ranges (docs/approach.md), not the range at the epoch. NaN when it cannot be solved.
     """
-    from avgsim.pipeline.pose import predict_azel
-    from avgsim.pipeline.track import pair_average, solve_target
 
     target = getattr(iload, role)
     ae = []
@@ -475,7 +423,6 @@ def run_approach(
     -------
     ApproachResult
     """
-    from avgsim.pipeline.frames import write_png
 
     if sensor.mode != "standby":
         raise ValueError(f"run_approach(): the sensor is in {sensor.mode} mode; expected standby")
@@ -578,8 +525,6 @@ def run_approach(
     timing.update(getattr(source, "timing", {}))  # a RenderedFrameSource's render / compose split
     result.timing = timing
     if out is not None:
-        from avgsim.calibration.plots import approach_plots
-
         write_table(out / "cycles.csv", result.rows)
         write_parquet(out / "cycles.parquet", result.rows)
         fixed = CENTROID_SIGMA_PX if centroid_sigma_px is None else centroid_sigma_px
@@ -587,8 +532,6 @@ def run_approach(
         approach_plots(result.rows, out, crops=result.crops, bound_label=label)
         write_text(out / "timing.json", json.dumps(timing, indent=2) + "\n")
         if title is not None:
-            from avgsim.calibration.summary import summary_markdown
-
             wall = f"Wall time {time.perf_counter() - t_wall:.1f} s."
             result.summary = summary_markdown(
                 result.rows,
@@ -606,7 +549,6 @@ def write_run_inputs(out, config, trajectory, iload, *, title, variant, sensor=N
     ``config.toml`` (the configuration, ``[run]`` with the ILOAD, variant and sensor
     description, the package versions), which ``avgsim approach --config`` reads back, and
     ``sensor.toml`` (the self-contained description, which ``--sensor`` reads back)."""
-    from avgsim.provenance import versions
 
     out = Path(out)
     trajectory.to_csv(out / "trajectory.csv")
@@ -624,13 +566,11 @@ def write_run_inputs(out, config, trajectory, iload, *, title, variant, sensor=N
 
 
 def _shifted(request, t_abs):
-    import dataclasses
 
     return dataclasses.replace(request, time=t_abs)
 
 
 def _write_layers(path, layers, source, R_sensor_target, t_sensor):
-    from avgsim.render.exr import render_metadata, write_layers
 
     R_world_sensor, t_world_sensor = invert_pose(
         R_sensor_target, t_sensor

@@ -14,8 +14,15 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from avgsim.files import toml_value
 from avgsim.render.layers import SPOT_BATCH_SPP, SPOT_REL_ERROR, SPP
+from avgsim.scenes import CornerCube, spacecraft_face
+from avgsim.scenes.cornercube import KINDS
+from avgsim.scenes.spacecraft import MATERIALS
+from avgsim.sim.description import SensorDescription, default_sensor, iload_sensor
+from avgsim.sim.source import RenderedFrameSource
 from avgsim.validation import ProblemsError
 
 __all__ = ["SCENE_KEYS", "SEED_MAX", "ApproachConfig", "ConfigError", "load_config"]
@@ -49,13 +56,11 @@ def _f(default, help, *, unit="", low=None, high=None, choices=None, optional=Fa
 
 
 def _cube_kinds():
-    from avgsim.scenes.cornercube import KINDS
 
     return tuple(KINDS)
 
 
 def _materials():
-    from avgsim.scenes.spacecraft import MATERIALS
 
     return tuple(MATERIALS)
 
@@ -169,7 +174,6 @@ class ApproachConfig:
         """The problems of ``trajectory`` (a Trajectory) against this configuration's bounds:
         every sample's range inside the start/end range bounds, the duration inside
         ``duration``'s (empty when it can be flown)."""
-        import numpy as np
 
         meta = {f.name: f.metadata for f in dataclasses.fields(self)}
         low, high = meta["start_range"]["low"], meta["start_range"]["high"]
@@ -227,8 +231,6 @@ class ApproachConfig:
         description) as built (the truth the renderer draws, whatever the flown ILOAD
         believes), their cubes of ``cube`` kind on ``plate`` plates, and, unless ``face``
         is "none", the spacecraft face behind them."""
-        from avgsim.calibration.description import SensorDescription, default_sensor, iload_sensor
-        from avgsim.scenes import CornerCube, spacecraft_face
 
         if sensor is None:
             sensor = default_sensor()
@@ -250,8 +252,6 @@ class ApproachConfig:
         imager, lasers and targets of ``sensor`` (default: the sensor ``iload`` implies,
         ``description.iload_sensor``; the shipped description for the shipped ILOAD),
         flown by ``iload``; ``roi_noise_only`` as RenderedFrameSource's."""
-        from avgsim.calibration.description import iload_sensor
-        from avgsim.calibration.source import RenderedFrameSource
 
         sensor = sensor or iload_sensor(iload)
         return RenderedFrameSource(

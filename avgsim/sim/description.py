@@ -31,14 +31,22 @@ import dataclasses
 import hashlib
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from avgsim.files import toml_document
+from avgsim.files import toml_document, write_text
+from avgsim.optics.camera import EQ345_CAMERA_FROM_SENSOR, CameraModel
+from avgsim.optics.imager import ImagerModel
+from avgsim.optics.spectra import filter_transmittance
 from avgsim.pipeline import frames as _frames
+from avgsim.pipeline.azel import IdentityCorrection, ImagerCalibration, RadialCorrection
+from avgsim.pipeline.iload import Iload, IloadError, default_iload, roi_margin_px, target_from_dict
+from avgsim.pipeline.targets import load_target, target_names
+from avgsim.scenes.target import target_design, target_meshes
 from avgsim.validation import (
     ProblemsError,
     describe,
@@ -68,7 +76,7 @@ __all__ = [
 #: tabulated at these two wavelengths (docs/sensor.md).
 BANDS_NM = (850.0, 808.0)
 
-#: The descriptions shipped with avgsim: name -> file in avgsim/calibration/data.
+#: The descriptions shipped with avgsim: name -> file in avgsim/avgsim/sim/data.
 SHIPPED_SENSORS = {"oe": "sensor_oe.toml", "dart": "sensor_dart.toml"}
 
 #: The mapping of seed 002's eqs 3-5 (optics.camera.EQ345_CAMERA_FROM_SENSOR).
@@ -110,7 +118,6 @@ class TargetOptics:
     plate_margin_m: float = 0.02  # the mounting plate beyond the cubes, each side
 
     def window_transmittance(self, band):
-        from avgsim.optics.spectra import filter_transmittance
 
         if self.filter is None:
             return float(filter_transmittance(band))
@@ -151,8 +158,6 @@ class SensorDescription:
     def geometry(self, cube, *, plate="black", extra=None):
         """``geometry(band) -> MeshSpecs`` of the two targets as built
         (calibration.source.targets_geometry), plus ``extra(band)`` if given."""
-        from avgsim.calibration.source import targets_geometry
-
         return targets_geometry(self.targets, cube, plate=plate, extra=extra)
 
     def replace(self, **changes):
@@ -237,7 +242,6 @@ class SensorDescription:
 
     def write_to(self, path, header=None):
         """Write the self-contained description (``to_toml``) to ``path``, atomically."""
-        from avgsim.files import write_text
 
         write_text(path, self.to_toml(header))
 
@@ -347,9 +351,6 @@ def _path(base, text):
 
 
 def _camera(d, base, problems, files):
-    import warnings
-
-    from avgsim.optics.camera import EQ345_CAMERA_FROM_SENSOR, CameraModel
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -500,7 +501,6 @@ def _per_band(where, d, default, problems, *, low=0.0, open_low=True):
 
 
 def _imager(d, camera, problems):
-    from avgsim.optics.imager import ImagerModel
 
     where = "imager"
     problems.unknown(where, d, _IMAGER_KEYS)
@@ -599,8 +599,6 @@ def _lasers(d, problems):
 
 def _matrix(role, v, base, problems, files):
     """The Target Matrix of ``targets.<role>.matrix``: a shipped name, a file or a table."""
-    from avgsim.pipeline.iload import target_from_dict
-    from avgsim.pipeline.targets import load_target, target_names
 
     where = f"targets.{role}.matrix"
     if isinstance(v, dict):
@@ -646,7 +644,6 @@ def _built(target, where, problems):
 
 
 def _targets(d, base, problems, files):
-    from avgsim.scenes.target import target_design
 
     out = {}
     problems.unknown("targets", d, ("srt", "lrt"))
@@ -699,7 +696,6 @@ def _targets(d, base, problems, files):
 
 def _flight(d, base, camera, targets, problems, files, name="sensor"):
     """The flight software's ILOAD and where it came from."""
-    from avgsim.pipeline.iload import Iload, IloadError, default_iload
 
     where = "flight"
     problems.unknown(where, d, ("iload", "oct"))
@@ -747,7 +743,6 @@ def _flight(d, base, camera, targets, problems, files, name="sensor"):
 
 def _read_iload(path, where, problems):
     """An ILOAD file (TOML, or the binary image by its magic) and its SHA-256."""
-    from avgsim.pipeline.iload import Iload, IloadError
 
     if not isinstance(path, Path | str):
         problems.append(f"{where} is {describe(path)}; expected a file path")
@@ -771,9 +766,6 @@ def _generate_iload(camera, targets, oct_, problems, name):
     """The ILOAD of a description: its Target Matrices, the imager calibration of its lens
     (eqs 3-5: the focal length, the centre, eq 4's radial correction fitted to the lens),
     its frame size, the ROI margin for its focal length, and the given OCT."""
-    from avgsim.optics.camera import EQ345_CAMERA_FROM_SENSOR
-    from avgsim.pipeline.azel import IdentityCorrection, ImagerCalibration, RadialCorrection
-    from avgsim.pipeline.iload import Iload, roi_margin_px
 
     if not np.allclose(camera.R_camera_sensor, EQ345_CAMERA_FROM_SENSOR):
         problems.append(
@@ -896,9 +888,7 @@ def shipped_sensor(name="oe"):
 
 def shipped_text(name="oe"):
     """The shipped description's file text (what ``avgsim sensor show`` prints)."""
-    return (
-        resources.files("avgsim.calibration").joinpath(f"data/{SHIPPED_SENSORS[name]}").read_text()
-    )
+    return resources.files("avgsim.sim").joinpath(f"data/{SHIPPED_SENSORS[name]}").read_text()
 
 
 _SHIPPED = {}
@@ -906,7 +896,7 @@ _SHIPPED = {}
 
 def _shipped(name):
     if name not in _SHIPPED:
-        folder = resources.files("avgsim.calibration").joinpath("data")
+        folder = resources.files("avgsim.sim").joinpath("data")
         with resources.as_file(folder) as base:
             path = Path(base) / SHIPPED_SENSORS[name]
             desc = load_sensor(path)
@@ -927,9 +917,6 @@ def iload_sensor(iload):
     its Target Matrices built with their shipped designs, the pinhole of its imager
     calibration (``source.iload_camera``), the default imager of its frame and the default
     lasers. The shipped default ILOAD gives the default description."""
-    from avgsim.calibration.source import iload_camera
-    from avgsim.optics.imager import ImagerModel
-    from avgsim.scenes.target import target_design
 
     default = default_sensor()
     if iload == default.iload:
@@ -956,3 +943,60 @@ def settings_sensor(settings):
     if settings is None:
         return default_sensor()
     return sensor_from_dict(copy.deepcopy(settings), where="sweep settings: sensor")
+
+
+def iload_camera(iload):
+    """The camera model an ILOAD's imager calibration describes: the pinhole of its focal
+    length and centre over its frame. An imager with a rotation or a distortion correction
+    was calibrated from a real lens, whose model must be given instead (ValueError)."""
+
+    im = iload.imager
+    if im.theta != 0.0 or not isinstance(im.correction, IdentityCorrection):
+        raise ValueError(
+            "iload_camera(): the ILOAD's imager has a rotation or a distortion correction; "
+            "pass the camera model it was calibrated from"
+        )
+    return CameraModel.pinhole(im.fl, cx=im.x0, cy=im.y0, imagersize=(iload.cols, iload.rows))
+
+
+def iload_geometry(iload, cube, *, plate="black", extra=None):
+    """``targets_geometry`` of an ILOAD's SRT and LRT, built with their shipped designs and
+    the shipped filter glass."""
+    from avgsim.sim.description import TargetOptics
+
+    targets = {
+        role: TargetOptics(t, target_design(t.name))
+        for role, t in (("srt", iload.srt), ("lrt", iload.lrt))
+    }
+    return targets_geometry(targets, cube, plate=plate, extra=extra)
+
+
+def targets_geometry(targets, cube, *, plate="black", extra=None):
+    """``geometry(band) -> MeshSpecs`` of targets as built (``{"srt": TargetOptics, "lrt":
+    ...}``; both Target Matrices share the target frame, which is the world): each
+    reflector the template ``cube`` at its target's aperture, with its target's lens and
+    window filter at the band, plus ``extra(band)`` (spacecraft panels, struts, the Earth)
+    if given."""
+
+    def geometry(band):
+        specs = []
+        for role in ("srt", "lrt"):
+            t = targets[role]
+            c = dataclasses.replace(
+                cube, band_nm=float(band), window_transmittance=t.window_transmittance(band)
+            )
+            meshes = target_meshes(
+                t.target,
+                c,
+                np.eye(3),
+                np.zeros(3),
+                plate=plate,
+                margin=t.plate_margin_m,
+                design=t.design,
+            )
+            for m in meshes:
+                m.name = f"{role}_{m.name}"
+            specs += meshes
+        return specs + (list(extra(band)) if extra is not None else [])
+
+    return geometry
