@@ -17,10 +17,10 @@ demo: $(STAMP)
 
 # Lint first: a ruff finding fails `make test`, and so CI (.ci/run).
 test: $(STAMP) lint
-	$(PY) -m pytest -q -n auto --dist worksteal
+	$(PY) -m pytest -q -n auto --dist loadgroup
 
 test-quick: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -n auto --dist loadgroup -m "not slow"
 
 # The Basilisk adapter in Basilisk (tests_basilisk/, docs/basilisk.md), in an environment of
 # its own: bsk needs older numpy, matplotlib, pandas and pillow than constraints.txt pins.
@@ -28,9 +28,13 @@ test-basilisk:
 	AVGSIM_VENV=.venv-bsk AVGSIM_EXTRAS=basilisk bash scripts/bootstrap.sh
 	.venv-bsk/bin/python -m pytest -q tests_basilisk tests/test_basilisk.py
 
+# ruff; the layers' import contracts (pyproject.toml [tool.importlinter]); numpydoc's
+# validation of the public API below the studies (scripts/lint_docs.py).
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(PY) scripts/lint_imports.py
+	$(PY) scripts/lint_docs.py
 
 bench: $(STAMP)
 	$(PY) bench/run.py

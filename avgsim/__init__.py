@@ -1,9 +1,19 @@
 """avgsim: simulation and calibration of AVGS-class video guidance sensors.
 
-The package root holds only the command line, the version and the conventions shared by
-every subpackage (docs/conventions.md). The architecture lives in the subpackages:
-``avgsim.pipeline`` (the flight algorithms; numpy/scipy only) and, as they land,
-``avgsim.optics``, ``avgsim.scenes``, ``avgsim.render`` and ``avgsim.calibration``.
+The package stands on floors (docs/architecture.md), each importing only the ones below it
+(``make lint`` checks it):
+
+- the ground, here in the package root: input checks (``avgsim.validation``), files
+  (``avgsim.files``), provenance (``avgsim.provenance``), the LLVM Dr.Jit needs
+  (``avgsim.llvm``);
+- ``avgsim.pipeline``, the flight software (numpy, scipy, numba only), and
+  ``avgsim.optics``, the camera and the imager;
+- ``avgsim.scenes``, what is out there, and ``avgsim.render``, Mitsuba;
+- ``avgsim.sim``, the simulated sensor: its description, configuration, frame sources,
+  truth, trajectories and host;
+- ``avgsim.calibration``, what fits and studies, and ``avgsim.interfaces``, the sensor
+  served to other programs;
+- ``avgsim.cli``, the command line.
 
 Importing avgsim locates a shared LLVM >= 16 for Dr.Jit's CPU backend and sets
 ``DRJIT_LIBLLVM_PATH`` before any renderer code can load Dr.Jit (see ``avgsim.llvm``).

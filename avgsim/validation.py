@@ -4,25 +4,62 @@ Each check names the calling function, the argument, what it got and what it exp
 that an error reads like ``line_segments(): fg has dtype float64; expected uint8 (an 8-bit
 frame)``. Inputs are validated once, at the public boundary; inner code trusts them. No check
 modifies the caller's array.
+
+Inputs read key by key (configuration, sensor and scene descriptions, ILOADs, calibration
+plans) declare their scalar keys as a schema, ``{key: Field(...)}``, read with
+:func:`read_table` (or checked on an object with :func:`value_problems`); every problem is
+collected as ``"<dotted path> <problem>"`` (docs/validation.md, "One validation style").
 """
 
+import dataclasses
 import math
 import numbers
+from collections.abc import Callable, Mapping
+from dataclasses import KW_ONLY, dataclass
+from types import MappingProxyType
 
 import numpy as np
 
 __all__ = [
+    "REQUIRED",
+    "Field",
     "ProblemsError",
+    "Replaceable",
     "check_finite",
     "check_frame",
     "check_integer",
     "check_rectangles",
+    "dataclass_default",
+    "dataclass_schema",
     "describe",
     "integer_problem",
+    "key_path",
+    "read_table",
     "real_array_problem",
     "real_problem",
     "text_problem",
+    "value_problems",
 ]
+
+
+class Replaceable:
+    """A dataclass's ``replace``: a copy with some fields changed, through its constructor
+    (a class that validates on construction validates the copy)."""
+
+    def replace(self, **changes):
+        """A copy with some fields changed.
+
+        Parameters
+        ----------
+        **changes
+            New values of fields, by name (the class's Parameters).
+
+        Returns
+        -------
+        object
+            The copy, of this class.
+        """
+        return dataclasses.replace(self, **changes)
 
 
 class ProblemsError(ValueError):
@@ -165,8 +202,18 @@ def describe(value, *, limit=60):
     return f"{type(value).__name__} {text}"
 
 
-def integer_problem(value, *, low, high):
-    """Why ``value`` is not an integer in [low, high] (a bool is not), or None.
+def _integers(low, high):
+    """What an integer in [low, high] is called (either bound None: unbounded)."""
+    if low is not None and high is not None:
+        return f"an integer in [{low}, {high}]"
+    if low is not None:
+        return f"an integer >= {low}"
+    return "an integer" if high is None else f"an integer <= {high}"
+
+
+def integer_problem(value, *, low=None, high=None):
+    """Why ``value`` is not an integer in [low, high] (a bool is not), or None; a bound
+    left None is open.
 
     Examples
     --------
@@ -174,17 +221,23 @@ def integer_problem(value, *, low, high):
     'is float 1.5; expected an integer in [0, 255]'
     >>> integer_problem(7, low=0, high=255) is None
     True
+    >>> integer_problem(2, low=4)
+    'is int 2; expected an integer >= 4'
     """
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        return f"is {describe(value)}; expected an integer in [{low}, {high}]"
-    if not low <= int(value) <= high:
-        return f"is {describe(int(value))}; expected an integer in [{low}, {high}]"
+        return f"is {describe(value)}; expected {_integers(low, high)}"
+    if (low is not None and int(value) < low) or (high is not None and int(value) > high):
+        return f"is {describe(int(value))}; expected {_integers(low, high)}"
     return None
 
 
-def real_problem(value, *, finite=True):
+def real_problem(value, *, finite=True, low=None, high=None, low_open=False, high_open=False):
     """Why ``value`` is not a real number (a bool is not; nor an integer beyond float64), or
-    None. With ``finite`` NaN and infinities are refused too.
+    None. With ``finite`` NaN and infinities are refused too; with ``low`` or ``high`` a
+    value outside [low, high] (``low_open``, ``high_open``: that end excluded).
+
+    Bounds read ``expected >= a``, ``expected > a``, ``expected at most b`` and
+    ``expected < b``.
 
     Examples
     --------
@@ -192,6 +245,8 @@ def real_problem(value, *, finite=True):
     "is str '2.0'; expected a finite number"
     >>> real_problem(float("nan"), finite=False) is None
     True
+    >>> real_problem(-1.0, low=0.5), real_problem(0, low=0, low_open=True)
+    ('is -1.0; expected >= 0.5', 'is 0; expected > 0')
     """
     expected = "a finite number" if finite else "a number"
     if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
@@ -202,7 +257,17 @@ def real_problem(value, *, finite=True):
         return f"is {describe(value)}; expected {expected} that fits a 64-bit float"
     if finite and not math.isfinite(x):
         return f"is {x}; expected {expected}"
+    if low is not None and (x < low or (low_open and x == low)):
+        return f"is {_shown(value)}; expected {'>' if low_open else '>='} {low:g}"
+    if high is not None and (x > high or (high_open and x == high)):
+        return f"is {_shown(value)}; expected {'<' if high_open else 'at most'} {high:g}"
     return None
+
+
+def _shown(value, limit=60):
+    """``repr(value)``, cut to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: max(limit - 3, 1)] + "..."
 
 
 def text_problem(value, *, max_bytes=None, forbidden=""):
@@ -276,3 +341,343 @@ def real_array_problem(value, *, ndim, width=None, finite=True):
             index = [int(k) for k in np.unravel_index(i, shape)]
             return f"has an entry at {index} that {problem}"
     return None
+
+
+# -- schemas: one declarative style for inputs read key by key -----------------------------------
+# A boundary declares its scalar keys as a schema, ``{key: Field(...)}``, and reads a table
+# against it with read_table (or checks an object's attributes with value_problems). Every
+# problem is a line ``"<dotted path> <tail>"``, the tail a Field's problem(); structured parts
+# (arrays, tables of tables, files) and cross-field rules stay code that appends to the same
+# problems list. docs/validation.md, "One validation style".
+
+
+class _Required:
+    """The default of a key that must be given (``REQUIRED``)."""
+
+    def __repr__(self):
+        return "REQUIRED"
+
+
+#: The default of a Field that has none: read_table reports the key missing.
+REQUIRED = _Required()
+
+_KINDS = {
+    bool: "true or false",
+    int: "an integer",
+    float: "a finite number",
+    str: "a string",
+    dict: "a table",
+}
+
+
+@dataclass(frozen=True)
+class Field:
+    """One scalar key of a schema: its kind, default, bounds or choices, unit and meaning.
+
+    Parameters
+    ----------
+    kind : type
+        ``bool``, ``int``, ``float`` (finite; an integer is read as the nearest float),
+        ``str`` or ``dict`` (a table, whose keys its reader checks).
+    default : object
+        The value of a key left out; ``REQUIRED`` (the default): the key must be given.
+    low, high : float or int, optional
+        Bounds of an ``int`` or ``float`` (inclusive unless ``low_open``/``high_open``).
+    low_open, high_open : bool
+        Exclude that bound (``float`` only).
+    choices : tuple or callable, optional
+        The values allowed, or a function returning them (read when checked: a table
+        another module fills).
+    optional : bool
+        None is a valid value (a setting left unset).
+    max_bytes : int, optional
+        A ``str``'s largest UTF-8 size, bytes.
+    forbidden : str
+        Characters a ``str`` may not hold.
+    unit : str
+        The unit, for help and generated files (``"m"``, ``"deg"``).
+    help : str
+        What the key means, for help and generated files.
+
+    Examples
+    --------
+    >>> Field(int, 8, low=0, high=255).problem(1.5)
+    'is float 1.5; expected an integer in [0, 255]'
+    >>> Field(float, low=0.5, high=64.0).problem(-1.0)
+    'is -1.0; expected >= 0.5'
+    >>> Field(str, "a", choices=("a", "b")).problem("c")
+    "is 'c'; expected one of a, b"
+    """
+
+    kind: type
+    default: object = REQUIRED
+    _: KW_ONLY
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple | Callable | None = None
+    optional: bool = False
+    max_bytes: int | None = None
+    forbidden: str = ""
+    unit: str = ""
+    help: str = ""
+
+    def __post_init__(self):
+        if self.kind not in _KINDS:
+            raise TypeError(f"Field(): kind is {self.kind!r}; expected one of {tuple(_KINDS)}")
+
+    def options(self):
+        """The values allowed.
+
+        Returns
+        -------
+        tuple or None
+            ``choices`` (called, when it is a function); None when any value of the kind is.
+        """
+        if self.choices is None:
+            return None
+        return tuple(self.choices() if callable(self.choices) else self.choices)
+
+    def expected(self):
+        """What a value must be, as the end of a sentence.
+
+        Returns
+        -------
+        str
+            ``"a finite number"``, ``"an integer in [0, 255]"``, ``"one of a, b"``...
+        """
+        if self.options() is not None:
+            return f"one of {', '.join(map(str, self.options()))}"
+        if self.kind is int:
+            return _integers(self.low, self.high)
+        return _KINDS[self.kind]
+
+    def problem(self, value):
+        """Why ``value`` cannot be this key's, or None.
+
+        Parameters
+        ----------
+        value : object
+            The value given.
+
+        Returns
+        -------
+        str or None
+            The tail of a message, ``"is float 1.5; expected an integer in [0, 255]"``
+            (the caller puts the key's path in front), or None when it is good.
+        """
+        if value is None and self.optional:
+            return None
+        if self.kind in (bool, dict):
+            ok = isinstance(value, self.kind)
+            problem = None if ok else f"is {describe(value)}; expected {_KINDS[self.kind]}"
+        elif self.kind is int:
+            problem = integer_problem(value, low=self.low, high=self.high)
+        elif self.kind is float:
+            problem = real_problem(
+                value, low=self.low, high=self.high, low_open=self.low_open,
+                high_open=self.high_open,
+            )  # fmt: skip
+        else:
+            problem = text_problem(value, max_bytes=self.max_bytes, forbidden=self.forbidden)
+        options = self.options()
+        if problem is None and options is not None and value not in options:
+            problem = f"is {_shown(value)}; expected {self.expected()}"
+        return problem
+
+    def load(self, value):
+        """A good value as it is kept: an ``int`` or ``float`` as that Python type.
+
+        Parameters
+        ----------
+        value : object
+            A value ``problem`` found good.
+
+        Returns
+        -------
+        object
+            ``int(value)``, ``float(value)``, or ``value`` itself.
+        """
+        if value is None or self.kind not in (int, float):
+            return value
+        return self.kind(value)
+
+    @property
+    def metadata(self):
+        """The key as dataclass field metadata (``dataclass_field``).
+
+        Returns
+        -------
+        mappingproxy
+            ``field`` (this Field), ``help``, ``unit``, ``low``, ``high``, ``optional`` and
+            ``choices`` (a function returning the values allowed, or None).
+        """
+        return MappingProxyType(
+            {
+                "field": self,
+                "help": self.help,
+                "unit": self.unit,
+                "low": self.low,
+                "high": self.high,
+                "optional": self.optional,
+                "choices": None if self.choices is None else self.options,
+            }
+        )
+
+    def dataclass_field(self):
+        """A dataclass field of this key: its default and ``metadata``.
+
+        Returns
+        -------
+        dataclasses.Field
+            For a dataclass attribute, ``x: float = Field(float, 1.0, ...).dataclass_field()``.
+        """
+        if self.default is REQUIRED:
+            return dataclasses.field(metadata=self.metadata)
+        return dataclasses.field(default=self.default, metadata=self.metadata)
+
+
+def dataclass_schema(cls):
+    """The schema of a dataclass whose fields declare their keys as Fields
+    (``Field.dataclass_field``).
+
+    Parameters
+    ----------
+    cls : type
+        A dataclass.
+
+    Returns
+    -------
+    dict of str to Field
+        Each field with a Field in its metadata, in declaration order (the others, such as
+        arrays its code checks, are left out).
+    """
+    return {
+        f.name: f.metadata["field"]
+        for f in dataclasses.fields(cls)
+        if isinstance(f.metadata.get("field"), Field)
+    }
+
+
+def key_path(where, key):
+    """The dotted path of ``key`` in the table at ``where`` (``""``: the top level).
+
+    Examples
+    --------
+    >>> key_path("camera", "f_number"), key_path("", "seed")
+    ('camera.f_number', 'seed')
+    """
+    return f"{where}.{key}" if where else str(key)
+
+
+def _unknown_key(key, where, known):
+    place = f"in [{where}]" if where else "at the top level"
+    return f"unknown key {key!r} {place}; known: {sorted(known)}"
+
+
+def read_table(schema, table, problems, where="", *, others=()):
+    """The values of ``table`` read against ``schema``, every problem appended to
+    ``problems`` as ``"<path> <problem>"``.
+
+    Parameters
+    ----------
+    schema : mapping of str to Field
+        The table's scalar keys.
+    table : object
+        The table read (a dict; anything else is a problem).
+    problems : list of str
+        Where each problem goes: an unknown key (named with the known ones), a missing
+        required key, a value a Field refuses.
+    where : str
+        The table's dotted path (``"camera"``, ``"laser.850"``); ``""`` the top level.
+    others : iterable of str
+        The table's other keys, which the caller reads itself (arrays, tables, files):
+        known, not read.
+
+    Returns
+    -------
+    dict or None
+        Every key of ``schema`` with a good value: the one given (``Field.load``), or the
+        default of one left out; a key with a problem is left out. None when ``table`` is
+        not a table.
+
+    Examples
+    --------
+    >>> problems = []
+    >>> read_table({"n": Field(int, 1, low=0, high=9)}, {"n": 12, "m": 0}, problems, "t")
+    {}
+    >>> problems
+    ["unknown key 'm' in [t]; known: ['n']", 't.n is int 12; expected an integer in [0, 9]']
+    """
+    if not isinstance(table, dict):
+        problems.append(f"{where or 'the input'} is {describe(table)}; expected a table")
+        return None
+    known = (*schema, *others)
+    problems.extend(_unknown_key(k, where, known) for k in table if k not in known)
+    values = {}
+    for key, spec in schema.items():
+        path = key_path(where, key)
+        if key not in table:
+            if spec.default is REQUIRED:
+                problems.append(f"{path} is missing; expected {spec.expected()}")
+            else:
+                values[key] = spec.default
+            continue
+        problem = spec.problem(table[key])
+        if problem:
+            problems.append(f"{path} {problem}")
+        else:
+            values[key] = spec.load(table[key])
+    return values
+
+
+def value_problems(schema, values, where=""):
+    """The problems of values already set (an object's attributes, keyword arguments),
+    checked against ``schema``.
+
+    Parameters
+    ----------
+    schema : mapping of str to Field
+        The keys checked.
+    values : mapping or object
+        Each key's value: ``values[key]``, or ``getattr(values, key)`` of an object.
+    where : str
+        The dotted path of the keys' table (``""``: none).
+
+    Returns
+    -------
+    list of str
+        ``"<path> <problem>"`` for each key a Field refuses (empty when all are good).
+    """
+    get = values.__getitem__ if isinstance(values, Mapping) else lambda k: getattr(values, k)
+    out = []
+    for key, spec in schema.items():
+        problem = spec.problem(get(key))
+        if problem:
+            out.append(f"{key_path(where, key)} {problem}")
+    return out
+
+
+def dataclass_default(cls, name):
+    """The default of the dataclass ``cls``'s field ``name`` (a schema refers to it, rather
+    than repeating the number).
+
+    Parameters
+    ----------
+    cls : type
+        A dataclass.
+    name : str
+        One of its fields.
+
+    Returns
+    -------
+    object
+        The field's default, or a fresh value of its ``default_factory``.
+    """
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    raise TypeError(f"dataclass_default(): {cls.__name__}.{name} has no default")

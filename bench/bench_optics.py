@@ -20,7 +20,7 @@ def main(repeat=10):
     rng = np.random.default_rng(0)
     L = rng.uniform(0, 1e-2, (1024, 1024)).astype(np.float32)
     layers = {"laser.850": L, "laser.808": 0.01 * L, "sun.850": 0.3 * L, "sun.808": 0.35 * L}
-    kw = dict(fg_power=1.0, bg_power=1.0, fg_exposure=1e-3)
+    kw = dict(fg_power_w=1.0, bg_power_w=1.0, exposure_s=1e-3)
     im.frame_pair(layers, cam, **kw)  # compile / cache the fixed patterns and solid angles
 
     def best(f):

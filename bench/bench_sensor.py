@@ -30,13 +30,14 @@ def _glints(n):
     return extras
 
 
-def _recorded(il, source, command, cycles):
-    """Frames a first sensor asks for (the source depends on time only), for replay."""
+def _recorded(il, source, pose, command, cycles):
+    """Frames a first sensor asks for (the truth ``pose(time)``), for replay."""
     s = Sensor(il)
     s.command(command)
     frames = []
     for _ in range(cycles):
-        fg, bg = source(s.request())
+        request = s.request()
+        fg, bg = source(request, pose(request.time))
         s.step(fg, bg)
         frames.append((fg, bg))
     return frames
@@ -65,7 +66,7 @@ def main(cycles=60):
     # Acquisition with ~20 candidate spots: the reflector spots and 15 glints, the range
     # estimate 40% off so that the search runs to its end every cycle.
     acq_cmd = msg.AcquisitionCommand(range_estimate=50.0 / 1.4)
-    frames = _recorded(il, SpotFrameSource(il, pose, extras=_glints(15), seed=1), acq_cmd, 20)
+    frames = _recorded(il, SpotFrameSource(il, extras=_glints(15), seed=1), pose, acq_cmd, 20)
     _timed(il, acq_cmd, frames[:2])  # compile / load kernels
     rows = _timed(il, acq_cmd, frames)
     acq = [dt for dt, _, _ in rows]
@@ -73,7 +74,7 @@ def main(cycles=60):
 
     trk_cmd = msg.AcquisitionCommand(range_estimate=50.0)
     frames = _recorded(
-        il, SpotFrameSource(il, pose, extras=_glints(12), seed=2), trk_cmd, cycles + 1
+        il, SpotFrameSource(il, extras=_glints(12), seed=2), pose, trk_cmd, cycles + 1
     )
     rows = _timed(il, trk_cmd, frames)
     # Track cycles only (a glint on a reflector can cost a cycle of re-acquisition).

@@ -10,7 +10,6 @@ the table, selected frames and layers, the trajectory, the inputs and a summary
 """
 
 import csv
-import dataclasses
 import json
 import math
 import time
@@ -19,34 +18,31 @@ from pathlib import Path
 
 import numpy as np
 
+from avgsim.calibration.bound import (
+    CENTROID_SIGMA_PX,
+    crlb_row,
+    cycle_sigmas,
+    ideal_pair_error,
+    pair_sigma,
+)
 from avgsim.calibration.plots import approach_plots
 from avgsim.calibration.summary import summary_markdown
 from avgsim.files import atomic_path, toml_value, write_text
-from avgsim.pipeline import group_spots, line_segments
 from avgsim.pipeline import messages as msg
-from avgsim.pipeline.attitude import euler_pyr_from_matrix, invert_pose, rotation_angle
+from avgsim.pipeline.attitude import euler_pyr_from_matrix, rotation_angle
 from avgsim.pipeline.azel import azel_from_v_sensor
 from avgsim.pipeline.frames import write_png
-from avgsim.pipeline.pose import pose_crlb, predict_azel
-from avgsim.pipeline.spots import centroid_scatter
-from avgsim.pipeline.track import pair_average, solve_target
+from avgsim.pipeline.iload import SRT_PREFERRED_BELOW_M
 from avgsim.provenance import versions
-from avgsim.render.exr import render_metadata, write_layers
-from avgsim.sim.host import HostModel
-from avgsim.sim.truth import pose_wrong, reflector_images
+from avgsim.sim.host import fly, select_target
+from avgsim.sim.truth import pose_wrong
 
 __all__ = [
-    "CENTROID_SIGMA_PX",
     "COLUMNS",
     "ApproachResult",
-    "crlb_row",
     "cycle_row",
-    "cycle_sigmas",
-    "ideal_pair_error",
-    "pair_sigma",
     "run_approach",
     "spot_crop",
-    "spot_sigmas",
     "write_run_inputs",
 ]
 
@@ -89,17 +85,10 @@ COLUMNS = (
     "host_range_command_m",
 )
 
-#: Centroid noise per axis and exposure the Cramer-Rao columns assume for a frame source that
-#: cannot draw its noise again (no ``noise_draws``), or when asked to: the scatter of
-#: rendered spot centroids over render and noise seeds at a fixed pose (docs/approach.md).
-CENTROID_SIGMA_PX = 0.025
 
-#: Read-outs of each spot's window over which the per-cycle centroid noise is measured
-#: (the spread of 48 draws is known to about 10%).
-NOISE_DRAWS = 48
-
-
-def cycle_row(cycle, time_s, epoch_s, mode, responses, R_true, t_true, *, srt_below_m=10.0):
+def cycle_row(
+    cycle, time_s, epoch_s, mode, responses, R_true, t_true, *, srt_below_m=SRT_PREFERRED_BELOW_M
+):
     """One table row: the truth at ``epoch_s``, and the estimate of the cycle's
     Track response (the SRT's row when it is found and the LRT's is not, or when the range
     is below ``srt_below_m``; the LRT's otherwise)."""
@@ -128,13 +117,10 @@ def cycle_row(cycle, time_s, epoch_s, mode, responses, R_true, t_true, *, srt_be
     if acq:
         row["n_spots"] = acq[-1].n_spots
         row["found"] = int(acq[-1].srt_found or acq[-1].lrt_found)
-    if not track:
+    chosen = select_target(track[-1], srt_below_m) if track else None
+    if chosen is None:
         return row
-    srt, lrt = track[-1].srt, track[-1].lrt
-    if not (srt.found or lrt.found):
-        return row
-    role = "srt" if srt.found and (not lrt.found or srt.range < srt_below_m) else "lrt"
-    est = srt if role == "srt" else lrt
+    role, est = chosen
     R_est = est.R_sensor_target
     pyr_est = np.degrees(euler_pyr_from_matrix(R_est))
     att_err = math.degrees(float(rotation_angle(R_est, R_true)))
@@ -155,151 +141,6 @@ def cycle_row(cycle, time_s, epoch_s, mode, responses, R_true, t_true, *, srt_be
         wrong_pose=int(est.confidence and pose_wrong(abs(est.range - rng) / rng, att_err)),
     )
     return row
-
-
-def crlb_row(iload, role, R_true, t_true, centroid_sigma_px=CENTROID_SIGMA_PX, *, exposures=2):
-    """The Cramer-Rao bound of a Track estimate of ``role``'s pose at the truth, as the
-    table's ``range_crlb_m`` and ``attitude_crlb_deg``.
-
-    ``centroid_sigma_px`` is the centroid noise per axis and exposure: one value, or one per
-    reflector (NaN: a reflector without a spot, which informs nothing). The estimate averages
-    ``exposures`` exposures (a Track response: its pair), so the noise is divided by their
-    square root. The bound is over the flight solution's reflector triples with every
-    reflector seen, the smallest of them (whichever triple the sensor picks, its error cannot
-    beat it); NaN when no triple is seen whole."""
-
-    target = getattr(iload, role)
-    p = np.asarray(target.p_target, float)
-    given = np.asarray(centroid_sigma_px, float)
-    if given.ndim > 1 or given.size not in (1, p.shape[0]) or np.any(given < 0):
-        raise ValueError(
-            f"crlb_row(): centroid_sigma_px is {given!r}; expected one noise >= 0 px or one per "
-            f"reflector of the {role.upper()} ({p.shape[0]})"
-        )
-    # noiseless spots (0) are floored far below any noise a frame has: the bound stays defined
-    sigma = np.maximum(np.broadcast_to(given, (p.shape[0],)), 1e-9)
-    triples = np.array([t for t in target.triples if np.all(np.isfinite(sigma[list(t)]))])
-    if triples.size == 0:
-        return {"range_crlb_m": math.nan, "attitude_crlb_deg": math.nan}
-    sigma_rad = sigma[triples] / iload.imager.fl / math.sqrt(exposures)
-    b = pose_crlb(R_true, t_true, p[triples], sigma_rad, per_reflector=True)
-    return {
-        "range_crlb_m": float(np.nanmin(b.sigma_range)),
-        "attitude_crlb_deg": math.degrees(float(np.nanmin(b.sigma_rotation))),
-    }
-
-
-def pair_sigma(first, second):
-    """Per reflector, the noise of the pair average of two cycles' centroids (Track's
-    ``pair_average``): ``sqrt(s1^2 + s2^2) / 2`` where both cycles saw it, the one cycle's
-    ``s`` where only one did (the average takes that one), NaN where neither did."""
-    a, b = np.asarray(first, float), np.asarray(second, float)
-    both = 0.5 * np.sqrt(a**2 + b**2)
-    return np.where(np.isnan(a), b, np.where(np.isnan(b), a, both))
-
-
-def spot_sigmas(
-    fg, bg, threshold, source, truth, role, R_sensor_target, t_sensor, *, rois=None, draws=None
-):
-    """Centroid noise of each of ``role``'s reflector spots in a frame pair, pixels per axis.
-
-    The pair's spots (line segments above ``threshold`` inside ``rois``, grouped) are
-    matched to where ``truth`` images the reflectors at the pose of the exposure
-    (``reflector_images``): the spot whose rectangle, grown by 2 px, holds the image, the
-    nearest if several. Each one's noise is the spread of its centroid over ``draws``
-    (default NOISE_DRAWS) more read-outs of its rectangle and a 2 px border with the same
-    mean electrons (``source.noise_draws``; ``pipeline.spots.centroid_scatter``), as the
-    RMS of x and y. NaN for a reflector no spot holds, and for reflectors sharing one spot
-    (merged: no centroid of their own).
-
-    Returns
-    -------
-    (n,) float64 ndarray
-    """
-
-    draws = NOISE_DRAWS if draws is None else int(draws)
-    x, y, _ = reflector_images(truth, role, R_sensor_target, t_sensor)
-    spots = group_spots(line_segments(fg, bg, threshold, rois=rois))
-    match = np.full(x.shape, -1)
-    for k, (xi, yi) in enumerate(zip(x, y, strict=True)):
-        holds = (
-            (spots["x_min"] - 2 <= xi)
-            & (xi <= spots["x_max"] + 2)
-            & (spots["y_min"] - 2 <= yi)
-            & (yi <= spots["y_max"] + 2)
-        )
-        if holds.any():
-            idx = np.flatnonzero(holds)
-            d = np.hypot(spots["x_centroid"][idx] - xi, spots["y_centroid"][idx] - yi)
-            match[k] = idx[np.argmin(d)]
-    out = np.full(x.shape, np.nan)
-    used, counts = np.unique(match[match >= 0], return_counts=True)
-    rows, cols = fg.shape
-    for m in used[counts == 1]:
-        s = spots[m]
-        box = (
-            max(int(s["x_min"]) - 2, 0),
-            max(int(s["y_min"]) - 2, 0),
-            min(int(s["x_max"]) + 2, cols - 1),
-            min(int(s["y_max"]) + 2, rows - 1),
-        )
-        sigma, _ = centroid_scatter(*source.noise_draws(box, draws), threshold)
-        out[match == m] = np.sqrt(np.mean(sigma**2))
-    return out
-
-
-def cycle_sigmas(fg, bg, request, source, truth, R_sensor_target, t_sensor):
-    """The centroid noise of every reflector spot of a frame pair, per axis and exposure:
-    ``{role: (frame, render)}``, each (n,) pixels. ``frame`` is ``spot_sigmas``'s (photon,
-    dark and read noise, rounding, the threshold: the frame noise as the imager makes it);
-    ``render`` the render noise of a rendered source's spots (``centroid_render_sigma``;
-    zeros for a source without one). NaN where a reflector has no spot of its own."""
-
-    render = getattr(source, "centroid_render_sigma", None)
-    out = {}
-    for role in ("srt", "lrt"):
-        frame = spot_sigmas(
-            fg,
-            bg,
-            request.threshold,
-            source,
-            truth,
-            role,
-            R_sensor_target,
-            t_sensor,
-            rois=request.rois,
-        )
-        x, y, _ = reflector_images(truth, role, R_sensor_target, t_sensor)
-        rendered = np.zeros(x.shape) if render is None else render(x, y)
-        out[role] = (frame, np.where(np.isfinite(frame), rendered, np.nan))
-    return out
-
-
-def ideal_pair_error(iload, role, exposures, R_true, t_true):
-    """The error of the flight solution on ideal spots, as the table's
-    ``range_ideal_error_m`` and ``attitude_ideal_error_deg``.
-
-    The spots are where the ILOAD's own model puts the reflectors (the apparent points,
-    through eqs 22-25) at each of the pair's exposures ``[(R, t), (R, t)]``, without noise;
-    their pair average is solved as Track solves it (``track.solve_target``) and compared
-    with the truth at the pair's epoch. What is left is the solution's own error at this
-    motion: the pair average of a closing target measures the harmonic mean of its two
-    ranges (docs/approach.md), not the range at the epoch. NaN when it cannot be solved.
-    """
-
-    target = getattr(iload, role)
-    ae = []
-    for R, t in exposures:
-        az, el = predict_azel(R, t, target.apparent_points(R, t))
-        ae.append(np.stack([az, el], -1))
-    rng = float(np.linalg.norm(t_true))
-    sol = solve_target(iload, role, pair_average(ae), rng)
-    if sol is None:
-        return {"range_ideal_error_m": math.nan, "attitude_ideal_error_deg": math.nan}
-    return {
-        "range_ideal_error_m": float(np.linalg.norm(sol[1])) - rng,
-        "attitude_ideal_error_deg": math.degrees(float(rotation_angle(sol[0], R_true))),
-    }
 
 
 def spot_crop(fg, bg, iload, role, R_true, t_true, *, pad=6):
@@ -388,7 +229,8 @@ def run_approach(
     trajectory : avgsim.calibration.Trajectory
         The truth; the run ends at its last sample (or after ``max_cycles``).
     source : callable
-        ``source(request) -> (fg, bg)``: a RenderedFrameSource (or any frame source).
+        ``source(request, pose) -> (fg, bg)``: a RenderedFrameSource (or any frame
+        source, ``sim.host.fly``).
     sensor : avgsim.pipeline.sensor.Sensor
         In Standby; the run commands Acquisition.
     range_estimate : float, optional
@@ -434,41 +276,29 @@ def run_approach(
     result = ApproachResult(out=out)
     t_wall = time.perf_counter()
     timing = {"render_compose_s": 0.0, "pipeline_s": 0.0}
-    t_start = trajectory.start
     cycle = 0
     t_prev = None
-    host = HostModel() if host is None else host
-    host_rng = host.rng()
-    in_acquisition = 0
     fixed_sigma = centroid_sigma_px is not None or not hasattr(source, "noise_draws")
     truth = getattr(source, "truth", None) or getattr(source, "iload", None) or sensor.iload
     previous = {}  # role -> the last cycle's spot noise (a Track response averages a pair)
     try:
-        while max_cycles is None or cycle < max_cycles:
-            request = sensor.request()
-            if request is None or t_start + request.time > trajectory.end:
-                break
-            t_abs = t_start + request.time
-            t0 = time.perf_counter()
-            fg, bg = source(_shifted(request, t_abs))
-            t1 = time.perf_counter()
-            mode = sensor.mode
-            responses = sensor.step(fg, bg)
-            t2 = time.perf_counter()
-            timing["render_compose_s"] += t1 - t0
-            timing["pipeline_s"] += t2 - t1
-            paired = any(isinstance(r, msg.TrackResponse) for r in responses)
-            epoch = 0.5 * (t_prev + t_abs) if paired and t_prev is not None else t_abs
-            R, t = trajectory(epoch)
-            row = cycle_row(cycle, t_abs, epoch, mode, responses, R, t)
-            role = row["target"] or ("srt" if row["range_true_m"] < 10.0 else "lrt")
+        for c in fly(sensor, source, trajectory, host=host, max_cycles=max_cycles):
+            timing["render_compose_s"] += c.frames_s
+            timing["pipeline_s"] += c.flight_s
+            fg, bg, t_abs, mode = c.fg, c.bg, c.time_s, c.mode
+            paired = c.track is not None
+            R, t = trajectory(c.epoch_s)
+            row = cycle_row(cycle, t_abs, c.epoch_s, mode, c.responses, R, t)
+            role = row["target"] or (
+                "srt" if row["range_true_m"] < SRT_PREFERRED_BELOW_M else "lrt"
+            )
             if fixed_sigma:
                 sigma = CENTROID_SIGMA_PX if centroid_sigma_px is None else centroid_sigma_px
             else:
                 # the noise of each spot in this pair, at the pose the frames were made at;
                 # a Track response averages its pair: the RMS of its two cycles' noise
                 t3 = time.perf_counter()
-                seen = cycle_sigmas(fg, bg, request, source, truth, *trajectory(t_abs))
+                seen = cycle_sigmas(fg, bg, c.request, source, truth, *c.pose)
                 timing["bound_s"] = timing.get("bound_s", 0.0) + time.perf_counter() - t3
                 frame, rendered = seen[role]
                 first = previous.get(role) if paired else None
@@ -490,14 +320,8 @@ def run_approach(
                 first = t_prev if paired and t_prev is not None else t_abs
                 exposures = [trajectory(first), trajectory(t_abs)]
                 row.update(ideal_pair_error(sensor.iload, role, exposures, R, t))
-            # the host: re-send Acquisition after N cycles without a target
-            in_acquisition = in_acquisition + 1 if sensor.mode == "acquisition" else 0
-            n_host = host.reacquire_after_cycles
-            if n_host and in_acquisition >= n_host:
-                est_host = host.estimate(trajectory.range(t_abs), host_rng)
-                sensor.command(msg.AcquisitionCommand(range_estimate=est_host))
-                row["host_range_command_m"] = est_host
-                in_acquisition = 0
+            if c.command is not None:  # the host re-sent Acquisition after this cycle
+                row["host_range_command_m"] = c.command.range_estimate
             result.rows.append(row)
             t_prev = t_abs
             if cycle % (save_every or 10) == 0:
@@ -508,9 +332,8 @@ def run_approach(
             if saved:
                 write_png(out / "frames" / f"cycle{cycle:05d}_fg.png", fg)
                 write_png(out / "frames" / f"cycle{cycle:05d}_bg.png", bg)
-                layers = getattr(source, "layers", None)
-                if layers:
-                    _write_layers(out / "frames" / f"cycle{cycle:05d}.exr", layers, source, R, t)
+                if getattr(source, "layers", None):  # the layers at the exposure's pose
+                    source.write_layers(out / "frames" / f"cycle{cycle:05d}.exr", c.pose)
             cycle += 1
             if progress is not None:
                 progress(cycle, t_abs, mode)
@@ -563,23 +386,3 @@ def write_run_inputs(out, config, trajectory, iload, *, title, variant, sensor=N
         sensor.write(out, [f"{title}: the sensor description of this run"])
     text += "\n[versions]\n" + "".join(f"{k} = {toml_value(v)}\n" for k, v in versions().items())
     write_text(out / "config.toml", text)
-
-
-def _shifted(request, t_abs):
-
-    return dataclasses.replace(request, time=t_abs)
-
-
-def _write_layers(path, layers, source, R_sensor_target, t_sensor):
-
-    R_world_sensor, t_world_sensor = invert_pose(
-        R_sensor_target, t_sensor
-    )  # the target at the world origin
-    meta = render_metadata(
-        camera=source.camera,
-        R_world_sensor=R_world_sensor,
-        t_world_sensor=t_world_sensor,
-        spp=source.spp,
-        seed=source.seed,
-    )
-    write_layers(path, layers, metadata=meta)

@@ -26,7 +26,6 @@ made each part, and ``summary.md``.
 
 import dataclasses
 import json
-import operator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,6 +40,7 @@ from avgsim.provenance import versions
 from avgsim.render import use_variant
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor
+from avgsim.validation import Field, dataclass_schema, value_problems
 
 __all__ = ["STAGES", "CalibrationError", "CalibrationPlan", "CalibrationResult", "calibrate"]
 
@@ -79,33 +79,26 @@ class CalibrationPlan:
         Every stage's seed.
     """
 
-    lens_board: str = "rendered"
-    lens_frames: int = 24
+    # the scalar keys are Fields (avgsim.validation): __post_init__ checks them; the grids
+    # are code
+    lens_board: str = Field(str, "rendered", choices=("rendered", "drawn")).dataclass_field()
+    lens_frames: int = Field(int, 24, low=4).dataclass_field()
     oct_ranges: tuple = None
-    oct_validation_poses: int = 160
-    oct_max_tilt_deg: float = 15.0
+    oct_validation_poses: int = Field(int, 160, low=1).dataclass_field()
+    oct_max_tilt_deg: float = Field(float, 15.0, low=0.0, high=60.0, unit="deg").dataclass_field()
     oct_size_tilt_azimuths_deg: tuple = (0.0, 90.0, 225.0)
     srt_ranges: tuple = (3.0, 6.0)
     lrt_ranges: tuple = (10.0, 30.0)
     cube_tilts_deg: tuple = (0.0, 10.0, 20.0, 30.0)
     cube_tilt_azimuths_deg: tuple = (0.0, 90.0)
-    seed: int = 1
+    seed: int = Field(int, 1, low=0).dataclass_field()
 
     def __post_init__(self):
 
         if self.oct_ranges is None:
             object.__setattr__(self, "oct_ranges", tuple(float(r) for r in OCT_RANGES))
-        problems = []
-        if self.lens_board not in ("rendered", "drawn"):
-            problems.append(f"lens_board is {self.lens_board!r}; expected rendered or drawn")
-        for name, low in (("lens_frames", 4), ("oct_validation_poses", 1), ("seed", 0)):
-            v = getattr(self, name)
-            try:
-                ok = operator.index(v) >= low
-            except TypeError:
-                ok = False
-            if not ok:
-                problems.append(f"{name} is {v!r}; expected an integer >= {low}")
+        schema = dataclass_schema(CalibrationPlan)
+        problems = value_problems(schema, self)
         grids = {}
         for name, low, high, what in (
             ("oct_ranges", 0.0, 1e4, "ranges > 0 m"),
@@ -124,15 +117,12 @@ class CalibrationPlan:
             grids[name] = tuple(sorted(v))
         if len(grids["oct_ranges"]) < 3:
             problems.append(f"oct_ranges has {len(grids['oct_ranges'])}; expected at least three")
-        if not 0 <= self.oct_max_tilt_deg <= 60:
-            problems.append(f"oct_max_tilt_deg is {self.oct_max_tilt_deg}; expected 0-60 deg")
         if problems:
             raise CalibrationError("CalibrationPlan(): " + "; ".join(problems))
         for name, v in grids.items():  # sorted: the same grid in any order is the same stage
             object.__setattr__(self, name, v)
-        for name in ("lens_frames", "oct_validation_poses", "seed"):
-            object.__setattr__(self, name, operator.index(getattr(self, name)))
-        object.__setattr__(self, "oct_max_tilt_deg", float(self.oct_max_tilt_deg))
+        for name, spec in schema.items():  # a numpy integer as int, an integer as float...
+            object.__setattr__(self, name, spec.load(getattr(self, name)))
 
     def stage_settings(self, stage):
         """The settings a stage runs with (what ``stage.json`` records)."""

@@ -27,8 +27,8 @@ confident pose is wrong when its range is more than 5% or its attitude more than
 from the truth (the approach table's ``wrong_pose``).
 """
 
-import dataclasses
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +40,7 @@ from avgsim.pipeline.attitude import rotation_angle
 from avgsim.pipeline.iload import spot_iload
 from avgsim.pipeline.sensor import PERIOD, Mode, Sensor
 from avgsim.pipeline.synthetic import SpotFrameSource
-from avgsim.sim.host import HostModel
+from avgsim.sim.host import HostModel, fly
 from avgsim.sim.trajectory import approach
 from avgsim.sim.truth import pose_wrong
 
@@ -48,10 +48,14 @@ __all__ = [
     "FAULTS",
     "OUTPUTS",
     "TARGET_SETS",
+    "ApproachDraw",
     "campaign_sweep",
     "campaign_table",
     "campaign_task",
+    "draw_approach",
+    "fault_source",
     "run_campaign",
+    "score",
 ]
 
 FAULTS = (
@@ -87,10 +91,74 @@ OUTPUTS = (
 )
 
 
-def campaign_task(case, *, seed, duration_s=DURATION_S):
-    """One seeded approach with one fault class; returns the scalar outcomes of OUTPUTS
-    (``target_set`` and ``fault`` as indices into TARGET_SETS and FAULTS)."""
+@dataclass(frozen=True)
+class ApproachDraw:
+    """What one approach of the campaign draws from its seed (``draw_approach``).
 
+    Parameters
+    ----------
+    target_set : int
+        Index into TARGET_SETS.
+    fault : str
+        One of FAULTS.
+    start_range_m, end_range_m : float
+    trajectory : Trajectory
+    range_estimate : float
+        The first Acquisition command's range, m.
+    noise_dn : float
+        Frame noise, DN RMS.
+    source_seed : int
+        The frame source's seed (its noise and the glints' draws).
+    hidden_set : set of (str, int)
+        The reflectors an occlusion or a dropout hides, during ``hidden_span`` (s).
+    hidden_span : (float, float)
+    n_glints, n_hot : int
+        Glints per frame at most, hot pixels.
+    flare_span : (float, float)
+        When the flare shines, s.
+    flare_off, sun_off : (2,) ndarray
+        The flare's and the sun's disc offsets from the reflectors' centre, pixels.
+    hot_offsets : (n_hot, 2) ndarray
+        The hot pixels' offsets from reflectors, pixels.
+    """
+
+    target_set: int
+    fault: str
+    start_range_m: float
+    end_range_m: float
+    trajectory: object
+    range_estimate: float
+    noise_dn: float
+    source_seed: int
+    hidden_set: frozenset
+    hidden_span: tuple
+    n_glints: int
+    n_hot: int
+    flare_span: tuple
+    flare_off: np.ndarray
+    sun_off: np.ndarray
+    hot_offsets: np.ndarray
+
+    def hidden(self, t):
+        """The reflectors hidden at time ``t`` (s): a set of (role, index)."""
+        return self.hidden_set if self.hidden_span[0] <= t < self.hidden_span[1] else set()
+
+
+def draw_approach(case, *, seed, duration_s=DURATION_S):
+    """One approach of the campaign drawn from ``seed``: the target set, the fault class
+    (``FAULTS[case]`` in turn; a random one for ``case < 0``), the trajectory and what the
+    fault does (the module docstring).
+
+    Parameters
+    ----------
+    case : int
+    seed : int
+    duration_s : float
+
+    Returns
+    -------
+    ApproachDraw
+    """
     rng = np.random.default_rng(seed)
     kind = int(rng.integers(len(TARGET_SETS)))
     fault = FAULTS[int(case) % len(FAULTS)] if case >= 0 else FAULTS[rng.integers(len(FAULTS))]
@@ -117,7 +185,6 @@ def campaign_task(case, *, seed, duration_s=DURATION_S):
         seed=int(rng.integers(2**31)),
     )
     roles = {"srt": il.srt.n_reflectors, "lrt": il.lrt.n_reflectors}
-    every = {(role, k) for role, n in roles.items() for k in range(n)}
     start, span = tr.start, duration_s
     hidden_span, hidden_set = (math.inf, -math.inf), set()
     if fault == "occlusion":
@@ -126,135 +193,182 @@ def campaign_task(case, *, seed, duration_s=DURATION_S):
         t0 = start + rng.uniform(1.0, 0.6 * span)
         hidden_span = (t0, t0 + 0.1 * rng.integers(2, 16))
     elif fault == "dropout":
-        hidden_set = every
+        hidden_set = {(role, k) for role, n in roles.items() for k in range(n)}
         t0 = start + rng.uniform(2.0, 0.6 * span)
         hidden_span = (t0, t0 + 0.1 * rng.integers(1, 21))
-
-    def hidden(t):
-        return hidden_set if hidden_span[0] <= t < hidden_span[1] else set()
-
     n_glints = int(rng.integers(1, 5))
     n_hot = int(rng.integers(1, 9))
     flare_t0 = start + rng.uniform(1.0, 0.8 * span)
     flare_span = (flare_t0, flare_t0 + 0.1 * rng.integers(1, 6))
     flare_off = rng.uniform(10, 60) * np.array([np.cos(a := rng.uniform(0, 7)), np.sin(a)])
     sun_off = rng.uniform(40, 200) * np.array([np.cos(b := rng.uniform(0, 7)), np.sin(b)])
-
-    sigma = {"hot_pixels": 0.25, "flare": 4.0, "sun": 25.0}.get(fault, 1.2)
-
-    def extras(t, r):
-        px = np.vstack(list(src.reflector_pixels(t).values()))
-        x, y, total, fg = [], [], [], []
-        if fault == "glints":
-            for _ in range(n_glints):
-                if r.random() < 0.5:
-                    c = px[r.integers(len(px))] + r.uniform(3, 15) * r.choice([-1, 1], 2)
-                    x.append(c[0]), y.append(c[1]), total.append(r.uniform(300, 3000))
-                    fg.append(True)
-        elif fault == "hot_pixels":
-            for k in range(n_hot):  # fixed pixels beside reflectors (drawn once, below)
-                c = np.round(hot_pixels[k])
-                x.append(c[0]), y.append(c[1]), total.append(400.0), fg.append(False)
-            if r.random() < 0.2:  # a cosmic-ray hit, in the foreground only
-                c = np.round(px[r.integers(len(px))] + r.uniform(2, 12) * r.choice([-1, 1], 2))
-                x.append(c[0]), y.append(c[1]), total.append(400.0), fg.append(True)
-        elif fault == "flare" and flare_span[0] <= t < flare_span[1]:
-            c = px.mean(axis=0) + flare_off
-            x.append(c[0]), y.append(c[1]), total.append(3e5), fg.append(True)
-        elif fault == "sun":
-            c = px.mean(axis=0) + sun_off
-            x.append(c[0]), y.append(c[1]), total.append(5e8), fg.append(False)
-        return np.array(x), np.array(y), np.array(total), np.array(fg, bool), sigma
-
     hot_offsets = rng.uniform(2, 12, (n_hot, 2)) * rng.choice([-1, 1], (n_hot, 2))
-    px0 = SpotFrameSource(il, tr).reflector_pixels(tr.start)
-    px0 = np.vstack(list(px0.values()))
-    hot_pixels = px0[np.arange(n_hot) % len(px0)] + hot_offsets  # fixed on the imager
-    src = SpotFrameSource(
-        il,
-        tr,
-        extras=extras if fault in ("glints", "hot_pixels", "flare", "sun") else None,
-        hidden=hidden,
-        noise_dn=float(rng.uniform(1.0, 3.0)),
-        seed=int(rng.integers(2**31)),
-        roi_noise_only=True,
-    )
-    true0 = float(tr.range(start))
+    noise_dn = float(rng.uniform(1.0, 3.0))
+    source_seed = int(rng.integers(2**31))
     # the range estimate: the truth within the gate as the sensor applies it,
     # |R - R_est| <= 0.25 R_est (15-25% off for range_error, up to 10% otherwise)
     g = rng.choice([-1, 1]) * (
         rng.uniform(0.15, 0.25) if fault == "range_error" else rng.uniform(0, 0.1)
     )
-    est0 = true0 / (1.0 + g)
-    sensor = Sensor(il)
-    sensor.command(msg.AcquisitionCommand(range_estimate=est0))
-    host = HostModel(10, 0.05, seed=seed)
-    host_rng = host.rng()
-
-    out = dict.fromkeys(OUTPUTS, 0.0)
-    out.update(
+    return ApproachDraw(
         target_set=kind,
-        fault=FAULTS.index(fault),
+        fault=fault,
         start_range_m=r0,
         end_range_m=r1,
+        trajectory=tr,
+        range_estimate=float(tr.range(start)) / (1.0 + g),
+        noise_dn=noise_dn,
+        source_seed=source_seed,
+        hidden_set=frozenset(hidden_set),
+        hidden_span=hidden_span,
+        n_glints=n_glints,
+        n_hot=n_hot,
+        flare_span=flare_span,
+        flare_off=flare_off,
+        sun_off=sun_off,
+        hot_offsets=hot_offsets,
+    )
+
+
+def fault_source(draw, iload):
+    """The drawn-spot frame source of an approach with its fault: the reflectors of
+    ``iload`` at the truth, the fault's extra spots (glints, hot pixels and cosmic-ray hits,
+    the flare, the sun's disc) and hidden reflectors, the drawn frame noise.
+
+    Parameters
+    ----------
+    draw : ApproachDraw
+    iload : Iload
+        The spot ILOAD of the draw's target set.
+
+    Returns
+    -------
+    SpotFrameSource
+    """
+    fault, tr = draw.fault, draw.trajectory
+    sigma = {"hot_pixels": 0.25, "flare": 4.0, "sun": 25.0}.get(fault, 1.2)
+    px0 = np.vstack(list(SpotFrameSource(iload).reflector_pixels(*tr(tr.start)).values()))
+    hot_pixels = px0[np.arange(draw.n_hot) % len(px0)] + draw.hot_offsets  # fixed on the imager
+
+    def extras(t, r):
+        px = np.vstack(list(src.reflector_pixels(*tr(t)).values()))
+        x, y, total, fg = [], [], [], []
+        if fault == "glints":
+            for _ in range(draw.n_glints):
+                if r.random() < 0.5:
+                    c = px[r.integers(len(px))] + r.uniform(3, 15) * r.choice([-1, 1], 2)
+                    x.append(c[0]), y.append(c[1]), total.append(r.uniform(300, 3000))
+                    fg.append(True)
+        elif fault == "hot_pixels":
+            for k in range(draw.n_hot):  # fixed pixels beside reflectors
+                c = np.round(hot_pixels[k])
+                x.append(c[0]), y.append(c[1]), total.append(400.0), fg.append(False)
+            if r.random() < 0.2:  # a cosmic-ray hit, in the foreground only
+                c = np.round(px[r.integers(len(px))] + r.uniform(2, 12) * r.choice([-1, 1], 2))
+                x.append(c[0]), y.append(c[1]), total.append(400.0), fg.append(True)
+        elif fault == "flare" and draw.flare_span[0] <= t < draw.flare_span[1]:
+            c = px.mean(axis=0) + draw.flare_off
+            x.append(c[0]), y.append(c[1]), total.append(3e5), fg.append(True)
+        elif fault == "sun":
+            c = px.mean(axis=0) + draw.sun_off
+            x.append(c[0]), y.append(c[1]), total.append(5e8), fg.append(False)
+        return np.array(x), np.array(y), np.array(total), np.array(fg, bool), sigma
+
+    src = SpotFrameSource(
+        iload,
+        extras=extras if fault in ("glints", "hot_pixels", "flare", "sun") else None,
+        hidden=draw.hidden,
+        noise_dn=draw.noise_dn,
+        seed=draw.source_seed,
+        roi_noise_only=True,
+    )
+    return src
+
+
+def score(draw, cycles):
+    """The outcomes (OUTPUTS) of an approach flown cycle by cycle.
+
+    Parameters
+    ----------
+    draw : ApproachDraw
+    cycles : iterable of Cycle
+        ``sim.host.fly``'s cycles of the approach.
+
+    Returns
+    -------
+    dict
+        OUTPUTS as floats (``target_set`` and ``fault`` as indices into TARGET_SETS and
+        FAULTS); a confident pose is wrong by ``sim.truth.pose_wrong``.
+    """
+    tr, start = draw.trajectory, draw.trajectory.start
+    out = dict.fromkeys(OUTPUTS, 0.0)
+    out.update(
+        target_set=draw.target_set,
+        fault=FAULTS.index(draw.fault),
+        start_range_m=draw.start_range_m,
+        end_range_m=draw.end_range_m,
         first_confident_s=math.nan,
         reacquire_s=math.nan,
         max_range_error_rel=0.0,
         max_attitude_error_deg=0.0,
     )
-    cycle, in_acq, t_prev = 0, 0, None
-    while True:
-        req = sensor.request()
-        t_abs = start + req.time
-        if t_abs > tr.end:
-            break
-        mode = sensor.mode
-        responses = sensor.step(*src(dataclasses.replace(req, time=t_abs)))
+    hidden_end = draw.hidden_span[1]
+    for c in cycles:
         out["frames"] += 1
-        out["acquisition_s"] += PERIOD[mode] if mode == Mode.ACQUISITION else 0.0
-        out["track_s"] += PERIOD[mode] if mode == Mode.TRACK else 0.0
-        for r in responses:
-            if not isinstance(r, msg.TrackResponse):
+        out["acquisition_s"] += PERIOD[c.mode] if c.mode == Mode.ACQUISITION else 0.0
+        out["track_s"] += PERIOD[c.mode] if c.mode == Mode.TRACK else 0.0
+        out["host_commands"] += c.command is not None
+        if c.track is None:
+            continue
+        R, t = tr(c.epoch_s)
+        true = float(np.linalg.norm(t))
+        any_found = False
+        for role in ("srt", "lrt"):
+            v = c.track.target(role)
+            if not v.found:
                 continue
-            epoch = 0.5 * (t_prev + t_abs) if t_prev is not None else t_abs
-            R, t = tr(epoch)
-            true = float(np.linalg.norm(t))
-            any_found = False
-            for role in ("srt", "lrt"):
-                v = r.target(role)
-                if not v.found:
-                    continue
-                any_found = True
-                out["found_rows"] += 1
-                if not v.confidence:
-                    continue
-                out["confident_rows"] += 1
-                rel = abs(v.range - true) / true
-                att = math.degrees(float(rotation_angle(v.R_sensor_target, R)))
-                out["max_range_error_rel"] = max(out["max_range_error_rel"], rel)
-                out["max_attitude_error_deg"] = max(out["max_attitude_error_deg"], att)
-                out["confident_wrong"] += pose_wrong(rel, att)
-                if math.isnan(out["first_confident_s"]):
-                    out["first_confident_s"] = t_abs - start
-            if (
-                any_found
-                and fault == "dropout"
-                and t_abs >= hidden_span[1]
-                and math.isnan(out["reacquire_s"])
-            ):
-                out["reacquire_s"] = t_abs - hidden_span[1]
-        in_acq = in_acq + 1 if sensor.mode == "acquisition" else 0
-        if in_acq >= host.reacquire_after_cycles:
-            sensor.command(
-                msg.AcquisitionCommand(range_estimate=host.estimate(tr.range(t_abs), host_rng))
-            )
-            out["host_commands"] += 1
-            in_acq = 0
-        t_prev = t_abs
-        cycle += 1
-    if fault == "dropout" and math.isnan(out["reacquire_s"]) and hidden_span[1] < tr.end:
+            any_found = True
+            out["found_rows"] += 1
+            if not v.confidence:
+                continue
+            out["confident_rows"] += 1
+            rel = abs(v.range - true) / true
+            att = math.degrees(float(rotation_angle(v.R_sensor_target, R)))
+            out["max_range_error_rel"] = max(out["max_range_error_rel"], rel)
+            out["max_attitude_error_deg"] = max(out["max_attitude_error_deg"], att)
+            out["confident_wrong"] += pose_wrong(rel, att)
+            if math.isnan(out["first_confident_s"]):
+                out["first_confident_s"] = c.time_s - start
+        dropout_over = draw.fault == "dropout" and c.time_s >= hidden_end
+        if any_found and dropout_over and math.isnan(out["reacquire_s"]):
+            out["reacquire_s"] = c.time_s - hidden_end
+    if draw.fault == "dropout" and math.isnan(out["reacquire_s"]) and hidden_end < tr.end:
         out["reacquire_s"] = math.inf  # never found again (NaN: the run ended in the dropout)
     return {k: float(v) for k, v in out.items()}
+
+
+def campaign_task(case, *, seed, duration_s=DURATION_S):
+    """One seeded approach with one fault class, flown on drawn spots with the campaign's
+    host (``HostModel``'s defaults, seeded by ``seed``).
+
+    Parameters
+    ----------
+    case : int
+        The approach's index: ``FAULTS[case % len(FAULTS)]`` is its fault class.
+    seed : int
+    duration_s : float
+
+    Returns
+    -------
+    dict
+        The scalar outcomes of OUTPUTS (``score``).
+    """
+    draw = draw_approach(case, seed=seed, duration_s=duration_s)
+    il = spot_iload(TARGET_SETS[draw.target_set])
+    sensor = Sensor(il)
+    sensor.command(msg.AcquisitionCommand(range_estimate=draw.range_estimate))
+    cycles = fly(sensor, fault_source(draw, il), draw.trajectory, host=HostModel(seed=seed))
+    return score(draw, cycles)
 
 
 def campaign_sweep(n_approaches, *, seed=0, duration_s=DURATION_S):

@@ -50,6 +50,7 @@ from avgsim.calibration.sweep import Sweep, run_sweep
 from avgsim.calibration.tasks import acquire
 from avgsim.files import save_figure, write_text
 from avgsim.pipeline.oct import OCT_COLUMNS, OpticalCalibrationTable
+from avgsim.scenes.cornercube import LASER_MAX_POWER_W, LASER_MIN_POWER_W
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor, iload_sensor
 
@@ -110,8 +111,8 @@ class OctCriteria:
     """What the table is made to do (docs/oct.md)."""
 
     peak_fraction: float = 0.8  # brightest spot at nominal tilt, of full scale
-    max_power_w: float = 2.0  # the foreground (850 nm) laser's range
-    min_power_w: float = 0.001
+    max_power_w: float = LASER_MAX_POWER_W  # the foreground (850 nm) laser's range
+    min_power_w: float = LASER_MIN_POWER_W
     bg_max_power_w: float | None = None  # the background (808 nm) laser's; None: as fg
     bg_min_power_w: float | None = None
     knee_exposure_s: float | None = None  # where the power reaches max_power_w; None: at split_m

@@ -108,16 +108,16 @@ def acquire(
         src = (
             ApproachConfig.from_settings(scene)
             .replace(seed=int(seed) % 2**31)
-            .frame_source(il, lambda time: (R, t), sensor=desc)
+            .frame_source(il, sensor=desc)
         )
     elif source == "spots":
-        src = SpotFrameSource(il, lambda time: (R, t), seed=seed)
+        src = SpotFrameSource(il, seed=seed)
     else:
         raise ValueError(f"acquire(): source is {source!r}; expected 'render' or 'spots'")
     sensor = Sensor(il)
     sensor.command(msg.AcquisitionCommand(range_estimate=range_estimate_factor * range_m))
     request = sensor.request()
-    fg, bg = src(request)
+    fg, bg = src(request, (R, t))
     responses = sensor.step(fg, bg)
     acq = next(r for r in responses if isinstance(r, msg.AcquisitionResponse))
     out = {"srt_found": int(acq.srt_found), "lrt_found": int(acq.lrt_found)}
@@ -131,7 +131,7 @@ def acquire(
     best = "srt" if "srt" in errors else ("lrt" if "lrt" in errors else None)
     out["range_error_rel"] = errors[best][0] if best else math.nan
     out["attitude_error_deg"] = errors[best][1] if best else math.nan
-    spots = group_spots(line_segments(fg, bg, request.threshold))
+    spots = group_spots(line_segments(fg, bg, request.threshold_dn))
     diff = fg.astype(np.int16) - bg
     for role in ("srt", "lrt"):
         idx = match_spots(spots, desc if source == "render" else il, role, R, t, fg.shape)
@@ -193,7 +193,7 @@ def oct_signal(
         camera,
         R_world_sensor=R_world_sensor,
         t_world_sensor=t_world_sensor,
-        **desc.laser_settings(),
+        lasers=desc.lasers,
         sun_direction=cfg.sun_direction(),
         sun_bandwidth_nm=desc.filter_bandwidth_nm,
         spp=cfg.spp,

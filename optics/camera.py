@@ -24,8 +24,12 @@ with warnings.catch_warnings():
 
 from avgsim.validation import check_finite
 
-__all__ = ["EQ345_CAMERA_FROM_SENSOR", "CameraModel"]
+__all__ = ["EQ345_CAMERA_FROM_SENSOR", "FILTER_BANDWIDTH_NM", "CameraModel"]
 
+#: The illustrative camera's band-pass filter width per laser band, nm: how much sunlight it
+#: admits around each line (the scene files', the sensor descriptions' and the renderer's
+#: default).
+FILTER_BANDWIDTH_NM = 10.0
 #: Camera (mrcal) axes from sensor axes as eqs 3-5 imply: (x, y, z) = (-Z, -Y, X).
 EQ345_CAMERA_FROM_SENSOR = np.array([[0.0, 0.0, -1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
 
@@ -108,22 +112,66 @@ class CameraModel:
 
     @classmethod
     def default(cls, **kwargs):
-        """The illustrative AVGS-like camera: 1024x1024, 16 deg field of view, FL 3643 px,
-        OPENCV8 with k1 = -0.05 (1.4 px of barrel distortion at the corners), 5.5 um pixels
-        (a CMV12000-class CMOS), f/2.8 (a 20 mm lens, 7.2 mm pupil), focused at 30 m."""
+        """The illustrative AVGS-like camera.
+
+        1024x1024, 16 deg field of view, FL 3643 px, OPENCV8 with k1 = -0.05 (1.4 px of
+        barrel distortion at the corners), 5.5 um pixels (a CMV12000-class CMOS), f/2.8 (a
+        20 mm lens, 7.2 mm pupil), focused at 30 m.
+
+        Parameters
+        ----------
+        **kwargs
+            Other fields of the class (``imagersize``, ``R_camera_sensor``,
+            ``pixel_pitch``, ...), overriding their defaults.
+
+        Returns
+        -------
+        CameraModel
+            An mrcal ``LENSMODEL_OPENCV8`` model.
+        """
         fl = 512.0 / np.tan(np.radians(8.0))
         intr = np.array([fl, fl, 511.5, 511.5, -0.05, 0, 0, 0, 0, 0, 0, 0])
         return cls("LENSMODEL_OPENCV8", intr, **kwargs)
 
     @classmethod
     def pinhole(cls, fl, cx=511.5, cy=511.5, **kwargs):
-        """A distortion-free camera with focal length ``fl`` pixels."""
+        """A distortion-free camera with focal length ``fl`` pixels.
+
+        Parameters
+        ----------
+        fl : float
+            Focal length (fx = fy), pixels.
+        cx, cy : float
+            Principal point, pixels (docs/conventions.md: 511.5 is the centre of a
+            1024-pixel axis).
+        **kwargs
+            Other fields of the class (``imagersize``, ``pixel_pitch``, ...).
+
+        Returns
+        -------
+        CameraModel
+            An mrcal ``LENSMODEL_PINHOLE`` model.
+        """
         return cls("LENSMODEL_PINHOLE", np.array([fl, fl, cx, cy], float), **kwargs)
 
     @classmethod
     def read(cls, path, **optics):
-        """Lens model and imager size from an mrcal ``.cameramodel`` file; the sensor axes
-        and optics (which mrcal does not store) as keywords, with the defaults above."""
+        """Lens model and imager size from an mrcal ``.cameramodel`` file.
+
+        Parameters
+        ----------
+        path : str or path-like
+            The ``.cameramodel`` file.
+        **optics
+            The sensor axes and optics, which mrcal does not store (``R_camera_sensor``,
+            ``pixel_pitch``, ``f_number``, ``focus_distance``, ``transmittance``), with the
+            class defaults.
+
+        Returns
+        -------
+        CameraModel
+            The file's lens model, intrinsics and imager size.
+        """
         try:
             m = mrcal.cameramodel(str(path))
         except Exception as e:
@@ -134,7 +182,15 @@ class CameraModel:
         return cls(lensmodel, intr, imagersize=tuple(int(v) for v in m.imagersize()), **optics)
 
     def write(self, path):
-        """Write the lens model and imager size as an mrcal ``.cameramodel`` file."""
+        """Write the lens model and imager size as an mrcal ``.cameramodel`` file.
+
+        The sensor axes and optics are not written (mrcal does not store them).
+
+        Parameters
+        ----------
+        path : str or path-like
+            The file to write.
+        """
         m = mrcal.cameramodel(
             intrinsics=(self.lensmodel, self.intrinsics), imagersize=np.array(self.imagersize)
         )
@@ -159,10 +215,22 @@ class CameraModel:
 
     @property
     def pupil_area(self):
+        """Entrance pupil area, square metres."""
         return np.pi * self.pupil_diameter**2 / 4.0
 
     def project(self, p_sensor):
-        """Pixel coordinates (..., 2) of sensor-frame points or directions (..., 3)."""
+        """Pixel coordinates of sensor-frame points or directions.
+
+        Parameters
+        ----------
+        p_sensor : (..., 3) array_like
+            Points (metres) or directions, sensor frame (docs/conventions.md).
+
+        Returns
+        -------
+        q : (..., 2) ndarray
+            Pixel coordinates (X, Y), pixels, imager frame (docs/conventions.md).
+        """
         p = np.asarray(p_sensor, np.float64)
         if p.shape[-1:] != (3,):
             raise ValueError(
@@ -172,7 +240,18 @@ class CameraModel:
         return mrcal.project(np.ascontiguousarray(v_cam), self.lensmodel, self.intrinsics)
 
     def unproject(self, q):
-        """Unit sensor-frame directions (..., 3) of pixel coordinates (..., 2)."""
+        """Unit sensor-frame directions of pixel coordinates, by mrcal's unprojection.
+
+        Parameters
+        ----------
+        q : (..., 2) array_like
+            Pixel coordinates (X, Y), pixels, imager frame (docs/conventions.md).
+
+        Returns
+        -------
+        v_sensor : (..., 3) ndarray
+            Unit directions, sensor frame.
+        """
         q = np.asarray(q, np.float64)
         if q.shape[-1:] != (2,):
             raise ValueError(f"CameraModel.unproject(): q has shape {q.shape}; expected (..., 2)")
@@ -194,10 +273,23 @@ class CameraModel:
         return cache
 
     def unproject_fast(self, q):
-        """Unit sensor-frame directions of pixel positions, by bilinear interpolation of the
-        model's image-plane points between pixel centres (exact for a pinhole; for smooth
-        distortion far below a thousandth of a pixel). What the renderer uses: mrcal's
-        iterative unprojection costs ~1 us a point, this ~0.05 us."""
+        """Unit sensor-frame directions of pixel positions, by bilinear interpolation.
+
+        Interpolates the model's image-plane points between pixel centres (exact for a
+        pinhole; for smooth distortion far below a thousandth of a pixel). What the
+        renderer uses: mrcal's iterative unprojection costs ~1 us a point, this ~0.05 us.
+
+        Parameters
+        ----------
+        q : (..., 2) array_like
+            Pixel coordinates (X, Y), pixels, imager frame (docs/conventions.md); clipped
+            to one pixel beyond the imager.
+
+        Returns
+        -------
+        v_sensor : (..., 3) ndarray
+            Unit directions, sensor frame.
+        """
         q = np.asarray(q, np.float64)
         g = self._plane_grid()
         h2, w2 = g.shape[:2]
@@ -215,10 +307,15 @@ class CameraModel:
         return v @ self.R_camera_sensor
 
     def pixel_solid_angles(self):
-        """Solid angle (sr) of every pixel, (height, width), from the lens model.
+        """Solid angle of every pixel, from the lens model.
 
         Each pixel's four corners are unprojected; the solid angle is the area of the
         spherical quadrilateral they span (two triangles, to second order).
+
+        Returns
+        -------
+        omega : (height, width) ndarray
+            Solid angles, steradians, indexed ``[y, x]``.
         """
         w, h = self.imagersize
         xs = np.arange(w + 1) - 0.5
@@ -243,8 +340,10 @@ class CameraModel:
         Returns
         -------
         origin_sensor, direction_sensor : (..., 3) ndarray
-            Each ray starts on the pupil and passes through the point of the focus plane
-            (camera z = focus distance) that the pixel's chief ray reaches.
+            Ray origins (metres) and unit directions, sensor frame; ``...`` is the
+            broadcast of the two inputs' leading shapes. Each ray starts on the pupil and
+            passes through the point of the focus plane (camera z = focus distance) that
+            the pixel's chief ray reaches.
         """
         q = np.asarray(q, np.float64)
         uv = np.asarray(pupil_uv, np.float64)
@@ -260,8 +359,23 @@ class CameraModel:
     # -- flight corrections ------------------------------------------------------------------
 
     def ideal_from_measured(self, q):
-        """Eq 4 done exactly by the model: the pixel an ideal (FL-pinhole) camera would have
-        recorded for the ray behind measured pixel ``q``, (..., 2). ``fx`` is FL."""
+        """Eq 4 done exactly by the model: measured pixels to ideal (FL-pinhole) pixels.
+
+        The ideal pixel is the one an ideal pinhole camera of focal length FL (``fx``)
+        and the same principal point would have recorded for the ray behind measured
+        pixel ``q``.
+
+        Parameters
+        ----------
+        q : (..., 2) array_like
+            Measured pixel coordinates (X, Y), pixels, imager frame.
+
+        Returns
+        -------
+        q_ideal : (..., 2) ndarray
+            Ideal pixel coordinates, pixels; not finite where the lens model does not
+            invert.
+        """
         v_cam = mrcal.unproject(
             np.ascontiguousarray(np.asarray(q, float)), self.lensmodel, self.intrinsics
         )
@@ -275,7 +389,18 @@ class CameraModel:
         )
 
     def measured_from_ideal(self, q_ideal):
-        """Inverse of :meth:`ideal_from_measured`."""
+        """Inverse of :meth:`ideal_from_measured`: ideal (FL-pinhole) pixels to measured.
+
+        Parameters
+        ----------
+        q_ideal : (..., 2) array_like
+            Ideal pixel coordinates (X, Y), pixels.
+
+        Returns
+        -------
+        q : (..., 2) ndarray
+            Measured pixel coordinates, pixels, imager frame.
+        """
         q_ideal = np.asarray(q_ideal, float)
         cx, cy = self.intrinsics[2:4]
         v = np.stack(
@@ -295,10 +420,17 @@ class CameraModel:
         measured radius over FL, on an n x n grid over the imager (the points where the
         lens model inverts).
 
+        Parameters
+        ----------
+        n : int
+            Grid points along each imager axis.
+
         Returns
         -------
-        (k1, k2, k3), residual_px : tuple, float
-            Coefficients and the largest remaining difference from the model, pixels.
+        k : tuple of 3 float
+            The coefficients (k1, k2, k3), dimensionless.
+        residual_px : float
+            The largest remaining difference from the model, pixels.
         """
         w, h = self.imagersize
         cx, cy = self.intrinsics[2:4]

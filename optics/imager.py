@@ -34,16 +34,61 @@ from avgsim.optics._random import seed_state, xoshiro_step, ziggurat_fast, ziggu
 from avgsim.optics.spectra import photon_energy, qe
 from avgsim.validation import check_finite
 
-__all__ = ["ImagerModel"]
+__all__ = ["PAIR_BANDS_NM", "ImagerModel"]
+
+#: The bands of a frame pair's two exposures, nm: the foreground laser's (850, which the
+#: targets' filters pass) and the background laser's (808, which they absorb).
+PAIR_BANDS_NM = (850.0, 808.0)
 
 
 @dataclass(frozen=True)
 class ImagerModel:
-    """An 8-bit NIR CMOS imager. Defaults: a CMV12000-class sensor (AMS datasheet: 13.5 ke-
-    full well, 13 e- read noise, 125 e-/s dark current at 25 C; NIR-enhanced QE), its full
-    well mapped to 255 DN, 1% PRNU (the datasheet's < 1%), 3 e- DSNU.
+    """An 8-bit NIR CMOS imager.
+
+    Defaults: a CMV12000-class sensor (AMS datasheet: 13.5 ke- full well, 13 e- read noise,
+    125 e-/s dark current at 25 C; NIR-enhanced QE), its full well mapped to 255 DN, 1%
+    PRNU (the datasheet's < 1%), 3 e- DSNU.
 
     All quantities SI: electrons, seconds, DN.
+
+    Parameters
+    ----------
+    rows, cols : int
+        Imager size, pixels (> 0).
+    full_well : float
+        Full-well capacity, electrons (> 0).
+    read_noise : float
+        Read noise, electrons RMS.
+    dark_current : float
+        Dark current, electrons per second.
+    gain : float
+        Conversion gain, DN per electron (> 0).
+    offset : float
+        Black level, DN.
+    prnu : float
+        Photo-response non-uniformity, relative RMS of the fixed gain map.
+    dsnu : float
+        Dark-signal non-uniformity, electrons RMS of the fixed offset map.
+    hot_pixel_fraction : float
+        Fraction of the pixels that are hot.
+    hot_pixel_current : float
+        Extra dark current of a hot pixel, electrons per second.
+    blooming : bool
+        Spill the charge above the full well down the column.
+    psf : bool
+        Blur the signal electrons by the optical PSF (module docstring, step 3).
+    qe_variant : str
+        The QE curve, ``"nir"`` or ``"standard"`` (avgsim.optics.qe).
+    qe_bands : tuple of (float, float)
+        QE at the bands, ``((wavelength_nm, qe), ...)``, nanometres and electrons per
+        photon; empty: the ``qe_variant`` curve.
+    pattern_seed : int
+        Seed of the fixed patterns (PRNU, DSNU, hot pixels).
+    exact_poisson : bool
+        Draw Poisson shot noise then Gaussian read noise with numpy (slower) instead of
+        one Gaussian of the same mean and variance.
+    shot_noise : bool
+        False turns photon and dark shot noise off (for validation).
     """
 
     rows: int = 1024
@@ -88,8 +133,20 @@ class ImagerModel:
                 raise ValueError(f"ImagerModel(): QE at {wl} nm is {q}; expected (0, 1]")
 
     def quantum_efficiency(self, wavelength_nm):
-        """Electrons per photon at a band: ``qe_bands``'s value there, else the
-        ``qe_variant`` curve (avgsim.optics.qe)."""
+        """Electrons per photon at a band.
+
+        ``qe_bands``'s value there, else the ``qe_variant`` curve (avgsim.optics.qe).
+
+        Parameters
+        ----------
+        wavelength_nm : float
+            Band wavelength, nanometres; with ``qe_bands``, one of its wavelengths.
+
+        Returns
+        -------
+        float
+            Quantum efficiency, electrons per photon.
+        """
         for wl, q in self.qe_bands:
             if float(wl) == float(wavelength_nm):
                 return float(q)
@@ -106,6 +163,17 @@ class ImagerModel:
         """The fixed PRNU gain map, DSNU offset map (e-) and hot-pixel mask, from pattern_seed.
 
         Computed once per (seed, size, amplitudes) and cached: they are fixed by definition.
+        All three are read-only and indexed ``[y, x]``.
+
+        Returns
+        -------
+        prnu : (rows, cols) float32 ndarray
+            Gain map ``1 + prnu * N(0, 1)``, dimensionless.
+        dsnu : (rows, cols) float32 ndarray
+            Offset map, electrons.
+        hot : (rows, cols) float32 ndarray
+            The hot-pixel mask times ``hot_pixel_current``: extra dark current, electrons
+            per second (0 at the other pixels).
         """
         key = (
             self.pattern_seed,
@@ -135,19 +203,27 @@ class ImagerModel:
     # -- radiometry ------------------------------------------------------------------------
 
     def signal_electrons(self, radiance, wavelength_nm, exposure, camera, *, window=None):
-        """Mean signal electrons per pixel (the module formula), (rows, cols), or of the
-        pixels of ``window`` (x0, y0, x1, y1, inclusive) when ``radiance`` is that window's.
+        """Mean signal electrons per pixel (the module formula), before noise and defects.
 
         Parameters
         ----------
-        radiance : (rows, cols) or scalar array_like
-            Band radiance at the lens, W m^-2 sr^-1 (>= 0, finite).
+        radiance : (rows, cols), (h, w) or scalar array_like
+            Band radiance at the lens, W m^-2 sr^-1 (>= 0, finite); with ``window``, that
+            window's pixels.
         wavelength_nm : float
-            Band wavelength.
+            Band wavelength, nanometres; the camera must have a transmittance there.
         exposure : float
-            Seconds.
+            Exposure time, seconds (> 0).
         camera : CameraModel
             Pupil area, pixel solid angles and transmittance.
+        window : (4,) int sequence, optional
+            ``(x0, y0, x1, y1)``, inclusive pixel indices (docs/conventions.md): only the
+            pixels of this window, ``h = y1 - y0 + 1`` rows by ``w = x1 - x0 + 1``.
+
+        Returns
+        -------
+        (rows, cols) or (h, w) float32 ndarray
+            Mean signal electrons, indexed ``[y, x]``.
         """
         L = np.asarray(radiance, np.float32)
         if not np.isfinite(L).all() or (L < 0).any():
@@ -180,7 +256,25 @@ class ImagerModel:
     def read_out(
         self, signal_e, exposure, seed, *, wavelength_nm=850.0, f_number=2.8, pixel_pitch=5.5e-6
     ):
-        """8-bit frame from mean signal electrons (rows, cols), with noise and defects."""
+        """8-bit frame from mean signal electrons, with noise and defects.
+
+        Parameters
+        ----------
+        signal_e : (rows, cols) array_like
+            Mean signal electrons (finite, >= 0), indexed ``[y, x]``.
+        exposure : float
+            Exposure time, seconds (> 0).
+        seed : int or sequence of int
+            Seed of the frame noise (any numpy ``SeedSequence`` entropy).
+        wavelength_nm, f_number, pixel_pitch : float
+            The optical PSF's band (nm), focal ratio and pixel pitch (m); nothing else
+            depends on them.
+
+        Returns
+        -------
+        frame : (rows, cols) uint8 ndarray
+            The frame, DN, indexed ``[y, x]``.
+        """
         e = np.ascontiguousarray(signal_e, np.float32)
         if e.shape != (self.rows, self.cols):
             raise ValueError(
@@ -210,6 +304,25 @@ class ImagerModel:
         is what ``read_out`` would give there, with its own noise): Monte Carlo over the
         frame noise of a few pixels (``pipeline.spots.centroid_scatter``). The optical PSF
         and blooming act within the window only.
+
+        Parameters
+        ----------
+        signal_e : (h, w) array_like
+            Mean signal electrons of the window (finite, >= 0), ``h = y1 - y0 + 1``,
+            ``w = x1 - x0 + 1``.
+        exposure : float
+            Exposure time, seconds (> 0).
+        seeds : sequence of (int or sequence of int)
+            One frame-noise seed per read-out.
+        box : (4,) int sequence
+            The window ``(x0, y0, x1, y1)``, inclusive pixel indices (docs/conventions.md).
+        wavelength_nm, f_number, pixel_pitch : float
+            As ``read_out``'s (the optical PSF).
+
+        Returns
+        -------
+        (len(seeds), h, w) uint8 ndarray
+            The read-outs, DN, each indexed ``[y - y0, x - x0]``.
         """
         x0, y0, x1, y1 = (int(v) for v in box)
         if not (0 <= x0 <= x1 < self.cols and 0 <= y0 <= y1 < self.rows):
@@ -271,120 +384,120 @@ class ImagerModel:
         )
         return out
 
-    def frame_pair(
-        self,
-        layers,
-        camera,
-        *,
-        fg_power,
-        bg_power,
-        fg_exposure,
-        bg_exposure=None,
-        seed=0,
-        fg_band=850.0,
-        bg_band=808.0,
-    ):
+    def frame_pair(self, layers, camera, *, fg_power_w, bg_power_w, exposure_s, seed=0):
         """Foreground and background frames composed from linear radiance layers.
 
-        The laser of each exposure is seen in its own band only; every other source (sun,
-        Earth albedo) is seen in *both* exposures through every band of the camera's
-        filter, since one camera behind one filter (passing both laser lines) takes both:
-        sunlight does not know which laser is on. Each ambient layer is converted to
-        electrons at its own band's QE and transmittance, and the sum is the same ambient
-        signal in both frames (scaled by each one's exposure), which the difference
-        removes up to noise and saturation.
+        The laser of each exposure is seen in its own band only (``PAIR_BANDS_NM``: the
+        foreground at 850 nm, the background at 808 nm); every other source (sun, Earth
+        albedo) is seen in *both* exposures through every band of the camera's filter,
+        since one camera behind one filter (passing both laser lines) takes both: sunlight
+        does not know which laser is on. Each ambient layer is converted to electrons at
+        its own band's QE and transmittance, and the sum is the same ambient signal in both
+        frames, which the difference removes up to noise and saturation.
 
         Parameters
         ----------
-        layers : dict of str -> (rows, cols) radiance
-            Radiance per source and band at unit power, keyed ``"<source>.<band>"``: the
-            laser layers ``"laser.850"`` and ``"laser.808"`` are at 1 W of laser power; any
-            other source (``"sun.850"``, ``"earth.808"``, ...) is radiance as it is, in the
-            band of the camera's filter it names.
-        fg_power, bg_power : float
+        layers : dict of str -> (rows, cols) array_like
+            Radiance per source and band at unit power, W m^-2 sr^-1, keyed
+            ``"<source>.<band>"``: the laser layers ``"laser.850"`` and ``"laser.808"`` are
+            at 1 W of laser power; any other source (``"sun.850"``, ``"earth.808"``, ...) is
+            radiance as it is, in the band of the camera's filter it names.
+        camera : CameraModel
+            Pupil area, pixel solid angles, transmittance per band, f-number and pixel
+            pitch.
+        fg_power_w, bg_power_w : float
             Laser powers of the two exposures, W.
-        fg_exposure, bg_exposure : float
-            Exposure times, s (the background's defaults to the foreground's).
+        exposure_s : float
+            The exposure time of each, s.
         seed : int
             Frame noise seed; the two exposures get independent streams.
-        """
-        bg_exposure = fg_exposure if bg_exposure is None else bg_exposure
-        means = self.pair_electrons(
-            layers,
-            camera,
-            fg_power=fg_power,
-            bg_power=bg_power,
-            fg_exposure=fg_exposure,
-            bg_exposure=bg_exposure,
-            fg_band=fg_band,
-            bg_band=bg_band,
-        )
-        return self.read_pair(
-            means,
-            camera,
-            fg_exposure=fg_exposure,
-            bg_exposure=bg_exposure,
-            seed=seed,
-            fg_band=fg_band,
-            bg_band=bg_band,
-        )
 
-    def read_pair(
-        self, means, camera, *, fg_exposure, bg_exposure=None, seed=0, fg_band=850.0, bg_band=808.0
-    ):
-        """The foreground and background frames of mean electrons ``means = (fg, bg)``
-        (``pair_electrons``), each exposure with its own noise stream of ``seed``."""
-        bg_exposure = fg_exposure if bg_exposure is None else bg_exposure
+        Returns
+        -------
+        fg, bg : (rows, cols) uint8 ndarray
+            The foreground and background frames, DN, indexed ``[y, x]``.
+        """
+        means = self.pair_electrons(
+            layers, camera, fg_power_w=fg_power_w, bg_power_w=bg_power_w, exposure_s=exposure_s
+        )
+        return self.read_pair(means, camera, exposure_s=exposure_s, seed=seed)
+
+    def read_pair(self, means, camera, *, exposure_s, seed=0):
+        """The foreground and background frames of mean electrons ``means = (fg, bg)``.
+
+        Each exposure is read out (``read_out``) with its own noise stream of ``seed``.
+
+        Parameters
+        ----------
+        means : pair of (rows, cols) array_like
+            Mean signal electrons ``(fg, bg)``, as ``pair_electrons`` gives them.
+        camera : CameraModel
+            F-number and pixel pitch (for the optical PSF).
+        exposure_s : float
+            The exposure time of each, s.
+        seed : int
+            Frame noise seed; exposure ``k`` (0 foreground, 1 background) draws from
+            ``[seed, k]``.
+
+        Returns
+        -------
+        fg, bg : (rows, cols) uint8 ndarray
+            The foreground and background frames, DN, indexed ``[y, x]``.
+        """
         frames = [
             self.read_out(
                 e,
-                exposure,
+                exposure_s,
                 [seed, k],
                 wavelength_nm=band,
                 f_number=camera.f_number,
                 pixel_pitch=camera.pixel_pitch,
             )
-            for k, (e, band, exposure) in enumerate(
-                zip(means, (fg_band, bg_band), (fg_exposure, bg_exposure), strict=True)
-            )
+            for k, (e, band) in enumerate(zip(means, PAIR_BANDS_NM, strict=True))
         ]
         return frames[0], frames[1]
 
     def read_pair_windows(
-        self,
-        layers,
-        camera,
-        boxes,
-        *,
-        fg_power,
-        bg_power,
-        fg_exposure,
-        bg_exposure=None,
-        seed=0,
-        fg_band=850.0,
-        bg_band=808.0,
+        self, layers, camera, boxes, *, fg_power_w, bg_power_w, exposure_s, seed=0
     ):
-        """The pair of ``frame_pair`` read out inside ``boxes`` only (x0, y0, x1, y1,
-        inclusive; clipped to the imager), for a reader of those windows alone (the flight
-        sensor in Track reads its ROIs and nothing else): ``(fg, bg, means)``.
+        """The pair of ``frame_pair`` read out inside ``boxes`` only: ``(fg, bg, means)``.
 
-        Each window is composed and read out as ``read_out_window`` does (its own noise
-        stream of ``seed``, the window and the exposure; the optical PSF and blooming act
-        within it); a pixel in several windows is the last one's. Outside them a frame holds
-        the noiseless level of the dark signal. ``means`` are the mean electrons
-        ``(fg, bg)``, full frames that are 0 outside the windows. Four full-frame layers
-        cost ~30 ms to compose; a few ROIs, a millisecond.
+        For a reader of those windows alone (the flight sensor in Track reads its ROIs and
+        nothing else). Each window is composed and read out as ``read_out_window`` does
+        (its own noise stream of ``seed``, the window and the exposure; the optical PSF and
+        blooming act within it); a pixel in several windows is the last one's. Outside them
+        a frame holds the noiseless level of the dark signal. ``means`` are the mean
+        electrons ``(fg, bg)``, full frames that are 0 outside the windows. Four full-frame
+        layers cost ~30 ms to compose; a few ROIs, a millisecond.
+
+        Parameters
+        ----------
+        layers : dict of str -> (rows, cols) array_like
+            Radiance layers, W m^-2 sr^-1, as for ``frame_pair``.
+        camera : CameraModel
+            As for ``frame_pair``.
+        boxes : sequence of (4,) int
+            The windows ``(x0, y0, x1, y1)``, inclusive pixel indices (docs/conventions.md),
+            clipped to the imager; a window wholly outside it is skipped.
+        fg_power_w, bg_power_w, exposure_s : float
+            As for ``frame_pair`` (W, W, s).
+        seed : int or sequence of int
+            Frame noise seed.
+
+        Returns
+        -------
+        fg, bg : (rows, cols) uint8 ndarray
+            The foreground and background frames, DN, indexed ``[y, x]``.
+        means : tuple of 2 (rows, cols) float32 ndarray
+            Mean signal electrons ``(fg, bg)``, 0 outside the windows.
         """
-        bg_exposure = fg_exposure if bg_exposure is None else bg_exposure
         shape = (self.rows, self.cols)
         means = (np.zeros(shape, np.float32), np.zeros(shape, np.float32))
-        frames = []
-        for exposure in (fg_exposure, bg_exposure):
-            level = np.empty((1, 1), np.uint8)
-            dark = np.full((1, 1), self.dark_current * exposure, np.float32)
-            _digitise(dark, np.float32(self.full_well), np.float32(self.gain),
-                      np.float32(self.offset), level)  # fmt: skip
-            frames.append(np.full(shape, level[0, 0], np.uint8))
+        level = np.empty((1, 1), np.uint8)
+        dark = np.full((1, 1), self.dark_current * exposure_s, np.float32)
+        _digitise(dark, np.float32(self.full_well), np.float32(self.gain),
+                  np.float32(self.offset), level)  # fmt: skip
+        frames = [np.full(shape, level[0, 0], np.uint8) for _ in PAIR_BANDS_NM]
         for box in boxes:
             x0, y0 = max(int(box[0]), 0), max(int(box[1]), 0)
             x1, y1 = min(int(box[2]), self.cols - 1), min(int(box[3]), self.rows - 1)
@@ -394,21 +507,16 @@ class ImagerModel:
             e_pair = self.pair_electrons(
                 {name: np.asarray(layer)[win] for name, layer in layers.items()},
                 camera,
-                fg_power=fg_power,
-                bg_power=bg_power,
-                fg_exposure=fg_exposure,
-                bg_exposure=bg_exposure,
-                fg_band=fg_band,
-                bg_band=bg_band,
+                fg_power_w=fg_power_w,
+                bg_power_w=bg_power_w,
+                exposure_s=exposure_s,
                 window=(x0, y0, x1, y1),
             )
-            for k, (e, band, exposure) in enumerate(
-                zip(e_pair, (fg_band, bg_band), (fg_exposure, bg_exposure), strict=True)
-            ):
+            for k, (e, band) in enumerate(zip(e_pair, PAIR_BANDS_NM, strict=True)):
                 means[k][win] = e
                 frames[k][win] = self.read_out_window(
                     e,
-                    exposure,
+                    exposure_s,
                     [[*np.atleast_1d(seed).tolist(), k, x0, y0]],
                     (x0, y0, x1, y1),
                     wavelength_nm=band,
@@ -417,23 +525,30 @@ class ImagerModel:
                 )[0]
         return frames[0], frames[1], means
 
-    def pair_electrons(
-        self,
-        layers,
-        camera,
-        *,
-        fg_power,
-        bg_power,
-        fg_exposure,
-        bg_exposure=None,
-        fg_band=850.0,
-        bg_band=808.0,
-        window=None,
-    ):
-        """The mean signal electrons ``(fg, bg)`` of the pair ``frame_pair`` reads out (its
-        parameters), before noise and defects; of the pixels of ``window`` (x0, y0, x1, y1)
-        when the layers are that window's."""
-        bg_exposure = fg_exposure if bg_exposure is None else bg_exposure
+    def pair_electrons(self, layers, camera, *, fg_power_w, bg_power_w, exposure_s, window=None):
+        """The mean signal electrons ``(fg, bg)`` of the pair ``frame_pair`` reads out.
+
+        Before noise and defects; of the pixels of ``window`` when the layers are that
+        window's.
+
+        Parameters
+        ----------
+        layers : dict of str -> (rows, cols) or (h, w) array_like
+            Radiance layers, W m^-2 sr^-1, as for ``frame_pair``; with ``window``, that
+            window's pixels.
+        camera : CameraModel
+            Pupil area, pixel solid angles and transmittance per band.
+        fg_power_w, bg_power_w, exposure_s : float
+            As for ``frame_pair`` (W, W, s).
+        window : (4,) int sequence, optional
+            ``(x0, y0, x1, y1)``, inclusive pixel indices (docs/conventions.md),
+            ``h = y1 - y0 + 1`` rows by ``w = x1 - x0 + 1``.
+
+        Returns
+        -------
+        fg, bg : (rows, cols) or (h, w) float32 ndarray
+            Mean signal electrons of the two exposures, indexed ``[y, x]``.
+        """
         shape = (
             (self.rows, self.cols)
             if window is None
@@ -447,20 +562,17 @@ class ImagerModel:
             e = self.signal_electrons(layer, float(lb), 1.0, camera, window=window)
             ambient_per_s = e if ambient_per_s is None else ambient_per_s + e
         means = []
-        for band, power, exposure in [
-            (fg_band, fg_power, fg_exposure),
-            (bg_band, bg_power, bg_exposure),
-        ]:
+        for band, power in zip(PAIR_BANDS_NM, (fg_power_w, bg_power_w), strict=True):
             laser = layers.get(f"laser.{band:g}")
             e = (
                 np.zeros(shape, np.float32)
                 if laser is None
                 else self.signal_electrons(
-                    np.float32(power) * laser, band, exposure, camera, window=window
+                    np.float32(power) * laser, band, exposure_s, camera, window=window
                 )
             )
             if ambient_per_s is not None:
-                e = e + np.float32(exposure) * ambient_per_s
+                e = e + np.float32(exposure_s) * ambient_per_s
             means.append(e)
         return means[0], means[1]
 

@@ -59,6 +59,13 @@ class LaserLine:
     """A laser band: centre wavelength and full width at half maximum, nanometres.
 
     Band values are averages over a Gaussian line of this width (``band_value``).
+
+    Parameters
+    ----------
+    centre_nm : float
+        Centre wavelength, nanometres (> 0).
+    fwhm_nm : float
+        Full width at half maximum of the line, nanometres (> 0).
     """
 
     centre_nm: float
@@ -69,7 +76,20 @@ class LaserLine:
         check_finite("LaserLine", "fwhm_nm", self.fwhm_nm, positive=True)
 
     def samples(self, n=41):
-        """Wavelengths (nm) and normalised weights of the line, +/- 2 FWHM."""
+        """Wavelengths (nm) and normalised weights of the line, +/- 2 FWHM.
+
+        Parameters
+        ----------
+        n : int
+            Number of samples, evenly spaced over the centre +/- 2 FWHM.
+
+        Returns
+        -------
+        wavelength_nm : (n,) ndarray
+            Sample wavelengths, nanometres.
+        weights : (n,) ndarray
+            Gaussian weights of the samples, summing to 1.
+        """
         s = self.fwhm_nm / (2.0 * np.sqrt(2.0 * np.log(2.0)))
         wl = self.centre_nm + np.linspace(-2 * self.fwhm_nm, 2 * self.fwhm_nm, n)
         w = np.exp(-0.5 * ((wl - self.centre_nm) / s) ** 2)
@@ -95,6 +115,23 @@ def band_value(func, band, **kwargs):
     """Line-weighted mean of ``func(wavelength_nm, **kwargs)`` over a LaserLine.
 
     ``band`` may also be a plain wavelength (nm): then ``func`` is evaluated there.
+
+    Parameters
+    ----------
+    func : callable
+        ``func(wavelength_nm, **kwargs)``, a spectral quantity of wavelengths in
+        nanometres; for a LaserLine it gets the ``(n,)`` sample wavelengths and must return
+        values with the samples along the first axis.
+    band : LaserLine, float or array_like
+        The band, or a plain wavelength (nanometres).
+    **kwargs
+        Passed on to ``func``.
+
+    Returns
+    -------
+    ndarray or scalar
+        The line-weighted mean, in ``func``'s unit and with its per-wavelength shape; for
+        a plain wavelength, ``func(band, **kwargs)`` as it is.
 
     Examples
     --------
@@ -145,7 +182,14 @@ def metal_ior(name, wavelength_nm):
     ----------
     name : str
         A Mitsuba IOR table name: "Al", "Au", "Ag", "Cu", ...
-    wavelength_nm : float, array_like or LaserLine
+    wavelength_nm : float, (...) array_like or LaserLine
+        Wavelength, nanometres, inside the table's range; or a band.
+
+    Returns
+    -------
+    complex or (...) complex ndarray
+        ``n + i k``, dimensionless, with the shape of ``wavelength_nm`` (a scalar for a
+        LaserLine: the line-weighted mean).
 
     Examples
     --------
@@ -162,7 +206,20 @@ def metal_ior(name, wavelength_nm):
 
 
 def fresnel_normal_reflectance(n, n_outside=1.0):
-    """Reflectance at normal incidence, ``|(n - n0) / (n + n0)|^2`` (complex n allowed)."""
+    """Reflectance at normal incidence, ``|(n - n0) / (n + n0)|^2`` (complex n allowed).
+
+    Parameters
+    ----------
+    n : (...) array_like, real or complex
+        Refractive index of the medium (``n + i k`` for a metal).
+    n_outside : (...) array_like
+        Refractive index n0 of the medium the light comes from (1: vacuum).
+
+    Returns
+    -------
+    (...) ndarray
+        Reflectance 0-1, the arguments broadcast.
+    """
     n = np.asarray(n)
     return np.abs((n - n_outside) / (n + n_outside)) ** 2
 
@@ -172,6 +229,19 @@ def fresnel_normal_reflectance(n, n_outside=1.0):
 
 def glass_index(name, wavelength_nm):
     """Refractive index of a glass by its Sellmeier formula, at a wavelength (nm) or a band.
+
+    Parameters
+    ----------
+    name : str
+        A key of ``GLASSES``: ``"fused_silica"`` or ``"n-bk7"``.
+    wavelength_nm : float, (...) array_like or LaserLine
+        Wavelength, nanometres, 200-2500 nm (the formula's range); or a band.
+
+    Returns
+    -------
+    float or (...) ndarray
+        Refractive index, with the shape of ``wavelength_nm`` (a scalar for a LaserLine:
+        the line-weighted mean).
 
     Examples
     --------
@@ -208,7 +278,19 @@ def _solar():
 
 
 def solar_irradiance(wavelength_nm):
-    """ASTM E490 air-mass-zero solar spectral irradiance, W m^-2 nm^-1, at 701-1000 nm."""
+    """ASTM E490 air-mass-zero solar spectral irradiance, W m^-2 nm^-1, at 701-1000 nm.
+
+    Parameters
+    ----------
+    wavelength_nm : float, (...) array_like or LaserLine
+        Wavelength, nanometres, 701-1000 nm; or a band.
+
+    Returns
+    -------
+    float or (...) ndarray
+        Spectral irradiance at 1 AU, W m^-2 nm^-1, with the shape of ``wavelength_nm`` (a
+        scalar for a LaserLine: the line-weighted mean).
+    """
     return band_value(lambda wl: _evaluate(_solar(), wl, "solar_irradiance"), wavelength_nm)
 
 
@@ -220,7 +302,22 @@ def _qe(variant):
 
 
 def qe(wavelength_nm, *, variant="nir"):
-    """Imager quantum efficiency (electrons per photon), CMV12000 class, 808-850 nm."""
+    """Imager quantum efficiency (electrons per photon), CMV12000 class, 808-850 nm.
+
+    Parameters
+    ----------
+    wavelength_nm : float, (...) array_like or LaserLine
+        Wavelength, nanometres, 808-850 nm (the table's range: a LaserLine's samples
+        must lie inside it too).
+    variant : str
+        ``"nir"`` (NIR-enhanced) or ``"standard"``.
+
+    Returns
+    -------
+    float or (...) ndarray
+        Quantum efficiency, electrons per photon, with the shape of ``wavelength_nm`` (a
+        scalar for a LaserLine: the line-weighted mean).
+    """
     if variant not in ("standard", "nir"):
         raise ValueError(f"qe(): variant is {variant!r}; expected 'standard' or 'nir'")
     return band_value(lambda wl: _evaluate(_qe(variant), wl, "qe"), wavelength_nm)
@@ -232,6 +329,24 @@ def filter_transmittance(wavelength_nm, *, edge_nm=829.0, width_nm=4.0, t_pass=0
     A logistic edge: ``t_block + (t_pass - t_block) / (1 + exp(-(lambda - edge) / width))``.
     The defaults are illustrative (a coloured-glass long-pass with its edge between the
     bands); they are parameters of a target, not a datasheet.
+
+    Parameters
+    ----------
+    wavelength_nm : float or (...) array_like
+        Wavelength, nanometres (> 0).
+    edge_nm : float
+        Wavelength of the edge (half-way between block and pass), nanometres.
+    width_nm : float
+        Width of the logistic edge, nanometres.
+    t_pass : float
+        Transmittance well above the edge, 0-1.
+    t_block : float
+        Transmittance well below the edge, 0-1.
+
+    Returns
+    -------
+    float or (...) ndarray
+        Transmittance 0-1, with the shape of ``wavelength_nm``.
     """
     wl = check_finite("filter_transmittance", "wavelength_nm", wavelength_nm, positive=True)
 
@@ -242,6 +357,17 @@ def filter_transmittance(wavelength_nm, *, edge_nm=829.0, width_nm=4.0, t_pass=0
 
 
 def photon_energy(wavelength_nm):
-    """Energy of one photon, J."""
+    """Energy of one photon, J.
+
+    Parameters
+    ----------
+    wavelength_nm : float or (...) array_like
+        Wavelength, nanometres (> 0).
+
+    Returns
+    -------
+    float or (...) ndarray
+        ``h c / lambda``, joules, with the shape of ``wavelength_nm``.
+    """
     wl = check_finite("photon_energy", "wavelength_nm", wavelength_nm, positive=True)
     return PLANCK * LIGHT_SPEED / (wl * 1e-9)

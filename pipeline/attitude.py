@@ -52,12 +52,12 @@ def quaternion_from_matrix(R_sensor_target):
     Parameters
     ----------
     R_sensor_target : (..., 3, 3) array_like
-        Rotation matrices.
+        Rotation matrices, target frame to sensor frame.
 
     Returns
     -------
     q : (..., 4) ndarray
-        ``(q1, q2, q3, q4)`` in eq 21's convention, ``q4 >= 0``.
+        ``(q1, q2, q3, q4)`` in eq 21's convention, ``q4 >= 0``; unit norm, dimensionless.
 
     Examples
     --------
@@ -79,11 +79,12 @@ def matrix_from_quaternion(q):
     Parameters
     ----------
     q : (..., 4) array_like
-        ``(q1, q2, q3, q4)``; normalised here.
+        ``(q1, q2, q3, q4)`` in eq 21's convention, scalar last; normalised here.
 
     Returns
     -------
     R_sensor_target : (..., 3, 3) ndarray
+        Rotation matrices, target frame to sensor frame.
     """
     q = np.asarray(q, np.float64)
     if q.shape[-1:] != (4,):
@@ -100,11 +101,13 @@ def matrix_from_euler_pyr(pitch, yaw, roll):
     Parameters
     ----------
     pitch, yaw, roll : array_like, broadcasting
-        Radians.
+        Euler angles of the target's attitude, radians (docs/conventions.md).
 
     Returns
     -------
     R_sensor_target : (..., 3, 3) ndarray
+        Rotation matrices, target frame to sensor frame; ``...`` is the broadcast shape of
+        the angles.
     """
     p, y, r = np.broadcast_arrays(
         np.asarray(pitch, np.float64), np.asarray(yaw, np.float64), np.asarray(roll, np.float64)
@@ -116,10 +119,16 @@ def matrix_from_euler_pyr(pitch, yaw, roll):
 def euler_pyr_from_matrix(R_sensor_target):
     """Pitch, yaw, roll (radians) of rotation matrices: :func:`matrix_from_euler_pyr` inverted.
 
+    Parameters
+    ----------
+    R_sensor_target : (..., 3, 3) array_like
+        Target attitudes (docs/conventions.md).
+
     Returns
     -------
-    pitch, yaw, roll : ndarray
-        ``pitch, roll`` in (-pi, pi], ``yaw`` in [-pi/2, pi/2].
+    pitch, yaw, roll : (...) ndarray
+        Radians; ``pitch, roll`` in (-pi, pi], ``yaw`` in [-pi/2, pi/2]. At gimbal lock
+        (yaw = +/-90 degrees) roll is 0.
     """
     R = _check_matrices("euler_pyr_from_matrix", R_sensor_target)
     shape = R.shape[:-2]
@@ -139,11 +148,20 @@ def euler_pyr_from_matrix(R_sensor_target):
 
 
 def rotation_angle(R_a, R_b):
-    """Angle of the rotation between ``R_a`` and ``R_b`` (that of ``R_a @ R_b^T``), radians
-    in [0, pi]; broadcasting over leading axes.
+    """Angle of the rotation between ``R_a`` and ``R_b`` (that of ``R_a @ R_b^T``).
 
     From ``atan2(|axial|, trace - 1)``, accurate at every angle (the arccos of
     ``(trace - 1) / 2`` loses half the digits near 0 and pi).
+
+    Parameters
+    ----------
+    R_a, R_b : (..., 3, 3) array_like
+        Rotation matrices between the same two frames; leading axes broadcast.
+
+    Returns
+    -------
+    angle : (...) ndarray
+        Radians, in [0, pi].
 
     Examples
     --------
@@ -163,9 +181,24 @@ def rotation_angle(R_a, R_b):
 def invert_pose(R_a_b, t_a):
     """The inverse of a pose: ``p_a = R_a_b @ p_b + t_a`` becomes ``p_b = R_b_a @ p_a + t_b``.
 
-    Returns ``(R_b_a, t_b)``; broadcasting over leading axes. For example the sensor pose
-    the renderer wants, ``(R_world_sensor, t_world_sensor)``, from the flight pipeline's
-    ``(R_sensor_target, t_sensor)`` with the target at the world origin.
+    For example the sensor pose the renderer wants, ``(R_world_sensor, t_world_sensor)``,
+    from the flight pipeline's ``(R_sensor_target, t_sensor)`` with the target at the world
+    origin.
+
+    Parameters
+    ----------
+    R_a_b : (..., 3, 3) array_like
+        Rotation matrices, frame b to frame a.
+    t_a : (..., 3) array_like
+        Frame-a vector from the origin of a to the origin of b, metres; leading axes
+        broadcast with those of ``R_a_b``.
+
+    Returns
+    -------
+    R_b_a : (..., 3, 3) ndarray
+        Rotation matrices, frame a to frame b (the transpose of ``R_a_b``).
+    t_b : (..., 3) ndarray
+        Frame-b vector from the origin of b to the origin of a, metres.
 
     Examples
     --------

@@ -35,20 +35,68 @@ class Correction(ABC):
 
     @abstractmethod
     def apply(self, x_m, y_m):
-        """Corrected pixel coordinates (X_C, Y_C) of measured ones (X_M, Y_M)."""
+        """Corrected pixel coordinates (X_C, Y_C) of measured ones (X_M, Y_M).
+
+        Parameters
+        ----------
+        x_m, y_m : array_like, broadcasting
+            Measured imager coordinates after eq 3 (relative to the optical centre, derolled),
+            pixels.
+
+        Returns
+        -------
+        x_c, y_c : ndarray
+            Corrected imager coordinates, pixels; the broadcast shape of the inputs.
+        """
 
     @abstractmethod
     def invert(self, x_c, y_c):
-        """Measured pixel coordinates (X_M, Y_M) whose correction is (X_C, Y_C)."""
+        """Measured pixel coordinates (X_M, Y_M) whose correction is (X_C, Y_C).
+
+        Parameters
+        ----------
+        x_c, y_c : array_like, broadcasting
+            Corrected imager coordinates, pixels.
+
+        Returns
+        -------
+        x_m, y_m : ndarray
+            Measured imager coordinates (relative to the optical centre, derolled), pixels;
+            the broadcast shape of the inputs.
+        """
 
 
 class IdentityCorrection(Correction):
     """No distortion correction: X_C = X_M, Y_C = Y_M."""
 
     def apply(self, x_m, y_m):
+        """Corrected pixel coordinates: the measured ones unchanged.
+
+        Parameters
+        ----------
+        x_m, y_m : array_like
+            Measured imager coordinates after eq 3, pixels.
+
+        Returns
+        -------
+        x_c, y_c : ndarray
+            ``x_m, y_m`` as float64 arrays, pixels.
+        """
         return np.asarray(x_m, np.float64), np.asarray(y_m, np.float64)
 
     def invert(self, x_c, y_c):
+        """Measured pixel coordinates: the corrected ones unchanged.
+
+        Parameters
+        ----------
+        x_c, y_c : array_like
+            Corrected imager coordinates, pixels.
+
+        Returns
+        -------
+        x_m, y_m : ndarray
+            ``x_c, y_c`` as float64 arrays, pixels.
+        """
         return np.asarray(x_c, np.float64), np.asarray(y_c, np.float64)
 
     def __eq__(self, other):
@@ -91,12 +139,37 @@ class RadialCorrection(Correction):
         return 1.0 + rho2 * (self.k1 + rho2 * (self.k2 + rho2 * self.k3))
 
     def apply(self, x_m, y_m):
+        """Corrected pixel coordinates ``(X_M, Y_M) * (1 + k1 rho^2 + k2 rho^4 + k3 rho^6)``.
+
+        Parameters
+        ----------
+        x_m, y_m : array_like, broadcasting
+            Measured imager coordinates after eq 3 (relative to the optical centre), pixels.
+
+        Returns
+        -------
+        x_c, y_c : ndarray
+            Corrected imager coordinates, pixels; the broadcast shape of the inputs.
+        """
         x_m = np.asarray(x_m, np.float64)
         y_m = np.asarray(y_m, np.float64)
         s = self._factor((x_m * x_m + y_m * y_m) / self.scale**2)
         return x_m * s, y_m * s
 
     def invert(self, x_c, y_c):
+        """Measured pixel coordinates of corrected ones, by Newton's method on rho.
+
+        Parameters
+        ----------
+        x_c, y_c : array_like, broadcasting
+            Corrected imager coordinates (relative to the optical centre), pixels.
+
+        Returns
+        -------
+        x_m, y_m : ndarray
+            Measured imager coordinates, pixels; the broadcast shape of the inputs. NaN where
+            the polynomial is not invertible (it folds over).
+        """
         x_c = np.asarray(x_c, np.float64)
         y_c = np.asarray(y_c, np.float64)
         rho_c = np.hypot(x_c, y_c) / self.scale
@@ -118,6 +191,9 @@ class RadialCorrection(Correction):
 class ImagerCalibration:
     """The imager calibration that eqs 3-5 use (part of the ILOAD).
 
+    The defaults describe an illustrative AVGS-like imager: 1024x1024 pixels and a 16 degree
+    field of view, FL = 512 / tan(8 deg) = 3643 px (the real AVGS values are not public).
+
     Parameters
     ----------
     fl : float
@@ -129,9 +205,6 @@ class ImagerCalibration:
         Small image-plane roll misalignment, radians.
     correction : Correction
         Eq 4's distortion correction (f, g); identity by default.
-
-    The defaults describe an illustrative AVGS-like imager: 1024x1024 pixels and a 16 degree
-    field of view, FL = 512 / tan(8 deg) = 3643 px (the real AVGS values are not public).
     """
 
     fl: float = 3643.0
@@ -159,6 +232,7 @@ def xy_to_azel(x, y, calibration):
     x, y : array_like, broadcasting
         Imager coordinates, pixels (X along a row, Y the row index).
     calibration : ImagerCalibration
+        The imager's FL, optical centre, roll and distortion correction.
 
     Returns
     -------
@@ -192,11 +266,12 @@ def azel_to_xy(az, el, calibration):
     az, el : array_like, broadcasting
         Sensor-frame azimuth and elevation, radians, each inside (-pi/2, pi/2).
     calibration : ImagerCalibration
+        The imager's FL, optical centre, roll and distortion correction.
 
     Returns
     -------
     x, y : ndarray
-        Imager coordinates, pixels.
+        Imager coordinates, pixels; the broadcast shape of ``az, el``.
     """
     c = calibration
     az = np.asarray(az, np.float64)
@@ -216,7 +291,7 @@ def v_sensor_from_azel(az, el):
     Parameters
     ----------
     az, el : array_like, broadcasting
-        Radians.
+        Sensor-frame azimuth and elevation, radians.
 
     Returns
     -------
@@ -239,8 +314,8 @@ def azel_from_v_sensor(v_sensor):
 
     Returns
     -------
-    az, el : ndarray
-        ``az = atan2(v_y, v_x)``, ``el = asin(-v_z / |v|)``, radians.
+    az, el : (...) ndarray
+        ``az = atan2(v_y, v_x)``, ``el = asin(-v_z / |v|)``, radians, sensor frame.
     """
     v = np.asarray(v_sensor, np.float64)
     if v.shape[-1:] != (3,):

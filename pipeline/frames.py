@@ -227,13 +227,14 @@ def read_frame(path, *, shape=None):
     Parameters
     ----------
     path : str or Path
-    shape : (rows, cols), optional
-        Required for ``.raw`` files (bytes row by row, no header).
+        The frame file.
+    shape : (rows, cols) int, optional
+        Frame size in pixels; required for ``.raw`` files (bytes row by row, no header).
 
     Returns
     -------
     frame : (rows, cols) uint8 ndarray
-        At most ``MAX_SIDE`` pixels on each side.
+        Intensities, DN, indexed ``frame[y, x]``; at most ``MAX_SIDE`` pixels on each side.
 
     Raises
     ------
@@ -269,7 +270,22 @@ def read_frame(path, *, shape=None):
 
 
 def write_png(path, frame):
-    """Write an 8-bit frame as a greyscale PNG (lossless)."""
+    """Write an 8-bit frame as a greyscale PNG (lossless).
+
+    The file is written to ``path + ".part"`` first and then renamed over ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination file.
+    frame : (rows, cols) uint8 ndarray
+        Intensities, DN, indexed ``frame[y, x]`` (docs/conventions.md).
+
+    Raises
+    ------
+    TypeError, ValueError
+        For a ``frame`` that is not a non-empty 2-D uint8 array.
+    """
     frame = check_frame("write_png", "frame", frame)
     rows, cols = frame.shape
     raw = np.zeros((rows, cols + 1), np.uint8)
@@ -297,6 +313,10 @@ def write_png(path, frame):
 class RecordedFrames:
     """A frame source that replays recorded pairs, in order.
 
+    Calling the source with the sensor's ImagingRequest returns the next pair (the
+    settings were fixed when the frames were recorded): ``(fg, bg)``, two
+    ``(rows, cols)`` uint8 frames in DN; it raises StopIteration at the end.
+
     Parameters
     ----------
     pairs : sequence of (fg_path, bg_path), or a folder
@@ -305,11 +325,8 @@ class RecordedFrames:
         ``cycle00012_fg.png`` with ``cycle00012_bg.png``) and replayed in the order of the
         cycle numbers in those names. A frame without its partner, or two frames for one
         place, is a FrameError naming the files.
-    shape : (rows, cols), optional
-        For raw files.
-
-    Calling the source with the sensor's ImagingRequest returns the next pair (the
-    settings were fixed when the frames were recorded); it raises StopIteration at the end.
+    shape : (rows, cols) int, optional
+        Frame size in pixels; required for raw files.
     """
 
     def __init__(self, pairs, *, shape=None):
@@ -322,7 +339,18 @@ class RecordedFrames:
     def __len__(self):
         return len(self.pairs)
 
-    def __call__(self, request=None):
+    def __call__(self, request=None, pose=None):
+        """The next recorded pair.
+
+        Parameters
+        ----------
+        request, pose : optional
+            Ignored (a frame source's arguments): the recording fixed both.
+
+        Returns
+        -------
+        fg, bg : (rows, cols) uint8 ndarray
+        """
         if self._next >= len(self.pairs):
             raise StopIteration("RecordedFrames: no more recorded frames")
         f, b = self.pairs[self._next]

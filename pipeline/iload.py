@@ -18,7 +18,7 @@ import os
 import struct
 import tomllib
 import zlib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from importlib import resources
 
 import numpy as np
@@ -28,16 +28,22 @@ from avgsim.pipeline.azel import IdentityCorrection, ImagerCalibration, RadialCo
 from avgsim.pipeline.oct import INTERPOLATIONS, OCT_COLUMNS, OpticalCalibrationTable
 from avgsim.pipeline.targets import ROLES, Target, load_target
 from avgsim.validation import (
+    Field,
     ProblemsError,
+    Replaceable,
+    dataclass_default,
     describe,
     integer_problem,
+    read_table,
     real_array_problem,
     real_problem,
     text_problem,
+    value_problems,
 )
 
 __all__ = [
     "MAX_COORDINATE_M",
+    "SRT_PREFERRED_BELOW_M",
     "Iload",
     "IloadError",
     "default_iload",
@@ -47,7 +53,16 @@ __all__ = [
 
 
 class IloadError(ProblemsError):
-    """An ILOAD (file, image or object) is invalid; ``problems`` lists every reason."""
+    """An ILOAD (file, image or object) is invalid; ``problems`` lists every reason.
+
+    Parameters
+    ----------
+    where : str
+        What was being loaded or built, e.g. ``"Iload.from_toml('iload.toml')"``; it starts
+        the message.
+    problems : iterable of str
+        One message per problem found; kept as the list ``problems``.
+    """
 
     what = "ILOAD"
 
@@ -61,6 +76,20 @@ def roi_margin_px(fl_px, tbav_rad_s, cycle_s):
     2 deg/s and 10 Hz follow from FL = 3440 px (a 16.9 deg field of view over 1024 pixels);
     the default 3643 px imager gives 18 (docs/flight-sensor.md).
 
+    Parameters
+    ----------
+    fl_px : float
+        Focal length FL, pixels.
+    tbav_rad_s : float
+        Total Bearing and Angular Velocity, per axis, radians per second.
+    cycle_s : float
+        Imaging cycle, seconds (Track mode: 0.1).
+
+    Returns
+    -------
+    margin : int
+        ROI margin, pixels.
+
     Examples
     --------
     >>> roi_margin_px(3440.0, np.radians(2.0), 0.1), roi_margin_px(3643.0, np.radians(2.0), 0.1)
@@ -68,22 +97,6 @@ def roi_margin_px(fl_px, tbav_rad_s, cycle_s):
     """
     return math.ceil(math.sqrt(2.0) * fl_px * math.tan(tbav_rad_s * cycle_s) - 1e-9)
 
-
-# Scalar parameters: name -> (type, unit / meaning). TOML keys and binary order follow this.
-_SCALARS = {
-    "tbav_rad_s": (float, "Total Bearing and Angular Velocity, per axis"),
-    "lrt_only_above_m": (float, "only the LRT is searched above this range estimate"),
-    "srt_only_below_m": (float, "only the SRT is searched below this range estimate"),
-    "srt_preferred_below_m": (float, "SRT range preferred for re-acquisition below this"),
-    "range_gate": (float, "target vectors outside this fraction of the estimate are rejected"),
-    "confidence_cycles": (int, "10 Hz cycles before Pattern Confidence is set"),
-    "max_spots": (int, "spots reported in Spot mode"),
-    "roi_margin_px": (int, "Track-mode ROI margin, pixels"),
-    "max_tilt_rad": (float, "tilt envelope the pattern recognition accepts"),
-    "match_tolerance_rad": (float, "largest Spot Tolerance Angle accepted for a pattern"),
-    "rows": (int, "imager rows"),
-    "cols": (int, "imager columns"),
-}
 
 # Field widths of the binary image (_BINARY): text lengths are uint16, reflector and triple
 # counts uint8, the OCT's row count uint16, integer parameters int64.
@@ -95,31 +108,46 @@ _DEFAULT_SPLIT_M = OpticalCalibrationTable.split_m  # the dataclass default, 100
 #: Largest |coordinate| of a reflector in the target frame, metres: a target is metres across,
 #: and the geometry checks of a Target must not overflow.
 MAX_COORDINATE_M = 1.0e3
-_TARGET_KEYS = (
-    "name",
-    "description",
-    "reflector_diameter",
-    "names",
-    "roles",
-    "p_target",
-    "triples",
-    "max_roll_deg",
-    "apparent_depth_m",
-    "refractive_index",
-)
+#: Below this range (m) the SRT's range is preferred to the LRT's when both are tracked
+#: (seed 002: for Acquisition after a loss; the hosts navigate with the same preference).
+SRT_PREFERRED_BELOW_M = 10.0
 
-
-def _scalar_problem(name, value):
-    """Why ``value`` cannot be the scalar parameter ``name``, or None."""
-    typ, meaning = _SCALARS[name]
-    if typ is int:
-        low = 0 if name == "roi_margin_px" else 1
-        problem = integer_problem(value, low=low, high=_I64_MAX)
-    else:
-        problem = real_problem(value)
-        if problem is None and not value > 0:
-            problem = f"is {value!r}; expected a value > 0"
-    return problem and f"{problem} ({meaning})"
+# The TOML form's tables as schemas (avgsim.validation.Field, read with read_table), their
+# defaults the dataclasses' own; the scalar parameters (_SCALARS) follow the Iload class.
+_TEXT = {"max_bytes": _MAX_TEXT_BYTES, "forbidden": "\0"}  # a target's labels
+_TOP = {
+    "name": Field(str, max_bytes=_MAX_TEXT_BYTES),
+    "parameters": Field(dict),
+    "imager": Field(dict),
+    "targets": Field(dict),
+    "oct": Field(dict),
+}
+_IMAGER = {k: Field(float, dataclass_default(ImagerCalibration, k)) for k in ("fl", "x0", "y0")}
+_IMAGER["theta"] = Field(float, dataclass_default(ImagerCalibration, "theta"), unit="rad")
+_CORRECTION_KIND = Field(str, "identity", choices=("identity", "radial"))
+_RADIAL = {"k1": Field(float)} | {
+    k: Field(float, dataclass_default(RadialCorrection, k)) for k in ("k2", "k3", "scale")
+}
+#: [imager.correction]: its keys by kind
+_CORRECTIONS = {
+    "identity": {"kind": _CORRECTION_KIND},
+    "radial": {"kind": _CORRECTION_KIND, **_RADIAL},
+}
+_ROLES = {"srt": Field(dict), "lrt": Field(dict)}  # [targets.srt], [targets.lrt]
+_TARGET = {
+    "name": Field(str, None, **_TEXT),  # None: the target's role
+    "description": Field(str, dataclass_default(Target, "description"), **_TEXT),
+    "reflector_diameter": Field(float, dataclass_default(Target, "reflector_diameter")),
+    "max_roll_deg": Field(float, dataclass_default(Target, "max_roll_deg")),
+    "apparent_depth_m": Field(float, dataclass_default(Target, "apparent_depth_m")),
+    "refractive_index": Field(float, dataclass_default(Target, "refractive_index")),
+}
+_TARGET_OTHERS = ("names", "roles", "p_target", "triples")  # arrays
+_OCT = {
+    "interpolation": Field(str, "linear", choices=INTERPOLATIONS),
+    "split_m": Field(float, _DEFAULT_SPLIT_M),
+}
+_OCT_OTHERS = ("range_m", "polynomial", *OCT_COLUMNS)
 
 
 def _coordinates_problem(p):
@@ -136,10 +164,7 @@ def _target_problems(role, t):
     problem = _coordinates_problem(t.p_target)
     if problem:
         out.append(f"{role}.p_target {problem}")
-    for key, text in (("name", t.name), ("description", t.description)):
-        problem = text_problem(text, max_bytes=_MAX_TEXT_BYTES, forbidden="\0")
-        if problem:
-            out.append(f"{role}.{key} {problem}")
+    out += value_problems({k: _TARGET[k] for k in ("name", "description")}, t, role)
     for i, label in enumerate(t.names):
         problem = text_problem(label, max_bytes=_MAX_TEXT_BYTES, forbidden="\0")
         if problem:
@@ -153,25 +178,15 @@ def _target_problems(role, t):
             )
     if len(t.triples) > _MAX_TRIPLES:
         out.append(f"{role}.triples has {len(t.triples)} triples; expected at most {_MAX_TRIPLES}")
-    problem = real_problem(t.reflector_diameter)
-    if problem:
-        out.append(f"{role}.reflector_diameter {problem}")
-    return out
+    return out + value_problems({"reflector_diameter": _TARGET["reflector_diameter"]}, t, role)
 
 
 def _imager_problems(imager):
     """What keeps an ImagerCalibration from the ILOAD's forms, one message each."""
-    out = []
-    for key in ("fl", "x0", "y0", "theta"):
-        problem = real_problem(getattr(imager, key))
-        if problem:
-            out.append(f"imager.{key} {problem}")
+    out = value_problems(_IMAGER, imager, "imager")
     corr = imager.correction
     if isinstance(corr, RadialCorrection):
-        for key in ("k1", "k2", "k3", "scale"):
-            problem = real_problem(getattr(corr, key))
-            if problem:
-                out.append(f"imager.correction.{key} {problem}")
+        out += value_problems(_RADIAL, corr, "imager.correction")
     elif not isinstance(corr, IdentityCorrection):
         out.append(
             f"imager.correction is {type(corr).__name__}; expected IdentityCorrection or "
@@ -181,10 +196,50 @@ def _imager_problems(imager):
 
 
 @dataclass(frozen=True, eq=False)
-class Iload:
+class Iload(Replaceable):
     """The sensor's initial load. Build with keywords, or load with from_toml / from_bytes.
 
-    All quantities in SI (docs/conventions.md); ``validate()`` runs on construction.
+    All quantities in SI (docs/conventions.md); :meth:`problems` runs on construction and
+    any problem raises :class:`IloadError`.
+
+    Parameters
+    ----------
+    name : str
+        Name of this ILOAD.
+    srt, lrt : Target
+        Target Matrices of the short and long range targets, three or four reflectors each.
+    oct : OpticalCalibrationTable
+        Imaging settings as a function of range.
+    imager : ImagerCalibration
+        The imager calibration of eqs 3-5.
+    rows, cols : int
+        Imager rows and columns, pixels.
+    tbav_rad_s : float
+        Total Bearing and Angular Velocity, per axis, radians per second.
+    lrt_only_above_m : float
+        Only the LRT is searched above this range estimate, metres.
+    srt_only_below_m : float
+        Only the SRT is searched below this range estimate, metres; at most
+        ``lrt_only_above_m``.
+    srt_preferred_below_m : float
+        The SRT's range is preferred for re-acquisition below this, metres.
+    range_gate : float
+        Target vectors outside this fraction of the range estimate are rejected; in (0, 1).
+    confidence_cycles : int
+        10 Hz cycles before Pattern Confidence is set.
+    max_spots : int
+        Spots reported in Spot mode.
+    roi_margin_px : int
+        Track-mode ROI margin, pixels (:func:`roi_margin_px`).
+    max_tilt_rad : float
+        Tilt envelope the pattern recognition accepts, radians.
+    match_tolerance_rad : float
+        Largest Spot Tolerance Angle accepted for a pattern, radians.
+
+    Raises
+    ------
+    IloadError
+        Listing every problem :meth:`problems` finds.
     """
 
     name: str
@@ -197,7 +252,7 @@ class Iload:
     tbav_rad_s: float = math.radians(2.0)
     lrt_only_above_m: float = 30.0
     srt_only_below_m: float = 8.0
-    srt_preferred_below_m: float = 10.0
+    srt_preferred_below_m: float = SRT_PREFERRED_BELOW_M
     range_gate: float = 0.25
     confidence_cycles: int = 5
     max_spots: int = 20
@@ -221,11 +276,14 @@ class Iload:
     __hash__ = None
 
     def problems(self):
-        """Every problem with this ILOAD, one message each (empty when valid)."""
-        out = []
-        problem = text_problem(self.name, max_bytes=_MAX_TEXT_BYTES)
-        if problem:
-            out.append(f"name {problem}")
+        """Every problem with this ILOAD, one message each (empty when valid).
+
+        Returns
+        -------
+        problems : list of str
+            Types, shapes, ranges and binary field widths checked (the module docstring).
+        """
+        out = value_problems({"name": _TOP["name"]}, self)
         for role in ("srt", "lrt"):
             t = getattr(self, role)
             if not isinstance(t, Target):
@@ -239,39 +297,67 @@ class Iload:
             out.append(f"imager: expected an ImagerCalibration, got {type(self.imager).__name__}")
         else:
             out += _imager_problems(self.imager)
-        for name in _SCALARS:
-            problem = _scalar_problem(name, getattr(self, name))
-            if problem:
-                out.append(f"{name} {problem}")
-        if not out:
-            if self.range_gate >= 1:
-                out.append(f"range_gate: {self.range_gate} must be < 1 (a fraction of the range)")
-            if self.srt_only_below_m > self.lrt_only_above_m:
-                out.append(
-                    f"srt_only_below_m ({self.srt_only_below_m}) is above lrt_only_above_m "
-                    f"({self.lrt_only_above_m}); expected SRT-only below LRT-only"
-                )
+        out += value_problems(_SCALARS, self)
+        if not out and self.srt_only_below_m > self.lrt_only_above_m:
+            out.append(
+                f"srt_only_below_m ({self.srt_only_below_m}) is above lrt_only_above_m "
+                f"({self.lrt_only_above_m}); expected SRT-only below LRT-only"
+            )
         return out
 
     def settings(self, range_m):
-        """OCT settings at a range estimate (metres)."""
+        """OCT settings at a range estimate.
+
+        Parameters
+        ----------
+        range_m : float
+            The range estimate the sensor holds, m (clipped to the table's ranges).
+
+        Returns
+        -------
+        OctSettings
+            The OCT's settings there (:meth:`OpticalCalibrationTable.at`).
+        """
         return self.oct.at(range_m)
 
     def targets_to_search(self, range_m):
-        """Seed 002's range rules: ("lrt",) above 30 m, ("srt",) below 8 m, else both."""
+        """Seed 002's range rules: ("lrt",) above 30 m, ("srt",) below 8 m, else both.
+
+        The limits are ``lrt_only_above_m`` and ``srt_only_below_m`` (30 m and 8 m by
+        default).
+
+        Parameters
+        ----------
+        range_m : float
+            Range estimate, metres.
+
+        Returns
+        -------
+        roles : tuple of str
+            ``("lrt",)``, ``("srt",)`` or ``("srt", "lrt")``.
+        """
         if range_m > self.lrt_only_above_m:
             return ("lrt",)
         if range_m < self.srt_only_below_m:
             return ("srt",)
         return ("srt", "lrt")
 
-    def replace(self, **changes):
-        """A copy with some fields changed (validated)."""
-        return replace(self, **changes)
-
     # -- TOML ------------------------------------------------------------------------------
 
     def to_dict(self):
+        """The ILOAD as plain data: the TOML file's tables (:meth:`from_dict` reads it back).
+
+        Returns
+        -------
+        dict
+            Keys ``name``, ``parameters``, ``imager``, ``targets`` and ``oct``; numbers as
+            Python floats and ints, arrays as lists, in the units of the field names.
+
+        Raises
+        ------
+        TypeError
+            For an imager correction other than IdentityCorrection or RadialCorrection.
+        """
         correction = self.imager.correction
         if isinstance(correction, RadialCorrection):
             corr = {
@@ -317,12 +403,37 @@ class Iload:
         }
 
     def to_toml(self):
-        """The ILOAD as TOML text (every value at full precision)."""
+        """The ILOAD as TOML text (every value at full precision).
+
+        Returns
+        -------
+        str
+            TOML text of :meth:`to_dict`.
+        """
         return toml_document(self.to_dict())
 
     @classmethod
     def from_toml(cls, source):
-        """Load from TOML text or a path; raises IloadError listing every problem."""
+        """Load from TOML text or a path; raises IloadError listing every problem.
+
+        Parameters
+        ----------
+        source : str or os.PathLike
+            TOML text, or the path of a TOML file (a string with no ``=`` and no ``[`` is
+            taken for a path).
+
+        Returns
+        -------
+        Iload
+            The validated ILOAD.
+
+        Raises
+        ------
+        IloadError
+            For a file that cannot be read, text that is not TOML, or an invalid ILOAD.
+        TypeError
+            For a ``source`` that is neither text nor a path.
+        """
         where = "Iload.from_toml()"
         if not isinstance(source, str | os.PathLike):
             raise TypeError(
@@ -344,42 +455,48 @@ class Iload:
 
     @classmethod
     def from_dict(cls, data, *, where="Iload.from_dict()"):
-        """Build from the plain-data form of :meth:`to_dict` (parsed TOML); raises IloadError
-        listing every problem (the module docstring: types, shapes, ranges, field widths)."""
+        """Build from the plain-data form of :meth:`to_dict` (parsed TOML).
+
+        Raises IloadError listing every problem (the module docstring: types, shapes,
+        ranges, field widths).
+
+        Parameters
+        ----------
+        data : dict
+            Tables ``name``, ``parameters``, ``imager``, ``targets`` and ``oct``, as
+            :meth:`to_dict` writes them.
+        where : str
+            What is being loaded, to start the error message.
+
+        Returns
+        -------
+        Iload
+            The validated ILOAD.
+        """
         if not isinstance(data, dict):
             raise IloadError(where, [f"the ILOAD is {describe(data)}; expected a table"])
         problems = []
-        known = {"name", "parameters", "imager", "targets", "oct"}
-        problems += [f"unknown key {k!r} at the top level" for k in data if k not in known]
-        problems += [f"missing section or key {k!r}" for k in known if k not in data]
-        problems += [
-            f"[{k}] is {describe(data[k])}; expected a table"
-            for k in ("parameters", "imager", "targets", "oct")
-            if k in data and not isinstance(data[k], dict)
-        ]
-        if problems:
-            raise IloadError(where, problems)
-        problem = text_problem(data["name"], max_bytes=_MAX_TEXT_BYTES)
-        if problem:
-            problems.append(f"name {problem}")
-        kwargs, p = _parameters_from_dict(data["parameters"])
-        problems += p
-        imager, p = _imager_from_dict(data["imager"])
-        problems += p
-        targets, p = _targets_from_dict(data["targets"])
-        problems += p
-        oct_, p = _oct_from_dict(data["oct"])
-        problems += p
+        top = read_table(_TOP, data, problems)
+        read = {}  # each table that is one, read: (its value, its problems)
+        for key, reader in (
+            ("parameters", _parameters_from_dict),
+            ("imager", _imager_from_dict),
+            ("targets", _targets_from_dict),
+            ("oct", _oct_from_dict),
+        ):
+            if key in top:
+                read[key], p = reader(top[key])
+                problems += p
         if problems:
             raise IloadError(where, problems)
         try:
             return cls(
-                name=data["name"],
-                srt=targets["srt"],
-                lrt=targets["lrt"],
-                oct=oct_,
-                imager=imager,
-                **kwargs,
+                name=top["name"],
+                srt=read["targets"]["srt"],
+                lrt=read["targets"]["lrt"],
+                oct=read["oct"],
+                imager=read["imager"],
+                **read["parameters"],
             )
         except IloadError as e:
             raise IloadError(where, e.problems) from None
@@ -387,14 +504,17 @@ class Iload:
     # -- binary image ----------------------------------------------------------------------
 
     def to_bytes(self):
-        """The ILOAD as a little-endian binary image ending in a CRC-32 (see _BINARY)."""
+        """The ILOAD as a little-endian binary image ending in a CRC-32 (see _BINARY).
+
+        Returns
+        -------
+        bytes
+            The upload image; :meth:`from_bytes` reads it back equal.
+        """
         out = bytearray()
         name = self.name.encode("utf-8")
         out += struct.pack("<4sHH", _MAGIC, _VERSION, len(name)) + name
-        out += struct.pack(
-            "<" + "".join("d" if t is float else "q" for t, _ in _SCALARS.values()),
-            *(getattr(self, k) for k in _SCALARS),
-        )
+        out += struct.pack(_SCALARS_FORMAT, *(getattr(self, k) for k in _SCALARS))
         corr = self.imager.correction
         radial = isinstance(corr, RadialCorrection)
         out += struct.pack(
@@ -430,7 +550,24 @@ class Iload:
 
     @classmethod
     def from_bytes(cls, data):
-        """Load a binary image; a bad CRC, wrong magic or truncation raises IloadError."""
+        """Load a binary image; a bad CRC, wrong magic or truncation raises IloadError.
+
+        Parameters
+        ----------
+        data : bytes-like
+            An image written by :meth:`to_bytes` (format version 2 or 3).
+
+        Returns
+        -------
+        Iload
+            Validated as ``from_toml``'s, and equal to the ILOAD that wrote the image.
+
+        Raises
+        ------
+        IloadError
+            For a corrupt, truncated or malformed image, or one whose values are not a
+            valid ILOAD.
+        """
         where = "Iload.from_bytes()"
         data = bytes(data)
         if len(data) < 12:
@@ -448,6 +585,30 @@ class Iload:
             raise IloadError(where, [f"malformed image: {e}"]) from None
 
 
+_POSITIVE = {"low": 0.0, "low_open": True}
+_COUNT = {"low": 1, "high": _I64_MAX}  # the binary image's int64
+#: The scalar parameters: name -> Field, its default Iload's. TOML keys and binary order
+#: follow this.
+_SCALARS = {
+    name: Field(kind, dataclass_default(Iload, name), help=meaning, **bounds)
+    for name, kind, bounds, meaning in (
+        ("tbav_rad_s", float, _POSITIVE, "Total Bearing and Angular Velocity, per axis"),
+        ("lrt_only_above_m", float, _POSITIVE, "only the LRT is searched above this range"),
+        ("srt_only_below_m", float, _POSITIVE, "only the SRT is searched below this range"),
+        ("srt_preferred_below_m", float, _POSITIVE, "SRT range preferred below this"),
+        ("range_gate", float, {**_POSITIVE, "high": 1.0, "high_open": True},
+         "target vectors outside this fraction of the estimate are rejected"),
+        ("confidence_cycles", int, _COUNT, "10 Hz cycles before Pattern Confidence is set"),
+        ("max_spots", int, _COUNT, "spots reported in Spot mode"),
+        ("roi_margin_px", int, {**_COUNT, "low": 0}, "Track-mode ROI margin, pixels"),
+        ("max_tilt_rad", float, _POSITIVE, "tilt envelope the pattern recognition accepts"),
+        ("match_tolerance_rad", float, _POSITIVE, "largest Spot Tolerance Angle accepted"),
+        ("rows", int, _COUNT, "imager rows"),
+        ("cols", int, _COUNT, "imager columns"),
+    )
+}  # fmt: skip
+_SCALARS_FORMAT = "<" + "".join("d" if f.kind is float else "q" for f in _SCALARS.values())
+
 _MAGIC = b"AVIL"
 _VERSION = 3  # 2: targets carry their solve triples and roll envelope; 3: and the
 # corner-cube correction (apparent depth, glass index). Images of version 2 still load.
@@ -464,13 +625,9 @@ def _decode_binary(body, where):
         )
     name = body[pos : pos + n_name].decode("utf-8")
     pos += n_name
-    fmt = "<" + "".join("d" if t is float else "q" for t, _ in _SCALARS.values())
-    values = struct.unpack_from(fmt, body, pos)
-    pos += struct.calcsize(fmt)
-    kwargs = {
-        k: (int(v) if t is int else float(v))
-        for (k, (t, _)), v in zip(_SCALARS.items(), values, strict=True)
-    }
+    values = struct.unpack_from(_SCALARS_FORMAT, body, pos)
+    pos += struct.calcsize(_SCALARS_FORMAT)
+    kwargs = {k: spec.load(v) for (k, spec), v in zip(_SCALARS.items(), values, strict=True)}
     fl, x0, y0, theta, radial, k1, k2, k3, scale = struct.unpack_from("<4dB4d", body, pos)
     pos += struct.calcsize("<4dB4d")
     corr = RadialCorrection(k1, k2, k3, scale) if radial else IdentityCorrection()
@@ -540,59 +697,26 @@ def _decode_binary(body, where):
     return Iload(name=name, srt=targets[0], lrt=targets[1], oct=oct_, imager=imager, **kwargs)
 
 
-def _unknown_keys(d, allowed, table):
-    return [f"unknown key {k!r} in [{table}]" for k in d if k not in allowed]
-
-
-def _reals(d, keys, table):
-    """The finite numbers ``d[k]`` for the ``keys`` present, as floats, and the problems."""
-    values, problems = {}, []
-    for k in keys:
-        if k in d:
-            problem = real_problem(d[k])
-            if problem:
-                problems.append(f"{table}.{k} {problem}")
-            else:
-                values[k] = float(d[k])
-    return values, problems
-
-
 def _parameters_from_dict(d):
-    problems = _unknown_keys(d, _SCALARS, "parameters")
-    kwargs = {}
-    for k in _SCALARS:
-        if k not in d:
-            continue
-        problem = _scalar_problem(k, d[k])
-        if problem:
-            problems.append(f"parameters.{k} {problem}")
-        else:
-            kwargs[k] = int(d[k]) if _SCALARS[k][0] is int else float(d[k])
-    return kwargs, problems
+    problems = []
+    return read_table(_SCALARS, d, problems, "parameters"), problems
 
 
 def _imager_from_dict(d):
-    keys = ("fl", "x0", "y0", "theta")
-    problems = _unknown_keys(d, (*keys, "correction"), "imager")
-    values, p = _reals(d, keys, "imager")
-    problems += p
-    corr = d.get("correction", {"kind": "identity"})
-    if not isinstance(corr, dict):
-        return None, [*problems, f"[imager.correction] is {describe(corr)}; expected a table"]
-    kind = corr.get("kind", "identity")
-    keys_of = {"identity": (), "radial": ("k1", "k2", "k3", "scale")}
-    if not isinstance(kind, str) or kind not in keys_of:
-        return None, [
-            *problems,
-            f"imager.correction.kind is {describe(kind)}; expected 'identity' or 'radial'",
-        ]
-    problems += _unknown_keys(corr, ("kind", *keys_of[kind]), "imager.correction")
-    if kind == "radial" and "k1" not in corr:
-        problems.append("missing key 'k1' in [imager.correction] (kind 'radial')")
-    coefficients, p = _reals(corr, keys_of[kind], "imager.correction")
-    problems += p
+    problems = []
+    schema = _IMAGER | {"correction": Field(dict, None)}  # None: the identity
+    values = read_table(schema, d, problems, "imager")
+    if "correction" not in values:
+        return None, problems
+    corr = values.pop("correction") or {}
+    problem = _CORRECTION_KIND.problem(corr.get("kind", _CORRECTION_KIND.default))
+    if problem:  # the kind says which keys the table has
+        return None, [*problems, f"imager.correction.kind {problem}"]
+    kind = corr.get("kind", _CORRECTION_KIND.default)
+    coefficients = read_table(_CORRECTIONS[kind], corr, problems, "imager.correction")
     if problems:
         return None, problems
+    del coefficients["kind"]
     try:
         correction = RadialCorrection(**coefficients) if kind == "radial" else IdentityCorrection()
         return ImagerCalibration(**values, correction=correction), []
@@ -601,16 +725,9 @@ def _imager_from_dict(d):
 
 
 def _targets_from_dict(d):
-    problems = _unknown_keys(d, ("srt", "lrt"), "targets")
+    problems = []
     targets = {}
-    for role in ("srt", "lrt"):
-        entry = d.get(role)
-        if entry is None:
-            problems.append(f"missing [targets.{role}]")
-            continue
-        if not isinstance(entry, dict):
-            problems.append(f"[targets.{role}] is {describe(entry)}; expected a table")
-            continue
+    for role, entry in read_table(_ROLES, d, problems, "targets").items():
         target, p = target_from_dict(role, entry)
         problems += p
         if target is not None:
@@ -619,22 +736,29 @@ def _targets_from_dict(d):
 
 
 def target_from_dict(role, d, table=None):
-    """A Target Matrix from its plain-data form (``Target.to_dict`` plus ``name``; its name
-    defaults to ``role``), and the problems found, each naming ``table`` (default
-    ``targets.<role>``): ``(target, [])`` or ``(None, problems)``."""
+    """A Target Matrix from its plain-data form, and the problems found.
+
+    Parameters
+    ----------
+    role : str
+        The target's role, ``"srt"`` or ``"lrt"``; the name when ``d`` has none.
+    d : dict
+        ``Target.to_dict`` plus ``name``: coordinates in metres, the target frame.
+    table : str, optional
+        What each problem names (default ``targets.<role>``).
+
+    Returns
+    -------
+    target : Target or None
+        The target, or None when there are problems.
+    problems : list of str
+        One message each: ``(target, [])`` or ``(None, problems)``.
+    """
     table = table or f"targets.{role}"
-    problems = _unknown_keys(d, _TARGET_KEYS, table)
-    kwargs, p = _reals(
-        d, ("reflector_diameter", "max_roll_deg", "apparent_depth_m", "refractive_index"), table
-    )
-    problems += p
-    for k in ("name", "description"):
-        if k in d:
-            problem = text_problem(d[k], max_bytes=_MAX_TEXT_BYTES, forbidden="\0")
-            if problem:
-                problems.append(f"{table}.{k} {problem}")
-            else:
-                kwargs[k] = d[k]
+    problems = []
+    kwargs = read_table(_TARGET, d, problems, table, others=_TARGET_OTHERS)
+    if kwargs is None:
+        return None, problems
     for k in ("names", "roles"):
         if k not in d:
             continue
@@ -647,7 +771,7 @@ def target_from_dict(role, d, table=None):
                 problems.append(f"{table}.{k}[{i}] {problem}")
         kwargs[k] = tuple(d[k])
     if "p_target" not in d:
-        problems.append(f"missing key 'p_target' in [{table}]")
+        problems.append(f"{table}.p_target is missing; expected rows of [x, y, z] in metres")
     else:
         problem = real_array_problem(d["p_target"], ndim=2, width=3)
         p_target = None if problem else np.asarray(d["p_target"], np.float64)
@@ -664,7 +788,8 @@ def target_from_dict(role, d, table=None):
     if problems:
         return None, problems
     try:
-        return Target(name=kwargs.pop("name", role), **kwargs), []
+        name = kwargs.pop("name")
+        return Target(name=role if name is None else name, **kwargs), []
     except ValueError as e:
         return None, [f"{table}: {e}"]
 
@@ -690,17 +815,12 @@ def _triples_problems(table, triples):
 
 
 def _oct_from_dict(d):
-    problems = _unknown_keys(
-        d, ("interpolation", "range_m", "split_m", "polynomial", *OCT_COLUMNS), "oct"
-    )
+    problems = []
+    values = read_table(_OCT, d, problems, "oct", others=_OCT_OTHERS)
     missing = [k for k in ("range_m", *OCT_COLUMNS) if k not in d]
-    problems += [f"missing key {k!r} in [oct]" for k in missing]
-    interpolation = d.get("interpolation", "linear")
-    if interpolation not in INTERPOLATIONS:
-        problems.append(
-            f"oct.interpolation is {describe(interpolation)}; expected one of {INTERPOLATIONS}"
-        )
-    elif interpolation == "linear" and "polynomial" in d:
+    problems += [f"oct.{k} is missing; expected a list of numbers" for k in missing]
+    interpolation = values.get("interpolation")
+    if interpolation == "linear" and "polynomial" in d:
         problems.append(
             "oct.polynomial is given, but interpolation is 'linear'; polynomials apply to "
             "'piecewise_polynomial' only"
@@ -715,22 +835,16 @@ def _oct_from_dict(d):
                 columns[k] = d[k]
     polynomials = d.get("polynomial", {})
     if not isinstance(polynomials, dict):
-        problems.append(f"[oct.polynomial] is {describe(polynomials)}; expected a table")
+        problems.append(f"oct.polynomial is {describe(polynomials)}; expected a table")
     else:
         for k, v in polynomials.items():
             problem = real_array_problem(v, ndim=2, width=3, finite=False)
             if problem:
                 problems.append(f"oct.polynomial.{k} {problem}")
-    split, p = _reals(d, ("split_m",), "oct")
-    problems += p
     if problems:
         return None, problems
     oct_ = OpticalCalibrationTable(
-        columns.pop("range_m"),
-        columns,
-        interpolation,
-        polynomials,
-        split.get("split_m", _DEFAULT_SPLIT_M),
+        columns.pop("range_m"), columns, interpolation, polynomials, values["split_m"]
     )
     return oct_, _oct_problems(oct_)
 
@@ -799,7 +913,13 @@ def _oct_problems(o):
 
 
 def default_iload():
-    """The illustrative Orbital Express-like ILOAD shipped with avgsim (data/iload_oe.toml)."""
+    """The illustrative Orbital Express-like ILOAD shipped with avgsim (data/iload_oe.toml).
+
+    Returns
+    -------
+    Iload
+        Its targets, OCT, imager calibration and parameters, read and validated.
+    """
     text = resources.files("avgsim.pipeline").joinpath("data/iload_oe.toml").read_text()
     return Iload.from_toml(text)
 

@@ -26,6 +26,7 @@ base64 in JSON, ``f64[k]`` a list of rows of k numbers.
 
 import base64
 import json
+import math
 import struct
 import zlib
 from dataclasses import dataclass, field, fields
@@ -120,7 +121,19 @@ class StandbyCommand(Message):
 
 @dataclass(eq=False)
 class SpotCommand(Message):
-    """Enter Spot mode with every laser and imager setting given (seed 002)."""
+    """Enter Spot mode with every laser and imager setting given (seed 002).
+
+    Parameters
+    ----------
+    fg_power : float
+        Foreground laser power, W (f64).
+    bg_power : float
+        Background laser power, W (f64).
+    exposure : float
+        Exposure time, s (f64).
+    threshold : int
+        Pixel Intensity Threshold, DN (u8).
+    """
 
     TYPE = 0x02
     fg_power: float = _f("f64")  # foreground laser power, W
@@ -131,7 +144,13 @@ class SpotCommand(Message):
 
 @dataclass(eq=False)
 class AcquisitionCommand(Message):
-    """Enter Acquisition mode with a range estimate, metres (settings come from the OCT)."""
+    """Enter Acquisition mode with a range estimate (settings come from the OCT).
+
+    Parameters
+    ----------
+    range_estimate : float
+        Range to the target, m (f64): the OCT row and the range gate it selects.
+    """
 
     TYPE = 0x03
     range_estimate: float = _f("f64")
@@ -139,7 +158,8 @@ class AcquisitionCommand(Message):
 
 @dataclass(eq=False)
 class SegmentCommand(SpotCommand):
-    """Enter Segment mode (raw line segments reported), with the Spot-mode settings."""
+    """Enter Segment mode (raw line segments reported), with the Spot-mode settings: the
+    parameters and packet fields of :class:`SpotCommand`."""
 
     TYPE = 0x04
 
@@ -153,7 +173,13 @@ class DiagnosticCommand(Message):
 
 @dataclass(eq=False)
 class ResetCommand(Message):
-    """Reboot the AP (``scope=0``) or the whole sensor (``scope=1``); activates a staged ILOAD."""
+    """Reboot the AP or the whole sensor; activates a staged ILOAD.
+
+    Parameters
+    ----------
+    scope : int
+        0 reboots the AP, 1 the whole sensor (u8).
+    """
 
     TYPE = 0x06
     scope: int = _f("u8")
@@ -168,7 +194,15 @@ class MaintenanceCommand(Message):
 
 @dataclass(eq=False)
 class UploadChunkCommand(Message):
-    """One chunk of an ILOAD image, at a byte offset (Maintenance mode only)."""
+    """One chunk of an ILOAD image, at a byte offset (Maintenance mode only).
+
+    Parameters
+    ----------
+    offset : int
+        Where the chunk starts in the image, bytes (u32); chunks come in order.
+    data : bytes
+        The chunk's bytes.
+    """
 
     TYPE = 0x08
     offset: int = _f("u32")
@@ -177,7 +211,15 @@ class UploadChunkCommand(Message):
 
 @dataclass(eq=False)
 class UploadEndCommand(Message):
-    """End of upload: total length and CRC-32 of the image; verified, then staged."""
+    """End of upload: total length and CRC-32 of the image; verified, then staged.
+
+    Parameters
+    ----------
+    length : int
+        Total length of the uploaded image, bytes (u32).
+    crc32 : int
+        CRC-32 (zlib) of the whole image (u32).
+    """
 
     TYPE = 0x09
     length: int = _f("u32")
@@ -189,7 +231,17 @@ class UploadEndCommand(Message):
 
 @dataclass(eq=False)
 class AckResponse(Message):
-    """A command was accepted."""
+    """A command was accepted.
+
+    Parameters
+    ----------
+    time : float
+        Sensor time of the response, s (f64).
+    command : int
+        ``TYPE`` of the accepted command (u8).
+    mode : str
+        The sensor's mode after the command (a ``Mode`` value).
+    """
 
     TYPE = 0x81
     time: float = _f("f64")
@@ -199,7 +251,17 @@ class AckResponse(Message):
 
 @dataclass(eq=False)
 class ErrorResponse(Message):
-    """A command was refused, or a packet could not be decoded; nothing changed."""
+    """A command was refused, or a packet could not be decoded; nothing changed.
+
+    Parameters
+    ----------
+    time : float
+        Sensor time of the response, s (f64).
+    command : int
+        ``TYPE`` of the refused command, 0 when it could not be decoded (u8).
+    reason : str
+        Why it was refused.
+    """
 
     TYPE = 0x82
     time: float = _f("f64")
@@ -213,7 +275,20 @@ SPOT_COLUMNS = ("n_pixels", "sum_i", "x", "y", "azimuth", "elevation")
 
 @dataclass(eq=False)
 class SpotResponse(Message):
-    """Spot mode, 5 Hz: up to 20 spots by decreasing size and the cluster centroid."""
+    """Spot mode, 5 Hz: up to 20 spots by decreasing size and the cluster centroid.
+
+    Parameters
+    ----------
+    time : float
+        Sensor time of the exposure, s (f64).
+    spots : (m, 6) float ndarray
+        One row per spot, columns ``SPOT_COLUMNS``: pixel count, sum of intensities (DN),
+        X and Y centroid (pixels, imager frame), azimuth and elevation (rad, sensor frame;
+        docs/conventions.md).
+    cluster : (1, 6) float ndarray
+        The Spot Cluster Centroid (seed 002, eqs 6-12) in the same columns, except that
+        the second is the mean pixel intensity (eq 8), DN.
+    """
 
     TYPE = 0x83
     time: float = _f("f64")
@@ -224,7 +299,22 @@ class SpotResponse(Message):
 
 @dataclass(eq=False)
 class AcquisitionResponse(Message):
-    """Acquisition mode, 5 Hz: spot and tracking status, no target vectors."""
+    """Acquisition mode, 5 Hz: spot and tracking status, no target vectors.
+
+    Parameters
+    ----------
+    time : float
+        Sensor time of the exposure, s (f64).
+    range_estimate : float
+        The range the cycle searched about, m (f64).
+    n_spots : int
+        Spots found in the frame, those on a saturated background excluded (u16).
+    srt_found, lrt_found : bool
+        Whether the Short and the Long Range Target were recognised.
+    srt_status, lrt_status : str
+        Each target's search outcome: ``"found"``, ``"not searched"`` or why it was not
+        found.
+    """
 
     TYPE = 0x84
     time: float = _f("f64")
@@ -258,6 +348,25 @@ class TargetVector:
 
     ``check_lost(n_reflectors)``: found from three spots of a four-reflector target (no
     check reflector, no tolerance angle; docs/flight-sensor.md, "Three of four").
+
+    Parameters
+    ----------
+    found : bool
+        Whether the target was solved this report.
+    confidence : bool
+        The Pattern Confidence flag.
+    range : float
+        Range to the target origin, ``|t_sensor|``, m; NaN when not found.
+    azimuth, elevation : float
+        Line of sight to the target origin, rad, sensor frame (seed 002, eq 23;
+        docs/conventions.md); NaN when not found.
+    quaternion : (4,) float ndarray
+        ``(q1, q2, q3, q4)`` of the target-to-sensor rotation (seed 002, eq 21;
+        avgsim.pipeline.attitude); NaN when not found.
+    tolerance_angle : float
+        The check reflector's Spot Tolerance Angle, rad; NaN when solved without one.
+    n_spots : int
+        Spots the pose was solved from; 0 when not found.
     """
 
     found: bool
@@ -269,28 +378,112 @@ class TargetVector:
     tolerance_angle: float
     n_spots: int
 
+    def row(self):
+        """This vector as its TrackResponse row.
+
+        Returns
+        -------
+        (11,) float64 ndarray
+            The row in ``TRACK_COLUMNS`` order; ``found``, ``confidence`` as 0/1.
+        """
+        return np.array(
+            [
+                float(self.found),
+                float(self.confidence),
+                self.range,
+                self.azimuth,
+                self.elevation,
+                *np.asarray(self.quaternion, float),
+                self.tolerance_angle,
+                float(self.n_spots),
+            ]
+        )
+
     def check_lost(self, n_reflectors):
-        """Solved without its check reflector: ``n_reflectors`` (the target's) is 4 and
-        the row used 3 spots."""
+        """Whether the target was solved without its check reflector.
+
+        Parameters
+        ----------
+        n_reflectors : int
+            The target's reflector count (3 or 4).
+
+        Returns
+        -------
+        bool
+            True when the row is found, ``n_reflectors`` is 4 and the row used 3 spots.
+        """
         return bool(self.found and n_reflectors == 4 and self.n_spots == 3)
 
     @property
     def R_sensor_target(self):
-
+        """(3, 3) float ndarray: the attitude of ``quaternion`` as a rotation matrix,
+        target frame to sensor frame (docs/conventions.md)."""
         return matrix_from_quaternion(self.quaternion)
+
+
+#: The row of a target that is not found: no pose (NaN), no spots.
+TargetVector.NOT_FOUND = TargetVector(
+    False, False, math.nan, math.nan, math.nan, np.full(4, math.nan), math.nan, 0
+)
+TargetVector.NOT_FOUND.quaternion.setflags(write=False)  # shared: nobody may change it
 
 
 @dataclass(eq=False)
 class TrackResponse(Message):
-    """Track mode, 5 Hz: a 6-DOF target vector per tracked target (TRACK_COLUMNS; row 0
-    the SRT, row 1 the LRT). ``srt`` / ``lrt`` / ``target(role)`` read a row by name."""
+    """Track mode, 5 Hz: a 6-DOF target vector per tracked target.
+
+    ``srt`` / ``lrt`` / ``target(role)`` read a row by name (``TargetVector``).
+
+    Parameters
+    ----------
+    time : float
+        Sensor time of the report (the second exposure of the averaged pair), s (f64).
+    targets : (2, 11) float ndarray
+        One row per target, row 0 the SRT, row 1 the LRT, columns ``TRACK_COLUMNS``:
+        found and Pattern Confidence (0/1), range (m), azimuth and elevation (rad, sensor
+        frame), the eq 21 quaternion ``q1..q4``, the Spot Tolerance Angle (rad) and the
+        spots used; see ``TargetVector``.
+    """
 
     TYPE = 0x85
     time: float = _f("f64")
     targets: np.ndarray = _f("f64[11]", lambda: np.zeros((2, 11)))  # noqa: RUF009
 
+    @classmethod
+    def of(cls, time, srt, lrt):
+        """A TrackResponse from its two targets' vectors, by name.
+
+        Parameters
+        ----------
+        time : float
+            The response's time, s.
+        srt, lrt : TargetVector
+            Each target's row (``TargetVector.NOT_FOUND`` for one not found).
+
+        Returns
+        -------
+        TrackResponse
+        """
+        return cls(time=time, targets=np.stack([srt.row(), lrt.row()]))
+
     def target(self, role):
-        """The row of ``role`` ("srt" or "lrt") as a TargetVector."""
+        """The row of one target, by name.
+
+        Parameters
+        ----------
+        role : str
+            ``"srt"`` (row 0) or ``"lrt"`` (row 1).
+
+        Returns
+        -------
+        TargetVector
+            The row's fields; ``n_spots`` 0 where the row holds NaN.
+
+        Raises
+        ------
+        ValueError
+            For any other ``role``.
+        """
         rows = {"srt": 0, "lrt": 1}
         if role not in rows:
             raise ValueError(f"TrackResponse.target(): role is {role!r}; expected 'srt' or 'lrt'")
@@ -308,16 +501,28 @@ class TrackResponse(Message):
 
     @property
     def srt(self):
+        """TargetVector: the Short Range Target's row (``target("srt")``)."""
         return self.target("srt")
 
     @property
     def lrt(self):
+        """TargetVector: the Long Range Target's row (``target("lrt")``)."""
         return self.target("lrt")
 
 
 @dataclass(eq=False)
 class SegmentResponse(Message):
-    """Segment mode: the raw line-segment packets (y, x_start, x_end, sum I, sum XI)."""
+    """Segment mode: the raw line-segment packets.
+
+    Parameters
+    ----------
+    time : float
+        Sensor time of the exposure, s (f64).
+    segments : (m, 5) float ndarray
+        One row per segment (``SEGMENT_DTYPE``): row Y and first and last X (pixel
+        indices, inclusive), sum of intensities (DN) and sum of X times intensity
+        (pixel DN).
+    """
 
     TYPE = 0x86
     time: float = _f("f64")
@@ -326,7 +531,25 @@ class SegmentResponse(Message):
 
 @dataclass(eq=False)
 class DiagnosticResponse(Message):
-    """Diagnostic mode: imager and processing health."""
+    """Diagnostic mode: imager and processing health.
+
+    Parameters
+    ----------
+    time : float
+        Sensor time of the exposure, s (f64).
+    cycles : int
+        Imaging cycles before this one since start-up or the last Reset (u32).
+    fg_mean, bg_mean : float
+        Mean of the foreground and the background frame, DN (f64).
+    saturated : int
+        Pixels at 255 DN in either frame (u32).
+    lit : int
+        Pixels lit at the current threshold: those in the line segments (u32).
+    iload : str
+        Name of the active ILOAD.
+    iload_crc32 : int
+        CRC-32 (zlib) of the active ILOAD's binary image (u32).
+    """
 
     TYPE = 0x87
     time: float = _f("f64")
@@ -394,10 +617,21 @@ def _field_problem(kind, value):
 
 
 def validate(message):
-    """Check every field of ``message`` against its wire encoding (the module docstring).
+    """Check every field of a message against its wire encoding (the module docstring).
 
-    Raises MessageError naming the first field that does not fit (the Sensor runs this on
-    every command it is handed), and TypeError for an object that is not an avgsim message.
+    The Sensor runs this on every command it is handed.
+
+    Parameters
+    ----------
+    message : Message
+        A command or response built in Python.
+
+    Raises
+    ------
+    MessageError
+        Naming the first field that does not fit.
+    TypeError
+        For an object that is not an avgsim message.
     """
     cls = type(message)
     if cls not in _BY_NAME.values():
@@ -410,7 +644,25 @@ def validate(message):
 
 
 def encode(message):
-    """The binary packet of a message (see the module docstring)."""
+    """The binary packet of a message (see the module docstring).
+
+    Parameters
+    ----------
+    message : Message
+        One of the message types of ``TYPES``.
+
+    Returns
+    -------
+    bytes
+        Sync, type, payload length, payload and CRC-32.
+
+    Raises
+    ------
+    TypeError
+        For an object that is not an avgsim message.
+    ValueError
+        For a field whose value does not fit its encoding.
+    """
     if not isinstance(message, Message) or type(message) not in TYPES.values():
         raise TypeError(f"encode(): {type(message).__name__} is not an avgsim message")
     out = bytearray()
@@ -437,7 +689,23 @@ def encode(message):
 
 
 def decode(packet):
-    """The message of a binary packet; raises MessageError for anything malformed."""
+    """The message of a binary packet.
+
+    Parameters
+    ----------
+    packet : bytes-like
+        One whole packet, as ``encode`` writes it.
+
+    Returns
+    -------
+    Message
+        The message of the packet's type, arrays as float64 ndarrays.
+
+    Raises
+    ------
+    MessageError
+        For anything malformed (sync, length, CRC, type, a field), naming it.
+    """
     packet = bytes(packet)
     if len(packet) < _HEADER.size + 4:
         raise MessageError(f"decode(): packet of {len(packet)} bytes is shorter than a header")
@@ -497,7 +765,19 @@ def decode(packet):
 
 
 def to_json(message):
-    """The JSON form of a message."""
+    """The JSON form of a message.
+
+    Parameters
+    ----------
+    message : Message
+        A command or response.
+
+    Returns
+    -------
+    str
+        A JSON object: ``"type"`` (the class name) and one key per field (arrays as
+        nested lists, bytes as base64).
+    """
     out = {"type": type(message).__name__}
     for f in fields(message):
         v = getattr(message, f.name)
@@ -510,10 +790,26 @@ def to_json(message):
 
 
 def from_json(text):
-    """The message of a JSON form; raises MessageError naming what was wrong.
+    """The message of a JSON form.
 
     Every field is checked against its encoding (the module docstring): ``{"type":
     "SpotCommand", "threshold": "9", ...}`` is refused, not converted.
+
+    Parameters
+    ----------
+    text : str
+        A JSON object as ``to_json`` writes it, with exactly the type's fields.
+
+    Returns
+    -------
+    Message
+        The message named by ``"type"``.
+
+    Raises
+    ------
+    MessageError
+        Naming what was wrong (not JSON, unknown type, missing or unknown fields, a field
+        that does not fit its encoding).
     """
     try:
         data = json.loads(text)

@@ -28,7 +28,23 @@ INTERPOLATIONS = ("linear", "piecewise_polynomial")
 
 @dataclass(frozen=True)
 class OctSettings:
-    """The OCT's settings at one range."""
+    """The OCT's settings at one range.
+
+    Parameters
+    ----------
+    range_m : float
+        The range estimate they apply at, metres.
+    fg_power_w, bg_power_w : float
+        Foreground (850 nm) and background (808 nm) laser power, watts.
+    exposure_s : float
+        Image exposure time, seconds.
+    threshold_dn : int
+        Pixel Intensity Threshold, DN (0-255).
+    srt_spot_min, srt_spot_max : int
+        SRT spot size gates, pixels (inclusive; the minimum at least 1).
+    lrt_spot_min, lrt_spot_max : int
+        LRT spot size gates, pixels (inclusive; the minimum at least 1).
+    """
 
     range_m: float
     fg_power_w: float
@@ -45,12 +61,16 @@ class OctSettings:
 class OpticalCalibrationTable:
     """Range-dependent imaging settings.
 
+    An :class:`~avgsim.pipeline.iload.Iload` checks its table on construction
+    (``Iload.problems``); this class does not validate it.
+
     Parameters
     ----------
     range_m : (n,) array_like
         Table ranges, metres, strictly increasing.
     columns : dict of str -> (n,) array_like
-        One entry per name in ``OCT_COLUMNS``.
+        One entry per name in ``OCT_COLUMNS``, in the unit its name or comment gives (W, s,
+        DN, pixels).
     interpolation : {"linear", "piecewise_polynomial"}
         "linear": interpolate between rows, clamped at the ends (Orbital Express).
         "piecewise_polynomial": evaluate ``polynomials`` (DART), clamped to the table's
@@ -59,9 +79,7 @@ class OpticalCalibrationTable:
         Second-order coefficients (highest power first) below and above ``split_m``, per
         column; "piecewise_polynomial" needs at least one.
     split_m : float
-        Where the two polynomial pieces meet (DART: 100 m).
-
-    Use :func:`avgsim.pipeline.iload.validate_oct` (the ILOAD does) to check a table.
+        Where the two polynomial pieces meet, metres (DART: 100 m).
     """
 
     range_m: np.ndarray
@@ -95,7 +113,20 @@ class OpticalCalibrationTable:
     __hash__ = None
 
     def column(self, name, range_m):
-        """One column at ``range_m`` (broadcasting), clamped to the table's ranges."""
+        """One column at ``range_m`` (broadcasting), clamped to the table's ranges.
+
+        Parameters
+        ----------
+        name : str
+            A name in ``OCT_COLUMNS``.
+        range_m : float or array_like
+            Range(s), metres.
+
+        Returns
+        -------
+        ndarray
+            The column's value(s), unrounded, in its unit; the shape of ``range_m``.
+        """
         r = np.clip(np.asarray(range_m, np.float64), self.range_m[0], self.range_m[-1])
         if self.interpolation == "linear":
             return np.interp(r, self.range_m, self.columns[name])
@@ -105,7 +136,19 @@ class OpticalCalibrationTable:
         return np.where(r < self.split_m, np.polyval(lo, r), np.polyval(hi, r))
 
     def at(self, range_m):
-        """The settings at one range estimate (metres)."""
+        """The settings at one range estimate.
+
+        Parameters
+        ----------
+        range_m : float
+            Range estimate, metres.
+
+        Returns
+        -------
+        OctSettings
+            Every column there; the threshold rounded and clipped to 0-255 DN, the minimum
+            spot sizes rounded down (at least 1 pixel), the maximum ones rounded up.
+        """
         r = float(range_m)
         v = {name: float(self.column(name, r)) for name in OCT_COLUMNS}
         return OctSettings(

@@ -42,11 +42,12 @@ def chords(u):
     Parameters
     ----------
     u : (..., 3, 3) ndarray
-        Unit directions, one per row.
+        Unit directions, one per row (sensor frame).
 
     Returns
     -------
     w : (..., 3) ndarray
+        ``w_12, w_13, w_23``, dimensionless (``2 - 2 cos(theta_ij)``).
     """
     return np.stack([np.sum((u[..., j, :] - u[..., i, :]) ** 2, axis=-1) for i, j in PAIRS], -1)
 
@@ -312,16 +313,19 @@ def ranges_newton(w, d2, seed, *, max_iter=30, rtol=1e-8, restarts=True):
     seed : (..., 3) array_like
         Initial ranges, metres.
     max_iter : int
+        Iteration limit of each start.
     rtol : float
         Converged once a step is below ``rtol`` times its range; convergence being
         quadratic, the error left after that step is of order ``rtol^2`` (1e-16).
+    restarts : bool
+        Start a problem that did not converge again from moved seeds (above).
 
     Returns
     -------
     R : (..., 3) ndarray
         Ranges, metres.
     iterations : (...) int ndarray
-        Steps until convergence (``max_iter`` when it did not converge).
+        Steps until convergence, over every start (``max_iter`` when it did not converge).
     converged : (...) bool ndarray
         Converged to a finite root with all three ranges positive.
     """
@@ -363,13 +367,14 @@ def mirror_seed(u, R):
     Parameters
     ----------
     u : (..., 3, 3) array_like
-        Unit directions.
+        Unit directions to the three reflectors, one per row (sensor frame).
     R : (..., 3) array_like
-        One solution, metres.
+        One solution, ranges in metres.
 
     Returns
     -------
     seed : (..., 3) ndarray
+        Ranges to start the other root from, metres.
     """
     shape = np.broadcast_shapes(np.shape(u)[:-2], np.shape(R)[:-1])
     u = np.ascontiguousarray(np.broadcast_to(u, shape + (3, 3)), np.float64).reshape(-1, 3, 3)
@@ -390,7 +395,7 @@ def seed_midpoint(u, d, post_height):
     Parameters
     ----------
     u : (..., 3, 3) ndarray
-        Unit directions to reflectors 1 (post), 2 and 3.
+        Unit directions to reflectors 1 (post), 2 and 3, one per row (sensor frame).
     d : (..., 3) ndarray
         Reflector distances ``d_12, d_13, d_23``, metres.
     post_height : (...) array_like
@@ -438,11 +443,19 @@ def ranges_fixed_point(w, d, *, max_iter=200, rtol=1e-13):
         Squared chords (:func:`chords`).
     d : (..., 3) array_like
         Reflector distances ``d_12, d_13, d_23``, metres.
+    max_iter : int
+        Iteration limit.
+    rtol : float
+        Converged once ``R_1`` changes by at most ``rtol`` times itself in one iteration.
 
     Returns
     -------
-    R, iterations, converged
-        As :func:`ranges_newton`.
+    R : (..., 3) ndarray
+        Ranges, metres.
+    iterations : (...) int ndarray
+        Iterations until convergence (``max_iter`` when it did not converge).
+    converged : (...) bool ndarray
+        Converged, with no square-root argument clamped and all three ranges positive.
     """
     shape, (w, d) = _flat(w, d)
     theta = 2.0 * np.arcsin(np.clip(0.5 * np.sqrt(w), 0.0, 1.0))
@@ -475,7 +488,12 @@ def ranges_closed_form(w, d2, *, polish=2, imag_tol=1e-6):
     w : (..., 3) array_like
         Squared chords (:func:`chords`).
     d2 : (..., 3) array_like
-        Squared reflector distances.
+        Squared reflector distances ``d_ij^2``, metres^2.
+    polish : int
+        Newton steps on eq 16 applied to each root.
+    imag_tol : float
+        A quartic root counts as real when its imaginary part is at most ``imag_tol``
+        times ``max(1, |real part|)`` (the root is dimensionless).
 
     Returns
     -------

@@ -36,18 +36,22 @@ __all__ = ["Recognition", "pair_separation_bounds", "recognise"]
 class Recognition:
     """Outcome of recognising one target among the spots of a cycle.
 
-    Attributes
+    Parameters
     ----------
     found : bool
+        Whether the target was identified.
     reason : str
         Why not found ("" when found): "no candidates", "no consistent pattern",
         "ambiguous", ...
     spot_index : (n,) int ndarray
-        Spot index of each reflector (-1 when not found).
-    R_sensor_target, t_sensor : ndarray or None
-        The pose (metres, docs/conventions.md).
+        Spot index of each of the target's n reflectors (-1 when not found).
+    R_sensor_target : (3, 3) ndarray or None
+        Target-to-sensor rotation (docs/conventions.md); None when not found.
+    t_sensor : (3,) ndarray or None
+        Sensor-frame vector to the target origin, metres; None when not found.
     tolerance_angle : float
-        Spot Tolerance Angle of the check reflector (NaN for three-reflector targets).
+        Spot Tolerance Angle of the check reflector, radians (NaN for three-reflector
+        targets).
     triple : tuple of int
         Reflectors the pose was solved with.
     """
@@ -62,6 +66,7 @@ class Recognition:
 
     @property
     def range(self):
+        """Range to the target origin, ``|t_sensor|``, metres (float); NaN when not found."""
         return float(np.linalg.norm(self.t_sensor)) if self.found else float("nan")
 
 
@@ -77,9 +82,22 @@ def pair_separation_bounds(p_target, range_lo, range_hi, max_tilt, *, slack=0.1)
     ``|v| min sin(angle(v, l))`` and ``|v|`` perpendicular to the line of sight l; divided
     by the range limits and widened by ``slack`` for perspective.
 
+    Parameters
+    ----------
+    p_target : (n, 3) array_like
+        Reflector positions in the target frame, metres.
+    range_lo, range_hi : float
+        Smallest and largest range to the target, metres.
+    max_tilt : float
+        Tilt envelope, radians.
+    slack : float
+        Relative widening of both bounds (``lo`` times ``1 - slack``, ``hi`` times
+        ``1 + slack``).
+
     Returns
     -------
     lo, hi : (n, n) ndarray
+        Bounds on the angle between the spots of reflectors i and j, radians, symmetric.
     """
     p = np.asarray(p_target, np.float64)
     v = p[:, None, :] - p[None, :, :]
@@ -146,11 +164,12 @@ def recognise(
     target : Target
         Three or four reflectors.
     az_el : (m, 2) array_like
-        Spot azimuth and elevation, radians (from the centroids through eqs 3-5).
+        Spot azimuth and elevation, radians, sensor frame (from the centroids through
+        eqs 3-5).
     sizes : (m,) array_like
         Spot pixel counts.
     range_estimate : float
-        Metres.
+        Range estimate, metres.
     size_gate : (int, int)
         Accepted spot sizes for this target (the OCT's min/max), inclusive.
     max_tilt : float
@@ -173,6 +192,8 @@ def recognise(
         Target-frame positions of reflectors that must also appear near their predicted
         place (the SRT for the LRT: seed 002's extra SRT spot). At least one spot, of any
         size, must lie within ``companion_radius`` radians of one of them.
+    companion_radius : float, optional
+        Radians; default ``5 * match_tolerance``.
     companion_min : int
         How many companion reflectors must have a spot at their place (default one).
     candidates : (m,) bool array_like, optional
@@ -183,6 +204,7 @@ def recognise(
     Returns
     -------
     Recognition
+        The reflectors' spot indices (into ``az_el``) and the pose, or why not found.
     """
     n = target.n_reflectors
     triples = target.triples if triples is None else triples

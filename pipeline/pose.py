@@ -46,7 +46,13 @@ MIN_SPREAD = 1e-10  # |det(u1, u2, u3)| / max chord^2 below this: the three rays
 
 
 class PoseStatus(enum.IntEnum):
-    """Per-problem outcome of a pose solution (never an exception inside a batch)."""
+    """Per-problem outcome of a pose solution (never an exception inside a batch).
+
+    Parameters
+    ----------
+    *values : int
+        The code to look up: ``PoseStatus(0)`` is ``PoseStatus.OK`` (an IntEnum).
+    """
 
     OK = 0
     NOT_CONVERGED = 1  # the iteration did not converge to a positive root
@@ -60,28 +66,29 @@ class PoseStatus(enum.IntEnum):
 class PoseSolution:
     """Target pose in the sensor frame, one per problem (arrays over the batch shape).
 
-    Attributes
+    Parameters
     ----------
-    R_sensor_target : (..., 3, 3)
-        Target-to-sensor rotation (seed 002's T).
-    t_sensor : (..., 3)
-        Sensor-frame vector to the target origin, metres (eq 22).
-    quaternion : (..., 4)
+    R_sensor_target, t_sensor : (..., 3, 3) and (..., 3) ndarray
+        The pose (docs/conventions.md): target-to-sensor rotation (seed 002's T); sensor-frame
+        vector to the target origin, metres (eq 22).
+    quaternion : (..., 4) ndarray
         Eq 21 quaternion ``(q1, q2, q3, q4)`` (avgsim.pipeline.attitude).
-    range, azimuth, elevation : (...)
-        Eq 23, metres and radians.
-    pitch, yaw, roll : (...)
+    range, azimuth, elevation : (...) ndarray
+        Eq 23: range to the target origin, metres; its azimuth and elevation, radians,
+        sensor frame.
+    pitch, yaw, roll : (...) ndarray
         Classic Euler pitch-yaw-roll, radians.
-    tolerance_angle : (...)
+    tolerance_angle : (...) ndarray
         Spot Tolerance Angle of the check reflector (eq 26), radians; NaN without one.
-    converged : (...) bool
-    iterations : (...) int
+    converged : (...) bool ndarray
+        The solver converged for the chosen root.
+    iterations : (...) int ndarray
         Iterations of the solver for the chosen root (0 for the closed form).
-    fallback : (...) bool
+    fallback : (...) bool ndarray
         The closed-form roots were added to Newton's (see ``inverse_perspective``).
-    n_roots : (...) int
+    n_roots : (...) int ndarray
         Distinct positive roots the method produced.
-    status : (...) int
+    status : (...) int ndarray
         :class:`PoseStatus` values; outputs are NaN where the status is not OK or AMBIGUOUS.
     """
 
@@ -115,17 +122,18 @@ def predict_azel(R_sensor_target, t_sensor, p_target):
 
     Parameters
     ----------
-    R_sensor_target : (..., 3, 3)
-    t_sensor : (..., 3)
-        Metres.
-    p_target : (..., 3)
+    R_sensor_target, t_sensor : (..., 3, 3) and (..., 3) array_like
+        The pose (docs/conventions.md): target-to-sensor rotation; sensor-frame vector to the target
+        origin, metres.
+    p_target : (..., 3) array_like
         Reflector position(s) in the target frame, metres.
 
     Returns
     -------
-    az, el : ndarray
-        Radians. Eq 25 divides by the target origin's range; this divides by the
-        reflector's own range, which is what the elevation of a direction is.
+    az, el : (...) ndarray
+        Sensor-frame azimuth and elevation, radians. Eq 25 divides by the target origin's
+        range; this divides by the reflector's own range, which is what the elevation of a
+        direction is.
     """
     p_sensor = np.einsum("...ij,...j->...i", R_sensor_target, p_target) + t_sensor  # eq 24
     return azel_from_v_sensor(p_sensor)
@@ -136,6 +144,20 @@ def spot_tolerance_angle(R_sensor_target, t_sensor, p_target, az_el):
 
     ``sqrt((Az - Az_pred)^2 + (El - El_pred)^2)``, as printed (an azimuth difference is not
     scaled by cos El; inside a 16 degree field of view that changes it by under 1%).
+
+    Parameters
+    ----------
+    R_sensor_target, t_sensor : (..., 3, 3) and (..., 3) array_like
+        The pose the reflector is predicted at (docs/conventions.md; metres).
+    p_target : (..., 3) array_like
+        The reflector's position in the target frame, metres.
+    az_el : (..., 2) array_like
+        Measured azimuth and elevation of its spot, radians, sensor frame.
+
+    Returns
+    -------
+    angle : (...) ndarray
+        Radians; the azimuth difference is wrapped to (-pi, pi].
     """
     az_p, el_p = predict_azel(R_sensor_target, t_sensor, p_target)
     az_el = np.asarray(az_el, np.float64)
@@ -144,12 +166,31 @@ def spot_tolerance_angle(R_sensor_target, t_sensor, p_target, az_el):
 
 
 def apparent_points(p_face, R_sensor_target, t_sensor, depth, n):
-    """Apparent reflection points (target frame) of solid cubes whose front-face centres
-    are ``p_face`` (k, 3) and whose axes point along the target's -X, seen from the sensor
-    at the pose: each moved d(theta) along +X (into the cube), with d(theta) =
-    L cos(theta) tan(theta_r) / sin(theta) (-> L / n at normal incidence), L = ``depth``
-    metres, theta_r the refracted angle in glass of index ``n`` (H. D. Eckhardt, Appl. Opt.
-    10, 1559, 1971; docs/distortion.md)."""
+    """Apparent reflection points (target frame) of solid corner cubes seen at a pose.
+
+    The cubes' front-face centres are ``p_face`` and their axes point along the target's
+    -X; seen from the sensor at the pose, each point moves d(theta) along +X (into the
+    cube), with d(theta) = L cos(theta) tan(theta_r) / sin(theta) (-> L / n at normal
+    incidence), L = ``depth`` metres, theta_r the refracted angle in glass of index ``n``
+    (H. D. Eckhardt, Appl. Opt. 10, 1559, 1971; docs/distortion.md).
+
+    Parameters
+    ----------
+    p_face : (k, 3) array_like
+        Front-face centres of the cubes, target frame, metres.
+    R_sensor_target, t_sensor : (3, 3) and (3,) array_like
+        The pose (docs/conventions.md): target-to-sensor rotation of one pose; sensor-frame vector
+        to the target origin, metres.
+    depth : float
+        The cubes' apparent depth L, metres.
+    n : float
+        Refractive index of the cubes' glass, dimensionless.
+
+    Returns
+    -------
+    p_target : (k, 3) ndarray
+        Apparent reflection points, target frame, metres.
+    """
     p = np.asarray(p_face, float)
     R = np.asarray(R_sensor_target, float)
     t = np.asarray(t_sensor, float)
@@ -222,6 +263,7 @@ def inverse_perspective(
     Returns
     -------
     PoseSolution
+        One pose per problem, over the broadcast batch shape of the inputs.
 
     Raises
     ------
@@ -496,19 +538,20 @@ def _solve_or_nan(a, b):
 class RefinedPose:
     """Result of :func:`refine_pose` (arrays over the batch shape).
 
-    Attributes
+    Parameters
     ----------
-    R_sensor_target : (..., 3, 3)
-    t_sensor : (..., 3)
-        Metres.
-    covariance : (..., 6, 6)
+    R_sensor_target, t_sensor : (..., 3, 3) and (..., 3) ndarray
+        The pose (docs/conventions.md): target-to-sensor rotation; sensor-frame vector to the target
+        origin, metres.
+    covariance : (..., 6, 6) ndarray
         Of (rotation vector in the sensor frame, radians; translation, metres), from the
         Jacobian at the solution and ``sigma`` (or the residuals' own scale).
-    rms_residual : (...)
+    rms_residual : (...) ndarray
         RMS angular residual over the visible reflectors, radians.
-    n_used : (...) int
+    n_used : (...) int ndarray
         Visible reflectors used.
-    converged : (...) bool
+    converged : (...) bool ndarray
+        Gauss-Newton converged within ``max_iter``.
     """
 
     R_sensor_target: np.ndarray
@@ -535,16 +578,16 @@ def refine_pose(
         Measured azimuth and elevation of the n reflectors, radians (NaN: not seen).
     p_target : (..., n, 3) array_like
         Their target-frame positions, metres.
-    R_sensor_target : (..., 3, 3) array_like
-        Starting rotation.
-    t_sensor : (..., 3) array_like
-        Starting translation, metres.
+    R_sensor_target, t_sensor : (..., 3, 3) and (..., 3) array_like
+        The pose (docs/conventions.md): starting target-to-sensor rotation; starting translation
+        (sensor-frame vector to the target origin), metres.
     visible : (..., n) bool array_like, optional
         Reflectors to use; default: those with finite angles.
     sigma : float or (...) array_like, optional
         Per-spot angular noise (standard deviation per axis), radians, for the covariance.
         Default: estimated from the residuals (needs more than three visible reflectors).
     max_iter : int
+        Gauss-Newton iteration limit.
 
     Returns
     -------
@@ -634,16 +677,16 @@ def refine_pose(
 class PoseCRLB:
     """Cramer-Rao bound of a pose (arrays over the batch shape).
 
-    Attributes
+    Parameters
     ----------
-    covariance : (..., 6, 6)
+    covariance : (..., 6, 6) ndarray
         Lower bound on the covariance of any unbiased estimate of (rotation vector in the
         sensor frame, radians; translation, metres).
-    sigma_rotation : (...)
+    sigma_rotation : (...) ndarray
         sqrt(trace) of the rotation block: the RMS rotation error bound, radians.
-    sigma_translation : (...)
+    sigma_translation : (...) ndarray
         sqrt(trace) of the translation block, metres.
-    sigma_range : (...)
+    sigma_range : (...) ndarray
         Bound on the error of the range to the target origin, metres.
     """
 
@@ -667,21 +710,23 @@ def pose_crlb(
 
     Parameters
     ----------
-    R_sensor_target : (..., 3, 3) array_like
-    t_sensor : (..., 3) array_like
-        Metres.
+    R_sensor_target, t_sensor : (..., 3, 3) and (..., 3) array_like
+        The pose (docs/conventions.md): true target-to-sensor rotation; true sensor-frame vector to
+        the target origin, metres.
     p_target : (..., n, 3) array_like
-        Reflector positions, metres (n >= 3).
+        Reflector positions in the target frame, metres (n >= 3).
     sigma_angle : float, (...) or, with ``per_reflector``, (..., n) array_like
         Radians (a centroid noise of s pixels is s / FL radians), > 0; inf for a reflector
         that informs nothing.
     visible : (..., n) bool array_like, optional
+        Reflectors seen; an unseen one informs nothing. Default: all.
     per_reflector : bool
         ``sigma_angle``'s last axis is the reflectors'.
 
     Returns
     -------
     PoseCRLB
+        The bound, over the broadcast batch shape of the inputs.
     """
     func = "pose_crlb"
     R = _as_array(func, "R_sensor_target", R_sensor_target, (3, 3))

@@ -20,6 +20,7 @@ import math
 import zlib
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import ClassVar
 
 import numpy as np
 
@@ -41,7 +42,16 @@ from avgsim.pipeline.track import (
 )
 from avgsim.validation import check_frame
 
-__all__ = ["MODES", "PERIOD", "ImagingRequest", "Mode", "Sensor", "SensorError", "merge_rois"]
+__all__ = [
+    "MODES",
+    "PERIOD",
+    "TRANSITIONS",
+    "ImagingRequest",
+    "Mode",
+    "Sensor",
+    "SensorError",
+    "merge_rois",
+]
 
 
 class Mode(StrEnum):
@@ -60,18 +70,27 @@ MODES = tuple(m.value for m in Mode)
 #: Imaging period per imaging mode, s (Track images at 10 Hz and reports at 5 Hz).
 PERIOD = {Mode.SPOT: 0.2, Mode.ACQUISITION: 0.2, Mode.SEGMENT: 0.2, Mode.DIAGNOSTIC: 0.2,
           Mode.TRACK: 0.1}  # fmt: skip
-_OPERATIONAL = {Mode.STANDBY, Mode.SPOT, Mode.ACQUISITION, Mode.TRACK, Mode.DIAGNOSTIC,
-                Mode.SEGMENT}  # fmt: skip
-_ALLOWED = {  # command class -> modes in which it is accepted
-    msg.StandbyCommand: set(Mode),
-    msg.SpotCommand: _OPERATIONAL,
-    msg.AcquisitionCommand: _OPERATIONAL,
-    msg.SegmentCommand: _OPERATIONAL,
-    msg.DiagnosticCommand: _OPERATIONAL,
-    msg.ResetCommand: set(Mode),
-    msg.MaintenanceCommand: {Mode.STANDBY},
-    msg.UploadChunkCommand: {Mode.MAINTENANCE},
-    msg.UploadEndCommand: {Mode.MAINTENANCE},
+_OPERATIONAL = frozenset({Mode.STANDBY, Mode.SPOT, Mode.ACQUISITION, Mode.TRACK,
+                          Mode.DIAGNOSTIC, Mode.SEGMENT})  # fmt: skip
+_EVERY = frozenset(Mode)
+#: Track's own events: a target found in Acquisition, both targets lost in Track.
+FOUND, LOST = "a target found", "both targets lost"
+#: Every way the mode changes, in one table: event -> (the modes it may happen in, the mode
+#: it enters; None: it stays). The commands' events are their classes (a command is refused
+#: in the other modes); Track is never commanded, it is entered and left on Track's own
+#: events (seed 002).
+TRANSITIONS = {
+    msg.StandbyCommand: (_EVERY, Mode.STANDBY),
+    msg.SpotCommand: (_OPERATIONAL, Mode.SPOT),
+    msg.AcquisitionCommand: (_OPERATIONAL, Mode.ACQUISITION),
+    msg.SegmentCommand: (_OPERATIONAL, Mode.SEGMENT),
+    msg.DiagnosticCommand: (_OPERATIONAL, Mode.DIAGNOSTIC),
+    msg.ResetCommand: (_EVERY, Mode.STANDBY),
+    msg.MaintenanceCommand: (frozenset({Mode.STANDBY}), Mode.MAINTENANCE),
+    msg.UploadChunkCommand: (frozenset({Mode.MAINTENANCE}), None),
+    msg.UploadEndCommand: (frozenset({Mode.MAINTENANCE}), None),
+    FOUND: (frozenset({Mode.ACQUISITION}), Mode.TRACK),
+    LOST: (frozenset({Mode.TRACK}), Mode.ACQUISITION),
 }
 
 
@@ -83,25 +102,29 @@ class SensorError(RuntimeError):
 class ImagingRequest:
     """What the sensor wants the imager to take next.
 
-    Attributes
+    The settings are spelled as the OCT's (``OctSettings``) and the service's ``Imaged``:
+    one spelling per quantity from the ILOAD to the imager.
+
+    Parameters
     ----------
     time : float
         Simulated time of the foreground exposure, s.
-    fg_power, bg_power : float
-        Laser powers, W.
-    exposure : float
+    fg_power_w, bg_power_w : float
+        Foreground and background laser powers, W.
+    exposure_s : float
         Exposure time, s.
-    threshold : int
+    threshold_dn : int
         Pixel Intensity Threshold, DN.
-    rois : tuple of (x_min, y_min, x_max, y_max) or None
-        Regions of interest (Track), inclusive; None for the full frame.
+    rois : tuple of (x_min, y_min, x_max, y_max) int or None
+        Regions of interest (Track), inclusive pixel indices, imager frame; None for the
+        full frame.
     """
 
     time: float
-    fg_power: float
-    bg_power: float
-    exposure: float
-    threshold: int
+    fg_power_w: float
+    bg_power_w: float
+    exposure_s: float
+    threshold_dn: int
     rois: tuple | None = None
 
 
@@ -129,8 +152,20 @@ def _blinded(spots, bg):
 def merge_rois(rects, limit=4):
     """Merge rectangles until they are disjoint and at most ``limit`` (Track's four ROIs).
 
-    Overlapping rectangles are merged first; then, while too many remain, the pair whose
-    bounding rectangle is smallest.
+    Overlapping (or touching) rectangles are merged first; then, while too many remain,
+    the pair whose bounding rectangle is smallest.
+
+    Parameters
+    ----------
+    rects : iterable of (x_min, y_min, x_max, y_max)
+        Rectangles, inclusive pixel indices (docs/conventions.md).
+    limit : int
+        The most rectangles to return.
+
+    Returns
+    -------
+    list of (x_min, y_min, x_max, y_max) int
+        Disjoint rectangles covering ``rects``, at most ``limit``, sorted.
     """
     rects = [tuple(int(v) for v in r) for r in rects]
 
@@ -199,11 +234,16 @@ class Sensor:
 
     # -- transitions -------------------------------------------------------------------
 
-    def _enter(self, mode):
-        """The one place the mode changes. Leaving Track (or not entering it) forgets the
-        tracked targets; entering Track starts a new pair of 10 Hz cycles; entering
-        Acquisition keeps the range it was given (by the command or by a loss)."""
-        mode = Mode(mode)
+    def _enter(self, event):
+        """The one place the mode changes: to the mode ``TRANSITIONS`` gives ``event``.
+        Leaving Track (or not entering it) forgets the tracked targets; entering Track
+        starts a new pair of 10 Hz cycles; entering Acquisition keeps the range it was
+        given (by the command or by a loss)."""
+        modes, mode = TRANSITIONS[event]
+        if self._mode not in modes:
+            raise SensorError(f"Sensor: {event} cannot happen in {self._mode} mode")
+        if mode is None:
+            return
         if mode != Mode.TRACK:
             self._tracks = {}
         elif self._mode != Mode.TRACK:
@@ -214,6 +254,7 @@ class Sensor:
 
     @property
     def mode(self):
+        """Mode: the current mode (``TRANSITIONS`` changes it)."""
         return self._mode
 
     @property
@@ -244,6 +285,11 @@ class Sensor:
 
     @property
     def range_estimate(self):
+        """float or None: the range the OCT settings and the range gate apply about, m.
+
+        Set by an Acquisition command, then by Track (the tracked targets' range, or after
+        a loss the last confident range); None before any Acquisition command.
+        """
         return self._range_estimate
 
     @property
@@ -255,12 +301,24 @@ class Sensor:
     # -- commands ----------------------------------------------------------------------
 
     def command(self, command):
-        """Handle a command (a Message, a binary packet or JSON text); return the response.
+        """Handle a command and return the response.
 
         A command that is malformed (a field of the wrong type or outside its encoding's
         range: ``messages.validate``), invalid or not allowed in the current mode gets an
         ErrorResponse and changes nothing, except that a refused UploadEndCommand discards
         the upload it ended.
+
+        Parameters
+        ----------
+        command : Message, bytes or str
+            A command message, its binary packet (``messages.encode``) or its JSON text
+            (``messages.to_json``).
+
+        Returns
+        -------
+        AckResponse or ErrorResponse
+            The acceptance, with the mode after the command, or the refusal and why; at
+            the sensor's time.
         """
         if isinstance(command, bytes | bytearray):
             try:
@@ -273,19 +331,19 @@ class Sensor:
             except msg.MessageError as e:
                 return msg.ErrorResponse(time=self._time, command=0, reason=str(e))
         kind = type(command)
-        if kind not in _ALLOWED:
+        if kind not in self._HANDLERS:
             return self._error(command, f"{kind.__name__} is not a command")
         try:
             msg.validate(command)
         except msg.MessageError as e:
             return self._error(command, str(e))
-        if self._mode not in _ALLOWED[kind]:
+        if self._mode not in TRANSITIONS[kind][0]:
             return self._error(command, f"{kind.__name__} is not allowed in {self._mode} mode")
-        handler = getattr(self, f"_on_{kind.__name__}")
         self._request = None
-        problem = handler(command)
+        problem = self._HANDLERS[kind](self, command)
         if problem:
             return self._error(command, problem)
+        self._enter(kind)
         return msg.AckResponse(time=self._time, command=command.TYPE, mode=self._mode)
 
     def _error(self, command, reason):
@@ -307,51 +365,44 @@ class Sensor:
             return f"exposure must be finite and > 0 s (got {c.exposure})"
         return None
 
-    def _on_StandbyCommand(self, c):
-        self._enter(Mode.STANDBY)
+    # Each command's handler changes the state the command sets, or returns why it cannot;
+    # the mode change is TRANSITIONS', after it (``command``).
+
+    def _on_standby(self, c):
         self._upload = None
 
-    def _on_SpotCommand(self, c):
+    def _on_spot(self, c):
         problem = self._check_settings(c)
         if problem:
             return problem
         self._settings = (float(c.fg_power), float(c.bg_power), float(c.exposure), int(c.threshold))
-        self._enter(Mode.SPOT)
 
-    def _on_SegmentCommand(self, c):
-        problem = self._on_SpotCommand(c)
-        if problem:
-            return problem
-        self._enter(Mode.SEGMENT)
-
-    def _on_AcquisitionCommand(self, c):
+    def _on_acquisition(self, c):
         r = c.range_estimate
         if not (np.isfinite(r) and r > 0):
             return f"range estimate must be finite and > 0 m (got {r})"
         self._range_estimate = float(r)
         self._confident_ranges = {}
-        self._enter(Mode.ACQUISITION)
 
-    def _on_DiagnosticCommand(self, c):
-        self._enter(Mode.DIAGNOSTIC)
+    def _on_diagnostic(self, c):
+        return None
 
-    def _on_ResetCommand(self, c):
+    def _on_reset(self, c):
         if c.scope not in (0, 1):
             return f"reset scope must be 0 (AP) or 1 (sensor), got {c.scope}"
         if self._staged is not None:
             self._iload, self._staged = self._staged, None
         self._reset_state()
 
-    def _on_MaintenanceCommand(self, c):
-        self._enter(Mode.MAINTENANCE)
+    def _on_maintenance(self, c):
         self._upload = bytearray()
 
-    def _on_UploadChunkCommand(self, c):
+    def _on_upload_chunk(self, c):
         if c.offset != len(self._upload):
             return f"chunk at offset {c.offset}; expected {len(self._upload)} (chunks in order)"
         self._upload += c.data
 
-    def _on_UploadEndCommand(self, c):
+    def _on_upload_end(self, c):
         image, self._upload = bytes(self._upload), bytearray()
         if len(image) != c.length:
             return f"upload has {len(image)} bytes; the end command announces {c.length}"
@@ -366,6 +417,19 @@ class Sensor:
             return f"uploaded ILOAD rejected: {'; '.join(new_problems)}"
         self._staged = new
 
+    #: command class -> its handler (the modes it is allowed in: TRANSITIONS)
+    _HANDLERS: ClassVar[dict] = {
+        msg.StandbyCommand: _on_standby,
+        msg.SpotCommand: _on_spot,
+        msg.AcquisitionCommand: _on_acquisition,
+        msg.SegmentCommand: _on_spot,  # Spot's settings, imaged as segments
+        msg.DiagnosticCommand: _on_diagnostic,
+        msg.ResetCommand: _on_reset,
+        msg.MaintenanceCommand: _on_maintenance,
+        msg.UploadChunkCommand: _on_upload_chunk,
+        msg.UploadEndCommand: _on_upload_end,
+    }
+
     # -- imaging -----------------------------------------------------------------------
 
     def _current_settings(self):
@@ -378,7 +442,14 @@ class Sensor:
         return (s.fg_power_w, s.bg_power_w, s.exposure_s, s.threshold_dn)
 
     def request(self):
-        """The next imaging cycle's settings, or None when the mode does not image."""
+        """The next imaging cycle's settings.
+
+        Returns
+        -------
+        ImagingRequest or None
+            Laser powers, exposure, threshold, ROIs and time of the next exposure; None
+            when the mode does not image.
+        """
         if self._mode not in PERIOD:
             return None
         if self._request is None:
@@ -422,10 +493,26 @@ class Sensor:
         return merge_rois(rects, 4)
 
     def step(self, fg, bg):
-        """Process one imaging cycle's frame pair; returns the responses it produced.
+        """Process one imaging cycle's frame pair, taken as ``request()`` asked.
 
-        Raises SensorError in a mode that does not image, and ValueError/TypeError for
-        frames that are not 8-bit or not the ILOAD's size (nothing changes).
+        Parameters
+        ----------
+        fg, bg : (rows, cols) uint8 ndarray
+            The foreground and background exposures, DN, indexed ``[y, x]``; the ILOAD's
+            imager size.
+
+        Returns
+        -------
+        list of Message
+            The responses of the cycle: one per cycle in Spot, Segment, Diagnostic and
+            Acquisition; in Track one per pair of cycles (none on the first of a pair).
+
+        Raises
+        ------
+        SensorError
+            In a mode that does not image.
+        ValueError, TypeError
+            For frames that are not 8-bit or not the ILOAD's size (nothing changes).
         """
         if self._mode not in PERIOD:
             raise SensorError(
@@ -441,13 +528,12 @@ class Sensor:
                 f"imager is {shape}"
             )
         request = self.request()
-        segments = line_segments(fg, bg, request.threshold, rois=request.rois)
+        segments = line_segments(fg, bg, request.threshold_dn, rois=request.rois)
         spots = group_spots(segments)
         if self._mode in (Mode.ACQUISITION, Mode.TRACK) and spots.size:
             spots = spots[~_blinded(spots, bg)]
         period = PERIOD[self._mode]
-        handler = getattr(self, f"_cycle_{self._mode}")
-        responses = handler(fg, bg, segments, spots, request)
+        responses = self._CYCLES[self._mode](self, fg, bg, segments, spots, request)
         self._request = None
         self._time += period
         self._cycle += 1
@@ -572,7 +658,7 @@ class Sensor:
                 idx = rec.spot_index
                 s = cand[idx]
                 self._tracks[role] = self._new_track(s, ae[idx], rec)
-            self._enter(Mode.TRACK)  # from the next cycle on
+            self._enter(FOUND)  # Track from the next cycle on
             self._range_estimate = self._preferred_range(
                 {r: t.range for r, t in self._tracks.items()}
             )
@@ -633,42 +719,37 @@ class Sensor:
         if self._track_phase == 1:
             return []  # the first 10 Hz cycle of a pair: imaging only
         # Second cycle of the pair: average, solve, report at 5 Hz.
-        rows = np.zeros((2, len(msg.TRACK_COLUMNS)))
-        rows[:, 2:10] = np.nan
+        vectors = dict.fromkeys(("srt", "lrt"), msg.TargetVector.NOT_FOUND)
         lost = []
         confident_now = {}
-        for role, tr in self._tracks.items():
+        for role, tr in list(self._tracks.items()):
             pair, tr.pending = tr.pending[-2:], []
-            row = rows[0 if role == "srt" else 1]
             sol = None
             if len(pair) == 2 and all(a is not None for a in pair):
-                sol = self._solve(role, pair_average(pair), tr.range, tr)
+                sol = self._solve(role, pair_average(pair), tr)
             if sol is None:
                 # The nearest-spot association failed (a glint in the ROI, a lost spot):
                 # run the pattern recognition on this cycle's spots in the ROIs before
                 # declaring the target lost.
-                sol = self._reidentify(role, tr, spots, ae_all)
+                tr, sol = self._reidentify(role, tr, spots, ae_all)
             if sol is None:
                 lost.append(role)
                 continue
-            R_sensor_target, t_sensor, q, tol, n_used = sol
-            rng = float(np.linalg.norm(t_sensor))
+            rng = sol.range
             confident = tr.good_cycles >= il.confidence_cycles
-            tr.range, tr.R, tr.t = rng, R_sensor_target, t_sensor
+            tr.range, tr.R, tr.t = rng, sol.R_sensor_target, sol.t_sensor
             if confident:
                 confident_now[role] = rng
-            az = float(np.arctan2(t_sensor[1], t_sensor[0]))
-            el = float(np.arcsin(-t_sensor[2] / rng))
-            row[:] = [
-                1.0,
-                float(confident),
-                rng,
-                az,
-                el,
-                *q,
-                tol,
-                float(n_used),
-            ]
+            vectors[role] = msg.TargetVector(
+                found=True,
+                confidence=confident,
+                range=rng,
+                azimuth=float(np.arctan2(sol.t_sensor[1], sol.t_sensor[0])),
+                elevation=float(np.arcsin(-sol.t_sensor[2] / rng)),
+                quaternion=sol.quaternion,
+                tolerance_angle=sol.tolerance_angle,
+                n_spots=sol.n_spots,
+            )
         solved = [r for r in self._tracks if r not in lost]
         if len(solved) == 2:
             a, b = (self._tracks[r] for r in ("srt", "lrt"))
@@ -676,13 +757,12 @@ class Sensor:
                 # the two targets share the target frame: poses that disagree cannot both
                 # be right. Keep a confident one against one that is not; otherwise
                 # neither (when in doubt, no target)
-                conf = {r: rows[0 if r == "srt" else 1, 1] > 0 for r in ("srt", "lrt")}
+                conf = {r: vectors[r].confidence for r in ("srt", "lrt")}
                 drops = [r for r in ("srt", "lrt") if not conf[r]] if any(conf.values()) else []
                 drops = drops if len(drops) == 1 else ["srt", "lrt"]
                 for drop in drops:
                     lost.append(drop)
-                    rows[0 if drop == "srt" else 1] = 0.0
-                    rows[0 if drop == "srt" else 1, 2:10] = np.nan
+                    vectors[drop] = msg.TargetVector.NOT_FOUND
                     confident_now.pop(drop, None)
         if confident_now:
             # seed 002: after a loss, "the last range in which one of the two targets was
@@ -693,18 +773,27 @@ class Sensor:
         for role in lost:
             self._tracks.pop(role)
         self._hand_over(pickup, spots, ae_all)
-        response = msg.TrackResponse(time=self._time, targets=rows)
+        response = msg.TrackResponse.of(self._time, vectors["srt"], vectors["lrt"])
         if not self._tracks:
             # Neither target found: Acquisition on the next cycle, from the last confident
             # range (SRT preferred below srt_preferred_below_m).
             if self._confident_ranges:
                 self._range_estimate = self._preferred_range(self._confident_ranges)
-            self._enter(Mode.ACQUISITION)
+            self._enter(LOST)
         else:
             self._range_estimate = self._preferred_range(
                 {r: t.range for r, t in self._tracks.items()}
             )
         return [response]
+
+    #: imaging mode -> its cycle: what the frames of a cycle make in that mode
+    _CYCLES: ClassVar[dict] = {
+        Mode.SPOT: _cycle_spot,
+        Mode.SEGMENT: _cycle_segment,
+        Mode.DIAGNOSTIC: _cycle_diagnostic,
+        Mode.ACQUISITION: _cycle_acquisition,
+        Mode.TRACK: _cycle_track,
+    }
 
     def _hand_over(self, pickup, spots, ae_all):
         """Look for each untracked target of ``pickup`` where the tracked one says it must
@@ -723,16 +812,22 @@ class Sensor:
                 )
 
     def _reidentify(self, role, tr, spots, ae_all):
-        """Recognise a tracked target afresh among the spots of this cycle's ROIs."""
+        """Recognise a tracked target afresh among the spots of this cycle's ROIs:
+        ``(track, solution)``, the new track in place of ``tr`` (a new identification
+        earns its confidence again), or ``(tr, None)``."""
         if spots.size == 0:
-            return None
+            return tr, None
         rec = self._recognise(role, spots, ae_all, tr.range)
         if not rec.found:
-            return None
+            return tr, None
         new = self._new_track(spots[rec.spot_index], ae_all[rec.spot_index], rec)
-        new.good_cycles = 0  # a new identification earns its confidence again
-        tr.__dict__.update(new.__dict__)
-        return self._solve(role, tr.azel, tr.range, tr)
+        self._tracks[role] = new
+        return new, self._solve(role, new.azel, new)
 
-    def _solve(self, role, ae, range_estimate, track=None):
-        return solve_target(self._iload, role, ae, range_estimate, track)
+    def _solve(self, role, ae, track):
+        """``track``'s target solved from ``ae`` about its last range; where a reflector is
+        missing, the track then looks for it where the solution images it."""
+        sol = solve_target(self._iload, role, ae, track.range, track)
+        if sol is not None and sol.missing is not None:
+            track.move_missing(*sol.missing)
+        return sol

@@ -108,7 +108,22 @@ def group_spots(segments):
 
 
 class ClusterCentroid(NamedTuple):
-    """The Summation of Spot Centroid parameters (seed 002, eqs 6-12), imager pixels."""
+    """The Summation of Spot Centroid parameters (seed 002, eqs 6-12), imager pixels.
+
+    Parameters
+    ----------
+    n_pixels : int
+        Eq 6, total number of lit pixels.
+    sum_i : int
+        Eq 7, sum of pixel (difference) intensities, DN.
+    mean_intensity : float
+        Eq 8, average pixel intensity, DN (NaN with no lit pixel).
+    sum_xi, sum_yi : int
+        Eqs 9-10, sums of X (Y) times pixel intensity, pixel DN.
+    x_centroid, y_centroid : float
+        Eqs 11-12, the intensity-weighted centre, imager pixels (docs/conventions.md; NaN
+        with no lit pixel).
+    """
 
     n_pixels: int  # eq 6, total number of lit pixels
     sum_i: int  # eq 7, sum of pixel intensities
@@ -129,10 +144,12 @@ def cluster_centroid(spots):
     Parameters
     ----------
     spots : (m,) ndarray of SPOT_DTYPE
+        The spots the report covers (only their sums are used).
 
     Returns
     -------
     ClusterCentroid
+        Sums in DN and pixel DN, the centroid in imager pixels.
 
     Examples
     --------
@@ -180,14 +197,15 @@ def centroid_scatter(fg, bg, threshold):
     Parameters
     ----------
     fg, bg : (draws, h, w) uint8 ndarray
-        The draws (``ImagerModel.read_out_window``).
+        The draws (``ImagerModel.read_out_window``), DN.
     threshold : int
-        The Pixel Intensity Threshold.
+        The Pixel Intensity Threshold, DN.
 
     Returns
     -------
     sigma : (2,) float64 ndarray
-        Standard deviation (x, y) of the centroid, pixels (NaN with under two lit draws).
+        Standard deviation (x, y) of the centroid, pixels, imager frame (NaN with under two
+        lit draws).
     found : int
         Draws with a spot.
     """

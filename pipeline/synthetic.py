@@ -27,7 +27,8 @@ def gaussian_spots(shape, x, y, *, sigma, total):
 
     Parameters
     ----------
-    shape : (rows, cols)
+    shape : (rows, cols) int
+        Image size, pixels.
     x, y : (n,) array_like
         Spot centres, imager pixels (docs/conventions.md).
     sigma : float or (n,) array_like
@@ -39,6 +40,7 @@ def gaussian_spots(shape, x, y, *, sigma, total):
     Returns
     -------
     image : (rows, cols) float64 ndarray
+        The spots' signal per pixel, DN (not rounded), indexed ``image[y, x]``.
 
     Examples
     --------
@@ -163,11 +165,26 @@ def random_poses(
     normal and the direction back to the sensor) is uniform in [0, max_tilt] about a random
     axis; the roll about the line of sight is uniform in [-max_roll, max_roll].
 
+    Parameters
+    ----------
+    n : int
+        Number of poses.
+    range_m : (float, float)
+        Smallest and largest range to the target origin, metres.
+    max_tilt : float
+        Largest tilt, radians.
+    fov_half : float
+        Half-angle of the cone about the boresight (+X) holding the target origin, radians.
+    max_roll : float
+        Largest |roll| about the line of sight, radians.
+    seed : int or numpy.random.Generator, optional
+        The random source; the same seed gives the same poses.
+
     Returns
     -------
-    R_sensor_target : (n, 3, 3) ndarray
-    t_sensor : (n, 3) ndarray
-        Metres.
+    R_sensor_target, t_sensor : (n, 3, 3) and (n, 3) ndarray
+        The pose (docs/conventions.md): target-to-sensor rotations; sensor-frame vectors to the
+        target origin, metres.
     """
     rng = np.random.default_rng(seed)
     lo, hi = range_m
@@ -194,16 +211,18 @@ def random_poses(
 class SpotFrameSource:
     """A frame source for the flight sensor: targets drawn as Gaussian spots, not rendered.
 
-    Projects every reflector of the ILOAD's SRT and LRT at the pose ``pose(time)`` through
-    the inverse of eqs 3-5 and draws a pixel-integrated Gaussian spot of fixed total for
-    each one inside the frame, plus noise. Laser powers and exposure are ignored: this tests
-    the logic, not the radiometry.
+    Projects every reflector of the ILOAD's SRT and LRT at the truth of the exposure
+    through the inverse of eqs 3-5 and draws a pixel-integrated Gaussian spot of fixed total
+    for each one inside the frame, plus noise. Laser powers and exposure are ignored: this
+    tests the logic, not the radiometry. Called as ``source(request, pose)`` with the
+    sensor's ImagingRequest and ``pose = (R_sensor_target, t_sensor)``, as every frame
+    source is (``avgsim.sim.source``), it returns the pair ``(fg, bg)``, ``(rows, cols)``
+    uint8 frames in DN.
 
     Parameters
     ----------
     iload : Iload
-    pose : callable
-        ``pose(time) -> (R_sensor_target (3, 3), t_sensor (3,))``.
+        Its targets, imager calibration and frame size are drawn.
     sigma_px, total_dn : float
         Spot width (pixels) and integrated signal (DN).
     noise_dn, offset_dn : float
@@ -216,6 +235,7 @@ class SpotFrameSource:
     hidden : callable, optional
         ``hidden(time) -> set`` of (role, index) reflectors not drawn (occlusion).
     seed : int
+        Seed of the frame noise and of ``extras``' random source.
     roi_noise_only : bool
         For requests with ROIs (Track), draw the noise only inside them: the sensor reads
         nothing else, and a frame costs a fraction of a full one (campaigns).
@@ -224,7 +244,6 @@ class SpotFrameSource:
     def __init__(
         self,
         iload,
-        pose,
         *,
         sigma_px=1.2,
         total_dn=1500.0,
@@ -235,7 +254,7 @@ class SpotFrameSource:
         seed=0,
         roi_noise_only=False,
     ):
-        self.iload, self.pose = iload, pose
+        self.iload = iload
         self.sigma_px, self.total_dn = sigma_px, total_dn
         self.noise_dn, self.offset_dn = noise_dn, offset_dn
         self.extras, self.hidden = extras, hidden
@@ -245,9 +264,27 @@ class SpotFrameSource:
         self._draw_key = int(seed) if isinstance(seed, int | np.integer) else 0
 
     def noise_draws(self, box, draws):
-        """``draws`` more noise draws of the window ``box`` (x0, y0, x1, y1, inclusive) of
-        the last pair: the same spots, independent frame noise, as (fg, bg) uint8 stacks
-        (draws, h, w); seeded by the source's seed, the pair's count and the window."""
+        """More noise draws of a window of the last pair: the same spots, independent noise.
+
+        Seeded by the source's seed, the pair's count and the window.
+
+        Parameters
+        ----------
+        box : (x0, y0, x1, y1) int
+            The window, inclusive imager pixel bounds.
+        draws : int
+            Number of draws.
+
+        Returns
+        -------
+        fg, bg : (draws, h, w) uint8 ndarray
+            Foreground and background stacks of the window, DN.
+
+        Raises
+        ------
+        RuntimeError
+            Before the source has made a pair.
+        """
         if self._last is None:
             raise RuntimeError("SpotFrameSource.noise_draws(): no pair has been made yet")
         signal, common, count = self._last
@@ -263,20 +300,47 @@ class SpotFrameSource:
         to_dn = lambda a: np.clip(np.rint(a), 0, 255).astype(np.uint8)  # noqa: E731
         return to_dn(fg), to_dn(bg)
 
-    def reflector_pixels(self, time):
-        """Imager (x, y) of every reflector, ``{"srt": (n, 2), "lrt": (n, 2)}``."""
-        R, t = self.pose(time)
+    def reflector_pixels(self, R_sensor_target, t_sensor):
+        """Imager (x, y) of every reflector at a pose.
+
+        Parameters
+        ----------
+        R_sensor_target : (3, 3) ndarray
+        t_sensor : (3,) ndarray
+            Metres, sensor frame.
+
+        Returns
+        -------
+        dict of str -> (n, 2) ndarray
+            ``{"srt": ..., "lrt": ...}``: imager pixel coordinates (x, y) of each target's n
+            reflectors (inside the frame or not).
+        """
         out = {}
         for role in ("srt", "lrt"):
-            x, y = getattr(self.iload, role).project(R, t, self.iload.imager)
+            target = getattr(self.iload, role)
+            x, y = target.project(R_sensor_target, t_sensor, self.iload.imager)
             out[role] = np.column_stack([x, y])
         return out
 
-    def __call__(self, request):
+    def __call__(self, request, pose):
+        """The frame pair of ``request`` with the reflectors at ``pose``.
+
+        Parameters
+        ----------
+        request : ImagingRequest
+            Its time (s) is passed to ``extras`` and ``hidden``; its ROIs bound the noise
+            with ``roi_noise_only``.
+        pose : tuple of ndarray
+            ``(R_sensor_target (3, 3), t_sensor (3,) m)`` at the exposure.
+
+        Returns
+        -------
+        fg, bg : (rows, cols) uint8 ndarray
+        """
         shape = (self.iload.rows, self.iload.cols)
         xs, ys, totals, fg_only, sigmas = [], [], [], [], []
         hidden = self.hidden(request.time) if self.hidden else set()
-        for role, xy in self.reflector_pixels(request.time).items():
+        for role, xy in self.reflector_pixels(*pose).items():
             for k, (x, y) in enumerate(xy):
                 if (role, k) not in hidden:
                     xs.append(x)

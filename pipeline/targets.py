@@ -36,6 +36,7 @@ class Target:
     Parameters
     ----------
     name : str
+        The target's name (e.g. ``"oe_srt"``).
     p_target : (n, 3) array_like
         Reflector positions in the target frame, metres; n >= 3.
     roles : sequence of str, optional
@@ -46,6 +47,7 @@ class Target:
     reflector_diameter : float
         Corner-cube clear aperture, metres.
     description : str
+        Free text.
     triples : sequence of 3-sequences of int, optional
         Reflector triples the pose is solved with, in order of preference; for four
         reflectors each is checked by the fourth (the smallest Spot Tolerance Angle wins).
@@ -165,13 +167,24 @@ class Target:
         return tuple(out)
 
     def check_of(self, triple):
-        """The reflector that checks a solve with ``triple`` (four reflectors), else None."""
+        """The reflector that checks a solve with ``triple`` (four reflectors), else None.
+
+        Parameters
+        ----------
+        triple : sequence of int
+            Indices of the three reflectors solved with.
+
+        Returns
+        -------
+        int or None
+            Index of the one remaining reflector; None unless exactly one remains.
+        """
         rest = [i for i in range(self.n_reflectors) if i not in triple]
         return rest[0] if len(rest) == 1 else None
 
     @property
     def max_roll_rad(self):
-        """The roll envelope in radians, or None when unrestricted."""
+        """The roll envelope (|roll|, PYR) in radians (float), or None when unrestricted."""
         return None if self.max_roll_deg >= 180.0 else float(np.radians(self.max_roll_deg))
 
     def _max_triangle_height(self):
@@ -201,7 +214,14 @@ class Target:
     __hash__ = None
 
     def to_dict(self):
-        """Plain-data form (as in targets.toml); the corner-cube correction only when set."""
+        """Plain-data form (as in targets.toml); the corner-cube correction only when set.
+
+        Returns
+        -------
+        dict
+            The fields other than ``name``, arrays as lists, in the fields' units (metres,
+            degrees for ``max_roll_deg``).
+        """
         out = {
             "description": self.description,
             "reflector_diameter": float(self.reflector_diameter),
@@ -217,9 +237,22 @@ class Target:
         return out
 
     def apparent_points(self, R_sensor_target, t_sensor):
-        """Where the reflectors return light from at a pose (target frame): their face
-        centres moved by the corner-cube correction (``pose.apparent_points``), or the face
-        centres when it is off."""
+        """Where the reflectors return light from at a pose (target frame).
+
+        Their face centres moved by the corner-cube correction (``pose.apparent_points``),
+        or the face centres when it is off.
+
+        Parameters
+        ----------
+        R_sensor_target, t_sensor : (3, 3) and (3,) array_like
+            The pose (docs/conventions.md): target-to-sensor rotation; sensor-frame vector to the
+            target origin, metres.
+
+        Returns
+        -------
+        p_target : (n, 3) ndarray
+            Apparent reflector positions, target frame, metres.
+        """
         if self.apparent_depth_m == 0:
             return self.p_target
         return apparent_points(
@@ -227,24 +260,66 @@ class Target:
         )
 
     def project(self, R_sensor_target, t_sensor, imager):
-        """Where the reflectors image at a pose: pixel coordinates ``(x, y)``, each
-        ``(..., n)``, for poses ``R_sensor_target (..., 3, 3)``, ``t_sensor (..., 3)`` and
-        the ILOAD's ``imager`` calibration (eqs 22-24, then the inverse of eqs 3-5)."""
+        """Where the reflectors image at a pose (eqs 22-24, then the inverse of eqs 3-5).
+
+        Parameters
+        ----------
+        R_sensor_target, t_sensor : (..., 3, 3) and (..., 3) array_like
+            The pose (docs/conventions.md): target-to-sensor rotations; sensor-frame vectors to the
+            target origin, metres.
+        imager : ImagerCalibration
+            The ILOAD's imager calibration.
+
+        Returns
+        -------
+        x, y : (..., n) ndarray
+            Imager pixel coordinates of the n reflectors' face centres (no corner-cube
+            correction).
+        """
         R = np.asarray(R_sensor_target, np.float64)[..., None, :, :]
         t = np.asarray(t_sensor, np.float64)[..., None, :]
         return azel_to_xy(*predict_azel(R, t, self.p_target), imager)
 
     def image_radius_px(self, fl_px, range_m):
-        """Radius of a reflector's aperture imaged at ``range_m`` by a focal length of
-        ``fl_px`` pixels."""
+        """Radius of a reflector's aperture imaged at a range by a focal length.
+
+        Parameters
+        ----------
+        fl_px : float
+            Focal length, pixels.
+        range_m : float or array_like
+            Range, metres.
+
+        Returns
+        -------
+        float or ndarray
+            Radius, pixels: ``0.5 * fl_px * reflector_diameter / range_m``.
+        """
         return 0.5 * fl_px * self.reflector_diameter / range_m
 
     @property
     def n_reflectors(self):
+        """Number of reflectors n (int), the rows of ``p_target``."""
         return self.p_target.shape[0]
 
     def index(self, name):
-        """Position of the reflector labelled ``name``."""
+        """Position of the reflector labelled ``name``.
+
+        Parameters
+        ----------
+        name : str
+            A label in ``names``.
+
+        Returns
+        -------
+        int
+            Its row in ``p_target``.
+
+        Raises
+        ------
+        KeyError
+            For a label the target does not have.
+        """
         try:
             return self.names.index(name)
         except ValueError:
@@ -253,15 +328,32 @@ class Target:
             ) from None
 
     def poles(self):
-        """Indices of the pole reflectors."""
+        """Indices of the pole reflectors.
+
+        Returns
+        -------
+        tuple of int
+            Rows of ``p_target`` whose role is "pole" (empty without a pole).
+        """
         return tuple(i for i, r in enumerate(self.roles) if r == "pole")
 
     def bales_terms(self):
         """Seed 000's D, L, H for a three-reflector post target.
 
-        Returns ``(D, L, H)``: the distances from the post reflector to the two face
-        reflectors (their mean, and D is only meaningful when they are equal), the distance
-        between the face reflectors, and the post height above their midpoint.
+        Returns
+        -------
+        D : float
+            Distance from the post reflector to the two face reflectors, metres (their
+            mean; D is only meaningful when they are equal).
+        L : float
+            Distance between the face reflectors, metres.
+        H : float
+            Post height above their midpoint, metres.
+
+        Raises
+        ------
+        ValueError
+            Unless the target has three reflectors, exactly one of them a pole.
         """
         (post,) = self.poles()
         a, b = (i for i in range(self.n_reflectors) if i != post)
@@ -276,12 +368,33 @@ def _catalogue():
 
 
 def target_names():
-    """Names of the targets shipped with avgsim."""
+    """Names of the targets shipped with avgsim.
+
+    Returns
+    -------
+    tuple of str
+        The names :func:`load_target` accepts, in the order of data/targets.toml.
+    """
     return tuple(_catalogue())
 
 
 def load_target(name):
     """One of the shipped targets: "dart_lrt", "dart_srt", "oe_srt", "oe_lrt".
+
+    Parameters
+    ----------
+    name : str
+        A name of :func:`target_names`.
+
+    Returns
+    -------
+    Target
+        Its Target Matrix (data/targets.toml), coordinates in metres, target frame.
+
+    Raises
+    ------
+    KeyError
+        For a name that is not shipped.
 
     Examples
     --------

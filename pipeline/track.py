@@ -40,6 +40,7 @@ __all__ = [
     "JUMP_PX",
     "MERGE_SIZE",
     "MERGE_SUM",
+    "TargetSolution",
     "TargetTrack",
     "associate",
     "drop_merged",
@@ -62,7 +63,37 @@ JUMP_MIN_PIXELS = 9
 
 @dataclass
 class TargetTrack:
-    """What Track mode remembers about one target between cycles (per reflector rows)."""
+    """What Track mode remembers about one target between cycles (per reflector rows).
+
+    Rows are the target's reflectors, in its Target Matrix order (n of them).
+
+    Parameters
+    ----------
+    spots_xy : (n, 2) float ndarray
+        Centroid of each reflector's spot when last seen, pixels, imager frame.
+    boxes : (n, 4) int ndarray
+        Their bounding rectangles ``(x_min, y_min, x_max, y_max)``, inclusive pixel indices.
+    azel : (n, 2) float ndarray
+        Az/El of each spot when last seen, rad, sensor frame (for the rate check).
+    sums : (n,) float ndarray
+        Total intensity of each spot when last trusted, DN.
+    sizes : (n,) float ndarray
+        Its pixel count then.
+    range : float
+        Last solved range, m.
+    R : (3, 3) float ndarray
+        Last pose's ``R_sensor_target``.
+    t : (3,) float ndarray
+        And its ``t_sensor``, m, sensor frame.
+    pending : list of ((n, 2) float ndarray or None)
+        Az/El (rad, NaN rows for missing reflectors) of the cycles of the current pair
+        so far; None for a cycle with too few reflectors to solve.
+    good_cycles : int
+        Consecutive 10 Hz cycles with every reflector, no edge spot and no excess rate
+        (Pattern Confidence).
+    seen_last : (n,) bool ndarray or None
+        Each reflector used in the last cycle; None before the first update.
+    """
 
     spots_xy: np.ndarray  # (n, 2) centroid of each reflector's spot when last seen
     boxes: np.ndarray  # (n, 4) their bounding rectangles
@@ -78,7 +109,24 @@ class TargetTrack:
 
     @classmethod
     def from_spots(cls, spots, azel, R, t):
-        """A new track from the identified spots (one per reflector, in order)."""
+        """A new track from the identified spots.
+
+        Parameters
+        ----------
+        spots : (n,) ndarray of SPOT_DTYPE
+            One spot per reflector, in the target's order.
+        azel : (n, 2) float ndarray
+            Their Az/El, rad, sensor frame.
+        R : (3, 3) float ndarray
+            ``R_sensor_target`` of the identification's pose.
+        t : (3,) float ndarray
+            Its ``t_sensor``, m, sensor frame.
+
+        Returns
+        -------
+        TargetTrack
+            With no pending cycles and no good cycles yet.
+        """
         return cls(
             spots_xy=np.column_stack([spots["x_centroid"], spots["y_centroid"]]),
             boxes=np.column_stack([spots["x_min"], spots["y_min"], spots["x_max"], spots["y_max"]]),
@@ -91,10 +139,23 @@ class TargetTrack:
         )
 
     def update(self, spots, assigned, azel):
-        """Take this cycle's spots of the reflectors with ``assigned >= 0``. The others
-        keep their last position, and their photometric baselines follow the siblings'
-        median growth, so a reflector that returns after a gap is compared with what it
-        would be now, not with what it was."""
+        """Take this cycle's spots of the reflectors with ``assigned >= 0``.
+
+        The others keep their last position, and their photometric baselines follow the
+        siblings' median growth, so a reflector that returns after a gap is compared with
+        what it would be now, not with what it was.
+
+        Parameters
+        ----------
+        spots : (m,) ndarray of SPOT_DTYPE
+            This cycle's spots.
+        assigned : (n,) int ndarray
+            Index into ``spots`` of each reflector's spot, -1 where it has none
+            (``associate``, ``drop_merged``).
+        azel : (n, 2) float ndarray
+            Az/El of each reflector's spot this cycle, rad, sensor frame (rows by
+            reflector; rows with ``assigned < 0`` are not read).
+        """
         k = np.flatnonzero(assigned >= 0)
         s = spots[assigned[k]]
         missing = np.flatnonzero(assigned < 0)
@@ -113,8 +174,20 @@ class TargetTrack:
         self.seen_last = assigned >= 0
 
     def move_missing(self, k, x, y, azel):
-        """Reflector ``k`` is missing: look for it where the pose says it is, (x, y)
-        pixels, with its last rectangle's size, and take that Az/El for the rate check."""
+        """Look for missing reflector ``k`` where the pose says it is.
+
+        Its rectangle keeps its last size, centred on ``(x, y)``; ``azel`` becomes its
+        Az/El for the rate check.
+
+        Parameters
+        ----------
+        k : int
+            The reflector's row.
+        x, y : float
+            Where the pose images it, pixels, imager frame.
+        azel : (float, float)
+            Its predicted (azimuth, elevation), rad, sensor frame.
+        """
         half = 0.5 * (self.boxes[k, 2:] - self.boxes[k, :2])
         self.spots_xy[k] = (x, y)
         lo = np.floor(np.array([x, y]) - half).astype(int)
@@ -124,11 +197,28 @@ class TargetTrack:
 
 
 def associate(track, spots, margin_px):
-    """Spot index of each reflector, -1 where none: a spot inside a reflector's last
-    rectangle grown by ``margin_px``, pairs taken nearest first (to the reflector's last
-    position) over all reflectors, each spot and reflector once. Nearest-first over the
-    whole target, not reflector by reflector: a hidden reflector must not take its
-    neighbour's spot when the neighbour's is nearer its own reflector. (n,) int."""
+    """The spot of each reflector of a track, by nearest position inside its ROI.
+
+    A spot qualifies for a reflector inside the reflector's last rectangle grown by
+    ``margin_px``; pairs are taken nearest first (to the reflector's last position) over
+    all reflectors, each spot and reflector once. Nearest-first over the whole target, not
+    reflector by reflector: a hidden reflector must not take its neighbour's spot when the
+    neighbour's is nearer its own reflector.
+
+    Parameters
+    ----------
+    track : TargetTrack
+        The target's last positions and rectangles (n reflectors).
+    spots : (m,) ndarray of SPOT_DTYPE
+        This cycle's spots.
+    margin_px : float
+        The ROI margin, pixels.
+
+    Returns
+    -------
+    (n,) int ndarray
+        Index into ``spots`` of each reflector's spot, -1 where none.
+    """
     n = len(track.spots_xy)
     assigned = np.full(n, -1)
     if spots.size == 0:
@@ -151,8 +241,25 @@ def associate(track, spots, margin_px):
 
 
 def drop_merged(track, spots, assigned):
-    """``assigned`` with the one reflector whose spot is a merge (see the module docstring)
-    set to -1. Needs three or more assigned reflectors to compare with."""
+    """Drop the one reflector whose spot is a merge or a jump (see the module docstring).
+
+    Needs three or more assigned reflectors to compare with.
+
+    Parameters
+    ----------
+    track : TargetTrack
+        The target's baselines (``sums``, ``sizes``) and last positions.
+    spots : (m,) ndarray of SPOT_DTYPE
+        This cycle's spots.
+    assigned : (n,) int ndarray
+        Each reflector's spot index, -1 where none (``associate``).
+
+    Returns
+    -------
+    (n,) int ndarray
+        ``assigned`` with that reflector set to -1 (a copy; ``assigned`` itself when
+        fewer than three are assigned).
+    """
     k = np.flatnonzero(assigned >= 0)
     if k.size < 3:
         return assigned
@@ -201,12 +308,58 @@ def _similarity_residual(a, b, a_k, b_k):
 
 
 def pair_average(pair):
-    """Average of a pair of (n, 2) Az/El arrays, reflector by reflector, NaN rows (missing
-    reflectors) taken from the other cycle; NaN where missing in both."""
+    """Average of a pair of cycles' Az/El, reflector by reflector.
+
+    Parameters
+    ----------
+    pair : sequence of two (n, 2) float array_like
+        Each cycle's Az/El of the reflectors, rad, sensor frame; NaN rows for missing
+        reflectors.
+
+    Returns
+    -------
+    (n, 2) float ndarray
+        The mean, rad; a row missing in one cycle taken from the other; NaN where missing
+        in both.
+    """
     a, b = np.asarray(pair[0], float), np.asarray(pair[1], float)
     out = 0.5 * (a + b)
     out = np.where(np.isnan(a), b, out)
     return np.where(np.isnan(b), a, out)
+
+
+@dataclass(frozen=True)
+class TargetSolution:
+    """The pose of a tracked target (``solve_target``).
+
+    Parameters
+    ----------
+    R_sensor_target, t_sensor : (3, 3) and (3,) ndarray
+        The pose (docs/conventions.md): attitude, target frame to sensor frame
+        (docs/conventions.md); target origin, metres, sensor frame.
+    quaternion : (4,) ndarray
+        ``(q1, q2, q3, q4)`` of eq 21 (``pipeline.attitude``).
+    tolerance_angle : float
+        The check reflector's Spot Tolerance Angle, rad; NaN when solved without one.
+    n_spots : int
+        Reflectors used.
+    missing : (int, float, float, (float, float)) or None
+        For a target solved without one of its reflectors: that reflector's index, where
+        the pose images it (x, y pixels) and its (azimuth, elevation), rad: where Track
+        looks for it next (``TargetTrack.move_missing``).
+    """
+
+    R_sensor_target: np.ndarray
+    t_sensor: np.ndarray
+    quaternion: np.ndarray
+    tolerance_angle: float
+    n_spots: int
+    missing: tuple | None = None
+
+    @property
+    def range(self):
+        """``|t_sensor|``, m."""
+        return float(np.linalg.norm(self.t_sensor))
 
 
 def _pose(sol, tolerance=float("nan")):
@@ -215,14 +368,33 @@ def _pose(sol, tolerance=float("nan")):
 
 
 def solve_target(il, role, ae, range_estimate, track=None):
-    """Pose of a tracked target (``role`` of the ILOAD ``il``) from its identified spots:
-    Az/El (n, 2) averaged over a pair, a NaN row where a reflector is missing. The target's
-    triples with their check reflectors; three of four by continuity with ``track``; a
-    three-reflector target by continuity (an off-axis point where the last pose put it).
-    With the target's corner-cube correction (``Target.apparent_depth_m``), the pose is
-    solved again from the apparent points of the last pose, three passes (pose -> incidence
-    -> apparent points -> pose). The range gate and the roll envelope apply. Returns (R, t,
-    q, tolerance angle, spots used) or None."""
+    """Pose of a tracked target from its identified spots.
+
+    The target's triples with their check reflectors; three of four by continuity with
+    ``track``; a three-reflector target by continuity (an off-axis point where the last
+    pose put it). With the target's corner-cube correction (``Target.apparent_depth_m``),
+    the pose is solved again from the apparent points of the last pose, three passes (pose
+    -> incidence -> apparent points -> pose). The range gate and the roll envelope apply.
+
+    Parameters
+    ----------
+    il : Iload
+        The ILOAD: the target's Target Matrix, imager calibration and gates.
+    role : str
+        ``"srt"`` or ``"lrt"``.
+    ae : (n, 2) ndarray
+        Az/El of each reflector's spot, rad, averaged over a pair; a NaN row where a
+        reflector is missing.
+    range_estimate : float
+        The range the gate applies about, m.
+    track : TargetTrack, optional
+        The target's last pose, for the solutions by continuity (read, not changed).
+
+    Returns
+    -------
+    TargetSolution or None
+        None when no pose passes.
+    """
     target = getattr(il, role)
     p = target.p_target
     present = ~np.isnan(ae).any(axis=-1)
@@ -309,22 +481,42 @@ def solve_target(il, role, ae, range_estimate, track=None):
     roll_limit = target.max_roll_rad
     if roll_limit is not None and abs(euler_pyr_from_matrix(R_sensor_target)[2]) > roll_limit:
         return None  # outside the target's roll envelope its pattern is not unique
+    missing = None
     if track is not None and not present.all():
-        # look for the missing reflector where this pose says it is
+        # where to look for the missing reflector: where this pose says it is
         (miss,) = np.flatnonzero(~present)
         az, el = predict_azel(
             R_sensor_target, t_sensor, target.apparent_points(R_sensor_target, t_sensor)[miss]
         )
         x, y = azel_to_xy(az, el, il.imager)
-        track.move_missing(miss, float(x), float(y), (float(az), float(el)))
-    return R_sensor_target, t_sensor, q, tol, int(present.sum())
+        missing = (int(miss), float(x), float(y), (float(az), float(el)))
+    return TargetSolution(R_sensor_target, t_sensor, q, tol, int(present.sum()), missing)
 
 
 def predicted_boxes(track, il, roles, half_px=3):
-    """Where the targets ``roles`` of the ILOAD ``il`` must appear if ``track``'s pose is
-    right (the SRT and LRT Target Matrices share the target frame): a box of
-    ``half_px`` around each reflector's predicted pixel, ``{role: (n, 4) int}``, for the
-    targets whose every reflector falls inside the frame."""
+    """Where other targets must appear if a track's pose is right.
+
+    The SRT and LRT Target Matrices share the target frame, so one tracked target's pose
+    predicts the other's spots.
+
+    Parameters
+    ----------
+    track : TargetTrack
+        The tracked target (its pose ``R``, ``t``).
+    il : Iload
+        The ILOAD: the targets' Target Matrices and the imager calibration.
+    roles : iterable of str
+        The targets to predict, ``"srt"`` and/or ``"lrt"``.
+    half_px : int
+        Half-size of each box, pixels.
+
+    Returns
+    -------
+    dict of str to (n, 4) int ndarray
+        ``{role: boxes}``, a box ``(x_min, y_min, x_max, y_max)`` (inclusive pixel
+        indices) around each reflector's predicted pixel, for the targets whose every
+        reflector falls inside the frame.
+    """
     out = {}
     for role in roles:
         x, y = getattr(il, role).project(track.R, track.t, il.imager)

@@ -20,7 +20,22 @@ CENTROID_FLOOR = 0.02
 
 
 class SpotRender(NamedTuple):
-    """One box of ``render_spots``."""
+    """One box of ``render_spots``.
+
+    Parameters
+    ----------
+    image : (h, w) ndarray
+        Mean radiance over the batches, W m^-2 sr^-1, indexed ``[y - y_min, x - x_min]``.
+    total : float
+        Sum of ``image`` over the box, W m^-2 sr^-1.
+    rel_se : float
+        Relative standard error of ``total`` (batch-to-batch spread); inf when unknown.
+    spp : int
+        Rays per pixel spent.
+    centroid_se : (float, float)
+        Standard error (x, y) of the radiance-weighted centroid of the box's pixels above
+        ``CENTROID_FLOOR`` of its peak, pixels (batch-to-batch spread); NaN with one batch.
+    """
 
     image: np.ndarray  # (h, w) mean radiance over the batches, W m^-2 sr^-1
     total: float  # sum of image over the box
@@ -32,8 +47,21 @@ class SpotRender(NamedTuple):
 
 
 def render_spot(scene, camera, box, **kwargs):
-    """Render the pixels of ``box`` until the spot total's standard error is below
-    ``rel_error`` of the total: ``render_spots`` for one box.
+    """Render the pixels of ``box`` until the spot total's standard error is small.
+
+    ``render_spots`` for one box: until the standard error is below ``rel_error`` of the
+    total.
+
+    Parameters
+    ----------
+    scene : mitsuba.Scene
+        With its integrator, as for ``render_spots``.
+    camera : avgsim.optics.camera.CameraModel
+    box : (x_min, y_min, x_max, y_max)
+        Pixel indices, inclusive (docs/conventions.md).
+    **kwargs
+        The keywords of ``render_spots`` (``R_world_sensor`` and ``t_world_sensor`` are
+        required).
 
     Returns
     -------
@@ -60,14 +88,23 @@ def render_spots(
     pupil_groups=2,
     batches=None,
 ):
-    """Render the pixels of every box, in shared batches, until each box's spot total has a
-    standard error below ``max(rel_error * total, abs_error)``; a box that has converged
-    leaves the batches. Batches come ``min_batches`` to a launch.
+    """Render the pixels of every box, in shared batches, until each spot total is known.
+
+    Batches continue until each box's spot total has a standard error below
+    ``max(rel_error * total, abs_error)``; a box that has converged leaves the batches.
+    Batches come ``min_batches`` to a launch.
 
     Parameters
     ----------
+    scene : mitsuba.Scene
+        The scene, with its integrator.
+    camera : avgsim.optics.camera.CameraModel
+        The camera the rays are made with.
     boxes : list of (x_min, y_min, x_max, y_max)
-        Pixels around the reflectors' projections (inclusive).
+        Pixels around the reflectors' projections (inclusive pixel indices,
+        docs/conventions.md).
+    R_world_sensor, t_world_sensor : (3, 3), (3,) array_like
+        The sensor's pose in the scene: p_world = R p_sensor + t (t in metres).
     rel_error : float
         Target standard error of each spot total, relative.
     abs_error : float or (n,) array
@@ -77,20 +114,24 @@ def render_spots(
         Rays per pixel per batch (a perfect square stratifies them).
     min_batches, max_batches : int
         At least / at most this many batches per box (independent seeds).
+    seed : int
+        Seed of the batches (each launch derives its own); the same seed gives the same
+        camera rays.
+    pupil_groups : int or None
+        Coherent pupil sampling (``render_pixels``): each batch's rays share this many
+        pupil points per box, in antithetic pairs; a spot's total then carries only the
+        pixel-stratification noise. None: independent pupil samples.
     batches : list of int, optional
         Exactly this many batches per box, whatever their noise (``rel_error`` and
         ``abs_error`` are then not used): another band rendered with the same batches and
         seed draws the same camera rays and choices, so that what both bands see alike
         (a window's own glint) cancels in their difference instead of leaving render
         noise (``render_layers`` does this for the bands after the first).
-    pupil_groups : int or None
-        Coherent pupil sampling (``render_pixels``): each batch's rays share this many
-        pupil points per box, in antithetic pairs; a spot's total then carries only the
-        pixel-stratification noise. None: independent pupil samples.
 
     Returns
     -------
-    list of SpotRender, one per box, as ``render_spot``.
+    list of SpotRender
+        One per box, in the order of ``boxes``, as ``render_spot``.
     """
     boxes = [tuple(int(v) for v in b) for b in boxes]
     floor = np.broadcast_to(np.asarray(abs_error, float), (len(boxes),))

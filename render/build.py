@@ -13,7 +13,18 @@ __all__ = ["merge_by_surface", "mesh_from_spec", "scene_from_specs"]
 
 
 def mesh_from_spec(spec):
-    """A Mitsuba triangle mesh (with its BSDF) from a :class:`avgsim.scenes.MeshSpec`."""
+    """A Mitsuba triangle mesh (with its BSDF) from a :class:`avgsim.scenes.MeshSpec`.
+
+    Parameters
+    ----------
+    spec : avgsim.scenes.MeshSpec
+        Vertices (metres, world frame), faces, BSDF, optional emitter and vertex normals.
+
+    Returns
+    -------
+    mitsuba.Mesh
+        The mesh, vertices in float32, with its BSDF and emitter loaded.
+    """
     mi = _mi()
     import drjit as dr
 
@@ -49,6 +60,17 @@ def merge_by_surface(specs):
     of shapes and BSDF instances, which Dr.Jit traces one by one on every launch: the two
     OE-like targets are 42 meshes of 4 surfaces (launch tracing 120 -> 40 ms).
     Emitting meshes and analytic shapes (dicts) are kept as they are, in order.
+
+    Parameters
+    ----------
+    specs : iterable of MeshSpec or dict
+        Mesh specifications and analytic Mitsuba shape descriptions.
+
+    Returns
+    -------
+    list of MeshSpec or dict
+        The emitting meshes and shape dicts first, in their order, then one mesh per BSDF
+        (a merged one named ``"<first name>_and_<n>_more"``).
     """
 
     groups, out = {}, []
@@ -91,14 +113,29 @@ def _aim_at_the_laser(specs):
 
 
 def scene_from_specs(specs, *, emitters=None, integrator=None, merge=True):
-    """A Mitsuba scene of mesh specifications (or plain shape dicts), optional emitter
-    dicts and an integrator. Meshes of one surface are merged (``merge_by_surface``)
-    unless ``merge`` is False.
+    """A Mitsuba scene of mesh specifications (or plain shape dicts), emitters, integrator.
 
-    The default integrator is a path tracer deep enough for three reflections plus a
-    window and two glass interfaces (max_depth 12). Reflector windows that were not aimed
-    at a source (``render.aim_lobes``) are aimed at the one emitting mesh of ``specs`` if
-    there is exactly one (the laser), for their near-field lobe (docs/render.md).
+    Reflector windows that were not aimed at a source (``render.aim_lobes``) are aimed at
+    the one emitting mesh of ``specs`` if there is exactly one (the laser), for their
+    near-field lobe (docs/render.md).
+
+    Parameters
+    ----------
+    specs : iterable of MeshSpec or dict
+        Meshes (world frame, metres) and analytic Mitsuba shape descriptions (such as the
+        Earth's sphere).
+    emitters : dict of str -> dict, optional
+        Further Mitsuba emitter descriptions by name (such as the sun's).
+    integrator : dict, optional
+        Mitsuba integrator description. The default is a path tracer deep enough for
+        three reflections plus a window and two glass interfaces (max_depth 12).
+    merge : bool
+        Merge the meshes of one surface (``merge_by_surface``).
+
+    Returns
+    -------
+    mitsuba.Scene
+        The loaded scene, in the variant ``use_variant`` selected.
     """
     mi = _mi()
     register_plugins()

@@ -83,6 +83,23 @@ def write_layers(path, layers, *, metadata=None):
 
     The file is written next to its destination and renamed into place, so an interrupted
     write never leaves a truncated file under the final name.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file to write.
+    layers : dict of str -> (height, width) array_like
+        Radiance per layer, W m^-2 sr^-1 (finite, >= 0, all of one shape), named
+        ``"<source>.<band nm>"`` (``"laser.850"``); stored as float32 channels.
+    metadata : dict, optional
+        Header attributes (``render_metadata``): strings, numbers (integers within 32
+        bits) or arrays (stored as JSON text, read back as float64 arrays); not the keys
+        OpenEXR reserves.
+
+    Raises
+    ------
+    LayerFileError
+        For layers or metadata that cannot be written as described.
     """
     layers = _check_layers("write_layers", layers)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
@@ -106,7 +123,26 @@ def write_layers(path, layers, *, metadata=None):
 
 
 def read_layers(path):
-    """Read layers written by :func:`write_layers`; returns (layers, metadata)."""
+    """Read layers written by :func:`write_layers`; returns (layers, metadata).
+
+    Parameters
+    ----------
+    path : str or path-like
+        An OpenEXR file of radiance layers.
+
+    Returns
+    -------
+    layers : dict of str -> (height, width) float32 ndarray
+        Radiance per layer, W m^-2 sr^-1, indexed ``[y, x]``.
+    metadata : dict
+        The header attributes other than OpenEXR's own; arrays as float64 ndarrays.
+
+    Raises
+    ------
+    LayerFileError
+        For a missing, foreign, damaged or truncated file, or channels that are not
+        radiance layers (the module docstring).
+    """
     path = Path(path)
     if not path.is_file():
         raise LayerFileError(f"read_layers(): {path} does not exist")
@@ -137,7 +173,26 @@ def read_layers(path):
 
 
 def camera_from_metadata(metadata, where="camera_from_metadata()"):
-    """The CameraModel a layer file was rendered with, from its header (``render_metadata``)."""
+    """The CameraModel a layer file was rendered with, from its header (``render_metadata``).
+
+    Parameters
+    ----------
+    metadata : dict
+        The header, as ``read_layers`` returns it.
+    where : str
+        What the error messages name as the caller.
+
+    Returns
+    -------
+    CameraModel
+        Pixel pitch, focus distance and transmittance default to the class's where an
+        older header lacks them.
+
+    Raises
+    ------
+    LayerFileError
+        For a header without the camera's attributes.
+    """
 
     need = ("lensmodel", "intrinsics", "imagersize", "R_camera_sensor", "f_number")
     missing = [k for k in need if k not in metadata]
@@ -170,10 +225,30 @@ def camera_from_metadata(metadata, where="camera_from_metadata()"):
 
 
 def render_metadata(*, camera, R_world_sensor, t_world_sensor, spp, seed, variant=None):
-    """The header attributes that make a layer file reproducible: the sensor pose, the
-    camera model (lens model, intrinsics, imager size, pupil, focus, axes, transmittance
-    per band), the sampling
-    and the software versions."""
+    """The header attributes that make a layer file reproducible.
+
+    The sensor pose, the camera model (lens model, intrinsics, imager size, pupil, focus,
+    axes, transmittance per band), the sampling and the software versions.
+
+    Parameters
+    ----------
+    camera : CameraModel
+        The camera the layers were rendered with.
+    R_world_sensor, t_world_sensor : (3, 3), (3,) array_like
+        The sensor's pose in the scene: p_world = R p_sensor + t (t in metres).
+    spp : int
+        Rays per pixel, 1 to ``INT32_MAX``.
+    seed : int
+        Render seed, 0 to ``INT32_MAX`` (the header holds 32-bit integers).
+    variant : str or None
+        The Mitsuba variant (``use_variant``); None: ``"unknown"``.
+
+    Returns
+    -------
+    dict
+        Attribute name -> string, number or float64 ndarray (matrices flattened row by
+        row), for ``write_layers``'s ``metadata``.
+    """
 
     # the header holds 32-bit integers: a larger value would wrap, and the file would name
     # another seed than the one it was rendered with

@@ -7,17 +7,12 @@ rendering again (docs/render.md).
 
 import numpy as np
 
+from avgsim.optics.camera import FILTER_BANDWIDTH_NM
 from avgsim.render.adaptive import render_spots
 from avgsim.render.build import scene_from_specs
 from avgsim.render.retrolobe import aim_scene
 from avgsim.render.trace import _mi, render_image
-from avgsim.scenes.cornercube import (
-    LASER_DIVERGENCE_RAD,
-    LASER_OFFSET_M,
-    LASER_RADIUS_M,
-    disc_emitter,
-    laser_radiance,
-)
+from avgsim.scenes.cornercube import Laser, disc_emitter, laser_radiance
 from avgsim.scenes.spacecraft import sun_emitter
 
 __all__ = ["SPOT_BATCH_SPP", "SPOT_REL_ERROR", "SPP", "LayerScenes", "render_layers"]
@@ -37,11 +32,9 @@ def render_layers(
     R_world_sensor,
     t_world_sensor,
     bands=(850.0, 808.0),
-    laser_offset=LASER_OFFSET_M,
-    laser_radius=LASER_RADIUS_M,
-    laser_divergence=LASER_DIVERGENCE_RAD,
+    lasers=None,
     sun_direction=None,
-    sun_bandwidth_nm=10.0,
+    sun_bandwidth_nm=FILTER_BANDWIDTH_NM,
     spp=SPP,
     seed=0,
     rois=None,
@@ -59,23 +52,39 @@ def render_layers(
     geometry : callable
         ``geometry(band_nm) -> list of MeshSpec`` (targets and spacecraft at that band).
     camera : CameraModel
-    R_world_sensor, t_world_sensor
-        The sensor's pose in the world (the world is centred on the target).
-    laser_offset : (3,)
-        Laser position in the sensor frame, metres (beside the lens); it points along the
-        boresight with a half-angle ``laser_divergence`` and radiates 1 W.
-        ``laser_offset``, ``laser_radius`` and ``laser_divergence`` may each be a dict
-        ``{band: value}``: one laser per band (SensorDescription.laser_settings).
-    sun_direction : (3,), optional
+        The camera the rays are made with (imager size, lens model, pupil, focus).
+    R_world_sensor, t_world_sensor : (3, 3), (3,) array_like
+        The sensor's pose in the world (the world is centred on the target):
+        p_world = R p_sensor + t, t in metres.
+    bands : sequence of float
+        Band wavelengths, nanometres; the layer names carry them as ``f"{band:g}"``.
+    lasers : Laser or dict of float -> Laser, optional
+        The illuminator (``scenes.Laser``: its disc beside the lens, its divergence), one
+        for every band or one per band (``{band: Laser}``, as ``SensorDescription.lasers``);
+        each is drawn at 1 W. Default ``Laser()``.
+    sun_direction : (3,) array_like, optional
         Direction the sunlight travels, world frame; None renders no sun layers.
     sun_bandwidth_nm : float
         The sensor's optical bandwidth per band, which sets how much sunlight it admits.
+    spp : int
+        Rays per pixel away from the spots.
+    seed : int
+        Render seed; the same seed gives the same layers.
+    rois : sequence of (x_min, y_min, x_max, y_max), optional
+        Only the pixels of these rectangles (inclusive) are traced (``render_image``); the
+        others are 0. None: every pixel.
+    max_depth : int
+        Longest path of the path tracer, in interactions.
     spots : list of (x_min, y_min, x_max, y_max), optional
         Pixel boxes around the reflectors' projections. In the laser layers they are
         rendered adaptively (``render_spots``, in shared batches) until each spot total's
         standard error is below ``spot_rel_error``, ``spot_batch_spp`` rays per pixel per
         batch (the bands after the first with the first band's batches and seeds: common
         random numbers); elsewhere ``spp`` rays per pixel are used.
+    spot_rel_error : float
+        Relative standard error of each spot total at which its adaptive sampling stops.
+    spot_batch_spp : int
+        Rays per pixel in each adaptive batch over a spot.
     spot_noise : dict, optional
         Filled with the render noise of the spots: ``{"laser.<band>": [(box,
         (se_x, se_y)), ...]}``, the standard error of each box's centroid in pixels
@@ -87,7 +96,9 @@ def render_layers(
 
     Returns
     -------
-    dict of str -> (height, width) float32 radiance, W m^-2 sr^-1
+    layers : dict of str -> (height, width) float32 ndarray
+        Radiance, W m^-2 sr^-1, indexed ``[y, x]``: ``"laser.<band>"`` at 1 W of laser
+        power and, with a sun, ``"sun.<band>"``.
     """
     R = np.asarray(R_world_sensor, float)
     t = np.asarray(t_world_sensor, float)
@@ -95,9 +106,7 @@ def render_layers(
     if scenes is None:
         scenes = LayerScenes(
             geometry,
-            laser_offset=laser_offset,
-            laser_radius=laser_radius,
-            laser_divergence=laser_divergence,
+            lasers=lasers,
             sun_direction=sun_direction,
             sun_bandwidth_nm=sun_bandwidth_nm,
             max_depth=max_depth,
@@ -150,46 +159,84 @@ class LayerScenes:
     opaque), so a new pose neither builds nor compiles anything (docs/render.md).
 
     ``geometry`` must not change while the scenes are in use (a new geometry, a new
-    LayerScenes). Parameters as ``render_layers``.
+    LayerScenes).
+
+    Parameters
+    ----------
+    geometry : callable
+        ``geometry(band_nm) -> list of MeshSpec`` (targets and spacecraft at that band).
+    lasers : Laser or dict of float -> Laser, optional
+        As for ``render_layers``.
+    sun_direction : (3,) array_like, optional
+        Direction the sunlight travels, world frame; None: no sun scenes.
+    sun_bandwidth_nm : float
+        The sensor's optical bandwidth per band, nanometres.
+    max_depth : int
+        Longest path of the path tracer, in interactions.
     """
 
     def __init__(
         self,
         geometry,
         *,
-        laser_offset=LASER_OFFSET_M,
-        laser_radius=LASER_RADIUS_M,
-        laser_divergence=LASER_DIVERGENCE_RAD,
+        lasers=None,
         sun_direction=None,
-        sun_bandwidth_nm=10.0,
+        sun_bandwidth_nm=FILTER_BANDWIDTH_NM,
         max_depth=8,
     ):
         self.geometry = geometry
-        self.lasers = (laser_offset, laser_radius, laser_divergence)
+        self.lasers = Laser() if lasers is None else lasers
         self.sun_direction = None if sun_direction is None else np.asarray(sun_direction, float)
         self.sun_bandwidth_nm = float(sun_bandwidth_nm)
         self.integrator = {"type": "path", "max_depth": int(max_depth)}
         self._specs, self._laser, self._sun = {}, {}, {}
 
     def _laser_spec(self, band, R, t):
-        # one laser per band (a dict of band -> value), or one for both
-        offset, radius, divergence = (v[band] if isinstance(v, dict) else v for v in self.lasers)
+        # one laser per band (a dict of band -> Laser), or one for both
+        laser = self.lasers[band] if isinstance(self.lasers, dict) else self.lasers
         return disc_emitter(
             "laser",
-            t + R @ np.asarray(offset, float),
+            t + R @ np.asarray(laser.offset_m, float),
             R @ [1.0, 0.0, 0.0],
-            radius,
-            laser_radiance(1.0, radius, divergence),
+            laser.radius_m,
+            laser_radiance(1.0, laser.radius_m, laser.divergence_rad),
         )
 
     def specs(self, band):
-        """The geometry's mesh specifications at ``band`` (computed once)."""
+        """The geometry's mesh specifications at ``band`` (computed once).
+
+        Parameters
+        ----------
+        band : float
+            Nanometres.
+
+        Returns
+        -------
+        list of MeshSpec or dict
+            What ``geometry(band)`` gives, world frame.
+        """
         if band not in self._specs:
             self._specs[band] = list(self.geometry(band))
         return self._specs[band]
 
     def laser(self, band, R_world_sensor, t_world_sensor):
-        """The scene of ``band`` lit by the laser of a sensor at this pose (world frame)."""
+        """The scene of ``band`` lit by the laser of a sensor at this pose (world frame).
+
+        Built on the first call for a band; later calls move its laser disc and re-aim its
+        reflector windows, and return the same scene object.
+
+        Parameters
+        ----------
+        band : float
+            Band wavelength, nanometres.
+        R_world_sensor, t_world_sensor : (3, 3), (3,) array_like
+            The sensor's pose in the world: p_world = R p_sensor + t (t in metres).
+
+        Returns
+        -------
+        mitsuba.Scene
+            The geometry and the laser's disc, radiating 1 W.
+        """
         import drjit as dr
 
         R = np.asarray(R_world_sensor, float)
@@ -212,7 +259,18 @@ class LayerScenes:
         return scene
 
     def sun(self, band):
-        """The scene of ``band`` lit by the sun (None without a sun direction)."""
+        """The scene of ``band`` lit by the sun (None without a sun direction).
+
+        Parameters
+        ----------
+        band : float
+            The band the sunlight is admitted in, nm.
+
+        Returns
+        -------
+        mitsuba.Scene or None
+            The geometry and the sun's directional emitter, built once per band.
+        """
         if self.sun_direction is None:
             return None
         if band not in self._sun:

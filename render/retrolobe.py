@@ -228,9 +228,23 @@ def register():
 
 
 def aim_scene(scene, source_world):
-    """Aim every reflector window of a built ``scene`` that was aimed at a source (its
-    specification had ``source_x/y/z``: ``aim_lobes``) at the source moved to
-    ``source_world``; return how many windows were aimed. The scene's kernels are reused."""
+    """Aim the reflector windows of a built ``scene`` at a source that has moved.
+
+    Every window that was aimed at a source (its specification had ``source_x/y/z``:
+    ``aim_lobes``) is aimed at ``source_world``. The scene's kernels are reused.
+
+    Parameters
+    ----------
+    scene : mitsuba.Scene
+        A scene built with ``avgsim_retrolobe`` windows.
+    source_world : (3,) array_like
+        The source's new position (the laser's centre), world frame, metres.
+
+    Returns
+    -------
+    int
+        How many windows were aimed.
+    """
     count = 0
     for shape in scene.shapes():
         bsdf = shape.bsdf()
@@ -241,10 +255,25 @@ def aim_scene(scene, source_world):
 
 
 def aim_lobes(specs, source_world):
-    """The mesh specifications with every reflector window's lobe aimed at a source at
-    ``source_world`` (the laser's centre, world frame, metres): copies of the windows'
-    specifications get its position, for the near-field scale ``k + 2 / D``. Other
-    specifications are returned as they are. ``None``: a source at infinity (the sun)."""
+    """The mesh specifications with every reflector window's lobe aimed at a source.
+
+    Copies of the windows' specifications get the source's position, for the near-field
+    scale ``k + 2 / D``. Other specifications are returned as they are.
+
+    Parameters
+    ----------
+    specs : iterable of MeshSpec or dict
+        Mesh specifications (and analytic shape dicts, passed through).
+    source_world : (3,) array_like or None
+        The source's position (the laser's centre), world frame, metres. None: a source
+        at infinity (the sun).
+
+    Returns
+    -------
+    list of MeshSpec or dict
+        The specifications in their order; the windows (``avgsim_retrolobe`` BSDFs) as
+        aimed copies.
+    """
 
     if source_world is None:
         return list(specs)

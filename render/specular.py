@@ -20,10 +20,14 @@ def trace_specular(scene, origins, directions, *, max_bounces=10, seed=0):
     Parameters
     ----------
     scene : mitsuba.Scene
+        The scene whose BSDFs the rays interact with.
     origins, directions : (n, 3) array_like
         World frame, metres; unit directions.
     max_bounces : int
+        Surface interactions at most per ray; a ray still inside after them counts as
+        absorbed.
     seed : int
+        Sampler seed (for the Fresnel choices at dielectric interfaces).
 
     Returns
     -------

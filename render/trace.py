@@ -19,8 +19,21 @@ _VARIANT = None
 
 
 def use_variant(prefer_gpu=True):
-    """Select and return the Mitsuba variant: ``cuda_ad_mono`` if a GPU works, else
-    ``llvm_ad_mono`` (after locating LLVM >= 16 for Dr.Jit's CPU backend)."""
+    """Select and return the Mitsuba variant.
+
+    ``cuda_ad_mono`` if a GPU works, else ``llvm_ad_mono`` (after locating LLVM >= 16 for
+    Dr.Jit's CPU backend). The first call decides: later calls return its choice.
+
+    Parameters
+    ----------
+    prefer_gpu : bool
+        Try ``cuda_ad_mono`` first; False goes straight to ``llvm_ad_mono``.
+
+    Returns
+    -------
+    str
+        The variant set, ``"cuda_ad_mono"`` or ``"llvm_ad_mono"``.
+    """
     global _VARIANT
     if _VARIANT is not None:
         return _VARIANT
@@ -54,6 +67,7 @@ def trace_rays(scene, origins, directions, *, seed=0):
     Parameters
     ----------
     scene : mitsuba.Scene
+        The scene, with its integrator.
     origins, directions : (n, 3) array_like
         World-frame ray origins (metres) and unit directions.
     seed : int
@@ -62,6 +76,7 @@ def trace_rays(scene, origins, directions, *, seed=0):
     Returns
     -------
     radiance : (n,) float64 ndarray
+        Radiance along each ray, W m^-2 sr^-1.
     """
     mi = _mi()
     o = np.ascontiguousarray(origins, np.float32)
@@ -128,7 +143,9 @@ def render_pixels(
     Parameters
     ----------
     scene : mitsuba.Scene
+        The scene, with its integrator.
     camera : avgsim.optics.camera.CameraModel
+        Lens model, pupil and focus the rays are made with.
     pixels : (k, 2) int array_like, or (a list of) tuples (x0, y0, width, height)
         Pixel (x, y) indices (docs/conventions.md: pixel (0, 0) is centred at (0, 0)), or
         rectangles of them, each in raster order (cheaper: no index lookups).
@@ -145,10 +162,15 @@ def render_pixels(
         stratified in the pixel. A small reflector's defocused image then only moves with
         the pupil point, and its total over the block keeps the pixel stratification's
         low noise (docs/render.md). None: an independent pupil sample per ray.
+    pupil_period : int, optional
+        Pixels per block sharing pupil points with ``pupil_groups``, counted in the order
+        the pixels are given; None: one block of all the pixels of a launch.
 
     Returns
     -------
     radiance : (k,) float64 ndarray, W m^-2 sr^-1
+        Mean radiance of each pixel, in the order given (rectangles: one after another,
+        each in raster order).
     """
     kw = dict(
         R_world_sensor=R_world_sensor,
@@ -202,19 +224,9 @@ def _pupil_points(count, groups, seed):
     return p.reshape(-1, 2)
 
 
-def _render_wavefront(
-    scene,
-    camera,
-    pixels,
-    *,
-    R_world_sensor,
-    t_world_sensor,
-    spp=16,
-    seed=0,
-    pupil_groups=None,
-    pupil_period=None,
-):
-    """One Mitsuba launch of render_pixels (its parameters).
+def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp, seed,
+                      pupil_groups, pupil_period):  # fmt: skip
+    """One Mitsuba launch of render_pixels (its parameters, all given).
 
     The rays are made on Dr.Jit's side, in the same wavefront Mitsuba traces: per sample a
     position inside the pixel and on the pupil, the chief ray by bilinear interpolation of
@@ -348,9 +360,29 @@ def _render_wavefront(
 def render_image(scene, camera, *, R_world_sensor, t_world_sensor, spp=16, seed=0, rois=None):
     """A radiance image (height, width) float32; only pixels inside ``rois`` are traced.
 
-    ``rois``: rectangles (x_min, y_min, x_max, y_max), inclusive; None renders every pixel.
-    Pixels outside are 0. Generating rays only for the ROI pixels avoids re-compiling
-    Mitsuba's kernels for new film crops.
+    Generating rays only for the ROI pixels avoids re-compiling Mitsuba's kernels for new
+    film crops.
+
+    Parameters
+    ----------
+    scene : mitsuba.Scene
+        The scene, with its integrator.
+    camera : avgsim.optics.camera.CameraModel
+        Lens model, imager size, pupil and focus.
+    R_world_sensor, t_world_sensor : (3, 3), (3,) array_like
+        The sensor's pose in the scene: p_world = R p_sensor + t (t in metres).
+    spp : int
+        Rays per pixel.
+    seed : int
+        The same seed gives bit-identical results.
+    rois : sequence of (x_min, y_min, x_max, y_max), optional
+        Rectangles of pixel indices, inclusive (docs/conventions.md), clipped to the
+        imager; None renders every pixel.
+
+    Returns
+    -------
+    image : (height, width) float32 ndarray
+        Mean radiance per pixel, W m^-2 sr^-1, indexed ``[y, x]``; 0 outside ``rois``.
     """
     w, h = camera.imagersize
     kw = dict(R_world_sensor=R_world_sensor, t_world_sensor=t_world_sensor, spp=spp, seed=seed)

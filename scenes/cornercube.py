@@ -35,7 +35,13 @@ from avgsim.validation import check_finite
 __all__ = [
     "APERTURES",
     "KINDS",
+    "LASER_DIVERGENCE_RAD",
+    "LASER_MAX_POWER_W",
+    "LASER_MIN_POWER_W",
+    "LASER_OFFSET_M",
+    "LASER_RADIUS_M",
     "CornerCube",
+    "Laser",
     "MeshSpec",
     "cube_to_world",
     "disc_emitter",
@@ -58,6 +64,21 @@ class MeshSpec:
     """A triangle mesh and its surface, in the world frame (plain data).
 
     ``bsdf`` is a Mitsuba BSDF description (a dict of plain values); ``name`` labels it.
+
+    Parameters
+    ----------
+    name : str
+        Label of the surface (``"face0"``, ``"front"``, ``"panel"``, ...).
+    vertices : (n, 3) ndarray
+        Vertex positions, metres, world frame.
+    faces : (m, 3) int ndarray
+        Vertex indices of each triangle, counter-clockwise seen from the front.
+    bsdf : dict
+        Mitsuba BSDF description (default: a black diffuser).
+    emitter : dict or None
+        A Mitsuba emitter description (area lights); None: not an emitter.
+    normals : (n, 3) ndarray or None
+        Unit vertex normals, world frame (smooth shading); None: flat faces.
     """
 
     name: str
@@ -98,9 +119,11 @@ class CornerCube:
     radius : float
         Aperture radius R (inscribed circle of the front triangle), metres.
     kind : {"hollow", "solid_tir", "solid_metal"}
+        Construction of the cube (module docstring).
     aperture : {"circular", "triangular", "hexagonal"}
+        Shape of the open front (module docstring).
     band_nm : float
-        Wavelength the optical constants are evaluated at.
+        Wavelength the optical constants are evaluated at, nanometres.
     metal : str or None
         Mitsuba IOR table of the mirror coating ("Al", "Au", "Ag"); None: perfect mirror.
     glass : str
@@ -173,16 +196,19 @@ class CornerCube:
 
     @property
     def hollow_spread_ratio(self):
-        """Mirror roughness per unit of ``spread_alpha`` for a hollow cube, which has no
-        front face: a facet tilted by s deviates a ray crossing the glass face twice by
+        """Mirror roughness per unit of ``spread_alpha`` for a hollow cube (no front face).
+
+        A solid cube's facet tilted by s deviates a ray crossing the glass face twice by
         (n - 1) s each way (sqrt 2 (n - 1) s in all, independent) and a ray off a mirror by
         2 s, three times (2 sqrt 3 s); the ratio makes both returns about as wide
-        (0.185 for fused silica at 850 nm)."""
+        (0.185 for fused silica at 850 nm). Dimensionless.
+        """
         n = float(glass_index(self.glass, self.band_nm))
         return np.sqrt(2.0) * (n - 1.0) / (2.0 * np.sqrt(3.0))
 
     @property
     def n_glass(self):
+        """Refractive index inside the cube at the band: the glass's, 1 for a hollow cube."""
         return float(glass_index(self.glass, self.band_nm)) if self.kind != "hollow" else 1.0
 
     @property
@@ -205,10 +231,12 @@ class CornerCube:
 
     @property
     def lobe_gain(self):
-        """Fraction of the light entering the active area that the lens returns,
+        """Fraction of the light entering the active area that the lens returns.
+
         ``1 / (1 + 2 L / (n |f|))^2``: rays entering near the rim walk outward inside the
         cube (the lens diverged them) and leave beyond the window, onto the mount. 1
-        without a lens."""
+        without a lens.
+        """
         if self.lens_focal_length is None:
             return 1.0
         a = self.depth / (self.n_glass * abs(float(self.lens_focal_length)))
@@ -216,13 +244,29 @@ class CornerCube:
 
     @property
     def return_divergence(self):
-        """Half-angle of the return cone at normal incidence, radians (k R); 0 without a
-        lens (then diffraction and the aperture set the spread, docs/render.md)."""
+        """Half-angle of the return cone at normal incidence, radians (k R).
+
+        0 without a lens (then diffraction and the aperture set the spread,
+        docs/render.md).
+        """
         return self.lobe_scale * self.radius
 
     def with_divergence(self, divergence):
-        """This cube with the negative lens whose return half-angle is ``divergence``
-        (radians, > 0): the focal length that inverts ``lobe_scale`` exactly."""
+        """This cube with the negative lens whose return half-angle is ``divergence``.
+
+        The lens's focal length is the one that inverts ``lobe_scale`` exactly.
+
+        Parameters
+        ----------
+        divergence : float
+            Return half-angle at normal incidence (``return_divergence``), radians
+            (> 0, and < 0.3: the paraxial lens model).
+
+        Returns
+        -------
+        CornerCube
+            A copy with that ``lens_focal_length`` (metres, < 0) and ``spread_alpha = 0``.
+        """
 
         theta = check_finite("CornerCube.with_divergence", "divergence", divergence, positive=True)
         if theta >= 0.3:
@@ -239,8 +283,18 @@ class CornerCube:
         return dataclasses.replace(self, lens_focal_length=-float(np.exp(log_f)), spread_alpha=0.0)
 
     def window_bsdf(self):
-        """The window's BSDF description: Mitsuba's ``avgsim_retrolobe`` (registered by
-        ``avgsim.render``), which carries the filter and the lens's return lobe."""
+        """The window's BSDF description: Mitsuba's ``avgsim_retrolobe``.
+
+        The plugin is registered by ``avgsim.render``; it carries the filter and the lens's
+        return lobe.
+
+        Returns
+        -------
+        dict
+            The BSDF description (plain values): indices, per-crossing ``transmittance``,
+            ``lobe_k`` (1/m), ``lobe_gain``, and the cube's ``radius`` and ``depth``
+            (metres).
+        """
         return {
             "type": "avgsim_retrolobe",
             "int_ior": self.n_glass,
@@ -261,14 +315,26 @@ class CornerCube:
     def meshes(self, R_world_cube=None, t_world_cube=None, *, lens_model="lobe"):
         """Mesh specifications of the cube placed at ``p_world = R p_cube + t``.
 
-        ``R_world_cube`` maps the cube frame (axis ``(1, 1, 1) / sqrt(3)`` outward) to the
-        world; use :func:`cube_to_world` to point the axis along a direction.
+        Parameters
+        ----------
+        R_world_cube : (3, 3) array_like or None
+            Rotation from the cube frame (vertex at the origin, axis
+            ``(1, 1, 1) / sqrt(3)`` outward) to the world; use :func:`cube_to_world` to
+            point the axis along a direction. None: the identity.
+        t_world_cube : (3,) array_like or None
+            World position of the cube's vertex, metres. None: the origin.
+        lens_model : {"lobe", "geometry"}
+            ``"lobe"`` (the window BSDF spreads the return over the lens's lobe: what the
+            renderer samples efficiently) or ``"geometry"`` (the lens ray traced as it is
+            built: the solid cube's front face ground concave, a spherical cap of radius
+            (n - 1) |f| with smooth normals, its rim in the front plane; the reference the
+            lobe is validated against, solid cubes with a circular aperture only).
 
-        ``lens_model``: ``"lobe"`` (the window BSDF spreads the return over the lens's lobe:
-        what the renderer samples efficiently) or ``"geometry"`` (the lens ray traced as it
-        is built: the solid cube's front face ground concave, a spherical cap of radius
-        (n - 1) |f| with smooth normals, its rim in the front plane; the reference the lobe
-        is validated against, solid cubes with a circular aperture only).
+        Returns
+        -------
+        list of MeshSpec
+            The three faces (``"face0"`` to ``"face2"``), then the absorbing ``"stop"``
+            and the glass ``"front"`` as the aperture and kind have them, world frame.
         """
         if lens_model not in ("lobe", "geometry"):
             raise ValueError(
@@ -434,10 +500,22 @@ class CornerCube:
 
 
 def face_normals(dihedral_offset=0.0):
-    """Inward unit normals (3, 3) of the three faces, cube frame: ``e_a`` for a perfect cube;
-    with a dihedral offset each normal is tilted within its plane with the cube axis, all
-    three alike, so that every dihedral angle between two faces is 90 deg + offset (their
-    normals then meet at 90 deg - offset)."""
+    """Inward unit normals of the three faces, cube frame.
+
+    ``e_a`` for a perfect cube; with a dihedral offset each normal is tilted within its
+    plane with the cube axis, all three alike, so that every dihedral angle between two
+    faces is 90 deg + offset (their normals then meet at 90 deg - offset).
+
+    Parameters
+    ----------
+    dihedral_offset : float
+        Dihedral angle error, radians (0: a perfect cube).
+
+    Returns
+    -------
+    (3, 3) ndarray
+        Row ``a`` is the unit normal of the face near the plane ``x_a = 0``, cube frame.
+    """
     e = np.eye(3)
     w = AXIS - e / np.sqrt(3.0)  # rows: toward the axis, perpendicular to e_a
     w /= np.linalg.norm(w, axis=1, keepdims=True)
@@ -455,8 +533,21 @@ def face_normals(dihedral_offset=0.0):
 
 
 def cube_to_world(axis_world, roll=0.0):
-    """Rotation taking the cube axis (1, 1, 1) / sqrt(3) to ``axis_world`` (unit), then
-    rolling the cube about it by ``roll`` radians (the tilt azimuth of its faces)."""
+    """Rotation taking the cube axis (1, 1, 1) / sqrt(3) to ``axis_world``, then a roll.
+
+    Parameters
+    ----------
+    axis_world : (3,) array_like
+        Direction of the cube axis (out of the cube, toward the light), world frame;
+        normalised here.
+    roll : float
+        Rotation of the cube about that axis, radians (the tilt azimuth of its faces).
+
+    Returns
+    -------
+    R_world_cube : (3, 3) ndarray
+        Rotation matrix from the cube frame to the world (for :meth:`CornerCube.meshes`).
+    """
 
     axis_world = np.asarray(axis_world, float)
     axis_world = axis_world / np.linalg.norm(axis_world)
@@ -470,10 +561,59 @@ def cube_to_world(axis_world, roll=0.0):
 LASER_OFFSET_M = (0.0, 0.03, 0.0)
 LASER_RADIUS_M = 0.005
 LASER_DIVERGENCE_RAD = 0.14
+#: The power range (W) the illustrative sensor's OCT may command of each laser.
+LASER_MAX_POWER_W = 2.0
+LASER_MIN_POWER_W = 0.001
+
+
+@dataclass(frozen=True)
+class Laser:
+    """One illuminator beside the lens (the defaults: the illustrative sensor's).
+
+    Parameters
+    ----------
+    offset_m : (3,) tuple of float
+        The emitting disc's centre beside the lens, sensor frame, m; it points along the
+        boresight.
+    radius_m : float
+        The emitting disc's radius (its aperture), m.
+    divergence_rad : float
+        The beam's half-angle, rad.
+    max_power_w, min_power_w : float
+        The power range the OCT may command, W (the renderer draws every laser at 1 W).
+    """
+
+    offset_m: tuple = LASER_OFFSET_M
+    radius_m: float = LASER_RADIUS_M
+    divergence_rad: float = LASER_DIVERGENCE_RAD
+    max_power_w: float = LASER_MAX_POWER_W
+    min_power_w: float = LASER_MIN_POWER_W
 
 
 def disc_emitter(name, centre, normal, radius, radiance, segments=64):
-    """A flat disc area emitter (Lambertian, one-sided toward ``normal``) as a MeshSpec."""
+    """A flat disc area emitter (Lambertian, one-sided toward ``normal``) as a MeshSpec.
+
+    Parameters
+    ----------
+    name : str
+        Label of the mesh.
+    centre : (3,) array_like
+        Centre of the disc, metres, world frame.
+    normal : (3,) array_like
+        Direction the disc emits toward, world frame; normalised here.
+    radius : float
+        Disc radius, metres.
+    radiance : float
+        Emitted radiance, W m^-2 sr^-1 (see :func:`laser_radiance`).
+    segments : int
+        Vertices on the rim (the disc is a fan of ``segments`` triangles).
+
+    Returns
+    -------
+    MeshSpec
+        ``segments + 1`` vertices (the rim, then the centre), a black diffuse BSDF and an
+        ``"area"`` emitter.
+    """
     normal = np.asarray(normal, float) / np.linalg.norm(normal)
     helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     e1 = np.cross(normal, helper)
@@ -496,23 +636,54 @@ def disc_emitter(name, centre, normal, radius, radiance, segments=64):
 
 
 def laser_radiance(power, radius, divergence):
-    """Radiance (W m^-2 sr^-1) of a Lambertian disc that puts a laser's on-axis irradiance
-    on a target inside its beam: a top-hat beam of half-angle ``divergence`` from an
+    """Radiance of a Lambertian disc that puts a laser's on-axis irradiance on a target.
+
+    For a target inside the beam: a top-hat beam of half-angle ``divergence`` from an
     aperture of ``radius`` gives E = P / (pi (R divergence)^2) at range R, and a disc of
-    radiance L and area A gives E = L A / R^2, so L = P / (pi A divergence^2)."""
+    radiance L and area A gives E = L A / R^2, so L = P / (pi A divergence^2).
+
+    Parameters
+    ----------
+    power : float or (...) array_like
+        Laser power P, W.
+    radius : float or (...) array_like
+        Aperture (disc) radius, metres.
+    divergence : float or (...) array_like
+        Beam half-angle, radians.
+
+    Returns
+    -------
+    float or (...) ndarray
+        Radiance L, W m^-2 sr^-1; the arguments broadcast.
+    """
     area = np.pi * radius**2
     return power / (np.pi * area * divergence**2)
 
 
 def effective_area_fraction(theta, n=1.0, depth_ratio=SQRT2):
-    """Active area of a circular-aperture cube at incidence ``theta`` (radians), as a
-    fraction of its aperture: the overlap of the aperture (radius R) with its copy
-    point-reflected through the projected vertex (2 L tan(theta_r) away), times
-    cos(theta), with the refracted angle inside a solid cube of index ``n`` (1: hollow).
-    ``depth_ratio`` is L / R: sqrt(2) for the aperture inscribed in the cube corner (the
-    closed-form references), ``CornerCube.depth / CornerCube.radius`` for a cube with its
-    bezel. With sqrt(2), zero once tan(theta_r) >= 1/sqrt(2): 35.26 deg for a hollow cube,
-    57.1 deg for fused silica at 850 nm. Front-face Fresnel losses are not included."""
+    """Active area of a circular-aperture cube at incidence ``theta``, over its aperture.
+
+    The overlap of the aperture (radius R) with its copy point-reflected through the
+    projected vertex (2 L tan(theta_r) away), times cos(theta), with the refracted angle
+    inside a solid cube of index ``n`` (1: hollow). With ``depth_ratio`` sqrt(2), zero once
+    tan(theta_r) >= 1/sqrt(2): 35.26 deg for a hollow cube, 57.1 deg for fused silica at
+    850 nm. Front-face Fresnel losses are not included.
+
+    Parameters
+    ----------
+    theta : float or (...) array_like
+        Incidence, the angle between the beam and the cube axis, radians.
+    n : float
+        Refractive index inside the cube (1: hollow).
+    depth_ratio : float
+        L / R: sqrt(2) for the aperture inscribed in the cube corner (the closed-form
+        references), ``CornerCube.depth / CornerCube.radius`` for a cube with its bezel.
+
+    Returns
+    -------
+    float or (...) ndarray
+        Active area over ``pi R^2``, 0-1, with the shape of ``theta``.
+    """
     theta = np.asarray(theta, float)
     c = depth_ratio * np.tan(np.arcsin(np.sin(theta) / n))  # |d| / R
     cc = np.clip(c, 0.0, 1.0)
@@ -521,10 +692,24 @@ def effective_area_fraction(theta, n=1.0, depth_ratio=SQRT2):
 
 
 def tir_holds(d_inside_cube, n):
-    """Whether a ray travelling along ``d_inside_cube`` (unit, the cube's own frame, after
-    refraction at the front face) is totally reflected at all three faces of a solid cube
-    of index ``n``. The faces' normals are the frame's axes and each reflection flips one
-    component of the direction, so the incidence cosine on face i is |d_i| throughout:
-    TIR holds while every |d_i| < cos(asin(1/n))."""
+    """Whether a ray inside a solid cube is totally reflected at all three faces.
+
+    The faces' normals are the frame's axes and each reflection flips one component of
+    the direction, so the incidence cosine on face i is |d_i| throughout: TIR holds while
+    every |d_i| < cos(asin(1/n)).
+
+    Parameters
+    ----------
+    d_inside_cube : (..., 3) array_like
+        Unit direction of the ray after refraction at the front face, the cube's own
+        frame.
+    n : float
+        Refractive index of the cube.
+
+    Returns
+    -------
+    (...) bool ndarray
+        True where TIR holds at all three faces.
+    """
     d = np.asarray(d_inside_cube, float)
     return np.all(np.abs(d) < np.sqrt(1.0 - 1.0 / n**2), axis=-1)

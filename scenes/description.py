@@ -67,6 +67,7 @@ from pathlib import Path
 
 import numpy as np
 
+from avgsim.optics.camera import FILTER_BANDWIDTH_NM
 from avgsim.optics.spectra import GLASSES, filter_transmittance, metal_ior
 from avgsim.pipeline.targets import load_target
 from avgsim.scenes.cornercube import (
@@ -76,27 +77,39 @@ from avgsim.scenes.cornercube import (
     LASER_OFFSET_M,
     LASER_RADIUS_M,
     CornerCube,
+    Laser,
     cube_to_world,
 )
 from avgsim.scenes.spacecraft import MATERIALS, earth, panel, strut
 from avgsim.scenes.target import target_meshes
-from avgsim.validation import ProblemsError
+from avgsim.validation import (
+    Field,
+    ProblemsError,
+    dataclass_default,
+    describe,
+    key_path,
+    read_table,
+)
 
 __all__ = ["SceneDescription", "SceneError", "load_scene", "single_reflector"]
 
 
 class SceneError(ProblemsError):
-    """A scene description with problems; ``problems`` lists each."""
+    """A scene description with problems; ``problems`` lists each.
+
+    Parameters
+    ----------
+    where : str
+        What was loaded, the start of the message (``"load_scene('scene.toml')"``).
+    problems : iterable of str
+        One line per problem.
+    """
 
     what = "scene"
 
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)  # the renderer traces in float32
 _BANDS_NM = (808.0, 850.0)  # the sensor's two bands, where MATERIALS are tabulated
-
-
-class _Invalid(Exception):
-    """One field's problem, the text after its path (``is 3; expected ...``)."""
 
 
 def _show(value, depth=0):
@@ -150,166 +163,168 @@ def _is_direction(v):
     return bool(length > 0.0 and abs(np.linalg.norm(v / length) - 1.0) < 1e-12)
 
 
-class _Number:
-    """A number in an interval; loads as a float."""
-
-    def __init__(self, low=-math.inf, high=math.inf, *, open_low=False, open_high=False, what=None):
-        self.low, self.high, self.open_low, self.open_high = low, high, open_low, open_high
-        if what is None and math.isinf(low) and math.isinf(high):
-            what = "a finite number"
-        elif what is None and math.isinf(high):
-            what = f"a finite number {'>' if open_low else '>='} {low:g}"
-        elif what is None:
-            left, right = "(" if open_low else "[", ")" if open_high else "]"
-            what = f"a number in {left}{low:g}, {high:g}{right}"
-        self.what = what
-
-    def load(self, value):
-        x = _real(value)
-        if x is None or not self._inside(x):
-            raise _Invalid(f"is {_show(value)}; expected {self.what}{_float32_note(value)}")
-        return x
-
-    def _inside(self, x):
-        above = x > self.low if self.open_low else x >= self.low
-        below = x < self.high if self.open_high else x <= self.high
-        return above and below
-
-
-class _Vector:
-    """``n`` numbers: a point, a direction (not all zero) or sizes (each > 0); loads as a
-    list of floats."""
-
-    def __init__(self, n, kind):
-        self.n, self.kind = n, kind
-        self.what = {
-            "point": "3 finite numbers (a point, metres)",
-            "direction": "a non-zero 3-vector (a direction)",
-            "size": "2 finite numbers > 0 (width, height, metres)",
-        }[kind]
-
-    def load(self, value):
-        if not isinstance(value, list):
-            raise _Invalid(f"is {_show(value)}; expected {self.what}")
-        if len(value) != self.n:
-            raise _Invalid(
-                f"needs {self.n} numbers, not {len(value)}: {_show(value)}; expected {self.what}"
-            )
-        v = [_real(x) for x in value]
-        if (
-            None in v
-            or (self.kind == "size" and min(v) <= 0.0)
-            or (self.kind == "direction" and not _is_direction(v))
-        ):
-            raise _Invalid(f"is {_show(value)}; expected {self.what}{_float32_note(value)}")
-        return v
-
-
-class _Name:
-    """A string, one of ``choices``."""
-
-    def __init__(self, choices, unknown="is {value}; expected one of {choices}"):
-        self.choices, self.unknown = tuple(choices), unknown
-
-    def load(self, value):
-        if not isinstance(value, str):
-            raise _Invalid(f"is {_show(value)}; expected a string, one of {self.choices}")
-        if value not in self.choices:
-            raise _Invalid(self.unknown.format(value=repr(value), choices=self.choices))
-        return value
-
-
-class _Metal:
-    """The name of a metal Mitsuba has optical constants for at the sensor's bands."""
-
-    def load(self, value):
-        if not isinstance(value, str) or not re.fullmatch(r"[A-Za-z0-9_-]+", value):
-            raise _Invalid(f"is {_show(value)}; expected the name of a metal such as 'Al'")
-        for band in _BANDS_NM:
-            try:
-                metal_ior(value, band)
-            except ValueError as e:
-                raise _Invalid(f"is {value!r}: {str(e).removeprefix('metal_ior(): ')}") from None
-        return value
-
-
-_POINT, _DIRECTION, _POSITIVE = (
-    _Vector(3, "point"),
-    _Vector(3, "direction"),
-    _Number(0.0, open_low=True),
-)
-_MATERIAL = _Name(sorted(MATERIALS), unknown="{value} is not a material; expected one of {choices}")
-_PLATE = _Name(sorted(MATERIALS), unknown="is {value}; expected a material, one of {choices}")
-
-#: table -> (its keys and how each is checked, the keys it must have)
-_TABLES = {
-    "cube": (
-        {
-            "kind": _Name(KINDS),
-            "aperture": _Name(APERTURES),
-            "metal": _Metal(),
-            "glass": _Name(sorted(GLASSES)),
-            "spread_alpha": _Number(0.0),
-        },
-        (),
-    ),
-    "laser": (
-        {
-            "offset_m": _POINT,
-            "radius_m": _POSITIVE,
-            "divergence_rad": _Number(
-                0.0, math.pi / 2, open_low=True, open_high=True, what="a half-angle in (0, pi/2)"
-            ),
-        },
-        (),
-    ),
-    "sun": ({"direction": _DIRECTION, "bandwidth_nm": _POSITIVE}, ()),
-    "earth": (
-        {"nadir": _DIRECTION, "altitude_m": _POSITIVE, "albedo": _Number(0.0, 1.0)},
-        ("nadir", "altitude_m"),
-    ),
+#: What each kind of vector is: n numbers, each finite and within float32.
+_VECTORS = {
+    "point": (3, "3 finite numbers (a point, metres)"),
+    "direction": (3, "a non-zero 3-vector (a direction)"),
+    "size": (2, "2 finite numbers > 0 (width, height, metres)"),
 }
 
-#: array of tables -> (the keys of each table and how each is checked, the keys it must have)
-_PARTS = {
-    "panel": (
-        {
-            "material": _MATERIAL,
-            "centre_m": _POINT,
-            "normal": _DIRECTION,
-            "size_m": _Vector(2, "size"),
-        },
-        ("material", "centre_m", "normal", "size_m"),
-    ),
-    "strut": (
-        {"material": _MATERIAL, "start_m": _POINT, "end_m": _POINT, "radius_m": _POSITIVE},
-        ("material", "start_m", "end_m", "radius_m"),
-    ),
-}
 
-_TOP_LEVEL = ("target", "plate", *_TABLES, *_PARTS)
+def _vector_problem(value, kind):
+    """Why ``value`` is not a vector of ``kind`` (``_VECTORS``: a point, a direction, not
+    all zero, or sizes, each > 0), or None."""
+    n, what = _VECTORS[kind]
+    if not isinstance(value, list):
+        return f"is {_show(value)}; expected {what}"
+    if len(value) != n:
+        return f"needs {n} numbers, not {len(value)}: {_show(value)}; expected {what}"
+    v = [_real(x) for x in value]
+    if (
+        None in v
+        or (kind == "size" and min(v) <= 0.0)
+        or (kind == "direction" and not _is_direction(v))
+    ):
+        return f"is {_show(value)}; expected {what}{_float32_note(value)}"
+    return None
+
+
+def _metal_problem(name):
+    """Why the string ``name`` is not a metal Mitsuba has optical constants for at the
+    sensor's bands, or None."""
+    if not re.fullmatch(r"[A-Za-z0-9_-]+", name):
+        return f"is {_show(name)}; expected the name of a metal such as 'Al'"
+    for band in _BANDS_NM:
+        try:
+            metal_ior(name, band)
+        except ValueError as e:
+            return f"is {name!r}: {str(e).removeprefix('metal_ior(): ')}"
+    return None
+
+
+# The format as schemas (avgsim.validation.Field, read with read_table): each table's scalar
+# keys with their defaults (the renderer's own: CornerCube, scenes.cornercube's LASER_*,
+# optics.camera's FILTER_BANDWIDTH_NM) and its vectors, which _load_table checks. A number
+# within float32 (the renderer traces in float32); "positive": > 0.
+_FINITE32 = {"high": _FLOAT32_MAX}
+_POSITIVE = {"low": 0.0, "low_open": True, **_FINITE32}
+_MATERIALS = tuple(sorted(MATERIALS))
+#: The reflector kind of a scene that names none (CornerCube's own default is "hollow").
+_CUBE_KIND = "solid_metal"
+
+#: table -> its scalar keys
+_SCHEMAS = {
+    "cube": {
+        "kind": Field(str, _CUBE_KIND, choices=KINDS),
+        "aperture": Field(str, dataclass_default(CornerCube, "aperture"), choices=APERTURES),
+        "metal": Field(str, dataclass_default(CornerCube, "metal")),  # and _metal_problem
+        "glass": Field(str, dataclass_default(CornerCube, "glass"), choices=sorted(GLASSES)),
+        "spread_alpha": Field(
+            float, dataclass_default(CornerCube, "spread_alpha"), low=0.0, **_FINITE32
+        ),
+    },
+    "laser": {
+        "radius_m": Field(float, LASER_RADIUS_M, unit="m", **_POSITIVE),
+        "divergence_rad": Field(  # a half-angle
+            float,
+            LASER_DIVERGENCE_RAD,
+            low=0.0,
+            low_open=True,
+            high=math.pi / 2,
+            high_open=True,
+            unit="rad",
+        ),
+    },
+    "sun": {"bandwidth_nm": Field(float, FILTER_BANDWIDTH_NM, unit="nm", **_POSITIVE)},
+    "earth": {
+        "altitude_m": Field(float, unit="m", **_POSITIVE),
+        "albedo": Field(float, None, low=0.0, high=1.0),  # None: EARTH_ALBEDO at the band
+    },
+    "panel": {"material": Field(str, choices=_MATERIALS)},
+    "strut": {
+        "material": Field(str, choices=_MATERIALS),
+        "radius_m": Field(float, unit="m", **_POSITIVE),
+    },
+}
+#: table -> its vector keys: (kind, whether it must be given)
+_TABLE_VECTORS = {
+    "cube": {},
+    "laser": {"offset_m": ("point", False)},
+    "sun": {"direction": ("direction", False)},
+    "earth": {"nadir": ("direction", True)},
+    "panel": {"centre_m": ("point", True), "normal": ("direction", True), "size_m": ("size", True)},
+    "strut": {"start_m": ("point", True), "end_m": ("point", True)},
+}
+_TABLES = ("cube", "laser", "sun", "earth")  # [name]
+_PARTS = ("panel", "strut")  # arrays of tables, [[name]]
+_TOP = {
+    "target": Field(str),  # and a shipped target
+    "plate": Field(str, None, choices=_MATERIALS),
+} | {name: Field(dict, None) for name in _TABLES}
 
 
 @dataclass
 class SceneDescription:
-    """A validated scene: target, cube template, laser, sun, spacecraft panels and struts,
-    the target's mounting plate and the Earth."""
+    """A validated scene: target, cube template, laser, sun, spacecraft and the Earth.
+
+    ``load_scene`` builds one from a TOML description (the module docstring gives the keys).
+
+    Parameters
+    ----------
+    target : str
+        A shipped target's name (``avgsim.pipeline.targets.load_target``).
+    cube : CornerCube
+        The reflectors' template; ``geometry`` sets its radius, band and filter.
+    laser : Laser
+        The illuminator beside the lens (``scenes.Laser``: its aperture centre in the
+        sensor frame and radius, metres; its half-angle, radians).
+    sun_direction : (3,) tuple of float or None
+        Direction the sunlight travels, target frame; None: no sun.
+    sun_bandwidth_nm : float
+        The sensor's optical bandwidth per band, nanometres.
+    panels : list of dict
+        Spacecraft panels, each with ``material``, ``centre_m``, ``normal`` and ``size_m``
+        (target frame, metres).
+    plate : str or None
+        Material (``MATERIALS``) of the mounting plate behind the cubes; None: no plate.
+    struts : list of dict
+        Cylindrical struts, each with ``material``, ``start_m``, ``end_m`` and ``radius_m``
+        (target frame, metres).
+    earth : dict or None
+        The Earth: ``nadir`` (target frame), ``altitude_m`` (metres) and optionally
+        ``albedo``; None: no Earth.
+    """
 
     target: str
-    cube: CornerCube = field(default_factory=lambda: CornerCube(0.01, kind="solid_metal"))
-    laser_offset: tuple = LASER_OFFSET_M
-    laser_radius: float = LASER_RADIUS_M
-    laser_divergence: float = LASER_DIVERGENCE_RAD
+    cube: CornerCube = field(default_factory=lambda: CornerCube(0.01, kind=_CUBE_KIND))
+    laser: Laser = field(default_factory=Laser)
     sun_direction: tuple | None = None
-    sun_bandwidth_nm: float = 10.0
+    sun_bandwidth_nm: float = FILTER_BANDWIDTH_NM
     panels: list = field(default_factory=list)
     plate: str | None = None
     struts: list = field(default_factory=list)
     earth: dict | None = None
 
     def geometry(self, band_nm, R_world_target=None, t_world_target=None):
-        """MeshSpecs of the target's cubes (filter at the band), plate, panels and struts,
-        world frame, then the Earth's sphere (a Mitsuba shape dict) if the scene has one."""
+        """Mesh specifications of the scene at a band, world frame.
+
+        Parameters
+        ----------
+        band_nm : float
+            Band wavelength, nanometres: the optical constants, the materials and the
+            cubes' filter transmittance are evaluated there.
+        R_world_target : (3, 3) array_like or None
+            Rotation from the target frame to the world; None: the identity.
+        t_world_target : (3,) array_like or None
+            World position of the target origin, metres; None: the origin.
+
+        Returns
+        -------
+        list of MeshSpec and dict
+            The target's cubes (filter at the band) and plate, the panels and the struts,
+            as MeshSpecs, then the Earth's sphere (a Mitsuba shape dict) if the scene has
+            one.
+        """
         R = np.eye(3) if R_world_target is None else np.asarray(R_world_target, float)
         t = np.zeros(3) if t_world_target is None else np.asarray(t_world_target, float)
         cube = dataclasses.replace(
@@ -340,39 +355,43 @@ class SceneDescription:
         return specs
 
     def render_kwargs(self):
-        """The laser and sun keywords of ``avgsim.render.render_layers`` (target frame = world)."""
+        """The laser and sun keywords of ``avgsim.render.render_layers`` (target frame = world).
+
+        Returns
+        -------
+        dict
+            ``lasers`` (the ``laser`` field), ``sun_direction`` and ``sun_bandwidth_nm``.
+        """
         return {
-            "laser_offset": self.laser_offset,
-            "laser_radius": self.laser_radius,
-            "laser_divergence": self.laser_divergence,
+            "lasers": self.laser,
             "sun_direction": self.sun_direction,
             "sun_bandwidth_nm": self.sun_bandwidth_nm,
         }
 
 
-def _load_table(name, table, problems, index=None):
-    """The checked values of the table ``[name]``, or of the ``index``-th table of the
-    array ``[[name]]``, each problem appended to ``problems``; None when it is no table."""
-    schema, required = (_TABLES if index is None else _PARTS)[name]
-    path = name if index is None else f"{name} {index}"
-    key_path = f"[{name}]." if index is None else f"{name} {index}: "
-    if not isinstance(table, dict):
-        header = f"[{name}]" if index is None else f"[[{name}]]"
-        problems.append(
-            f"{path} is {_show(table)}; expected a table ({header}) with keys from {sorted(schema)}"
-        )
+def _load_table(name, table, problems, where):
+    """The checked values of a table of kind ``name`` (``_SCHEMAS``, ``_TABLE_VECTORS``) at
+    the path ``where``: its scalar keys, defaults filled, and the vectors it gives, as
+    lists of floats; each problem appended to ``problems``. None when it is no table."""
+    vectors = _TABLE_VECTORS[name]
+    values = read_table(_SCHEMAS[name], table, problems, where, others=vectors)
+    if values is None:
         return None
-    loaded = {}
-    for key, value in table.items():
-        if key not in schema:
-            problems.append(f"unknown key {key!r} in {path}; known: {sorted(schema)}")
+    for key, (kind, required) in vectors.items():
+        path = key_path(where, key)
+        if key not in table:
+            if required:
+                problems.append(f"{path} is missing; expected {_VECTORS[kind][1]}")
             continue
-        try:
-            loaded[key] = schema[key].load(value)
-        except _Invalid as bad:
-            problems.append(f"{key_path}{key} {bad}")
-    problems.extend(f"{key_path}{key} is missing" for key in required if key not in table)
-    return loaded
+        problem = _vector_problem(table[key], kind)
+        if problem:
+            problems.append(f"{path} {problem}")
+        else:
+            values[key] = [float(x) for x in table[key]]
+    problem = "metal" in table and "metal" in values and _metal_problem(values["metal"])
+    if problem:
+        problems.append(f"{key_path(where, 'metal')} {problem}")
+    return values
 
 
 def _load_parts(name, data, problems):
@@ -380,10 +399,10 @@ def _load_parts(name, data, problems):
     parts = data.get(name, [])
     if not isinstance(parts, list):
         problems.append(
-            f"{name} is {_show(parts)}; expected an array of tables ([[{name}]] headers)"
+            f"{name} is {describe(parts)}; expected an array of tables ([[{name}]] headers)"
         )
         return []
-    loaded = (_load_table(name, p, problems, index=k) for k, p in enumerate(parts))
+    loaded = (_load_table(name, p, problems, f"{name}[{k}]") for k, p in enumerate(parts))
     return [p for p in loaded if p is not None]
 
 
@@ -410,8 +429,26 @@ def _read(source):
 
 
 def load_scene(source):
-    """A SceneDescription from TOML text or a path; raises SceneError listing every problem
-    (the rules are in this module's docstring)."""
+    """A SceneDescription from TOML text or a path.
+
+    Parameters
+    ----------
+    source : str or path-like
+        TOML text (a string with ``=`` or a newline in it, or an empty one) or the path of
+        a scene file.
+
+    Returns
+    -------
+    SceneDescription
+        The validated scene, with the defaults for every key it leaves out.
+
+    Raises
+    ------
+    SceneError
+        Listing every problem (the rules are in this module's docstring).
+    TypeError
+        For a source that is neither a string nor a path.
+    """
     where, text = _read(source)
     try:
         data = tomllib.loads(text)
@@ -419,32 +456,22 @@ def load_scene(source):
         raise SceneError(where, [f"not valid TOML: {e}"]) from None
     except RecursionError:
         raise SceneError(where, ["not valid TOML: arrays or tables nested too deeply"]) from None
-    problems = [
-        f"unknown key {key!r} at the top level; known: {list(_TOP_LEVEL)}"
-        for key in data
-        if key not in _TOP_LEVEL
-    ]
-    target = data.get("target")
-    if "target" not in data:
-        problems.append("target is missing; expected a shipped target name such as 'oe_lrt'")
-    elif not isinstance(target, str):
-        problems.append(
-            f"target is {_show(target)}; expected a string, a shipped target name such as 'oe_lrt'"
-        )
-    else:
+    problems = []
+    top = read_table(_TOP, data, problems, others=_PARTS)
+    target = top.get("target")
+    if target is not None:
         try:
             load_target(target)
         except KeyError as e:
             problems.append(
                 f"target is {target!r}: {str(e.args[0]).removeprefix('load_target(): ')}"
             )
-    plate = data.get("plate")
-    if plate is not None:
-        try:
-            plate = _PLATE.load(plate)
-        except _Invalid as bad:
-            problems.append(f"plate {bad}")
-    tables = {name: _load_table(name, data[name], problems) for name in _TABLES if name in data}
+    # a table left out reads as an empty one (its defaults); the Earth is there or not
+    tables = {
+        name: _load_table(name, top.get(name) or {}, problems, name)
+        for name in _TABLES
+        if name != "earth" or top.get("earth") is not None
+    }
     panels = _load_parts("panel", data, problems)
     struts = _load_parts("strut", data, problems)
     for k, s in enumerate(struts):
@@ -452,32 +479,27 @@ def load_scene(source):
             run = np.subtract(s["end_m"], s["start_m"])
             if not _is_direction(run):
                 problems.append(
-                    f"strut {k}: start_m and end_m are the same point; expected a strut of "
+                    f"strut[{k}]: start_m and end_m are the same point; expected a strut of "
                     "length > 0"
                 )
     if problems:
         raise SceneError(where, problems)
-    cube, laser, sun = (tables.get(name, {}) for name in ("cube", "laser", "sun"))
-    template = CornerCube(
-        0.01,
-        kind=cube.get("kind", "solid_metal"),
-        aperture=cube.get("aperture", "circular"),
-        metal=cube.get("metal", "Al"),
-        glass=cube.get("glass", "fused_silica"),
-        spread_alpha=cube.get("spread_alpha", 0.0),
-    )
+    cube, laser, sun = (tables[name] for name in ("cube", "laser", "sun"))
+    earth = tables.get("earth")
     return SceneDescription(
         target=target,
-        cube=template,
-        laser_offset=tuple(laser.get("offset_m", LASER_OFFSET_M)),
-        laser_radius=laser.get("radius_m", LASER_RADIUS_M),
-        laser_divergence=laser.get("divergence_rad", LASER_DIVERGENCE_RAD),
+        cube=CornerCube(0.01, **cube),
+        laser=Laser(
+            offset_m=tuple(laser.get("offset_m", LASER_OFFSET_M)),
+            radius_m=laser["radius_m"],
+            divergence_rad=laser["divergence_rad"],
+        ),
         sun_direction=tuple(sun["direction"]) if "direction" in sun else None,
-        sun_bandwidth_nm=sun.get("bandwidth_nm", 10.0),
+        sun_bandwidth_nm=sun["bandwidth_nm"],
         panels=panels,
-        plate=plate,
+        plate=top["plate"],
         struts=struts,
-        earth=tables.get("earth"),
+        earth=None if earth is None else {k: v for k, v in earth.items() if v is not None},
     )
 
 
@@ -486,12 +508,27 @@ def single_reflector(cube, range_m, tilt, tilt_azimuth=0.0):
 
     The cube's front-face centre is at the world origin; the sensor sits ``range_m`` along
     world +Z looking down -Z; the cube's axis is tilted from the line of sight by ``tilt``
-    (radians) toward the azimuth ``tilt_azimuth`` (radians, about the line of sight).
+    toward the azimuth ``tilt_azimuth`` (about the line of sight).
+
+    Parameters
+    ----------
+    cube : CornerCube
+        The reflector.
+    range_m : float
+        Distance from the cube's front-face centre to the sensor, metres.
+    tilt : float
+        Angle between the cube axis and the line of sight, radians.
+    tilt_azimuth : float
+        Direction of the tilt about the line of sight, radians from world +X toward +Y.
 
     Returns
     -------
     specs : list of MeshSpec
-    R_world_sensor, t_world_sensor : ndarray
+        The cube's meshes, world frame.
+    R_world_sensor : (3, 3) ndarray
+        Rotation from the sensor frame to the world (boresight along world -Z).
+    t_world_sensor : (3,) ndarray
+        The sensor's position in the world, metres.
     """
     axis = np.array(
         [np.sin(tilt) * np.cos(tilt_azimuth), np.sin(tilt) * np.sin(tilt_azimuth), np.cos(tilt)]

@@ -34,7 +34,22 @@ MATERIALS = {
 
 
 def material_bsdf(name, band_nm):
-    """Mitsuba BSDF description of a spacecraft material at a band (nm)."""
+    """Mitsuba BSDF description of a spacecraft material at a band (nm).
+
+    Parameters
+    ----------
+    name : str
+        A key of ``MATERIALS``.
+    band_nm : float
+        Band wavelength, nanometres; for a diffuse material one of those it is tabulated
+        at (808 and 850 nm).
+
+    Returns
+    -------
+    dict
+        A ``"diffuse"`` BSDF with its reflectance, or a Beckmann ``"roughconductor"`` with
+        the metal's ``eta`` and ``k`` at the band.
+    """
     if name not in MATERIALS:
         raise ValueError(f"material_bsdf(): unknown material {name!r}; known: {sorted(MATERIALS)}")
     m = MATERIALS[name]
@@ -56,7 +71,32 @@ def material_bsdf(name, band_nm):
 
 
 def panel(name, material, centre, normal, size, band_nm, up=(0.0, 0.0, 1.0)):
-    """A flat rectangular panel (two triangles) facing ``normal``, ``size = (w, h)`` metres."""
+    """A flat rectangular panel (two triangles) facing ``normal``, ``size = (w, h)`` metres.
+
+    Parameters
+    ----------
+    name : str
+        Label of the mesh.
+    material : str
+        A key of ``MATERIALS``.
+    centre : (3,) array_like
+        Centre of the panel, metres, world frame.
+    normal : (3,) array_like
+        Direction the panel faces, world frame; normalised here.
+    size : (2,) sequence of float
+        Width and height ``(w, h)``, metres; the width runs along ``up x normal``, the
+        height across it.
+    band_nm : float
+        Band wavelength, nanometres (``material_bsdf``).
+    up : (3,) array_like
+        Direction the panel's height runs toward (projected onto its plane), world frame;
+        world +X where it is parallel to ``normal``.
+
+    Returns
+    -------
+    MeshSpec
+        Four vertices, two triangles, the material's BSDF.
+    """
     normal = np.asarray(normal, float) / np.linalg.norm(normal)
     up = np.asarray(up, float)
     e1 = np.cross(up, normal)
@@ -78,9 +118,23 @@ def panel(name, material, centre, normal, size, band_nm, up=(0.0, 0.0, 1.0)):
 
 
 def sun_emitter(direction, band_nm, bandwidth_nm):
-    """The sun as a directional emitter: ``direction`` is where its light travels (world),
-    irradiance the ASTM E490 spectral irradiance at the band times the sensor's optical
-    bandwidth for that band (W m^-2)."""
+    """The sun as a directional emitter (a Mitsuba emitter description).
+
+    Parameters
+    ----------
+    direction : (3,) array_like
+        Where the sunlight travels, world frame; normalised here.
+    band_nm : float or LaserLine
+        Band wavelength, nanometres (701-1000 nm, ``solar_irradiance``).
+    bandwidth_nm : float
+        The sensor's optical bandwidth for that band, nanometres.
+
+    Returns
+    -------
+    dict
+        A ``"directional"`` emitter: the unit ``direction`` and the ``irradiance``, the
+        ASTM E490 spectral irradiance at the band times the bandwidth, W m^-2.
+    """
     d = np.asarray(direction, float)
     d = d / np.linalg.norm(d)
     E = float(solar_irradiance(band_nm)) * float(bandwidth_nm)
@@ -94,9 +148,24 @@ EARTH_ALBEDO = {808.0: 0.30, 850.0: 0.30}  # illustrative mean NIR albedo (cloud
 def earth(nadir, altitude, band_nm, albedo=None):
     """The Earth as a large diffuse sphere (a Mitsuba shape description, not a mesh).
 
-    ``nadir`` is the world direction toward the Earth's centre, ``altitude`` the height of
-    the world origin (the target) above the surface, metres. Float32 intersections on a
-    6371 km sphere are good to about a metre, which a diffuse background does not notice.
+    Float32 intersections on a 6371 km sphere are good to about a metre, which a diffuse
+    background does not notice.
+
+    Parameters
+    ----------
+    nadir : (3,) array_like
+        Direction toward the Earth's centre, world frame; normalised here.
+    altitude : float
+        Height of the world origin (the target) above the surface, metres.
+    band_nm : float
+        Band wavelength, nanometres; with ``albedo`` None, a key of ``EARTH_ALBEDO``.
+    albedo : float or None
+        Diffuse reflectance, 0-1; None: ``EARTH_ALBEDO`` at the band.
+
+    Returns
+    -------
+    dict
+        A Mitsuba ``"sphere"`` of radius ``EARTH_RADIUS`` (metres) with a diffuse BSDF.
     """
     n = np.asarray(nadir, float) / np.linalg.norm(nadir)
     a = EARTH_ALBEDO[float(band_nm)] if albedo is None else float(albedo)
@@ -111,7 +180,28 @@ def earth(nadir, altitude, band_nm, albedo=None):
 
 
 def strut(name, start, end, radius, material, band_nm, segments=16):
-    """A cylindrical strut between two points (open tube, triangles), as a MeshSpec."""
+    """A cylindrical strut between two points (open tube, triangles), as a MeshSpec.
+
+    Parameters
+    ----------
+    name : str
+        Label of the mesh.
+    start, end : (3,) array_like
+        Centres of the tube's two ends, metres, world frame (distinct points).
+    radius : float
+        Tube radius, metres.
+    material : str
+        A key of ``MATERIALS``.
+    band_nm : float
+        Band wavelength, nanometres (``material_bsdf``).
+    segments : int
+        Vertices around each end ring.
+
+    Returns
+    -------
+    MeshSpec
+        ``2 * segments`` vertices and ``2 * segments`` triangles, normals outward.
+    """
     p0, p1 = np.asarray(start, float), np.asarray(end, float)
     axis = p1 - p0
     length = np.linalg.norm(axis)

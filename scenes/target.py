@@ -15,9 +15,18 @@ import numpy as np
 from avgsim.scenes.cornercube import cube_to_world
 from avgsim.scenes.spacecraft import panel
 
-__all__ = ["SHIPPED", "designed_cubes", "spacecraft_face", "target_design", "target_meshes"]
+__all__ = [
+    "PLATE_MARGIN_M",
+    "SHIPPED",
+    "designed_cubes",
+    "spacecraft_face",
+    "target_design",
+    "target_meshes",
+]
 
 DESIGN_BAND_NM = 850.0  # the lenses are designed for the foreground band
+#: How far a target's mounting plate reaches beyond its cubes on each side, m.
+PLATE_MARGIN_M = 0.02
 
 
 @functools.cache
@@ -27,9 +36,20 @@ def _designs():
 
 
 def target_design(name):
-    """The designed optics of a shipped target (``scenes/data/target_optics.toml``) as a
-    dict (``divergence_rad``: one value or one per reflector), or None for a target with
-    no design (then its cubes are used as given)."""
+    """The designed optics of a shipped target (``scenes/data/target_optics.toml``).
+
+    Parameters
+    ----------
+    name : str
+        The target's name (``avgsim.pipeline.targets.load_target``).
+
+    Returns
+    -------
+    dict or None
+        The design (``divergence_rad``: the return half-angle in radians, one value or
+        one per reflector), or None for a target with no design (then its cubes are used
+        as given).
+    """
     design = _designs().get(name)
     return None if design is None else dict(design)
 
@@ -39,15 +59,29 @@ SHIPPED = "shipped"
 
 
 def designed_cubes(target, cube, design=SHIPPED):
-    """One CornerCube per reflector of ``target``: the template ``cube`` at the target's
-    clear aperture, with the negative lens its design gives it (the focal length for the
-    design divergence at 850 nm, the same lens at every band).
+    """One CornerCube per reflector of ``target``, with its designed lens.
 
-    ``design`` is a dict like ``target_design``'s (``divergence_rad``: one value or one per
-    reflector), None (no lens), or ``SHIPPED``: the shipped design of the target's name.
-    The template is used as it is (radius aside) when it already has a lens, when it is
-    rough (``spread_alpha > 0``: lens-less cubes spread by their surface), or when the
-    target has no design.
+    The template ``cube`` at the target's clear aperture, with the negative lens its
+    design gives it (the focal length for the design divergence at 850 nm, the same lens
+    at every band). The template is used as it is (radius aside) when it already has a
+    lens, when it is rough (``spread_alpha > 0``: lens-less cubes spread by their surface),
+    or when the target has no design.
+
+    Parameters
+    ----------
+    target : avgsim.pipeline.targets.Target
+        The reflectors and their clear aperture (``reflector_diameter``, metres).
+    cube : CornerCube
+        The template; its radius is replaced by half the target's reflector diameter.
+    design : dict, None or SHIPPED
+        A dict like ``target_design``'s (``divergence_rad``: one value or one per
+        reflector, radians), None (no lens), or ``SHIPPED``: the shipped design of the
+        target's name.
+
+    Returns
+    -------
+    list of CornerCube
+        One per reflector, in the target's order.
     """
     n = len(target.p_target)
     base = dataclasses.replace(cube, radius=0.5 * target.reflector_diameter)
@@ -71,7 +105,7 @@ def target_meshes(
     *,
     radius=None,
     plate=None,
-    margin=0.02,
+    margin=PLATE_MARGIN_M,
     optics="designed",
     design=SHIPPED,
 ):
@@ -84,17 +118,28 @@ def target_meshes(
     cube : CornerCube
         The cube kind, aperture, band and spread; its radius is replaced by half the
         target's reflector diameter unless ``radius`` is given.
+    R_world_target, t_world_target : (3, 3), (3,) array_like
+        The target's pose in the world: p_world = R p_target + t (t in metres).
+    radius : float or None
+        Aperture radius of every cube, metres; None: half the target's reflector diameter.
+    plate : str or None
+        Material (avgsim.scenes.MATERIALS) of a mounting plate behind the cubes: a flat
+        panel in the plane of the cubes' vertices, facing the sensor, covering the
+        reflectors' extent plus ``margin`` metres on each side. None: no plate.
+    margin : float
+        The plate's margin, metres: it reaches a cube diameter plus ``margin`` beyond the
+        outermost reflector centres.
     optics : {"designed", "template"}
         "designed": each reflector gets its target's designed lens (``designed_cubes``);
         "template": every reflector is ``cube`` as given.
     design : dict, None or SHIPPED
         With "designed": the design ``designed_cubes`` builds the lenses from.
-    R_world_target, t_world_target : (3, 3), (3,)
-        The target's pose in the world: p_world = R p_target + t.
-    plate : str or None
-        Material (avgsim.scenes.MATERIALS) of a mounting plate behind the cubes: a flat
-        panel in the plane of the cubes' vertices, facing the sensor, covering the
-        reflectors' extent plus ``margin`` metres on each side. None: no plate.
+
+    Returns
+    -------
+    list of MeshSpec
+        Every cube's meshes, world frame, named ``"<reflector name>_<mesh name>"``, then
+        the ``"plate"`` if there is one.
     """
     if optics not in ("designed", "template"):
         raise ValueError(
@@ -133,12 +178,32 @@ def _plate(target, cube, R, t, axis, material, margin):
 
 
 def spacecraft_face(targets, material, band_nm, *, margin=0.4, gap=0.05, cube_depth=0.02):
-    """The spacecraft face the targets are mounted on (target frame, zero attitude: the
-    face's normal is -X, toward the sensor).
+    """The spacecraft face the targets are mounted on (target frame).
 
-    A rectangular panel ``gap`` metres behind the deepest reflector of all ``targets``
-    (plus ``cube_depth`` for its cube), covering their extent plus ``margin`` metres on
-    each side: the sunlit, laser-lit background the difference image has to cancel.
+    At zero attitude the face's normal is -X, toward the sensor. A rectangular panel
+    ``gap`` metres behind the deepest reflector of all ``targets`` (plus ``cube_depth`` for
+    its cube), covering their extent plus ``margin`` metres on each side: the sunlit,
+    laser-lit background the difference image has to cancel.
+
+    Parameters
+    ----------
+    targets : sequence of avgsim.pipeline.targets.Target
+        The targets on the face, in one target frame.
+    material : str
+        A key of ``MATERIALS``.
+    band_nm : float
+        Band wavelength, nanometres (``material_bsdf``).
+    margin : float
+        Extent beyond the outermost reflectors on each side, metres.
+    gap : float
+        Distance behind the deepest cube, metres.
+    cube_depth : float
+        Depth of a cube behind its reflector position, metres.
+
+    Returns
+    -------
+    MeshSpec
+        The panel ``"face"``, target frame.
     """
     p = np.concatenate([np.asarray(t.p_target, float) for t in targets])
     lo, hi = p[:, 1:].min(axis=0) - margin, p[:, 1:].max(axis=0) + margin

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 N_LEO = 0.00113  # mean motion, rad/s (a ~92 min orbit)
-PERIOD_S = 0.1  # the sensor's Track cycle
+PERIOD_S = 0.1  # the simulation's step: the sensor's Track cycle
 A_MAX = 0.05  # m/s^2 per axis
 #: the closing speed commanded at range d: min(V_MAX, V_CONTACT + K_BRAKE d)
 V_MAX, V_CONTACT, K_BRAKE = 1.0, 0.05, 0.04  # m/s, m/s, 1/s
@@ -58,19 +58,16 @@ def cw_step(r, v, a, dt, n=N_LEO):
     return x[:3], x[3:]
 
 
-def truth_pose(r_chaser):
-    """The target's pose in the sensor frame for a chaser at ``r_chaser`` (Hill frame):
-    the target's docking face (its -X face) looks down -y, the sensor along +y."""
-    t_sensor = R_SENSOR_HILL @ (-np.asarray(r_chaser, float))
-    return np.eye(3), t_sensor  # target axes = sensor axes (X_T along +y, the face's normal -X)
+def states(r_chaser):
+    """The chaser's and the target's states ``(r_BN_N, sigma_BN)`` in the Hill frame (N)
+    for ``avgsim.interfaces.basilisk.SensorAdapter``: the sensor frame is the chaser's
+    body (its attitude [BN] = R_SENSOR_HILL), the target frame the target's body, at the
+    origin and parallel to it (``basilisk.truth_pose``: R_sensor_target = I, and
+    t_sensor = R_SENSOR_HILL (-r_chaser))."""
+    from avgsim.interfaces.basilisk import mrp_from_dcm
 
-
-def measured_position(est):
-    """The chaser's position in the Hill frame from a TargetVector (range, az, el)."""
-    from avgsim.pipeline.azel import v_sensor_from_azel
-
-    v = np.asarray(v_sensor_from_azel(est.azimuth, est.elevation), float)
-    return -R_SENSOR_HILL.T @ (est.range * v / np.linalg.norm(v))
+    sigma = mrp_from_dcm(R_SENSOR_HILL)
+    return (np.asarray(r_chaser, float), sigma), (np.zeros(3), sigma)
 
 
 def guidance(r_est, v_est, n=N_LEO):
@@ -91,27 +88,24 @@ def guidance(r_est, v_est, n=N_LEO):
     return np.clip(a - cw, -A_MAX, A_MAX)
 
 
-def fly(step, *, start=100.0, end=1.0, max_time=240.0, seed=0):
-    """Fly the approach with ``step(pose=..., commands=...)`` (a SensorClient's, or the
-    in-process equivalent); return the per-cycle rows."""
-    from avgsim.pipeline import messages as msg
+def fly(client, *, start=100.0, end=1.0, max_time=240.0, seed=0):
+    """Fly the approach with ``client`` (a SensorClient, or a LocalClient in this process)
+    stepped by the host of ``avgsim.interfaces.basilisk.SensorAdapter`` on this
+    simulation's clock (the sensor's own periods, the pair epochs, the row the host
+    navigates with, re-acquisition); return the per-cycle rows."""
+    from avgsim.interfaces.basilisk import Mount, SensorAdapter
 
     rng = np.random.default_rng(seed)
     r = np.array([0.3, -start, -0.2]) + rng.normal(0.0, 0.05, 3)
     v = np.array([0.0, 0.0, 0.0])
-    reply = step(commands=[msg.AcquisitionCommand(range_estimate=float(np.linalg.norm(r)))])
+    sensor = SensorAdapter(client, Mount(), Mount(), range_estimate=float(np.linalg.norm(r)))
     r_f, v_f, a, rows, t, r_prev = None, np.zeros(3), np.zeros(3), [], 0.0, r.copy()
     while t < max_time and np.linalg.norm(r) > end:
-        reply = step(pose=truth_pose(r))
-        tracks = [x for x in reply.responses if isinstance(x, msg.TrackResponse)]
-        est = None
-        if tracks:
-            tr = tracks[-1]
-            est = tr.srt if tr.srt.found and tr.srt.range < 10.0 else tr.lrt
-            est = est if est.found else (tr.srt if tr.srt.found else None)
+        solution = sensor.update(t, *states(r))
+        est = solution if solution is not None and solution.valid else None
         if est is not None:
             # a Track solution is the pose at its pair's mid epoch, half a cycle ago
-            z = measured_position(est) + v_f * (0.5 * PERIOD_S)
+            z = -R_SENSOR_HILL.T @ est.t_sensor + v_f * (0.5 * PERIOD_S)
             if r_f is None:
                 r_f = z
             else:  # alpha-beta filter at the 5 Hz report rate
@@ -123,7 +117,7 @@ def fly(step, *, start=100.0, end=1.0, max_time=240.0, seed=0):
         rows.append(
             {
                 "time_s": t,
-                "mode": reply.mode,
+                "mode": sensor.mode,
                 **{f"r_{k}_m": r[i] for i, k in enumerate("xyz")},
                 **{f"v_{k}_m_s": v[i] for i, k in enumerate("xyz")},
                 **{
@@ -190,14 +184,12 @@ def main(argv=None):
         from avgsim.interfaces.client import SensorClient
 
         client = SensorClient(args.server)
-        rows = fly(
-            client.step, start=args.start, end=args.end, max_time=args.max_time, seed=args.seed
-        )
+        rows = fly(client, start=args.start, end=args.end, max_time=args.max_time, seed=args.seed)
         client.close()
     else:
         from avgsim.interfaces.client import in_process_client
 
-        rows = fly(in_process_client(args.frames).step, start=args.start, end=args.end,
+        rows = fly(in_process_client(args.frames), start=args.start, end=args.end,
                    max_time=args.max_time, seed=args.seed)  # fmt: skip
     write(rows, args.out)
     last = rows[-1]

@@ -33,7 +33,39 @@ TOL = {
     # spread one a lighter one).
     "crlb_k": 5.0,
     "crlb_chi2_quantile": 0.999,
+    # A traced corner cube's one-pass retro fraction against Eckhardt's closed form,
+    # absolute (test_cornercube, 100,000 rays per incidence through 1.3 R): Mitsuba's
+    # ~1e-4 m spawn offsets bias a 1 cm cube by about +0.005, and the Monte Carlo error of
+    # the fraction, 1.69 x sqrt(p (1 - p) / n), is at most 0.0027 (5 sigma 0.014).
+    "cube_area_fraction": 0.02,
+    # An accuracy check, tighter than a wrong pose (avgsim.sim.truth.pose_wrong: 5% range or
+    # 5 deg, the one definition of "wrong"): a rendered Track pose against the truth, the
+    # issue's bound (relative range, degrees).
+    "track_range_rel": 0.01,
+    "track_attitude_deg": 1.0,
 }
+
+
+class posed:
+    """A frame source bound to a truth, for tests that step the sensor by hand.
+
+    ``posed(source, pose)(request)`` is ``source(request, pose(request.time))``, ``pose`` a
+    trajectory or ``lambda time: (R, t)``; given a pose (``sim.host.fly`` passes one) it
+    passes that. Everything else (``noise_draws``, ``rng``) is the source's, and
+    ``reflector_pixels(time)`` is the source's at ``pose(time)``.
+    """
+
+    def __init__(self, source, pose):
+        self.source, self.pose = source, pose
+
+    def __call__(self, request, pose=None):
+        return self.source(request, self.pose(request.time) if pose is None else pose)
+
+    def reflector_pixels(self, time):
+        return self.source.reflector_pixels(*self.pose(time))
+
+    def __getattr__(self, name):
+        return getattr(self.source, name)
 
 
 def rotation_angle(R_a, R_b):

@@ -10,17 +10,18 @@ from avgsim.pipeline import messages as msg
 from avgsim.pipeline.sensor import Sensor
 from avgsim.pipeline.synthetic import SpotFrameSource
 from avgsim.sim import approach
-from helpers import assert_within_crlb, drawn_spot_centroid_error, pose_bound, spot_iload
+from helpers import assert_within_crlb, drawn_spot_centroid_error, pose_bound, posed, spot_iload
 
 IL = spot_iload()  # drawn spots: the OCT that suits them
 
 
 def fly(seed, out=None, **kw):
     tr = approach(60.0, 20.0, 3.0, seed=seed)
-    src = SpotFrameSource(IL, tr, seed=seed)
+    src = posed(SpotFrameSource(IL, seed=seed), tr)
     return tr, run_approach(tr, src, Sensor(IL), out=out, **kw)
 
 
+@pytest.mark.slow
 def test_same_seed_same_table(tmp_path):
     _, a = fly(3, tmp_path / "a")
     fly(3, tmp_path / "b")
@@ -40,6 +41,7 @@ def pair_range(tr, rows, i):
     return 2.0 / (1.0 / r1 + 1.0 / r2)
 
 
+@pytest.mark.slow
 def test_estimates_follow_the_truth_and_none_is_confidently_wrong():
     """Every Track pose against the Cramer-Rao bound of its cycle (helpers.TOL: 5 sigma per
     cycle, a chi-square over the run). The bound's centroid error is the drawn spots' own,
@@ -72,6 +74,7 @@ def test_estimates_follow_the_truth_and_none_is_confidently_wrong():
     assert r.column("time_s")[-1] <= tr.end
 
 
+@pytest.mark.slow
 def test_parquet_and_plots_hold_the_table(tmp_path):
     import pyarrow.parquet as pq
 
@@ -102,7 +105,7 @@ def test_the_sensor_must_start_in_standby():
     s = Sensor(IL)
     s.command(msg.AcquisitionCommand(range_estimate=50.0))
     with pytest.raises(ValueError, match="standby"):
-        run_approach(tr, SpotFrameSource(IL, tr), s)
+        run_approach(tr, posed(SpotFrameSource(IL), tr), s)
 
 
 def test_band_statistics_by_hand():

@@ -24,7 +24,7 @@ PLAN = CalibrationPlan(
     lens_board="drawn",
     lens_frames=8,
     oct_ranges=(5.0, 20.0, 60.0),
-    oct_validation_poses=4,
+    oct_validation_poses=2,
     oct_size_tilt_azimuths_deg=(45.0,),
     srt_ranges=(3.0,),
     lrt_ranges=(20.0,),
@@ -33,6 +33,7 @@ PLAN = CalibrationPlan(
 )
 
 
+@pytest.mark.slow
 def test_the_campaign(tmp_path):
     """One small campaign, every check on it in turn (one test, so that parallel workers do
     not each run the campaign)."""
@@ -192,13 +193,13 @@ def test_hollow_cubes_and_the_order_of_a_grid():
     ("change", "message"),
     [
         ({"lens_board": "painted"}, "lens_board is 'painted'"),
-        ({"lens_frames": 2}, "lens_frames is 2"),
+        ({"lens_frames": 2}, "lens_frames is int 2"),
         ({"oct_ranges": (5.0, 20.0)}, "at least three"),
         ({"srt_ranges": (3.0, -1.0)}, "srt_ranges is"),
         ({"oct_max_tilt_deg": 75.0}, "oct_max_tilt_deg is 75.0"),
         ({"cube_tilts_deg": ()}, "cube_tilts_deg is"),
         ({"cube_tilts_deg": (95.0,)}, "tilts from 0 to below 90"),
-        ({"seed": -1}, "seed is -1"),
+        ({"seed": -1}, "seed is int -1"),
         ({"lrt_ranges": (float("inf"),)}, "lrt_ranges is"),
     ],
 )

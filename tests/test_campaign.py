@@ -6,6 +6,7 @@ trajectory's truth."""
 import math
 
 import numpy as np
+import pytest
 
 from avgsim.calibration.campaign import (
     FAULTS,
@@ -15,34 +16,40 @@ from avgsim.calibration.campaign import (
     campaign_task,
     run_campaign,
 )
+from avgsim.sim.truth import pose_wrong
 
 SUBSET_S = 5.0
 
 
-def test_a_subset_campaign(tmp_path):
-    """Two approaches per fault class, its checks in turn (one test, so that parallel
-    workers do not each run the campaign)."""
-    subset = (
-        tmp_path,
-        run_campaign(tmp_path, 2 * len(FAULTS), seed=7, duration_s=SUBSET_S, workers=0),
-    )
-    check_no_confident_pose_is_wrong_under_any_fault(subset)
-    check_the_summary_names_every_fault_and_the_run_resumes(subset)
+@pytest.fixture(scope="module")
+def subset(tmp_path_factory):
+    """Two approaches per fault class, for the tests below (their xdist group keeps them on
+    one worker, which runs the campaign once)."""
+    out = tmp_path_factory.mktemp("campaign")
+    return out, run_campaign(out, 2 * len(FAULTS), seed=7, duration_s=SUBSET_S, workers=0)
 
 
-def check_no_confident_pose_is_wrong_under_any_fault(subset):
+SUBSET = pytest.mark.xdist_group("campaign_subset")
+
+
+@pytest.mark.slow
+@SUBSET
+def test_no_confident_pose_is_wrong_under_any_fault(subset):
     _, ds = subset
     assert set(ds["fault_name"].values) == set(FAULTS)  # every class ran
     assert int(ds["frames"].sum()) > 700
     assert int(ds["confident_wrong"].sum()) == 0
-    # not vacuous: most approaches reach Pattern Confidence, and errors are small
+    # not vacuous: most approaches reach Pattern Confidence; and, from the largest errors
+    # of any confident pose (not from the campaign's count), none is a wrong pose
     confident = np.isfinite(ds["first_confident_s"].values)
     assert confident.sum() >= 0.6 * ds.sizes["case"]
-    assert float(ds["max_range_error_rel"].max()) < 0.05
-    assert float(ds["max_attitude_error_deg"].max()) < 5.0
+    largest = float(ds["max_range_error_rel"].max()), float(ds["max_attitude_error_deg"].max())
+    assert not pose_wrong(*largest), largest
 
 
-def check_the_summary_names_every_fault_and_the_run_resumes(subset):
+@pytest.mark.slow
+@SUBSET
+def test_the_summary_names_every_fault_and_the_run_resumes(subset):
     out, ds = subset
     text = (out / "summary.md").read_text()
     for name in FAULTS:
@@ -53,6 +60,7 @@ def check_the_summary_names_every_fault_and_the_run_resumes(subset):
         np.testing.assert_array_equal(again[k].values, ds[k].values)
 
 
+@pytest.mark.slow
 def test_same_seed_same_approach_and_faults_change_it():
     a = campaign_task(4, seed=123, duration_s=SUBSET_S)  # a dropout
     assert a == campaign_task(4, seed=123, duration_s=SUBSET_S)

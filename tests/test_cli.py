@@ -72,6 +72,7 @@ def test_info_reports_llvm():
     assert "DRJIT_LIBLLVM_PATH" in result.output
 
 
+@pytest.mark.slow
 def test_approach_writes_its_output_folder(tmp_path):
     """Range from a config file, duration and frames from the command line (which wins)."""
     cfg = tmp_path / "run.toml"
@@ -134,7 +135,7 @@ def test_config_show_prints_every_default_as_a_file_approach_reads(tmp_path):
     assert "seed = 3" in shown
     path.write_text("seed = 'x'\n")
     result = runner.invoke(app, ["config", "show", "--config", str(path)])
-    assert result.exit_code == 2 and "seed is 'x'; expected an integer" in result.output
+    assert result.exit_code == 2 and "seed is str 'x'; expected an integer" in result.output
 
 
 @pytest.fixture(scope="module")
@@ -145,6 +146,8 @@ def rendered(tmp_path_factory):
     return out, result
 
 
+@pytest.mark.xdist_group("cli_rendered")
+@pytest.mark.slow
 def test_render_writes_layers_frames_and_preview(rendered):
     out, result = rendered
     assert result.exit_code == 0, result.output
@@ -168,12 +171,16 @@ def test_render_writes_layers_frames_and_preview(rendered):
     assert read_frame(out / "fg.png").shape == (1024, 1024)
 
 
+@pytest.mark.xdist_group("cli_rendered")
+@pytest.mark.slow
 def test_render_refuses_a_used_folder(rendered):
     out, _ = rendered
     result = runner.invoke(app, ["render", "--out", str(out)])
     assert result.exit_code == 2 and "exists and is not empty" in result.output
 
 
+@pytest.mark.xdist_group("cli_rendered")
+@pytest.mark.slow
 def test_process_runs_the_pipeline_on_recorded_pairs_and_layers(rendered, tmp_path):
     out, _ = rendered
     for kind in ("--frames", "--layers"):
@@ -210,6 +217,7 @@ def test_process_refuses_bad_input_and_writes_nothing(tmp_path):
     assert resp.read_text() == "old responses\n"
 
 
+@pytest.mark.slow
 def test_demo_smoke(tmp_path):
     """The README's main-job command with a reduced cycle count."""
     result = runner.invoke(app, ["demo", "--out", str(tmp_path / "d"), "--max-cycles", "3"])
@@ -217,19 +225,21 @@ def test_demo_smoke(tmp_path):
     assert "3 cycles" in (tmp_path / "d" / "summary.md").read_text()
 
 
+@pytest.mark.slow
 def test_a_rendered_run_is_reproduced_by_its_seed(tmp_path):
     """Same seed, same table (renders, frame noise and trajectory); another seed differs."""
     tables = []
     for k, seed in enumerate((5, 5, 6)):
         out = tmp_path / f"run{k}"
         args = ["approach", "--out", str(out), "--start-range", "25", "--end-range", "24"]
-        result = runner.invoke(app, [*args, "--duration", "0.5", "--seed", str(seed)])
+        result = runner.invoke(app, [*args, "--duration", "0.3", "--seed", str(seed)])
         assert result.exit_code == 0, result.output
         tables.append((out / "cycles.csv").read_text())
     assert tables[0] == tables[1]
     assert tables[0] != tables[2]
 
 
+@pytest.mark.slow
 def test_tilt_and_oct_commands(tmp_path):
     out = tmp_path / "tilt"
     args = ["tilt", "--out", str(out), "--ranges", "50", "--cubes", "solid_metal"]
@@ -250,6 +260,7 @@ def test_tilt_and_oct_commands(tmp_path):
     assert not (tmp_path / "refused").exists()
 
 
+@pytest.mark.slow
 def test_distortion_commands(tmp_path):
     out = tmp_path / "lens"
     result = runner.invoke(

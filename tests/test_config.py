@@ -56,10 +56,10 @@ def test_every_problem_is_listed_at_once(tmp_path):
     assert str(path) in text and "6 problems" in text
     for needle in (
         "unknown key 'speed'",
-        "start_range is 'far'; expected a finite number",
-        "end_range is 0.5; expected at least 1.5",
+        "start_range is str 'far'; expected a finite number",
+        "end_range is 0.5; expected >= 1.5",
         "cube is 'prism'; expected one of hollow, solid_tir, solid_metal",
-        "spp is 1.5; expected an integer",
+        "spp is float 1.5; expected an integer",
         "sun_phase_deg is 200.0; expected at most 180",
     ):
         assert needle in text, needle
@@ -76,12 +76,12 @@ def test_a_file_that_is_not_toml_is_refused(tmp_path, text):
 
 
 def test_validated_refuses_values_set_in_code():
-    with pytest.raises(ConfigError, match=r"seed is 1\.0; expected an integer"):
+    with pytest.raises(ConfigError, match=r"seed is float 1\.0; expected an integer"):
         ApproachConfig(seed=1.0).validated()
     with pytest.raises(ConfigError, match="duration is nan"):
         ApproachConfig(duration=math.nan).validated()
     # the adaptive batches share pupil points in antithetic pairs: an even count, 2 or more
-    with pytest.raises(ConfigError, match="spot_batch_spp is 1; expected at least 2"):
+    with pytest.raises(ConfigError, match=r"spot_batch_spp is int 1; expected an integer in \[2,"):
         ApproachConfig(spot_batch_spp=1).validated()
     with pytest.raises(ConfigError, match="spot_batch_spp is 7; expected an even number"):
         ApproachConfig(spot_batch_spp=7).validated()

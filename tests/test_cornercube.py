@@ -24,69 +24,102 @@ def fresnel_transmittance(theta, n):
     return 1 - 0.5 * (rs**2 + rp**2)
 
 
-def retro_beam(cube, theta, roll=0.3, n=200_000, seed=0):
-    """Trace a parallel beam at incidence theta (in the world x-z plane) onto a cube whose
-    axis is world +z; returns the beam, the one-pass retro rays and their exit points."""
+def retro_beams(cube, degs, roll=0.3, n=100_000, seed=0):
+    """Trace parallel beams at the incidences ``degs`` (degrees, in the world x-z plane)
+    onto a cube whose axis is world +z, all in one trace_specular call (its cost is mostly
+    the kernels' compilation, the same for one beam or five); returns, per incidence, the
+    beam, the one-pass retro rays and their exit points. Each beam's n rays are drawn from
+    its own seeded generator, so a beam is the same whichever others share its call."""
     R = cube_to_world([0.0, 0.0, 1.0], roll=roll)
     scene = scene_from_specs(cube.meshes(R, np.zeros(3)))
-    d_in = -np.array([np.sin(theta), 0.0, np.cos(theta)])
     centre = R @ (np.ones(3) / np.sqrt(3) * cube.depth)
-    e1 = np.cross(d_in, [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(d_in, e1)
-    rng = np.random.default_rng(seed)
     rs = 1.3 * cube.radius
-    r = rs * np.sqrt(rng.random(n))
-    a = 2 * np.pi * rng.random(n)
-    o = centre + (r * np.cos(a))[:, None] * e1 + (r * np.sin(a))[:, None] * e2 - 0.05 * d_in
-    o_out, d_out, w, bounces = trace_specular(scene, o, np.broadcast_to(d_in, o.shape), seed=seed)
+    beams, origins, directions = [], [], []
+    for deg in degs:
+        theta = np.radians(deg)
+        d_in = -np.array([np.sin(theta), 0.0, np.cos(theta)])
+        e1 = np.cross(d_in, [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(d_in, e1)
+        rng = np.random.default_rng([seed, round(1000 * deg)])
+        r = rs * np.sqrt(rng.random(n))
+        a = 2 * np.pi * rng.random(n)
+        o = centre + (r * np.cos(a))[:, None] * e1 + (r * np.sin(a))[:, None] * e2 - 0.05 * d_in
+        beams.append({"d_in": d_in, "e1": e1, "centre": centre, "rs": rs})
+        origins.append(o)
+        directions.append(np.broadcast_to(d_in, o.shape))
+    o_out, d_out, w, bounces = trace_specular(
+        scene, np.concatenate(origins), np.concatenate(directions), seed=seed
+    )
     one_pass = 3 if cube.kind == "hollow" else 5
     # trace_specular returns unit directions, so the cosine measures the angle alone
     np.testing.assert_allclose(
         np.linalg.norm(d_out, axis=-1), 1.0, rtol=0, atol=TOL["unit_norm_float64"]
     )
-    # straight back to float32 precision (TOL["retro_cos_float32"]: 64 roundoffs of angle)
-    retro = (d_out @ -d_in > 1 - TOL["retro_cos_float32"]) & (bounces == one_pass)
-    return {"d_in": d_in, "e1": e1, "centre": centre, "rs": rs, "w": w * retro, "exit": o_out}
+    out = {}
+    for k, (deg, b) in enumerate(zip(degs, beams, strict=True)):
+        s = slice(k * n, (k + 1) * n)
+        # straight back to float32 precision (TOL["retro_cos_float32"]: 64 roundoffs of angle)
+        retro = (d_out[s] @ -b["d_in"] > 1 - TOL["retro_cos_float32"]) & (bounces[s] == one_pass)
+        out[deg] = b | {"w": w[s] * retro, "exit": o_out[s]}
+    return out
 
 
-def retro_fraction(cube, theta, **kwargs):
-    """Fraction of a parallel beam at incidence theta sent straight back by one pass through
-    the cube (three mirror reflections, and the two front-face crossings of a solid cube:
-    the front-face glint and repeated internal passes do not count), per aperture area."""
-    b = retro_beam(cube, theta, **kwargs)
-    return float(np.mean(b["w"])) * (b["rs"] / cube.radius) ** 2
+def retro_fraction(cube, beam):
+    """Fraction of a parallel beam sent straight back by one pass through the cube (three
+    mirror reflections, and the two front-face crossings of a solid cube: the front-face
+    glint and repeated internal passes do not count), per aperture area."""
+    return float(np.mean(beam["w"])) * (beam["rs"] / cube.radius) ** 2
 
 
-@pytest.mark.parametrize("deg", [0, 10, 20, 30, 40])
-def test_hollow_cube_effective_area(deg):
-    # Perfect mirrors isolate the geometry. Tolerance 0.02 absolute (Monte Carlo error
-    # ~0.002; Mitsuba's ~1e-4 m spawn offsets bias a 1 cm cube by about +0.005).
-    cube = CornerCube(0.01, kind="hollow", metal=None)
+# One call per cube traces the five incidences that the effective-area and apparent-point
+# tests share (the module's xdist group keeps them on one worker, which traces each once).
+pytestmark = pytest.mark.xdist_group("cornercube_beams")
+DEGS = (0, 10, 20, 30, 40)
+HOLLOW = CornerCube(0.01, kind="hollow", metal=None)
+SOLID = CornerCube(0.01, kind="solid_metal", metal=None, glass="fused_silica")
+
+
+@pytest.fixture(scope="module")
+def beams():
+    return {"hollow": retro_beams(HOLLOW, DEGS), "solid_metal": retro_beams(SOLID, DEGS)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("deg", DEGS)
+def test_hollow_cube_effective_area(beams, deg):
+    # Perfect mirrors isolate the geometry. The measured fraction is (1.3 R / R)^2 times a
+    # binomial mean of 100,000 rays: its Monte Carlo error is at most 1.69 x 0.5 /
+    # sqrt(1e5) = 0.0027 (p = 1/2), and Mitsuba's ~1e-4 m spawn offsets bias a 1 cm cube by
+    # about +0.005; the tolerance 0.02 is that bias and over 5 sigma.
     theta = np.radians(deg)
-    assert retro_fraction(cube, theta) == pytest.approx(eta_closed_form(theta), abs=0.02)
+    measured = retro_fraction(HOLLOW, beams["hollow"][deg])
+    assert measured == pytest.approx(eta_closed_form(theta), abs=TOL["cube_area_fraction"])
 
 
-@pytest.mark.parametrize("deg", [0, 10, 20, 30, 40])
-def test_metal_backed_fused_silica_cube_effective_area(deg):
+@pytest.mark.slow
+@pytest.mark.parametrize("deg", DEGS)
+def test_metal_backed_fused_silica_cube_effective_area(beams, deg):
     # Glass refracts (theta_r inside) and the front face transmits T(theta) each way.
-    cube = CornerCube(0.01, kind="solid_metal", metal=None, glass="fused_silica")
     theta = np.radians(deg)
-    measured = retro_fraction(cube, theta) / fresnel_transmittance(theta, cube.n_glass) ** 2
-    assert measured == pytest.approx(eta_closed_form(theta, cube.n_glass), abs=0.02)
+    measured = retro_fraction(SOLID, beams["solid_metal"][deg])
+    measured /= fresnel_transmittance(theta, SOLID.n_glass) ** 2
+    expected = eta_closed_form(theta, SOLID.n_glass)
+    assert measured == pytest.approx(expected, abs=TOL["cube_area_fraction"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("deg", [10, 20, 30])
 @pytest.mark.parametrize("kind", ["hollow", "solid_metal"])
-def test_apparent_reflection_point(kind, deg):
+def test_apparent_reflection_point(beams, kind, deg):
     """The returned beam's centroid, seen from the source, sits L cos(theta) tan(theta_r)
     to the side of the front-face centre (hollow: the vertex, L sin(theta)); within 3% of L.
     That is the centre of the active area, the vertex's projection, in H. D. Eckhardt,
     "Simple model of corner reflector phenomena", Appl. Opt. 10, 1559-1566 (1971). This is
     the corner-cube distortion the flight software corrects."""
-    cube = CornerCube(0.01, kind=kind, metal=None)
+    cube = HOLLOW if kind == "hollow" else SOLID
     theta = np.radians(deg)
-    b = retro_beam(cube, theta, n=100_000)
+    b = beams[kind][deg]
     w = b["w"]
     # Lateral position (along e1, perpendicular to the beam) of the exit points relative to
     # the front-face centre: every exit ray is parallel to the beam, so this is the apparent
@@ -161,11 +194,13 @@ def test_tir_holds_until_a_face_sees_the_critical_angle():
     assert abs(first_fail - expected) < np.radians(0.02)
 
 
-def test_a_hollow_cubes_filter_scales_its_return_by_t_squared():
+@pytest.mark.slow
+def test_a_hollow_cubes_filter_scales_its_return_by_t_squared(beams):
     """The band filter of a hollow cube (folded into its mirrors) scales the one-pass
-    return by T^2, as a window crossed twice would."""
-    clear = CornerCube(0.01, kind="hollow", metal=None)
+    return by T^2, as a window crossed twice would: the same rays as the clear cube's beam
+    at 10 deg (drawn from the same seed), the same paths (perfect mirrors sample nothing),
+    so the ratio is T^2 up to float32 products of the three mirrors' factors."""
     filtered = CornerCube(0.01, kind="hollow", metal=None, window_transmittance=0.5)
-    theta = np.radians(10.0)
-    ratio = retro_fraction(filtered, theta, n=50_000) / retro_fraction(clear, theta, n=50_000)
+    (beam,) = retro_beams(filtered, [10]).values()
+    ratio = retro_fraction(filtered, beam) / retro_fraction(HOLLOW, beams["hollow"][10])
     assert ratio == pytest.approx(0.25, rel=1e-6)

@@ -102,12 +102,13 @@ def test_the_track_solution_removes_the_apparent_point_bias(il, role, pyr_deg):
     ae = np.stack(predict_azel(R, t, q), -1)
     solved = solve_target(il_c, role, ae, 3.0)
     assert solved is not None
-    R_c, t_c = solved[:2]
+    R_c, t_c = solved.R_sensor_target, solved.t_sensor
     assert np.linalg.norm(t_c - t) < 1e-6 and float(rotation_angle(R_c, R)) < 1e-6
     plain = solve_target(il, role, ae, 3.0)
-    assert plain is not None and np.linalg.norm(plain[1] - t) > 1e-3
+    assert plain is not None and np.linalg.norm(plain.t_sensor - t) > 1e-3
 
 
+@pytest.mark.slow
 def test_the_cornercube_study_writes_the_fitted_correction(tmp_path):
     """The study's ILOAD carries k x the cube depth and the glass index on its target."""
     from avgsim.calibration.cube_distortion import distortion_study

@@ -16,7 +16,7 @@ from avgsim.pipeline.sensor import Sensor
 from avgsim.pipeline.spots import centroid_scatter
 from avgsim.pipeline.synthetic import SpotFrameSource, gaussian_spots, random_poses
 from avgsim.sim import approach
-from helpers import drawn_spot_centroid_error, spot_iload
+from helpers import drawn_spot_centroid_error, posed, spot_iload
 
 IL = spot_iload()
 
@@ -140,6 +140,7 @@ def test_ideal_pair_error_is_the_harmonic_mean_of_a_closing_pair(role):
         assert out["attitude_ideal_error_deg"] < 0.01
 
 
+@pytest.mark.slow
 def test_the_approach_table_carries_the_bound_of_each_cycle():
     """On drawn spots (SpotFrameSource: 1 DN Gaussian noise per frame, no render noise) the
     per-cycle centroid noise agrees with the delta method over the spots' sub-pixel
@@ -147,7 +148,7 @@ def test_the_approach_table_carries_the_bound_of_each_cycle():
     spot: a second computation) within 20%; the render column is 0; a fixed noise asked for
     is the one in the table; the ideal-spot error is the harmonic-mean shortfall."""
     tr = approach(60.0, 20.0, 3.0, seed=5)
-    rows = run_approach(tr, SpotFrameSource(IL, tr, seed=5), Sensor(IL)).rows
+    rows = run_approach(tr, posed(SpotFrameSource(IL, seed=5), tr), Sensor(IL)).rows
     tracked = [r for r in rows if r["target"]]
     assert len(tracked) > 8
     sigma = np.array([r["centroid_sigma_px"] for r in tracked])
@@ -164,7 +165,9 @@ def test_the_approach_table_carries_the_bound_of_each_cycle():
             r1, r2 = tr.range(rows[i - 1]["time_s"]), tr.range(r["time_s"])
             harmonic = 2.0 / (1.0 / r1 + 1.0 / r2)
             assert r["range_true_m"] + r["range_ideal_error_m"] == pytest.approx(harmonic, abs=2e-4)
-    fixed = run_approach(tr, SpotFrameSource(IL, tr, seed=5), Sensor(IL), centroid_sigma_px=0.03)
+    fixed = run_approach(
+        tr, posed(SpotFrameSource(IL, seed=5), tr), Sensor(IL), centroid_sigma_px=0.03
+    )
     assert {r["centroid_sigma_px"] for r in fixed.rows} == {0.03}
     assert all(math.isnan(r["render_sigma_px"]) for r in fixed.rows)
 

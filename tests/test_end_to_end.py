@@ -11,6 +11,7 @@ target shifted that far along its axis.
 import math
 
 import numpy as np
+import pytest
 
 from avgsim.calibration.approach import CENTROID_SIGMA_PX
 from avgsim.optics import filter_transmittance
@@ -87,7 +88,7 @@ def test_rendered_oe_lrt_at_30_m_gives_its_pose():
     peak_e = imager.signal_electrons(layers["laser.850"], 850.0, 1.0, cam).max()
     exposure = 0.8 * imager.full_well / peak_e
     fg, bg = imager.frame_pair(
-        layers, cam, fg_power=1.0, bg_power=1.0, fg_exposure=exposure, seed=5
+        layers, cam, fg_power_w=1.0, bg_power_w=1.0, exposure_s=exposure, seed=5
     )
     assert 150 < fg.max() < 255 and bg.max() < 10  # the filter keeps 808 nm out
 
@@ -122,6 +123,7 @@ def test_rendered_oe_lrt_at_30_m_gives_its_pose():
     assert rotation_angle(sol.R_sensor_target, R_st) <= TOL["crlb_k"] * sigma_rotation
 
 
+@pytest.mark.slow
 def test_closed_loop_approach_through_the_hand_over_on_the_demo_scene(tmp_path):
     """The main job, short: 40 -> 6 m in 3 s (30 cycles) on the demo's scene (metal-backed
     cubes, MLI spacecraft face, sun at 45 deg phase), from Standby with a range estimate
@@ -140,9 +142,7 @@ def test_closed_loop_approach_through_the_hand_over_on_the_demo_scene(tmp_path):
     il = default_iload()
     tr = approach(40.0, 6.0, 3.0, seed=4)
     cfg = ApproachConfig(seed=4)
-    result = run_approach(
-        tr, cfg.frame_source(il, tr), Sensor(il), range_estimate=44.0, out=tmp_path
-    )
+    result = run_approach(tr, cfg.frame_source(il), Sensor(il), range_estimate=44.0, out=tmp_path)
     rows = result.rows
     assert rows[0]["mode"] == "acquisition" and rows[0]["found"] == 1
     assert all(r["mode"] == "track" for r in rows[1:])

@@ -276,12 +276,12 @@ def test_process_checks_its_inputs_before_any_work(tmp_path):
 class _Signalling:
     """SpotFrameSource that sends ``signum`` to this process at the cycles ``at``."""
 
-    def __init__(self, iload, pose, signum, at):
-        self.inner = SpotFrameSource(iload, pose, seed=1)
+    def __init__(self, iload, signum, at):
+        self.inner = SpotFrameSource(iload, seed=1)
         self.signum, self.at, self.calls = signum, set(at), 0
 
-    def __call__(self, request):
-        pair = self.inner(request)
+    def __call__(self, request, pose):
+        pair = self.inner(request, pose)
         self.calls += 1
         if self.calls in self.at:
             os.kill(os.getpid(), self.signum)
@@ -293,8 +293,8 @@ def drawn_frames(monkeypatch):
     """The approach command on drawn spots (no renderer), optionally signalled."""
     plan = {"signum": signal.SIGTERM, "at": ()}
 
-    def frame_source(self, iload, pose, *, keep_layers=False, sensor=None):
-        return _Signalling(iload, pose, plan["signum"], plan["at"])
+    def frame_source(self, iload, *, keep_layers=False, sensor=None):
+        return _Signalling(iload, plan["signum"], plan["at"])
 
     monkeypatch.setattr(ApproachConfig, "frame_source", frame_source)
     return plan
@@ -306,6 +306,7 @@ def read_rows(out):
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.slow
 def test_a_signal_leaves_a_complete_run(tmp_path, monkeypatch, drawn_frames, signum):
     drawn_frames.update(signum=signum, at=(23,))
     from avgsim.calibration import plots
@@ -346,6 +347,7 @@ def test_a_signal_leaves_a_complete_run(tmp_path, monkeypatch, drawn_frames, sig
     assert not list(out.rglob("*.part"))
 
 
+@pytest.mark.slow
 def test_overwrite_replaces_the_previous_run_and_nothing_else(tmp_path, drawn_frames):
     out = tmp_path / "run"
     args = ["approach", "--out", str(out), "--start-range", "40", "--save-every", "5"]

@@ -359,10 +359,10 @@ TOML_DEFECTS = [
     (("parameters", "tbav_rad_s"), True, r"parameters\.tbav_rad_s is bool True; expected a finite"),
     (("parameters", "confidence_cycles"), 5.0, r"parameters\.confidence_cycles is float 5\.0; exp"),
     (("parameters", "range_gate"), math.nan, r"parameters\.range_gate is nan; expected a finite n"),
-    (("parameters",), [1, 2], r"\[parameters\] is list \[1, 2\]; expected a table"),
+    (("parameters",), [1, 2], r"parameters is list \[1, 2\]; expected a table"),
     (("imager", "fl"), "3643", r"imager\.fl is str '3643'; expected a finite number"),
     (("imager", "x0"), [511.5], r"imager\.x0 is list \[511\.5\]; expected a finite number"),
-    (("imager", "correction"), 5, r"\[imager\.correction\] is int 5; expected a table"),
+    (("imager", "correction"), 5, r"imager\.correction is int 5; expected a table"),
     (("imager", "correction", "kind"), ["radial"], r"imager\.correction\.kind is list \['radial'"),
     (("imager", "correction", "k1"), 0.1, r"unknown key 'k1' in \[imager\.correction\]"),
     (("targets", "srt", "name"), 7, r"targets\.srt\.name is int 7; expected a string"),
@@ -381,7 +381,7 @@ TOML_DEFECTS = [
     (("oct", "range_m", 0), 10**400, r"oct\.range_m has an entry at \[0\] that is int of 1329 bi"),
     (("oct", "exposure_s"), [[1e-3]], r"oct\.exposure_s has an entry at \[0\] that is list \[0"),
     (("oct", "polynomial"), {"exposure_s": [[0, 0, 1e-3], [0, 0, 1e-3]]}, r"oct\.polynomial is gi"),
-    (("oct", "interpolation"), "cubic", r"oct\.interpolation is str 'cubic'; expected one of"),
+    (("oct", "interpolation"), "cubic", r"oct\.interpolation is 'cubic'; expected one of"),
 ]  # fmt: skip
 
 

@@ -76,7 +76,7 @@ def _path(table, key):
     """A field as the problems name it."""
     if table is None:
         return key
-    return f"{table} 0: {key}" if table in ("panel", "strut") else f"[{table}].{key}"
+    return f"{table}[0].{key}" if table in ("panel", "strut") else f"{table}.{key}"
 
 
 def _problem(doc):
@@ -131,7 +131,7 @@ def test_zero_directions_are_refused(table, key, value):
 def test_a_strut_needs_two_distinct_ends(end):
     doc = _with("strut", "start_m", [0.0, 0.0, 0.0], _with("strut", "end_m", end))
     problem = _problem(doc)
-    assert problem.startswith("strut 0: start_m and end_m are the same point")
+    assert problem.startswith("strut[0]: start_m and end_m are the same point")
 
 
 OUT_OF_RANGE = [
@@ -224,14 +224,14 @@ def test_tables_of_the_wrong_kind_are_refused(name, value):
 
 UNKNOWN_NAMES = [
     (None, "target", "death_star", "no target 'death_star'"),
-    (None, "plate", "velvet", "expected a material"),
+    (None, "plate", "velvet", "expected one of"),
     ("cube", "kind", "prism", "expected one of"),
     ("cube", "aperture", "square", "expected one of"),
     ("cube", "metal", "Unobtainium", "no optical constants"),
     ("cube", "metal", "../Al", "expected the name of a metal"),
     ("cube", "glass", "jelly", "expected one of"),
-    ("panel", "material", "gold leaf", "is not a material"),
-    ("strut", "material", "", "is not a material"),
+    ("panel", "material", "gold leaf", "expected one of"),
+    ("strut", "material", "", "expected one of"),
 ]
 
 
@@ -281,7 +281,7 @@ def test_the_error_names_the_file_the_field_and_what_is_expected(tmp_path):
         load_scene(path)
     text = str(info.value)
     assert f"load_scene({str(path)!r}): invalid scene (1 problem):" in text
-    assert "[sun].direction is [0, 0, 0]; expected a non-zero 3-vector" in text
+    assert "sun.direction is [0, 0, 0]; expected a non-zero 3-vector" in text
     with pytest.raises(SceneError, match=r"load_scene\(<string>\): invalid scene"):
         load_scene(toml_text(_with("sun", "direction", [0, 0, 0])))
 
@@ -325,9 +325,9 @@ def _check_valid(scene):
     assert isinstance(scene.cube, CornerCube)
     assert scene.cube.kind in KINDS and scene.cube.aperture in APERTURES
     assert math.isfinite(scene.cube.spread_alpha) and scene.cube.spread_alpha >= 0
-    _check_point(scene.laser_offset)
-    _check_positive(scene.laser_radius)
-    assert 0 < scene.laser_divergence < math.pi / 2
+    _check_point(scene.laser.offset_m)
+    _check_positive(scene.laser.radius_m)
+    assert 0 < scene.laser.divergence_rad < math.pi / 2
     _check_positive(scene.sun_bandwidth_nm)
     if scene.sun_direction is not None:
         _check_unit(scene.sun_direction)

@@ -94,8 +94,8 @@ def test_frame_pair_is_linear_in_the_laser_power():
     im = ImagerModel(**QUIET, gain=0.02)
     L = np.full((1024, 1024), 0.3, np.float32)  # ~1000 e- in 2 ms
     layers = {"laser.850": L, "laser.808": 0.01 * L, "sun.850": 0.2 * L, "sun.808": 0.2 * L}
-    fg1, bg1 = im.frame_pair(layers, CAM, fg_power=1.0, bg_power=1.0, fg_exposure=2e-3)
-    fg2, _ = im.frame_pair(layers, CAM, fg_power=2.0, bg_power=1.0, fg_exposure=2e-3)
+    fg1, bg1 = im.frame_pair(layers, CAM, fg_power_w=1.0, bg_power_w=1.0, exposure_s=2e-3)
+    fg2, _ = im.frame_pair(layers, CAM, fg_power_w=2.0, bg_power_w=1.0, exposure_s=2e-3)
     # the sun is seen in both bands of the camera's filter, each at its own QE
     sun = im.signal_electrons(0.2 * L, 850.0, 2e-3, CAM) + im.signal_electrons(
         0.2 * L, 808.0, 2e-3, CAM
@@ -121,7 +121,7 @@ def test_windowed_read_out_has_the_full_frames_statistics_inside_and_dark_outsid
         "laser.808": np.full((1024, 1024), 0.1, np.float32),
         "sun.850": rng.uniform(0.0, 2e-4, (1024, 1024)).astype(np.float32),
     }
-    kw = dict(fg_power=2.0, bg_power=1.5, fg_exposure=t)
+    kw = dict(fg_power_w=2.0, bg_power_w=1.5, exposure_s=t)
     boxes = [
         (100, 200, 179, 259),
         (700, 650, 759, 739),
@@ -159,7 +159,7 @@ def test_ambient_light_is_the_same_in_both_exposures():
     zero = np.zeros((1024, 1024), np.float32)
     layers = {"laser.850": zero, "laser.808": zero, "sun.850": sun850, "sun.808": sun808}
     t = 1e-3
-    fg, bg = im.frame_pair(layers, CAM, fg_power=1.0, bg_power=1.0, fg_exposure=t, seed=2)
+    fg, bg = im.frame_pair(layers, CAM, fg_power_w=1.0, bg_power_w=1.0, exposure_s=t, seed=2)
     expected = (
         im.signal_electrons(sun850, 850.0, t, CAM) + im.signal_electrons(sun808, 808.0, t, CAM)
     ).astype(float) * im.gain + im.offset
@@ -170,7 +170,7 @@ def test_ambient_light_is_the_same_in_both_exposures():
     assert abs(d.mean()) < 5 * d.std() / np.sqrt(d.size)
     # a laser in one band appears in its exposure only
     layers["laser.850"] = sun850
-    fg2, bg2 = im.frame_pair(layers, CAM, fg_power=1.0, bg_power=1.0, fg_exposure=t, seed=2)
+    fg2, bg2 = im.frame_pair(layers, CAM, fg_power_w=1.0, bg_power_w=1.0, exposure_s=t, seed=2)
     np.testing.assert_array_equal(bg2, bg)
     laser_dn = im.signal_electrons(sun850, 850.0, t, CAM).mean() * im.gain
     assert fg2.mean() - fg.mean() == pytest.approx(laser_dn, rel=0.02)
@@ -215,6 +215,7 @@ def test_diffraction_psf_spreads_but_conserves_charge():
     assert abs(f.astype(float).sum() - 4000.0 * 0.05) < 10  # rounding of ~25 pixels
 
 
+@pytest.mark.slow
 def test_optics_and_scenes_do_not_import_the_renderer():
     import subprocess
     import sys

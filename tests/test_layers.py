@@ -55,12 +55,16 @@ def layers():
     )
 
 
+@pytest.mark.xdist_group("layers_sunlit_panels")
+@pytest.mark.slow
 def test_layer_set_is_linear_per_source_and_band(layers):
     assert set(layers) == {"laser.850", "laser.808", "sun.850", "sun.808"}
     for arr in layers.values():
         assert arr.shape == (1024, 1024) and arr.dtype == np.float32 and (arr >= 0).all()
 
 
+@pytest.mark.xdist_group("layers_sunlit_panels")
+@pytest.mark.slow
 def test_sunlit_paint_follows_the_band_ratio_of_sun_and_reflectance(layers):
     # Paint is Lambertian: its sun radiance ratio between the bands is E850 rho850 /
     # (E808 rho808), with the E490 irradiance and the material's reflectances.
@@ -71,6 +75,8 @@ def test_sunlit_paint_follows_the_band_ratio_of_sun_and_reflectance(layers):
     assert ratio == pytest.approx(expected, rel=0.01)
 
 
+@pytest.mark.xdist_group("layers_sunlit_panels")
+@pytest.mark.slow
 def test_differencing_removes_the_sunlit_spacecraft(layers):
     """Composed into a pair with a strong sun and equal laser powers, the sunlit paint and
     MLI give no lit pixel at the Pixel Intensity Threshold: one camera behind one filter
@@ -80,7 +86,7 @@ def test_differencing_removes_the_sunlit_spacecraft(layers):
     # Exposure so that the brightest sunlit pixel (both bands) reaches half of full well.
     sun = sum(im.signal_electrons(layers[f"sun.{b}"], float(b), 1.0, CAM) for b in (808, 850))
     exposure = 0.5 * im.full_well / sun.max()
-    fg, bg = im.frame_pair(layers, CAM, fg_power=1.0, bg_power=1.0, fg_exposure=exposure, seed=3)
+    fg, bg = im.frame_pair(layers, CAM, fg_power_w=1.0, bg_power_w=1.0, exposure_s=exposure, seed=3)
     for b in (PAINT, MLI):
         assert 20 < fg[region(b)].mean() < 250  # sunlit well above the noise, not saturated
         # the same sunlight in both frames: means equal to 1% of the signal
@@ -89,6 +95,8 @@ def test_differencing_removes_the_sunlit_spacecraft(layers):
     assert line_segments(fg, bg, 12, rois=[PAINT, MLI]).size == 0
 
 
+@pytest.mark.xdist_group("layers_sunlit_panels")
+@pytest.mark.slow
 def test_layers_round_trip_through_exr_with_their_provenance(layers, tmp_path):
     from avgsim.optics.camera import CameraModel as CM
     from avgsim.render import render_metadata, use_variant
@@ -122,6 +130,7 @@ def test_layers_round_trip_through_exr_with_their_provenance(layers, tmp_path):
     assert meta["avgsim_version"] != "not installed"
 
 
+@pytest.mark.slow
 def test_scenes_reused_across_poses_render_what_fresh_scenes_do():
     """LayerScenes keeps one scene per band and moves the laser (its disc and the windows'
     near-field aim) to each new pose: at a second pose, the reused scenes must render what

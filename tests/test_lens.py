@@ -7,6 +7,10 @@ import pytest
 from avgsim.calibration.lens import SPLINED, lens_study
 from avgsim.optics.camera import CameraModel
 
+# The tests of the one simulated campaign (the module's xdist group keeps them on one
+# worker, which runs it once).
+pytestmark = pytest.mark.xdist_group("lens_drawn_study")
+
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
@@ -15,6 +19,7 @@ def study(tmp_path_factory):
     )
 
 
+@pytest.mark.slow
 def test_fits_recover_the_true_lens(study):
     for name, fit in study.fits.items():
         assert fit.diff_median_px < 0.1, name  # the target, over the imager
@@ -25,6 +30,7 @@ def test_fits_recover_the_true_lens(study):
     assert k1 == pytest.approx(CameraModel.default().intrinsics[4], rel=0.05)
 
 
+@pytest.mark.slow
 def test_eq4_correction_from_the_fit_matches_the_true_lens(study):
     fl = CameraModel.default().fl
     before, after = study.azel_before_urad, study.azel_after_urad
@@ -33,6 +39,7 @@ def test_eq4_correction_from_the_fit_matches_the_true_lens(study):
     assert np.median(after) < 1e6 * 0.02 / fl
 
 
+@pytest.mark.slow
 def test_the_campaign_is_seeded(study):
     again = lens_study(lensmodels=("LENSMODEL_OPENCV8",))
     fit = study.fits["LENSMODEL_OPENCV8"]

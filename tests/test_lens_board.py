@@ -80,28 +80,36 @@ def camera():
     return CameraModel.default()
 
 
-def test_the_rendered_study(tmp_path, camera):
+@pytest.fixture(scope="module")
+def study_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("lens_study")
+
+
+@pytest.fixture(scope="module")
+def study(study_dir):
     """The study's defaults (14 x 10 discs of 15 mm at 80 mm, 64 rays per pixel, the camera
-    focused as flown, 30 m) at 12 poses instead of 24, every check on it in turn (one test,
-    so that parallel workers do not each run the study)."""
-    study = lens_study(
-        board="rendered", lensmodels=("LENSMODEL_OPENCV8", SPLINED), n_frames=12, out=tmp_path
+    focused as flown, 30 m) at 12 poses instead of 24: one study for the tests below (their
+    xdist group keeps them on one worker, which runs it once)."""
+    return lens_study(
+        board="rendered", lensmodels=("LENSMODEL_OPENCV8", SPLINED), n_frames=12, out=study_dir
     )
-    check_the_fit_recovers_the_true_lens(study)
-    check_the_fitted_iload_follows_the_true_lens(study, camera)
-    check_lens_iload_takes_the_fit(study)
-    check_rendered_features_carry_the_perspective_bias(study)
-    check_the_summary_states_the_board(study, tmp_path)
 
 
-def check_the_fit_recovers_the_true_lens(study):
+RENDERED_STUDY = pytest.mark.xdist_group("lens_board_rendered_study")
+
+
+@pytest.mark.slow
+@RENDERED_STUDY
+def test_the_fit_recovers_the_true_lens(study):
     for name, fit in study.fits.items():
         assert fit.diff_median_px <= TOL["fit_median_px"], name
     assert study.board == "rendered"
     assert study.board_settings["focus_m"] == CameraModel.default().focus_distance
 
 
-def check_the_fitted_iload_follows_the_true_lens(study, camera):
+@pytest.mark.slow
+@RENDERED_STUDY
+def test_the_fitted_iload_follows_the_true_lens(study, camera):
     # eqs 3-5 of the fitted ILOAD (boresight aligned) against the true lens's directions,
     # in the sensor frame, over a 33 x 33 grid of the imager
     residual_px = study.azel_fitted_iload_urad * camera.fl / 1e6
@@ -117,7 +125,9 @@ def check_the_fitted_iload_follows_the_true_lens(study, camera):
     assert off == pytest.approx(study.fits["LENSMODEL_OPENCV8"].alignment_urad, rel=0.2)
 
 
-def check_lens_iload_takes_the_fit(study):
+@pytest.mark.slow
+@RENDERED_STUDY
+def test_lens_iload_takes_the_fit(study):
     fit = study.fits["LENSMODEL_OPENCV8"]
     intr = fit.fitted.intrinsics()[1]
     il = lens_iload(default_iload(), study)
@@ -128,7 +138,9 @@ def check_lens_iload_takes_the_fit(study):
     assert il.srt == default_iload().srt  # the rest of the ILOAD is kept
 
 
-def check_rendered_features_carry_the_perspective_bias(study):
+@pytest.mark.slow
+@RENDERED_STUDY
+def test_rendered_features_carry_the_perspective_bias(study):
     fb, fd = study.feature_bias, study.feature_bias_drawn
     # the rendered dots' bias follows the disc's image centroid (slope ~1); the drawn
     # spots' is noise, the same at every incidence
@@ -141,7 +153,9 @@ def check_rendered_features_carry_the_perspective_bias(study):
     assert fd.perspective_median_px == 0.0
 
 
-def check_the_summary_states_the_board(study, study_dir):
+@pytest.mark.slow
+@RENDERED_STUDY
+def test_the_summary_states_the_board(study, study_dir):
     text = (study_dir / "summary.md").read_text()
     assert "Board: rendered (Mitsuba)" in text
     assert "focused at 30 m (as flown" in text
@@ -158,6 +172,7 @@ def _disc_frames(camera, tilt_deg, seed=3):
     return obs[:, 0, 0, :2]
 
 
+@pytest.mark.slow
 def test_fronto_parallel_disc_on_the_axis_is_centred(camera):
     # symmetry: the image of a disc facing the camera on its axis is symmetric about the
     # optical centre, and so is its centroid
@@ -165,6 +180,7 @@ def test_fronto_parallel_disc_on_the_axis_is_centred(camera):
     np.testing.assert_allclose(q.mean(0), camera.intrinsics[2:4], atol=TOL["disc_centroid_px"])
 
 
+@pytest.mark.slow
 def test_tilted_disc_centroid_has_the_perspective_bias(camera):
     q = _disc_frames(camera, TILT_DEG)
     expected = ellipse_offset_px(camera.intrinsics[1], R_M, D_M, math.radians(TILT_DEG))
@@ -191,6 +207,7 @@ def test_disc_image_centroid_against_two_references(camera):
     )
 
 
+@pytest.mark.slow
 def test_rendered_radiance_centroid_off_the_axis(camera):
     # the renderer's image of a tilted disc off the axis, through the distorted lens, in
     # focus: its radiance centroid is the area centroid of the disc's image (quadrature)
@@ -220,6 +237,7 @@ def test_blur_circle_follows_the_thin_lens_equation(camera):
         assert 2 * blur_radius_px(camera, z) == pytest.approx(expected, rel=1e-3)
 
 
+@pytest.mark.slow
 def test_rendered_campaign_is_seeded(camera):
     kw = dict(n_frames=2, nx=4, ny=3, spp=16, pupil_groups=8)
     a, rt_a = rendered_campaign(camera, seed=5, **kw)

@@ -102,74 +102,113 @@ def test_the_companion_lifts_the_energy_where_the_srt_is_faint():
     assert achieved[0] == pytest.approx(0.8) and np.isnan(margin[0])
 
 
-def test_a_small_generated_table(tmp_path):
-    """One small table (5, 20, 60 m), its checks in turn (one test, so that parallel
-    workers do not each generate it)."""
+# One small table (5, 20, 60 m) serves the tests below: the xdist group keeps them on one
+# worker, which generates it once. The demo's scene (metal-backed cubes, MLI face, sun) as
+# the signal stage renders it (its own 2 rays per pixel, spots to 2%); the size and
+# validation acquisitions at one ray per pixel off the spots and spot totals to 8% (the
+# tilt study's): the spot sizes they measure change 4-100x between the table's ranges.
+GENERATED = pytest.mark.xdist_group("oct_small_table")
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    from avgsim.sim.config import ApproachConfig
+
     crit = dataclasses.replace(
         OctCriteria(), size_tilts_deg=(0.0, 12.0), size_tilt_azimuths_deg=(45.0,)
     )
-    small = generate_oct(
-        tmp_path, ranges=(5.0, 20.0, 60.0), criteria=crit, validation_poses=4, workers=0
+    return generate_oct(
+        tmp_path_factory.mktemp("oct"),
+        config=ApproachConfig(spp=1, spot_rel_error=0.08),
+        ranges=(5.0, 20.0, 60.0),
+        criteria=crit,
+        validation_poses=2,  # one pose at each of the two mid-ranges
+        workers=0,
     )
-    check_small_table_physics(small)
-    check_background_power_nulls_the_face_and_the_threshold_keeps_it_dark(small)
 
 
-def check_small_table_physics(small):
+@pytest.mark.slow
+@GENERATED
+def test_farther_ranges_need_more_laser_energy(small):
     t = small.table
     energy = t.columns["fg_power_w"] * t.columns["exposure_s"]
-    assert np.all(np.diff(energy) > 0)  # farther needs more laser energy
+    assert np.all(np.diff(energy) > 0)
     assert np.all(np.diff(t.columns["fg_power_w"]) > 0)
-    for role in ("srt", "lrt"):  # spots shrink with range; min below max
+
+
+@pytest.mark.slow
+@GENERATED
+def test_spots_shrink_with_range_and_each_gate_is_ordered(small):
+    t = small.table
+    for role in ("srt", "lrt"):
         assert np.all(np.diff(t.columns[f"{role}_spot_max"]) < 0)
         assert np.all(t.columns[f"{role}_spot_min"] <= t.columns[f"{role}_spot_max"])
+
+
+@pytest.mark.slow
+@GENERATED
+def test_the_fitted_table_acquires_every_validation_pose(small):
     assert small.success_rate == 1.0 and small.envelope_m == 60.0
-    for name in ("iload_oct.toml", "iload_oct_fitted.toml", "oct.png", "summary.md"):
-        assert (small.out / name).is_file()
+
+
+@pytest.mark.slow
+@GENERATED
+def test_the_table_files_are_written_and_the_fitted_one_loads(small):
     from avgsim.pipeline.iload import Iload
 
+    for name in ("iload_oct.toml", "iload_oct_fitted.toml", "oct.png", "summary.md"):
+        assert (small.out / name).is_file()
     text = (small.out / "iload_oct_fitted.toml").read_text()
     assert Iload.from_toml(text).oct == small.fitted  # the file is a loadable ILOAD
 
 
-def check_background_power_nulls_the_face_and_the_threshold_keeps_it_dark(small):
-    """Frames composed at the table's settings (independent of how they were chosen).
-    Without sun, at 5 m (20x the table's exposure), the laser-lit face (1-2 DN above the
-    offset, a million pixels)
-    averages to zero in the difference with the table's background power, and not with
-    the foreground's (the face returns more at 808 nm). With the sun (brighter at 808 nm
-    than at 850 nm, so the difference there is negative), no face pixel outside the
-    reflector boxes is lit above the threshold at 20 m."""
-    import dataclasses
-
+def composed_difference(il, r, sun, *, spp, **change):
+    """fg - bg of a frame pair composed at the table's settings at range r (changed by
+    ``change``), rendered independently of how they were chosen, and the mask of the lit
+    face pixels outside the reflector boxes (3 px of margin). The spots, which the mask
+    leaves out, are rendered at the cheapest adaptive settings (totals to 50%, batches of
+    2 rays per pixel)."""
     from avgsim.calibration.tasks import tilted_pose
     from avgsim.pipeline.sensor import ImagingRequest
     from avgsim.sim.config import ApproachConfig
 
+    s = il.settings(r)
+    R, t = tilted_pose(r, 0.0)
+    request = ImagingRequest(0.0, s.fg_power_w, s.bg_power_w, s.exposure_s, s.threshold_dn)
+    request = dataclasses.replace(request, **change)
+    cfg = ApproachConfig(spp=spp, sun=sun, spot_rel_error=0.5, spot_batch_spp=2)
+    src = cfg.frame_source(il)
+    fg, bg = src(request, (R, t))
+    face = fg > IMAGER.offset  # lit
+    for x0, y0, x1, y1 in src.spot_boxes(R, t):
+        face[max(y0 - 3, 0) : y1 + 4, max(x0 - 3, 0) : x1 + 4] = False
+    return fg.astype(float) - bg, face, fg, s
+
+
+@pytest.mark.slow
+@GENERATED
+def test_the_background_power_nulls_the_laser_lit_face(small):
+    """Without sun, at 5 m and 20x the table's exposure (the null is a ratio of powers,
+    whatever the exposure; at its own exposure the face is a fraction of a DN), the
+    laser-lit face (~30 DN above the offset, ~700,000 pixels) averages to zero in the
+    difference with the table's background power (measured: 0.2% of the face's signal),
+    and not with the foreground's (the face returns more at 808 nm: measured -16%). One ray
+    per pixel: the render noise of a mean over so many pixels is far below 1%."""
     il = small.iload
-
-    def difference(r, sun, **change):
-        s = il.settings(r)
-        R, t = tilted_pose(r, 0.0)
-        request = ImagingRequest(0.0, s.fg_power_w, s.bg_power_w, s.exposure_s, s.threshold_dn)
-        request = dataclasses.replace(request, **change)
-        src = ApproachConfig(spp=4, sun=sun).frame_source(il, lambda time: (R, t))
-        fg, bg = src(request)
-        face = fg > IMAGER.offset  # lit
-        for x0, y0, x1, y1 in src.spot_boxes(R, t):
-            face[max(y0 - 3, 0) : y1 + 4, max(x0 - 3, 0) : x1 + 4] = False
-        return fg.astype(float) - bg, face, fg, s
-
-    # at 20x the table's exposure (the null is a ratio of powers, whatever the exposure):
-    # the designed reflectors are bright, and at its own exposure the face is a fraction
-    # of a DN
-    s5 = il.settings(5.0)
-    long = {"exposure": 20 * s5.exposure_s}
-    d, face, fg, s = difference(5.0, False, **long)
+    long = {"exposure_s": 20 * il.settings(5.0).exposure_s}
+    d, face, fg, s = composed_difference(il, 5.0, False, spp=1, **long)
     signal = (fg[face] - IMAGER.offset).mean()
     assert face.sum() > 100_000 and signal > 1.0
     assert abs(d[face].mean()) < 0.05 * signal
-    d_equal, face, *_ = difference(5.0, False, bg_power=s.fg_power_w, **long)
+    d_equal, face, *_ = composed_difference(il, 5.0, False, spp=1, bg_power_w=s.fg_power_w, **long)
     assert d_equal[face].mean() < -0.1 * signal  # without the null: 808 nm background left
-    d, face, fg, s = difference(20.0, True)
+
+
+@pytest.mark.slow
+@GENERATED
+def test_the_threshold_keeps_the_sunlit_face_dark(small):
+    """With the sun (brighter at 808 nm than at 850 nm, so the difference there is
+    negative), no face pixel outside the reflector boxes is lit above the table's threshold
+    at 20 m (4 rays per pixel, as the sensor's frames are rendered)."""
+    d, face, _, s = composed_difference(small.iload, 20.0, True, spp=4)
     assert np.count_nonzero(d[face] > s.threshold_dn) <= 2

@@ -89,8 +89,13 @@ class Running:
         assert not alive and not self.errors, self.errors
 
 
-def fake_server(fake, **kw):
-    service = SensorService(DRAWN, ApproachConfig(seed=3), frames="drawn")
+def drawn_source(seed=3):
+    """The frame source a drawn service of DRAWN makes (for a test to wrap)."""
+    return SensorService(DRAWN, ApproachConfig(seed=seed), frames="drawn").source
+
+
+def fake_server(fake, source=None, **kw):
+    service = SensorService(DRAWN, ApproachConfig(seed=3), frames="drawn", source=source)
     return PacedServer(service, epoch=EPOCH, clock=fake.clock, sleep=fake.sleep, **kw)
 
 
@@ -221,9 +226,23 @@ def _tc(word0, flags_count, data_field):
     return struct.pack(">HHH", word0, flags_count, len(data_field) - 1) + data_field
 
 
+class Failing:
+    """A frame source that raises once when told to (a renderer that falls over)."""
+
+    def __init__(self, source):
+        self.source, self.fail_next = source, False
+
+    def __call__(self, request, pose):
+        if self.fail_next:
+            self.fail_next = False
+            raise RuntimeError("the renderer fell over")
+        return self.source(request, pose)
+
+
 def test_bad_packets_get_named_errors_and_the_server_goes_on():
     fake = FakeClock()
-    server = fake_server(fake)
+    source = Failing(drawn_source())
+    server = fake_server(fake, source=source)
     code = TimeCode(EPOCH).pack(1.0)
     cmd = msg.encode(msg.AcquisitionCommand(range_estimate=30.0))
     good = pack_packet(PacketType.TC, APID_AVGS, 0, code, cmd)
@@ -286,13 +305,7 @@ def test_bad_packets_get_named_errors_and_the_server_goes_on():
         assert hk.rejected == len(bad) + 1 and hk.commands == 4 + 1 and hk.states == 1
         assert not [tm for tm in tms if tm.apid == APID_EVENT]  # nothing wrong since
         # a cycle that fails is an event, and the next exposure goes ahead
-        source = server.service._source
-
-        def failing(request):
-            server.service._source = source
-            raise RuntimeError("the renderer fell over")
-
-        server.service._source = failing
+        source.fail_next = True
         tms = collect(client, lambda got: len(responses(got, msg.TrackResponse)) >= 3)
         events = [tm for tm in tms if tm.kind == "event"]
         assert len(events) == 1 and events[0].message.event == Event.STEP_FAILED
@@ -366,17 +379,16 @@ def test_a_peer_that_goes_away_does_not_stop_the_server():
 
 def test_overruns_are_counted_and_skip_to_the_next_tick():
     fake = FakeClock()
-    server = fake_server(fake)
-    source = server.service._source
+    source = drawn_source()
     slow = {"left": 4}
 
-    def slow_source(request):  # the first four exposures take 250 ms of the server's time
+    def slow_source(request, pose):  # the first four exposures take 250 ms of the server's time
         if slow["left"] > 0:
             slow["left"] -= 1
             fake.t += 0.25
-        return source(request)
+        return source(request, pose)
 
-    server.service._source = slow_source
+    server = fake_server(fake, source=slow_source)
     with Running(server), PacedClient(server.address, epoch=EPOCH) as client:
         client.command(msg.AcquisitionCommand(range_estimate=60.0))
         client.state(R0, T0, time=0.0)
@@ -431,6 +443,7 @@ def test_the_stop_event_ends_the_loop_promptly():
         client.decode(b"x")
 
 
+@pytest.mark.slow
 def test_the_command_serves_paced_until_sigint():
     from typer.testing import CliRunner
 

@@ -37,6 +37,11 @@ def _warnings(output):
     ]
 
 
+# The tests of the one wheel built (the module's xdist group keeps them on one worker,
+# which builds it once).
+pytestmark = pytest.mark.xdist_group("packaging_wheel")
+
+
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     """One wheel built from the working tree: (path, pip's output while building it)."""
@@ -51,13 +56,17 @@ def names(built):
     return zipfile.ZipFile(built[0]).namelist()
 
 
+@pytest.mark.slow
 def test_building_prints_no_warning(built):
     assert _warnings(built[1]) == []
 
 
+@pytest.mark.slow
 def test_built_wheel_maps_folders_to_subpackages(names):
     assert "avgsim/pipeline/segments.py" in names
-    assert "avgsim/cli.py" in names
+    # the rooms inside the package root: the simulated sensor, the interfaces, the CLI
+    for module in ("sim/host.py", "sim/data/sensor_oe.toml", "interfaces/ccsds.py", "cli/run.py"):
+        assert f"avgsim/{module}" in names
     # No generic top-level import names leak out of the wheel.
     tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert tops == {"avgsim"}
@@ -85,10 +94,12 @@ def _tracked_package_files():
     return sorted(files)
 
 
+@pytest.mark.slow
 def test_wheel_holds_every_tracked_data_file(names):
     assert [p for p in _tracked_package_files() if p not in names] == []
 
 
+@pytest.mark.slow
 def test_wheel_carries_the_license(built, names):
     (meta,) = [n for n in names if n.endswith(".dist-info/METADATA")]
     metadata = zipfile.ZipFile(built[0]).read(meta).decode()
@@ -97,6 +108,7 @@ def test_wheel_carries_the_license(built, names):
     assert zipfile.ZipFile(built[0]).read(license_) == (ROOT / "LICENSE").read_bytes()
 
 
+@pytest.mark.slow
 def test_installed_wheel_imports_and_reads_its_data(built, tmp_path):
     target = tmp_path / "site"
     log = _pip("install", "--no-deps", "--target", str(target), str(built[0]))

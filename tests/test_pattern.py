@@ -6,10 +6,12 @@ import pytest
 from avgsim.pipeline import load_target
 from avgsim.pipeline.pattern import pair_separation_bounds, recognise
 from avgsim.pipeline.synthetic import random_poses
-from helpers import azel_of
+from helpers import assert_within_crlb, azel_of, pose_bound, rotation_angle
+
+NOISE_RAD = 1.4e-5  # the angles' noise per axis
 
 
-def scene(name, seed, n_clutter, range_m=(20.0, 120.0), noise=1.4e-5, max_roll=np.pi):
+def scene(name, seed, n_clutter, range_m=(20.0, 120.0), noise=NOISE_RAD, max_roll=np.pi):
     t = load_target(name)
     R, tt = random_poses(
         1,
@@ -37,8 +39,9 @@ def test_identifies_reflectors_among_clutter(name, n_clutter, at_least):
     rng_m = (2.0, 8.0) if name == "oe_srt" else (20.0, 120.0)
     dart = name.startswith("dart")
     found = 0
+    range_z, attitude_z = [], []
     for seed in range(40):
-        t, _, tt, spots, truth = scene(
+        t, R, tt, spots, truth = scene(
             name,
             seed,
             n_clutter=n_clutter,
@@ -53,8 +56,13 @@ def test_identifies_reflectors_among_clutter(name, n_clutter, at_least):
         if rec.found:
             found += 1
             np.testing.assert_array_equal(rec.spot_index, truth)  # never a wrong match
-            assert np.linalg.norm(rec.t_sensor - tt) < 0.01 * np.linalg.norm(tt)
+            # the pose against the Cramer-Rao bound of the triple it was solved from, at
+            # the angles' noise (1.4e-5 rad per axis); measured: within 2.7 sigma
+            sigma_range, sigma_rotation = pose_bound(t, R, tt, NOISE_RAD, triples=[rec.triple])
+            range_z.append((np.linalg.norm(rec.t_sensor) - np.linalg.norm(tt)) / sigma_range)
+            attitude_z.append(rotation_angle(rec.R_sensor_target, R) / sigma_rotation)
     assert found >= at_least  # the rest refused, never misidentified
+    assert_within_crlb(range_z, attitude_z)
 
 
 def test_refusals():

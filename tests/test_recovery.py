@@ -6,12 +6,14 @@ reports is checked against the truth the test itself set.
 """
 
 import numpy as np
+import pytest
 
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.attitude import matrix_from_euler_pyr, matrix_from_quaternion
 from avgsim.pipeline.sensor import Sensor
 from avgsim.pipeline.synthetic import SpotFrameSource
-from helpers import spot_iload
+from avgsim.sim.truth import pose_wrong
+from helpers import posed, rotation_angle, spot_iload
 
 IL = spot_iload()
 R0 = matrix_from_euler_pyr(0.06, -0.04, 0.5)
@@ -36,7 +38,7 @@ def fly(sensor, source, seconds, record=None):
 
 
 def confident_rows(rows, pose):
-    """(time, role, range error (relative), attitude error (rad)) of every confident row."""
+    """(time, role, range error (relative), attitude error (deg)) of every confident row."""
     out = []
     for t, _, r in rows:
         if not isinstance(r, msg.TrackResponse):
@@ -46,12 +48,21 @@ def confident_rows(rows, pose):
             row = r.targets[k]
             if row[0] == 1 and row[1] == 1:
                 true = np.linalg.norm(tt)
-                Rq = matrix_from_quaternion(row[5:9])
-                angle = np.arccos(np.clip((np.trace(Rq @ R.T) - 1) / 2, -1, 1))
-                out.append((t, role, abs(row[2] - true) / true, angle))
+                angle = np.degrees(rotation_angle(matrix_from_quaternion(row[5:9]), R))
+                out.append((t, role, abs(row[2] - true) / true, float(angle)))
     return out
 
 
+def wrong_rows(rows, pose):
+    """The confident rows whose pose is wrong (avgsim.sim.truth.pose_wrong: the one
+    definition the approach table, the studies and the campaign count with); there must be
+    confident rows to judge, or the check would be vacuous."""
+    confident = confident_rows(rows, pose)
+    assert confident, "no confident row"
+    return [c for c in confident if pose_wrong(c[2], c[3])]
+
+
+@pytest.mark.slow
 def test_acquisition_after_a_loss_starts_from_the_last_confident_range():
     """The LRT is lost at ~27 m while the SRT is tracked down to ~14 m, then both are lost:
     seed 002's Acquisition range is the last range tracked with Pattern Confidence (the
@@ -59,7 +70,9 @@ def test_acquisition_after_a_loss_starts_from_the_last_confident_range():
     come back."""
     pose = closing(30.0, 1.0)
     hide = {"set": set()}
-    src = SpotFrameSource(IL, pose, hidden=lambda t: hide["set"], seed=11, roi_noise_only=True)
+    src = posed(
+        SpotFrameSource(IL, hidden=lambda t: hide["set"], seed=11, roi_noise_only=True), pose
+    )
     s = Sensor(IL)
     s.command(msg.AcquisitionCommand(range_estimate=30.0))
     rows = fly(s, src, 3.0)
@@ -76,7 +89,7 @@ def test_acquisition_after_a_loss_starts_from_the_last_confident_range():
     hide["set"] = set()
     fly(s, src, 1.0, rows)
     assert s.mode == "track"
-    wrong = [c for c in confident_rows(rows, pose) if c[2] > 0.02 or c[3] > np.radians(1)]
+    wrong = wrong_rows(rows, pose)
     assert not wrong
 
 
@@ -86,7 +99,9 @@ def test_a_target_lost_while_the_other_is_tracked_is_picked_up_again():
     reported confidently wrong."""
     pose = closing(26.0, 0.3)
     hide = {"set": set()}
-    src = SpotFrameSource(IL, pose, hidden=lambda t: hide["set"], seed=12, roi_noise_only=True)
+    src = posed(
+        SpotFrameSource(IL, hidden=lambda t: hide["set"], seed=12, roi_noise_only=True), pose
+    )
     s = Sensor(IL)
     s.command(msg.AcquisitionCommand(range_estimate=26.0))
     rows = fly(s, src, 2.0)
@@ -99,7 +114,7 @@ def test_a_target_lost_while_the_other_is_tracked_is_picked_up_again():
     lrt_times = [t for t, _, r in rows if isinstance(r, msg.TrackResponse) and r.targets[1, 0]]
     assert any(back <= t <= back + 1.0 for t in lrt_times)
     assert set(s.tracks) == {"srt", "lrt"}
-    wrong = [c for c in confident_rows(rows, pose) if c[2] > 0.02 or c[3] > np.radians(1)]
+    wrong = wrong_rows(rows, pose)
     assert not wrong
 
 
@@ -116,6 +131,7 @@ def glint_near(src, role, k, offset_px, times):
     return extras
 
 
+@pytest.mark.slow
 def test_glints_inside_the_rois_do_not_drop_track():
     """Glints of a reflector's brightness 4-12 px from LRT and SRT reflectors (inside their
     ROIs), for one cycle or for seconds: Track is kept at every cycle and no pose
@@ -128,17 +144,18 @@ def test_glints_inside_the_rois_do_not_drop_track():
         ]
     ):
         pose = closing(22.0, 0.2)
-        src = SpotFrameSource(IL, pose, seed=20 + seed, roi_noise_only=True)
+        src = posed(SpotFrameSource(IL, seed=20 + seed, roi_noise_only=True), pose)
         src.extras = glint_near(src, role, k, off, lambda t, a=span: a[0] <= t < a[1])
         s = Sensor(IL)
         s.command(msg.AcquisitionCommand(range_estimate=22.0))
         rows = fly(s, src, 5.0)
         reports = [r for t, _, r in rows if isinstance(r, msg.TrackResponse) and t > 0.8]
         assert reports and all(r.targets[0, 0] == 1 and r.targets[1, 0] == 1 for r in reports)
-        wrong = [c for c in confident_rows(rows, pose) if c[2] > 0.02 or c[3] > np.radians(1)]
+        wrong = wrong_rows(rows, pose)
         assert not wrong, (role, k, wrong)
 
 
+@pytest.mark.slow
 def test_one_reflector_missing_keeps_track_from_three():
     """Each reflector of each target in turn hidden for 0.6 s (six 10 Hz cycles) at 20-60 m:
     the target stays tracked from the other three, the response says so (3 spots, no
@@ -148,8 +165,11 @@ def test_one_reflector_missing_keeps_track_from_three():
     for seed, (role, k, r0) in enumerate(cases):
         pose = closing(r0, 0.5)
         hide = {"set": set()}
-        src = SpotFrameSource(
-            IL, pose, hidden=lambda t, h=hide: h["set"], seed=40 + seed, roi_noise_only=True
+        src = posed(
+            SpotFrameSource(
+                IL, hidden=lambda t, h=hide: h["set"], seed=40 + seed, roi_noise_only=True
+            ),
+            pose,
         )
         s = Sensor(IL)
         s.command(msg.AcquisitionCommand(range_estimate=r0))
@@ -173,10 +193,11 @@ def test_one_reflector_missing_keeps_track_from_three():
         last = [r.target(role) for t, _, r in rows if isinstance(r, msg.TrackResponse)][-1]
         assert last.found and last.confidence and last.n_spots == 4, (role, k)
         assert not last.check_lost(4) and last.tolerance_angle >= 0
-        wrong = [c for c in confident_rows(rows, pose) if c[2] > 0.02 or c[3] > np.radians(1)]
+        wrong = wrong_rows(rows, pose)
         assert not wrong, (role, k, wrong)
 
 
+@pytest.mark.slow
 def test_the_host_re_sends_acquisition_when_the_sensor_cannot_recover():
     """Both targets hidden for 4 s while closing at 3.3 m/s: the sensor's last confident
     range (~53 m) is then >25% above the truth (~40 m) and seed 002's sensor alone stays in
@@ -191,7 +212,7 @@ def test_the_host_re_sends_acquisition_when_the_sensor_cannot_recover():
         return EVERY if tr.start + 2.0 <= t < tr.start + 6.0 else set()
 
     def fly_with(host):
-        src = SpotFrameSource(IL, tr, hidden=hidden, seed=7, roi_noise_only=True)
+        src = posed(SpotFrameSource(IL, hidden=hidden, seed=7, roi_noise_only=True), tr)
         return run_approach(tr, src, Sensor(IL), host=host)
 
     back = tr.start + 6.0

@@ -109,6 +109,7 @@ def test_a_point_at_known_azel_is_recovered_through_eqs_3_to_5(az_deg, el_deg):
     assert abs(az2 - az) < 0.05 / 3643 and abs(el2 - el) < 0.05 / 3643
 
 
+@pytest.mark.slow
 def test_same_seed_same_render_and_roi_only():
     scene = plate_scene(0.5, 1.0)
     cam = CameraModel.default()
@@ -152,6 +153,7 @@ def test_lambertian_plate_under_the_laser_has_the_closed_form_radiance():
     np.testing.assert_allclose(L_plate, expected, rtol=0.01)
 
 
+@pytest.mark.slow
 def test_large_renders_are_split_into_launches(monkeypatch):
     import avgsim.render.trace as trace
 

@@ -17,6 +17,7 @@ from avgsim.scenes import CornerCube
 from avgsim.sim import approach
 from avgsim.sim.description import iload_geometry
 from avgsim.sim.source import RenderedFrameSource
+from helpers import TOL
 
 IL = default_iload()
 CUBE = CornerCube(0.01, kind="solid_metal", spread_alpha=0.06)
@@ -26,12 +27,17 @@ CUBE = CornerCube(0.01, kind="solid_metal", spread_alpha=0.06)
 def loop(tmp_path_factory):
     out = tmp_path_factory.mktemp("approach")
     tr = approach(30.0, 27.0, 1.3, seed=1)
-    src = RenderedFrameSource(iload_geometry(IL, CUBE), IL, tr, seed=1, keep_layers=True)
+    src = RenderedFrameSource(iload_geometry(IL, CUBE), IL, seed=1, keep_layers=True)
     # the host's range estimate 7% off
     result = run_approach(tr, src, Sensor(IL), range_estimate=32.0, out=out, save_every=5)
     return tr, result, out
 
 
+LOOP = pytest.mark.xdist_group("rendered_source_loop")
+
+
+@pytest.mark.slow
+@LOOP
 def test_rendered_frames_are_acquired_and_tracked(loop):
     tr, result, _ = loop
     modes = result.column("mode")
@@ -39,15 +45,18 @@ def test_rendered_frames_are_acquired_and_tracked(loop):
     track = [r for r in result.rows if r["target"] == "lrt"]
     assert len(track) >= 4 and track[-1]["confidence"] == 1  # Pattern Confidence
     for r in track:
-        # range and attitude against the truth: 1% and 1 deg (issue bound)
-        assert abs(r["range_error_m"]) < 0.01 * r["range_true_m"]
-        assert r["attitude_error_deg"] < 1.0
+        # an accuracy check, tighter than a wrong pose (which the table's wrong_pose
+        # column counts by avgsim.sim.truth.pose_wrong): the issue's bound
+        assert abs(r["range_error_m"]) < TOL["track_range_rel"] * r["range_true_m"]
+        assert r["attitude_error_deg"] < TOL["track_attitude_deg"]
         assert r["wrong_pose"] == 0
     # the truth in the table is the trajectory's
     t = result.column("epoch_s")
     np.testing.assert_allclose(result.column("range_true_m"), tr.range(t))
 
 
+@pytest.mark.slow
+@LOOP
 def test_the_run_writes_its_table_frames_and_layers(loop):
     _, result, out = loop
     with open(out / "cycles.csv") as f:
@@ -62,7 +71,7 @@ def test_the_run_writes_its_table_frames_and_layers(loop):
 
 def test_spot_boxes_hold_every_reflector_and_respect_rois():
     tr = approach(30.0, 27.0, 1.5, seed=1)
-    src = RenderedFrameSource(iload_geometry(IL, CUBE), IL, tr)
+    src = RenderedFrameSource(iload_geometry(IL, CUBE), IL)
     R, t = tr(0.3)
     boxes = src.spot_boxes(R, t)
     for role in ("srt", "lrt"):

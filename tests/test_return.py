@@ -7,7 +7,7 @@ from avgsim.optics import filter_transmittance
 from avgsim.optics.camera import CameraModel
 from avgsim.render import aim_lobes, render_image
 from avgsim.render.build import scene_from_specs
-from avgsim.scenes import CornerCube, cube_to_world, disc_emitter, laser_radiance
+from avgsim.scenes import CornerCube, Laser, cube_to_world, disc_emitter, laser_radiance
 
 R_LOOK_DOWN = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
 CAM = CameraModel.pinhole(3643.0, f_number=2.8)
@@ -104,6 +104,7 @@ def thin_lens_return(cube, range_m, tilt_deg):
         (0.019, 0.005, [6.0, 15.0, 50.0, 150.0, 300.0]),
     ],
 )
+@pytest.mark.slow
 def test_return_follows_the_thin_lens_footprint_over_range(radius, divergence, ranges):
     """Rendered spot totals (adaptive, 1% render noise) against the closed form over range,
     within 5%, through the transition from the near field (the return footprint 2R wide
@@ -137,6 +138,7 @@ def test_filter_window_blocks_the_808_nm_return():
     assert ratio == pytest.approx(expected, rel=0.05)
 
 
+@pytest.mark.slow
 def test_adaptive_spot_sampling_reaches_1_percent_and_is_unbiased():
     """A 2 cm cube at 100 m covers ~0.6 px. Adaptive batches stop once the spot total's
     estimated standard error is below 1%; the total agrees with a reference of 64x more
@@ -190,8 +192,7 @@ def test_layer_sets_sample_the_reflector_spots_adaptively():
         spp=16,
         rois=[box],
         spots=[box],
-        laser_offset=(0.0, LASER_OFFSET, 0.0),
-        laser_radius=LASER_RADIUS,
+        lasers=Laser(offset_m=(0.0, LASER_OFFSET, 0.0), radius_m=LASER_RADIUS),
         **kw,
     )
     total = layers["laser.850"][box[1] : box[3] + 1, box[0] : box[2] + 1].sum()
@@ -230,6 +231,7 @@ def test_shared_batches_give_each_spot_its_own_stopping_rule():
 
 
 @pytest.mark.parametrize("target_name", ["oe_srt", "oe_lrt"])
+@pytest.mark.slow
 def test_designed_targets_return_what_the_link_budget_says(target_name):
     """The shipped targets' reflectors as designed (metal-backed fused silica, Al, the
     filter, their negative lens) at 15 deg of tilt toward the laser side: the rendered spot

@@ -49,7 +49,7 @@ def test_a_scene_file_builds_its_geometry(tmp_path):
     path.write_text(GOOD)
     scene = load_scene(path)
     assert scene.target == "oe_lrt" and scene.cube.spread_alpha == 0.05
-    assert scene.laser_offset == (0.0, 0.04, 0.0) and scene.sun_direction == (0.3, -0.2, 1.0)
+    assert scene.laser.offset_m == (0.0, 0.04, 0.0) and scene.sun_direction == (0.3, -0.2, 1.0)
     R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90 deg about z
     t = np.array([0.0, 0.0, 0.2])
     specs = scene.geometry(850.0, R, t)
@@ -70,7 +70,7 @@ def test_a_scene_file_builds_its_geometry(tmp_path):
     assert front850.bsdf["specular_transmittance"] > 0.9
     assert front808.bsdf["specular_transmittance"] < 0.01
     kw = scene.render_kwargs()
-    assert kw["sun_direction"] == (0.3, -0.2, 1.0) and kw["laser_offset"] == (0.0, 0.04, 0.0)
+    assert kw["sun_direction"] == (0.3, -0.2, 1.0) and kw["lasers"].offset_m == (0.0, 0.04, 0.0)
 
 
 def test_every_problem_is_listed():
@@ -87,14 +87,14 @@ def test_every_problem_is_listed():
     for expected in (
         "kind is 'prism'",
         "unknown key 'colour'",
-        "material 'gold leaf'",
+        "material is 'gold leaf'",
         "size_m needs 2 numbers",
         "no target 'death_star'",
         "unknown key 'warp'",
         "plate is 'velvet'",
-        "strut 0: radius_m is missing",
-        "[earth].altitude_m is missing",
-        "[earth].albedo is 1.5",
+        "strut[0].radius_m is missing",
+        "earth.altitude_m is missing",
+        "earth.albedo is 1.5",
     ):
         assert expected in text, expected
     with pytest.raises(SceneError, match="not valid TOML"):

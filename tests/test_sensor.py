@@ -19,6 +19,7 @@ from helpers import (
     drawn_spot_centroid_error,
     matrix_from_eq21,
     pose_bound,
+    posed,
     rotation_angle,
     spot_iload,
 )
@@ -52,7 +53,7 @@ def test_acquisition_at_50_m_then_track_with_true_pose():
     pose = fixed(50.0)
     s = Sensor(IL)
     assert s.command(msg.AcquisitionCommand(range_estimate=45.0)).mode == "acquisition"
-    rows = run(s, SpotFrameSource(IL, pose, seed=1), 2.0)
+    rows = run(s, posed(SpotFrameSource(IL, seed=1), pose), 2.0)
     acq = [r for _, _, r in rows if isinstance(r, msg.AcquisitionResponse)]
     assert len(acq) == 1 and acq[0].lrt_found and not acq[0].srt_found
     assert acq[0].srt_status == "not searched"  # above 30 m only the LRT is searched
@@ -83,7 +84,7 @@ def test_acquisition_at_50_m_then_track_with_true_pose():
 def test_track_requests_rois_at_10_hz():
     s = Sensor(IL)
     s.command(msg.AcquisitionCommand(range_estimate=50.0))
-    src = SpotFrameSource(IL, fixed(50.0), seed=2)
+    src = posed(SpotFrameSource(IL, seed=2), fixed(50.0))
     req = s.request()
     assert req.rois is None
     s.step(*src(req))
@@ -107,7 +108,7 @@ def test_loss_of_target_returns_to_acquisition_within_one_cycle():
 
     s = Sensor(IL)
     s.command(msg.AcquisitionCommand(range_estimate=50.0))
-    src = SpotFrameSource(IL, pose, hidden=hidden, seed=3)
+    src = posed(SpotFrameSource(IL, hidden=hidden, seed=3), pose)
     run(s, src, 1.5)
     assert s.mode == "track"
     gone["t"] = s.time
@@ -126,7 +127,7 @@ def test_range_estimate_30_percent_off_does_not_acquire(factor):
     Here the true range (50 m) is 30% below or above the estimate."""
     s = Sensor(IL)
     s.command(msg.AcquisitionCommand(range_estimate=50.0 / factor))
-    rows = run(s, SpotFrameSource(IL, fixed(50.0), seed=4), 1.0)
+    rows = run(s, posed(SpotFrameSource(IL, seed=4), fixed(50.0)), 1.0)
     acq = [r for _, _, r in rows if isinstance(r, msg.AcquisitionResponse)]
     assert len(acq) == 5 and not any(a.lrt_found or a.srt_found for a in acq)
     assert s.mode == "acquisition"
@@ -149,7 +150,9 @@ def test_glints_and_hot_pixels_alone_never_make_a_target():
     for seed in range(5):
         s = Sensor(IL)
         s.command(msg.AcquisitionCommand(range_estimate=40.0 + 10 * seed))
-        src = SpotFrameSource(IL, fixed(50.0), extras=glints(18, hot=6), hidden=hide_all, seed=seed)
+        src = posed(
+            SpotFrameSource(IL, extras=glints(18, hot=6), hidden=hide_all, seed=seed), fixed(50.0)
+        )
         rows = run(s, src, 1.0)
         assert all(not (r.lrt_found or r.srt_found) for _, _, r in rows)
 
@@ -157,26 +160,27 @@ def test_glints_and_hot_pixels_alone_never_make_a_target():
 def test_target_is_found_among_glints_and_hot_pixels():
     s = Sensor(IL)
     s.command(msg.AcquisitionCommand(range_estimate=55.0))
-    src = SpotFrameSource(IL, fixed(50.0), extras=glints(10, hot=4), seed=7)
+    src = posed(SpotFrameSource(IL, extras=glints(10, hot=4), seed=7), fixed(50.0))
     rows = run(s, src, 1.4)
     tr = tracks(rows)
     assert tr and all(abs(r.targets[1, 2] - np.linalg.norm([50, 0.3, -0.2])) < 0.25 for _, r in tr)
 
 
+@pytest.mark.slow
 def test_reflector_on_the_fov_edge_clears_confidence():
     """A pose that puts LRT spot k on column 0 is tracked but never gets Pattern Confidence;
     the same pose a few pixels further in does."""
     base = np.array([50.0, 0.3, -0.2])
-    px = SpotFrameSource(IL, fixed(*base), seed=0).reflector_pixels(0.0)["lrt"]
+    px = posed(SpotFrameSource(IL, seed=0), fixed(*base)).reflector_pixels(0.0)["lrt"]
     k = int(np.argmin(px[:, 0]))
 
     def confidence(x_target):
         # imager x is sensor -Z over the range (docs/conventions.md): move the target in z
         t = base.copy()
         for _ in range(4):
-            x = SpotFrameSource(IL, fixed(*t)).reflector_pixels(0.0)["lrt"][k, 0]
+            x = posed(SpotFrameSource(IL), fixed(*t)).reflector_pixels(0.0)["lrt"][k, 0]
             t[2] += (x - x_target) * t[0] / IL.imager.fl
-        src = SpotFrameSource(IL, fixed(*t), seed=14)
+        src = posed(SpotFrameSource(IL, seed=14), fixed(*t))
         assert abs(src.reflector_pixels(0.0)["lrt"][k, 0] - x_target) < 0.05
         s = Sensor(IL)
         s.command(msg.AcquisitionCommand(range_estimate=50.0))
@@ -188,13 +192,14 @@ def test_reflector_on_the_fov_edge_clears_confidence():
     assert confidence(6.0)[-1] == 1
 
 
+@pytest.mark.slow
 def test_srt_lrt_hand_over_closing_from_40_to_5_m():
     def pose(t):
         return R0 @ matrix_from_euler_pyr(0.0, 0.0, 0.0), np.array([40.0 - 2.0 * t, 0.45, -0.05])
 
     s = Sensor(IL)
     s.command(msg.AcquisitionCommand(range_estimate=38.0))
-    rows = run(s, SpotFrameSource(IL, pose, seed=9), 17.4)
+    rows = run(s, posed(SpotFrameSource(IL, seed=9), pose), 17.4)
     tr = tracks(rows)
     srt_first = next(t for t, r in tr if r.targets[0, 0] == 1)
     lrt_last = max(t for t, r in tr if r.targets[1, 0] == 1)
@@ -234,7 +239,7 @@ def test_every_command_in_every_mode():
         "maintenance": {"Standby", "Reset", "UploadChunk", "UploadEnd"},
     }
     operational = {"Standby", "Spot", "Acquisition", "Segment", "Diagnostic", "Reset"}
-    src = SpotFrameSource(IL, fixed(50.0), seed=10)
+    src = posed(SpotFrameSource(IL, seed=10), fixed(50.0))
 
     def sensor_in(mode):
         s = Sensor(IL)
@@ -293,7 +298,7 @@ def test_invalid_and_malformed_commands_change_nothing():
 
 
 def test_spot_segment_and_diagnostic_modes_report():
-    src = SpotFrameSource(IL, fixed(50.0), extras=glints(30), seed=11)
+    src = posed(SpotFrameSource(IL, extras=glints(30), seed=11), fixed(50.0))
     s = Sensor(IL)
     s.command(msg.SpotCommand(fg_power=1.0, bg_power=1.0, exposure=1e-3, threshold=10))
     (r,) = s.step(*src(s.request()))
@@ -359,11 +364,12 @@ def test_corrupt_upload_is_rejected_and_the_active_iload_survives():
     assert s.iload == IL and s.staged is None
 
 
+@pytest.mark.slow
 def test_same_seed_same_responses():
     def responses(seed):
         s = Sensor(IL)
         s.command(msg.AcquisitionCommand(range_estimate=50.0))
-        rows = run(s, SpotFrameSource(IL, fixed(50.0), extras=glints(5), seed=seed), 1.2)
+        rows = run(s, posed(SpotFrameSource(IL, extras=glints(5), seed=seed), fixed(50.0)), 1.2)
         return [msg.encode(r) for _, _, r in rows]
 
     assert responses(12) == responses(12)
@@ -428,10 +434,12 @@ def test_merge_rois_gives_at_most_four_disjoint_rectangles():
 def test_monte_carlo_faulted_frames_give_no_confident_wrong_pose():
     """1,000 randomised, faulted frames (125 sequences of 8): sun glints, hot pixels, hidden
     reflectors, decoy spots beside reflectors, 1-3 DN noise, range estimates within 20%.
-    Every Track row reported with Pattern Confidence must be the true pose (range within 1%,
-    attitude within 1 degree); most sequences must reach one, so the test is not vacuous."""
+    No Track row reported with Pattern Confidence may be a wrong pose
+    (avgsim.sim.truth.pose_wrong); most sequences must reach a right one, so the test is
+    not vacuous."""
     from avgsim.pipeline.attitude import matrix_from_quaternion
     from avgsim.pipeline.synthetic import random_poses
+    from avgsim.sim.truth import pose_wrong
 
     rng = np.random.default_rng(2026)
     confident_right = confident_wrong = 0
@@ -463,14 +471,16 @@ def test_monte_carlo_faulted_frames_give_no_confident_wrong_pose():
         def hidden(time, k=hidden_k):
             return {("lrt", k)} if k is not None and time > 0.5 else set()
 
-        src = SpotFrameSource(
-            IL,
+        src = posed(
+            SpotFrameSource(
+                IL,
+                noise_dn=rng.uniform(1, 3),
+                extras=extras,
+                hidden=hidden,
+                seed=seq,
+                roi_noise_only=True,  # in Track the sensor reads its ROIs alone
+            ),
             lambda time, R=R, t=t: (R, t),
-            noise_dn=rng.uniform(1, 3),
-            extras=extras,
-            hidden=hidden,
-            seed=seq,
-            roi_noise_only=True,  # in Track the sensor reads its ROIs alone
         )
         px = src.reflector_pixels(0.0)
         extras.px = np.vstack([px["lrt"], px["srt"]])
@@ -484,9 +494,8 @@ def test_monte_carlo_faulted_frames_give_no_confident_wrong_pose():
                 if not isinstance(resp, msg.TrackResponse):
                     continue
                 for row in resp.targets[(resp.targets[:, 0] == 1) & (resp.targets[:, 1] == 1)]:
-                    Rq = matrix_from_quaternion(row[5:9])
-                    angle = np.arccos(np.clip((np.trace(Rq @ R.T) - 1) / 2, -1, 1))
-                    right = abs(row[2] - rng_true) < 0.01 * rng_true and angle < np.radians(1)
+                    angle = np.degrees(rotation_angle(matrix_from_quaternion(row[5:9]), R))
+                    right = not pose_wrong(abs(row[2] - rng_true) / rng_true, angle)
                     confident_right += right
                     confident_wrong += not right
                     reached |= right

@@ -86,6 +86,7 @@ def test_the_default_description_is_the_built_in_sensor():
     assert OE.lasers == dict.fromkeys(BANDS_NM, built_in) and OE.filter_bandwidth_nm == 10.0
 
 
+@pytest.mark.slow
 def test_the_default_description_renders_the_same_frames():
     """Same seed, same frames: the description's source against the one built as before
     (the ILOAD's targets with their shipped designs, the ILOAD's pinhole, default imager)."""
@@ -101,15 +102,14 @@ def test_the_default_description_renders_the_same_frames():
     before = RenderedFrameSource(
         iload_geometry(il, cube, plate=cfg.plate, extra=face),
         il,
-        lambda time: (R, t),
         sun_direction=cfg.sun_direction(),
         spp=cfg.spp,
         seed=cfg.seed,
     )
-    now = cfg.frame_source(il, lambda time: (R, t))
+    now = cfg.frame_source(il)
     boxes = tuple(spot_boxes(il, R, t, roles=("srt",)))
     request = ImagingRequest(0.0, 0.5, 0.4, 0.004, 8, boxes)
-    for a, b in zip(before(request), now(request), strict=True):
+    for a, b in zip(before(request, (R, t)), now(request, (R, t)), strict=True):
         np.testing.assert_array_equal(a, b)
 
 
@@ -140,12 +140,12 @@ def rendered_centroids(sensor, R, t, *, power=0.3, exposure=0.002, threshold=6):
         return emitter(name, centre, *args, **kw)
 
     cfg = ApproachConfig(sun=False, face="none", spp=1)
-    src = cfg.frame_source(sensor.iload, lambda time: (R, t), sensor=sensor)
+    src = cfg.frame_source(sensor.iload, sensor=sensor)
     boxes = tuple(spot_boxes(sensor, R, t))
     mp = pytest.MonkeyPatch()
     mp.setattr(layers, "disc_emitter", recording)
     try:
-        fg, bg = src(ImagingRequest(0.0, power, power, exposure, threshold, boxes))
+        fg, bg = src(ImagingRequest(0.0, power, power, exposure, threshold, boxes), (R, t))
     finally:
         mp.undo()
     spots = group_spots(line_segments(fg, bg, threshold))
@@ -174,6 +174,8 @@ def dart_frame():
     return R, t, found, centres
 
 
+@pytest.mark.xdist_group("sensor_description_dart_frame")
+@pytest.mark.slow
 def test_the_lens_places_the_rendered_spots_where_mrcal_projects_them(dart_frame):
     """The DART example's wider, distorted lens: every reflector's rendered spot lies within
     0.25 px of mrcal's projection through that lens (the apparent-point shift of a solid
@@ -187,6 +189,8 @@ def test_the_lens_places_the_rendered_spots_where_mrcal_projects_them(dart_frame
     assert np.linalg.norm(elsewhere - truth, axis=-1).min() > 20.0  # 3643 vs 3011 px
 
 
+@pytest.mark.xdist_group("sensor_description_dart_frame")
+@pytest.mark.slow
 def test_each_band_has_its_own_laser(dart_frame):
     """The two lasers at their own offsets: the emitter of each band sits at the sensor's
     pose plus R_world_sensor times that laser's offset."""
@@ -199,6 +203,7 @@ def test_each_band_has_its_own_laser(dart_frame):
     assert DART.lasers[850.0].offset_m != DART.lasers[808.0].offset_m
 
 
+@pytest.mark.slow
 def test_the_imager_qe_scales_the_electrons_by_its_ratio():
     radiance = np.full((1024, 1280), 3.0, np.float32)
     half = sensor_from_dict(dart_dict(imager={"qe": {"808": 0.16, "850": 0.13}}))
@@ -294,6 +299,7 @@ def test_target_optics_follow_the_description(tmp_path):
     np.testing.assert_allclose(extent[2], 2 * 0.3557 + 2 * (0.0254 + 0.04), rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_a_published_cameramodel_loads_and_renders(tmp_path):
     """OpenCV's sample camera (written here as an mrcal .cameramodel from its published
     numbers) under the OE-like targets at 9 m: the description reads it, and the rendered
@@ -364,19 +370,19 @@ matrix = "no_such_target"
         load_sensor(path)
     text = str(e.value)
     for expected in (
-        "top level: unknown key 'colour'",
-        "camera: unknown key 'zoom'",
+        "unknown key 'colour' at the top level",
+        "unknown key 'zoom' in [camera]",
         "missing.cameramodel does not exist",
         "camera.f_number is -1.0; expected >= 0.5",
         "camera.transmittance.850 is 1.5; expected at most 1",
         "imager.read_noise_e is -3.0; expected >= 0",
         "imager.qe is 'infrared'",
-        "laser: unknown key '830'",
+        "unknown key '830' in [laser]",
         "laser.850.divergence_rad is 2.0",
-        "laser: missing [808] table",
+        "laser.808 is missing",
         "no-such-iload.toml",
         "targets.srt.matrix is 'no_such_target'",
-        "targets: missing [lrt] table",
+        "targets.lrt is missing",
     ):
         assert expected in text, (expected, text)
     assert str(path) in text and len(e.value.problems) >= 13
@@ -487,7 +493,7 @@ def test_every_command_refuses_a_bad_sensor_and_writes_nothing(tmp_path):
         result = runner.invoke(app, [*args, "--out", str(out), "--sensor", str(bad)])
         assert result.exit_code == 2, (args, result.output)
         assert "invalid sensor description" in result.output and "f_number is 0" in result.output
-        assert "missing [laser] table" in result.output and not out.exists()
+        assert "laser is missing" in result.output and not out.exists()
     responses = tmp_path / "r.jsonl"
     args = ["process", str(frames), "--range-estimate", "10", "--out", str(responses)]
     result = runner.invoke(app, [*args, "--sensor", str(bad)])
@@ -518,6 +524,7 @@ def recorded(path):
     return load_sensor(path).to_dict() == DART.to_dict()
 
 
+@pytest.mark.slow
 def test_the_second_example_renders_and_processes(tmp_path):
     from avgsim.pipeline.frames import read_frame
 
@@ -531,6 +538,7 @@ def test_the_second_example_renders_and_processes(tmp_path):
     assert responses.is_file() and recorded(tmp_path / "responses.sensor.toml")
 
 
+@pytest.mark.slow
 def test_the_second_example_flies_an_approach_and_the_demo(tmp_path):
     cheap = write_description(tmp_path / "cheap.toml", CHEAP)
     a = tmp_path / "approach"
@@ -553,6 +561,7 @@ def test_the_second_example_flies_an_approach_and_the_demo(tmp_path):
     assert "was flown with the sensor 'dart-like'; this run flies 'oe-like'" in result.stderr
 
 
+@pytest.mark.slow
 def test_the_second_example_runs_the_tilt_and_cornercube_studies(tmp_path):
     cheap = write_description(tmp_path / "cheap.toml", CHEAP)
     t = tmp_path / "tilt"
@@ -596,6 +605,7 @@ def test_the_second_example_generates_an_oct(tmp_path, monkeypatch):
     assert (criteria.max_power_w, criteria.bg_max_power_w, criteria.max_roll_deg) == (2.0, 1.5, 90)
 
 
+@pytest.mark.slow
 def test_the_second_example_calibrates_its_lens(tmp_path):
     lens = tmp_path / "lens"
     out = run_dart("distortion", "lens", "--out", lens, "--frames", "8", "--no-splined").output
@@ -604,6 +614,7 @@ def test_the_second_example_calibrates_its_lens(tmp_path):
     assert float(line.split("image offset median")[1].split("px, max")[1].split()[0]) < 0.01
 
 
+@pytest.mark.slow
 def test_layer_files_keep_the_camera_and_refuse_another_imager(tmp_path):
     """A layer file rendered through the DART lens carries its transmittance per band, so
     that composing it again gives what the render composed; an imager of another size (the

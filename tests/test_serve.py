@@ -128,16 +128,15 @@ def test_bad_requests_get_named_errors_and_the_server_goes_on():
 def test_a_step_that_fails_inside_is_an_error_reply_and_the_server_goes_on(caplog):
     """A frame source that raises (a render that fails) gets an error reply naming the
     exception, logged and counted; the server is still there, and the next step images."""
-    service = SensorService(DRAWN, ApproachConfig(), frames="drawn")
-    drawn, calls = service._source, []
+    drawn, calls = SensorService(DRAWN, ApproachConfig(), frames="drawn").source, []
 
-    def flaky(request):
+    def flaky(request, pose):
         calls.append(request.time)
         if len(calls) == 2:
             raise RuntimeError("the renderer ran out of memory")
-        return drawn(request)
+        return drawn(request, pose)
 
-    service._source = flaky
+    service = SensorService(DRAWN, ApproachConfig(), frames="drawn", source=flaky)
     pose = TRAJECTORY(TRAJECTORY.start)
     with Server(service) as server, SensorClient(server.endpoint, timeout_s=10) as client:
         client.step(commands=[msg.AcquisitionCommand(range_estimate=60.0)])
@@ -189,6 +188,7 @@ def test_rendered_frames_are_served():
     assert head["timing"]["render_compose_ms"] > 0
 
 
+@pytest.mark.slow
 def test_the_command_serves_until_sigterm(tmp_path):
     from typer.testing import CliRunner
 
@@ -245,6 +245,7 @@ def test_the_docking_example_dynamics_are_clohessy_wiltshire():
     np.testing.assert_allclose(r, [x, y, z], rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_the_docking_example_closes_on_the_sensors_measurements(tmp_path):
     """A short approach (10 to 4 m, drawn spots, in process): it reaches the end range,
     closing on the axis at the braking law's speed, every second cycle has a Track solution,

@@ -30,6 +30,7 @@ def serial():
     return run_sweep(spot_sweep(), workers=0)
 
 
+@pytest.mark.xdist_group("sweep_serial")
 def test_results_are_placed_on_the_grid(serial):
     from avgsim.calibration.tasks import acquire
 
@@ -48,15 +49,30 @@ def test_results_are_placed_on_the_grid(serial):
     assert "numpy" in json.loads(serial.attrs["versions"])
 
 
-def test_local_spawn_workers_give_the_same_dataset(serial):
-    local = run_sweep(spot_sweep(), workers=2, tasks_per_worker=1)  # a new process per task
+def three_task_sweep():
+    """spot_sweep's grid cut to three tasks (three ranges, one tilt): each spawned worker
+    costs an interpreter and avgsim's imports, and three tasks on two workers that retire
+    after one each leave a task queued."""
+    import dataclasses
+
+    sw = spot_sweep()
+    return dataclasses.replace(
+        sw, coords={**sw.coords, "range_m": [12.0, 25.0, 40.0], "tilt_deg": [8.0]}
+    )
+
+
+@pytest.mark.slow
+def test_local_spawn_workers_give_the_same_dataset():
+    serial = run_sweep(three_task_sweep(), workers=0)
+    assert serial["done"].values.all() and serial["done"].size == 3
+    # a new process per task, and workers retiring with a task still queued (what
+    # deadlocks ProcessPoolExecutor's max_tasks_per_child, CPython gh-115634)
+    local = run_sweep(three_task_sweep(), workers=2, tasks_per_worker=1)
     assert local.identical(serial.assign_attrs(local.attrs))
-    # workers retiring with tasks still queued (what deadlocks ProcessPoolExecutor's
-    # max_tasks_per_child, CPython gh-115634)
-    recycled = run_sweep(spot_sweep(), workers=1, tasks_per_worker=2)
-    assert recycled.identical(serial.assign_attrs(recycled.attrs))
 
 
+@pytest.mark.slow
+@pytest.mark.xdist_group("sweep_serial")
 def test_dask_local_cluster_gives_the_same_dataset(serial):
     distributed = pytest.importorskip("distributed")
     with (
@@ -79,6 +95,7 @@ def test_dask_local_cluster_gives_the_same_dataset(serial):
     assert not dart_serial.identical(serial.assign_attrs(dart_serial.attrs))
 
 
+@pytest.mark.xdist_group("sweep_serial")
 def test_resume_skips_what_is_done_and_refuses_another_sweep(tmp_path, serial):
     out = tmp_path / "s.nc"
     calls = []

@@ -64,7 +64,13 @@ def srt_cube():
 
 @pytest.fixture(scope="module")
 def traced(srt_cube):
+    """The lens ray traced as built, at normal incidence (two tests share it: their xdist
+    group keeps them on one worker, which traces it once)."""
     return returned_beam(srt_cube, lens_model="geometry")
+
+
+# The tests of the two beams at normal incidence (the lens traced, the lobe sampled).
+TRACED = pytest.mark.xdist_group("target_optics_normal_incidence")
 
 
 def test_with_divergence_inverts_the_paraxial_lens_formula():
@@ -81,6 +87,8 @@ def test_with_divergence_inverts_the_paraxial_lens_formula():
         CornerCube(0.01, lens_focal_length=-0.5, spread_alpha=0.05)
 
 
+@pytest.mark.slow
+@TRACED
 def test_ray_traced_lens_divergence_matches_the_paraxial_formula(srt_cube, traced):
     """The concave front face, ray traced: every returned ray leaves at k times its exit
     point's distance from the axis (k the paraxial lobe_scale), and the cone's edge is at
@@ -97,29 +105,55 @@ def test_ray_traced_lens_divergence_matches_the_paraxial_formula(srt_cube, trace
     assert power.sum() == pytest.approx(expected, rel=0.03)
 
 
-def test_sampled_lobe_matches_the_ray_traced_lens(srt_cube, traced):
-    """Radiant intensity vs angle from the return lobe (the window BSDF, sampled) against
-    the lens ray traced as built, at normal incidence: ring by ring within 3% (five rings
-    of equal solid angle, ~30,000 rays each: 0.6% noise), zero beyond the cone."""
-    theta = srt_cube.return_divergence
-    edges = theta * np.sqrt(np.linspace(0.0, 0.9, 6))
-    lobe = radiant_intensity(*returned_beam(srt_cube, lens_model="lobe"), edges)
-    ray_traced = radiant_intensity(*traced, edges)
-    np.testing.assert_allclose(lobe, ray_traced, rtol=0.03)
-    # and both equal the closed form: T^2 gain / k^2 per unit irradiance
+@pytest.fixture(scope="module")
+def lobe(srt_cube):
+    """The return lobe (the window BSDF, sampled) at normal incidence."""
+    return returned_beam(srt_cube, lens_model="lobe")
+
+
+def lobe_rings(cube):
+    """Five rings of equal solid angle out to 0.9 of the return cone's half-angle
+    (~30,000 of the RAYS returned rays each: 0.6% noise)."""
+    return cube.return_divergence * np.sqrt(np.linspace(0.0, 0.9, 6))
+
+
+@pytest.mark.slow
+@TRACED
+def test_sampled_lobe_matches_the_ray_traced_lens(srt_cube, traced, lobe):
+    """Radiant intensity vs angle from the return lobe against the lens ray traced as
+    built, at normal incidence: ring by ring within 3%."""
+    edges = lobe_rings(srt_cube)
+    np.testing.assert_allclose(
+        radiant_intensity(*lobe, edges), radiant_intensity(*traced, edges), rtol=0.03
+    )
+
+
+@pytest.mark.slow
+@TRACED
+def test_sampled_lobe_has_the_closed_form_intensity(srt_cube, lobe):
+    """The lobe's radiant intensity per unit irradiance is T^2 gain / k^2 (the paraxial
+    lens, Fresnel in and out) in every ring, within 3%."""
     n = srt_cube.n_glass
     closed = fresnel_t(1.0, n) ** 2 * srt_cube.lobe_gain / srt_cube.lobe_scale**2
-    np.testing.assert_allclose(lobe, closed, rtol=0.03)
-    outside = returned_beam(srt_cube, lens_model="lobe", rays=20_000)[0]
-    assert np.hypot(*outside.T).max() <= theta * (1 + 1e-4)
+    np.testing.assert_allclose(radiant_intensity(*lobe, lobe_rings(srt_cube)), closed, rtol=0.03)
 
 
+@pytest.mark.slow
+@TRACED
+def test_sampled_lobe_returns_nothing_beyond_its_cone(srt_cube, lobe):
+    dirs, _ = lobe
+    assert np.hypot(*dirs.T).max() <= srt_cube.return_divergence * (1 + 1e-4)
+
+
+@pytest.mark.slow
 def test_sampled_lobe_follows_the_lens_at_tilt(srt_cube):
     """At 10 deg the active area shrinks and the cone takes its shape; the lobe keeps the
     returned power of the ray-traced lens within 5% (measured 3%: the thin-phase model of
-    the lens ignores its astigmatism off axis and the rim walk-off's change with tilt)."""
-    lobe = returned_beam(srt_cube, 10.0, lens_model="lobe")[1].sum()
-    ray_traced = returned_beam(srt_cube, 10.0, lens_model="geometry")[1].sum()
+    the lens ignores its astigmatism off axis and the rim walk-off's change with tilt).
+    50,000 rays each: ~60% come back, so each power's Monte Carlo error is ~0.4% and their
+    ratio's ~0.6%, well inside the 2% the model leaves."""
+    lobe = returned_beam(srt_cube, 10.0, lens_model="lobe", rays=50_000)[1].sum()
+    ray_traced = returned_beam(srt_cube, 10.0, lens_model="geometry", rays=50_000)[1].sum()
     assert lobe == pytest.approx(ray_traced, rel=0.05)
 
 
@@ -134,6 +168,7 @@ def six_beams(d_in, normals):
     return np.array(out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("offset", [2e-4, 1e-3])
 def test_dihedral_offsets_split_the_return_into_six_beams(offset):
     """A hollow cube whose dihedral angles are 90 deg + offset: the traced return goes

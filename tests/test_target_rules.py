@@ -12,7 +12,8 @@ from avgsim.pipeline.iload import Iload, IloadError
 from avgsim.pipeline.sensor import Sensor
 from avgsim.pipeline.synthetic import SpotFrameSource, random_poses
 from avgsim.pipeline.targets import Target
-from helpers import spot_iload
+from avgsim.sim.truth import pose_wrong
+from helpers import posed, rotation_angle, spot_iload
 
 DART = spot_iload().replace(
     name="dart-like", srt=load_target("dart_srt"), lrt=load_target("dart_lrt")
@@ -68,18 +69,14 @@ def test_the_shipped_iload_flies_the_seed_triples():
     assert il.lrt.triples == ((3, 0, 1), (3, 0, 2), (3, 1, 2))
 
 
-def attitude_error(R_est, R):
-    return np.arccos(np.clip((np.trace(R_est @ R.T) - 1) / 2, -1, 1))
-
-
+@pytest.mark.slow
 def test_dart_acquires_within_two_cycles_and_tracks_by_continuity():
     """60 random poses of the DART targets, 10-150 m, tilt to 20 deg, roll inside the
     envelope (|roll| <= 80 deg): acquired within two Acquisition cycles, then tracked for
-    1.2 s (six Track reports) with every confident pose the truth (range 1%, attitude 1
-    deg). Excluded, and
-    counted: poses where an SRT reflector images within 6 px of an LRT reflector (the two
-    spots merge, and the LRT's SRT companion cannot be seen: DART's SRT sits 31 cm behind
-    and 19 cm below the LRT's top reflector)."""
+    1.2 s (six Track reports) with no confident pose wrong (avgsim.sim.truth.pose_wrong).
+    Excluded, and counted: poses where an SRT reflector images within 6 px of an LRT
+    reflector (the two spots merge, and the LRT's SRT companion cannot be seen: DART's SRT
+    sits 31 cm behind and 19 cm below the LRT's top reflector)."""
     R, t = random_poses(
         60,
         range_m=(10.0, 150.0),
@@ -90,8 +87,9 @@ def test_dart_acquires_within_two_cycles_and_tracks_by_continuity():
     )
     slow, wrong, confident, merged = [], 0, 0, 0
     for k in range(len(R)):
-        src = SpotFrameSource(
-            DART, lambda time, k=k: (R[k], t[k]), sigma_px=0.8, seed=k, roi_noise_only=True
+        src = posed(
+            SpotFrameSource(DART, sigma_px=0.8, seed=k, roi_noise_only=True),
+            lambda time, k=k: (R[k], t[k]),
         )
         px = src.reflector_pixels(0.0)
         if np.min(np.linalg.norm(px["srt"][:, None] - px["lrt"][None], axis=-1)) < 6.0:
@@ -114,9 +112,8 @@ def test_dart_acquires_within_two_cycles_and_tracks_by_continuity():
                 for row in r.targets[(r.targets[:, 0] == 1) & (r.targets[:, 1] == 1)]:
                     confident += 1
                     rng_true = np.linalg.norm(t[k])
-                    ok = abs(row[2] - rng_true) < 0.01 * rng_true
-                    ok &= attitude_error(matrix_from_quaternion(row[5:9]), R[k]) < np.radians(1)
-                    wrong += not ok
+                    angle = np.degrees(rotation_angle(matrix_from_quaternion(row[5:9]), R[k]))
+                    wrong += pose_wrong(abs(row[2] - rng_true) / rng_true, angle)
         assert s.mode == "track"
     assert not slow, slow
     assert merged <= 12, merged  # measured: 6 of 60
@@ -130,7 +127,7 @@ def test_dart_outside_the_roll_envelope_is_refused_not_misread():
 
     R = matrix_from_euler_pyr(0.05, -0.03, np.radians(150.0))
     t = np.array([60.0, 0.4, -0.3])
-    src = SpotFrameSource(DART, lambda time: (R, t), seed=2)
+    src = posed(SpotFrameSource(DART, seed=2), lambda time: (R, t))
     s = Sensor(DART)
     s.command(msg.AcquisitionCommand(range_estimate=60.0))
     for _ in range(5):

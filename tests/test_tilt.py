@@ -15,37 +15,64 @@ from helpers import TOL
 N_FUSED_SILICA_850 = 1.4525
 
 
-def one_pass_fraction(tilt_deg, azimuth_deg, n_rays=20_000):
-    """Fraction of a parallel beam from the sensor's direction that a perfect-geometry,
-    uncoated solid cube (oriented as on the targets) returns after exactly one pass: two
-    front-face crossings and three face reflections, by Mitsuba's specular tracer."""
+def one_pass_fractions(poses, n_rays=20_000):
+    """Fractions of parallel beams from the sensor's direction at ``poses`` ((tilt deg,
+    azimuth deg) each) that a perfect-geometry, uncoated solid cube (oriented as on the
+    targets) returns after exactly one pass: two front-face crossings and three face
+    reflections, by Mitsuba's specular tracer, every beam in one call (its cost is mostly
+    the kernels' compilation, the same for one beam or four)."""
     cube = CornerCube(0.01, kind="solid_tir", metal=None, aperture="circular")
     R_cube = cube_to_world(np.array([-1.0, 0.0, 0.0]))
     scene = scene_from_specs(cube.meshes(R_cube, np.zeros(3)))
-    R, t = tilted_pose(1.0, tilt_deg, azimuth_deg)
-    d = R.T @ t  # from the sensor toward the target, target frame
-    d /= np.linalg.norm(d)
-    e1 = np.cross(d, [0.0, 0.0, 1.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(d, e1)
-    rng = np.random.default_rng(1)
-    r = 0.8 * cube.radius * np.sqrt(rng.random(n_rays))
-    a = 2 * np.pi * rng.random(n_rays)
     centre = R_cube @ (np.ones(3) / np.sqrt(3) * cube.depth)
-    o = centre + (r * np.cos(a))[:, None] * e1 + (r * np.sin(a))[:, None] * e2 - 0.05 * d
-    _, d_out, w, bounces = trace_specular(scene, o, np.broadcast_to(d, o.shape), seed=2)
-    # straight back to float32 precision (TOL["retro_cos_float32"]: 64 roundoffs of angle;
-    # trace_specular's directions are unit, so the cosine measures the angle alone)
-    retro = (d_out @ -d > 1 - TOL["retro_cos_float32"]) & (bounces == 5)
-    return float(np.mean(w * retro))
+    origins, directions = [], []
+    for tilt_deg, azimuth_deg in poses:
+        R, t = tilted_pose(1.0, tilt_deg, azimuth_deg)
+        d = R.T @ t  # from the sensor toward the target, target frame
+        d /= np.linalg.norm(d)
+        e1 = np.cross(d, [0.0, 0.0, 1.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(d, e1)
+        rng = np.random.default_rng(1)
+        r = 0.8 * cube.radius * np.sqrt(rng.random(n_rays))
+        a = 2 * np.pi * rng.random(n_rays)
+        origins.append(
+            centre + (r * np.cos(a))[:, None] * e1 + (r * np.sin(a))[:, None] * e2 - 0.05 * d
+        )
+        directions.append(np.broadcast_to(d, (n_rays, 3)))
+    _, d_out, w, bounces = trace_specular(
+        scene, np.concatenate(origins), np.concatenate(directions), seed=2
+    )
+    out = []
+    for k, d in enumerate(directions):
+        s = slice(k * n_rays, (k + 1) * n_rays)
+        # straight back to float32 precision (TOL["retro_cos_float32"]: 64 roundoffs of
+        # angle; trace_specular's directions are unit, so the cosine measures the angle alone)
+        retro = (d_out[s] @ -d[0] > 1 - TOL["retro_cos_float32"]) & (bounces[s] == 5)
+        out.append(float(np.mean(w[s] * retro)))
+    return out
 
 
-@pytest.mark.parametrize("azimuth", [0.0, 90.0])
-def test_tir_limit_is_where_the_traced_return_collapses(azimuth):
+TIR_AZIMUTHS = (0.0, 90.0)
+
+
+@pytest.fixture(scope="module")
+def across_the_tir_limit():
+    """{azimuth: (fraction 1 deg before the TIR limit, 1 deg after it)}, one trace."""
+    poses = [
+        (tir_limit(az, N_FUSED_SILICA_850) + step, az) for az in TIR_AZIMUTHS for step in (-1, 1)
+    ]
+    f = one_pass_fractions(poses)
+    return {az: (f[2 * k], f[2 * k + 1]) for k, az in enumerate(TIR_AZIMUTHS)}
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("tilt_tir_beams")
+@pytest.mark.parametrize("azimuth", TIR_AZIMUTHS)
+def test_tir_limit_is_where_the_traced_return_collapses(across_the_tir_limit, azimuth):
     limit = tir_limit(azimuth, N_FUSED_SILICA_850)
     assert 15.0 < limit < 30.0
-    before = one_pass_fraction(limit - 1.0, azimuth)
-    after = one_pass_fraction(limit + 1.0, azimuth)
+    before, after = across_the_tir_limit[azimuth]
     assert before > 0.3  # still mostly total internal reflection
     assert after < 0.5 * before  # one face now leaks: the return collapses
 
@@ -61,6 +88,7 @@ def test_predicted_limits():
     assert min(tir.values()) < 20.0 < max(tir.values())  # it depends on the azimuth
 
 
+@pytest.mark.slow
 def test_small_study_on_renders(tmp_path):
     from avgsim.sim.config import ApproachConfig
 
@@ -95,17 +123,18 @@ def test_small_study_on_renders(tmp_path):
     assert float(tilt_limits(ds).sel(cube="hollow", **sel)) == 0.0
 
 
+@pytest.mark.slow
 def test_corner_cube_distortion_model_and_correction(tmp_path):
     """Solid metal-backed SRT cubes at 3 m: the rendered spots sit where the apparent-point
     model (Eckhardt 1971's lateral offset L cos(theta) tan(theta_r)) puts them, the fitted
     scale is 1 within 10%, and solving the pose from the apparent points instead of the
-    face centres removes most of the range error at 20-30 deg tilt."""
+    face centres removes most of the range error at 20-30 deg tilt. (At 0 deg the model's
+    offset is zero: such a pose adds nothing to the fitted scale, so the grid has none.)"""
     from avgsim.calibration.cube_distortion import distortion_study
 
     res = distortion_study(
-        tmp_path, ranges=(3.0,), tilts_deg=(0.0, 20.0, 30.0), tilt_azimuths_deg=(90.0,),
-        workers=0,
-    )  # fmt: skip
+        tmp_path, ranges=(3.0,), tilts_deg=(20.0, 30.0), tilt_azimuths_deg=(90.0,), workers=0
+    )
     ds = res.dataset.sel(range_m=3.0, tilt_azimuth_deg=90.0)
     assert res.scale == pytest.approx(1.0, abs=0.1)
     tilted = ds.sel(tilt_deg=[20.0, 30.0])

@@ -28,6 +28,8 @@ from scipy.spatial.transform import Rotation
 from avgsim.interfaces.client import in_process_client
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.azel import v_sensor_from_azel
+from avgsim.pipeline.sensor import PERIOD, Mode
+from avgsim.sim.host import REACQUIRE_AFTER_CYCLES, Host, HostModel, select_target
 
 __all__ = [
     "TRACK_CYCLE_S",
@@ -47,9 +49,7 @@ __all__ = [
 
 #: The sensor's imaging period in Track, s: a Track solution every second cycle (5 Hz),
 #: its estimate at the middle of its pair's exposures, half a cycle before its time tag.
-TRACK_CYCLE_S = 0.1
-#: Below this range (m) the SRT's solution is preferred when both targets are solved.
-SRT_PREFERRED_BELOW_M = 10.0
+TRACK_CYCLE_S = PERIOD[Mode.TRACK]
 
 
 # -- frame math (no Basilisk) ------------------------------------------------------------------
@@ -179,18 +179,6 @@ class Solution:
     n_spots: int = 0
 
 
-def select_target(track):
-    """The row of a TrackResponse to use, as ``(role, TargetVector)``, or None when neither
-    target is solved: the SRT when it is solved below ``SRT_PREFERRED_BELOW_M`` (the
-    sensor's own preference), else the LRT when solved, else the SRT."""
-    srt, lrt = track.srt, track.lrt
-    if srt.found and (srt.range < SRT_PREFERRED_BELOW_M or not lrt.found):
-        return "srt", srt
-    if lrt.found:
-        return "lrt", lrt
-    return None
-
-
 def nominal_covariance(solution, *, range_sigma_per_m2=None, range_floor_m=1e-4, angle_rad=1e-5):
     """A nominal 3x3 covariance of ``t_sensor`` (sensor frame, m^2): ``sigma_r^2`` along the
     line of sight, ``(range * angle_rad)^2`` across it, ``sigma_r = range_floor_m + k
@@ -266,8 +254,9 @@ class SensorAdapter:
         first step (a host that knows where the target is).
     reacquire_cycles : int
         After this many consecutive steps in Acquisition the adapter sends the sensor an
-        Acquisition command with the truth range again (the host's navigation range, as
-        ``calibration.HostModel`` does; docs/flight-sensor.md); 0 never.
+        Acquisition command with the truth range again (the host of ``sim.host``, which
+        knows the truth here: ``HostModel(reacquire_cycles, range_error=0)``;
+        docs/flight-sensor.md); 0 never.
 
     :meth:`update` steps the sensor when the simulation time has reached its next exposure
     (every 0.2 s in Acquisition, 0.1 s in Track): a task that runs faster steps it on the
@@ -277,10 +266,17 @@ class SensorAdapter:
     """
 
     def __init__(
-        self, client, sensor_mount, target_mount, *, range_estimate=None, reacquire_cycles=10
+        self,
+        client,
+        sensor_mount,
+        target_mount,
+        *,
+        range_estimate=None,
+        reacquire_cycles=REACQUIRE_AFTER_CYCLES,
     ):
         self.client, self.sensor_mount, self.target_mount = client, sensor_mount, target_mount
-        self.range_estimate, self.reacquire_cycles = range_estimate, int(reacquire_cycles)
+        self.range_estimate = range_estimate
+        self.host_model = HostModel(int(reacquire_cycles), range_error=0.0)
         self.reset()
 
     def reset(self):
@@ -292,8 +288,7 @@ class SensorAdapter:
         self.errors = []  # ErrorResponses the sensor sent
         self.truth = None  # (R_sensor_target, t_sensor) of the latest step
         self._next_s = None  # simulation time of the next exposure
-        self._last_imaged_s = None  # simulation time of the latest step that imaged
-        self._acquiring = 0
+        self.host = Host(self.host_model)  # re-acquisition counter, pair epoch
         self._started = False
 
     def due(self, time_s):
@@ -315,14 +310,13 @@ class SensorAdapter:
             first = true_range if self.range_estimate is None else float(self.range_estimate)
             commands.insert(0, msg.AcquisitionCommand(range_estimate=first))
             self._started = True
-        elif self.reacquire_cycles and self._acquiring >= self.reacquire_cycles:
-            commands.append(msg.AcquisitionCommand(range_estimate=true_range))
-            self._acquiring = 0
+        elif (command := self.host.reacquisition(true_range)) is not None:
+            commands.append(command)
         # a target behind the sensor cannot be imaged: the step only commands
         reply = self.client.step(pose=(R, t) if t[0] > 0 else None, commands=commands)
         self.steps += 1
         self.mode = reply.mode
-        self._acquiring = self._acquiring + 1 if reply.mode == "acquisition" else 0
+        self.host.observe(reply.mode)
         pair_epoch = None
         if reply.imaged is None:
             self._next_s = None  # the next call
@@ -335,9 +329,7 @@ class SensorAdapter:
             due = time_s if self._next_s is None else self._next_s
             self._next_s = due + period if due + period > time_s + 1e-6 else time_s + period
             # a Track report averages its pair: this step's exposure and the one before
-            before = time_s if self._last_imaged_s is None else self._last_imaged_s
-            pair_epoch = 0.5 * (before + time_s)
-            self._last_imaged_s = time_s
+            pair_epoch = self.host.epoch(time_s, paired=True)
         solution = None
         for r in reply.responses:
             if isinstance(r, msg.ErrorResponse):

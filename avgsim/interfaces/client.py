@@ -10,12 +10,13 @@ with SensorClient("tcp://127.0.0.1:5555") as sensor:
         ...
 """
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from avgsim.interfaces.serve import SensorService
+from avgsim.interfaces.serve import SensorService, ServeError
 from avgsim.pipeline import messages as msg
 from avgsim.sim.config import ApproachConfig
 
@@ -127,14 +128,70 @@ class SensorClient:
 
 
 class LocalClient(SensorClient):
-    """The same client on a ``SensorService`` in this process (no socket, no server)."""
+    """The same client on a ``SensorService`` in this process (no socket, no server): its
+    steps call ``SensorService.step``, and the responses come back through their packets,
+    as a server's would.
+
+    Parameters
+    ----------
+    service : SensorService
+    """
 
     def __init__(self, service):
         self.service, self.address, self._sock = service, "in-process", None
 
     def request(self, header, packets=()):
+        """One request as a server would take it (``SensorService.handle``).
+
+        Parameters
+        ----------
+        header : dict
+        packets : sequence of bytes
+
+        Returns
+        -------
+        (dict, list of bytes)
+            The reply's header and packets.
+        """
         frames = self.service.handle([json.dumps(header).encode("utf-8"), *packets])
         return _reply(frames, self.address)
+
+    def step(self, *, pose=None, time=None, commands=()):
+        """As ``SensorClient.step``, on the service directly.
+
+        Parameters
+        ----------
+        pose : (R_sensor_target, t_sensor), optional
+        time : float, optional
+            Seconds into the service's trajectory (instead of ``pose``).
+        commands : sequence of Message or bytes
+
+        Returns
+        -------
+        StepReply
+        """
+        if pose is not None and time is not None:
+            raise ClientError("SensorClient: the request gives both pose and time; expected one")
+        try:
+            truth = self.service.pose_at(float(time)) if time is not None else pose
+            result = self.service.step(truth, commands)
+        except ServeError as e:
+            raise ClientError(f"SensorClient: the server refused the request: {e}") from None
+        except Exception as e:
+            raise ClientError(
+                f"SensorClient: the server refused the request: serve: the step failed: "
+                f"{type(e).__name__}: {e}"
+            ) from None
+        frames = [msg.encode(r) for r in result.responses]
+        imaged = None if result.imaged is None else dataclasses.asdict(result.imaged)
+        return StepReply(
+            responses=[msg.decode(f) for f in frames],
+            mode=result.mode,
+            time_s=result.time_s,
+            imaged=imaged,
+            timing=result.timing,
+            frames=frames,
+        )
 
 
 def _reply(frames, address):

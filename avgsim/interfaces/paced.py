@@ -19,354 +19,55 @@ Plain space packets, not PUS (ECSS-E-ST-70-41C): the AVGS packets already carry 
 message type and a CRC-32, so PUS's service types and packet error control would say the
 same twice; a PUS ground segment can still route them by APID.
 
-:class:`SensorService` stays the one place that validates a truth and steps the sensor:
-the server hands it the same requests a lockstep client would (a command packet, or a
-pose), so both transports share one behaviour. :class:`PacedClient` is the other end, for
-tests and users.
+:class:`SensorService` stays the one place that steps the sensor: the server calls its
+``step`` with each command packet, and with the latest state (a ``serve.Pose``, validated
+once, when it arrives) at each exposure, so both transports share one behaviour. The
+packets and time codes are :mod:`avgsim.interfaces.ccsds`'s. :class:`PacedClient` is the
+other end, for tests and users.
 """
 
 import datetime
-import json
 import logging
 import math
 import select
 import socket
-import struct
 import threading
 import time as _time
 from collections import deque
-from dataclasses import dataclass
-from enum import IntEnum
 
 import numpy as np
-from spacepackets.ccsds import PacketType, SequenceFlags, SpacePacket, SpacePacketHeader
+from spacepackets.ccsds import PacketType
 from spacepackets.ccsds.time import CdsShortTimestamp
 
-from avgsim.interfaces.serve import SensorService, ServeError
+from avgsim.interfaces.ccsds import (
+    APID_AVGS,
+    APID_EVENT,
+    APID_HOUSEKEEPING,
+    APID_STATE,
+    SEQUENCE_MODULO,
+    STATE,
+    Event,
+    EventReport,
+    Housekeeping,
+    PacedError,
+    Telemetry,
+    TimeCode,
+    pack_packet,
+    parse_packet,
+)
+from avgsim.interfaces.serve import Pose, SensorService, ServeError
 from avgsim.pipeline import messages as msg
-from avgsim.pipeline.sensor import MODES, PERIOD
+from avgsim.pipeline.sensor import PERIOD
 
-__all__ = [
-    "APID_AVGS",
-    "APID_EVENT",
-    "APID_HOUSEKEEPING",
-    "APID_STATE",
-    "CCSDS_EPOCH",
-    "HOUSEKEEPING",
-    "STATE",
-    "Event",
-    "EventReport",
-    "Housekeeping",
-    "PacedClient",
-    "PacedError",
-    "PacedServer",
-    "Packet",
-    "Telemetry",
-    "TimeCode",
-    "pack_packet",
-    "parse_addresses",
-    "parse_packet",
-    "serve_paced",
-]
+__all__ = ["LATE_S", "TICK_HZ", "PacedClient", "PacedServer", "parse_addresses", "serve_paced"]
 
 log = logging.getLogger("avgsim.paced")
-
-#: TC: one AVGS command packet; TM: one AVGS response packet.
-APID_AVGS = 0x0A1
-#: TC: the truth state (:data:`STATE`).
-APID_STATE = 0x0A2
-#: TM: housekeeping (:data:`HOUSEKEEPING`), once a second of sensor time.
-APID_HOUSEKEEPING = 0x0A3
-#: TM: an event (:class:`Event` code, then UTF-8 text).
-APID_EVENT = 0x0A4
-APID_NAMES = {
-    APID_AVGS: "AVGS",
-    APID_STATE: "state",
-    APID_HOUSEKEEPING: "housekeeping",
-    APID_EVENT: "event",
-}
-
-#: The CDS epoch of CCSDS 301.0-B-4 (the P-field's epoch bit 0): 1958-01-01T00:00:00 UTC.
-CCSDS_EPOCH = datetime.datetime(1958, 1, 1, tzinfo=datetime.UTC)
-MS_PER_DAY = 86_400_000
-#: The CDS short time code's P-field: CDS (100), 1958 epoch, 16-bit day, no sub-ms field.
-CDS_PFIELD = 0x40
-CDS_SIZE = 7
-PRIMARY_HEADER_SIZE = 6
-#: The largest datagram a UDP socket sends over IPv4: 65,535 less the IP and UDP headers.
-MAX_DATAGRAM = 65_507
-SEQUENCE_MODULO = 1 << 14
-
-#: A state's user data: R_sensor_target (row by row) and t_sensor (metres), 12 big-endian
-#: IEEE doubles.
-STATE = struct.Struct(">12d")
-#: Housekeeping's user data (big-endian; the fields of :class:`Housekeeping` in order).
-HOUSEKEEPING = struct.Struct(">7sBB9Iffd")
 
 #: The sensor's base tick, Hz: exposures fall on multiples of 0.1 s of sensor time.
 TICK_HZ = 10
 #: An exposure the loop reaches more than this late is missed (an overrun), s.
 LATE_S = 0.05
 _EPS = 1e-6
-_MAX_TEXT = 1024
-
-
-class Event(IntEnum):
-    """The events the server publishes (APID 0x0A4): what was wrong, by name."""
-
-    NOT_A_PACKET = 1  # shorter than a primary header, or a packet version other than 0
-    LENGTH = 2  # the datagram's length is not what its primary header announces
-    PACKET_TYPE = 3  # a telemetry packet sent to the sensor
-    APID = 4  # an APID the sensor does not take
-    SEGMENTED = 5  # sequence flags other than 11 (unsegmented)
-    NO_TIME_TAG = 6  # no secondary header, or a data field shorter than a CDS time code
-    TIME_CODE = 7  # a secondary header that is not a CDS short time code
-    STATE = 8  # a state of the wrong size, or not a pose (not a rotation, not in front)
-    STALE_STATE = 9  # a state time-tagged before the one held
-    OVERRUN = 10  # an exposure missed: a cycle longer than its period, or the loop late
-    STEP_FAILED = 11  # the frame source or the sensor failed on an exposure or a command
-    TOO_LARGE = 12  # a response too large for one space packet in one datagram
-
-
-class PacedError(ValueError):
-    """A packet that cannot be taken, named by its :class:`Event`."""
-
-    def __init__(self, event, detail):
-        super().__init__(f"{Event(event).name}: {detail}")
-        self.event = Event(event)
-        self.detail = detail
-
-
-# -- time codes ---------------------------------------------------------------------------
-
-
-class TimeCode:
-    """CDS short time codes of sensor time: ``epoch + t`` seconds, to the millisecond.
-
-    Parameters
-    ----------
-    epoch : datetime.datetime
-        The UTC instant of sensor time 0 (timezone-aware; rounded down to the millisecond).
-        Days and milliseconds of day are counted as Python counts them (no leap seconds).
-    """
-
-    def __init__(self, epoch):
-        if not isinstance(epoch, datetime.datetime) or epoch.utcoffset() is None:
-            raise ValueError(f"TimeCode(): epoch is {epoch!r}; expected an aware datetime (UTC)")
-        self.epoch_ms = (epoch - CCSDS_EPOCH) // datetime.timedelta(milliseconds=1)
-        if not 0 <= self.epoch_ms < 65536 * MS_PER_DAY:
-            raise ValueError(f"TimeCode(): epoch {epoch} is outside 1958-2137 (16-bit CDS days)")
-        self.epoch = CCSDS_EPOCH + datetime.timedelta(milliseconds=self.epoch_ms)
-
-    def pack(self, t):
-        """The 7-byte time code of sensor time ``t`` (s): P-field, day, ms of day."""
-        total = self.epoch_ms + round(float(t) * 1000)
-        if not 0 <= total < 65536 * MS_PER_DAY:
-            raise PacedError(Event.TIME_CODE, f"sensor time {t} s is outside the 16-bit CDS days")
-        days, ms = divmod(total, MS_PER_DAY)
-        return CdsShortTimestamp(days, ms, init_dt_unix_stamp=False).pack()
-
-    def seconds(self, code):
-        """The sensor time (s) of a time code."""
-        days, ms = self.unpack(code)
-        return (days * MS_PER_DAY + ms - self.epoch_ms) / 1000
-
-    @staticmethod
-    def unpack(code):
-        """``(days since 1958-01-01, ms of day)`` of a time code; PacedError (TIME_CODE) for
-        anything but a CDS short code on the 1958 epoch."""
-        code = bytes(code)
-        if len(code) != CDS_SIZE:
-            raise PacedError(Event.TIME_CODE, f"time code has {len(code)} bytes; expected 7")
-        if code[0] != CDS_PFIELD:
-            raise PacedError(
-                Event.TIME_CODE,
-                f"P-field is 0x{code[0]:02x}; expected 0x40 (CDS, 1958 epoch, 16-bit day, no "
-                f"sub-millisecond field)",
-            )
-        days, ms = CdsShortTimestamp.unpack_from_raw(code)
-        if ms >= MS_PER_DAY + 1000:  # a leap second's day has 86,400,999 ms at most
-            raise PacedError(Event.TIME_CODE, f"ms of day is {ms}; expected below 86401000")
-        return days, ms
-
-    @classmethod
-    def utc(cls, code):
-        """The UTC datetime of a time code."""
-        days, ms = cls.unpack(code)
-        return CCSDS_EPOCH + datetime.timedelta(days=days, milliseconds=ms)
-
-
-# -- space packets -------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Packet:
-    """One space packet: type, APID, sequence count, CDS time code and user data."""
-
-    type: PacketType
-    apid: int
-    count: int
-    time_code: bytes
-    data: bytes
-
-
-def pack_packet(ptype, apid, count, time_code, data):
-    """A space packet (CCSDS 133.0-B-2): the primary header (version 0, ``ptype``, secondary
-    header flag 1, ``apid``, unsegmented, ``count``, data length = octets of the data field
-    less one), the 7-byte time code, then ``data``."""
-    size = PRIMARY_HEADER_SIZE + CDS_SIZE + len(data)
-    if size > MAX_DATAGRAM:
-        raise PacedError(
-            Event.TOO_LARGE,
-            f"a packet of {size} bytes does not fit one UDP datagram ({MAX_DATAGRAM} bytes)",
-        )
-    header = SpacePacketHeader(
-        PacketType(ptype),
-        apid,
-        count % SEQUENCE_MODULO,
-        data_len=CDS_SIZE + len(data) - 1,
-        sec_header_flag=True,
-        seq_flags=SequenceFlags.UNSEGMENTED,
-    )
-    return bytes(SpacePacket(header, bytes(time_code), bytes(data)).pack())
-
-
-def parse_packet(datagram, *, ptype, apids):
-    """The :class:`Packet` of one datagram, checked in the order of :class:`Event`:
-    a primary header of version 0, the length it announces, the packet type ``ptype``, an
-    APID of ``apids``, unsegmented, and a CDS short time code as secondary header.
-    Raises PacedError naming the first thing wrong."""
-    data = bytes(datagram)
-    if len(data) < PRIMARY_HEADER_SIZE:
-        raise PacedError(
-            Event.NOT_A_PACKET,
-            f"datagram of {len(data)} bytes is shorter than a space packet's 6-byte primary header",
-        )
-    version = data[0] >> 5
-    if version != 0:
-        raise PacedError(
-            Event.NOT_A_PACKET, f"packet version is {version}; expected 0 (CCSDS 133.0-B)"
-        )
-    header = SpacePacketHeader.unpack(data)
-    if len(data) != header.packet_len:
-        raise PacedError(
-            Event.LENGTH,
-            f"datagram has {len(data)} bytes; its primary header announces {header.packet_len} "
-            f"(data length field {header.data_len} + 7)",
-        )
-    if header.packet_type != ptype:
-        raise PacedError(
-            Event.PACKET_TYPE,
-            f"a {header.packet_type.name} packet; expected {PacketType(ptype).name}",
-        )
-    if header.apid not in apids:
-        names = " or ".join(f"0x{a:03X} ({APID_NAMES.get(a, '?')})" for a in apids)
-        raise PacedError(Event.APID, f"APID 0x{header.apid:03X}; expected {names}")
-    if header.seq_flags != SequenceFlags.UNSEGMENTED:
-        raise PacedError(
-            Event.SEGMENTED,
-            f"sequence flags {header.seq_flags.value:02b}; expected 11 (unsegmented)",
-        )
-    if not header.sec_header_flag:
-        raise PacedError(
-            Event.NO_TIME_TAG,
-            "the secondary header flag is 0; expected 1 and a 7-byte CDS time code",
-        )
-    body = data[PRIMARY_HEADER_SIZE:]
-    if len(body) < CDS_SIZE:
-        raise PacedError(
-            Event.NO_TIME_TAG,
-            f"data field of {len(body)} bytes is shorter than a 7-byte CDS time code",
-        )
-    TimeCode.unpack(body[:CDS_SIZE])
-    return Packet(header.packet_type, header.apid, header.seq_count, body[:CDS_SIZE], body[7:])
-
-
-# -- telemetry contents ----------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Housekeeping:
-    """The server's state and counters (APID 0x0A3, :data:`HOUSEKEEPING`).
-
-    ``epoch`` the UTC instant of sensor time 0; ``mode`` the sensor's; ``state_held``
-    whether a truth state has arrived; ``configured_destination`` whether telemetry goes to
-    a configured address (else to the last sender); then counts since the start: exposures
-    made, overruns, exposures skipped by them, datagrams received and rejected (each with
-    an event), commands handled, states accepted, telemetry packets sent and sends that
-    failed; the last and the longest cycle (ms, the server's clock); the state's age at
-    the last exposure (exposure time less the state's time tag, s; NaN before one)."""
-
-    epoch: datetime.datetime
-    mode: str
-    state_held: bool
-    configured_destination: bool
-    exposures: int
-    overruns: int
-    skipped: int
-    received: int
-    rejected: int
-    commands: int
-    states: int
-    sent: int
-    send_failures: int
-    last_cycle_ms: float
-    max_cycle_ms: float
-    state_age_s: float
-
-    def pack(self):
-        epoch_ms = (self.epoch - CCSDS_EPOCH) // datetime.timedelta(milliseconds=1)
-        days, ms = divmod(epoch_ms, MS_PER_DAY)
-        flags = int(self.state_held) | int(self.configured_destination) << 1
-        counts = (
-            self.exposures, self.overruns, self.skipped, self.received, self.rejected,
-            self.commands, self.states, self.sent, self.send_failures,
-        )  # fmt: skip
-        return HOUSEKEEPING.pack(
-            CdsShortTimestamp(days, ms, init_dt_unix_stamp=False).pack(),
-            MODES.index(str(self.mode)),
-            flags,
-            *(c % (1 << 32) for c in counts),
-            self.last_cycle_ms,
-            self.max_cycle_ms,
-            self.state_age_s,
-        )
-
-    @classmethod
-    def unpack(cls, data):
-        if len(data) != HOUSEKEEPING.size:
-            raise ValueError(f"housekeeping has {len(data)} bytes; expected {HOUSEKEEPING.size}")
-        code, mode, flags, *counts, last, longest, age = HOUSEKEEPING.unpack(data)
-        return cls(TimeCode.utc(code), MODES[mode], bool(flags & 1), bool(flags & 2),
-                   *counts, last, longest, age)  # fmt: skip
-
-
-@dataclass(frozen=True)
-class EventReport:
-    """An event packet's contents (APID 0x0A4): its :class:`Event` and text."""
-
-    event: Event
-    text: str
-
-    @property
-    def name(self):
-        return self.event.name
-
-
-@dataclass(frozen=True)
-class Telemetry:
-    """One telemetry packet as received: APID, sequence count, time tag (``time`` the
-    sensor time, s, once the client knows the epoch, else None; ``utc`` its UTC datetime),
-    ``kind`` ("response", "housekeeping" or "event"), the decoded ``message`` (an AVGS
-    Message, a Housekeeping or an EventReport) and the raw datagram."""
-
-    apid: int
-    count: int
-    time: float | None
-    utc: datetime.datetime
-    kind: str
-    message: object
-    raw: bytes
 
 
 # -- the server ------------------------------------------------------------------------------
@@ -375,11 +76,6 @@ class Telemetry:
 def _grid(t):
     """The first 10 Hz tick at or after sensor time ``t`` (its index)."""
     return math.ceil(t * TICK_HZ - _EPS * TICK_HZ)
-
-
-def _text(s):
-    raw = s.encode("utf-8")[:_MAX_TEXT]
-    return raw.decode("utf-8", "ignore").encode("utf-8")
 
 
 class PacedServer:
@@ -452,7 +148,7 @@ class PacedServer:
         self.address = self._sock.getsockname()
         self._t0 = self._clock()
         self._counts = {a: 0 for a in (APID_AVGS, APID_HOUSEKEEPING, APID_EVENT)}
-        self._state = None  # ((R_sensor_target, t_sensor) as lists, time tag)
+        self._state = None  # (Pose, time tag) of the latest state
         self._next = 0  # the 10 Hz tick of the next exposure
         self._idle = True  # not imaging at the last pass (a mode that does not, no state)
         self._hk_next = 0.0
@@ -522,22 +218,17 @@ class PacedServer:
         t = k / TICK_HZ
         sensor = self.service.sensor
         p = round(PERIOD[sensor.mode] * TICK_HZ)  # the exposure's period, ticks
-        R, tv = self._state[0]
-        header = {"pose": {"R_sensor_target": R, "t_sensor": tv}}
         self._hold_sensor_clock(t)
         start = self._clock()
         try:
-            frames = self.service.handle([json.dumps(header).encode("utf-8")])
-            head = json.loads(frames[0])
-            if not head.get("ok"):
-                raise ServeError(head.get("error"))
+            result = self.service.step(self._state[0])
         except Exception as e:  # a failed cycle is reported, never the end of the loop
             self._event(Event.STEP_FAILED, f"exposure at t={t:.3f} s: {type(e).__name__}: {e}", t)
         else:
             self.exposures += 1
             self.state_age_s = t - self._state[1]
-            for packet in frames[1:]:
-                self._send(APID_AVGS, t, packet)
+            for response in result.responses:
+                self._send(APID_AVGS, t, msg.encode(response))
         self.last_cycle_ms = 1e3 * (self._clock() - start)
         self.max_cycle_ms = max(self.max_cycle_ms, self.last_cycle_ms)
         self._next = k + p
@@ -603,14 +294,15 @@ class PacedServer:
         self.commands += 1
         self._hold_sensor_clock(now)
         # the sensor refuses bad commands itself (its ErrorResponse); a failure inside it is
-        # the service's error reply (SensorService.handle never raises), sent as an event
-        frames = self.service.handle([b'{"op": "step"}', packet.data])
-        head = json.loads(frames[0])
-        if not head.get("ok"):
-            self._event(Event.STEP_FAILED, f"command at t={now:.3f} s: {head.get('error')}", now)
+        # sent as an event
+        try:
+            result = self.service.step(commands=[packet.data])
+        except Exception as e:
+            text = f"command at t={now:.3f} s: {type(e).__name__}: {e}"
+            self._event(Event.STEP_FAILED, text, now)
             return
-        for response in frames[1:]:
-            self._send(APID_AVGS, now, response)
+        for response in result.responses:
+            self._send(APID_AVGS, now, msg.encode(response))
 
     def _take_state(self, packet, addr, now):
         if len(packet.data) != STATE.size:
@@ -625,9 +317,8 @@ class PacedServer:
             )
             return
         values = np.array(STATE.unpack(packet.data))
-        R, t = values[:9].reshape(3, 3).tolist(), values[9:].tolist()
         try:
-            self.service.pose_of({"pose": {"R_sensor_target": R, "t_sensor": t}})
+            pose = Pose.of((values[:9].reshape(3, 3), values[9:]))
         except ServeError as e:
             self._reject(PacedError(Event.STATE, str(e)), addr, now)
             return
@@ -643,7 +334,7 @@ class PacedServer:
                 now,
             )
             return
-        self._state = ((R, t), tag)
+        self._state = (pose, tag)
         self.states += 1
 
     # -- output ---------------------------------------------------------------------------
@@ -674,7 +365,7 @@ class PacedServer:
         text = f"{Event(event).name}: {text}" if not text.startswith(Event(event).name) else text
         self.events.append((t, Event(event), text))
         log.log(logging.WARNING if event == Event.OVERRUN else logging.INFO, "paced: %s", text)
-        self._send(APID_EVENT, t, bytes([int(event)]) + _text(text), to=to)
+        self._send(APID_EVENT, t, EventReport(Event(event), text).pack(), to=to)
 
     def housekeeping(self):
         """The housekeeping now (what the next 0x0A3 packet would carry)."""
@@ -811,7 +502,7 @@ class PacedClient:
                 if not p.data:
                     raise ValueError("an event without a code")
                 kind = "event"
-                message = EventReport(Event(p.data[0]), p.data[1:].decode("utf-8"))
+                message = EventReport.unpack(p.data)
         except (ValueError, IndexError, msg.MessageError) as e:
             raise PacedError(Event.LENGTH, f"telemetry of APID 0x{p.apid:03X}: {e}") from None
         self._last_code = p.time_code

@@ -15,10 +15,12 @@ reply is a JSON header, then the response packets. The transport-free part,
 it behind a REP socket.
 """
 
+import dataclasses
 import json
 import logging
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -32,7 +34,16 @@ from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor
 from avgsim.sim.trajectory import approach, load_trajectory
 
-__all__ = ["OPS", "PROTOCOL", "SensorService", "ServeError", "serve"]
+__all__ = [
+    "OPS",
+    "PROTOCOL",
+    "Imaged",
+    "Pose",
+    "SensorService",
+    "ServeError",
+    "StepResult",
+    "serve",
+]
 
 _log = logging.getLogger("avgsim.serve")
 
@@ -48,8 +59,121 @@ class ServeError(ValueError):
     """A request the service cannot carry out (its reply says why)."""
 
 
+@dataclass(frozen=True)
+class Pose:
+    """The truth of the next exposure, validated: ``R_sensor_target`` a proper rotation
+    (3, 3), ``t_sensor`` (3,) metres in front of the sensor (+X).
+
+    Parameters
+    ----------
+    R_sensor_target : (3, 3) ndarray
+    t_sensor : (3,) ndarray
+        Metres, sensor frame.
+    """
+
+    R_sensor_target: np.ndarray
+    t_sensor: np.ndarray
+
+    @classmethod
+    def of(cls, value):
+        """A Pose from ``(R_sensor_target, t_sensor)`` (nested lists or arrays), checked
+        once; a Pose is returned as it is.
+
+        Parameters
+        ----------
+        value : Pose or (R_sensor_target, t_sensor)
+
+        Returns
+        -------
+        Pose
+
+        Raises
+        ------
+        ServeError
+            Not a finite rotation and a finite vector in front of the sensor.
+        """
+        if isinstance(value, cls):
+            return value
+        try:
+            R_in, t_in = value
+            for v in (R_in, t_in):  # a bool is not a number here, as in every reader
+                if any(isinstance(x, bool | np.bool_) for x in np.ravel(np.asarray(v, object))):
+                    raise TypeError
+            R = np.asarray(R_in, float)
+            t = np.asarray(t_in, float)
+        except (TypeError, ValueError, OverflowError):
+            raise ServeError(
+                "serve: pose is not {R_sensor_target: 3x3, t_sensor: [x, y, z]} (metres)"
+            ) from None
+        if (
+            R.shape != (3, 3)
+            or t.shape != (3,)
+            or not (np.isfinite(R).all() and np.isfinite(t).all())
+        ):
+            raise ServeError(
+                f"serve: pose has R_sensor_target {R.shape} and t_sensor {t.shape}; expected a "
+                f"finite 3x3 rotation and 3-vector"
+            )
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            raise ServeError("serve: pose's R_sensor_target is not a rotation (R R^T != I)")
+        if not t[0] > 0:
+            raise ServeError(
+                f"serve: pose's t_sensor {t.tolist()} is not in front of the sensor (+X)"
+            )
+        return cls(R, t)
+
+
+@dataclass(frozen=True)
+class Imaged:
+    """The exposure a step made: its time (s, sensor clock) and the settings it was made
+    at.
+
+    Parameters
+    ----------
+    time_s : float
+    fg_power_w, bg_power_w : float
+        Laser powers, W.
+    exposure_s : float
+    threshold_dn : int
+    """
+
+    time_s: float
+    fg_power_w: float
+    bg_power_w: float
+    exposure_s: float
+    threshold_dn: int
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one step of the service produced.
+
+    Parameters
+    ----------
+    responses : tuple of Message
+        In order: the commands' responses, then the cycle's.
+    mode : str
+        The sensor's mode after the step.
+    time_s : float
+        The sensor's clock after the step, s.
+    imaged : Imaged or None
+        The exposure made; None for a step that only commanded.
+    timing : dict
+        ``render_compose_ms`` and ``flight_software_ms`` of the step.
+    """
+
+    responses: tuple
+    mode: str
+    time_s: float
+    imaged: Imaged | None
+    timing: dict
+
+
 class SensorService:
     """One simulated sensor stepped by requests (the protocol without a transport).
+
+    :meth:`step` is the service (a caller in this process, the paced server);
+    :meth:`handle` decodes a request's frames into a step and encodes its reply.
 
     Parameters
     ----------
@@ -62,10 +186,12 @@ class SensorService:
         ``"rendered"`` (Mitsuba, the description's camera and imager) or ``"drawn"``
         (Gaussian spots at the reflectors' projections: the flight logic without radiometry;
         the sensor then flies the drawn-spot OCT, ``spot_iload``'s, with its own targets).
+    source : callable, optional
+        A frame source ``source(request, pose) -> (fg, bg)`` to image with instead of the
+        one ``frames`` names (a test's, a recorded one); ``frames`` still chooses the ILOAD.
     """
 
-    def __init__(self, sensor=None, config=None, *, frames="rendered"):
-
+    def __init__(self, sensor=None, config=None, *, frames="rendered", source=None):
         if frames not in ("rendered", "drawn"):
             raise ServeError(f"SensorService(): frames is {frames!r}; expected rendered or drawn")
         self.description = sensor or default_sensor()
@@ -75,48 +201,89 @@ class SensorService:
         self.frames = frames
         self.sensor = Sensor(self.description.iload)
         self._trajectory = None
-        self._pose = None  # the truth of the next exposure, (R_sensor_target, t_sensor)
-        if frames == "rendered":
+        self.variant = None
+        if source is not None:
+            self.source = source
+        elif frames == "rendered":
             self.variant = use_variant()
             # frames read out inside Track's ROIs only: the sensor reads nothing else there
-            self._source = self.config.frame_source(
-                self.description.iload, self._truth, sensor=self.description, roi_noise_only=True
+            self.source = self.config.frame_source(
+                self.description.iload, sensor=self.description, roi_noise_only=True
             )
         else:
-            self.variant = None
             # noise only inside Track's ROIs: the sensor reads nothing else there
-            self._source = SpotFrameSource(
-                self.description.iload, self._truth, seed=self.config.seed, roi_noise_only=True
+            self.source = SpotFrameSource(
+                self.description.iload, seed=self.config.seed, roi_noise_only=True
             )
         self.requests = 0
-        self.failures = 0  # requests that failed inside the step (not bad requests)
+        self.failures = 0  # steps that failed inside (not bad requests)
 
-    # -- the protocol -----------------------------------------------------------------------
+    # -- the service ------------------------------------------------------------------------
 
-    def handle(self, frames):
-        """Carry out one request (a list of byte frames); return the reply's frames. Never
-        raises: a request that cannot be carried out gets ``{"ok": false, "error": ...}``
-        and changes nothing; one that fails inside its step (the frame source or the flight
-        software raising) gets the same with the exception named, is logged (the
-        ``avgsim.serve`` logger) and counted in ``failures``: the commands it carried
-        were handled, its exposure not made, and the service goes on."""
-        self.requests += 1
+    def step(self, pose=None, commands=()):
+        """Hand the sensor ``commands``, then, with the truth of the next exposure, let it
+        image once if it wants to.
+
+        Parameters
+        ----------
+        pose : Pose or (R_sensor_target, t_sensor), optional
+            The truth of the next exposure (validated here, once: ``Pose.of``); None: the
+            step only commands.
+        commands : sequence of Message or bytes
+            AVGS commands (or their packets) handled in order before the exposure.
+
+        Returns
+        -------
+        StepResult
+
+        Raises
+        ------
+        ServeError
+            A pose that is not one; nothing is done.
+        Exception
+            What the frame source or the flight software raised: the step failed inside
+            (counted in ``failures`` and logged on the ``avgsim.serve`` logger); the
+            commands before it were handled, its exposure not made.
+        """
+        pose = None if pose is None else Pose.of(pose)
         try:
-            header, packets = self._parse(frames)
-            if header["op"] == "info":
-                return [_json(self.info())]
-            return self._step(header, packets)
-        except ServeError as e:
-            return [_json({"ok": False, "error": str(e)})]
-        except Exception as e:  # a failure of the frames or the sensor: said, and served on
+            t0 = time.perf_counter()
+            responses = [self.sensor.command(c) for c in commands]
+            timing = {"render_compose_ms": 0.0, "flight_software_ms": 0.0}
+            # a step without a truth only commands: the sensor images on the next with one
+            request = None if pose is None else self.sensor.request()
+            imaged = None
+            if request is not None:
+                t1 = time.perf_counter()
+                fg, bg = self.source(request, (pose.R_sensor_target, pose.t_sensor))
+                t2 = time.perf_counter()
+                responses += self.sensor.step(fg, bg)
+                t3 = time.perf_counter()
+                timing = {
+                    "render_compose_ms": 1e3 * (t2 - t1),
+                    "flight_software_ms": 1e3 * (t3 - t2 + t1 - t0),
+                }
+                imaged = Imaged(
+                    request.time,
+                    request.fg_power_w,
+                    request.bg_power_w,
+                    request.exposure_s,
+                    request.threshold_dn,
+                )
+        except Exception:
             self.failures += 1
             _log.exception("serve: request %d failed", self.requests)
-            error = f"serve: the step failed: {type(e).__name__}: {e}"
-            return [_json({"ok": False, "error": error})]
+            raise
+        return StepResult(tuple(responses), str(self.sensor.mode), self.sensor.time, imaged, timing)
 
     def info(self):
-        """What this server is: protocol, sensor, ILOAD, frames, scene and versions."""
+        """What this server is: protocol, sensor, ILOAD, frames, scene and versions.
 
+        Returns
+        -------
+        dict
+            JSON-ready.
+        """
         return {
             "ok": True,
             "protocol": PROTOCOL,
@@ -129,6 +296,77 @@ class SensorService:
             "time_s": self.sensor.time,
             "versions": versions(),
         }
+
+    def pose_at(self, t):
+        """The truth ``time`` seconds into the configuration's trajectory.
+
+        Parameters
+        ----------
+        t : float
+            Seconds from the trajectory's start.
+
+        Returns
+        -------
+        Pose
+
+        Raises
+        ------
+        ServeError
+            Not a finite time inside the trajectory.
+        """
+        if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
+            raise ServeError(f"serve: time is {t!r}; expected seconds into the trajectory")
+        tr = self._trajectory_of()
+        if not tr.start <= tr.start + t <= tr.end:
+            raise ServeError(
+                f"serve: time {t} s is outside the trajectory's 0-{tr.end - tr.start:g} s"
+            )
+        return Pose.of(tr(tr.start + t))
+
+    # -- the protocol -----------------------------------------------------------------------
+
+    def handle(self, frames):
+        """Carry out one request (a list of byte frames); return the reply's frames.
+
+        Never raises: a request that cannot be carried out gets ``{"ok": false, "error":
+        ...}`` and changes nothing; one that fails inside its step (:meth:`step`) gets the
+        same with the exception named, and the service goes on.
+
+        Parameters
+        ----------
+        frames : list of bytes
+            A JSON header (``op``: ``step`` or ``info``; ``pose`` or ``time``), then the
+            command packets.
+
+        Returns
+        -------
+        list of bytes
+            The JSON reply header, then the response packets.
+        """
+        self.requests += 1
+        try:
+            header, packets = self._parse(frames)
+            if header["op"] == "info":
+                return [_json(self.info())]
+            pose = self._pose_of(header)
+        except ServeError as e:
+            return [_json({"ok": False, "error": str(e)})]
+        try:
+            result = self.step(pose, packets)
+        except ServeError as e:
+            return [_json({"ok": False, "error": str(e)})]
+        except Exception as e:  # a failure of the frames or the sensor: said, and served on
+            error = f"serve: the step failed: {type(e).__name__}: {e}"
+            return [_json({"ok": False, "error": error})]
+        reply = {
+            "ok": True,
+            "mode": result.mode,
+            "time_s": result.time_s,
+            "imaged": None if result.imaged is None else dataclasses.asdict(result.imaged),
+            "responses": len(result.responses),
+            "timing": result.timing,
+        }
+        return [_json(reply), *(msg.encode(r) for r in result.responses)]
 
     def _parse(self, frames):
         if not isinstance(frames, list | tuple) or not frames:
@@ -151,83 +389,22 @@ class SensorService:
             raise ServeError(f"serve: unknown header keys {unknown}; expected op, pose, time")
         return {**header, "op": op}, [bytes(f) for f in frames[1:]]
 
-    def _step(self, header, packets):
-        pose = self.pose_of(header)
-        t0 = time.perf_counter()
-        responses = [self.sensor.command(p) for p in packets]
-        timing = {"render_compose_ms": 0.0, "flight_software_ms": 0.0}
-        # a request without a truth only commands: the sensor images on the next with one
-        request = None if pose is None else self.sensor.request()
-        imaged = None
-        if request is not None:
-            self._pose = pose
-            t1 = time.perf_counter()
-            fg, bg = self._source(request)
-            t2 = time.perf_counter()
-            responses += self.sensor.step(fg, bg)
-            t3 = time.perf_counter()
-            timing = {
-                "render_compose_ms": 1e3 * (t2 - t1),
-                "flight_software_ms": 1e3 * (t3 - t2 + t1 - t0),
-            }
-            imaged = {
-                "time_s": request.time,
-                "fg_power_w": request.fg_power,
-                "bg_power_w": request.bg_power,
-                "exposure_s": request.exposure,
-                "threshold_dn": request.threshold,
-            }
-        reply = {
-            "ok": True,
-            "mode": str(self.sensor.mode),
-            "time_s": self.sensor.time,
-            "imaged": imaged,
-            "responses": len(responses),
-            "timing": timing,
-        }
-        return [_json(reply), *(msg.encode(r) for r in responses)]
-
-    def pose_of(self, header):
-        """The truth of the next exposure: ``pose`` (R_sensor_target, t_sensor) or ``time``
-        into the configuration's trajectory; None if the request gives neither."""
+    def _pose_of(self, header):
+        """The truth a request's header gives: ``pose`` (R_sensor_target, t_sensor) or
+        ``time`` into the configuration's trajectory; None if it gives neither."""
         if "pose" in header and "time" in header:
             raise ServeError("serve: the request gives both pose and time; expected one")
         if "time" in header:
-            t = header["time"]
-            if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
-                raise ServeError(f"serve: time is {t!r}; expected seconds into the trajectory")
-            tr = self._trajectory_of()
-            if not tr.start <= tr.start + t <= tr.end:
-                raise ServeError(
-                    f"serve: time {t} s is outside the trajectory's 0-{tr.end - tr.start:g} s"
-                )
-            return tr(tr.start + t)
+            return self.pose_at(header["time"])
         if "pose" not in header:
             return None
         pose = header["pose"]
         try:
-            R = np.asarray(pose["R_sensor_target"], float)
-            t = np.asarray(pose["t_sensor"], float)
-        except (TypeError, KeyError, ValueError):
+            return Pose.of((pose["R_sensor_target"], pose["t_sensor"]))
+        except (TypeError, KeyError):
             raise ServeError(
                 "serve: pose is not {R_sensor_target: 3x3, t_sensor: [x, y, z]} (metres)"
             ) from None
-        if (
-            R.shape != (3, 3)
-            or t.shape != (3,)
-            or not (np.isfinite(R).all() and np.isfinite(t).all())
-        ):
-            raise ServeError(
-                f"serve: pose has R_sensor_target {R.shape} and t_sensor {t.shape}; expected a "
-                f"finite 3x3 rotation and 3-vector"
-            )
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-            raise ServeError("serve: pose's R_sensor_target is not a rotation (R R^T != I)")
-        if not t[0] > 0:
-            raise ServeError(
-                f"serve: pose's t_sensor {t.tolist()} is not in front of the sensor (+X)"
-            )
-        return R, t
 
     def _trajectory_of(self):
         if self._trajectory is None:
@@ -238,9 +415,6 @@ class SensorService:
                 else approach(c.start_range, c.end_range, c.duration, seed=c.seed)
             )
         return self._trajectory
-
-    def _truth(self, t):
-        return self._pose
 
 
 def _drawn_iload(iload):

@@ -10,9 +10,9 @@ a wrong type, a value out of bounds), before anything is written.
 import dataclasses
 import math
 import tomllib
-import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
@@ -22,10 +22,18 @@ from avgsim.scenes import CornerCube, spacecraft_face
 from avgsim.scenes.cornercube import KINDS
 from avgsim.scenes.spacecraft import MATERIALS
 from avgsim.sim.description import SensorDescription, default_sensor, iload_sensor
+from avgsim.sim.host import HOST_RANGE_ERROR, REACQUIRE_AFTER_CYCLES
 from avgsim.sim.source import RenderedFrameSource
-from avgsim.validation import ProblemsError
+from avgsim.validation import (
+    Field,
+    ProblemsError,
+    Replaceable,
+    dataclass_schema,
+    read_table,
+    value_problems,
+)
 
-__all__ = ["SCENE_KEYS", "SEED_MAX", "ApproachConfig", "ConfigError", "load_config"]
+__all__ = ["SCENE_KEYS", "SCHEMA", "SEED_MAX", "ApproachConfig", "ConfigError", "load_config"]
 
 #: The keys of a configuration that make a study's scene and its sampling (what a sweep
 #: task needs of the configuration: ApproachConfig.scene_settings).
@@ -38,21 +46,23 @@ SEED_MAX = 2**31 - 1
 
 
 class ConfigError(ProblemsError):
-    """A configuration with problems; ``problems`` lists each."""
+    """A configuration with problems; ``problems`` lists each.
+
+    Parameters
+    ----------
+    where : str or path-like
+        What was read (a file, ``"command line"``), the start of the message.
+    problems : iterable of str
+        One line per problem, each naming its key.
+    """
 
     what = "configuration"
 
 
-def _f(default, help, *, unit="", low=None, high=None, choices=None, optional=False):
-    meta = {
-        "help": help,
-        "unit": unit,
-        "low": low,
-        "high": high,
-        "choices": choices,
-        "optional": optional,
-    }
-    return field(default=default, metadata=meta)
+def _f(kind, default, help, **spec):
+    """An ApproachConfig field: the key's Field (avgsim.validation) as its metadata, which
+    checks it, and which ``to_toml``, the docstring and the command line's help read."""
+    return Field(kind, default, help=help, **spec).dataclass_field()
 
 
 def _cube_kinds():
@@ -66,21 +76,23 @@ def _materials():
 
 
 @dataclass(frozen=True)
-class ApproachConfig:
+class ApproachConfig(Replaceable):
     """The inputs of one approach run (defaults: the README demo)."""
 
-    start_range: float = _f(120.0, "Start range", unit="m", low=1.5, high=300.0)
-    end_range: float = _f(3.0, "End range", unit="m", low=1.5, high=300.0)
+    start_range: float = _f(float, 120.0, "Start range", unit="m", low=1.5, high=300.0)
+    end_range: float = _f(float, 3.0, "End range", unit="m", low=1.5, high=300.0)
     duration: float = _f(
-        10.0, "Simulated seconds from start to end range", unit="s", low=0.2, high=3600.0
+        float, 10.0, "Simulated seconds from start to end range", unit="s", low=0.2, high=3600.0
     )
     trajectory: str | None = _f(
+        str,
         None,
         "Trajectory CSV (time_s, x_m, y_m, z_m, pitch/yaw/roll_deg) instead of the "
         "generated approach",
         optional=True,
     )
     range_estimate: float | None = _f(
+        float,
         None,
         "Host's range estimate for the Acquisition command (default: the true start range)",
         unit="m",
@@ -88,30 +100,34 @@ class ApproachConfig:
         high=1000.0,
         optional=True,
     )
-    cube: str = _f("solid_metal", "Reflector kind", choices=_cube_kinds)
+    cube: str = _f(str, "solid_metal", "Reflector kind", choices=_cube_kinds)
     spread_alpha: float = _f(
+        float,
         0.0,
         "Front-face roughness (Beckmann alpha) of lens-less cubes; 0: every reflector has its "
         "target's designed negative lens (docs/oct.md, target designs)",
         low=0.0,
         high=1.0,
     )
-    plate: str = _f("black", "Material of the targets' mounting plates", choices=_materials)
+    plate: str = _f(str, "black", "Material of the targets' mounting plates", choices=_materials)
     face: str = _f(
+        str,
         "mli",
         "Material of the spacecraft face behind the targets ('none': no face)",
         choices=lambda: (*_materials(), "none"),
     )
-    sun: bool = _f(True, "Sunlight on the scene")
+    sun: bool = _f(bool, True, "Sunlight on the scene")
     sun_phase_deg: float = _f(
+        float,
         45.0,
         "Angle at the target between the sun and the sensor (0: the sun behind the sensor)",
         unit="deg",
         low=0.0,
         high=180.0,
     )
-    spp: int = _f(SPP, "Rays per pixel away from the reflector spots", low=1, high=1024)
+    spp: int = _f(int, SPP, "Rays per pixel away from the reflector spots", low=1, high=1024)
     spot_rel_error: float = _f(
+        float,
         SPOT_REL_ERROR,
         "Render noise (relative standard error) of each spot's total the adaptive sampling "
         "stops at",
@@ -119,6 +135,7 @@ class ApproachConfig:
         high=0.5,
     )
     spot_batch_spp: int = _f(
+        int,
         SPOT_BATCH_SPP,
         "Rays per pixel per adaptive batch over a spot, four batches at least, an even number "
         "(the batches share pupil points in antithetic pairs; approach and serve frames)",
@@ -126,22 +143,25 @@ class ApproachConfig:
         high=4096,
     )
     host_reacquire_cycles: int = _f(
-        10,
+        int,
+        REACQUIRE_AFTER_CYCLES,
         "The host re-sends Acquisition with its navigation range after N cycles in "
         "Acquisition (0: never)",
         low=0,
         high=36000,
     )
     host_range_error: float = _f(
-        0.05,
+        float,
+        HOST_RANGE_ERROR,
         "Relative error (1 sigma) of the host's navigation range in those commands",
         low=0.0,
         high=0.08,
     )
-    save_every: int = _f(20, "Save frames and layers every N cycles (0: none)", low=0)
-    max_cycles: int | None = _f(None, "Stop after N cycles", low=1, high=36000, optional=True)
-    seed: int = _f(1, "Trajectory, render and noise seed", low=0, high=SEED_MAX)
+    save_every: int = _f(int, 20, "Save frames and layers every N cycles (0: none)", low=0)
+    max_cycles: int | None = _f(int, None, "Stop after N cycles", low=1, high=36000, optional=True)
+    seed: int = _f(int, 1, "Trajectory, render and noise seed", low=0, high=SEED_MAX)
     crlb_centroid_px: float | None = _f(
+        float,
         None,
         "Centroid noise per axis and exposure the Cramer-Rao bound of the table and plots "
         "assumes (unset: each cycle's, from each spot's photon and read noise)",
@@ -151,12 +171,18 @@ class ApproachConfig:
     )
 
     def problems(self):
-        """Every problem of this configuration, as sentences (empty when valid)."""
-        out = []
-        for f in dataclasses.fields(self):
-            out += _check(f, getattr(self, f.name))
+        """Every problem of this configuration.
+
+        Returns
+        -------
+        list of str
+            One sentence per problem, each naming its key (empty when valid): a Field's
+            (type, bounds, choices), then the cross-field rule that ``spot_batch_spp`` be
+            even.
+        """
+        out = value_problems(SCHEMA, self)
         b = self.spot_batch_spp
-        if isinstance(b, int) and not isinstance(b, bool) and b >= 2 and b % 2:
+        if SCHEMA["spot_batch_spp"].problem(b) is None and b % 2:
             out.append(
                 f"spot_batch_spp is {b}; expected an even number (the adaptive batches' rays "
                 f"share pupil points in antithetic pairs)"
@@ -164,19 +190,44 @@ class ApproachConfig:
         return out
 
     def validated(self, where="ApproachConfig"):
-        """This configuration, or ConfigError listing every problem."""
+        """This configuration, once checked.
+
+        Parameters
+        ----------
+        where : str
+            What the configuration came from, to start the error message.
+
+        Returns
+        -------
+        ApproachConfig
+            ``self``, when it has no problem.
+
+        Raises
+        ------
+        ConfigError
+            Listing every problem (``problems``).
+        """
         problems = self.problems()
         if problems:
             raise ConfigError(where, problems)
         return self
 
     def trajectory_problems(self, trajectory):
-        """The problems of ``trajectory`` (a Trajectory) against this configuration's bounds:
-        every sample's range inside the start/end range bounds, the duration inside
-        ``duration``'s (empty when it can be flown)."""
+        """The problems of a trajectory against this configuration's bounds.
 
-        meta = {f.name: f.metadata for f in dataclasses.fields(self)}
-        low, high = meta["start_range"]["low"], meta["start_range"]["high"]
+        Parameters
+        ----------
+        trajectory : Trajectory
+            The trajectory to fly (``t_sensor``, m; ``time``, s).
+
+        Returns
+        -------
+        list of str
+            A sentence for a sample whose range is outside the start/end range bounds
+            (``start_range``'s, m) and for a span beyond ``duration``'s bound (s); empty when
+            it can be flown.
+        """
+        low, high = SCHEMA["start_range"].low, SCHEMA["start_range"].high
         out = []
         r = np.linalg.norm(trajectory.t_sensor, axis=-1)
         for k in (int(np.argmin(r)), int(np.argmax(r))):
@@ -186,12 +237,25 @@ class ApproachConfig:
                     f"ranges from {low:g} to {high:g} m"
                 )
         span = trajectory.end - trajectory.start
-        if span > meta["duration"]["high"]:
-            out.append(f"it lasts {span:g} s; expected at most {meta['duration']['high']:g} s")
+        if span > SCHEMA["duration"].high:
+            out.append(f"it lasts {span:g} s; expected at most {SCHEMA['duration'].high:g} s")
         return out
 
     def describe(self, trajectory, variant):
-        """One sentence on what a run of this configuration flies, for its summary."""
+        """One sentence on what a run of this configuration flies, for its summary.
+
+        Parameters
+        ----------
+        trajectory : Trajectory
+            The trajectory flown (``range(t)``, m; ``start``, ``end``, s).
+        variant : str
+            The renderer's variant, named at the end.
+
+        Returns
+        -------
+        str
+            ``"Trajectory: approach 120.0 m to 3.0 m over 10 s; cube ..., seed 1, <variant>."``
+        """
         sun = f"sun at {self.sun_phase_deg:g} deg phase" if self.sun else "no sun"
         where = f"file {self.trajectory}" if self.trajectory else "approach"
         r0, r1 = float(trajectory.range(trajectory.start)), float(trajectory.range(trajectory.end))
@@ -202,35 +266,70 @@ class ApproachConfig:
         )
 
     def scene_settings(self, **changes):
-        """The scene and sampling keys (SCENE_KEYS) as the plain dict a sweep carries to its
-        tasks (``Sweep.settings``: JSON, and part of the resumable run's definition), with
-        ``changes``; ``from_settings`` reads it back."""
+        """The scene and sampling keys as the plain dict a sweep carries to its tasks.
+
+        Parameters
+        ----------
+        **changes
+            Values that replace this configuration's (or add keys) in the dict.
+
+        Returns
+        -------
+        dict
+            ``SCENE_KEYS``' values (``Sweep.settings``: JSON, and part of the resumable
+            run's definition), with ``changes``; ``from_settings`` reads it back.
+        """
         return {k: getattr(self, k) for k in SCENE_KEYS} | changes
 
     @classmethod
     def from_settings(cls, settings, where="sweep settings"):
-        """The configuration of a sweep task's settings dict (``scene_settings``), validated;
-        keys it leaves out keep their defaults."""
+        """The configuration of a sweep task's settings dict (``scene_settings``).
+
+        Parameters
+        ----------
+        settings : dict or None
+            Field values by name; keys it leaves out keep their defaults.
+        where : str
+            What the settings came from, to start the error message.
+
+        Returns
+        -------
+        ApproachConfig
+            The configuration, validated (``validated``: ConfigError listing every problem).
+        """
         return cls(**(settings or {})).validated(where)
 
-    def replace(self, **changes):
-        return dataclasses.replace(self, **changes)
-
     def sun_direction(self):
-        """Where sunlight travels, target frame (None without sun): from a sun at
-        ``sun_phase_deg`` from the sensor's direction (-X), in the target's X-Z plane,
-        above the target (-Z is up)."""
+        """Where sunlight travels, target frame.
+
+        Returns
+        -------
+        (3,) tuple of float or None
+            The unit vector from a sun at ``sun_phase_deg`` from the sensor's direction
+            (-X), in the target's X-Z plane, above the target (-Z is up); None without sun.
+        """
         if not self.sun:
             return None
         phi = math.radians(self.sun_phase_deg)
         return (math.cos(phi), 0.0, math.sin(phi))
 
     def geometry(self, sensor=None):
-        """``geometry(band) -> MeshSpecs``: the two targets of ``sensor`` (a
-        SensorDescription, or an ILOAD: ``description.iload_sensor``; default: the shipped
-        description) as built (the truth the renderer draws, whatever the flown ILOAD
-        believes), their cubes of ``cube`` kind on ``plate`` plates, and, unless ``face``
-        is "none", the spacecraft face behind them."""
+        """The scene's meshes as the renderer draws them, per band.
+
+        Parameters
+        ----------
+        sensor : SensorDescription or Iload, optional
+            Whose two targets are built (an ILOAD: ``description.iload_sensor``); default
+            the shipped description. The targets are the truth the renderer draws,
+            whatever the flown ILOAD believes.
+
+        Returns
+        -------
+        callable
+            ``geometry(band) -> list of MeshSpec``: the targets, their cubes of ``cube``
+            kind on ``plate`` plates, and, unless ``face`` is "none", the spacecraft face
+            behind them (target frame, m; ``band`` in nm).
+        """
 
         if sensor is None:
             sensor = default_sensor()
@@ -246,21 +345,35 @@ class ApproachConfig:
         cube = CornerCube(0.01, kind=self.cube, spread_alpha=self.spread_alpha)
         return sensor.geometry(cube, plate=self.plate, extra=extra)
 
-    def frame_source(self, iload, pose, *, keep_layers=False, sensor=None, roi_noise_only=False):
-        """The RenderedFrameSource of this configuration's scene for ``pose``
-        (``pose(time) -> (R_sensor_target, t_sensor)``, e.g. a Trajectory): the camera,
-        imager, lasers and targets of ``sensor`` (default: the sensor ``iload`` implies,
-        ``description.iload_sensor``; the shipped description for the shipped ILOAD),
-        flown by ``iload``; ``roi_noise_only`` as RenderedFrameSource's."""
+    def frame_source(self, iload, *, keep_layers=False, sensor=None, roi_noise_only=False):
+        """The RenderedFrameSource of this configuration's scene.
 
+        Parameters
+        ----------
+        iload : Iload
+            The ILOAD the sensor flies (its frame size; where it believes the reflectors
+            are).
+        keep_layers : bool
+            Keep each request's layers (``RenderedFrameSource.layers``, for EXR output).
+        sensor : SensorDescription, optional
+            The camera, imager, lasers and targets as built; default the sensor ``iload``
+            implies (``description.iload_sensor``: the shipped description for the shipped
+            ILOAD).
+        roi_noise_only : bool
+            As ``RenderedFrameSource``'s.
+
+        Returns
+        -------
+        RenderedFrameSource
+            Called as ``source(request, pose)``.
+        """
         sensor = sensor or iload_sensor(iload)
         return RenderedFrameSource(
             self.geometry(sensor=sensor),
             iload,
-            pose,
             camera=sensor.camera,
             imager=sensor.imager,
-            **sensor.laser_settings(),
+            lasers=sensor.lasers,
             sun_bandwidth_nm=sensor.filter_bandwidth_nm,
             sun_direction=self.sun_direction(),
             spp=self.spp,
@@ -273,68 +386,84 @@ class ApproachConfig:
         )
 
     def to_toml(self, *, header="avgsim approach configuration", table=None):
-        """The configuration as TOML with each field's meaning, unit and bounds as comments
-        (fields left at None are written commented out), under ``[table]`` if given."""
+        """The configuration as TOML, each key with its meaning, unit and bounds.
+
+        Parameters
+        ----------
+        header : str
+            The first comment line.
+        table : str, optional
+            Write the keys under ``[table]`` (a run's ``config.toml``: ``"config"``).
+
+        Returns
+        -------
+        str
+            TOML text that ``load_config`` reads back to this configuration; each key
+            follows a comment from its Field (help, unit, bounds, choices), and a key left
+            at None is written commented out.
+        """
         lines = [f"# {header}", "# avgsim approach --config FILE reads this back.", ""]
         if table:
             lines += [f"[{table}]", ""]
-        for f in dataclasses.fields(self):
-            m = f.metadata
-            info = [m["unit"]] if m["unit"] else []
-            if m["low"] is not None and m["high"] is not None:
-                info.append(f"{m['low']:g} to {m['high']:g}")
-            elif m["low"] is not None:
-                info.append(f"at least {m['low']:g}")
-            if m["choices"] is not None:
-                info.append(" | ".join(m["choices"]()))
-            lines.append(f"# {m['help']}" + (f" ({'; '.join(info)})" if info else "") + ".")
-            v = getattr(self, f.name)
-            lines.append(f"# {f.name} = ..." if v is None else f"{f.name} = {toml_value(v)}")
+        for name, spec in SCHEMA.items():
+            lines.append(f"# {_explained(spec)}.")
+            v = getattr(self, name)
+            lines.append(f"# {name} = ..." if v is None else f"{name} = {toml_value(v)}")
             lines.append("")
         return "\n".join(lines)
 
 
-_EXPECTED = {bool: "true or false", int: "an integer", float: "a finite number", str: "a string"}
+#: ApproachConfig's keys: name -> validation.Field (its fields' metadata["field"]).
+SCHEMA = MappingProxyType(dataclass_schema(ApproachConfig))
 
 
-def _check(f, v):
-    m = f.metadata
-    if v is None:
-        return [] if m["optional"] else [f"{f.name} is missing; expected a value"]
-    kind = _kind(f)
-    if kind is bool:
-        ok = isinstance(v, bool)
-    elif kind is int:
-        ok = isinstance(v, int) and not isinstance(v, bool)
-    elif kind is float:
-        ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-    else:
-        ok = isinstance(v, str)
-    if not ok:
-        return [f"{f.name} is {v!r}; expected {_EXPECTED[kind]}"]
-    out = []
-    if m["low"] is not None and v < m["low"]:
-        out.append(f"{f.name} is {v!r}; expected at least {m['low']:g}")
-    if m["high"] is not None and v > m["high"]:
-        out.append(f"{f.name} is {v!r}; expected at most {m['high']:g}")
-    if m["choices"] is not None and v not in m["choices"]():
-        out.append(f"{f.name} is {v!r}; expected one of {', '.join(m['choices']())}")
-    return out
+def _explained(spec):
+    """A key's help with its unit, bounds and choices: ``Start range (m; 1.5 to 300)``."""
+    info = [spec.unit] if spec.unit else []
+    if spec.low is not None and spec.high is not None:
+        info.append(f"{spec.low:g} to {spec.high:g}")
+    elif spec.low is not None:
+        info.append(f"at least {spec.low:g}")
+    if spec.choices is not None:
+        info.append(" | ".join(spec.options()))
+    return spec.help + (f" ({'; '.join(info)})" if info else "")
 
 
-def _kind(f):
-    """The field's value type (``X | None`` -> X)."""
-    kind = f.type
-    if not isinstance(kind, type):
-        kind = next(a for a in typing.get_args(kind) if a is not type(None))
-    return kind
+def _parameters_doc():
+    """ApproachConfig's Parameters section, from its Fields (one source for the help)."""
+    lines = ["", "", "    Parameters", "    ----------"]
+    for name, spec in SCHEMA.items():
+        kind = spec.kind.__name__ + (" or None" if spec.optional else "")
+        lines += [f"    {name} : {kind}", f"        {_explained(spec)}."]
+    return "\n".join(lines) + "\n    "
+
+
+if ApproachConfig.__doc__:  # None under python -OO
+    ApproachConfig.__doc__ += _parameters_doc()
 
 
 def load_config(path, base=None):
-    """Read an approach configuration file (TOML, the keys of ApproachConfig at top level or
-    under ``[config]``, as ``config.toml`` of a run writes them); keys it leaves out keep
-    ``base``'s values (default: the defaults). Raises ConfigError naming the file and every
-    problem."""
+    """Read an approach configuration file.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A TOML file: the keys of ApproachConfig at the top level or under ``[config]`` (as
+        a run's ``config.toml`` writes them, beside ``[run]`` and ``[versions]``).
+    base : ApproachConfig, optional
+        The values of the keys the file leaves out (default: the defaults).
+
+    Returns
+    -------
+    ApproachConfig
+        The configuration, validated.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and every problem (an unknown key, a wrong type, a value out of
+        bounds or choices, the cross-field rules of ``ApproachConfig.problems``).
+    """
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -362,12 +491,12 @@ def load_config(path, base=None):
                 ],
             )
         data = data["config"]
-    names = {f.name for f in dataclasses.fields(ApproachConfig)}
-    problems = [
-        f"unknown key {k!r}; known: {', '.join(sorted(names))}" for k in data if k not in names
-    ]
-    known = {k: v for k, v in data.items() if k in names}
-    cfg = dataclasses.replace(base or ApproachConfig(), **known)
+    base = base or ApproachConfig()
+    schema = {k: dataclasses.replace(f, default=getattr(base, k)) for k, f in SCHEMA.items()}
+    problems = []
+    values = read_table(schema, data, problems)
+    # a key with a problem keeps base's value: the cross-field rules see the others
+    cfg = dataclasses.replace(base, **values)
     problems += cfg.problems()
     if problems:
         raise ConfigError(path, problems)

@@ -39,18 +39,24 @@ from pathlib import Path
 import numpy as np
 
 from avgsim.files import toml_document, write_text
-from avgsim.optics.camera import EQ345_CAMERA_FROM_SENSOR, CameraModel
+from avgsim.optics.camera import EQ345_CAMERA_FROM_SENSOR, FILTER_BANDWIDTH_NM, CameraModel
 from avgsim.optics.imager import ImagerModel
 from avgsim.optics.spectra import filter_transmittance
 from avgsim.pipeline import frames as _frames
 from avgsim.pipeline.azel import IdentityCorrection, ImagerCalibration, RadialCorrection
 from avgsim.pipeline.iload import Iload, IloadError, default_iload, roi_margin_px, target_from_dict
 from avgsim.pipeline.targets import load_target, target_names
-from avgsim.scenes.target import target_design, target_meshes
+from avgsim.scenes.cornercube import Laser
+from avgsim.scenes.target import PLATE_MARGIN_M, target_design, target_meshes
 from avgsim.validation import (
+    REQUIRED,
+    Field,
     ProblemsError,
+    Replaceable,
+    dataclass_default,
     describe,
     integer_problem,
+    read_table,
     real_array_problem,
     real_problem,
 )
@@ -84,54 +90,88 @@ EQ345 = "eq345"
 
 
 class SensorDescriptionError(ProblemsError):
-    """A sensor description with problems; ``problems`` lists each."""
+    """A sensor description with problems; ``problems`` lists each.
+
+    Parameters
+    ----------
+    where : str or path-like
+        What was read (the description's file), the start of the message.
+    problems : iterable of str
+        One line per problem, each naming its key (``camera.f_number is ...``).
+    """
 
     what = "sensor description"
-
-
-@dataclass(frozen=True)
-class Laser:
-    """One illuminator: position beside the lens (sensor frame, m), emitting disc radius (m),
-    divergence half-angle (rad), and the power range the OCT may command (W)."""
-
-    offset_m: tuple = (0.0, 0.03, 0.0)
-    radius_m: float = 0.005
-    divergence_rad: float = 0.14
-    max_power_w: float = 2.0
-    min_power_w: float = 0.001
 
 
 @dataclass(frozen=True, eq=False)
 class TargetOptics:
     """A target as built: its Target Matrix, its reflectors' optics and its mounting plate.
 
-    ``design``: the negative lens (``{"divergence_rad": ...}``, as scenes.target_design
-    gives), None for lens-less cubes. ``filter``: the window's transmittance per band
-    ``{808.0: t, 850.0: t}``, or None for the shipped long-pass glass
-    (optics.filter_transmittance). ``plate_margin_m``: how far the mounting plate extends
-    beyond the cubes on each side (scenes.target_meshes' ``margin``).
+    Parameters
+    ----------
+    target : Target
+        Its Target Matrix (avgsim.pipeline.targets.Target; target frame, m).
+    design : dict or None
+        The reflectors' negative lens, ``{"divergence_rad": float or (n,) list}`` (rad, as
+        scenes.target_design gives); None for lens-less cubes.
+    filter : dict or None
+        The window's transmittance per band, ``{808.0: t, 850.0: t}`` (nm: fraction in
+        [0, 1]); None for the shipped long-pass glass (optics.filter_transmittance).
+    plate_margin_m : float
+        How far the mounting plate extends beyond the cubes on each side, m
+        (scenes.target_meshes' ``margin``; default ``scenes.target.PLATE_MARGIN_M``).
     """
 
     target: object  # avgsim.pipeline.targets.Target
     design: dict | None = None
     filter: dict | None = None
-    plate_margin_m: float = 0.02  # the mounting plate beyond the cubes, each side
+    plate_margin_m: float = PLATE_MARGIN_M  # the mounting plate beyond the cubes, each side
 
     def window_transmittance(self, band):
+        """The window's transmittance at a band.
 
+        Parameters
+        ----------
+        band : float
+            The band, nm (808 or 850).
+
+        Returns
+        -------
+        float
+            The fraction transmitted, in [0, 1]: ``filter``'s, or the shipped glass's.
+        """
         if self.filter is None:
             return float(filter_transmittance(band))
         return float(self.filter[float(band)])
 
 
 @dataclass(frozen=True, eq=False)
-class SensorDescription:
+class SensorDescription(Replaceable):
     """A validated sensor description (load_sensor, shipped_sensor, sensor_from_dict).
 
-    ``camera`` (optics.CameraModel), ``imager`` (optics.ImagerModel, the camera's size),
-    ``lasers`` ({850.0: Laser, 808.0: Laser}), ``filter_bandwidth_nm``, ``iload`` (the
-    flight software's pipeline.Iload), ``targets`` ({"srt": TargetOptics, "lrt": ...});
-    ``files``: {what: (path, sha256)} of every file it was read from.
+    Parameters
+    ----------
+    name : str
+        The description's name.
+    description : str
+        What it describes, free text.
+    camera : CameraModel
+        The lens and optics (avgsim.optics.CameraModel: intrinsics in pixels, pixel pitch
+        in m, the imager-to-sensor rotation).
+    imager : ImagerModel
+        The imager (avgsim.optics.ImagerModel), of the camera's size.
+    lasers : dict of float to Laser
+        ``{850.0: Laser, 808.0: Laser}``: each band's illuminator (band in nm).
+    filter_bandwidth_nm : float
+        The band-pass per band, nm: how much sunlight it admits.
+    iload : Iload
+        The flight software's ILOAD (avgsim.pipeline.Iload).
+    targets : dict of str to TargetOptics
+        ``{"srt": TargetOptics, "lrt": TargetOptics}``: the targets as built.
+    files : dict of str to (str, str)
+        ``{what: (path, sha256)}`` of every file it was read from.
+    iload_origin : str
+        Where the ILOAD came from (``"inline"``, ``"the shipped default"``, ``"file X"``).
     """
 
     name: str
@@ -147,27 +187,39 @@ class SensorDescription:
 
     # -- what the renderer and the imager need ----------------------------------------------
 
-    def laser_settings(self):
-        """``render_layers``' laser keywords: offset, radius and divergence per band."""
-        return {
-            "laser_offset": {b: x.offset_m for b, x in self.lasers.items()},
-            "laser_radius": {b: x.radius_m for b, x in self.lasers.items()},
-            "laser_divergence": {b: x.divergence_rad for b, x in self.lasers.items()},
-        }
-
     def geometry(self, cube, *, plate="black", extra=None):
-        """``geometry(band) -> MeshSpecs`` of the two targets as built
-        (calibration.source.targets_geometry), plus ``extra(band)`` if given."""
-        return targets_geometry(self.targets, cube, plate=plate, extra=extra)
+        """The two targets as built, as the renderer draws them per band.
 
-    def replace(self, **changes):
-        return dataclasses.replace(self, **changes)
+        Parameters
+        ----------
+        cube : CornerCube
+            The reflectors' template (``targets_geometry`` sets its aperture, band and
+            window).
+        plate : str
+            The mounting plates' material (scenes.MATERIALS).
+        extra : callable, optional
+            ``extra(band) -> list of MeshSpec``: more of the scene (spacecraft, the Earth).
+
+        Returns
+        -------
+        callable
+            ``geometry(band) -> list of MeshSpec`` (target frame, m; band in nm):
+            ``targets_geometry``.
+        """
+        return targets_geometry(self.targets, cube, plate=plate, extra=extra)
 
     # -- self-contained form ------------------------------------------------------------------
 
     def to_dict(self):
-        """The description as plain data with everything inline (lens model, Target
-        Matrices, ILOAD): ``sensor_from_dict`` reads it back to an equal description."""
+        """The description as plain data with everything inline.
+
+        Returns
+        -------
+        dict
+            The tables of a description file, the lens model, Target Matrices and ILOAD
+            inline (units as the keys name them): ``sensor_from_dict`` reads it back to an
+            equal description.
+        """
         cam, im = self.camera, self.imager
         camera = {
             "lensmodel": cam.lensmodel,
@@ -217,8 +269,19 @@ class SensorDescription:
         }
 
     def to_toml(self, header=None):
-        """The self-contained description as TOML (``to_dict``), led by comment lines
-        ``header`` and the files it was read from with their SHA-256."""
+        """The self-contained description as TOML.
+
+        Parameters
+        ----------
+        header : iterable of str, optional
+            Lines of the leading comment.
+
+        Returns
+        -------
+        str
+            ``to_dict`` as TOML, led by the ``header`` comment lines and the files it was
+            read from with their SHA-256.
+        """
         lines = [f"# {line}" for line in (header or [])]
         for what, (path, digest) in self.files.items():
             lines.append(f"# {what}: {path} (sha256 {digest})")
@@ -226,7 +289,15 @@ class SensorDescription:
         return text + toml_document(self.to_dict())
 
     def provenance(self):
-        """One line on what this description is and the files it came from (for a summary)."""
+        """One line on what this description is and the files it came from.
+
+        Returns
+        -------
+        str
+            ``"Sensor: <name> (<lens> <w>x<h>, FL <px> px; targets ...; ILOAD ...)"``, then
+            ``"; read from ..."`` with each file and the start of its SHA-256 (for a
+            summary).
+        """
         files = "; ".join(f"{w} {p} (sha256 {d[:12]})" for w, (p, d) in self.files.items())
         lens = self.camera.lensmodel.removeprefix("LENSMODEL_")
         w, h = self.camera.imagersize
@@ -237,11 +308,27 @@ class SensorDescription:
         )
 
     def write(self, out, header=None):
-        """Write ``sensor.toml`` (``to_toml``) into the folder ``out``."""
+        """Write ``sensor.toml`` (``to_toml``) into a folder.
+
+        Parameters
+        ----------
+        out : str or path-like
+            The folder (a run's).
+        header : iterable of str, optional
+            Lines of the leading comment.
+        """
         self.write_to(Path(out) / "sensor.toml", header)
 
     def write_to(self, path, header=None):
-        """Write the self-contained description (``to_toml``) to ``path``, atomically."""
+        """Write the self-contained description (``to_toml``) to a file, atomically.
+
+        Parameters
+        ----------
+        path : str or path-like
+            The file written.
+        header : iterable of str, optional
+            Lines of the leading comment.
+        """
 
         write_text(path, self.to_toml(header))
 
@@ -252,28 +339,72 @@ def _band_key(band):
 
 # -- the schema ---------------------------------------------------------------------------------
 
-# [imager] key -> (ImagerModel attribute, kind, low, high); "gain_dn_per_e" and "qe" apart
-_IMAGER = {
-    "full_well_e": ("full_well", float, 0.0, None),
-    "read_noise_e": ("read_noise", float, 0.0, None),
-    "dark_current_e_per_s": ("dark_current", float, 0.0, None),
-    "offset_dn": ("offset", float, 0.0, 255.0),
-    "prnu": ("prnu", float, 0.0, 1.0),
-    "dsnu_e": ("dsnu", float, 0.0, None),
-    "hot_pixel_fraction": ("hot_pixel_fraction", float, 0.0, 1.0),
-    "hot_pixel_current_e_per_s": ("hot_pixel_current", float, 0.0, None),
-    "blooming": ("blooming", bool, None, None),
-    "psf": ("psf", bool, None, None),
-    "pattern_seed": ("pattern_seed", int, 0, 2**31 - 1),
+# Each table's scalar keys (avgsim.validation.Field; read with read_table, which names an
+# unknown key with the known ones) and the keys its code reads itself (``*_OTHERS``).
+# Defaults are the models' own (CameraModel, ImagerModel, Laser, scenes.target).
+
+_TOP = {
+    "name": Field(str, "unnamed"),
+    "description": Field(str, ""),
+    "camera": Field(dict),
+    "imager": Field(dict, None),
+    "laser": Field(dict),
+    "flight": Field(dict, None),
+    "targets": Field(dict),
 }
-_IMAGER_KEYS = (*_IMAGER, "gain_dn_per_e", "qe")
-_CAMERA_KEYS = (
-    "pinhole", "cameramodel", "lensmodel", "intrinsics", "imagersize", "axes",
-    "pixel_pitch_m", "f_number", "focus_distance_m", "transmittance", "filter_bandwidth_nm",
+_POSITIVE = {"low": 0.0, "low_open": True}
+_CAMERA = {
+    "pixel_pitch_m": Field(
+        float, dataclass_default(CameraModel, "pixel_pitch"), high=1e-3, unit="m", **_POSITIVE
+    ),
+    "f_number": Field(float, dataclass_default(CameraModel, "f_number"), low=0.5, high=64.0),
+    "focus_distance_m": Field(
+        float, dataclass_default(CameraModel, "focus_distance"), high=1e6, unit="m", **_POSITIVE
+    ),
+    "filter_bandwidth_nm": Field(float, FILTER_BANDWIDTH_NM, high=200.0, unit="nm", **_POSITIVE),
+}
+_CAMERA_OTHERS = (
+    "pinhole", "cameramodel", "lensmodel", "intrinsics", "imagersize", "axes", "transmittance",
 )  # fmt: skip
-_LASER_KEYS = ("offset_m", "radius_m", "divergence_rad", "max_power_w", "min_power_w")
-_TARGET_KEYS = ("matrix", "lens", "divergence_rad", "filter", "plate_margin_m")
-_TOP_KEYS = ("name", "description", "camera", "imager", "laser", "flight", "targets")
+_PINHOLE = {
+    "fl_px": Field(float, high=1e6, unit="px", **_POSITIVE),
+    "cx_px": Field(float, low=-1e6, high=1e6, unit="px"),
+    "cy_px": Field(float, low=-1e6, high=1e6, unit="px"),
+}
+# [imager] key -> (ImagerModel attribute, Field); "qe" apart, and "gain_dn_per_e", whose
+# default (None) is the gain that puts the full well at 255 DN
+_IMAGER = {
+    key: (attr, Field(kind, dataclass_default(ImagerModel, attr), **bounds))
+    for key, attr, kind, bounds in (
+        ("full_well_e", "full_well", float, _POSITIVE),
+        ("read_noise_e", "read_noise", float, {"low": 0.0}),
+        ("dark_current_e_per_s", "dark_current", float, {"low": 0.0}),
+        ("offset_dn", "offset", float, {"low": 0.0, "high": 255.0}),
+        ("prnu", "prnu", float, {"low": 0.0, "high": 1.0}),
+        ("dsnu_e", "dsnu", float, {"low": 0.0}),
+        ("hot_pixel_fraction", "hot_pixel_fraction", float, {"low": 0.0, "high": 1.0}),
+        ("hot_pixel_current_e_per_s", "hot_pixel_current", float, {"low": 0.0}),
+        ("blooming", "blooming", bool, {}),
+        ("psf", "psf", bool, {}),
+        ("pattern_seed", "pattern_seed", int, {"low": 0, "high": 2**31 - 1}),
+    )
+}
+_IMAGER_SCHEMA = {key: spec for key, (_, spec) in _IMAGER.items()} | {
+    "gain_dn_per_e": Field(float, None, high=1e3, optional=True, unit="DN/e-", **_POSITIVE),
+}
+_LASER = {
+    "radius_m": Field(float, dataclass_default(Laser, "radius_m"), high=0.1, **_POSITIVE),
+    "divergence_rad": Field(
+        float, dataclass_default(Laser, "divergence_rad"), high=math.pi / 2 - 1e-6, **_POSITIVE
+    ),
+    "max_power_w": Field(float, dataclass_default(Laser, "max_power_w"), high=1e3, **_POSITIVE),
+    "min_power_w": Field(float, dataclass_default(Laser, "min_power_w"), high=1e3, **_POSITIVE),
+}
+_TARGET = {
+    "lens": Field(bool, True),
+    "plate_margin_m": Field(float, PLATE_MARGIN_M, low=0.0, high=2.0, unit="m"),
+}
+_TARGET_OTHERS = ("matrix", "divergence_rad", "filter")
 #: The largest imager side, pixels: that of the frames the flight software reads.
 _MAX_PIXELS = _frames.MAX_SIDE
 #: The largest corner-cube aperture a target may be built with, metres.
@@ -283,41 +414,9 @@ MAX_REFLECTOR_DIAMETER_M = 1.0
 MAX_CORRECTION_RESIDUAL_PX = 0.05
 
 
-class _Problems(list):
-    """The problems found, each prefixed with where it is."""
-
-    def unknown(self, table, d, known):
-        for k in d:
-            if k not in known:
-                self.append(f"{table}: unknown key {k!r}; known: {', '.join(known)}")
-
-    def table(self, where, d, key, *, required=True):
-        """``d[key]`` when it is a table; else a problem and None."""
-        if key not in d:
-            if required:
-                self.append(f"{where}: missing [{key}] table")
-            return None
-        v = d[key]
-        if not isinstance(v, dict):
-            self.append(f"{where}.{key} is {describe(v)}; expected a table")
-            return None
-        return v
-
-    def number(self, where, d, key, default, *, low=None, high=None, open_low=False):
-        """``d[key]`` (default when absent) as a float in bounds; else a problem and None."""
-        v = d.get(key, default)
-        if v is None:
-            self.append(f"{where}: missing key {key!r}")
-            return None
-        problem = real_problem(v)
-        if problem is None and low is not None and (v < low or (open_low and v == low)):
-            problem = f"is {v!r}; expected {'>' if open_low else '>='} {low:g}"
-        if problem is None and high is not None and v > high:
-            problem = f"is {v!r}; expected at most {high:g}"
-        if problem:
-            self.append(f"{where}.{key} {problem}")
-            return None
-        return float(v)
+def _tables(keys):
+    """A schema of required tables (``[laser.850]``, ``[targets.srt]``)."""
+    return {key: Field(dict) for key in keys}
 
 
 def _read_toml(path, what, problems):
@@ -357,7 +456,7 @@ def _camera(d, base, problems, files):
         import mrcal
 
     where = "camera"
-    problems.unknown(where, d, _CAMERA_KEYS)
+    kw = read_table(_CAMERA, d, problems, where, others=_CAMERA_OTHERS)
     forms = [k for k in ("pinhole", "cameramodel", "lensmodel") if k in d]
     lens = None  # (lensmodel, intrinsics, imagersize)
     if len(forms) != 1:
@@ -405,15 +504,10 @@ def _camera(d, base, problems, files):
         if forms[0] == "pinhole":
             if "intrinsics" in d:
                 problems.append(f"{where}.intrinsics: a pinhole takes fl_px, cx_px, cy_px")
-            ph = problems.table(where, d, "pinhole")
-            if ph is not None:
-                problems.unknown(f"{where}.pinhole", ph, ("fl_px", "cx_px", "cy_px"))
-                w = f"{where}.pinhole"
-                fl = problems.number(w, ph, "fl_px", None, low=0, high=1e6, open_low=True)
-                cx = problems.number(w, ph, "cx_px", None, low=-1e6, high=1e6)
-                cy = problems.number(w, ph, "cy_px", None, low=-1e6, high=1e6)
-                if None not in (fl, cx, cy, size):
-                    lens = ("LENSMODEL_PINHOLE", np.array([fl, fl, cx, cy]), tuple(size))
+            ph = read_table(_PINHOLE, d["pinhole"], problems, f"{where}.pinhole")
+            if ph is not None and len(ph) == len(_PINHOLE) and size is not None:
+                fl, cx, cy = ph["fl_px"], ph["cx_px"], ph["cy_px"]
+                lens = ("LENSMODEL_PINHOLE", np.array([fl, fl, cx, cy]), tuple(size))
         else:
             lm, intr = d["lensmodel"], d.get("intrinsics")
             try:
@@ -459,21 +553,18 @@ def _camera(d, base, problems, files):
                 R = None
         if problem:
             problems.append(f"{where}.axes {problem}")
-    kw = {
-        "pixel_pitch": problems.number(
-            where, d, "pixel_pitch_m", 5.5e-6, low=0, high=1e-3, open_low=True
-        ),
-        "f_number": problems.number(where, d, "f_number", 2.8, low=0.5, high=64.0),
-        "focus_distance": problems.number(
-            where, d, "focus_distance_m", 30.0, low=0, high=1e6, open_low=True
-        ),
-    }
-    bandwidth = problems.number(
-        where, d, "filter_bandwidth_nm", 10.0, low=0, high=200.0, open_low=True
-    )
-    tau = _per_band(f"{where}.transmittance", d.get("transmittance", {}), 0.9, problems)
-    if lens is None or R is None or None in kw.values() or tau is None or bandwidth is None:
+    bandwidth = kw.pop("filter_bandwidth_nm", None)
+    tau = _per_band(
+        f"{where}.transmittance", d.get("transmittance", {}), problems,
+        defaults=dataclass_default(CameraModel, "transmittance"),
+    )  # fmt: skip
+    if lens is None or R is None or len(kw) != len(_CAMERA) - 1 or tau is None:
         return None, bandwidth
+    kw = {
+        "pixel_pitch": kw["pixel_pitch_m"],
+        "f_number": kw["f_number"],
+        "focus_distance": kw["focus_distance_m"],
+    }
     try:
         return CameraModel(
             lens[0], lens[1], imagersize=lens[2], R_camera_sensor=R, transmittance=tau, **kw
@@ -483,66 +574,47 @@ def _camera(d, base, problems, files):
         return None, bandwidth
 
 
-def _per_band(where, d, default, problems, *, low=0.0, open_low=True):
+def _per_band(where, d, problems, *, low=0.0, low_open=True, defaults=None):
     """``{808.0: v, 850.0: v}`` from a table keyed by band ("808", "850"), each in
-    (low, 1]; a band left out takes ``default`` (None: required)."""
-    if not isinstance(d, dict):
-        problems.append(f"{where} is {describe(d)}; expected a table {{808 = .., 850 = ..}}")
+    (low, 1] ([low, 1] unless ``low_open``); a band left out takes ``defaults[band]``, or is
+    missing without ``defaults``."""
+    schema = {
+        _band_key(b): Field(
+            float, REQUIRED if defaults is None else defaults[b], low=low, low_open=low_open,
+            high=1.0,
+        )
+        for b in BANDS_NM
+    }  # fmt: skip
+    values = read_table(schema, d, problems, where)
+    if values is None or len(values) != len(schema):
         return None
-    bands = {_band_key(b): b for b in BANDS_NM}
-    problems.unknown(where, d, tuple(bands))
-    out = {}
-    for key, band in bands.items():
-        v = problems.number(where, d, key, default, low=low, high=1.0, open_low=open_low)
-        if v is None:
-            return None
-        out[band] = v
-    return dict(sorted(out.items()))
+    return dict(sorted((float(key), v) for key, v in values.items()))
 
 
 def _imager(d, camera, problems):
 
     where = "imager"
-    problems.unknown(where, d, _IMAGER_KEYS)
-    base = ImagerModel()
-    kw = {}
-    for key, (attr, kind, low, high) in _IMAGER.items():
-        v = d.get(key, getattr(base, attr))
-        if kind is bool:
-            if not isinstance(v, bool):
-                problems.append(f"{where}.{key} is {describe(v)}; expected true or false")
-                continue
-        elif kind is int:
-            problem = integer_problem(v, low=low, high=high)
-            if problem:
-                problems.append(f"{where}.{key} {problem}")
-                continue
-        else:
-            v = problems.number(where, d, key, v, low=low, high=high, open_low=key == "full_well_e")
-            if v is None:
-                continue
-        kw[attr] = v
+    values = read_table(_IMAGER_SCHEMA, d, problems, where, others=("qe",))
+    kw = {attr: values[key] for key, (attr, _) in _IMAGER.items() if key in values}
     full_well = kw.get("full_well")
-    gain = d.get("gain_dn_per_e")
-    if gain is None and full_well is not None:
+    gain = values.get("gain_dn_per_e")  # None: from the full well (not in values: refused)
+    if gain is not None:
+        kw["gain"] = gain
+    elif "gain_dn_per_e" in values and full_well is not None:
         kw["gain"] = 255.0 / full_well  # the full well at the 8-bit frame's top
         if kw["gain"] > 1e3:
             problems.append(
                 f"{where}.full_well_e is {full_well!r}: its gain 255 / full_well_e is above "
                 "1000 DN/e-; expected a full well of at least 0.255 e-"
             )
-    elif gain is not None:
-        g = problems.number(where, d, "gain_dn_per_e", None, low=0, high=1e3, open_low=True)
-        if g is not None:
-            kw["gain"] = g
-    q = d.get("qe", base.qe_variant)
+    q = d.get("qe", dataclass_default(ImagerModel, "qe_variant"))
     if isinstance(q, str):
         if q not in ("nir", "standard"):
             problems.append(f"{where}.qe is {q!r}; expected 'nir', 'standard' or {{808, 850}}")
         else:
             kw["qe_variant"] = q
     else:
-        bands = _per_band(f"{where}.qe", q, None, problems)
+        bands = _per_band(f"{where}.qe", q, problems)
         if bands is not None:
             kw["qe_bands"] = tuple(bands.items())
     if camera is None or len(kw) != len(_IMAGER) + 2:
@@ -558,16 +630,12 @@ def _imager(d, camera, problems):
 def _lasers(d, problems):
     where = "laser"
     bands = {_band_key(b): b for b in BANDS_NM}
-    problems.unknown(where, d, tuple(bands))
-    base = Laser()
+    tables = read_table(_tables(bands), d, problems, where)
     out = {}
-    for key, band in bands.items():
-        t = problems.table(where, d, key)
-        if t is None:
-            continue
+    for key, t in tables.items():
         w = f"{where}.{key}"
-        problems.unknown(w, t, _LASER_KEYS)
-        offset = t.get("offset_m", list(base.offset_m))
+        kw = read_table(_LASER, t, problems, w, others=("offset_m",))
+        offset = t.get("offset_m", list(dataclass_default(Laser, "offset_m")))
         problem = real_array_problem(offset, ndim=1)
         if problem is None and len(offset) != 3:
             problem = f"has {len(offset)} values; expected [x, y, z] in metres"
@@ -575,17 +643,7 @@ def _lasers(d, problems):
             problem = f"is {offset}; expected a position within 1 m of the lens"
         if problem:
             problems.append(f"{w}.offset_m {problem}")
-        kw = {
-            "radius_m": problems.number(w, t, "radius_m", base.radius_m, low=0, high=0.1,
-                                        open_low=True),
-            "divergence_rad": problems.number(w, t, "divergence_rad", base.divergence_rad,
-                                              low=0, high=math.pi / 2 - 1e-6, open_low=True),
-            "max_power_w": problems.number(w, t, "max_power_w", base.max_power_w, low=0,
-                                           high=1e3, open_low=True),
-            "min_power_w": problems.number(w, t, "min_power_w", base.min_power_w, low=0,
-                                           high=1e3, open_low=True),
-        }  # fmt: skip
-        if problem or None in kw.values():
+        if problem or len(kw) != len(_LASER):
             continue
         if kw["min_power_w"] > kw["max_power_w"]:
             problems.append(
@@ -593,7 +651,7 @@ def _lasers(d, problems):
                 f"{kw['max_power_w']:g} W"
             )
             continue
-        out[band] = Laser(offset_m=tuple(float(v) for v in offset), **kw)
+        out[bands[key]] = Laser(offset_m=tuple(float(v) for v in offset), **kw)
     return out if len(out) == len(bands) else None
 
 
@@ -646,28 +704,25 @@ def _built(target, where, problems):
 def _targets(d, base, problems, files):
 
     out = {}
-    problems.unknown("targets", d, ("srt", "lrt"))
-    for role in ("srt", "lrt"):
-        t = problems.table("targets", d, role)
-        if t is None:
-            continue
+    for role, t in read_table(_tables(("srt", "lrt")), d, problems, "targets").items():
         where = f"targets.{role}"
-        problems.unknown(where, t, _TARGET_KEYS)
+        values = read_table(_TARGET, t, problems, where, others=_TARGET_OTHERS)
         if "matrix" not in t:
-            problems.append(f"{where}: missing key 'matrix'")
+            problems.append(
+                f"{where}.matrix is missing; expected a shipped target name, a file or a table"
+            )
             continue
         target = _matrix(role, t["matrix"], base, problems, files)
-        lens = t.get("lens", True)
-        if not isinstance(lens, bool):
-            problems.append(f"{where}.lens is {describe(lens)}; expected true or false")
+        if "lens" not in values:
             continue
+        lens = values["lens"]
         design = None
         if "divergence_rad" in t:
             div = t["divergence_rad"]
             scalar = real_problem(div) is None
             problem = None if scalar else real_array_problem(div, ndim=1)
-            values = [div] if scalar else (div if problem is None else [])
-            if problem is None and not all(1e-5 <= v <= 0.5 for v in values):
+            angles = [div] if scalar else (div if problem is None else [])
+            if problem is None and not all(1e-5 <= v <= 0.5 for v in angles):
                 problem = f"is {div}; expected half-angles from 1e-5 to 0.5 rad"
             if problem is None and target is not None and not scalar:
                 if len(div) != target.n_reflectors:
@@ -684,13 +739,11 @@ def _targets(d, base, problems, files):
             design = target_design(target.name)  # None: a target with no shipped design
         filt = None
         if "filter" in t:
-            filt = _per_band(f"{where}.filter", t["filter"], None, problems, low=0.0,
-                             open_low=False)  # fmt: skip
+            filt = _per_band(f"{where}.filter", t["filter"], problems, low_open=False)
             if filt is None:
                 continue
-        margin = problems.number(where, t, "plate_margin_m", 0.02, low=0.0, high=2.0)
-        if target is not None and margin is not None:
-            out[role] = TargetOptics(target, design, filt, margin)
+        if target is not None and "plate_margin_m" in values:
+            out[role] = TargetOptics(target, design, filt, values["plate_margin_m"])
     return out if len(out) == 2 else None
 
 
@@ -698,7 +751,7 @@ def _flight(d, base, camera, targets, problems, files, name="sensor"):
     """The flight software's ILOAD and where it came from."""
 
     where = "flight"
-    problems.unknown(where, d, ("iload", "oct"))
+    read_table({}, d, problems, where, others=("iload", "oct"))  # both structured
     spec = d.get("iload", "default")
     if "oct" in d and spec != "generate":
         problems.append(f'{where}.oct: only with iload = "generate" (the table it takes)')
@@ -812,31 +865,48 @@ def _generate_iload(camera, targets, oct_, problems, name):
 
 
 def sensor_from_dict(data, *, where="sensor description", base=None, files=None):
-    """A SensorDescription from the parsed TOML of a description (``base``: the folder its
-    paths are relative to). Raises SensorDescriptionError listing every problem."""
-    problems = _Problems()
+    """A SensorDescription from the parsed TOML of a description.
+
+    Parameters
+    ----------
+    data : dict
+        The description's tables (the module docstring; docs/sensor.md), as parsed TOML or
+        ``SensorDescription.to_dict`` writes them.
+    where : str
+        What is read, to start the error message (a file's path).
+    base : str or path-like, optional
+        The folder the description's file paths are relative to (None: the working
+        folder).
+    files : dict, optional
+        ``{what: (path, sha256)}`` of files already read for it (the description's own).
+
+    Returns
+    -------
+    SensorDescription
+        The validated description, with every file it read in ``files``.
+
+    Raises
+    ------
+    SensorDescriptionError
+        Listing every problem found.
+    """
+    problems = []
     files = dict(files or {})
     if not isinstance(data, dict):
         raise SensorDescriptionError(
             where, [f"the description is {describe(data)}; expected a table"]
         )
-    problems.unknown("top level", data, _TOP_KEYS)
-    name = data.get("name", "unnamed")
-    text = data.get("description", "")
-    for k, v in (("name", name), ("description", text)):
-        if not isinstance(v, str):
-            problems.append(f"{k} is {describe(v)}; expected a string")
-    cam_d = problems.table("top level", data, "camera")
+    top = read_table(_TOP, data, problems)
+    name, text = top.get("name", "unnamed"), top.get("description", "")
+    cam_d = top.get("camera")
     camera, bandwidth = (None, None) if cam_d is None else _camera(cam_d, base, problems, files)
-    im_d = problems.table("top level", data, "imager", required=False)
-    imager = _imager({} if im_d is None else im_d, camera, problems)
-    las_d = problems.table("top level", data, "laser")
+    imager = _imager(top.get("imager") or {}, camera, problems)
+    las_d = top.get("laser")
     lasers = None if las_d is None else _lasers(las_d, problems)
-    tar_d = problems.table("top level", data, "targets")
+    tar_d = top.get("targets")
     targets = None if tar_d is None else _targets(tar_d, base, problems, files)
-    fl_d = problems.table("top level", data, "flight", required=False)
     iload, origin = _flight(
-        {} if fl_d is None else fl_d, base, camera, targets, problems, files, str(name)
+        top.get("flight") or {}, base, camera, targets, problems, files, str(name)
     )
     if iload is not None and camera is not None:
         w, h = camera.imagersize
@@ -862,8 +932,24 @@ def sensor_from_dict(data, *, where="sensor description", base=None, files=None)
 
 
 def load_sensor(path):
-    """Read a sensor description: a TOML file, or the name of a shipped one ("oe",
-    "dart"). Raises SensorDescriptionError naming the file and every problem."""
+    """Read a sensor description.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A TOML file (its paths relative to its folder), or the name of a shipped
+        description (``SHIPPED_SENSORS``: "oe", "dart").
+
+    Returns
+    -------
+    SensorDescription
+        The validated description; ``files`` holds the SHA-256 of every file read.
+
+    Raises
+    ------
+    SensorDescriptionError
+        Naming the file and every problem.
+    """
     if isinstance(path, str) and path in SHIPPED_SENSORS:
         return shipped_sensor(path)
     path = Path(path)
@@ -877,8 +963,24 @@ def load_sensor(path):
 
 
 def shipped_sensor(name="oe"):
-    """A description shipped with avgsim: "oe" (the default, the Orbital Express-like
-    sensor every command simulates without ``--sensor``) or "dart" (the second example)."""
+    """A description shipped with avgsim.
+
+    Parameters
+    ----------
+    name : str
+        "oe" (the default, the Orbital Express-like sensor every command simulates without
+        ``--sensor``) or "dart" (the second example).
+
+    Returns
+    -------
+    SensorDescription
+        The description, read once and kept.
+
+    Raises
+    ------
+    ValueError
+        For a name not in ``SHIPPED_SENSORS``.
+    """
     if name not in SHIPPED_SENSORS:
         raise ValueError(
             f"shipped_sensor(): no sensor {name!r}; shipped: {', '.join(SHIPPED_SENSORS)}"
@@ -887,7 +989,18 @@ def shipped_sensor(name="oe"):
 
 
 def shipped_text(name="oe"):
-    """The shipped description's file text (what ``avgsim sensor show`` prints)."""
+    """The shipped description's file text.
+
+    Parameters
+    ----------
+    name : str
+        A shipped description's name (``SHIPPED_SENSORS``).
+
+    Returns
+    -------
+    str
+        Its TOML, as written (what ``avgsim sensor show`` prints).
+    """
     return resources.files("avgsim.sim").joinpath(f"data/{SHIPPED_SENSORS[name]}").read_text()
 
 
@@ -908,15 +1021,31 @@ def _shipped(name):
 
 
 def default_sensor():
-    """The default sensor description (``shipped_sensor("oe")``)."""
+    """The default sensor description.
+
+    Returns
+    -------
+    SensorDescription
+        ``shipped_sensor("oe")``.
+    """
     return shipped_sensor("oe")
 
 
 def iload_sensor(iload):
-    """The sensor an ILOAD alone implies, for callers that give an ILOAD and no description:
-    its Target Matrices built with their shipped designs, the pinhole of its imager
-    calibration (``source.iload_camera``), the default imager of its frame and the default
-    lasers. The shipped default ILOAD gives the default description."""
+    """The sensor an ILOAD alone implies, for callers that give an ILOAD and no description.
+
+    Parameters
+    ----------
+    iload : Iload
+        The ILOAD flown.
+
+    Returns
+    -------
+    SensorDescription
+        Its Target Matrices built with their shipped designs, the pinhole of its imager
+        calibration (``iload_camera``), the default imager of its frame and the default
+        lasers; for the shipped default ILOAD, the default description.
+    """
 
     default = default_sensor()
     if iload == default.iload:
@@ -939,7 +1068,19 @@ def iload_sensor(iload):
 
 
 def settings_sensor(settings):
-    """The description a sweep task simulates: its settings' ``to_dict()``, or the default."""
+    """The description a sweep task simulates.
+
+    Parameters
+    ----------
+    settings : dict or None
+        The task's ``SensorDescription.to_dict()``; None: the default description.
+
+    Returns
+    -------
+    SensorDescription
+        The description (``sensor_from_dict``; SensorDescriptionError for one with
+        problems).
+    """
     if settings is None:
         return default_sensor()
     return sensor_from_dict(copy.deepcopy(settings), where="sweep settings: sensor")

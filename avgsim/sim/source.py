@@ -1,11 +1,13 @@
-"""The rendered frame source: what the flight sensor sees, rendered for each request.
+"""Frame sources: what the flight sensor sees, made for each of its requests.
 
-``RenderedFrameSource(geometry, iload, pose)`` is called with the sensor's
-``ImagingRequest`` and returns the 8-bit foreground/background pair for the pose at the
-request's time: the linear layers (laser and sun at both bands) are rendered for the
-request's ROIs only in Track and for the full frame otherwise, the reflector spots are
-sampled adaptively, and ``ImagerModel.frame_pair`` composes them with the commanded
-laser powers and exposure (docs/approach.md).
+A frame source is called as ``source(request, pose)`` with the sensor's ``ImagingRequest``
+and the truth of that exposure, ``pose = (R_sensor_target, t_sensor)``, and returns the
+8-bit foreground/background pair; the caller (``sim.host.fly``, the service) owns the
+truth. ``RenderedFrameSource`` renders the linear layers (laser and sun at both bands) for
+the request's ROIs only in Track and for the full frame otherwise, samples the reflector
+spots adaptively, and composes them with the commanded laser powers and exposure
+(``ImagerModel``; docs/approach.md). ``RecordedLayers`` replays layer files (the pose is
+theirs, not the caller's). ``pipeline.synthetic.SpotFrameSource`` draws spots instead.
 """
 
 import time
@@ -13,18 +15,76 @@ from pathlib import Path
 
 import numpy as np
 
+from avgsim.optics.camera import FILTER_BANDWIDTH_NM
 from avgsim.optics.imager import ImagerModel
 from avgsim.pipeline.attitude import invert_pose
-from avgsim.render.exr import LayerFileError, camera_from_metadata, read_layers
+from avgsim.render.exr import (
+    LayerFileError,
+    camera_from_metadata,
+    read_layers,
+    render_metadata,
+    write_layers,
+)
 from avgsim.render.layers import SPOT_BATCH_SPP, SPOT_REL_ERROR, SPP, LayerScenes, render_layers
-from avgsim.scenes.cornercube import LASER_DIVERGENCE_RAD, LASER_OFFSET_M, LASER_RADIUS_M
 from avgsim.sim.description import iload_camera
 from avgsim.sim.truth import spot_boxes
 
 __all__ = ["RecordedLayers", "RenderedFrameSource"]
 
 
-class RenderedFrameSource:
+class _Composed:
+    """What a source that composes layers into pairs keeps of its last pair (its imager,
+    camera and mean electrons), so that windows of it can be read out again."""
+
+    _pair = None  # (imager, camera, (e_fg, e_bg, exposure_s, seed)) of the last pair
+
+    def noise_draws(self, box, draws):
+        """More read-outs of a window of the last pair, with independent frame noise.
+
+        The same mean electrons as the last pair, read out again
+        (``ImagerModel.read_out_window``); seeded by the request and the window.
+
+        Parameters
+        ----------
+        box : (x0, y0, x1, y1) int
+            The window, inclusive pixel indices, imager frame.
+        draws : int
+            Read-outs to make.
+
+        Returns
+        -------
+        fg, bg : (draws, h, w) uint8 ndarray
+            The foreground and background read-outs of the window, DN, each indexed
+            ``[y - y0, x - x0]``.
+
+        Raises
+        ------
+        RuntimeError
+            Before the source has made a pair.
+        """
+        if self._pair is None:
+            raise RuntimeError("noise_draws(): the source has not made a pair yet")
+        imager, camera, (e_fg, e_bg, exposure, seed) = self._pair
+        x0, y0, x1, y1 = (int(v) for v in box)
+        win = (slice(y0, y1 + 1), slice(x0, x1 + 1))
+        out = []
+        for k, (e, band) in enumerate(((e_fg, 850.0), (e_bg, 808.0))):
+            seeds = [[seed, 2 + k, x0, y0, j] for j in range(int(draws))]
+            out.append(
+                imager.read_out_window(
+                    e[win],
+                    exposure,
+                    seeds,
+                    box,
+                    wavelength_nm=band,
+                    f_number=camera.f_number,
+                    pixel_pitch=camera.pixel_pitch,
+                )
+            )
+        return out[0], out[1]
+
+
+class RenderedFrameSource(_Composed):
     """Frame pairs rendered for the flight sensor's requests.
 
     Parameters
@@ -33,17 +93,17 @@ class RenderedFrameSource:
         ``geometry(band_nm) -> list of MeshSpec`` in the target frame (``iload_geometry``).
     iload : avgsim.pipeline.Iload
         Its Target Matrices place the reflector spots; its size is the frame's.
-    pose : callable
-        ``pose(time) -> (R_sensor_target, t_sensor)`` (an ``avgsim.calibration.Trajectory``).
     camera : avgsim.optics.camera.CameraModel, optional
         Default: the pinhole of the ILOAD's imager (focal length and centre).
     imager : avgsim.optics.imager.ImagerModel, optional
-    sun_direction : (3,), optional
+        Default: one of the ILOAD's frame size.
+    sun_direction : (3,) array_like, optional
         Where sunlight travels, target frame; None: no sun.
-    laser_offset, laser_radius, laser_divergence
-        The lasers (``render_layers``; per band as ``SensorDescription.laser_settings``).
+    lasers : Laser or dict of float -> Laser, optional
+        The illuminators (``render_layers``): one for both bands or one per band, as
+        ``SensorDescription.lasers``; default ``scenes.Laser()``.
     sun_bandwidth_nm : float
-        The camera's band-pass per band (how much sunlight it admits).
+        The camera's band-pass per band, nm (how much sunlight it admits).
     spp : int
         Rays per pixel away from the reflector spots.
     spot_rel_error : float
@@ -69,15 +129,12 @@ class RenderedFrameSource:
         self,
         geometry,
         iload,
-        pose,
         *,
         camera=None,
         imager=None,
         sun_direction=None,
-        laser_offset=LASER_OFFSET_M,
-        laser_radius=LASER_RADIUS_M,
-        laser_divergence=LASER_DIVERGENCE_RAD,
-        sun_bandwidth_nm=10.0,
+        lasers=None,
+        sun_bandwidth_nm=FILTER_BANDWIDTH_NM,
         spp=SPP,
         spot_rel_error=SPOT_REL_ERROR,
         spot_batch_spp=SPOT_BATCH_SPP,
@@ -87,15 +144,11 @@ class RenderedFrameSource:
         roi_noise_only=False,
     ):
 
-        self.geometry, self.iload, self.pose = geometry, iload, pose
+        self.geometry, self.iload = geometry, iload
         self.camera = iload_camera(iload) if camera is None else camera
         self.imager = imager or ImagerModel(rows=iload.rows, cols=iload.cols)
         self.sun_direction = sun_direction
-        self.lasers = {
-            "laser_offset": laser_offset,
-            "laser_radius": laser_radius,
-            "laser_divergence": laser_divergence,
-        }
+        self.lasers = lasers
         self.sun_bandwidth_nm = float(sun_bandwidth_nm)
         self.spp, self.spot_rel_error, self.seed = int(spp), float(spot_rel_error), int(seed)
         self.spot_batch_spp = int(spot_batch_spp)
@@ -104,21 +157,28 @@ class RenderedFrameSource:
         self.truth = iload if truth is None else truth
         self.layers = None
         self.spot_noise = {}  # the last request's render noise of the spots (render_layers)
-        self._means = None  # the last pair's mean electrons, exposures and seed
         self.timing = {"render_s": 0.0, "compose_s": 0.0}
         self._scenes = None  # render.layers.LayerScenes, built on the first request
 
-    def noise_draws(self, box, draws):
-        """``draws`` more read-outs of the window ``box`` (x0, y0, x1, y1) of the last pair:
-        the same mean electrons, independent frame noise (``ImagerModel.read_out_window``),
-        as (fg, bg) stacks; seeded by the request and the window."""
-        return _noise_draws(self.imager, self.camera, self._means, box, draws)
-
     def centroid_render_sigma(self, x, y, band=850.0):
-        """The render noise of the spot centroids at image points ``(x, y)`` in the last
-        request's ``band`` laser layer (the foreground's), pixels per axis (RMS of x and
-        y): the box of ``render_layers``'s adaptive sampling holding the point (the one
-        centred nearest, if several); 0 where none does (no adaptive box there)."""
+        """The render noise of the spot centroids at image points in the last request.
+
+        Read from the box of ``render_layers``'s adaptive sampling holding each point (the
+        one centred nearest, if several) in the ``band`` laser layer.
+
+        Parameters
+        ----------
+        x, y : float or (m,) float array_like
+            The image points, pixels, imager frame.
+        band : float
+            The laser layer's wavelength, nm (default the foreground's).
+
+        Returns
+        -------
+        (m,) float ndarray
+            The centroid's render noise, pixels per axis (RMS of x and y); 0 where no
+            adaptive box holds the point.
+        """
         x, y = np.atleast_1d(np.asarray(x, float)), np.atleast_1d(np.asarray(y, float))
         out = np.zeros(x.shape)
         entries = self.spot_noise.get(f"laser.{band:g}", [])
@@ -134,12 +194,66 @@ class RenderedFrameSource:
         return out
 
     def spot_boxes(self, R_sensor_target, t_sensor, rois=None, roles=("srt", "lrt")):
-        """``spot_boxes`` of this source's truth at the pose."""
+        """``truth.spot_boxes`` of this source's truth at a pose.
+
+        Parameters
+        ----------
+        R_sensor_target, t_sensor : (3, 3) and (3,) array_like
+            The pose (docs/conventions.md): attitude, target frame to sensor frame; target origin,
+            m, sensor frame.
+        rois : sequence of (x_min, y_min, x_max, y_max), optional
+            Regions of interest, inclusive pixel indices; None for the full frame.
+        roles : sequence of str
+            The targets, ``"srt"`` and/or ``"lrt"``.
+
+        Returns
+        -------
+        list of (x0, y0, x1, y1) int
+            Boxes around every reflector's image, inclusive pixel indices.
+        """
         return spot_boxes(self.truth, R_sensor_target, t_sensor, rois, roles)
 
-    def __call__(self, request):
+    def write_layers(self, path, pose, *, variant=None):
+        """Write the last request's layers (``keep_layers``) to an EXR file.
 
-        R_sensor_target, t_sensor = self.pose(request.time)
+        Parameters
+        ----------
+        path : path-like
+        pose : tuple of ndarray
+            ``(R_sensor_target, t_sensor)`` the layers were rendered at; the header
+            carries it as the sensor's pose in the target-centred world, with the camera,
+            the sampling and the seed (``render.exr.render_metadata``).
+        variant : str, optional
+            The Mitsuba variant, for the header.
+        """
+        R_world_sensor, t_world_sensor = invert_pose(*pose)  # the target at the world origin
+        meta = render_metadata(
+            camera=self.camera,
+            R_world_sensor=R_world_sensor,
+            t_world_sensor=t_world_sensor,
+            spp=self.spp,
+            seed=self.seed,
+            variant=variant,
+        )
+        write_layers(path, self.layers, metadata=meta)
+
+    def __call__(self, request, pose):
+        """The commanded frame pair of ``request`` rendered at ``pose``.
+
+        Parameters
+        ----------
+        request : ImagingRequest
+            Laser powers (W), exposure (s), threshold (DN), ROIs and the exposure's time
+            (s), which picks the request's render and noise streams.
+        pose : tuple of ndarray
+            ``(R_sensor_target (3, 3), t_sensor (3,) m)`` at the exposure.
+
+        Returns
+        -------
+        fg, bg : (rows, cols) uint8 ndarray
+        """
+
+        R_sensor_target, t_sensor = pose
         R_world_sensor, t_world_sensor = invert_pose(
             R_sensor_target, t_sensor
         )  # the target at the world origin
@@ -150,7 +264,7 @@ class RenderedFrameSource:
         if self._scenes is None:  # one scene per band and source, moved with the sensor
             self._scenes = LayerScenes(
                 self.geometry,
-                **self.lasers,
+                lasers=self.lasers,
                 sun_direction=self.sun_direction,
                 sun_bandwidth_nm=self.sun_bandwidth_nm,
             )
@@ -159,7 +273,7 @@ class RenderedFrameSource:
             self.camera,
             R_world_sensor=R_world_sensor,
             t_world_sensor=t_world_sensor,
-            **self.lasers,
+            lasers=self.lasers,
             sun_direction=self.sun_direction,
             sun_bandwidth_nm=self.sun_bandwidth_nm,
             spp=self.spp,
@@ -174,28 +288,36 @@ class RenderedFrameSource:
         self.spot_noise = noise
         t1 = time.perf_counter()
         windows = request.rois if self.roi_noise_only else None
-        fg, bg, self._means = _compose(
+        fg, bg, means = _compose(
             self.imager, layers, self.camera, request, stream % (2**31), windows
         )
+        self._pair = (self.imager, self.camera, means)
         self.timing["render_s"] += t1 - t0
         self.timing["compose_s"] += time.perf_counter() - t1
         self.layers = layers if self.keep_layers else None
         return fg, bg
 
 
-class RecordedLayers:
+class RecordedLayers(_Composed):
     """A frame source that replays recorded layer files (EXR, ``render.exr.write_layers``)
     in order, composing each with the settings the sensor commands for that cycle.
 
+    Each file's header gives the camera it was rendered with (``camera_from_metadata``).
+    Calling it after the last file raises StopIteration.
+
     Parameters
     ----------
-    paths : sequence of paths, or a folder (its ``*.exr`` files sorted by name)
+    paths : sequence of str or Path, or a folder
+        The layer files, or a folder (its ``*.exr`` files sorted by name).
     imager : avgsim.optics.imager.ImagerModel, optional
+        Default: one of each file's camera's size.
     seed : int
         Frame noise seed; cycle k draws its own stream.
 
-    Each file's header gives the camera it was rendered with (``camera_from_metadata``).
-    Raises StopIteration after the last file.
+    Raises
+    ------
+    LayerFileError
+        For a folder that holds no ``.exr`` file.
     """
 
     def __init__(self, paths, *, imager=None, seed=0):
@@ -208,17 +330,23 @@ class RecordedLayers:
         self.paths = [Path(p) for p in paths]
         self.imager, self.seed = imager, int(seed)
         self._next = 0
-        self._imager = self._camera = self._means = None
 
     def __len__(self):
         return len(self.paths)
 
-    def noise_draws(self, box, draws):
-        """``draws`` more read-outs of the window ``box`` of the last pair (as
-        ``RenderedFrameSource.noise_draws``)."""
-        return _noise_draws(self._imager, self._camera, self._means, box, draws)
+    def __call__(self, request, pose=None):
+        """The next recorded file's layers composed at ``request``'s settings.
 
-    def __call__(self, request):
+        Parameters
+        ----------
+        request : ImagingRequest
+        pose : optional
+            Ignored: the file's layers were rendered at its own pose.
+
+        Returns
+        -------
+        fg, bg : (rows, cols) uint8 ndarray
+        """
 
         if self._next >= len(self.paths):
             raise StopIteration("RecordedLayers: no more recorded layer files")
@@ -233,45 +361,22 @@ class RecordedLayers:
                 f"{imager.cols}x{imager.rows} (the sensor description's camera)"
             )
         seed = (self.seed * 1_000_003 + self._next) % (2**31)
-        fg, bg, self._means = _compose(imager, layers, camera, request, seed)
-        self._imager, self._camera = imager, camera
+        fg, bg, means = _compose(imager, layers, camera, request, seed)
+        self._pair = (imager, camera, means)
         self._next += 1
         return fg, bg
 
 
 def _compose(imager, layers, camera, request, seed, windows=None):
     """The commanded pair of a request from its layers: ``(fg, bg, means)``, ``means`` what
-    ``_noise_draws`` needs to read its windows out again; read out inside ``windows`` only
+    ``noise_draws`` needs to read its windows out again; read out inside ``windows`` only
     if given (``ImagerModel.read_pair_windows``)."""
-    kw = dict(fg_power=request.fg_power, bg_power=request.bg_power)
+    kw = dict(fg_power_w=request.fg_power_w, bg_power_w=request.bg_power_w)
     if windows is not None:
         fg, bg, means = imager.read_pair_windows(
-            layers, camera, windows, fg_exposure=request.exposure, seed=seed, **kw
+            layers, camera, windows, exposure_s=request.exposure_s, seed=seed, **kw
         )
-        return fg, bg, (*means, float(request.exposure), int(seed))
-    means = imager.pair_electrons(layers, camera, fg_exposure=request.exposure, **kw)
-    fg, bg = imager.read_pair(means, camera, fg_exposure=request.exposure, seed=seed)
-    return fg, bg, (*means, float(request.exposure), int(seed))
-
-
-def _noise_draws(imager, camera, means, box, draws):
-    if means is None:
-        raise RuntimeError("noise_draws(): the source has not made a pair yet")
-    e_fg, e_bg, exposure, seed = means
-    x0, y0, x1, y1 = (int(v) for v in box)
-    win = (slice(y0, y1 + 1), slice(x0, x1 + 1))
-    out = []
-    for k, (e, band) in enumerate(((e_fg, 850.0), (e_bg, 808.0))):
-        seeds = [[seed, 2 + k, x0, y0, j] for j in range(int(draws))]
-        out.append(
-            imager.read_out_window(
-                e[win],
-                exposure,
-                seeds,
-                box,
-                wavelength_nm=band,
-                f_number=camera.f_number,
-                pixel_pitch=camera.pixel_pitch,
-            )
-        )
-    return out[0], out[1]
+        return fg, bg, (*means, float(request.exposure_s), int(seed))
+    means = imager.pair_electrons(layers, camera, exposure_s=request.exposure_s, **kw)
+    fg, bg = imager.read_pair(means, camera, exposure_s=request.exposure_s, seed=seed)
+    return fg, bg, (*means, float(request.exposure_s), int(seed))

@@ -31,13 +31,23 @@ class TrajectoryError(ValueError):
 class Trajectory:
     """Target poses in the sensor frame over time.
 
-    Attributes
+    Calling it, ``trajectory(time)``, gives ``(R_sensor_target, t_sensor)`` at ``time``:
+    the pose callable of the frame sources.
+
+    Parameters
     ----------
-    time : (n,) float
-        Strictly increasing, s.
-    t_sensor : (n, 3) float
-        Target origin in the sensor frame, m.
-    R_sensor_target : (n, 3, 3) float
+    time : (n,) float array_like
+        Sample times, strictly increasing, s; n >= 2.
+    t_sensor : (n, 3) float array_like
+        Target origin in the sensor frame, m; in front of the sensor (x > 0).
+    R_sensor_target : (n, 3, 3) float array_like
+        Attitude at each sample, target frame to sensor frame (docs/conventions.md).
+
+    Raises
+    ------
+    TrajectoryError
+        For shapes that do not match, non-finite values, times that do not increase or a
+        target behind the sensor.
     """
 
     time: np.ndarray
@@ -73,23 +83,61 @@ class Trajectory:
 
     @property
     def start(self):
+        """float: time of the first sample, s."""
         return float(self.time[0])
 
     @property
     def end(self):
+        """float: time of the last sample, s."""
         return float(self.time[-1])
 
     def range(self, time):
-        """Distance from the sensor to the target origin at ``time``, m."""
+        """Distance from the sensor to the target origin, ``|t_sensor|``.
+
+        Parameters
+        ----------
+        time : float or (m,) float array_like
+            When, s (inside ``[start, end]``, as for every method).
+
+        Returns
+        -------
+        float or (m,) float ndarray
+            Metres.
+        """
         return np.linalg.norm(self.position(time), axis=-1)
 
     def position(self, time):
-        """Target origin in the sensor frame at ``time`` (scalar or (m,)), m."""
+        """Target origin in the sensor frame, ``t_sensor`` (m), interpolated linearly.
+
+        Parameters
+        ----------
+        time : float or (m,) float array_like
+
+        Returns
+        -------
+        (3,) or (m, 3) float ndarray
+
+        Raises
+        ------
+        TrajectoryError
+            For a time outside the trajectory.
+        """
         time = self._check_time(time)
         return np.stack([np.interp(time, self.time, self.t_sensor[:, k]) for k in range(3)], -1)
 
     def attitude(self, time):
-        """R_sensor_target at ``time``."""
+        """The target's attitude, by spherical linear interpolation.
+
+        Parameters
+        ----------
+        time : float or (m,) float array_like
+            Seconds.
+
+        Returns
+        -------
+        (3, 3) or (m, 3, 3) float ndarray
+            ``R_sensor_target``.
+        """
         return self._slerp(self._check_time(time)).as_matrix()
 
     def __call__(self, time):
@@ -98,7 +146,18 @@ class Trajectory:
         return self.attitude(time), self.position(time)
 
     def euler_pyr(self, time):
-        """(pitch, yaw, roll) at ``time``, radians."""
+        """The target's attitude as Euler angles (docs/conventions.md).
+
+        Parameters
+        ----------
+        time : float or (m,) float array_like
+            Seconds, as for ``attitude``.
+
+        Returns
+        -------
+        (3,) or (m, 3) float ndarray
+            ``(pitch, yaw, roll)``, rad.
+        """
         return self._slerp(self._check_time(time)).as_euler(EULER_PYR)
 
     def _check_time(self, time):
@@ -113,8 +172,19 @@ class Trajectory:
     # -- files -----------------------------------------------------------------------
 
     def to_csv(self, path=None):
-        """The trajectory as CSV text (columns ``COLUMNS``, Euler angles in degrees); written
-        to ``path`` if given."""
+        """The trajectory as CSV text, as ``load_trajectory`` reads it.
+
+        Parameters
+        ----------
+        path : path-like, optional
+            A file to write the text to, besides returning it (atomically).
+
+        Returns
+        -------
+        str
+            A header of ``COLUMNS`` and one row per sample: time (s), ``t_sensor`` (m) and
+            the Euler pitch, yaw, roll (degrees).
+        """
         pyr = np.degrees(Rotation.from_matrix(self.R_sensor_target).as_euler(EULER_PYR))
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
@@ -128,10 +198,28 @@ class Trajectory:
 
 
 def load_trajectory(source):
-    """A Trajectory from a CSV file (or its text): a header with the columns
-    ``time_s, x_m, y_m, z_m, pitch_deg, yaw_deg, roll_deg`` (any order; extra columns are
-    ignored), one row per sample: the target origin in the sensor frame and the attitude
-    as Euler pitch-yaw-roll (docs/conventions.md)."""
+    """A Trajectory from a CSV file (or its text).
+
+    The CSV has a header with the columns ``time_s, x_m, y_m, z_m, pitch_deg, yaw_deg,
+    roll_deg`` (any order; extra columns are ignored), then one row per sample: the target
+    origin in the sensor frame and the attitude as Euler pitch-yaw-roll
+    (docs/conventions.md).
+
+    Parameters
+    ----------
+    source : str or Path
+        A path, or the CSV text itself (a string with a newline).
+
+    Returns
+    -------
+    Trajectory
+
+    Raises
+    ------
+    TrajectoryError
+        For a file that cannot be read or a table that is not such a trajectory, saying
+        where.
+    """
     if isinstance(source, Path) or "\n" not in str(source):
         where = f"load_trajectory({str(source)!r})"
         try:
@@ -189,13 +277,41 @@ def approach(
     """A closing approach along a line of sight.
 
     The range falls exponentially from ``start_range`` to ``end_range`` over ``duration``
-    seconds (closing speed proportional to range, as approach guidance commands it), the
-    line of sight is fixed at ``los = (azimuth, elevation)`` radians, and the target's
-    attitude wanders about ``attitude = (pitch, yaw, roll)``: on each axis a sum of two
-    sinusoids of random phase, with amplitude ``tilt_amplitude`` (pitch, yaw) or
-    ``roll_amplitude`` (roll) (defaults 8 and 10 deg), whose frequencies keep each axis's
-    rate at or below ``max_rate`` rad/s (default 1 deg/s). Samples every ``step`` seconds;
-    ``seed`` sets the phases.
+    (closing speed proportional to range, as approach guidance commands it), the line of
+    sight is fixed, and the target's attitude wanders about ``attitude``: on each axis a
+    sum of two sinusoids of random phase whose frequencies keep each axis's rate at or
+    below ``max_rate``.
+
+    Parameters
+    ----------
+    start_range, end_range : float
+        Range at the start and at the end, m; > 0.
+    duration : float
+        Length of the approach, s.
+    los : (float, float)
+        Line of sight ``(azimuth, elevation)``, rad, sensor frame.
+    tilt_amplitude : float
+        Amplitude of the pitch and yaw wander, rad (default 8 deg).
+    roll_amplitude : float
+        Amplitude of the roll wander, rad (default 10 deg).
+    max_rate : float
+        The most each axis turns, rad/s (default 1 deg/s).
+    attitude : (float, float, float)
+        Mean ``(pitch, yaw, roll)``, rad (docs/conventions.md).
+    step : float
+        Sample interval, s.
+    seed : int
+        Seed of the sinusoids' phases and frequencies.
+
+    Returns
+    -------
+    Trajectory
+        Samples from 0 to ``duration`` s, evenly spaced and at most ``step`` apart.
+
+    Raises
+    ------
+    TrajectoryError
+        For a range, duration or step that is not > 0.
     """
     for name, v in (("start_range", start_range), ("end_range", end_range)):
         if not (np.isfinite(v) and v > 0):

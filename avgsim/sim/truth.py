@@ -25,10 +25,29 @@ __all__ = [
 
 
 def reflector_images(truth, role, R_sensor_target, t_sensor):
-    """Where ``role``'s reflectors image at a pose, ``(x, y, radius_px)``: through the lens
-    of a SensorDescription (its targets as built, the camera model: the truth the renderer
-    draws), or through an ILOAD's imager calibration (its Target Matrices: what the flight
-    software believes). The radius is the aperture's image at the range."""
+    """Where a target's reflectors image at a pose.
+
+    Through the lens of a SensorDescription (its targets as built, the camera model: the
+    truth the renderer draws), or through an ILOAD's imager calibration (its Target
+    Matrices: what the flight software believes).
+
+    Parameters
+    ----------
+    truth : SensorDescription or Iload
+        The sensor the reflectors are imaged by.
+    role : str
+        ``"srt"`` or ``"lrt"``.
+    R_sensor_target, t_sensor : (3, 3) and (3,) array_like
+        The pose (docs/conventions.md): attitude, target frame to sensor frame
+        (docs/conventions.md); target origin, m, sensor frame.
+
+    Returns
+    -------
+    x, y : (n,) float ndarray
+        Each reflector's image, pixels, imager frame.
+    radius_px : float
+        The aperture's image radius at the range, pixels.
+    """
     r = float(np.linalg.norm(t_sensor))
     if isinstance(truth, SensorDescription):
         target, camera = truth.targets[role].target, truth.camera
@@ -41,17 +60,46 @@ def reflector_images(truth, role, R_sensor_target, t_sensor):
 
 
 def frame_size(truth):
-    """``(cols, rows)`` of a SensorDescription's camera or an ILOAD's frame."""
+    """The frame size of a sensor.
+
+    Parameters
+    ----------
+    truth : SensorDescription or Iload
+        Its camera, or its frame.
+
+    Returns
+    -------
+    (int, int)
+        ``(cols, rows)``, pixels.
+    """
     if isinstance(truth, SensorDescription):
         return truth.camera.imagersize
     return truth.cols, truth.rows
 
 
 def spot_boxes(truth, R_sensor_target, t_sensor, rois=None, roles=("srt", "lrt")):
-    """Pixel boxes ``(x0, y0, x1, y1)`` around every reflector's image inside the frame
-    (and inside ``rois`` if given) of the targets ``roles`` at the pose
-    (``reflector_images`` of ``truth``, a SensorDescription or an ILOAD): the spot's image
-    radius plus 3 px of blur and margin. Where adaptive sampling goes."""
+    """Pixel boxes around every reflector's image at a pose: where adaptive sampling goes.
+
+    Each box is the spot's image radius (``reflector_images`` of ``truth``) plus 3 px of
+    blur and margin, clipped to the frame, or to each ROI it meets.
+
+    Parameters
+    ----------
+    truth : SensorDescription or Iload
+        The sensor the reflectors are imaged by.
+    R_sensor_target, t_sensor : (3, 3) and (3,) array_like
+        The pose (docs/conventions.md): attitude, target frame to sensor frame; target origin, m,
+        sensor frame.
+    rois : sequence of (x_min, y_min, x_max, y_max), optional
+        Regions of interest, inclusive pixel indices; None for the full frame.
+    roles : sequence of str
+        The targets, ``"srt"`` and/or ``"lrt"``.
+
+    Returns
+    -------
+    list of (x0, y0, x1, y1) int
+        The boxes, inclusive pixel indices, imager frame.
+    """
     cols, rows = frame_size(truth)
     boxes = []
     for role in roles:
@@ -73,12 +121,41 @@ WRONG_RANGE, WRONG_ATTITUDE_DEG = 0.05, 5.0
 
 
 def pose_errors(R_est, t_est, R_true, t_true):
-    """``(relative range error, attitude error in degrees)`` of an estimated pose."""
+    """The range and attitude errors of an estimated pose.
+
+    Parameters
+    ----------
+    R_est, R_true : (3, 3) array_like
+        Estimated and true ``R_sensor_target``.
+    t_est, t_true : (3,) array_like
+        Estimated and true ``t_sensor``, m, sensor frame.
+
+    Returns
+    -------
+    range_error_rel : float
+        ``| |t_est| - |t_true| | / |t_true|``, relative.
+    attitude_error_deg : float
+        Angle of the rotation between ``R_est`` and ``R_true``, degrees.
+    """
     r_est, r_true = float(np.linalg.norm(t_est)), float(np.linalg.norm(t_true))
     return abs(r_est - r_true) / r_true, math.degrees(float(rotation_angle(R_est, R_true)))
 
 
 def pose_wrong(range_error_rel, attitude_error_deg):
-    """Whether a pose with these errors is wrong (WRONG_RANGE, WRONG_ATTITUDE_DEG): the one
-    test of correctness of the approach table, the studies and the fault campaign."""
+    """Whether a pose with these errors is wrong (WRONG_RANGE, WRONG_ATTITUDE_DEG).
+
+    The one test of correctness of the approach table, the studies and the fault campaign.
+
+    Parameters
+    ----------
+    range_error_rel : float
+        Relative range error (``pose_errors``).
+    attitude_error_deg : float
+        Attitude error, degrees.
+
+    Returns
+    -------
+    bool
+        True when either error exceeds its limit.
+    """
     return range_error_rel > WRONG_RANGE or attitude_error_deg > WRONG_ATTITUDE_DEG
