@@ -16,6 +16,7 @@ from avgsim.calibration.oct_table import (
 )
 from avgsim.optics.imager import ImagerModel
 from avgsim.pipeline.iload import default_iload
+from avgsim.sim.truth import spot_boxes
 
 IL = default_iload()
 IMAGER = ImagerModel()
@@ -180,7 +181,7 @@ def composed_difference(il, r, sun, *, spp, **change):
     src = cfg.frame_source(il)
     fg, bg = src(request, (R, t))
     face = fg > IMAGER.offset  # lit
-    for x0, y0, x1, y1 in src.spot_boxes(R, t):
+    for x0, y0, x1, y1 in spot_boxes(src.truth, R, t):
         face[max(y0 - 3, 0) : y1 + 4, max(x0 - 3, 0) : x1 + 4] = False
     return fg.astype(float) - bg, face, fg, s
 

@@ -17,6 +17,7 @@ from avgsim.scenes import CornerCube
 from avgsim.sim import approach
 from avgsim.sim.description import iload_geometry
 from avgsim.sim.source import RenderedFrameSource
+from avgsim.sim.truth import spot_boxes
 from helpers import TOL
 
 IL = default_iload()
@@ -73,12 +74,12 @@ def test_spot_boxes_hold_every_reflector_and_respect_rois():
     tr = approach(30.0, 27.0, 1.5, seed=1)
     src = RenderedFrameSource(iload_geometry(IL, CUBE), IL)
     R, t = tr(0.3)
-    boxes = src.spot_boxes(R, t)
+    boxes = spot_boxes(src.truth, R, t)
     for role in ("srt", "lrt"):
         x, y = azel_to_xy(*predict_azel(R, t, getattr(IL, role).p_target), IL.imager)
         for xi, yi in zip(x, y, strict=True):
             assert any(b[0] < xi < b[2] and b[1] < yi < b[3] for b in boxes)
     roi = (boxes[0][0] + 2, boxes[0][1], boxes[0][2] + 40, boxes[0][3] + 40)
-    clipped = src.spot_boxes(R, t, rois=[roi])
+    clipped = spot_boxes(src.truth, R, t, rois=[roi])
     assert clipped and all(roi[0] <= b[0] and b[2] <= roi[2] for b in clipped)
     assert all(roi[1] <= b[1] and b[3] <= roi[3] for b in clipped)

@@ -42,6 +42,7 @@ __all__ = [
     "library_default",
     "out_folder",
     "parse_floats",
+    "run_study",
     "seed_option",
     "sensor_from",
     "study",
@@ -236,6 +237,22 @@ def study(command, out, errors=()):
             raise typer.Exit(stop.exit_code or 130) from None
         except (SweepError, *errors) as e:
             fail(f"{command}: {e}")
+
+
+def run_study(command, out, function, *, wrote, bar=None, errors=(), **kwargs):
+    """Run a resumable study into ``out`` and report it: the folder made ready
+    (``out_folder``), ``function(out, **kwargs)`` inside ``study`` (with ``progress=``
+    from the context manager ``bar``, if given), then its ``summary.md`` and ``Wrote
+    OUT/: wrote`` printed (``wrote(out)`` when it is a function of what was written).
+    Returns what ``function`` returned."""
+    out_folder(command, out)
+    with study(command, out, errors), bar or contextlib.nullcontext() as progress:
+        if bar is not None:
+            kwargs["progress"] = progress
+        result = function(out, **kwargs)
+    typer.echo((out / "summary.md").read_text())
+    typer.echo(f"Wrote {out}/: {wrote(out) if callable(wrote) else wrote}")
+    return result
 
 
 def config_help(name):

@@ -29,9 +29,9 @@ from avgsim.cli.common import (
     library_default,
     out_folder,
     parse_floats,
+    run_study,
     seed_option,
     sensor_from,
-    study,
     sweep_bar,
 )
 
@@ -82,20 +82,32 @@ def _distortion_study():
     return distortion_study
 
 
+# The OCT's options, shared by oct and calibrate's OCT stage (each with its own help).
+def _oct_ranges_option(help):
+    return Annotated[str | None, typer.Option(help=help)]
+
+
+def _validation_poses_option(help):
+    return Annotated[int, typer.Option(min=1, max=100_000, help=help)]
+
+
+def _max_tilt_option(help):
+    return Annotated[float, float_option(help, min=0.0, max=60.0)]
+
+
 def oct_command(
     ctx: typer.Context,
     out: ResumedOut = Path("oct-out"),
     config: SceneConfigOption = None,
-    ranges: Annotated[
-        str | None,
-        typer.Option(help="Table ranges, m, comma-separated (default: 19 from 1.5 to 300 m)."),
-    ] = None,
-    validation_poses: Annotated[
-        int, typer.Option(min=1, max=100_000, help="Acquisitions between the table's ranges.")
-    ] = library_default(_generate_oct, "validation_poses"),
-    max_tilt_deg: Annotated[
-        float, float_option("Tilt envelope of sizes and validation, deg.", min=0.0, max=60.0)
-    ] = library_default(_oct_criteria, "max_tilt_deg"),
+    ranges: _oct_ranges_option(
+        "Table ranges, m, comma-separated (default: 19 from 1.5 to 300 m)."
+    ) = None,
+    validation_poses: _validation_poses_option(
+        "Acquisitions between the table's ranges."
+    ) = library_default(_generate_oct, "validation_poses"),
+    max_tilt_deg: _max_tilt_option("Tilt envelope of sizes and validation, deg.") = library_default(
+        _oct_criteria, "max_tilt_deg"
+    ),
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
     cube: CubeOption = DEFAULTS.cube,
@@ -120,25 +132,23 @@ def oct_command(
     grid = OCT_RANGES if ranges is None else parse_floats("oct: --ranges", ranges, positive=True)
     if len(grid) < 3 or min(grid) <= 0 or len(set(grid)) != len(grid):
         fail(f"oct: --ranges {grid}: expected at least three distinct positive ranges")
-    out_folder("oct", out)
     criteria = dataclasses.replace(OctCriteria(), max_tilt_deg=max_tilt_deg)
-    with study("oct", out, errors=(ValueError,)), _stages_bar() as progress:
-        result = generate_oct(
-            out,
-            config=cfg,
-            sensor=desc,
-            ranges=grid,
-            criteria=criteria,
-            validation_poses=validation_poses,
-            seed=seed,
-            workers=workers,
-            scheduler=scheduler,
-            progress=progress,
-        )
-    typer.echo((out / "summary.md").read_text())
-    typer.echo(
-        f"Wrote {out}/: iload_oct.toml, iload_oct_fitted.toml, oct.png, summary.md, "
-        "signal.nc, sizes.nc, validation.nc, sensor.toml"
+    result = run_study(
+        "oct",
+        out,
+        generate_oct,
+        wrote="iload_oct.toml, iload_oct_fitted.toml, oct.png, summary.md, signal.nc, "
+        "sizes.nc, validation.nc, sensor.toml",
+        bar=_stages_bar(),
+        errors=(ValueError,),
+        config=cfg,
+        sensor=desc,
+        ranges=grid,
+        criteria=criteria,
+        validation_poses=validation_poses,
+        seed=seed,
+        workers=workers,
+        scheduler=scheduler,
     )
     if result.success_rate < criteria.required_success:
         raise typer.Exit(1)
@@ -183,21 +193,17 @@ def campaign(
     confident pose was wrong."""
     from avgsim.calibration.campaign import run_campaign
 
-    out_folder("campaign", out)
-    with (
-        study("campaign", out),
-        sweep_bar("campaign", "approaches", approaches) as progress,
-    ):
-        ds = run_campaign(
-            out,
-            approaches,
-            seed=seed,
-            workers=workers,
-            scheduler=scheduler,
-            progress=progress,
-        )
-    typer.echo((out / "summary.md").read_text())
-    typer.echo(f"Wrote {out}/: campaign.nc, summary.md")
+    ds = run_study(
+        "campaign",
+        out,
+        run_campaign,
+        wrote="campaign.nc, summary.md",
+        bar=sweep_bar("campaign", "approaches", approaches),
+        n_approaches=approaches,
+        seed=seed,
+        workers=workers,
+        scheduler=scheduler,
+    )
     if int(ds["confident_wrong"].sum()) > 0:
         raise typer.Exit(1)
 
@@ -239,21 +245,20 @@ def tilt(
     grid = _sweep_grid("tilt", ranges, tilts, azimuths)
     if not 0 <= min(grid["tilts_deg"]) <= max(grid["tilts_deg"]) < 90:
         fail(f"tilt: --tilts is {tilts!r}; expected tilts from 0 to below 90 deg")
-    out_folder("tilt", out)
-    with study("tilt", out), sweep_bar("tilt", "poses") as progress:
-        tilt_study(
-            out,
-            cubes=kinds,
-            config=cfg,
-            sensor=desc,
-            seed=seed,
-            workers=workers,
-            scheduler=scheduler,
-            progress=progress,
-            **grid,
-        )
-    typer.echo((out / "summary.md").read_text())
-    typer.echo(f"Wrote {out}/: tilt.nc, tilt.png, signal.png, summary.md, sensor.toml")
+    run_study(
+        "tilt",
+        out,
+        tilt_study,
+        wrote="tilt.nc, tilt.png, signal.png, summary.md, sensor.toml",
+        bar=sweep_bar("tilt", "poses"),
+        cubes=kinds,
+        config=cfg,
+        sensor=desc,
+        seed=seed,
+        workers=workers,
+        scheduler=scheduler,
+        **grid,
+    )
 
 
 def _cube_kinds(cubes):
@@ -381,23 +386,24 @@ def distortion_cornercube(
     if cfg.cube == "hollow":
         fail("distortion cornercube: hollow cubes have no refraction; choose a solid --cube")
     grid = _sweep_grid("distortion cornercube", ranges, tilts, azimuths)
-    out_folder("distortion cornercube", out)
-    with study("distortion cornercube", out):
-        distortion_study(
-            out,
-            role=target,
-            config=cfg,
-            sensor=desc,
-            seed=seed,
-            workers=workers,
-            scheduler=scheduler,
-            **grid,
-        )
-    typer.echo((out / "summary.md").read_text())
-    wrote = "cornercube.nc, cornercube.png, summary.md, sensor.toml"
-    if (out / "iload_cornercube.toml").is_file():
-        wrote += ", iload_cornercube.toml"
-    typer.echo(f"Wrote {out}/: {wrote}")
+
+    def wrote(out):
+        fitted = ", iload_cornercube.toml" if (out / "iload_cornercube.toml").is_file() else ""
+        return "cornercube.nc, cornercube.png, summary.md, sensor.toml" + fitted
+
+    run_study(
+        "distortion cornercube",
+        out,
+        distortion_study,
+        wrote=wrote,
+        role=target,
+        config=cfg,
+        sensor=desc,
+        seed=seed,
+        workers=workers,
+        scheduler=scheduler,
+        **grid,
+    )
 
 
 # -- calibrate ----------------------------------------------------------------------------
@@ -424,16 +430,13 @@ def calibrate(
     lens_frames: Annotated[
         int, typer.Option(min=4, max=1000, help="Lens stage: board poses.")
     ] = _plan("lens_frames"),
-    oct_ranges: Annotated[
-        str | None,
-        typer.Option(help="OCT stage: table ranges, m (default: 19 from 1.5 to 300 m)."),
-    ] = None,
-    validation_poses: Annotated[
-        int, typer.Option(min=1, max=100_000, help="OCT stage: acquisitions between ranges.")
-    ] = _plan("oct_validation_poses"),
-    max_tilt_deg: Annotated[
-        float, float_option("OCT stage: tilt envelope, deg.", min=0.0, max=60.0)
-    ] = _plan("oct_max_tilt_deg"),
+    oct_ranges: _oct_ranges_option(
+        "OCT stage: table ranges, m (default: 19 from 1.5 to 300 m)."
+    ) = None,
+    validation_poses: _validation_poses_option("OCT stage: acquisitions between ranges.") = _plan(
+        "oct_validation_poses"
+    ),
+    max_tilt_deg: _max_tilt_option("OCT stage: tilt envelope, deg.") = _plan("oct_max_tilt_deg"),
     srt_ranges: Annotated[str, typer.Option(help="SRT corner-cube stage: ranges, m.")] = _plan(
         "srt_ranges", text=True
     ),
@@ -486,23 +489,21 @@ def calibrate(
         )
     except CalibrationError as e:
         fail(f"calibrate: {e}")
-    out_folder("calibrate", out)
 
     def progress(stage, message):
         typer.echo(f"calibrate {stage}: {message}", err=True)
 
-    with study("calibrate", out, errors=(CalibrationError,)):
-        run_calibration(
-            out,
-            sensor=desc,
-            config=cfg,
-            plan=plan,
-            workers=workers,
-            scheduler=scheduler,
-            progress=progress,
-        )
-    typer.echo((out / "summary.md").read_text())
-    typer.echo(
-        f"Wrote {out}/: iload_calibrated.toml, iload_calibrated.bin, summary.md, sensor.toml, "
-        "and a folder per stage (lens, oct, cornercube-srt, cornercube-lrt)"
+    run_study(
+        "calibrate",
+        out,
+        run_calibration,
+        wrote="iload_calibrated.toml, iload_calibrated.bin, summary.md, sensor.toml, and a "
+        "folder per stage (lens, oct, cornercube-srt, cornercube-lrt)",
+        errors=(CalibrationError,),
+        sensor=desc,
+        config=cfg,
+        plan=plan,
+        workers=workers,
+        scheduler=scheduler,
+        progress=progress,
     )

@@ -78,7 +78,21 @@ def _grid(t):
     return math.ceil(t * TICK_HZ - _EPS * TICK_HZ)
 
 
-class PacedServer:
+class _Endpoint:
+    """A UDP socket's owner (``_sock``): closed by ``close`` or on leaving a ``with``."""
+
+    def close(self):
+        """Close the socket."""
+        self._sock.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class PacedServer(_Endpoint):
     """One :class:`SensorService` run on its own clock, over UDP (the module docstring).
 
     Parameters
@@ -391,22 +405,11 @@ class PacedServer:
     def _housekeeping(self, now):
         self._send(APID_HOUSEKEEPING, now, self.housekeeping().pack())
 
-    # -- lifetime ---------------------------------------------------------------------------
-
-    def close(self):
-        self._sock.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
 
 # -- the client ------------------------------------------------------------------------------
 
 
-class PacedClient:
+class PacedClient(_Endpoint):
     """The other end of a :class:`PacedServer`: sends telecommands and states, receives and
     decodes telemetry.
 
@@ -522,15 +525,6 @@ class PacedClient:
             if end is not None and _time.monotonic() > end:
                 break
         return out
-
-    def close(self):
-        self._sock.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def serve_paced(service, bind=("127.0.0.1", 0), *, telemetry_to=None, stop=None, on_bound=None):

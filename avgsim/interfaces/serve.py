@@ -308,6 +308,7 @@ class SensorService:
         Returns
         -------
         Pose
+            The trajectory's pose then (checked as every pose is: ``Pose.of``).
 
         Raises
         ------

@@ -193,26 +193,6 @@ class RenderedFrameSource(_Composed):
                 out[k] = float(np.sqrt(0.5 * (best[1][0] ** 2 + best[1][1] ** 2)))
         return out
 
-    def spot_boxes(self, R_sensor_target, t_sensor, rois=None, roles=("srt", "lrt")):
-        """``truth.spot_boxes`` of this source's truth at a pose.
-
-        Parameters
-        ----------
-        R_sensor_target, t_sensor : (3, 3) and (3,) array_like
-            The pose (docs/conventions.md): attitude, target frame to sensor frame; target origin,
-            m, sensor frame.
-        rois : sequence of (x_min, y_min, x_max, y_max), optional
-            Regions of interest, inclusive pixel indices; None for the full frame.
-        roles : sequence of str
-            The targets, ``"srt"`` and/or ``"lrt"``.
-
-        Returns
-        -------
-        list of (x0, y0, x1, y1) int
-            Boxes around every reflector's image, inclusive pixel indices.
-        """
-        return spot_boxes(self.truth, R_sensor_target, t_sensor, rois, roles)
-
     def write_layers(self, path, pose, *, variant=None):
         """Write the last request's layers (``keep_layers``) to an EXR file.
 
@@ -279,7 +259,7 @@ class RenderedFrameSource(_Composed):
             spp=self.spp,
             seed=stream % (2**31),
             rois=request.rois,
-            spots=self.spot_boxes(R_sensor_target, t_sensor, request.rois),
+            spots=spot_boxes(self.truth, R_sensor_target, t_sensor, request.rois),
             spot_rel_error=self.spot_rel_error,
             spot_batch_spp=self.spot_batch_spp,
             spot_noise=noise,
