@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import beta
 
 from avgsim.calibration.sweep import Sweep, run_sweep
 from avgsim.files import write_text
@@ -56,6 +57,7 @@ __all__ = [
     "fault_source",
     "run_campaign",
     "score",
+    "wrong_rate_bound",
 ]
 
 FAULTS = (
@@ -385,12 +387,38 @@ def campaign_sweep(n_approaches, *, seed=0, duration_s=DURATION_S):
     )
 
 
+def wrong_rate_bound(wrong, frames, confidence=0.95):
+    """The one-sided upper confidence bound of the rate of confident wrong poses per frame.
+
+    Clopper-Pearson: the rate ``p`` at which ``wrong`` or fewer wrong poses in ``frames``
+    frames have probability ``1 - confidence``; for none, ``1 - (1 - confidence) ** (1 /
+    frames)``, about ``3 / frames`` at 95% (what "zero" proves).
+
+    Parameters
+    ----------
+    wrong, frames : int
+    confidence : float
+
+    Returns
+    -------
+    float
+        Per frame; NaN without frames.
+    """
+    wrong, frames = int(wrong), int(frames)
+    if frames <= 0:
+        return math.nan
+    if wrong >= frames:
+        return 1.0
+    return float(beta.ppf(confidence, wrong + 1, frames - wrong))
+
+
 def campaign_table(ds):
     """Per fault class and target set: the markdown table of docs/flight-sensor.md."""
     fault = ds["fault"].values.astype(int)
     kind = ds["target_set"].values.astype(int)
     lines = [
-        "| fault | targets | approaches | frames | confident wrong | confident / found rows "
+        "| fault | targets | approaches | frames | confident wrong (95% upper bound per frame) "
+        "| confident / found rows "
         "| first confidence (s, median / p99) | re-acquire after a dropout (s, median / p99) "
         "| time in Acquisition / Track |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -416,9 +444,11 @@ def campaign_table(ds):
                     reacq += f" ({int(np.isinf(re).sum())} never)"
             conf = float(sel["confident_rows"].sum()) / max(float(sel["found_rows"].sum()), 1)
             total = float(sel["acquisition_s"].sum() + sel["track_s"].sum())
+            wrong = int(sel["confident_wrong"].sum())
+            bound = wrong_rate_bound(wrong, frames)
             lines.append(
                 f"| {name} | {tset} | {int(m.sum())} | {frames:.0f} | "
-                f"{int(sel['confident_wrong'].sum())} | {conf:.2f} | "
+                f"{wrong} (< {bound:.1e}) | {conf:.2f} | "
                 f"{pct(first, 50)} / {pct(first, 99)} ({int(np.sum(np.isnan(first)))} never) | "
                 f"{reacq} | "
                 f"{float(sel['acquisition_s'].sum()) / total:.2f} / "
@@ -460,7 +490,8 @@ def run_campaign(
     wrong = int(ds["confident_wrong"].sum())
     text = (
         f"# avgsim campaign\n\n{n_approaches} seeded approaches on drawn spots (seed {seed}), "
-        f"{frames} frames; confident wrong poses: {wrong}.\n\n" + campaign_table(ds)
+        f"{frames} frames; confident wrong poses: {wrong} (95% upper bound "
+        f"{wrong_rate_bound(wrong, frames):.1e} per frame).\n\n" + campaign_table(ds)
     )
     write_text(out / "summary.md", text)
     return ds

@@ -690,10 +690,15 @@ class Sensor:
         dt = PERIOD[Mode.TRACK]
         for role, tr in self._tracks.items():
             n = getattr(il, role).n_reflectors
-            assigned = drop_merged(tr, spots, associate(tr, spots, il.roi_margin_px))
+            nearest = associate(tr, spots, il.roi_margin_px)
+            assigned = drop_merged(tr, spots, nearest)
             present = assigned >= 0
-            # all reflectors, or three of a four-reflector target (solved without check)
-            if present.all() or (n == 4 and present.sum() == 3):
+            merged = bool(np.any((nearest >= 0) & ~present))
+            # all reflectors, or three of a four-reflector target (solved without check),
+            # or, where glints merged with spots, the clean ones: the pair's other exposure
+            # gives the merged reflectors (``pair_average``), and the cycle does not count
+            # toward Pattern Confidence
+            if present.all() or (n == 4 and present.sum() == 3) or (merged and present.sum() >= 2):
                 s = spots[assigned[present]]
                 edge = bool(
                     np.any(

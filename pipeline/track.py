@@ -10,9 +10,14 @@ it, is ours to design. The rules here:
 - **Nearest in the ROI.** Each reflector takes the spot nearest its last position inside
   its last bounding rectangle plus the ROI margin; a spot is taken once.
 - **Merged spots are dropped.** A glint that lands on a reflector's spot merges with it
-  (one spot, a shifted centroid). A reflector whose spot grew in total intensity or pixel
-  count, since it was last trusted, far more than its siblings' did (``MERGE_SUM``,
-  ``MERGE_SIZE``) is treated as missing for the cycle: its centroid is not used.
+  (one spot, a shifted centroid). A glint only adds light, so the least-grown reflector
+  says how the target's spots grew since they were last trusted (range, exposure); every
+  reflector whose spot grew in total intensity or pixel count far more than that
+  (``MERGE_SUM``, ``MERGE_SIZE``) is treated as missing for the cycle: its centroid is
+  not used, nor taken as its new baseline. Two glints on two reflectors of four in one
+  frame are two merges (judged against each reflector's siblings, the merged pair could
+  not be told apart from the clean one, and their shifted centroids made a confident pose
+  8-16 deg off).
 - **Jumps are dropped.** A spot of 9 pixels or more lying 0.3 px or more from where its
   siblings' motion since the last cycle (a similarity: shift, scale and roll, least
   squares) puts it (a glint arriving or leaving, a cosmic-ray hit) is treated as missing
@@ -241,7 +246,8 @@ def associate(track, spots, margin_px):
 
 
 def drop_merged(track, spots, assigned):
-    """Drop the one reflector whose spot is a merge or a jump (see the module docstring).
+    """Drop the reflectors whose spots are merges, else the one that jumped (see the module
+    docstring).
 
     Needs three or more assigned reflectors to compare with.
 
@@ -257,7 +263,7 @@ def drop_merged(track, spots, assigned):
     Returns
     -------
     (n,) int ndarray
-        ``assigned`` with that reflector set to -1 (a copy; ``assigned`` itself when
+        ``assigned`` with those reflectors set to -1 (a copy; ``assigned`` itself when
         fewer than three are assigned).
     """
     k = np.flatnonzero(assigned >= 0)
@@ -269,15 +275,14 @@ def drop_merged(track, spots, assigned):
         grow_size = np.asarray(s["n_pixels"], float) / track.sizes[k]
     xy = np.column_stack([s["x_centroid"], s["y_centroid"]])
     seen = np.ones(len(assigned), bool) if track.seen_last is None else track.seen_last
-    grown = np.zeros(k.size, bool)
+    # a glint only adds light: the least-grown reflector is the target's own growth
+    grown = (grow_sum > MERGE_SUM * np.min(grow_sum)) | (
+        np.asarray(s["n_pixels"], float)
+        > MERGE_SIZE * np.min(grow_size) * track.sizes[k] + MERGE_SIZE_SLACK
+    )
     jump = np.full(k.size, np.nan)
     for i in range(k.size):
         others = np.delete(np.arange(k.size), i)
-        sum_ref = np.median(grow_sum[others])
-        size_ref = np.median(grow_size[others])
-        grown[i] = grow_sum[i] > MERGE_SUM * sum_ref or s["n_pixels"][i] > (
-            MERGE_SIZE * size_ref * track.sizes[k[i]] + MERGE_SIZE_SLACK
-        )
         # the distance from where the siblings' motion since the last cycle (a
         # similarity: shift, scale, roll) puts it: a glint coming or going. Only between
         # consecutive cycles in which it and two siblings were seen, and for spots big
@@ -288,9 +293,9 @@ def drop_merged(track, spots, assigned):
                 track.spots_xy[k[sib]], xy[sib], track.spots_xy[k[i]], xy[i]
             )
     out = assigned.copy()
-    if grown.sum() == 1:  # one outlier among siblings that agree; more: no judgement
+    if grown.any():  # every merge
         out[k[grown]] = -1
-    elif not grown.any() and np.isfinite(jump).any() and np.nanmax(jump) > JUMP_PX:
+    elif np.isfinite(jump).any() and np.nanmax(jump) > JUMP_PX:
         # the largest jump: a corrupted spot also pulls its siblings' fits a little
         out[k[int(np.nanargmax(jump))]] = -1
     return out

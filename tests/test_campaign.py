@@ -90,8 +90,10 @@ def test_table_counts_by_hand():
     ds["reacquire_s"][:] = [0.2, np.inf, np.nan, np.nan]
     lines = campaign_table(ds).splitlines()
     dropout = next(line for line in lines if line.startswith("| dropout | oe |"))
-    # 150 frames; 20 of 50 found rows confident; Acquisition 10 s of 20, Track 10 s of 20
-    assert "| 2 | 150 | 0 | 0.40 |" in dropout and "(1 never)" in dropout
+    # 150 frames, none wrong: below 1 - 0.05^(1/150) per frame at 95%; 20 of 50 found rows
+    # confident; Acquisition 10 s of 20, Track 10 s of 20
+    bound = 1 - 0.05 ** (1 / 150)
+    assert f"| 2 | 150 | 0 (< {bound:.1e}) | 0.40 |" in dropout and "(1 never)" in dropout
     assert "| 0.7 / 0.8 (0 never) |" in dropout
     assert dropout.endswith("| 0.50 / 0.50 |")
     assert any(line.startswith(f"| none | {TARGET_SETS[1]} | 1 |") for line in lines)

@@ -1,0 +1,124 @@
+"""Glints merged with reflector spots must not make a confident wrong pose (docs/flight-sensor.md,
+"Track"): an LRT tracked alone beyond 30 m has no SRT to cross-check it, so its own spots
+must catch a glint that lands on them.
+
+The mechanism the fault campaign found: two glints merge with two of the four LRT spots in one
+frame. Each merged spot grows (its total by 1.7-3x); the old rule dropped a grown spot only
+when it was the one outlier among siblings that agreed ("more: no judgement"), took the
+merged spots as the new photometric baselines, and averaged the pair with the shifted
+centroids into a confident pose 8-16 deg off. The frames here are drawn by the test (the
+reflectors where the truth puts them, the glints beside two of them in one exposure)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from avgsim.pipeline import messages as msg
+from avgsim.pipeline.attitude import matrix_from_euler_pyr, rotation_angle
+from avgsim.pipeline.iload import spot_iload
+from avgsim.pipeline.sensor import Sensor
+from avgsim.pipeline.synthetic import SpotFrameSource, gaussian_spots
+from avgsim.pipeline.track import TargetTrack, drop_merged
+from avgsim.sim.truth import pose_wrong
+from helpers import posed
+
+IL = spot_iload("oe")
+R0 = matrix_from_euler_pyr(0.05, -0.04, 0.4)
+T0 = np.array([110.0, 0.8, -0.6])  # the LRT alone (above 30 m only the LRT is searched)
+
+
+def spots_of(xy, totals, sigma=1.2, shape=(64, 64)):
+    """The SPOT_DTYPE spots of Gaussian blobs at ``xy`` (drawn and found by the pipeline)."""
+    from avgsim.pipeline import group_spots, line_segments
+
+    signal = gaussian_spots(shape, xy[:, 0], xy[:, 1], sigma=sigma, total=totals)
+    fg = np.clip(np.rint(signal) + 3, 0, 255).astype(np.uint8)
+    bg = np.full(shape, 3, np.uint8)
+    return group_spots(line_segments(fg, bg, 6))
+
+
+def test_two_merged_spots_of_four_are_both_dropped():
+    """Four reflectors, two of them merged with a glint in this cycle: both are dropped,
+    whichever order the spots come in (the old rule kept both: 'more than one outlier, no
+    judgement')."""
+    xy = np.array([[12.0, 12.0], [40.0, 14.0], [16.0, 44.0], [44.0, 46.0]])
+    base = spots_of(xy, np.full(4, 1500.0))
+    order = np.argsort(base["x_centroid"] + 100 * np.round(base["y_centroid"] / 20))
+    track = TargetTrack.from_spots(base[order], np.zeros((4, 2)), np.eye(3), np.ones(3))
+    glint = xy[[1, 3]] + [2.5, 0.0]  # beside reflectors 1 and 3: one spot each with them
+    merged = spots_of(np.vstack([xy, glint]), np.array([1500.0] * 4 + [1200.0, 2500.0]))
+    assert merged.size == 4  # the glints merged, no spot of their own
+    from avgsim.pipeline.track import associate
+
+    for perm in (np.arange(4), np.array([3, 1, 0, 2])):
+        spots = merged[perm]
+        assigned = associate(track, spots, IL.roi_margin_px)
+        assert (assigned >= 0).all()
+        out = drop_merged(track, spots, assigned)
+        grown = spots["sum_i"][assigned] > 1.4 * 1500
+        assert grown.sum() == 2
+        np.testing.assert_array_equal(out < 0, grown)  # exactly the merged ones dropped
+
+
+def test_one_merged_spot_is_still_dropped_alone():
+    xy = np.array([[12.0, 12.0], [40.0, 14.0], [16.0, 44.0], [44.0, 46.0]])
+    base = spots_of(xy, np.full(4, 1500.0))
+    track = TargetTrack.from_spots(base, np.zeros((4, 2)), np.eye(3), np.ones(3))
+    ref = np.column_stack([base["x_centroid"], base["y_centroid"]])
+    merged = spots_of(np.vstack([ref, ref[2] + [2.5, 0.0]]), np.array([1500.0] * 4 + [2000.0]))
+    from avgsim.pipeline.track import associate
+
+    assigned = associate(track, merged, IL.roi_margin_px)
+    out = drop_merged(track, merged, assigned)
+    assert (out < 0).sum() == 1 and out[2] < 0
+
+
+def test_glints_merged_with_two_lrt_spots_make_no_confident_wrong_pose():
+    """The LRT tracked alone at 110 m, confident; then, in one foreground exposure of every
+    few, glints land 2.5 px beside two of its reflectors (merging with them). No confident
+    pose may be wrong (``sim.truth.pose_wrong``), and the sensor keeps tracking."""
+    src0 = SpotFrameSource(IL)
+    px = src0.reflector_pixels(R0, T0)["lrt"]
+    glint_at = {0.7, 0.8, 1.5, 2.3, 2.4}  # exposures (s) with glints: some pairs hit twice
+    pick = [(1, 3), (0, 2), (2, 3), (1, 2), (0, 3)]
+
+    def extras(t, rng):
+        k = round(t * 10)
+        if not any(abs(t - g) < 1e-6 for g in glint_at):
+            return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, bool)
+        i, j = pick[k % len(pick)]
+        c = px[[i, j]] + [[2.5, 0.0], [0.0, 2.5]]
+        return c[:, 0], c[:, 1], np.array([1200.0, 2600.0]), np.ones(2, bool)
+
+    src = posed(SpotFrameSource(IL, extras=extras, seed=3), lambda time: (R0, T0))
+    s = Sensor(IL)
+    s.command(msg.AcquisitionCommand(range_estimate=float(np.linalg.norm(T0))))
+    confident = wrong = 0
+    for _ in range(30):  # 3 s at 10 Hz once in Track
+        for r in s.step(*src(s.request())):
+            if isinstance(r, msg.TrackResponse) and r.lrt.found and r.lrt.confidence:
+                confident += 1
+                rel = abs(r.lrt.range - np.linalg.norm(T0)) / np.linalg.norm(T0)
+                att = math.degrees(float(rotation_angle(r.lrt.R_sensor_target, R0)))
+                wrong += pose_wrong(rel, att)
+    assert wrong == 0
+    # tracked throughout, confident again between the glints (five good cycles after each)
+    assert confident >= 2
+    assert s.mode == "track"
+
+
+def test_the_campaign_states_what_zero_wrong_poses_prove():
+    """The 95% upper bound per frame: none in n frames is 1 - 0.05^(1/n) (~3/n, the rule of
+    three); k of n is the rate at which k or fewer have probability 5% (binomial CDF)."""
+    from scipy.stats import binom
+
+    from avgsim.calibration.campaign import wrong_rate_bound
+
+    for n in (100, 9_000, 100_000):
+        assert wrong_rate_bound(0, n) == pytest.approx(1 - 0.05 ** (1 / n), rel=1e-9)
+        assert wrong_rate_bound(0, n) == pytest.approx(math.log(20) / n, rel=2 / n)  # ~3/n
+    for k, n in ((1, 8_977), (3, 14_775), (10, 1_000)):
+        p = wrong_rate_bound(k, n)
+        assert binom.cdf(k, n, p) == pytest.approx(0.05, rel=1e-6)
+    assert math.isnan(wrong_rate_bound(0, 0))
