@@ -23,10 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-with warnings.catch_warnings():  # colour warns at import when matplotlib is absent
-    warnings.simplefilter("ignore")
-    import colour
-
 from avgsim.validation import check_finite
 
 __all__ = [
@@ -97,6 +93,12 @@ class LaserLine:
 
 
 def _sd(wavelength_nm, values, name):
+    # colour-science is imported here, not at module level: it pulls in matplotlib and
+    # pandas (~1.4 s a process), which a worker that never reads a table should not pay
+    with warnings.catch_warnings():  # colour warns at import when matplotlib is absent
+        warnings.simplefilter("ignore")
+        import colour
+
     data = dict(zip(np.asarray(wavelength_nm, float), np.asarray(values, float), strict=True))
     return colour.SpectralDistribution(data, name=name, interpolator=colour.LinearInterpolator)
 

@@ -71,6 +71,10 @@ def trace_specular(scene, origins, directions, *, max_bounces=10, seed=0):
         ray.d = dr.select(hit, nxt.d, ray.d)
         bounces += dr.select(hit, 1, 0)
         active = hit & (bs.pdf > 0) & (w > 0)
+        # evaluate the loop state each bounce: left lazy, every bounce's kernel would
+        # recompute all the bounces before it
+        sampler.schedule_state()
+        dr.eval(ray.o, ray.d, throughput, left, bounces, active)
         if not dr.any(active):
             break
     throughput = dr.select(left, throughput, 0.0)
