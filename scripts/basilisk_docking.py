@@ -23,7 +23,6 @@ contact (the ports meet) or after ``--max-time`` seconds. Writes ``docking.csv``
 as ``r_*``) and prints the final range, closing speed and lateral miss.
 """
 
-import argparse
 import importlib.util
 import json
 import math
@@ -273,22 +272,9 @@ def fly(client, *, start=100.0, max_time=300.0, seed=0):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--server", help="an avgsim serve endpoint (default: in this process)")
-    p.add_argument("--frames", choices=("drawn", "rendered"), default="drawn")
-    p.add_argument("--start", type=float, default=100.0, help="port separation at start, m")
-    p.add_argument("--max-time", type=float, default=300.0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="basilisk-docking-out")
+    p = DOCKING.arguments(__doc__.split("\n\n")[0], max_time=300.0, out="basilisk-docking-out")
     args = p.parse_args(argv)
-    if args.server:
-        from avgsim.interfaces.client import SensorClient
-
-        client = SensorClient(args.server)
-    else:
-        from avgsim.interfaces.basilisk import in_process_client
-
-        client = in_process_client(args.frames)
+    client = DOCKING.client_of(args)
     wall = time.perf_counter()
     rows = fly(client, start=args.start, max_time=args.max_time, seed=args.seed)
     wall = time.perf_counter() - wall

@@ -170,27 +170,33 @@ def write(rows, out):
     plt.close(fig)
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def arguments(description, *, max_time, out):
+    """The options the docking scripts share: the sensor (a server, or one in this process
+    with drawn or rendered frames), the start range, time limit, seed and output folder."""
+    p = argparse.ArgumentParser(description=description)
     p.add_argument("--server", help="an avgsim serve endpoint (default: in this process)")
     p.add_argument("--frames", choices=("drawn", "rendered"), default="drawn")
-    p.add_argument("--start", type=float, default=100.0)
-    p.add_argument("--end", type=float, default=1.0)
-    p.add_argument("--max-time", type=float, default=240.0)
+    p.add_argument("--start", type=float, default=100.0, help="separation at start, m")
+    p.add_argument("--max-time", type=float, default=max_time)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="docking-out")
+    p.add_argument("--out", default=out)
+    return p
+
+
+def client_of(args):
+    """The sensor the options name: a SensorClient on ``--server``, else a LocalClient."""
+    from avgsim.interfaces.client import SensorClient, in_process_client
+
+    return SensorClient(args.server) if args.server else in_process_client(args.frames)
+
+
+def main(argv=None):
+    p = arguments(__doc__.split("\n\n")[0], max_time=240.0, out="docking-out")
+    p.add_argument("--end", type=float, default=1.0)
     args = p.parse_args(argv)
-    if args.server:
-        from avgsim.interfaces.client import SensorClient
-
-        client = SensorClient(args.server)
-        rows = fly(client, start=args.start, end=args.end, max_time=args.max_time, seed=args.seed)
-        client.close()
-    else:
-        from avgsim.interfaces.client import in_process_client
-
-        rows = fly(in_process_client(args.frames), start=args.start, end=args.end,
-                   max_time=args.max_time, seed=args.seed)  # fmt: skip
+    client = client_of(args)
+    rows = fly(client, start=args.start, end=args.end, max_time=args.max_time, seed=args.seed)
+    client.close()
     write(rows, args.out)
     last = rows[-1]
     summary = {

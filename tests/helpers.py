@@ -1,14 +1,22 @@
 """Independent reference implementations the tests compare the pipeline against."""
 
+import base64
+import dataclasses
 import json
 import math
+import re
+import struct
+import zlib
 
 import numpy as np
+from hypothesis import HealthCheck, settings
+from hypothesis import strategies as st
 from scipy import ndimage
 from scipy.special import erf
 from scipy.stats import chi2, norm
 
 from avgsim.pipeline import SEGMENT_DTYPE
+from avgsim.pipeline import messages as msg
 
 # float32 unit roundoff (2^-24): the precision Mitsuba traces rays in.
 U_FLOAT32 = 2.0**-24
@@ -33,16 +41,59 @@ TOL = {
     # spread one a lighter one).
     "crlb_k": 5.0,
     "crlb_chi2_quantile": 0.999,
+    # The RMS of a 3-component pose error over M = 1,500 noise draws against its Cramer-Rao
+    # bound: the RMS has a relative standard deviation of about sqrt(1 / (6 M)) = 1.1%, and
+    # 0.06 (absolute, on the ratio) is over 5 of them (test_refine).
+    "crlb_rms_rel": 0.06,
     # A traced corner cube's one-pass retro fraction against Eckhardt's closed form,
     # absolute (test_cornercube, 100,000 rays per incidence through 1.3 R): Mitsuba's
     # ~1e-4 m spawn offsets bias a 1 cm cube by about +0.005, and the Monte Carlo error of
     # the fraction, 1.69 x sqrt(p (1 - p) / n), is at most 0.0027 (5 sigma 0.014).
     "cube_area_fraction": 0.02,
     # An accuracy check, tighter than a wrong pose (avgsim.sim.truth.pose_wrong: 5% range or
-    # 5 deg, the one definition of "wrong"): a rendered Track pose against the truth, the
-    # issue's bound (relative range, degrees).
+    # 5 deg, the one definition of "wrong"): a Track pose against the truth (rendered or
+    # drawn frames, in process or served), the issue's bound (relative range, degrees).
     "track_range_rel": 0.01,
     "track_attitude_deg": 1.0,
+    # -- diffraction (test_diffraction, test_link_budget) --
+    "airy_of_peak": 0.01,  # an FFT / no-lens far field vs the Airy pattern, of the peak
+    "fft_peak_rel": 0.01,  # the FFT far field's on-axis peak vs 4 pi A^2 / lambda^2
+    "parseval_rel": 1e-10,  # discrete Parseval: exact up to rounding
+    "fft_pupil_area_rel": 0.02,  # a cube's sampled pupil area vs effective_area_fraction
+    # -- the link budget (test_link_budget) --
+    "fresnel_abs": 1e-12,  # two forms of Fresnel's equations
+    "cube_face_direction_abs": 1e-12,  # face cosines vs the cube_to_world placement
+    "log_slope_abs": 1e-3,  # range exponents of the limits
+    "cross_section_rel": 0.01,  # a no-lens far-field peak vs sigma / (4 pi)
+    "thin_lens_mc_rel": 0.03,  # the thin-lens ray trace (Monte Carlo) vs the link budget
+    "thin_lens_paraxial_rel": 0.01,  # the thin-lens ray trace vs its exact paraxial form
+    "thin_lens_tilted_rel": 0.025,  # the 3-D thin-lens trace at tilt vs the anisotropic form
+    # -- rendered returns and lenses (test_return, test_target_optics) --
+    # A rendered spot total (adaptive sampling to 1% render noise) against the closed form
+    # or the link budget: the models' own approximations (the lobe for the lens, the
+    # front-face Fresnel at tilt) are measured within 1.7%; 5% leaves them and 3 sigma of
+    # render noise.
+    "rendered_return_rel": 0.05,
+    # The designed lens ray traced as built (200,000 rays) against the paraxial thin-lens
+    # formulas (cone edge, returned power) and the sampled lobe ring by ring (~30,000 rays
+    # a ring: 0.6% noise): the paraxial approximation's own error at 30 mrad, within 3%.
+    "lens_paraxial_rel": 0.03,
+    # -- lens calibration (test_lens, test_lens_board), pixels --
+    # The issue's targets: a fitted lens vs the true one, median over the imager; a fitted
+    # ILOAD's Az/El residual against the true lens, at worst over the imager.
+    "lens_fit_median_px": 0.1,
+    "lens_iload_max_px": 0.1,
+    # A rendered disc's centroid, mean of 8 frames through the imager model: the
+    # frame-to-frame sigma is ~0.005 px per axis (shot and read noise, render noise at
+    # 256 rays per pixel), 0.002 px for the mean; the imager's fixed 1% PRNU adds a bias
+    # of ~0.003 px. 0.01 px is over 3 combined sigma.
+    "disc_centroid_px": 0.01,
+    # A radiance image's centroid (no imager) at 1024 rays per pixel: render noise ~0.001.
+    "radiance_centroid_px": 0.004,
+    # disc_image_centroid (512-gon) against the closed form and the area quadrature.
+    "disc_geometry_px": 1e-4,
+    # The aligned ILOAD's centre against the true lens's (the boresight folded into eq 3).
+    "lens_aligned_centre_px": 0.05,
 }
 
 
@@ -289,3 +340,181 @@ def toml_literal(v):
 def toml_text(doc):
     """TOML text of a parsed document, every table inline (``[[panel]]`` as ``panel = [...]``)."""
     return "".join(f"{toml_literal(k)} = {toml_literal(v)}\n" for k, v in doc.items())
+
+
+# -- property tests: hypothesis settings, and the messages' documented rules restated --------
+
+#: The property tests of the pipeline's inputs (messages, ILOAD, the sensor).
+PROPERTY = settings(max_examples=150, deadline=None)
+#: The property tests of the text formats (configuration, trajectory): some take tmp_path, one
+#: folder for every example.
+FORMAT_SETTINGS = settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+
+# The property tests of the messages (test_messages) and of the sensor (test_sensor) judge each
+# outcome by these rules, the messages docstring's, not by the decoders themselves.
+
+_B64 = "[A-Za-z0-9+/]"
+#: Standard padded base64 as b64encode writes it: the unused low bits before '=' are zero.
+BASE64 = re.compile(rf"(?:{_B64}{{4}})*(?:{_B64}[AQgw]==|{_B64}{{2}}[AEIMQUYcgkosw048]=)?")
+#: Integers from here up round to infinity as a float64 (the largest double is 2^1024 - 2^971).
+FLOAT_OVERFLOW = 2**1024 - 2**970
+INTEGER_WIDTHS = {"u8": (0, 2**8), "u16": (0, 2**16), "u32": (0, 2**32), "i64": (-(2**63), 2**63)}
+
+
+def is_integer(v):
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def fits(kind, v):
+    """Whether JSON value ``v`` is a valid field of encoding ``kind`` (messages docstring)."""
+    if kind in INTEGER_WIDTHS:
+        low, end = INTEGER_WIDTHS[kind]
+        return is_integer(v) and low <= v < end
+    if kind == "f64":
+        return isinstance(v, float) or (is_integer(v) and abs(v) < FLOAT_OVERFLOW)
+    if kind == "bool":
+        return isinstance(v, bool)
+    if kind == "str":
+        return isinstance(v, str) and not any(0xD800 <= ord(c) <= 0xDFFF for c in v)
+    if kind == "bytes":
+        return isinstance(v, str) and BASE64.fullmatch(v) is not None
+    k = int(kind[4:-1])
+    return isinstance(v, list) and all(
+        isinstance(row, list) and len(row) == k and all(fits("f64", x) for x in row) for row in v
+    )
+
+
+def field_kinds(cls):
+    return {f.name: f.metadata["kind"] for f in dataclasses.fields(cls)}
+
+
+def is_message(obj):
+    """Whether the JSON object ``obj`` is a message: a known type, exactly its fields, each
+    fitting its encoding."""
+    if not isinstance(obj, dict):
+        return False
+    name = obj.get("type")
+    cls = {c.__name__: c for c in msg.TYPES.values()}.get(name) if isinstance(name, str) else None
+    if cls is None:
+        return False
+    kinds = field_kinds(cls)
+    return set(obj) == {"type", *kinds} and all(fits(k, obj[n]) for n, k in kinds.items())
+
+
+def sensor_state(sensor):
+    """What a refused command must leave as it was."""
+    return (
+        sensor.mode,
+        sensor.iload,
+        sensor.staged,
+        sensor.range_estimate,
+        sensor.request(),
+        sensor.time,
+    )
+
+
+# Strategies: JSON values, messages' JSON objects, mangled packets; nested values and mangled
+# bytes for any format (test_iload's TOML values and binary images too).
+
+
+def nested(scalars, *, key_size, table_size, max_leaves):
+    """``scalars`` and lists (up to 4 entries) and tables (up to ``table_size`` keys of up to
+    ``key_size`` characters) of them, nested: parsed JSON or TOML."""
+    return st.recursive(
+        scalars,
+        lambda inner: (
+            st.lists(inner, max_size=4)
+            | st.dictionaries(st.text(max_size=key_size), inner, max_size=table_size)
+        ),
+        max_leaves=max_leaves,
+    )
+
+
+def mangle(draw, data, ops=("flip", "cut", "insert"), start=0):
+    """Change bytearray ``data`` in place one to three times: at an offset from ``start`` on, a
+    bit flipped, up to 9 bytes cut or 1 to 9 inserted (each op drawn from ``ops``)."""
+    for _ in range(draw(st.integers(1, 3))):
+        op = draw(st.sampled_from(ops))
+        at = draw(st.integers(start, len(data)))
+        if op == "flip" and at < len(data):
+            data[at] ^= 1 << draw(st.integers(0, 7))
+        elif op == "cut":
+            del data[at : at + draw(st.integers(1, 9))]
+        else:
+            data[at:at] = draw(st.binary(min_size=1, max_size=9))
+
+
+def at_path(doc, path):
+    """The value at ``path`` (keys and indices) of parsed TOML or JSON ``doc``."""
+    for k in path:
+        doc = doc[k]
+    return doc
+
+
+JSON_EDGES = [-1, 0, 1, 255, 256, 2**16 - 1, 2**16, 2**32 - 1, 2**32, 2**63 - 1, 2**63, -(2**63)]
+JSON_EDGES += [-(2**63) - 1, FLOAT_OVERFLOW - 1, FLOAT_OVERFLOW, 10**400]
+json_scalars = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(),
+    st.sampled_from(JSON_EDGES),
+    st.floats(),
+    st.text(max_size=12),
+    st.binary(max_size=9).map(lambda b: base64.b64encode(b).decode()),
+    st.binary(min_size=1, max_size=9).map(lambda b: base64.b64encode(b).decode()[:-1] + "A"),
+    st.sampled_from(["QR==", "QUJD====", "QU JD", "!!!!", "\u00c4\u00c4\u00c4\u00c4", "\ud800"]),
+)
+json_values = nested(json_scalars, key_size=6, table_size=4, max_leaves=10)
+json_numbers = st.floats() | st.integers(-(2**60), 2**60)
+
+
+def valid_values(kind):
+    """Values of ``kind`` that fit it."""
+    if kind in INTEGER_WIDTHS:
+        low, end = INTEGER_WIDTHS[kind]
+        return st.integers(low, end - 1)
+    if kind == "f64":
+        return json_numbers
+    if kind == "bool":
+        return st.booleans()
+    if kind == "str":
+        return st.text(max_size=20)
+    if kind == "bytes":
+        return st.binary(max_size=40).map(lambda b: base64.b64encode(b).decode())
+    k = int(kind[4:-1])
+    return st.lists(st.lists(json_numbers, min_size=k, max_size=k), max_size=3)
+
+
+MESSAGE_CLASSES = sorted(msg.TYPES.values(), key=lambda c: c.TYPE)
+COMMAND_CLASSES = [c for c in MESSAGE_CLASSES if c.__name__.endswith("Command")]
+
+
+@st.composite
+def json_objects(draw, classes=MESSAGE_CLASSES):
+    """A message's JSON object, each field either valid or any JSON value; sometimes a field
+    missing, one too many, or the type itself mangled."""
+    cls = draw(st.sampled_from(classes))
+    obj = {"type": cls.__name__}
+    for name, kind in field_kinds(cls).items():
+        obj[name] = draw(st.one_of(valid_values(kind), valid_values(kind), json_values))
+    change = draw(st.sampled_from(["none", "none", "none", "drop", "add", "type"]))
+    if change == "drop" and len(obj) > 1:
+        del obj[draw(st.sampled_from(sorted(set(obj) - {"type"})))]
+    elif change == "add":
+        obj[draw(st.text(max_size=8))] = draw(json_values)
+    elif change == "type":
+        obj["type"] = draw(json_values)
+    return obj
+
+
+@st.composite
+def mangled_packets(draw):
+    cls = draw(st.sampled_from(MESSAGE_CLASSES))
+    m = cls(**{name: draw(valid_values(kind)) for name, kind in field_kinds(cls).items()})
+    m = msg.from_json(msg.to_json(m))  # bytes from base64, arrays as arrays
+    payload = bytearray(msg.encode(m)[7:-4])
+    mangle(draw, payload)
+    body = struct.pack("<BI", cls.TYPE, len(payload)) + payload
+    return b"\xa5\x5a" + body + struct.pack("<I", zlib.crc32(body))

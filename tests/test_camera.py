@@ -94,6 +94,7 @@ def test_pixel_solid_angles_sum_to_the_field_of_view():
     assert omega[0, 0] < omega[512, 512]  # cos^3 fall-off off axis
 
 
+@pytest.mark.slow
 def test_rays_converge_on_the_focus_plane_and_fill_the_pupil(rng):
     cam = CameraModel.default(focus_distance=25.0)
     q = np.array([[100.0, 900.0]])

@@ -1,13 +1,19 @@
-"""The approach configuration: TOML round trips, validation, the sun's geometry."""
+"""The approach configuration: TOML round trips, validation, the sun's geometry, and a
+property test: whatever the text, it either gives a valid configuration or raises
+ConfigError, never anything else."""
 
 import dataclasses
+import json
 import math
 import tomllib
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from avgsim.sim.config import ApproachConfig, ConfigError, load_config
+from helpers import FORMAT_SETTINGS
 
 
 def test_defaults_are_valid_and_round_trip_through_toml(tmp_path):
@@ -99,3 +105,94 @@ def test_sun_phase_is_the_angle_between_sun_and_sensor_at_the_target(phase):
     if 0 < phase < 180:
         assert to_sun[2] < 0  # above the target (-Z is up)
     assert ApproachConfig(sun=False).sun_direction() is None
+
+
+# -- property: any configuration text loads valid or raises ConfigError ----------------------
+
+FIELDS = [f.name for f in dataclasses.fields(ApproachConfig)]
+
+
+def toml_float(x):
+    if math.isnan(x):
+        return "nan"
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return repr(x)
+
+
+scalars = st.one_of(
+    st.integers(-(2**70), 2**70).map(str),
+    st.floats(allow_nan=True, allow_infinity=True).map(toml_float),
+    st.booleans().map(lambda b: "true" if b else "false"),
+    st.text(max_size=12).map(json.dumps),  # a JSON string is a TOML basic string
+    st.sampled_from(['"hollow"', '"solid_metal"', '"black"', '"mli"', '"none"', '"x.csv"']),
+)
+values = st.recursive(
+    scalars,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=3).map(lambda v: "[" + ", ".join(v) + "]"),
+        st.dictionaries(st.sampled_from("abc"), inner, max_size=2).map(
+            lambda d: "{" + ", ".join(f"{k} = {v}" for k, v in d.items()) + "}"
+        ),
+    ),
+    max_leaves=4,
+)
+keys = st.one_of(st.sampled_from(FIELDS), st.from_regex(r"[a-z_]{1,12}", fullmatch=True))
+
+
+def check_valid(cfg):
+    """Invariants of any configuration load_config returns."""
+    assert cfg.problems() == []
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        if isinstance(v, float):
+            assert math.isfinite(v)
+        m = f.metadata
+        if v is not None and m["low"] is not None and not isinstance(v, str):
+            assert v >= m["low"]
+        if v is not None and m["high"] is not None and not isinstance(v, str):
+            assert v <= m["high"]
+
+
+@FORMAT_SETTINGS
+@given(
+    entries=st.lists(st.tuples(keys, values), max_size=6),
+    table=st.sampled_from(["", "[config]\n", "[run]\n", "[config]\n[run]\n"]),
+)
+def test_any_config_text_loads_valid_or_raises_config_error(tmp_path, entries, table):
+    path = tmp_path / "c.toml"
+    lines = [f"{k} = {v}" for k, v in entries]
+    if table == "[config]\n[run]\n":
+        text = "[config]\n" + "\n".join(lines[:3]) + "\n[run]\n" + "\n".join(lines[3:]) + "\n"
+    else:
+        text = table + "\n".join(lines) + "\n"
+    path.write_text(text)
+    try:
+        cfg = load_config(path)
+    except ConfigError as e:
+        assert str(path) in str(e) and e.problems
+        return
+    check_valid(cfg)
+    # what loads is written back by to_toml and read again to the same configuration
+    path.write_text(cfg.to_toml(table="config"))
+    assert load_config(path) == cfg
+
+
+@FORMAT_SETTINGS
+@given(
+    field=st.sampled_from(FIELDS),
+    value=values,
+)
+def test_one_changed_key_of_the_defaults(tmp_path, field, value):
+    """Each key of `avgsim config show` replaced by an arbitrary value."""
+    text = ApproachConfig().to_toml()
+    lines = [
+        f"{field} = {value}" if line.startswith((f"{field} =", f"# {field} =")) else line
+        for line in text.splitlines()
+    ]
+    path = tmp_path / "c.toml"
+    path.write_text("\n".join(lines) + "\n")
+    try:
+        check_valid(load_config(path))
+    except ConfigError as e:
+        assert any(field in p or "TOML" in p for p in e.problems), e.problems

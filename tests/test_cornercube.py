@@ -48,10 +48,16 @@ def retro_beams(cube, degs, roll=0.3, n=100_000, seed=0):
         beams.append({"d_in": d_in, "e1": e1, "centre": centre, "rs": rs})
         origins.append(o)
         directions.append(np.broadcast_to(d_in, o.shape))
-    o_out, d_out, w, bounces = trace_specular(
-        scene, np.concatenate(origins), np.concatenate(directions), seed=seed
-    )
     one_pass = 3 if cube.kind == "hollow" else 5
+    # one interaction more than a pass, in which the ray leaves: what the rays counted need
+    # (a longer path is never counted; each further bounce costs a larger compiled kernel)
+    o_out, d_out, w, bounces = trace_specular(
+        scene,
+        np.concatenate(origins),
+        np.concatenate(directions),
+        max_bounces=one_pass + 1,
+        seed=seed,
+    )
     # trace_specular returns unit directions, so the cosine measures the angle alone
     np.testing.assert_allclose(
         np.linalg.norm(d_out, axis=-1), 1.0, rtol=0, atol=TOL["unit_norm_float64"]

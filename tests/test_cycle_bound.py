@@ -114,7 +114,9 @@ def test_crlb_row_takes_the_triples_it_sees():
     one = crlb_row(IL, "lrt", R[0], tt[0], [0.01, 0.01, np.nan, 0.01])
     alone = pose_crlb(R[0], tt[0], IL.lrt.p_target[[3, 0, 1]], 0.01 / IL.imager.fl / math.sqrt(2))
     assert one["range_crlb_m"] == pytest.approx(float(alone.sigma_range), rel=1e-9)
-    assert one["range_crlb_m"] >= full["range_crlb_m"]
+    # the best of three triples is at most that one triple's; here 3-0-1 is the best, so the
+    # two are equal in exact arithmetic (measured: to the last bit) and compare up to rounding
+    assert one["range_crlb_m"] >= full["range_crlb_m"] * (1 - 1e-12)
     gone = crlb_row(IL, "lrt", R[0], tt[0], [np.nan, 0.01, np.nan, 0.01])
     assert math.isnan(gone["range_crlb_m"]) and math.isnan(gone["attitude_crlb_deg"])
 

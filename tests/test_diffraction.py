@@ -11,17 +11,11 @@ from avgsim.optics.diffraction import (
     far_field,
 )
 from avgsim.scenes import effective_area_fraction
+from helpers import TOL
 
 WAVELENGTH_NM = 850.0
 RADIUS = 0.0095  # m, a 19 mm aperture
 
-# Tolerances, in one place.
-TOL = {
-    "airy_of_peak": 0.01,  # FFT far field vs Airy, as a fraction of the peak
-    "peak_rel": 0.01,  # on-axis peak vs 4 pi A^2 / lambda^2
-    "parseval_rel": 1e-10,  # discrete Parseval: exact up to rounding
-    "area_rel": 0.02,  # cube pupil area vs effective_area_fraction
-}
 
 # Zeros of J1 (Abramowitz & Stegun table 9.5): the Airy pattern's dark rings.
 J1_ZEROS = (3.831705970, 7.015586670, 10.173468135)
@@ -62,9 +56,9 @@ def test_on_axis_peak_is_the_area_squared_over_lambda_squared():
     peak = intensity[len(ay) // 2, len(ax) // 2]
     area = np.pi * RADIUS**2
     lam = WAVELENGTH_NM * 1e-9
-    assert 4 * np.pi * peak == pytest.approx(4 * np.pi * area**2 / lam**2, rel=TOL["peak_rel"])
+    assert 4 * np.pi * peak == pytest.approx(4 * np.pi * area**2 / lam**2, rel=TOL["fft_peak_rel"])
     assert 4 * np.pi * peak == pytest.approx(
-        cross_section(area, WAVELENGTH_NM), rel=TOL["peak_rel"]
+        cross_section(area, WAVELENGTH_NM), rel=TOL["fft_peak_rel"]
     )
     assert cross_section(area, WAVELENGTH_NM, 0.5) == pytest.approx(
         0.5 * cross_section(area, WAVELENGTH_NM), rel=1e-15
@@ -108,7 +102,7 @@ def test_cube_pupil_area_is_the_effective_area_fraction(n, tilt_axis_angle):
         pupil, dx = cube_pupil(RADIUS, L, theta, n, tilt_axis_angle=tilt_axis_angle, grid=128)
         fraction = pupil.sum() * dx**2 / (np.pi * RADIUS**2)
         expected = effective_area_fraction(theta, n)
-        assert fraction == pytest.approx(expected, rel=TOL["area_rel"], abs=0.002), theta
+        assert fraction == pytest.approx(expected, rel=TOL["fft_pupil_area_rel"], abs=0.002), theta
 
 
 def test_cube_pupil_shrinks_along_the_tilt_direction():
@@ -127,7 +121,8 @@ def test_far_field_of_a_tilted_cube_peaks_at_its_effective_area_squared():
     intensity, ax, ay = far_field(pupil, dx, WAVELENGTH_NM)
     area = effective_area_fraction(theta, n) * np.pi * RADIUS**2
     peak = intensity[len(ay) // 2, len(ax) // 2]
-    assert peak == pytest.approx(area**2 / (WAVELENGTH_NM * 1e-9) ** 2, rel=2 * TOL["area_rel"])
+    expected = area**2 / (WAVELENGTH_NM * 1e-9) ** 2
+    assert peak == pytest.approx(expected, rel=2 * TOL["fft_pupil_area_rel"])
     assert peak == intensity.max()
 
 

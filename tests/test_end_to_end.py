@@ -44,6 +44,7 @@ def apparent_depth(target):
     return math.sqrt(2.0) * 0.5 * target.reflector_diameter * (1 + BEZEL) / N_FUSED_SILICA_850
 
 
+@pytest.mark.slow
 def test_rendered_oe_lrt_at_30_m_gives_its_pose():
     """The OE-like LRT of the pipeline's Target Matrix, built as metal-backed fused-silica
     cubes (front-face spread alpha 0.06, filter window), lit by a 1 W laser 3 cm beside the

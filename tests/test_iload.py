@@ -1,16 +1,34 @@
-"""ILOAD: TOML and binary round trips, validation, OCT interpolation, ROI margin."""
+"""ILOAD: TOML and binary round trips, validation, OCT interpolation, ROI margin, and the
+hardened loaders.
+
+A bad ILOAD gets an IloadError naming what was wrong and what is expected: TOML types and
+binary widths are checked at load time. The property tests mutate the shipped ILOADs (their
+TOML and their binary image) and judge each outcome by the rules restated here (the type
+classes of the shipped ILOAD's values), not by the loaders themselves.
+"""
 
 import dataclasses
 import math
 import re
+import struct
+import tomllib
 import zlib
+from importlib import resources
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from avgsim.pipeline import load_target
 from avgsim.pipeline.iload import Iload, IloadError, default_iload, roi_margin_px
 from avgsim.pipeline.oct import OCT_COLUMNS, OpticalCalibrationTable
+from helpers import PROPERTY, at_path, is_integer, mangle, nested, toml_text
+
+SHIPPED = {
+    name: resources.files("avgsim.pipeline").joinpath(f"data/{name}").read_text()
+    for name in ("iload_oe.toml", "iload_spots.toml")
+}
 
 
 def test_default_iload_round_trips_through_toml_and_binary(tmp_path):
@@ -152,3 +170,243 @@ def test_range_rules():
     assert il.targets_to_search(50.0) == ("lrt",)
     assert il.targets_to_search(5.0) == ("srt",)
     assert il.targets_to_search(15.0) == ("srt", "lrt")
+
+
+# -- defect 3: ILOAD TOML types and binary widths checked at load time -----------------------------
+
+
+def _mutated(path, value, name="iload_spots.toml"):
+    data = tomllib.loads(SHIPPED[name])
+    at_path(data, path[:-1])[path[-1]] = value
+    return toml_text(data)
+
+
+def test_the_test_writer_writes_the_shipped_iloads():
+    for text in SHIPPED.values():
+        assert Iload.from_toml(toml_text(tomllib.loads(text))) == Iload.from_toml(text)
+
+
+TOML_DEFECTS = [
+    (("name",), 5, r"name is int 5; expected a string"),
+    (("parameters", "rows"), 2**63, r"parameters\.rows is int 9223372036854775808; expected an "
+                                    r"integer in \[1, 9223372036854775807\]"),
+    (("parameters", "max_spots"), -(2**70), r"parameters\.max_spots is int -11805916207174113034"),
+    (("parameters", "tbav_rad_s"), True, r"parameters\.tbav_rad_s is bool True; expected a finite"),
+    (("parameters", "confidence_cycles"), 5.0, r"parameters\.confidence_cycles is float 5\.0; exp"),
+    (("parameters", "range_gate"), math.nan, r"parameters\.range_gate is nan; expected a finite n"),
+    (("parameters",), [1, 2], r"parameters is list \[1, 2\]; expected a table"),
+    (("imager", "fl"), "3643", r"imager\.fl is str '3643'; expected a finite number"),
+    (("imager", "x0"), [511.5], r"imager\.x0 is list \[511\.5\]; expected a finite number"),
+    (("imager", "correction"), 5, r"imager\.correction is int 5; expected a table"),
+    (("imager", "correction", "kind"), ["radial"], r"imager\.correction\.kind is list \['radial'"),
+    (("imager", "correction", "k1"), 0.1, r"unknown key 'k1' in \[imager\.correction\]"),
+    (("targets", "srt", "name"), 7, r"targets\.srt\.name is int 7; expected a string"),
+    (("targets", "srt", "description"), "a\0b", r"targets\.srt\.description contains '\\x00'; e"),
+    (("targets", "srt", "names"), "ABCD", r"targets\.srt\.names is str 'ABCD'; expected a list o"),
+    (("targets", "srt", "names", 2), 3, r"targets\.srt\.names\[2\] is int 3; expected a string"),
+    (("targets", "srt", "reflector_diameter"), "0.0127", r"targets\.srt\.reflector_diameter is s"),
+    (("targets", "srt", "p_target", 1, 2), "0.045", r"targets\.srt\.p_target has an entry at \[1,"
+                                                    r" 2\] that is str '0\.045'; expected a fini"),
+    (("targets", "srt", "p_target", 3), [0.0, 0.0], r"targets\.srt\.p_target has rows of differe"),
+    (("targets", "srt", "p_target", 3, 0), 1e300, r"targets\.srt\.p_target has a coordinate of 1e"),
+    (("targets", "lrt", "triples", 0, 2), 1.5, r"targets\.lrt\.triples\[0\]\[2\] is float 1\.5; e"),
+    (("targets", "lrt", "triples", 0), 3, r"targets\.lrt\.triples\[0\] is int 3; expected three r"),
+    (("targets", "spare"), {"name": "x"}, r"unknown key 'spare' in \[targets\]"),
+    (("oct", "range_m", 0), "1.5", r"oct\.range_m has an entry at \[0\] that is str '1\.5'; expe"),
+    (("oct", "range_m", 0), 10**400, r"oct\.range_m has an entry at \[0\] that is int of 1329 bi"),
+    (("oct", "exposure_s"), [[1e-3]], r"oct\.exposure_s has an entry at \[0\] that is list \[0"),
+    (("oct", "polynomial"), {"exposure_s": [[0, 0, 1e-3], [0, 0, 1e-3]]}, r"oct\.polynomial is gi"),
+    (("oct", "interpolation"), "cubic", r"oct\.interpolation is 'cubic'; expected one of"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "match"),
+    TOML_DEFECTS,
+    ids=[".".join(map(str, path)) for path, _, _ in TOML_DEFECTS],
+)
+def test_iload_toml_types_and_widths_are_checked_at_load(tmp_path, path, value, match):
+    file = tmp_path / "bad.toml"
+    file.write_text(_mutated(path, value))
+    with pytest.raises(IloadError, match=match) as info:
+        Iload.from_toml(file)
+    assert str(file) in str(info.value)
+
+
+def test_an_integer_too_long_for_the_interpreter_is_named():
+    text = SHIPPED["iload_spots.toml"].replace("rows = 1024", "rows = 1" + "0" * 5000)
+    with pytest.raises(IloadError, match="not valid TOML: Exceeds the limit"):
+        Iload.from_toml(text)
+
+
+def test_a_number_for_a_float_may_be_an_integer_and_loads_as_a_float():
+    il = Iload.from_toml(_mutated(("parameters", "lrt_only_above_m"), 31))
+    assert type(il.lrt_only_above_m) is float and il.lrt_only_above_m == 31.0
+    assert Iload.from_bytes(il.to_bytes()) == il
+
+
+def test_a_linear_table_keeps_its_split_in_both_forms():
+    # the binary image always carries split_m; TOML carries it where it is not the default
+    il = Iload.from_toml(SHIPPED["iload_oe.toml"])
+    il = il.replace(oct=type(il.oct)(il.oct.range_m, il.oct.columns, "linear", {}, 50.0))
+    assert Iload.from_toml(il.to_toml()).oct.split_m == 50.0
+    assert Iload.from_bytes(il.to_bytes()) == il
+
+
+# -- property: ILOAD TOML mutations ----------------------------------------------------------------
+
+
+def _paths(d, prefix=()):
+    """Every path into parsed TOML: tables, arrays, their entries."""
+    for k, v in d.items() if isinstance(d, dict) else enumerate(d):
+        yield (*prefix, k)
+        if isinstance(v, dict | list):
+            yield from _paths(v, (*prefix, k))
+
+
+#: The ILOAD's integer fields; every other number is a float, whatever the TOML writes (the
+#: shipped OCT has entries like ``2``).
+_INTEGER_PARAMETERS = {"confidence_cycles", "max_spots", "roi_margin_px", "rows", "cols"}
+
+
+def _integer_field(path):
+    return (path[0] == "parameters" and path[1] in _INTEGER_PARAMETERS) or (
+        path[0] == "targets" and len(path) == 5 and path[2] == "triples"
+    )
+
+
+def _type_class(v, path=None):
+    """What may replace value ``v`` (at ``path`` of the ILOAD): an integer field takes only an
+    integer, a float field any number."""
+    if isinstance(v, bool):
+        return "bool"
+    if isinstance(v, int | float):
+        return "int" if path is not None and _integer_field(path) else "number"
+    return {str: "str", list: "list", dict: "table"}[type(v)]
+
+
+def _accepts(cls, v):
+    if cls == "int":
+        return is_integer(v)
+    return _type_class(v) == cls
+
+
+def _required(path):
+    """Whether deleting ``path`` of a shipped ILOAD must fail: a section, a target, an OCT
+    column or entry, a p_target, a reflector's entry of names/roles/p_target, one index of a
+    triple. (Parameters, imager values, a target's other keys and a whole triple have
+    defaults, or are one of several.)"""
+    if len(path) == 1 or (path[0] == "targets" and len(path) == 2):
+        return True
+    if path[0] == "oct":
+        return path[1] != "interpolation"
+    if path[0] == "targets":
+        key = path[2]
+        return (
+            (key == "p_target")
+            or (len(path) >= 4 and key in ("names", "roles", "p_target"))
+            or (key == "triples" and len(path) == 5)
+        )
+    return False
+
+
+toml_scalars = st.one_of(
+    st.integers(-(2**70), 2**70),
+    st.sampled_from([0, 1, 3, 255, 256, 2**16, 2**63 - 1, 2**63, -(2**63) - 1, 10**400]),
+    st.floats(),
+    st.floats(1e-6, 1e6),
+    st.booleans(),
+    st.text(max_size=8),
+    st.sampled_from(["radial", "identity", "plane", "pole", "piecewise_polynomial", "a\0b"]),
+)
+toml_values = nested(toml_scalars, key_size=5, table_size=3, max_leaves=8)
+
+
+@st.composite
+def iload_mutations(draw):
+    name = draw(st.sampled_from(sorted(SHIPPED)))
+    data = tomllib.loads(SHIPPED[name])
+    path = draw(st.sampled_from(list(_paths(data))))
+    parent, key = at_path(data, path[:-1]), path[-1]
+    op = draw(st.sampled_from(["replace", "replace", "delete", "add"]))
+    old = parent[key]
+    value = None
+    if op == "replace":
+        like = {"int": st.integers(-5, 2**64), "number": st.floats() | st.integers(-5, 2**64),
+                "str": st.text(max_size=8)}.get(_type_class(old, path), toml_values)  # fmt: skip
+        value = draw(st.one_of(like, toml_values))
+        parent[key] = value
+    elif op == "delete":
+        del parent[key]
+    else:
+        table = old if isinstance(old, dict) else parent if isinstance(parent, dict) else None
+        if table is None:
+            parent.append(draw(toml_values))
+            op = "append"
+        else:
+            extra = draw(st.text(max_size=6).filter(lambda k, t=table: k not in t))
+            table[extra] = draw(toml_values)
+    return toml_text(data), op, path, old, value
+
+
+@PROPERTY
+@given(iload_mutations())
+def test_mutated_iload_loads_and_round_trips_or_is_refused(mutation):
+    text, op, path, old, value = mutation
+    try:
+        il = Iload.from_toml(text)
+    except IloadError as e:
+        assert e.problems and all(isinstance(p, str) and p for p in e.problems)
+        return
+    # it loaded: the rules say it could
+    assert op != "add", "an unknown key was accepted"
+    assert not (op == "delete" and _required(path)), f"deleting {path} was accepted"
+    if op == "replace":
+        expected = _type_class(old, path)
+        assert _accepts(expected, value), f"{path} = {value!r} was accepted"
+        if not isinstance(value, list | dict):
+            got = at_path(il.to_dict(), path)
+            if expected == "number":  # an integer is read as the nearest float
+                assert type(got) is float and got == float(value)
+            else:
+                assert type(got) is type(value) and got == value
+    # and it writes, and reads back equal, in both forms
+    assert Iload.from_bytes(il.to_bytes()) == il
+    assert Iload.from_toml(il.to_toml()) == il
+
+
+@PROPERTY
+@given(st.sampled_from(sorted(SHIPPED)), st.data())
+def test_mangled_iload_text_is_loaded_or_refused(name, data):
+    text = SHIPPED[name]
+    start = data.draw(st.integers(0, len(text)))
+    cut = data.draw(st.integers(0, 12))
+    insert = data.draw(st.text(max_size=6) | st.sampled_from(["]", "[", "=", '"', "\n[x]\n"]))
+    mangled = text[:start] + insert + text[start + cut :]
+    try:
+        il = Iload.from_toml(mangled)
+    except IloadError:
+        return
+    assert Iload.from_bytes(il.to_bytes()) == il
+
+
+@st.composite
+def mangled_images(draw):
+    """A shipped ILOAD's binary image with bytes flipped, cut or inserted, and its CRC-32 made
+    good again: only the loader's own checks stand between it and the sensor."""
+    body = bytearray(Iload.from_toml(SHIPPED[draw(st.sampled_from(sorted(SHIPPED)))]).to_bytes())
+    del body[-4:]
+    mangle(draw, body, ["flip", "flip", "cut", "insert"], start=4)  # the magic comes before the CRC
+    return bytes(body) + struct.pack("<I", zlib.crc32(body))
+
+
+@PROPERTY
+@given(mangled_images())
+def test_mangled_iload_image_loads_and_round_trips_or_is_refused(image):
+    try:
+        il = Iload.from_bytes(image)
+    except IloadError as e:
+        assert str(e).startswith("Iload.from_bytes(): invalid ILOAD")
+        return
+    assert Iload.from_bytes(il.to_bytes()) == il
+    assert Iload.from_toml(il.to_toml()) == il

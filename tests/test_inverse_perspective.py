@@ -98,8 +98,13 @@ def test_closed_form_roots_equal_opencv_ap3p():
         assert len(theirs) == len(ours), (k, ours, theirs)
         for r in theirs:
             assert np.min(np.max(np.abs(ours - r) / r, axis=-1)) < 1e-6
+        # not vacuous: the true ranges are among the roots compared
+        true = np.linalg.norm(p @ R[k].T + tt[k], axis=-1)
+        assert np.min(np.max(np.abs(ours - true) / true, axis=-1)) < 1e-6
         compared += len(theirs)
-    assert compared >= 400  # most problems have two or four roots
+    # two roots a problem here (measured: each of the 200); a count, not a bound met
+    # exactly: a problem near a double root may count one
+    assert compared > 1.9 * 200
 
 
 def test_seed_000_claims_checked_numerically():

@@ -21,26 +21,9 @@ from avgsim.calibration.lens_board import (
 from avgsim.optics.camera import CameraModel
 from avgsim.pipeline.azel import RadialCorrection
 from avgsim.pipeline.iload import default_iload
+from helpers import TOL
 
-# Tolerances, in one place (pixels unless named otherwise).
-TOL = {
-    # The targets: fitted lens vs the true one, median over the imager; the fitted
-    # ILOAD's Az/El residual against the true lens, at worst over the imager.
-    "fit_median_px": 0.1,
-    "iload_max_px": 0.1,
-    # A rendered disc's centroid, mean of N_FRAMES frames through the imager model: the
-    # frame-to-frame sigma is ~0.005 px per axis (shot and read noise, render noise at
-    # 256 rays per pixel), 0.002 px for the mean; the imager's fixed 1% PRNU adds a bias
-    # of ~0.003 px. 0.01 px is over 3 combined sigma.
-    "disc_centroid_px": 0.01,
-    # A radiance image's centroid (no imager) at 1024 rays per pixel: render noise ~0.001.
-    "radiance_centroid_px": 0.004,
-    # disc_image_centroid (512-gon) against the closed form and the area quadrature.
-    "geometry_px": 1e-4,
-    # The aligned ILOAD's centre against the true lens's (the boresight folded into eq 3).
-    "aligned_centre_px": 0.05,
-}
-N_FRAMES = 8
+N_FRAMES = 8  # frames of a rendered disc (TOL["disc_centroid_px"])
 D_M, R_M, TILT_DEG = 2.5, 0.02, 30.0  # a 20 mm disc at 2.5 m, tilted by 30 deg
 
 
@@ -102,7 +85,7 @@ RENDERED_STUDY = pytest.mark.xdist_group("lens_board_rendered_study")
 @RENDERED_STUDY
 def test_the_fit_recovers_the_true_lens(study):
     for name, fit in study.fits.items():
-        assert fit.diff_median_px <= TOL["fit_median_px"], name
+        assert fit.diff_median_px <= TOL["lens_fit_median_px"], name
     assert study.board == "rendered"
     assert study.board_settings["focus_m"] == CameraModel.default().focus_distance
 
@@ -113,12 +96,12 @@ def test_the_fitted_iload_follows_the_true_lens(study, camera):
     # eqs 3-5 of the fitted ILOAD (boresight aligned) against the true lens's directions,
     # in the sensor frame, over a 33 x 33 grid of the imager
     residual_px = study.azel_fitted_iload_urad * camera.fl / 1e6
-    assert residual_px.max() < TOL["iload_max_px"]
-    assert study.xy_fitted_iload_px.max() < TOL["iload_max_px"]
+    assert residual_px.max() < TOL["lens_iload_max_px"]
+    assert study.xy_fitted_iload_px.max() < TOL["lens_iload_max_px"]
     # folding the fit's frame rotation into eq 3 puts the centre on the true lens's
     aligned = study.iload_fitted_aligned.imager
     np.testing.assert_allclose(
-        [aligned.x0, aligned.y0], camera.intrinsics[2:4], atol=TOL["aligned_centre_px"]
+        [aligned.x0, aligned.y0], camera.intrinsics[2:4], atol=TOL["lens_aligned_centre_px"]
     )
     # without the alignment the boresight is off by the fit's frame rotation
     off = np.median(study.azel_fitted_iload_unaligned_urad)
@@ -195,7 +178,7 @@ def test_disc_image_centroid_against_two_references(camera):
     pin = CameraModel.pinhole(camera.fl)
     q = disc_image_centroid(pin, np.r_[rv, 0, 0, D_M], [0, 0, 0], R_M)
     np.testing.assert_allclose(
-        q - 511.5, [0, ellipse_offset_px(pin.fl, R_M, D_M, a)], atol=TOL["geometry_px"]
+        q - 511.5, [0, ellipse_offset_px(pin.fl, R_M, D_M, a)], atol=TOL["disc_geometry_px"]
     )
     # off the axis, through the distorted lens, tilted about two axes
     rt = np.r_[Rotation.from_euler("xy", [30, -20], degrees=True).as_rotvec(), 0.3, 0.2, D_M]
@@ -203,7 +186,7 @@ def test_disc_image_centroid_against_two_references(camera):
     np.testing.assert_allclose(
         disc_image_centroid(camera, rt, p, R_M),
         area_centroid_px(camera, rt, p, R_M),
-        atol=TOL["geometry_px"],
+        atol=TOL["disc_geometry_px"],
     )
 
 

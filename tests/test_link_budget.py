@@ -26,23 +26,12 @@ from avgsim.optics.camera import CameraModel
 from avgsim.optics.diffraction import airy_pattern, cross_section
 from avgsim.optics.imager import ImagerModel
 from avgsim.scenes import CornerCube, cube_to_world, effective_area_fraction, tir_holds
+from helpers import TOL
 
 CAMERA = CameraModel.pinhole(3643.0)
 THETA_L = 0.14  # rad, the default laser half-angle
 PLANCK = 6.62607015e-34  # J s (SI 2019, exact)
 LIGHT_SPEED = 299792458.0  # m/s (exact)
-
-# Tolerances, in one place.
-TOL = {
-    "fresnel_abs": 1e-12,  # two forms of Fresnel's equations
-    "direction_abs": 1e-12,  # face cosines vs the cube_to_world placement
-    "log_slope_abs": 1e-3,  # range exponents of the limits
-    "cross_section_rel": 0.01,  # no-lens far-field peak vs sigma / (4 pi)
-    "airy_of_peak": 0.01,  # no-lens far field off axis vs the Airy pattern
-    "monte_carlo_rel": 0.03,  # thin-lens ray trace vs the link budget
-    "paraxial_rel": 0.01,  # thin-lens ray trace vs its exact paraxial closed form
-    "tilted_rel": 0.025,  # 3-D thin-lens trace at tilt vs the anisotropic closed form
-}
 
 
 # -- references ---------------------------------------------------------------------------
@@ -132,7 +121,7 @@ def test_face_cosines_follow_the_single_reflector_placement(kind):
         for azimuth in [0.0, 0.7, 2.5, -1.9]:
             expected = np.abs(internal_direction(tilt, azimuth, cube.n_glass))
             got = face_cosines(cube, tilt, azimuth)
-            np.testing.assert_allclose(got, expected, atol=TOL["direction_abs"])
+            np.testing.assert_allclose(got, expected, atol=TOL["cube_face_direction_abs"])
 
 
 def test_throughput_with_perfect_mirrors_is_the_fresnel_loss_alone():
@@ -307,7 +296,7 @@ def test_thin_lens_ray_trace_reproduces_the_return_across_the_transition(rng):
             per_irradiance(D) * throughput(cube, 0.0)
         )
         assert se < 0.005
-        assert traced == pytest.approx(model, rel=TOL["monte_carlo_rel"]), D
+        assert traced == pytest.approx(model, rel=TOL["thin_lens_mc_rel"]), D
     traced, _ = thin_lens_trace(cube, 0.3, 0.03, CAMERA.pupil_diameter / 2, rng)
     assert traced == 0.0 and return_irradiance(cube, 0.3, 0.0) == 0.0
 
@@ -323,13 +312,14 @@ def test_thin_lens_trace_departs_from_the_model_by_the_stated_terms(rng):
     for D in [0.3, 1.0, 30.0]:
         footprint = cube.radius * (2 + D * cube.lobe_scale)
         traced[D], _ = thin_lens_trace(cube, D, 0.3 * footprint, 0.5 * footprint, rng)
-        assert traced[D] == pytest.approx(paraxial_return(cube, D), rel=TOL["paraxial_rel"]), D
+        expected = paraxial_return(cube, D)
+        assert traced[D] == pytest.approx(expected, rel=TOL["thin_lens_paraxial_rel"]), D
 
     def model(D):
         e = return_irradiance(cube, D, 0.0, laser_offset=0.0)
         return e / (per_irradiance(D) * throughput(cube, 0.0))
 
-    assert model(30.0) == pytest.approx(traced[30.0], rel=TOL["paraxial_rel"])
+    assert model(30.0) == pytest.approx(traced[30.0], rel=TOL["thin_lens_paraxial_rel"])
     assert 1.02 < model(0.3) / traced[0.3] < 1.06
 
 
@@ -381,10 +371,10 @@ def test_tilted_near_field_footprint_is_anisotropic(rng):
         camera_radius = 0.8 * (cube.radius - d) * (2 * np.cos(tilt) + D * k / np.cos(tilt))
         traced = tilted_thin_lens_trace(cube, D, tilt, camera_radius, rng)
         exact = cube.lobe_gain * c2 / ((2 * c2 + D * k) * (2 + D * k))
-        assert traced == pytest.approx(exact, rel=TOL["tilted_rel"]), D
+        assert traced == pytest.approx(exact, rel=TOL["thin_lens_tilted_rel"]), D
         model = return_irradiance(cube, D, tilt, laser_offset=0.0) / per_irradiance(D)
         assert model / traced == pytest.approx(
-            (2 * c2 + D * k) / (2 + D * k), rel=TOL["tilted_rel"]
+            (2 * c2 + D * k) / (2 + D * k), rel=TOL["thin_lens_tilted_rel"]
         )
 
 

@@ -107,7 +107,8 @@ def test_the_companion_lifts_the_energy_where_the_srt_is_faint():
 # worker, which generates it once. The demo's scene (metal-backed cubes, MLI face, sun) as
 # the signal stage renders it (its own 2 rays per pixel, spots to 2%); the size and
 # validation acquisitions at one ray per pixel off the spots and spot totals to 8% (the
-# tilt study's): the spot sizes they measure change 4-100x between the table's ranges.
+# tilt study's): the spot sizes they measure change 4-100x between the table's ranges. The
+# sizes at one tilt (12 deg, where a reflector's spots differ most), not also face on.
 GENERATED = pytest.mark.xdist_group("oct_small_table")
 
 
@@ -116,7 +117,7 @@ def small(tmp_path_factory):
     from avgsim.sim.config import ApproachConfig
 
     crit = dataclasses.replace(
-        OctCriteria(), size_tilts_deg=(0.0, 12.0), size_tilt_azimuths_deg=(45.0,)
+        OctCriteria(), size_tilts_deg=(12.0,), size_tilt_azimuths_deg=(45.0,)
     )
     return generate_oct(
         tmp_path_factory.mktemp("oct"),

@@ -40,6 +40,7 @@ from avgsim.pipeline.iload import spot_iload
 from avgsim.sim import approach
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor
+from helpers import TOL
 
 EPOCH = datetime.datetime(2030, 1, 1, tzinfo=datetime.UTC)
 DRAWN = default_sensor().replace(iload=spot_iload())  # the OCT that suits drawn spots
@@ -213,7 +214,8 @@ def test_a_paced_session_runs_at_the_sensors_rates():
     # Track at the truth it was given
     for tm in responses(tms, msg.TrackResponse):
         est = tm.message.lrt if tm.message.lrt.found else tm.message.srt
-        assert est.found and est.range == pytest.approx(np.linalg.norm(T0), rel=0.01)
+        rel = TOL["track_range_rel"]
+        assert est.found and est.range == pytest.approx(np.linalg.norm(T0), rel=rel)
     # each APID's sequence counts are consecutive from 0
     for apid in (APID_AVGS, APID_HOUSEKEEPING):
         counts = [tm.count for tm in tms if tm.apid == apid]

@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from avgsim.pipeline import inverse_perspective, load_target, pose_crlb, refine_pose
 from avgsim.pipeline.synthetic import random_poses
-from helpers import azel_of
+from helpers import TOL, azel_of
 
 SIGMA = 0.05 / 3643.0  # 0.05 px centroid noise on the default imager, radians
 
@@ -44,10 +44,15 @@ def test_refined_pose_reaches_the_cramer_rao_bound(range_m, rng):
     assert ref.converged.all() and np.all(ref.n_used == 4)
     rot = np.sqrt(np.mean(rotation_error(ref.R_sensor_target, R) ** 2))
     trans = np.sqrt(np.mean(np.sum((ref.t_sensor - tt) ** 2, axis=-1)))
-    assert rot / bound.sigma_rotation == pytest.approx(1.0, abs=0.06)
-    assert trans / bound.sigma_translation == pytest.approx(1.0, abs=0.06)
+    assert rot / bound.sigma_rotation == pytest.approx(1.0, abs=TOL["crlb_rms_rel"])
+    assert trans / bound.sigma_translation == pytest.approx(1.0, abs=TOL["crlb_rms_rel"])
+    # The flight 3-spot solution is worse: it reaches the bound of its own triple, which
+    # is above the four-spot bound (in closed form: by 32% at 20 m, 5.4% at 150 m, where
+    # the two sampled RMS errors, 1.1% noise each, are only ~3 sigma apart).
+    bound3 = pose_crlb(R[0], tt[0], t.p_target[[3, 0, 1]], SIGMA)
     rot3 = np.sqrt(np.mean(rotation_error(sol.R_sensor_target, R) ** 2))
-    assert rot3 > 1.0 * rot
+    assert rot3 / bound3.sigma_rotation == pytest.approx(1.0, abs=TOL["crlb_rms_rel"])
+    assert bound3.sigma_rotation > bound.sigma_rotation
     # The covariance refine_pose reports is the bound evaluated at its estimate.
     np.testing.assert_allclose(
         np.median(ref.covariance, axis=0),

@@ -41,6 +41,7 @@ def plate_scene(reflectance, irradiance):
     )
 
 
+@pytest.mark.slow
 def test_lambertian_plate_under_the_sun_has_the_closed_form_radiance():
     # A diffuse plate of reflectance rho under irradiance E at normal incidence has
     # radiance rho E / pi in every direction (to within Mitsuba's float32).
@@ -120,6 +121,7 @@ def test_same_seed_same_render_and_roi_only():
     assert np.count_nonzero(a) == 10 * 5 and a[499, 499] == 0
 
 
+@pytest.mark.slow
 def test_lambertian_plate_under_the_laser_has_the_closed_form_radiance():
     """A Lambertian disc of radiance L and radius a, seen on axis from distance R, gives the
     irradiance E = pi L a^2 / (a^2 + R^2); a diffuse plate there has radiance rho E / pi."""

@@ -8,6 +8,7 @@ from avgsim.optics.camera import CameraModel
 from avgsim.render import aim_lobes, render_image
 from avgsim.render.build import scene_from_specs
 from avgsim.scenes import CornerCube, Laser, cube_to_world, disc_emitter, laser_radiance
+from helpers import TOL
 
 R_LOOK_DOWN = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
 CAM = CameraModel.pinhole(3643.0, f_number=2.8)
@@ -114,7 +115,9 @@ def test_return_follows_the_thin_lens_footprint_over_range(radius, divergence, r
     for r in ranges:
         total, rel_se = adaptive_total(cube, r)
         assert rel_se <= 0.015  # a 19 mm cube at 300 m covers 4% of a pixel
-        assert total == pytest.approx(thin_lens_return(cube, r, 15.0), rel=0.05), r
+        assert total == pytest.approx(
+            thin_lens_return(cube, r, 15.0), rel=TOL["rendered_return_rel"]
+        ), r
 
 
 def test_polished_cube_returns_nothing_to_a_lens_beside_the_laser():
@@ -255,4 +258,4 @@ def test_designed_targets_return_what_the_link_budget_says(target_name):
             cube, r, np.radians(15.0), laser_offset=LASER_OFFSET, laser_divergence=0.14
         )
         assert rel_se <= 0.015
-        assert total == pytest.approx(float(expected), rel=0.05), r
+        assert total == pytest.approx(float(expected), rel=TOL["rendered_return_rel"]), r

@@ -2,25 +2,37 @@
 
 Frames come from SpotFrameSource: the targets projected at a known pose and drawn as
 pixel-integrated Gaussian spots plus noise (not the renderer), so every reported pose can be
-checked against the truth.
+checked against the truth. A property test sends the sensor, in every mode, arbitrary JSON,
+mutated commands and mangled packets: it answers each (an ErrorResponse that changes nothing,
+or an AckResponse), judged by the message rules of tests/helpers.py.
 """
 
+import json
 import zlib
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.attitude import matrix_from_euler_pyr
 from avgsim.pipeline.sensor import MODES, Sensor, SensorError, merge_rois
 from avgsim.pipeline.synthetic import SpotFrameSource
 from helpers import (
+    COMMAND_CLASSES,
+    PROPERTY,
     TOL,
     drawn_spot_centroid_error,
+    is_message,
+    json_objects,
+    json_values,
+    mangled_packets,
     matrix_from_eq21,
     pose_bound,
     posed,
     rotation_angle,
+    sensor_state,
     spot_iload,
 )
 
@@ -522,3 +534,42 @@ def test_a_host_sets_the_sensors_clock_and_its_responses_follow():
         with pytest.raises(ValueError, match="finite"):
             s.time = bad
     assert s.time == 12.5
+
+
+# -- property: the sensor answers every input ---------------------------------------------------
+
+
+def _command_in(mode):
+    s = Sensor(IL)
+    s.command(
+        {
+            "standby": msg.StandbyCommand(),
+            "maintenance": msg.MaintenanceCommand(),
+            "acquisition": msg.AcquisitionCommand(range_estimate=50.0),
+            "spot": msg.SpotCommand(fg_power=1.0, bg_power=0.5, exposure=1e-3, threshold=12),
+        }[mode]
+    )
+    assert s.mode == mode
+    return s
+
+
+@PROPERTY
+@given(
+    st.sampled_from(["standby", "maintenance", "acquisition", "spot"]),
+    st.lists(
+        json_objects(COMMAND_CLASSES) | json_values | mangled_packets(), min_size=1, max_size=6
+    ),
+)
+def test_sensor_answers_every_input_and_changes_nothing_on_an_error(mode, inputs):
+    s = _command_in(mode)
+    for item in inputs:
+        command = item if isinstance(item, bytes) else json.dumps(item)
+        before = sensor_state(s)
+        r = s.command(command)
+        assert isinstance(r, msg.AckResponse | msg.ErrorResponse)
+        if isinstance(r, msg.ErrorResponse):
+            assert r.reason and sensor_state(s) == before
+        else:
+            assert r.mode == s.mode
+        if not isinstance(item, bytes) and not is_message(item):
+            assert isinstance(r, msg.ErrorResponse) and r.command == 0, (command, r)

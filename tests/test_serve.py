@@ -20,6 +20,7 @@ from avgsim.pipeline.iload import spot_iload
 from avgsim.sim import approach
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor
+from helpers import TOL
 
 DRAWN = default_sensor().replace(iload=spot_iload())  # the OCT that suits drawn spots
 TRAJECTORY = approach(60.0, 20.0, 3.0, seed=5)
@@ -78,7 +79,8 @@ def test_a_session_replays_bit_for_bit_and_tracks_the_truth():
     for r in tracks:
         _, t = TRAJECTORY(TRAJECTORY.start + r.time - 0.05)
         est = r.lrt if r.lrt.found else r.srt
-        assert est.found and est.range == pytest.approx(np.linalg.norm(t), rel=0.01)
+        rel = TOL["track_range_rel"]
+        assert est.found and est.range == pytest.approx(np.linalg.norm(t), rel=rel)
 
 
 def test_bad_requests_get_named_errors_and_the_server_goes_on():

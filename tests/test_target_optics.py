@@ -14,6 +14,7 @@ from avgsim.render.build import scene_from_specs
 from avgsim.render.specular import trace_specular
 from avgsim.scenes import CornerCube, cube_to_world
 from avgsim.scenes.cornercube import AXIS, face_normals
+from helpers import TOL
 
 RAYS = 200_000
 LAUNCH = 1.3  # beam radius, in aperture radii: the whole window is lit
@@ -34,9 +35,14 @@ def returned_beam(cube, tilt_deg=0.0, *, lens_model="lobe", seed=3, rays=RAYS):
     phi = 2.0 * np.pi * rng.random(rays)
     origins = np.stack([r * np.cos(phi), r * np.sin(phi), np.full(rays, 0.05)], -1)
     directions = np.tile([0.0, 0.0, -1.0], (rays, 1))
-    _, d, w, bounces = trace_specular(scene, origins, directions, max_bounces=8, seed=seed)
     window = cube.kind != "hollow" or cube.lens_focal_length is not None
-    back = (w > 0) & (d[:, 2] > 0) & (bounces == (5 if window else 3))
+    one_pass = 5 if window else 3
+    # one interaction more than a pass, in which the ray leaves: what the rays counted need
+    # (a longer path is never counted; each further bounce costs a larger compiled kernel)
+    _, d, w, bounces = trace_specular(
+        scene, origins, directions, max_bounces=one_pass + 1, seed=seed
+    )
+    back = (w > 0) & (d[:, 2] > 0) & (bounces == one_pass)
     power = w[back] * np.pi * (LAUNCH * cube.radius) ** 2 / rays
     return d[back, :2], power
 
@@ -95,14 +101,16 @@ def test_ray_traced_lens_divergence_matches_the_paraxial_formula(srt_cube, trace
     k R. Within 3%."""
     dirs, power = traced
     angle = np.hypot(dirs[:, 0], dirs[:, 1])
-    assert angle.max() == pytest.approx(srt_cube.return_divergence, rel=0.03)
+    assert angle.max() == pytest.approx(srt_cube.return_divergence, rel=TOL["lens_paraxial_rel"])
     # the edge holds 1% of the rays within 2% of the paraxial half-angle
-    assert np.quantile(angle, 0.99) == pytest.approx(srt_cube.return_divergence, rel=0.03)
+    assert np.quantile(angle, 0.99) == pytest.approx(
+        srt_cube.return_divergence, rel=TOL["lens_paraxial_rel"]
+    )
     # the returned power is the lens's gain (rim rays walk onto the mount) times the
     # front face's Fresnel transmittance in and out, over the aperture
     n = srt_cube.n_glass
     expected = srt_cube.lobe_gain * fresnel_t(1.0, n) ** 2 * np.pi * srt_cube.radius**2
-    assert power.sum() == pytest.approx(expected, rel=0.03)
+    assert power.sum() == pytest.approx(expected, rel=TOL["lens_paraxial_rel"])
 
 
 @pytest.fixture(scope="module")
@@ -124,7 +132,9 @@ def test_sampled_lobe_matches_the_ray_traced_lens(srt_cube, traced, lobe):
     built, at normal incidence: ring by ring within 3%."""
     edges = lobe_rings(srt_cube)
     np.testing.assert_allclose(
-        radiant_intensity(*lobe, edges), radiant_intensity(*traced, edges), rtol=0.03
+        radiant_intensity(*lobe, edges),
+        radiant_intensity(*traced, edges),
+        rtol=TOL["lens_paraxial_rel"],
     )
 
 
@@ -135,7 +145,9 @@ def test_sampled_lobe_has_the_closed_form_intensity(srt_cube, lobe):
     lens, Fresnel in and out) in every ring, within 3%."""
     n = srt_cube.n_glass
     closed = fresnel_t(1.0, n) ** 2 * srt_cube.lobe_gain / srt_cube.lobe_scale**2
-    np.testing.assert_allclose(radiant_intensity(*lobe, lobe_rings(srt_cube)), closed, rtol=0.03)
+    np.testing.assert_allclose(
+        radiant_intensity(*lobe, lobe_rings(srt_cube)), closed, rtol=TOL["lens_paraxial_rel"]
+    )
 
 
 @pytest.mark.slow

@@ -40,8 +40,10 @@ def one_pass_fractions(poses, n_rays=20_000):
             centre + (r * np.cos(a))[:, None] * e1 + (r * np.sin(a))[:, None] * e2 - 0.05 * d
         )
         directions.append(np.broadcast_to(d, (n_rays, 3)))
+    # six interactions: the pass's five and the one in which the ray leaves (a longer path
+    # is never counted; each further bounce costs a larger compiled kernel)
     _, d_out, w, bounces = trace_specular(
-        scene, np.concatenate(origins), np.concatenate(directions), seed=2
+        scene, np.concatenate(origins), np.concatenate(directions), max_bounces=6, seed=2
     )
     out = []
     for k, d in enumerate(directions):
@@ -74,7 +76,10 @@ def test_tir_limit_is_where_the_traced_return_collapses(across_the_tir_limit, az
     assert 15.0 < limit < 30.0
     before, after = across_the_tir_limit[azimuth]
     assert before > 0.3  # still mostly total internal reflection
-    assert after < 0.5 * before  # one face now leaks: the return collapses
+    # one face now leaks: the return collapses, by over 40% within 2 deg (measured: to 0.38
+    # of itself at 0 deg azimuth, 0.48 at 90 deg, each fraction within ~0.003 for 20,000
+    # rays; "below half" was met at 90 deg by 4%, three of those sigma)
+    assert after < 0.6 * before
 
 
 def test_predicted_limits():

@@ -1,12 +1,19 @@
-"""Trajectories: the demo's approach, interpolation, and trajectory files."""
+"""Trajectories: the demo's approach, interpolation, and trajectory files; a property test
+of the CSV format: whatever the text, it either gives a valid trajectory or raises
+TrajectoryError, never anything else."""
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from avgsim.pipeline import euler_pyr_from_matrix
 from avgsim.pipeline.azel import azel_from_v_sensor
 from avgsim.sim import Trajectory, TrajectoryError, approach, load_trajectory
+from avgsim.sim.config import ApproachConfig
+from avgsim.sim.trajectory import COLUMNS
+from helpers import FORMAT_SETTINGS
 
 
 def test_approach_closes_along_its_line_of_sight_within_its_envelope():
@@ -91,3 +98,47 @@ def test_missing_file_and_bad_arguments():
         load_trajectory("/nonexistent/trajectory.csv")
     with pytest.raises(TrajectoryError, match="start_range"):
         approach(start_range=-5.0)
+
+
+# -- property: any trajectory CSV loads valid or raises TrajectoryError ------------------------
+
+cells = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.floats(-400, 400).map(repr),
+    st.integers(-5, 500).map(str),
+    st.text(max_size=6),
+    st.just(""),
+)
+
+
+@FORMAT_SETTINGS
+@given(
+    header=st.permutations(list(COLUMNS) + ["extra"]).map(
+        lambda h: h[: len(h) - 1] if len(h) else h
+    ),
+    drop=st.sets(st.sampled_from(COLUMNS), max_size=1),
+    rows=st.lists(st.lists(cells, min_size=6, max_size=9), max_size=6),
+    good=st.integers(0, 6),
+)
+def test_any_trajectory_csv_loads_valid_or_raises_trajectory_error(header, drop, rows, good):
+    header = [h for h in header if h not in drop]
+    lines = [",".join(header)]
+    # some rows a valid trajectory would have (time increasing, target in front)
+    for k in range(good):
+        cell = {"time_s": str(0.5 * k), "x_m": str(30.0 - k)}
+        lines.append(",".join(cell.get(h, "1.5") for h in header))
+    lines += [",".join(r) for r in rows]
+    text = "\n".join(lines) + "\n"
+    try:
+        tr = load_trajectory(text)
+    except TrajectoryError as e:
+        assert str(e).startswith("load_trajectory()")
+        return
+    assert np.all(np.diff(tr.time) > 0) and np.all(tr.t_sensor[:, 0] > 0)
+    assert np.all(np.isfinite(tr.R_sensor_target))
+    R = tr.R_sensor_target
+    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-9)
+    # the approach command then checks it against the configuration's bounds
+    problems = ApproachConfig().trajectory_problems(tr)
+    r = np.linalg.norm(tr.t_sensor, axis=-1)
+    assert (problems == []) == (r.min() >= 1.5 and r.max() <= 300.0 and tr.end - tr.start <= 3600)
