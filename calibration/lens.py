@@ -39,7 +39,15 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from avgsim.calibration import lens_board
-from avgsim.calibration.lens_board import board_points
+from avgsim.calibration.lens_board import (
+    BOARD_DISC_RADIUS_M,
+    BOARD_FRAMES,
+    BOARD_NX,
+    BOARD_NY,
+    BOARD_SPACING_M,
+    BOARD_SPP,
+    board_points,
+)
 from avgsim.files import save_figure, write_text
 from avgsim.optics.camera import EQ345_CAMERA_FROM_SENSOR, CameraModel
 from avgsim.pipeline import group_spots, line_segments
@@ -60,7 +68,17 @@ __all__ = ["LensResult", "campaign", "fit_lens", "lens_iload", "lens_study", "sp
 BOARDS = ("drawn", "rendered")
 
 
-def campaign(camera, *, n_frames=24, nx=14, ny=10, spacing=0.08, noise_dn=1.0, seed=1, poses=None):
+def campaign(
+    camera,
+    *,
+    n_frames=BOARD_FRAMES,
+    nx=BOARD_NX,
+    ny=BOARD_NY,
+    spacing=BOARD_SPACING_M,
+    noise_dn=1.0,
+    seed=1,
+    poses=None,
+):
     """Simulated observations: (observations (n, ny, nx, 3) [x, y, weight],
     rt_cam_board_true (n, 6)). Camera frame = mrcal's (x right, y down, z forward).
     ``poses``: (n, 6) mrcal rt_cam_board to draw the board at instead of drawing poses
@@ -227,7 +245,7 @@ class LensResult:
 PROJECTION_DIFF_SEED = 0
 
 
-def _fit_one(obs, true, lensmodel, *, spacing=0.08):
+def _fit_one(obs, true, lensmodel, *, spacing=BOARD_SPACING_M):
     import mrcal
 
     w, h = true.imagersize
@@ -354,17 +372,17 @@ def lens_study(
     *,
     iload=None,
     lensmodels=("LENSMODEL_OPENCV8", SPLINED),
-    n_frames=24,
+    n_frames=BOARD_FRAMES,
     seed=1,
     out=None,
     notes=(),
     board="drawn",
-    nx=14,
-    ny=10,
-    spacing=0.08,
-    disc_radius=0.015,
+    nx=BOARD_NX,
+    ny=BOARD_NY,
+    spacing=BOARD_SPACING_M,
+    disc_radius=BOARD_DISC_RADIUS_M,
     focus_m=None,
-    spp=64,
+    spp=BOARD_SPP,
 ):
     """Campaign, fits, comparison with the true lens, flight corrections, fitted ILOAD.
 
@@ -604,8 +622,8 @@ def _write(result, out, true, notes=()):
 
 def _board_line(result):
     s = result.board_settings
-    nx, ny = s.get("dots", (14, 10))
-    pitch = 1e3 * s.get("spacing_m", 0.08)
+    nx, ny = s.get("dots", (BOARD_NX, BOARD_NY))
+    pitch = 1e3 * s.get("spacing_m", BOARD_SPACING_M)
     if result.board != "rendered":
         return (
             f"Board: drawn, {nx} x {ny} dots at {pitch:g} mm: each dot a pixel-integrated "

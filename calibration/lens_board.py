@@ -52,6 +52,15 @@ __all__ = [
     "rendered_campaign",
 ]
 
+#: The calibration board (the defaults of every function here and of ``lens.lens_study``):
+#: dots per row and column, their pitch and radius (metres), the board poses of a campaign,
+#: and the samples per pixel of a rendered frame.
+BOARD_NX, BOARD_NY = 14, 10
+BOARD_SPACING_M = 0.08
+BOARD_DISC_RADIUS_M = 0.015
+BOARD_FRAMES = 24
+BOARD_SPP = 64
+
 #: Pixels of margin around each dot's predicted image (blur included) that are traced.
 ROI_MARGIN_PX = 2.5
 #: Largest distance from a dot's true projection at which a spot is matched to it, pixels.
@@ -60,7 +69,7 @@ MATCH_PX = 3.0
 EDGE_PX = 1.0
 
 
-def board_points(nx=14, ny=10, spacing=0.08):
+def board_points(nx=BOARD_NX, ny=BOARD_NY, spacing=BOARD_SPACING_M):
     """Dot centres in the board frame (ny, nx, 3), metres, z = 0."""
     x, y = np.meshgrid(np.arange(nx) * spacing, np.arange(ny) * spacing)
     return np.stack([x, y, np.zeros_like(x)], -1)
@@ -80,7 +89,15 @@ def _check_board(func, nx, ny, spacing, radius):
     return nx, ny, spacing, radius
 
 
-def dot_board_mesh(nx=14, ny=10, spacing=0.08, radius=0.015, *, segments=256, radiance=1.0):
+def dot_board_mesh(
+    nx=BOARD_NX,
+    ny=BOARD_NY,
+    spacing=BOARD_SPACING_M,
+    radius=BOARD_DISC_RADIUS_M,
+    *,
+    segments=256,
+    radiance=1.0,
+):
     """The backlit dot board as one emissive MeshSpec, in the scene's world frame.
 
     Parameters
@@ -126,7 +143,9 @@ def dot_board_mesh(nx=14, ny=10, spacing=0.08, radius=0.015, *, segments=256, ra
     )
 
 
-def board_scene(nx=14, ny=10, spacing=0.08, radius=0.015, *, radiance=1.0):
+def board_scene(
+    nx=BOARD_NX, ny=BOARD_NY, spacing=BOARD_SPACING_M, radius=BOARD_DISC_RADIUS_M, *, radiance=1.0
+):
     """The Mitsuba scene of ``dot_board_mesh``: the discs alone, traced for their emission
     (a path tracer of depth 1: nothing else reaches the camera)."""
 
@@ -141,9 +160,9 @@ def board_poses(
     camera,
     n_frames,
     *,
-    nx=14,
-    ny=10,
-    spacing=0.08,
+    nx=BOARD_NX,
+    ny=BOARD_NY,
+    spacing=BOARD_SPACING_M,
     distance_m=(2.5, 5.0),
     tilt_deg=30.0,
     seed=1,
@@ -285,7 +304,7 @@ def blur_radius_px(camera, z):
 
 
 def render_board(
-    scene, camera, rt_cam_board, points_board, radius, *, spp=64, pupil_groups=32, seed=0
+    scene, camera, rt_cam_board, points_board, radius, *, spp=BOARD_SPP, pupil_groups=32, seed=0
 ):
     """Radiance image of a dot board at one pose; only pixels near the dots are traced.
 
@@ -383,13 +402,13 @@ def _seed32(*words):
 def rendered_campaign(
     camera,
     *,
-    n_frames=24,
-    nx=14,
-    ny=10,
-    spacing=0.08,
-    radius=0.015,
+    n_frames=BOARD_FRAMES,
+    nx=BOARD_NX,
+    ny=BOARD_NY,
+    spacing=BOARD_SPACING_M,
+    radius=BOARD_DISC_RADIUS_M,
     focus_m=None,
-    spp=64,
+    spp=BOARD_SPP,
     pupil_groups=32,
     imager=None,
     fill=0.6,
@@ -551,7 +570,7 @@ INCIDENCE_BINS_DEG = (0.0, 10.0, 20.0, 30.0, 90.0)
 FIELD_BINS_PX = (0.0, 200.0, 400.0, 600.0, math.inf)
 
 
-def feature_bias(observations, rt_cam_board, camera, *, spacing=0.08, radius=None):
+def feature_bias(observations, rt_cam_board, camera, *, spacing=BOARD_SPACING_M, radius=None):
     """What the features of a campaign carry: detected centroid minus true projection.
 
     Parameters
