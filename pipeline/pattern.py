@@ -29,7 +29,7 @@ from avgsim.pipeline.attitude import euler_pyr_from_matrix
 from avgsim.pipeline.azel import v_sensor_from_azel
 from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
 
-__all__ = ["Recognition", "pair_separation_bounds", "recognise"]
+__all__ = ["Recognition", "companions_seen", "pair_separation_bounds", "recognise"]
 
 
 @dataclass(frozen=True)
@@ -110,6 +110,38 @@ def pair_separation_bounds(p_target, range_lo, range_hi, max_tilt, *, slack=0.1)
     lo = proj_min / range_hi * (1.0 - slack)
     hi = norm / range_lo * (1.0 + slack)
     return lo, hi
+
+
+def companions_seen(R_sensor_target, t_sensor, companion, u_spots, radius, own=()):
+    """How many companion reflectors have a spot at the place a pose images them.
+
+    Parameters
+    ----------
+    R_sensor_target : (3, 3) array_like
+        The pose's rotation (docs/conventions.md).
+    t_sensor : (3,) array_like
+        The pose's translation, metres.
+    companion : (k, 3) array_like
+        The companion's reflectors in the target frame, metres.
+    u_spots : (m, 3) array_like
+        Unit sensor-frame directions of the cycle's spots.
+    radius : float
+        How far from a companion reflector's place its spot may lie, radians.
+    own : sequence of int
+        Spots that do not count (the target's own).
+
+    Returns
+    -------
+    int
+        Companion reflectors with a spot within ``radius`` of their place, 0 to k.
+    """
+    u = np.asarray(u_spots, np.float64).reshape(-1, 3)
+    if u.shape[0] == 0:
+        return 0
+    pa, pe = predict_azel(R_sensor_target, t_sensor, np.asarray(companion, np.float64))
+    ang = np.arccos(np.clip(u @ v_sensor_from_azel(pa, pe).T, -1, 1))
+    ang[np.asarray(own, int)] = np.inf
+    return int(np.sum(np.any(ang <= radius, axis=0)))
 
 
 def _tilt(R_sensor_target, t_sensor):
@@ -299,11 +331,8 @@ def recognise(
         all_u = v_sensor_from_azel(az_el[:, 0], az_el[:, 1])
         radius = companion_radius if companion_radius is not None else 5 * match_tolerance
         for k in np.flatnonzero(good):
-            pa, pe = predict_azel(R[k], t[k], np.asarray(companion, np.float64))
-            pu = v_sensor_from_azel(pa, pe)
-            ang = np.arccos(np.clip(all_u @ pu.T, -1, 1))
-            ang[cand[assign[k]]] = np.inf  # the target's own spots do not count
-            explained[k] = int(np.sum(np.any(ang <= radius, axis=0)))
+            # the target's own spots do not count
+            explained[k] = companions_seen(R[k], t[k], companion, all_u, radius, cand[assign[k]])
             good[k] = explained[k] >= max(int(companion_min), 1)
     if not good.any():
         return _not_found(n, "no pattern passes the checks")

@@ -26,9 +26,9 @@ import numpy as np
 
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.attitude import rotation_angle
-from avgsim.pipeline.azel import xy_to_azel
+from avgsim.pipeline.azel import v_sensor_from_azel, xy_to_azel
 from avgsim.pipeline.iload import Iload, IloadError
-from avgsim.pipeline.pattern import recognise
+from avgsim.pipeline.pattern import companions_seen, recognise
 from avgsim.pipeline.segments import line_segments
 from avgsim.pipeline.spots import cluster_centroid, group_spots
 from avgsim.pipeline.track import (
@@ -478,6 +478,14 @@ class Sensor:
         il = self._iload
         m = il.roi_margin_px
         boxes = [tr.boxes for tr in self._tracks.values()] + list(self._pickup().values())
+        if "srt" not in self._tracks:
+            # where the pose of a target verified by its companion alone puts the SRT
+            boxes += [
+                b
+                for role, tr in self._tracks.items()
+                if self._companion_only(role)
+                for b in predicted_boxes(tr, il, ["srt"]).values()
+            ]
         rects = []
         for box in (b for group in boxes for b in group):
             rect = (
@@ -595,25 +603,8 @@ class Sensor:
         gate = (
             (s.srt_spot_min, s.srt_spot_max) if role == "srt" else (s.lrt_spot_min, s.lrt_spot_max)
         )
-        kwargs = {}  # solve triples and roll envelope: the target's own
-        if role == "lrt":
-            # seed 002: the LRT pattern also needs a spot where the SRT appears
-            # (within the SRT's own extent of a reflector's predicted place: far away its
-            # reflectors merge into one spot at their centroid)
-            srt = il.srt.p_target
-            extent = float(np.max(np.linalg.norm(srt - srt.mean(axis=0), axis=-1)))
-            kwargs["companion"] = srt
-            kwargs["companion_radius"] = max(5 * il.match_tolerance_rad, extent / range_estimate)
-            if target.n_reflectors == 3:
-                # no check reflector: the companion is the only verification, so where the
-                # SRT's spots are resolved (8 px apart or more) every one must be there
-                sep = min(
-                    np.linalg.norm(srt[i] - srt[j])
-                    for i in range(len(srt))
-                    for j in range(i + 1, len(srt))
-                )
-                if sep / range_estimate * il.imager.fl >= 8.0:
-                    kwargs["companion_min"] = len(srt)
+        # the companion (the solve triples and the roll envelope are the target's own)
+        kwargs = self._companion(role, range_estimate) if role == "lrt" else {}
         return recognise(
             target,
             ae,
@@ -626,6 +617,38 @@ class Sensor:
             candidates=candidates,
             **kwargs,
         )
+
+    def _companion(self, role, range_estimate):
+        """The companion ``recognise`` wants for the LRT at ``range_estimate``.
+
+        seed 002: the LRT pattern also needs a spot where the SRT appears (within the
+        SRT's own extent of a reflector's predicted place: far away its reflectors merge
+        into one spot at their centroid). An LRT without a check reflector has no other
+        verification, so where the SRT's spots are resolved (8 px apart or more) every one
+        must be there.
+        """
+        il = self._iload
+        srt = il.srt.p_target
+        extent = float(np.max(np.linalg.norm(srt - srt.mean(axis=0), axis=-1)))
+        kwargs = {
+            "companion": srt,
+            "companion_radius": max(5 * il.match_tolerance_rad, extent / range_estimate),
+        }
+        if getattr(il, role).n_reflectors == 3:
+            sep = min(
+                np.linalg.norm(srt[i] - srt[j])
+                for i in range(len(srt))
+                for j in range(i + 1, len(srt))
+            )
+            if sep / range_estimate * il.imager.fl >= 8.0:
+                kwargs["companion_min"] = len(srt)
+        return kwargs
+
+    def _companion_only(self, role):
+        """Whether a tracked target is verified by its companion alone (an LRT without a
+        check reflector): its Track cycles count toward Pattern Confidence only while a
+        spot lies where its pose puts an SRT reflector."""
+        return role == "lrt" and self._iload.lrt.n_reflectors == 3
 
     def _cycle_acquisition(self, fg, bg, segments, spots, request):
         ae = self._spot_azel(spots[: 2 * self._iload.max_spots])
@@ -687,6 +710,7 @@ class Sensor:
     def _cycle_track(self, fg, bg, segments, spots, request):
         il = self._iload
         ae_all = self._spot_azel(spots) if spots.size else np.zeros((0, 2))
+        u_all = v_sensor_from_azel(ae_all[:, 0], ae_all[:, 1]).reshape(-1, 3)
         dt = PERIOD[Mode.TRACK]
         for role, tr in self._tracks.items():
             n = getattr(il, role).n_reflectors
@@ -695,10 +719,14 @@ class Sensor:
             present = assigned >= 0
             merged = bool(np.any((nearest >= 0) & ~present))
             # all reflectors, or three of a four-reflector target (solved without check),
-            # or, where glints merged with spots, the clean ones: the pair's other exposure
-            # gives the merged reflectors (``pair_average``), and the cycle does not count
-            # toward Pattern Confidence
-            if present.all() or (n == 4 and present.sum() == 3) or (merged and present.sum() >= 2):
+            # or, where glints merged with spots of a four-reflector target, two clean
+            # ones: the pair's other exposure gives the merged reflectors (``pair_average``),
+            # the check reflector still verifies the pose, and the cycle does not count
+            # toward Pattern Confidence. A three-reflector target has no check to verify a
+            # pose mixed from two exposures: its merged cycles are not tracked.
+            if present.all() or (
+                n == 4 and (present.sum() == 3 or (merged and present.sum() == 2))
+            ):
                 s = spots[assigned[present]]
                 edge = bool(
                     np.any(
@@ -714,6 +742,16 @@ class Sensor:
                 # a cycle without every reflector (no check) is tracked but does not count
                 # toward Pattern Confidence: three spots fix a pose without verifying it
                 good = present.all() and not edge and rate <= il.tbav_rad_s
+                if good and self._companion_only(role):
+                    # no check reflector: the companion, seen where the track's pose puts
+                    # it, is the cycle's only verification (a glint beside a reflector
+                    # can pass for it at Acquisition, not cycle after cycle)
+                    kw = self._companion(role, tr.range)
+                    own = assigned[present]
+                    seen = companions_seen(
+                        tr.R, tr.t, kw["companion"], u_all, kw["companion_radius"], own
+                    )
+                    good = seen >= 1
                 tr.good_cycles = tr.good_cycles + 1 if good else 0
                 tr.update(spots, assigned, ae)
                 tr.pending.append(ae)

@@ -21,7 +21,7 @@ from avgsim.pipeline.sensor import Sensor
 from avgsim.pipeline.synthetic import SpotFrameSource, gaussian_spots
 from avgsim.pipeline.track import TargetTrack, drop_merged
 from avgsim.sim.truth import pose_wrong
-from helpers import posed
+from helpers import TOL, posed
 
 IL = spot_iload("oe")
 R0 = matrix_from_euler_pyr(0.05, -0.04, 0.4)
@@ -116,9 +116,76 @@ def test_the_campaign_states_what_zero_wrong_poses_prove():
     from avgsim.calibration.campaign import wrong_rate_bound
 
     for n in (100, 9_000, 100_000):
-        assert wrong_rate_bound(0, n) == pytest.approx(1 - 0.05 ** (1 / n), rel=1e-9)
+        assert wrong_rate_bound(0, n) == pytest.approx(
+            1 - 0.05 ** (1 / n), rel=TOL["roundoff_amplified"]
+        )
         assert wrong_rate_bound(0, n) == pytest.approx(math.log(20) / n, rel=2 / n)  # ~3/n
     for k, n in ((1, 8_977), (3, 14_775), (10, 1_000)):
         p = wrong_rate_bound(k, n)
-        assert binom.cdf(k, n, p) == pytest.approx(0.05, rel=1e-6)
+        assert binom.cdf(k, n, p) == pytest.approx(0.05, rel=TOL["clopper_pearson_rel"])
     assert math.isnan(wrong_rate_bound(0, 0))
+
+
+DART = spot_iload("dart")
+
+
+def _dart_lrt_rows(hidden, seconds, t_sensor, R=None):
+    """Fly a still DART target at ``t_sensor`` (the LRT alone: above 30 m) with the
+    reflectors ``hidden(time)`` hides: the LRT's Track rows as (time, found, confident)."""
+    R = np.eye(3) if R is None else R
+    src = posed(SpotFrameSource(DART, hidden=hidden, seed=5), lambda time: (R, t_sensor))
+    s = Sensor(DART)
+    s.command(msg.AcquisitionCommand(range_estimate=float(np.linalg.norm(t_sensor))))
+    rows = []
+    for _ in range(round(seconds * 10)):
+        for r in s.step(*src(s.request())):
+            if isinstance(r, msg.TrackResponse):
+                rows.append((r.time, r.lrt.found, r.lrt.found and r.lrt.confidence))
+    return rows
+
+
+@pytest.mark.parametrize("t_sensor", [[45.0, 0.5, -0.3], [70.0, -1.0, 0.8]])
+def test_a_dart_lrt_is_confident_only_while_its_companion_is_where_its_pose_puts_it(t_sensor):
+    """The DART LRT has no check reflector: the SRT's spots where the LRT's pose puts them
+    (the companion) are its only verification. Hidden after 3 s, the LRT is still tracked
+    but not confident; shown again, it is confident again."""
+    t_sensor = np.array(t_sensor)
+
+    def hidden(time):
+        return {("srt", i) for i in range(3)} if 3.0 <= time < 5.0 else set()
+
+    rows = _dart_lrt_rows(hidden, 7.0, t_sensor)
+    t0 = rows[0][0]
+    before = [c for t, f, c in rows if t - t0 < 3.0]
+    during = [(f, c) for t, f, c in rows if 3.2 <= t - t0 < 5.0]
+    after = [c for t, f, c in rows if t - t0 >= 6.0]
+    assert any(before) and all(after)
+    assert during and all(f for f, _ in during) and not any(c for _, c in during)
+
+
+def test_a_glint_passing_for_the_companion_of_a_misidentified_dart_lrt_is_not_trusted():
+    """The mechanism a campaign on seed 0 found (approach 1054: glints, DART, 57 -> 48 m,
+    attitude 14 deg off the axis): the SRT's three spots merge with the LRT's top reflector,
+    the pattern recognition takes the merged spot for that reflector, and a glint passes for
+    the companion. The pose is 14 deg off; the old Track kept the pair's clean spots of its
+    merged cycles and declared it confident (7 confident rows, all wrong). The frames are
+    the campaign's own draw of that approach."""
+    from avgsim.calibration import campaign as c
+    from avgsim.sim.host import HostModel, fly
+
+    seed = c.campaign_sweep(1150, seed=0).task_seed(1054, {"case": 1054})
+    draw = c.draw_approach(1054, seed=seed)
+    assert (draw.fault, c.TARGET_SETS[draw.target_set]) == ("glints", "dart")
+    sensor = Sensor(DART)
+    sensor.command(msg.AcquisitionCommand(range_estimate=draw.range_estimate))
+    found = wrong = 0
+    for cy in fly(sensor, c.fault_source(draw, DART), draw.trajectory, host=HostModel(seed=seed)):
+        if cy.track is None or not cy.track.lrt.found:
+            continue
+        found += 1
+        R, t = draw.trajectory(cy.epoch_s)
+        rel = abs(cy.track.lrt.range - np.linalg.norm(t)) / np.linalg.norm(t)
+        att = math.degrees(float(rotation_angle(cy.track.lrt.R_sensor_target, R)))
+        wrong += bool(cy.track.lrt.confidence) and pose_wrong(rel, att)
+    assert found >= 1  # the misidentified LRT is still tracked: the mechanism is exercised
+    assert wrong == 0
