@@ -10,7 +10,14 @@ from avgsim.pipeline import messages as msg
 from avgsim.pipeline.sensor import Sensor
 from avgsim.pipeline.synthetic import SpotFrameSource
 from avgsim.sim import approach
-from helpers import assert_within_crlb, drawn_spot_centroid_error, pose_bound, posed, spot_iload
+from helpers import (
+    TOL,
+    assert_within_crlb,
+    drawn_spot_centroid_error,
+    pose_bound,
+    posed,
+    spot_iload,
+)
 
 IL = spot_iload()  # drawn spots: the OCT that suits them
 
@@ -159,8 +166,12 @@ def test_crlb_row_is_the_spread_of_the_flight_solution_under_centroid_noise():
     range_err = np.linalg.norm(sol.t_sensor[ok], axis=-1) - np.linalg.norm(t)
     cos = (np.einsum("nij,ij->n", sol.R_sensor_target[ok], R) - 1) / 2
     att_err = np.degrees(np.arccos(np.clip(cos, -1, 1)))
-    assert np.sqrt(np.mean(range_err**2)) == pytest.approx(bound["range_crlb_m"], rel=0.1)
-    assert np.sqrt(np.mean(att_err**2)) == pytest.approx(bound["attitude_crlb_deg"], rel=0.1)
+    assert np.sqrt(np.mean(range_err**2)) == pytest.approx(
+        bound["range_crlb_m"], rel=TOL["crlb_rms_mc_rel"]
+    )
+    assert np.sqrt(np.mean(att_err**2)) == pytest.approx(
+        bound["attitude_crlb_deg"], rel=TOL["crlb_rms_mc_rel"]
+    )
     # the LRT's bound is the smallest of its three triples, and scales with the noise
     lrt = crlb_row(IL, "lrt", R, 3 * t, sigma_px)
     assert crlb_row(IL, "lrt", R, 3 * t, 2 * sigma_px)["range_crlb_m"] == pytest.approx(

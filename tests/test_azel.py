@@ -55,7 +55,9 @@ def test_pixel_direction_is_the_mirrored_pinhole_ray(rng):
     x, y = rng.uniform(0, 1023, (2, 1000))
     v = v_sensor_from_azel(*xy_to_azel(x, y, cal))
     ray = np.stack([np.full_like(x, cal.fl), -(y - cal.y0), -(x - cal.x0)], axis=-1)
-    np.testing.assert_allclose(v, ray / np.linalg.norm(ray, axis=-1, keepdims=True), atol=1e-15)
+    np.testing.assert_allclose(
+        v, ray / np.linalg.norm(ray, axis=-1, keepdims=True), atol=TOL["roundoff"]
+    )
 
 
 def test_roll_misalignment_rotates_about_the_optical_centre():
@@ -67,15 +69,15 @@ def test_roll_misalignment_rotates_about_the_optical_centre():
     x = 500.0 + r * np.cos(-theta)
     y = 400.0 + r * np.sin(-theta)
     az, el = xy_to_azel(x, y, cal)
-    assert az == pytest.approx(0.0, abs=1e-14)
-    assert el == pytest.approx(np.arctan(r / 1000.0), abs=1e-14)
+    assert az == pytest.approx(0.0, abs=TOL["roundoff_chain"])
+    assert el == pytest.approx(np.arctan(r / 1000.0), abs=TOL["roundoff_chain"])
 
 
 def test_known_angles():
     cal = ImagerCalibration(fl=1000.0, x0=0.0, y0=0.0)
     az, el = xy_to_azel([0.0, 0.0, 1000.0], [0.0, -1000.0, 0.0], cal)
-    np.testing.assert_allclose(np.degrees(az), [0.0, 45.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(np.degrees(el), [0.0, 0.0, 45.0], atol=1e-12)
+    np.testing.assert_allclose(np.degrees(az), [0.0, 45.0, 0.0], atol=TOL["roundoff_long"])
+    np.testing.assert_allclose(np.degrees(el), [0.0, 0.0, 45.0], atol=TOL["roundoff_long"])
 
 
 def test_v_sensor_and_azel_are_inverse(rng):
@@ -83,13 +85,13 @@ def test_v_sensor_and_azel_are_inverse(rng):
     el = rng.uniform(-1.5, 1.5, 200)
     v = 7.5 * v_sensor_from_azel(az, el)
     az2, el2 = azel_from_v_sensor(v)
-    np.testing.assert_allclose(az2, az, atol=1e-12)
-    np.testing.assert_allclose(el2, el, atol=1e-12)
+    np.testing.assert_allclose(az2, az, atol=TOL["roundoff_long"])
+    np.testing.assert_allclose(el2, el, atol=TOL["roundoff_long"])
     # eq 13 is a unit vector along +X for zero angles, +Y for Az = 90 deg, -Z for El = 90 deg
     np.testing.assert_allclose(
         v_sensor_from_azel([0, np.pi / 2, 0], [0, 0, np.pi / 2]),
         [[1, 0, 0], [0, 1, 0], [0, 0, -1]],
-        atol=1e-15,
+        atol=TOL["roundoff"],
     )
 
 
@@ -105,8 +107,8 @@ def test_radial_correction_round_trip_and_fold_over():
     x, y = np.meshgrid(np.linspace(-700, 700, 31), np.linspace(-700, 700, 31))
     xc, yc = c.apply(x, y)
     xm, ym = c.invert(xc, yc)
-    np.testing.assert_allclose(xm, x, atol=1e-9)
-    np.testing.assert_allclose(ym, y, atol=1e-9)
+    np.testing.assert_allclose(xm, x, atol=TOL["roundoff_amplified"])
+    np.testing.assert_allclose(ym, y, atol=TOL["roundoff_amplified"])
     # Strong barrel distortion folds over beyond rho = 1/sqrt(3 |k1|): no inverse there.
     fold = RadialCorrection(k1=-0.5, scale=1.0)
     assert np.isnan(fold.invert(np.array([0.6]), np.array([0.0]))[0]).all()
@@ -122,8 +124,12 @@ def test_custom_correction_plugs_in():
 
     cal = ImagerCalibration(fl=1000.0, x0=0.0, y0=0.0, correction=Shift())
     plain = ImagerCalibration(fl=1000.0, x0=0.0, y0=0.0)
-    np.testing.assert_allclose(xy_to_azel(3.0, 4.0, cal), xy_to_azel(5.0, 3.0, plain), atol=1e-15)
-    np.testing.assert_allclose(azel_to_xy(*xy_to_azel(3.0, 4.0, cal), cal), (3.0, 4.0), atol=1e-9)
+    np.testing.assert_allclose(
+        xy_to_azel(3.0, 4.0, cal), xy_to_azel(5.0, 3.0, plain), atol=TOL["roundoff"]
+    )
+    np.testing.assert_allclose(
+        azel_to_xy(*xy_to_azel(3.0, 4.0, cal), cal), (3.0, 4.0), atol=TOL["roundoff_amplified"]
+    )
 
 
 @pytest.mark.parametrize(

@@ -12,9 +12,14 @@ from scipy.spatial.transform import Rotation
 
 from avgsim.interfaces import basilisk as bsk
 from avgsim.pipeline import messages as msg
+from helpers import TOL
 
 #: sensor (and target) axes of a Hill-aligned body: +X along +y, +Y along +z, +Z along +x
 R_SH = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+#: the target's inertial position in the V-bar scenes: a low Earth orbit, ~7e6 m out
+R_TARGET_N = np.array([7.0e6, 1.0e5, -2.0e5])
+#: relative positions are differences of inertial ones, each rounded at the orbit's scale
+ORBIT_ATOL = TOL["roundoff"] * np.linalg.norm(R_TARGET_N)
 
 
 def _mrp(axis, angle):
@@ -27,7 +32,7 @@ def _v_bar_scene(HN, *, chaser_y=-20.0, roll=0.0):
     """Both bodies Hill-aligned, the chaser's centre ``chaser_y`` m along-track of the
     target's, the target rolled by ``roll`` about its Hill y axis; HN the Hill frame's DCM.
     The sensor at chaser body (0, 0.3, 0.1), the target frame at target body (0, -1, 0)."""
-    r_t = np.array([7.0e6, 1.0e5, -2.0e5])
+    r_t = R_TARGET_N
     r_c = r_t + HN.T @ np.array([0.0, chaser_y, 0.0])
     # an active turn of the target body about its y axis: [B_t H] = R_y(roll)^T
     C_th = Rotation.from_rotvec([0.0, roll, 0.0]).as_matrix().T
@@ -47,15 +52,17 @@ def test_dcm_from_mrp_is_the_passive_rotation_of_its_axis_and_angle(rng):
         e /= np.linalg.norm(e)
         theta = rng.uniform(-np.pi, np.pi)
         expected = Rotation.from_rotvec(theta * e).as_matrix().T
-        np.testing.assert_allclose(bsk.dcm_from_mrp(_mrp(e, theta)), expected, atol=1e-12)
+        np.testing.assert_allclose(
+            bsk.dcm_from_mrp(_mrp(e, theta)), expected, atol=TOL["roundoff_long"]
+        )
 
 
 def test_dcm_from_mrp_of_a_quarter_turn_by_hand():
     """B turned +90 deg about N's z: b1 = n2, b2 = -n1, so [BN] has rows (0 1 0), (-1 0 0),
     (0 0 1) and maps n1 to (0, -1, 0) in B components."""
     C = bsk.dcm_from_mrp([0.0, 0.0, np.tan(np.pi / 8)])
-    np.testing.assert_allclose(C, [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=1e-15)
-    np.testing.assert_allclose(C @ [1.0, 0.0, 0.0], [0.0, -1.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(C, [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=TOL["roundoff"])
+    np.testing.assert_allclose(C @ [1.0, 0.0, 0.0], [0.0, -1.0, 0.0], atol=TOL["roundoff"])
 
 
 def test_mrp_from_dcm_inverts_and_takes_the_short_rotation(rng):
@@ -63,11 +70,15 @@ def test_mrp_from_dcm_inverts_and_takes_the_short_rotation(rng):
     sigma = -e tan(15 deg) (the shadow set of e tan(75 deg))."""
     e = np.array([1.0, 2.0, -2.0]) / 3.0
     C = Rotation.from_rotvec(np.radians(300) * e).as_matrix().T
-    np.testing.assert_allclose(bsk.mrp_from_dcm(C), -e * np.tan(np.radians(15)), atol=1e-12)
+    np.testing.assert_allclose(
+        bsk.mrp_from_dcm(C), -e * np.tan(np.radians(15)), atol=TOL["roundoff_long"]
+    )
     for _ in range(50):
         s = rng.uniform(-1, 1, 3)
         s *= rng.uniform(0, 1) / np.linalg.norm(s)
-        np.testing.assert_allclose(bsk.mrp_from_dcm(bsk.dcm_from_mrp(s)), s, atol=1e-12)
+        np.testing.assert_allclose(
+            bsk.mrp_from_dcm(bsk.dcm_from_mrp(s)), s, atol=TOL["roundoff_long"]
+        )
 
 
 def test_truth_pose_on_v_bar_by_hand(rng):
@@ -79,8 +90,8 @@ def test_truth_pose_on_v_bar_by_hand(rng):
         HN = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
         chaser, target, sm, tm = _v_bar_scene(HN)
         R, t = bsk.truth_pose(chaser, target, sm, tm)
-        np.testing.assert_allclose(t, [18.7, -0.1, 0.0], atol=1e-8)
-        np.testing.assert_allclose(R, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(t, [18.7, -0.1, 0.0], atol=ORBIT_ATOL)
+        np.testing.assert_allclose(R, np.eye(3), atol=TOL["roundoff_long"])
 
 
 def test_truth_pose_of_a_rolled_target_is_a_roll_about_the_boresight():
@@ -90,8 +101,10 @@ def test_truth_pose_of_a_rolled_target_is_a_roll_about_the_boresight():
     phi = np.radians(25.0)
     chaser, target, sm, tm = _v_bar_scene(np.eye(3), roll=phi)
     R, t = bsk.truth_pose(chaser, target, sm, tm)
-    np.testing.assert_allclose(R, Rotation.from_rotvec([phi, 0, 0]).as_matrix(), atol=1e-12)
-    np.testing.assert_allclose(t, [18.7, -0.1, 0.0], atol=1e-8)
+    np.testing.assert_allclose(
+        R, Rotation.from_rotvec([phi, 0, 0]).as_matrix(), atol=TOL["roundoff_long"]
+    )
+    np.testing.assert_allclose(t, [18.7, -0.1, 0.0], atol=ORBIT_ATOL)
 
 
 def test_mount_refuses_what_is_not_a_rotation():
@@ -121,15 +134,16 @@ def test_opnav_fields_of_the_v_bar_scene_by_hand():
     chaser, target, sm, tm = _v_bar_scene(HN)
     R, t = bsk.truth_pose(chaser, target, sm, tm)
     f = bsk.opnav_fields(_solution(t, R), chaser[1], sm)
-    np.testing.assert_allclose(f["r_BN_C"], [-19.0, 0.0, 0.0], atol=1e-8)
-    np.testing.assert_allclose(f["r_BN_B"], [0.0, -19.0, 0.0], atol=1e-8)
-    np.testing.assert_allclose(f["r_BN_N"], HN.T @ [0.0, -19.0, 0.0], atol=1e-8)
+    np.testing.assert_allclose(f["r_BN_C"], [-19.0, 0.0, 0.0], atol=ORBIT_ATOL)
+    np.testing.assert_allclose(f["r_BN_B"], [0.0, -19.0, 0.0], atol=ORBIT_ATOL)
+    np.testing.assert_allclose(f["r_BN_N"], HN.T @ [0.0, -19.0, 0.0], atol=ORBIT_ATOL)
     assert (f["valid"], f["faultDetected"], f["timeTag"]) == (1, 0, 12.35)
     P_C = np.reshape(f["covar_C"], (3, 3))
     P_B = np.reshape(f["covar_B"], (3, 3))
     P_N = np.reshape(f["covar_N"], (3, 3))
-    np.testing.assert_allclose(P_B, R_SH.T @ P_C @ R_SH, atol=1e-20)
-    np.testing.assert_allclose(P_N, HN.T @ P_B @ HN, atol=1e-20)
+    atol = TOL["roundoff_chain"] * np.abs(P_C).max()  # 3x3 products at the covariance's scale
+    np.testing.assert_allclose(P_B, R_SH.T @ P_C @ R_SH, atol=atol)
+    np.testing.assert_allclose(P_N, HN.T @ P_B @ HN, atol=atol)
     unconfident = bsk.opnav_fields(replace(_solution(t, R), confident=False), chaser[1], sm)
     assert unconfident["faultDetected"] == 1
 
@@ -139,8 +153,8 @@ def test_navatt_fields_give_the_chaser_relative_to_the_target_frame():
     to the chaser body's +y and its Z (Hill +x) to +x, i.e. [BT] = R_SH^T."""
     f = bsk.navatt_fields(_solution([18.7, -0.1, 0.0]), bsk.Mount(R_SH))
     C_bt = bsk.dcm_from_mrp(f["sigma_BN"])
-    np.testing.assert_allclose(C_bt @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(C_bt @ [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(C_bt @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=TOL["roundoff_long"])
+    np.testing.assert_allclose(C_bt @ [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], atol=TOL["roundoff_long"])
     assert f["timeTag"] == 12.35 and f["omega_BN_B"] == [0.0, 0.0, 0.0]
 
 
@@ -158,10 +172,11 @@ def test_nominal_covariance_is_range_along_the_line_of_sight_and_angle_across():
     u = np.array([3.0, 4.0, 0.0]) / 5.0
     s = bsk.Solution(True, 0.0, 0.0, "track", role="lrt", t_sensor=50.0 * u)
     P = bsk.nominal_covariance(s)
-    assert u @ P @ u == pytest.approx(0.0151**2, rel=1e-12)
+    assert u @ P @ u == pytest.approx(0.0151**2, rel=TOL["roundoff_long"])
     for w in (np.array([-4.0, 3.0, 0.0]) / 5.0, np.array([0.0, 0.0, 1.0])):
-        assert w @ P @ w == pytest.approx(5e-4**2, rel=1e-12)
-        assert w @ P @ u == pytest.approx(0.0, abs=1e-18)
+        assert w @ P @ w == pytest.approx(5e-4**2, rel=TOL["roundoff_long"])
+        # zero, to rounding at the scale of the largest variance
+        assert w @ P @ u == pytest.approx(0.0, abs=TOL["roundoff_chain"] * 0.0151**2)
 
 
 def test_select_target_prefers_the_srt_below_10_m():
@@ -205,10 +220,10 @@ def test_the_adapter_steps_the_sensor_on_its_own_clock():
     assert stepped_at == [0.0, *[round(0.2 + 0.1 * i, 9) for i in range(29)]]
     assert adapter.mode == "track" and len(reports) >= 12
     times = [t for t, _ in reports]
-    np.testing.assert_allclose(np.diff(times), 0.2, atol=1e-9)
+    np.testing.assert_allclose(np.diff(times), 0.2, atol=TOL["clock_s"])
     R, t_truth = adapter.truth
     for t, s in reports:
-        assert s.time_s == pytest.approx(t - 0.05, abs=1e-9)
+        assert s.time_s == pytest.approx(t - 0.05, abs=TOL["clock_s"])
         assert np.linalg.norm(s.t_sensor - t_truth) < 0.01
         angle = Rotation.from_matrix(s.R_sensor_target @ R.T).magnitude()
         assert np.degrees(angle) < 0.2
@@ -233,12 +248,12 @@ def test_a_task_whose_period_does_not_divide_the_cycle_keeps_the_sensors_rate(dt
             reports.append((t, s))
     track = [t for t in stepped if t >= 1.0]  # in Track by then
     rate = (len(track) - 1) / (track[-1] - track[0])
-    assert rate == pytest.approx(10.0, rel=0.05)
+    assert rate == pytest.approx(10.0, rel=TOL["task_rate_rel"])
     assert np.diff(track).max() < 0.1 + dt + 1e-9  # never more than one task period late
     assert len(reports) >= 12
     for t, s in reports:
         before = max(x for x in stepped if x < t - 1e-9)
-        assert s.time_s == pytest.approx(0.5 * (before + t), abs=1e-9)
+        assert s.time_s == pytest.approx(0.5 * (before + t), abs=TOL["clock_s"])
 
 
 def test_the_adapter_does_not_image_a_target_behind_the_sensor():

@@ -17,6 +17,7 @@ from avgsim.calibration.calibrate import STAGES, CalibrationError, CalibrationPl
 from avgsim.pipeline.iload import Iload
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor, load_sensor
+from helpers import TOL
 
 SENSOR = default_sensor()
 CONFIG = ApproachConfig(sun=False, face="none", spp=1)
@@ -33,14 +34,15 @@ PLAN = CalibrationPlan(
 )
 
 
-@pytest.mark.slow
-def test_the_campaign(tmp_path):
-    """One small campaign, every check on it in turn (one test, so that parallel workers do
-    not each run the campaign)."""
-    campaign = run_campaign(tmp_path / "campaign")
-    for k, check in enumerate(CHECKS):
-        (tmp_path / str(k)).mkdir()
-        check(campaign, tmp_path / str(k))
+# The checks on one small campaign share it (a module fixture); their xdist_group keeps
+# them on one worker, so that it runs once (--dist loadgroup).
+on_the_campaign = pytest.mark.xdist_group("calibrate_campaign")
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    """One small campaign: (its folder, the CalibrationResult, the progress messages)."""
+    return run_campaign(tmp_path_factory.mktemp("calibrate") / "campaign")
 
 
 def run_campaign(out):
@@ -56,7 +58,9 @@ def run_campaign(out):
     return out, result, messages
 
 
-def check_the_calibrated_iload_carries_every_stage(campaign, _tmp_path):
+@pytest.mark.slow
+@on_the_campaign
+def test_the_calibrated_iload_carries_every_stage(campaign):
     out, result, messages = campaign
     il = result.iload
     assert [s for s, m in messages if m == "running"] == list(STAGES) and result.resumed == ()
@@ -75,24 +79,28 @@ def check_the_calibrated_iload_carries_every_stage(campaign, _tmp_path):
     assert il.range_gate == SENSOR.iload.range_gate and il.rows == SENSOR.iload.rows
 
 
-def check_its_figures_against_the_truths_behind_them(campaign, _tmp_path):
+@pytest.mark.slow
+@on_the_campaign
+def test_its_figures_against_the_truths_behind_them(campaign):
     """The lens fit against the pinhole the description renders with (FL 3643 px, centre
     511.5: 0.05% and 0.05 px), each target's apparent depth against its cubes as built
     (L / n of the description's cube: the study's scale k within 3% of 1)."""
     from avgsim.scenes import CornerCube
 
     il = campaign[1].iload
-    assert il.imager.fl == pytest.approx(SENSOR.camera.fl, rel=5e-4)
-    assert il.imager.x0 == pytest.approx(511.5, abs=0.05)
-    assert il.imager.y0 == pytest.approx(511.5, abs=0.05)
+    assert il.imager.fl == pytest.approx(SENSOR.camera.fl, rel=TOL["campaign_fl_rel"])
+    assert il.imager.x0 == pytest.approx(511.5, abs=TOL["campaign_centre_px"])
+    assert il.imager.y0 == pytest.approx(511.5, abs=TOL["campaign_centre_px"])
     for role in ("srt", "lrt"):
         built = SENSOR.targets[role].target
         cube = CornerCube(0.5 * built.reflector_diameter, kind=CONFIG.cube)
         k = getattr(il, role).apparent_depth_m / cube.depth
-        assert k == pytest.approx(1.0, abs=0.03), (role, k)
+        assert k == pytest.approx(1.0, abs=TOL["campaign_depth_scale_abs"]), (role, k)
 
 
-def check_the_products_read_back_and_upload(campaign, _tmp_path):
+@pytest.mark.slow
+@on_the_campaign
+def test_the_products_read_back_and_upload(campaign):
     """TOML and binary read back to the ILOAD; the self-contained sensor.toml flies it; the
     binary uploads through Maintenance and activates on reset."""
     from avgsim.pipeline import messages as msg
@@ -117,7 +125,9 @@ def check_the_products_read_back_and_upload(campaign, _tmp_path):
     assert s.iload == il
 
 
-def check_a_finished_campaign_resumes_and_a_changed_one_is_refused(campaign, tmp_path):
+@pytest.mark.slow
+@on_the_campaign
+def test_a_finished_campaign_resumes_and_a_changed_one_is_refused(campaign, tmp_path):
     out, result, _ = campaign
     again = calibrate(out, sensor=SENSOR, config=CONFIG, plan=PLAN, workers=0)
     assert again.resumed == STAGES and again.iload == result.iload
@@ -134,7 +144,9 @@ def check_a_finished_campaign_resumes_and_a_changed_one_is_refused(campaign, tmp
     assert (tmp_path / "lens" / "notes.txt").read_text() == "mine"
 
 
-def check_a_damaged_stage_product_is_named(campaign, tmp_path):
+@pytest.mark.slow
+@on_the_campaign
+def test_a_damaged_stage_product_is_named(campaign, tmp_path):
     """A stage whose product no longer reads is refused with the file and the ILOAD's
     problem, and the campaign's own products are not rewritten."""
     import shutil
@@ -149,7 +161,9 @@ def check_a_damaged_stage_product_is_named(campaign, tmp_path):
     assert (out / "iload_calibrated.toml").read_text() == before
 
 
-def check_an_interrupted_stage_runs_again_and_a_stranger_record_is_refused(campaign, tmp_path):
+@pytest.mark.slow
+@on_the_campaign
+def test_an_interrupted_stage_runs_again_and_a_stranger_record_is_refused(campaign, tmp_path):
     """A stage recorded as not done (the run stopped inside it) is run again, not read
     back; a stage.json that is not a stage record is refused with what is expected."""
     import shutil
@@ -170,16 +184,6 @@ def check_an_interrupted_stage_runs_again_and_a_stranger_record_is_refused(campa
     record.write_text("[1, 2]")
     with pytest.raises(CalibrationError, match=r"stage.json is not a stage record.*remove"):
         calibrate(out, sensor=SENSOR, config=CONFIG, plan=PLAN, workers=0)
-
-
-CHECKS = (
-    check_the_calibrated_iload_carries_every_stage,
-    check_its_figures_against_the_truths_behind_them,
-    check_the_products_read_back_and_upload,
-    check_a_finished_campaign_resumes_and_a_changed_one_is_refused,
-    check_a_damaged_stage_product_is_named,
-    check_an_interrupted_stage_runs_again_and_a_stranger_record_is_refused,
-)
 
 
 def test_hollow_cubes_and_the_order_of_a_grid():

@@ -12,6 +12,7 @@ from avgsim.pipeline import (
     v_sensor_from_azel,
     xy_to_azel,
 )
+from helpers import TOL
 
 
 def grid(n=33, w=1024, h=1024):
@@ -23,9 +24,9 @@ def grid(n=33, w=1024, h=1024):
 def test_project_unproject_round_trip_over_the_imager():
     cam = CameraModel.default()
     q = grid()
-    np.testing.assert_allclose(cam.project(cam.unproject(q)), q, atol=1e-6)
+    np.testing.assert_allclose(cam.project(cam.unproject(q)), q, atol=TOL["xy_roundtrip_px"])
     v = cam.unproject(q)
-    np.testing.assert_allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(v, axis=-1), 1.0, atol=TOL["roundoff_long"])
     assert np.all(v[:, 0] > 0.98)  # every pixel looks forward (+X), within the 16 deg FOV
 
 
@@ -37,9 +38,9 @@ def test_pinhole_agrees_with_flight_eqs_3_to_5():
     q = grid()
     az, el = xy_to_azel(q[:, 0], q[:, 1], cal)
     v = v_sensor_from_azel(az, el)
-    np.testing.assert_allclose(cam.project(v), q, atol=1e-9 * 3643)
+    np.testing.assert_allclose(cam.project(v), q, atol=TOL["camera_vs_flight_rad"] * 3643)
     v2 = cam.unproject(q)
-    np.testing.assert_allclose(v2, v, atol=1e-9)
+    np.testing.assert_allclose(v2, v, atol=TOL["camera_vs_flight_rad"])
     assert np.linalg.det(EQ345_CAMERA_FROM_SENSOR) == pytest.approx(-1.0)  # a mirror image
 
 
@@ -79,7 +80,7 @@ def test_flight_correction_derived_from_a_distorted_model():
     assert error(radial) < 1e-8 and fit_px < 1e-6  # the fitted polynomial: a reported residual
     # and the corrected flight equations invert back to the measured pixel
     x, y = azel_to_xy(*xy_to_azel(q[:, 0], q[:, 1], exact), exact)
-    np.testing.assert_allclose(np.stack([x, y], -1), q, atol=1e-6)
+    np.testing.assert_allclose(np.stack([x, y], -1), q, atol=TOL["xy_roundtrip_px"])
 
 
 def test_pixel_solid_angles_sum_to_the_field_of_view():
@@ -89,8 +90,8 @@ def test_pixel_solid_angles_sum_to_the_field_of_view():
     # Closed form for a pinhole: the solid angle of the rectangle [-512, 512]^2 / FL.
     a = 512.0 / 3643.0
     total = 4 * np.arcsin(a * a / (1 + a * a))
-    assert omega.sum() == pytest.approx(total, rel=1e-6)
-    assert omega[512, 512] == pytest.approx(1 / 3643.0**2, rel=1e-6)
+    assert omega.sum() == pytest.approx(total, rel=TOL["pixel_solid_angle_rel"])
+    assert omega[512, 512] == pytest.approx(1 / 3643.0**2, rel=TOL["pixel_solid_angle_rel"])
     assert omega[0, 0] < omega[512, 512]  # cos^3 fall-off off axis
 
 
@@ -105,13 +106,16 @@ def test_rays_converge_on_the_focus_plane_and_fill_the_pupil(rng):
     focus = chief * (25.0 / (chief @ cam.R_camera_sensor.T)[2])
     t = (focus - o) @ chief / (d @ chief)
     hit = o + d * t[:, None]
-    np.testing.assert_allclose(hit, np.broadcast_to(focus, hit.shape), atol=1e-9)
+    np.testing.assert_allclose(
+        hit, np.broadcast_to(focus, hit.shape), atol=TOL["roundoff_iterative"] * 25.0
+    )
     r = np.linalg.norm(o, axis=-1)
     assert r.max() <= cam.pupil_diameter / 2 * (1 + 1e-12)
     assert np.mean(r**2) == pytest.approx(
-        (cam.pupil_diameter / 2) ** 2 / 2, rel=0.05
+        (cam.pupil_diameter / 2) ** 2 / 2, rel=TOL["pupil_fill_rel"]
     )  # uniform disc
-    np.testing.assert_allclose(o[:, 0], 0.0, atol=1e-15)  # pupil in the sensor's Y-Z plane
+    # the pupil in the sensor's Y-Z plane
+    np.testing.assert_allclose(o[:, 0], 0.0, atol=TOL["roundoff"])
 
 
 def test_cameramodel_files_round_trip(tmp_path):
@@ -119,7 +123,7 @@ def test_cameramodel_files_round_trip(tmp_path):
     cam.write(tmp_path / "c.cameramodel")
     back = CameraModel.read(tmp_path / "c.cameramodel", f_number=4.0)
     np.testing.assert_allclose(
-        back.intrinsics, cam.intrinsics, rtol=1e-9
+        back.intrinsics, cam.intrinsics, rtol=TOL["cameramodel_file_rel"]
     )  # mrcal writes ~11 digits
     assert (
         back.lensmodel == cam.lensmodel and back.imagersize == (1024, 1024) and back.f_number == 4.0

@@ -47,8 +47,12 @@ def test_centroids_match_direct_weighted_mean(rng):
         spots, [(slice(20, 27), slice(15, 18)), (slice(3, 6), slice(4, 9))], strict=True
     ):
         w = d[box]
-        assert s["x_centroid"] == pytest.approx((w * xx[box]).sum() / w.sum(), abs=1e-12)
-        assert s["y_centroid"] == pytest.approx((w * yy[box]).sum() / w.sum(), abs=1e-12)
+        assert s["x_centroid"] == pytest.approx(
+            (w * xx[box]).sum() / w.sum(), abs=TOL["roundoff_long"]
+        )
+        assert s["y_centroid"] == pytest.approx(
+            (w * yy[box]).sum() / w.sum(), abs=TOL["roundoff_long"]
+        )
 
 
 def test_cluster_centroid_equals_direct_computation_over_all_lit_pixels(rng):
@@ -63,11 +67,13 @@ def test_cluster_centroid_equals_direct_computation_over_all_lit_pixels(rng):
     yy, xx = np.indices(d.shape)
     assert c.n_pixels == lit.sum()  # eq 6
     assert c.sum_i == d[lit].sum()  # eq 7
-    assert c.mean_intensity == pytest.approx(d[lit].mean(), rel=1e-12)  # eq 8
+    assert c.mean_intensity == pytest.approx(d[lit].mean(), rel=TOL["roundoff_long"])  # eq 8
     assert c.sum_xi == (d * xx)[lit].sum()  # eq 9
     assert c.sum_yi == (d * yy)[lit].sum()  # eq 10
-    assert c.x_centroid == pytest.approx((d * xx)[lit].sum() / d[lit].sum(), rel=1e-12)  # eq 11
-    assert c.y_centroid == pytest.approx((d * yy)[lit].sum() / d[lit].sum(), rel=1e-12)  # eq 12
+    # eqs 11 and 12
+    x_centroid, y_centroid = (d * xx)[lit].sum() / d[lit].sum(), (d * yy)[lit].sum() / d[lit].sum()
+    assert c.x_centroid == pytest.approx(x_centroid, rel=TOL["roundoff_long"])
+    assert c.y_centroid == pytest.approx(y_centroid, rel=TOL["roundoff_long"])
 
 
 def test_cluster_centroid_of_no_spots_is_nan_not_an_error():
@@ -88,9 +94,9 @@ def test_gaussian_spots_integrates_exactly():
     # moment is its centre (error-function identities, independent of the pipeline).
     img = gaussian_spots((64, 64), [30.37], [22.81], sigma=2.0, total=1.0)
     yy, xx = np.indices(img.shape)
-    assert img.sum() == pytest.approx(1.0, abs=1e-12)
-    assert (img * xx).sum() == pytest.approx(30.37, abs=1e-10)
-    assert (img * yy).sum() == pytest.approx(22.81, abs=1e-10)
+    assert img.sum() == pytest.approx(1.0, abs=TOL["roundoff_long"])
+    assert (img * xx).sum() == pytest.approx(30.37, abs=TOL["roundoff_iterative"])
+    assert (img * yy).sum() == pytest.approx(22.81, abs=TOL["roundoff_iterative"])
 
 
 def test_synthetic_frames_are_seeded():

@@ -28,6 +28,7 @@ from avgsim.pipeline.frames import read_frame
 from avgsim.pipeline.synthetic import SpotFrameSource
 from avgsim.render.exr import camera_from_metadata, read_layers
 from avgsim.sim.config import SEED_MAX, ApproachConfig, ConfigError, load_config
+from helpers import TOL
 
 runner = CliRunner()
 
@@ -46,21 +47,23 @@ def test_cycle_prints_the_spot_table():
     fl, c0 = 3643.0, 511.5
     az = np.degrees(np.arctan(-(y - c0) / fl))
     el = np.degrees(np.arctan((x - c0) / np.hypot(y - c0, fl)))
-    np.testing.assert_allclose(table[:, 5], az, atol=1e-4)
-    np.testing.assert_allclose(table[:, 6], el, atol=1e-4)
+    np.testing.assert_allclose(table[:, 5], az, atol=TOL["printed_angle_deg"])
+    np.testing.assert_allclose(table[:, 6], el, atol=TOL["printed_angle_deg"])
     # the Spot Cluster Centroid (eqs 6-12) from the table's own spots: lit pixels summed,
     # mean intensity sum I / N, X and Y the sum-I-weighted means of the spots' centroids
     line = next(s for s in result.output.splitlines() if s.startswith("Spot Cluster Centroid"))
     values = [float(v) for v in re.findall(r"-?\d+\.?\d*", line.split(":", 1)[1])]
     c_n, c_mean, c_x, c_y, c_az, c_el = values
     assert c_n == n.sum()
-    assert c_mean == pytest.approx(sum_i.sum() / n.sum(), abs=0.05)  # printed to 0.1 DN
+    assert c_mean == pytest.approx(sum_i.sum() / n.sum(), abs=TOL["printed_mean_dn"])  # to 0.1 DN
     # the table's X, Y are rounded to 0.0005 px, the cluster's too
-    assert c_x == pytest.approx((sum_i * x).sum() / sum_i.sum(), abs=1e-3)
-    assert c_y == pytest.approx((sum_i * y).sum() / sum_i.sum(), abs=1e-3)
-    assert c_az == pytest.approx(np.degrees(np.arctan(-(c_y - c0) / fl)), abs=1e-4)
+    assert c_x == pytest.approx((sum_i * x).sum() / sum_i.sum(), abs=TOL["printed_centroid_px"])
+    assert c_y == pytest.approx((sum_i * y).sum() / sum_i.sum(), abs=TOL["printed_centroid_px"])
+    assert c_az == pytest.approx(
+        np.degrees(np.arctan(-(c_y - c0) / fl)), abs=TOL["printed_angle_deg"]
+    )
     assert c_el == pytest.approx(
-        np.degrees(np.arctan((c_x - c0) / np.hypot(c_y - c0, fl))), abs=1e-4
+        np.degrees(np.arctan((c_x - c0) / np.hypot(c_y - c0, fl))), abs=TOL["printed_angle_deg"]
     )
 
 
@@ -176,7 +179,7 @@ def test_render_writes_layers_frames_and_preview(rendered):
     # the header holds the pose asked for: the sensor 12 m from the target origin
     R_ws = meta["R_world_sensor"].reshape(3, 3)
     R_st = matrix_from_euler_pyr(*np.radians([4.0, -3.0, 0.0]))
-    np.testing.assert_allclose(R_ws, R_st.T, atol=1e-12)
+    np.testing.assert_allclose(R_ws, R_st.T, atol=TOL["roundoff_long"])
     assert np.linalg.norm(meta["t_world_sensor"]) == pytest.approx(12.0)
     assert camera_from_metadata(meta).imagersize == (1024, 1024)
     # both targets are in view at 12 m: every one of their 8 reflectors is a spot
@@ -288,7 +291,7 @@ def test_distortion_commands(tmp_path):
     # the fitted ILOAD loads, keeps the targets and OCT, and its FL is the fit's
     fitted = Iload.from_toml(out / "iload_lens.toml")
     assert fitted.srt == default_iload().srt and fitted.oct == default_iload().oct
-    assert fitted.imager.fl == pytest.approx(3643.0, rel=1e-3)
+    assert fitted.imager.fl == pytest.approx(3643.0, rel=TOL["lens_fit_fl_rel"])
     for bad, message in (
         (["distortion", "lens", "--board", "painted"], "expected drawn or rendered"),
         (["distortion", "lens", "--disc-radius", "0.05"], "--disc-radius"),

@@ -13,7 +13,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from avgsim.sim.config import ApproachConfig, ConfigError, load_config
-from helpers import FORMAT_SETTINGS
+from helpers import FORMAT_SETTINGS, TOL
 
 
 def test_defaults_are_valid_and_round_trip_through_toml(tmp_path):
@@ -100,7 +100,7 @@ def test_sun_phase_is_the_angle_between_sun_and_sensor_at_the_target(phase):
     to_sun = -d  # sunlight travels along d
     to_sensor = np.array([-1.0, 0.0, 0.0])  # target frame: the sensor is toward -X
     angle = math.degrees(math.acos(np.dot(to_sun, to_sensor)))
-    assert angle == pytest.approx(phase, abs=1e-12)
+    assert angle == pytest.approx(phase, abs=TOL["roundoff_long"])
     assert np.linalg.norm(d) == pytest.approx(1.0)
     if 0 < phase < 180:
         assert to_sun[2] < 0  # above the target (-Z is up)

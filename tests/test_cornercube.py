@@ -173,10 +173,14 @@ def test_effective_area_closed_form_matches_the_published_values():
     0.321, 0.146."""
     deg = np.radians([0, 10, 20, 30, 40])
     np.testing.assert_allclose(
-        effective_area_fraction(deg), [1.0, 0.675, 0.352, 0.079, 0.0], atol=1.5e-3
+        effective_area_fraction(deg),
+        [1.0, 0.675, 0.352, 0.079, 0.0],
+        atol=TOL["eckhardt_table_abs"],
     )
     np.testing.assert_allclose(
-        effective_area_fraction(deg, 1.4525), [1.0, 0.772, 0.538, 0.321, 0.146], atol=2e-3
+        effective_area_fraction(deg, 1.4525),
+        [1.0, 0.772, 0.538, 0.321, 0.146],
+        atol=TOL["eckhardt_table_abs"],
     )
     assert effective_area_fraction(np.radians(35.3)) == 0.0  # hollow cut-off 35.26 deg
 
@@ -209,4 +213,4 @@ def test_a_hollow_cubes_filter_scales_its_return_by_t_squared(beams):
     filtered = CornerCube(0.01, kind="hollow", metal=None, window_transmittance=0.5)
     (beam,) = retro_beams(filtered, [10]).values()
     ratio = retro_fraction(filtered, beam) / retro_fraction(HOLLOW, beams["hollow"][10])
-    assert ratio == pytest.approx(0.25, rel=1e-6)
+    assert ratio == pytest.approx(0.25, rel=TOL["float32"])

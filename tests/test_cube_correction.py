@@ -17,6 +17,7 @@ from avgsim.pipeline.iload import Iload, IloadError, default_iload, spot_iload
 from avgsim.pipeline.pose import apparent_points, predict_azel
 from avgsim.pipeline.track import solve_target
 from avgsim.scenes import CornerCube
+from helpers import TOL
 
 
 def corrected(il, role, depth=None, n=None):
@@ -61,8 +62,8 @@ def test_the_shipped_iload_flies_the_fitted_corrections():
     LRT: within 1% of the model's own depth), fused silica's index."""
     for t in (SHIPPED.srt, SHIPPED.lrt):
         cube = CornerCube(0.5 * t.reflector_diameter, kind="solid_metal")
-        assert t.apparent_depth_m == pytest.approx(cube.depth, rel=0.01)
-        assert t.refractive_index == pytest.approx(cube.n_glass, rel=1e-9)
+        assert t.apparent_depth_m == pytest.approx(cube.depth, rel=TOL["shipped_depth_rel"])
+        assert t.refractive_index == pytest.approx(cube.n_glass, rel=TOL["roundoff_amplified"])
 
 
 def test_apparent_points_lie_l_over_n_behind_the_face_at_normal_incidence():
@@ -70,7 +71,7 @@ def test_apparent_points_lie_l_over_n_behind_the_face_at_normal_incidence():
     # (Eckhardt's d(theta) -> L / n); off normal, d grows as cos(theta) tan(theta_r) / sin
     p = np.array([[0.0, 0.0, 0.0]])
     q = apparent_points(p, np.eye(3), np.array([10.0, 0.0, 0.0]), 0.02, 1.45)
-    np.testing.assert_allclose(q, [[0.02 / 1.45, 0.0, 0.0]], rtol=1e-12)
+    np.testing.assert_allclose(q, [[0.02 / 1.45, 0.0, 0.0]], rtol=TOL["roundoff_long"])
     theta = np.radians(25.0)
     R = matrix_from_euler_pyr(theta, 0.0, 0.0)
     t = np.array([10.0, 0.0, 0.0])
@@ -79,7 +80,9 @@ def test_apparent_points_lie_l_over_n_behind_the_face_at_normal_incidence():
     th = np.arccos(-u[0])
     tr = np.arcsin(np.sin(th) / 1.45)
     d = 0.02 * np.cos(th) * np.tan(tr) / np.sin(th)
-    np.testing.assert_allclose(apparent_points(p, R, t, 0.02, 1.45)[0, 0], d, rtol=1e-12)
+    np.testing.assert_allclose(
+        apparent_points(p, R, t, 0.02, 1.45)[0, 0], d, rtol=TOL["roundoff_long"]
+    )
 
 
 @pytest.mark.parametrize(
@@ -121,7 +124,7 @@ def test_the_cornercube_study_writes_the_fitted_correction(tmp_path):
     written = Iload.from_toml(tmp_path / "iload_cornercube.toml")
     assert written == res.iload
     srt = written.srt
-    assert srt.apparent_depth_m == pytest.approx(res.scale * CUBE.depth, rel=1e-12)
+    assert srt.apparent_depth_m == pytest.approx(res.scale * CUBE.depth, rel=TOL["roundoff_long"])
     assert srt.refractive_index == pytest.approx(CUBE.n_glass) and written.lrt == SHIPPED.lrt
     assert "apparent depth" in (tmp_path / "summary.md").read_text()
 

@@ -16,7 +16,7 @@ from avgsim.pipeline.sensor import Sensor
 from avgsim.pipeline.spots import centroid_scatter
 from avgsim.pipeline.synthetic import SpotFrameSource, gaussian_spots, random_poses
 from avgsim.sim import approach
-from helpers import drawn_spot_centroid_error, posed, spot_iload
+from helpers import TOL, drawn_spot_centroid_error, posed, spot_iload
 
 IL = spot_iload()
 
@@ -36,7 +36,9 @@ def test_window_read_outs_are_the_imagers_read_out_there():
     se = np.sqrt((full.var(0) + draws.var(0)) / 300) + 1e-9
     assert np.all(np.abs(full.mean(0) - draws.mean(0)) < 4 * se + 0.05)
     bright = full.var(0) > 0.5
-    np.testing.assert_allclose(draws.var(0)[bright], full.var(0)[bright], rtol=0.2)
+    np.testing.assert_allclose(
+        draws.var(0)[bright], full.var(0)[bright], rtol=TOL["window_variance_rel"]
+    )
     again = imager.read_out_window(e[win], 5e-3, [[2, 7]], box)[0]
     np.testing.assert_array_equal(again, draws[7])
     with pytest.raises(ValueError, match=r"read_out_window\(\): box \(30, 8, 45, 21\) is not"):
@@ -64,7 +66,9 @@ def test_centroid_scatter_is_the_spread_of_the_pipelines_centroid(threshold):
         best = spots[np.argmax(spots["sum_i"])]
         c.append((best["x_centroid"], best["y_centroid"]))
     assert found == 200
-    np.testing.assert_allclose(sigma, np.std(np.array(c), axis=0, ddof=1), rtol=1e-9)
+    np.testing.assert_allclose(
+        sigma, np.std(np.array(c), axis=0, ddof=1), rtol=TOL["roundoff_amplified"]
+    )
 
 
 def test_centroid_scatter_without_a_spot_and_bad_input():
@@ -85,7 +89,7 @@ def test_pose_crlb_with_a_noise_per_reflector():
     per = pose_crlb(R, tt, t.p_target, sigma, per_reflector=True)
     one = pose_crlb(R, tt, t.p_target, 4e-6)
     same = pose_crlb(R, tt, t.p_target, np.full(4, 4e-6), per_reflector=True)
-    np.testing.assert_allclose(same.covariance, one.covariance, rtol=1e-9)
+    np.testing.assert_allclose(same.covariance, one.covariance, rtol=TOL["roundoff_amplified"])
     # each reflector's information J_k^T J_k (unit noise), as what leaving it out removes
     # (tests/test_refine.py checks J by finite differences); weighted by hand
     everyone = np.linalg.inv(pose_crlb(R, tt, t.p_target, 1.0).covariance)
@@ -93,12 +97,14 @@ def test_pose_crlb_with_a_noise_per_reflector():
     for k in range(4):
         rest = pose_crlb(R, tt, t.p_target, 1.0, visible=np.arange(4) != k)
         info += (everyone - np.linalg.inv(rest.covariance)) / sigma[k] ** 2
-    np.testing.assert_allclose(per.covariance, np.linalg.inv(info), rtol=1e-6)
+    np.testing.assert_allclose(
+        per.covariance, np.linalg.inv(info), rtol=TOL["information_difference_rel"]
+    )
     unseen = pose_crlb(R, tt, t.p_target, [2e-6, np.inf, 1e-5, 3e-6], per_reflector=True)
     masked = pose_crlb(
         R, tt, t.p_target, [2e-6, 1.0, 1e-5, 3e-6], per_reflector=True, visible=[1, 0, 1, 1]
     )
-    np.testing.assert_allclose(unseen.covariance, masked.covariance, rtol=1e-9)
+    np.testing.assert_allclose(unseen.covariance, masked.covariance, rtol=TOL["roundoff_amplified"])
     with pytest.raises(ValueError, match=r"pose_crlb\(\): sigma_angle has shape \(3,\)"):
         pose_crlb(R, tt, t.p_target, sigma[:3], per_reflector=True)
 
@@ -109,11 +115,13 @@ def test_crlb_row_takes_the_triples_it_sees():
     R, tt = random_poses(1, range_m=(20.0, 40.0), seed=32)
     full = crlb_row(IL, "lrt", R[0], tt[0], [0.01, 0.01, 0.01, 0.01])
     fixed = crlb_row(IL, "lrt", R[0], tt[0], 0.01)
-    assert full == pytest.approx(fixed, rel=1e-12)
+    assert full == pytest.approx(fixed, rel=TOL["roundoff_long"])
     # 4-1-2, 4-1-3, 4-2-3 (indices 3-0-1, 3-0-2, 3-1-2): without reflector 2, only 3-0-1
     one = crlb_row(IL, "lrt", R[0], tt[0], [0.01, 0.01, np.nan, 0.01])
     alone = pose_crlb(R[0], tt[0], IL.lrt.p_target[[3, 0, 1]], 0.01 / IL.imager.fl / math.sqrt(2))
-    assert one["range_crlb_m"] == pytest.approx(float(alone.sigma_range), rel=1e-9)
+    assert one["range_crlb_m"] == pytest.approx(
+        float(alone.sigma_range), rel=TOL["roundoff_amplified"]
+    )
     # the best of three triples is at most that one triple's; here 3-0-1 is the best, so the
     # two are equal in exact arithmetic (measured: to the last bit) and compare up to rounding
     assert one["range_crlb_m"] >= full["range_crlb_m"] * (1 - 1e-12)
@@ -138,7 +146,7 @@ def test_ideal_pair_error_is_the_harmonic_mean_of_a_closing_pair(role):
         R, t = tr(t0 + dt / 2)
         out = ideal_pair_error(IL, role, [tr(t0), tr(t0 + dt)], R, t)
         expected = (1.0 / math.cosh(rate * dt / 2) - 1.0) * np.linalg.norm(t)
-        assert out["range_ideal_error_m"] == pytest.approx(expected, rel=0.05)
+        assert out["range_ideal_error_m"] == pytest.approx(expected, rel=TOL["harmonic_pair_rel"])
         assert out["attitude_ideal_error_deg"] < 0.01
 
 
@@ -159,14 +167,16 @@ def test_the_approach_table_carries_the_bound_of_each_cycle():
         threshold = IL.settings(r["range_true_m"]).threshold_dn
         expected.append(drawn_spot_centroid_error(threshold)[0])
     assert np.sqrt(np.mean(sigma**2)) == pytest.approx(
-        np.sqrt(np.mean(np.square(expected))), rel=0.2
+        np.sqrt(np.mean(np.square(expected))), rel=TOL["drawn_centroid_noise_rel"]
     )
     assert all(r["render_sigma_px"] == 0.0 for r in tracked)
     for i, r in enumerate(rows):
         if r["target"]:
             r1, r2 = tr.range(rows[i - 1]["time_s"]), tr.range(r["time_s"])
             harmonic = 2.0 / (1.0 / r1 + 1.0 / r2)
-            assert r["range_true_m"] + r["range_ideal_error_m"] == pytest.approx(harmonic, abs=2e-4)
+            assert r["range_true_m"] + r["range_ideal_error_m"] == pytest.approx(
+                harmonic, abs=TOL["harmonic_range_m"]
+            )
     fixed = run_approach(
         tr, posed(SpotFrameSource(IL, seed=5), tr), Sensor(IL), centroid_sigma_px=0.03
     )
@@ -190,7 +200,9 @@ def test_pair_sigma_follows_the_pair_average():
     b = rng.normal(0, 1, (20000, 4, 2)) * np.nan_to_num(s2, nan=1.0)[None, :, None]
     a[:, 2:], b[:, 1], b[:, 3] = np.nan, np.nan, np.nan
     avg = np.array([pair_average((x, y)) for x, y in zip(a[:4000], b[:4000], strict=True)])
-    np.testing.assert_allclose(np.std(avg[:, :3, 0], axis=0), out[:3], rtol=0.05)
+    np.testing.assert_allclose(
+        np.std(avg[:, :3, 0], axis=0), out[:3], rtol=TOL["pair_sigma_mc_rel"]
+    )
 
 
 def test_crlb_row_with_noiseless_spots_and_a_wrong_noise():

@@ -26,10 +26,12 @@ def test_airy_pattern_is_one_on_axis_and_dark_at_the_zeros_of_j1():
     D = 2 * RADIUS
     assert airy_pattern(0.0, D, WAVELENGTH_NM) == 1.0
     alpha = np.array(J1_ZEROS) * lam / (np.pi * D)
-    np.testing.assert_allclose(airy_pattern(alpha, D, WAVELENGTH_NM), 0.0, atol=1e-18)
+    np.testing.assert_allclose(
+        airy_pattern(alpha, D, WAVELENGTH_NM), 0.0, atol=TOL["airy_zero_of_peak"]
+    )
     # the first bright ring: 1.75% of the peak at x = 5.1356 (Born & Wolf 8.5.2)
     ring = airy_pattern(5.1356 * lam / (np.pi * D), D, WAVELENGTH_NM)
-    assert ring == pytest.approx(0.0175, abs=2e-4)
+    assert ring == pytest.approx(0.0175, abs=TOL["airy_ring_abs"])
 
 
 def test_fft_far_field_of_a_circle_is_the_airy_pattern():
@@ -61,7 +63,7 @@ def test_on_axis_peak_is_the_area_squared_over_lambda_squared():
         cross_section(area, WAVELENGTH_NM), rel=TOL["fft_peak_rel"]
     )
     assert cross_section(area, WAVELENGTH_NM, 0.5) == pytest.approx(
-        0.5 * cross_section(area, WAVELENGTH_NM), rel=1e-15
+        0.5 * cross_section(area, WAVELENGTH_NM), rel=TOL["roundoff"]
     )
 
 
@@ -78,7 +80,9 @@ def test_far_field_conserves_the_transmitted_power(rng, pad):
         power = intensity.sum() * (ax[1] - ax[0]) * (ay[1] - ay[0])
         expected = np.sum(np.abs(pupil) ** 2) * dx**2
         assert power == pytest.approx(expected, rel=TOL["parseval_rel"])
-    assert np.sum(binary) * dx_b**2 == pytest.approx(np.pi * RADIUS**2, rel=0.01)
+    assert np.sum(binary) * dx_b**2 == pytest.approx(
+        np.pi * RADIUS**2, rel=TOL["binary_disc_area_rel"]
+    )
 
 
 def test_angle_axes_are_the_fft_frequencies_times_lambda():
@@ -87,7 +91,7 @@ def test_angle_axes_are_the_fft_frequencies_times_lambda():
     assert intensity.shape == (64, 60) and ax.shape == (60,) and ay.shape == (64,)
     lam = WAVELENGTH_NM * 1e-9
     assert ax[30] == 0.0 and ay[32] == 0.0
-    assert ax[1] - ax[0] == pytest.approx(lam / (60 * dx), rel=1e-12)
+    assert ax[1] - ax[0] == pytest.approx(lam / (60 * dx), rel=TOL["roundoff_long"])
     assert np.all(np.diff(ay) > 0)
 
 
@@ -102,7 +106,9 @@ def test_cube_pupil_area_is_the_effective_area_fraction(n, tilt_axis_angle):
         pupil, dx = cube_pupil(RADIUS, L, theta, n, tilt_axis_angle=tilt_axis_angle, grid=128)
         fraction = pupil.sum() * dx**2 / (np.pi * RADIUS**2)
         expected = effective_area_fraction(theta, n)
-        assert fraction == pytest.approx(expected, rel=TOL["fft_pupil_area_rel"], abs=0.002), theta
+        assert fraction == pytest.approx(
+            expected, rel=TOL["fft_pupil_area_rel"], abs=TOL["fft_pupil_area_abs"]
+        ), theta
 
 
 def test_cube_pupil_shrinks_along_the_tilt_direction():
@@ -112,7 +118,7 @@ def test_cube_pupil_shrinks_along_the_tilt_direction():
     turned, _ = cube_pupil(
         RADIUS, np.sqrt(2) * RADIUS, np.radians(20.0), tilt_axis_angle=np.pi / 2, grid=64
     )
-    np.testing.assert_allclose(turned, pupil.T, atol=1e-12)
+    np.testing.assert_allclose(turned, pupil.T, atol=TOL["roundoff_long"])
 
 
 def test_far_field_of_a_tilted_cube_peaks_at_its_effective_area_squared():
@@ -134,7 +140,7 @@ def test_functions_broadcast():
     batch, _, _ = far_field(pupils, 2 * RADIUS / 16, WAVELENGTH_NM, pad=2)
     assert batch.shape == (2, 32, 32)
     single, _, _ = far_field(pupils[1], 2 * RADIUS / 16, WAVELENGTH_NM, pad=2)
-    np.testing.assert_allclose(batch[1], single, rtol=1e-12)
+    np.testing.assert_allclose(batch[1], single, rtol=TOL["roundoff_long"])
 
 
 def test_bad_inputs_get_specific_errors():

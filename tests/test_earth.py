@@ -8,6 +8,7 @@ from avgsim.optics.camera import CameraModel
 from avgsim.render import render_pixels
 from avgsim.render.build import scene_from_specs
 from avgsim.scenes import EARTH_RADIUS, MeshSpec, earth, strut
+from helpers import TOL
 
 
 def earth_irradiance(albedo, e_sun, d, R=EARTH_RADIUS):
@@ -58,7 +59,7 @@ def test_plate_lit_by_the_earth_matches_the_quadrature(altitude):
         seed=3,
     )
     expected = rho * earth_irradiance(albedo, e_sun, d) / np.pi
-    assert L.mean() == pytest.approx(expected, rel=0.01)
+    assert L.mean() == pytest.approx(expected, rel=TOL["earth_render_rel"])
 
 
 def test_strut_geometry():

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from avgsim.render import LayerFileError, read_layers, write_layers
+from helpers import assert_refused
 
 
 def layers(rng):
@@ -30,14 +31,15 @@ def test_round_trip_with_metadata(tmp_path, rng):
 def test_truncated_and_foreign_files_are_refused(tmp_path, rng):
     write_layers(tmp_path / "a.exr", layers(rng))
     data = (tmp_path / "a.exr").read_bytes()
-    (tmp_path / "t.exr").write_bytes(data[: len(data) // 2])
-    with pytest.raises(LayerFileError, match="damaged or truncated"):
-        read_layers(tmp_path / "t.exr")
-    (tmp_path / "f.exr").write_bytes(b"P5\n2 2\n255\n\x00\x01\x02\x03")
-    with pytest.raises(LayerFileError, match="not an OpenEXR file"):
-        read_layers(tmp_path / "f.exr")
-    with pytest.raises(LayerFileError, match="does not exist"):
-        read_layers(tmp_path / "missing.exr")
+    assert_refused(
+        read_layers,
+        LayerFileError,
+        [
+            (tmp_path / "t.exr", data[: len(data) // 2], "damaged or truncated"),
+            (tmp_path / "f.exr", b"P5\n2 2\n255\n\x00\x01\x02\x03", "not an OpenEXR file"),
+            (tmp_path / "missing.exr", None, "does not exist"),
+        ],
+    )
 
 
 @pytest.mark.parametrize(

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from avgsim.pipeline.frames import MAX_SIDE, FrameError, RecordedFrames, read_frame, write_png
+from helpers import assert_refused
 
 
 @pytest.mark.parametrize("compression", [0, 3, 9])
@@ -45,29 +46,24 @@ def test_raw_and_npy(tmp_path, rng):
 
 
 def test_bad_files_are_named(tmp_path, rng):
-    colour = rng.integers(0, 256, (8, 8, 3)).astype(np.uint8)
-    cv2.imwrite(str(tmp_path / "c.png"), colour)
-    with pytest.raises(FrameError, match="colour type 2"):
-        read_frame(tmp_path / "c.png")
-    deep = rng.integers(0, 65535, (8, 8)).astype(np.uint16)
-    cv2.imwrite(str(tmp_path / "d.png"), deep)
-    with pytest.raises(FrameError, match="bit depth 16"):
-        read_frame(tmp_path / "d.png")
+    cv2.imwrite(str(tmp_path / "c.png"), rng.integers(0, 256, (8, 8, 3)).astype(np.uint8))
+    cv2.imwrite(str(tmp_path / "d.png"), rng.integers(0, 65535, (8, 8)).astype(np.uint16))
     good = tmp_path / "g.png"
     write_png(good, np.zeros((8, 8), np.uint8))
-    (tmp_path / "t.png").write_bytes(good.read_bytes()[:-20])
-    with pytest.raises(FrameError, match="truncated"):
-        read_frame(tmp_path / "t.png")
-    (tmp_path / "n.png").write_bytes(b"not a png at all")
-    with pytest.raises(FrameError, match="bad signature"):
-        read_frame(tmp_path / "n.png")
-    with pytest.raises(FrameError, match="cannot read"):
-        read_frame(tmp_path / "missing.png")
-    with pytest.raises(FrameError, match=r"expected \.png, \.raw or \.npy"):
-        read_frame(good.with_suffix(".jpg"))
     np.save(tmp_path / "f.npy", np.zeros((4, 4)))
-    with pytest.raises(FrameError, match="dtype float64"):
-        read_frame(tmp_path / "f.npy")
+    assert_refused(
+        read_frame,
+        FrameError,
+        [
+            (tmp_path / "c.png", None, "colour type 2"),
+            (tmp_path / "d.png", None, "bit depth 16"),
+            (tmp_path / "t.png", good.read_bytes()[:-20], "truncated"),
+            (tmp_path / "n.png", b"not a png at all", "bad signature"),
+            (tmp_path / "missing.png", None, "cannot read"),
+            (good.with_suffix(".jpg"), None, r"expected \.png, \.raw or \.npy"),
+            (tmp_path / "f.npy", None, "dtype float64"),
+        ],
+    )
 
 
 def test_recorded_frames_replay_in_order(tmp_path, rng):

@@ -6,6 +6,7 @@ import pytest
 from avgsim.optics import photon_energy, qe
 from avgsim.optics.camera import CameraModel
 from avgsim.optics.imager import ImagerModel
+from helpers import TOL
 
 CAM = CameraModel.pinhole(3643.0, transmittance={808.0: 0.85, 850.0: 0.9})
 QUIET = dict(
@@ -20,10 +21,12 @@ def test_uniform_radiance_gives_the_closed_form_electron_count():
     # Centre pixel of a pinhole: solid angle 1 / FL^2 (small-angle), pupil pi D^2 / 4.
     D = CAM.fl * CAM.pixel_pitch / CAM.f_number
     expected = L * np.pi * D**2 / 4 / CAM.fl**2 * 0.9 * qe(850.0) * t / photon_energy(850.0)
-    assert e[512, 512] == pytest.approx(expected, rel=5e-3)
+    assert e[512, 512] == pytest.approx(expected, rel=TOL["pinhole_electrons_rel"])
     # Off axis the pixel solid angle falls as cos^3 of the field angle.
     theta = np.arctan(np.hypot(511.5, 511.5) / CAM.fl)
-    assert e[0, 0] / e[512, 512] == pytest.approx(np.cos(theta) ** 3, rel=1e-3)
+    assert e[0, 0] / e[512, 512] == pytest.approx(
+        np.cos(theta) ** 3, rel=TOL["pinhole_falloff_rel"]
+    )
     # And with no noise the frame is the electrons through gain and offset, rounded.
     im_no_noise = ImagerModel(**QUIET, gain=0.05, offset=4.0)
     frame = im_no_noise.read_out(np.full((1024, 1024), 1000.0, np.float32), t, seed=1)
@@ -53,8 +56,8 @@ def test_photon_transfer_recovers_gain_and_read_noise():
         means.append(0.5 * (a.mean() + b.mean()) - 10.0)
         variances.append(np.var(a - b) / 2.0 - 1.0 / 12.0)
     slope, intercept = np.polyfit(means, variances, 1)
-    assert slope == pytest.approx(gain, rel=0.02)
-    assert np.sqrt(intercept) / slope == pytest.approx(read, rel=0.02)
+    assert slope == pytest.approx(gain, rel=TOL["photon_transfer_rel"])
+    assert np.sqrt(intercept) / slope == pytest.approx(read, rel=TOL["photon_transfer_rel"])
 
 
 def test_saturation_clipping_and_offset():
@@ -104,7 +107,7 @@ def test_frame_pair_is_linear_in_the_laser_power():
     e2 = im.signal_electrons(2.0 * L, 850.0, 2e-3, CAM) + sun
     g = float(np.float32(0.02))  # the gain as the imager stores it
     for fg, e in ((fg1, e1), (fg2, e2)):
-        np.testing.assert_allclose(fg, np.floor(e.astype(float) * g + 3.5), atol=1)
+        np.testing.assert_allclose(fg, np.floor(e.astype(float) * g + 3.5), atol=TOL["dn_rounding"])
     assert fg1.mean() > bg1.mean()
 
 
@@ -137,13 +140,14 @@ def test_windowed_read_out_has_the_full_frames_statistics_inside_and_dark_outsid
     for e, e_full, frame, frame_full in zip(
         means, full_means, (fg, bg), (full_fg, full_bg), strict=True
     ):
-        np.testing.assert_allclose(e[inside], e_full[inside], rtol=1e-6)
+        np.testing.assert_allclose(e[inside], e_full[inside], rtol=TOL["float32"])
         assert np.all(e[~inside] == 0)
         assert np.all(frame[~inside] == dark_dn)
         a, b = frame[inside].astype(float), frame_full[inside].astype(float)
         assert not np.array_equal(a, b)  # independent draws...
         assert abs(a.mean() - b.mean()) < 4 * np.hypot(a.std(), b.std()) / np.sqrt(a.size)
-        assert a.std() == pytest.approx(b.std(), rel=0.1)  # ...of the same distribution
+        # ...of the same distribution
+        assert a.std() == pytest.approx(b.std(), rel=TOL["window_noise_std_rel"])
     again = im.read_pair_windows(layers, CAM, boxes, seed=9, **kw)
     assert np.array_equal(again[0], fg) and np.array_equal(again[1], bg)
 
@@ -164,7 +168,7 @@ def test_ambient_light_is_the_same_in_both_exposures():
         im.signal_electrons(sun850, 850.0, t, CAM) + im.signal_electrons(sun808, 808.0, t, CAM)
     ).astype(float) * im.gain + im.offset
     for frame in (fg, bg):
-        assert frame.mean() == pytest.approx(expected.mean(), rel=0.01)
+        assert frame.mean() == pytest.approx(expected.mean(), rel=TOL["frame_mean_rel"])
     d = fg.astype(float) - bg.astype(float)
     # zero mean within 5 standard errors; the spread is the two frames' noise
     assert abs(d.mean()) < 5 * d.std() / np.sqrt(d.size)
@@ -173,7 +177,7 @@ def test_ambient_light_is_the_same_in_both_exposures():
     fg2, bg2 = im.frame_pair(layers, CAM, fg_power_w=1.0, bg_power_w=1.0, exposure_s=t, seed=2)
     np.testing.assert_array_equal(bg2, bg)
     laser_dn = im.signal_electrons(sun850, 850.0, t, CAM).mean() * im.gain
-    assert fg2.mean() - fg.mean() == pytest.approx(laser_dn, rel=0.02)
+    assert fg2.mean() - fg.mean() == pytest.approx(laser_dn, rel=TOL["frame_laser_dn_rel"])
 
 
 @pytest.mark.parametrize(

@@ -15,7 +15,7 @@ from avgsim.pipeline import (
 )
 from avgsim.pipeline.p3p import PAIRS, chords, ranges_closed_form, ranges_newton
 from avgsim.pipeline.synthetic import random_poses
-from helpers import azel_of, opencv_p3p
+from helpers import TOL, azel_of, opencv_p3p
 
 # (target, the three reflectors solved with, the check reflector, operating ranges in metres)
 # The OE range rules of seed 002: LRT only above 8 m (both searched 8-30 m), SRT below 30 m.
@@ -145,7 +145,9 @@ def test_seed_000_claims_checked_numerically():
     )
     brute = np.unique(np.round(Rn[conv], 6), axis=0)
     assert len(brute) == 4
-    np.testing.assert_allclose(np.sort(Rc[valid], axis=0), np.sort(brute, axis=0), rtol=1e-5)
+    np.testing.assert_allclose(
+        np.sort(Rc[valid], axis=0), np.sort(brute, axis=0), rtol=TOL["newton_roots_rel"]
+    )
 
     # Symmetric views: theta12 = theta13; two symmetric roots, not three.
     rng = np.random.default_rng(9)
@@ -159,10 +161,10 @@ def test_seed_000_claims_checked_numerically():
     ts = -np.einsum("nij,nj->ni", Rs, sensor_in_target)
     u = v_sensor_from_azel(*np.moveaxis(azel_of(Rs, ts, p), -1, 0))
     w = chords(u)
-    np.testing.assert_allclose(w[:, 0], w[:, 1], rtol=1e-12)
+    np.testing.assert_allclose(w[:, 0], w[:, 1], rtol=TOL["roundoff_long"])
     Rc, valid = ranges_closed_form(w, d2)
     assert np.all(valid.sum(-1) == 2)
-    np.testing.assert_allclose(Rc[valid][:, 1], Rc[valid][:, 2], rtol=1e-9)
+    np.testing.assert_allclose(Rc[valid][:, 1], Rc[valid][:, 2], rtol=TOL["roundoff_amplified"])
 
 
 def test_fixed_point_converges_only_to_true_roots():
@@ -197,7 +199,7 @@ def test_spot_tolerance_angle_of_a_perturbed_check_spot():
         method="closed_form",
         check=(ae[:, 2] + offset, t.p_target[2]),
     )
-    np.testing.assert_allclose(sol.tolerance_angle, 5e-5, rtol=1e-6)
+    np.testing.assert_allclose(sol.tolerance_angle, 5e-5, rtol=TOL["tolerance_angle_rel"])
 
 
 def test_outputs_follow_eqs_22_and_23():
@@ -210,11 +212,15 @@ def test_outputs_follow_eqs_22_and_23():
         method="closed_form",
         check=(ae[:, 2], t.p_target[2]),
     )
-    np.testing.assert_allclose(sol.range, np.linalg.norm(tt, axis=-1), rtol=1e-12)
-    np.testing.assert_allclose(sol.azimuth, np.arctan2(tt[:, 1], tt[:, 0]), atol=1e-12)
-    np.testing.assert_allclose(sol.elevation, np.arcsin(-tt[:, 2] / sol.range), atol=1e-12)
+    np.testing.assert_allclose(sol.range, np.linalg.norm(tt, axis=-1), rtol=TOL["roundoff_long"])
+    np.testing.assert_allclose(
+        sol.azimuth, np.arctan2(tt[:, 1], tt[:, 0]), atol=TOL["roundoff_long"]
+    )
+    np.testing.assert_allclose(
+        sol.elevation, np.arcsin(-tt[:, 2] / sol.range), atol=TOL["roundoff_long"]
+    )
     az, el = predict_azel(sol.R_sensor_target, sol.t_sensor, t.p_target[0])
-    np.testing.assert_allclose(np.stack([az, el], -1), ae[:, 0], atol=1e-12)
+    np.testing.assert_allclose(np.stack([az, el], -1), ae[:, 0], atol=TOL["roundoff_long"])
 
 
 def test_bad_values_set_a_status_without_raising():
@@ -238,7 +244,7 @@ def test_bad_values_set_a_status_without_raising():
         PoseStatus.OK,
     ]
     assert np.all(np.isnan(sol.t_sensor[1:5])) and not sol.converged[1:5].any()
-    np.testing.assert_allclose(sol.t_sensor[[0, 5]], tt[[0, 5]], rtol=1e-9)
+    np.testing.assert_allclose(sol.t_sensor[[0, 5]], tt[[0, 5]], rtol=TOL["roundoff_amplified"])
 
 
 def test_boundary_errors():
@@ -278,4 +284,6 @@ def test_batches_broadcast_and_equal_single_solves(shape, seed):
             range_estimate=est.reshape(-1)[k],
             check=(flat[k, 2], t.p_target[2]),
         )
-        np.testing.assert_allclose(one.t_sensor, sol.t_sensor.reshape(-1, 3)[k], rtol=1e-12)
+        np.testing.assert_allclose(
+            one.t_sensor, sol.t_sensor.reshape(-1, 3)[k], rtol=TOL["roundoff_long"]
+        )

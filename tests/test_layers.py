@@ -9,6 +9,7 @@ from avgsim.optics.imager import ImagerModel
 from avgsim.pipeline import line_segments
 from avgsim.render import read_layers, render_layers, write_layers
 from avgsim.scenes import MATERIALS, panel
+from helpers import TOL
 
 R_LOOK_DOWN = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
 CAM = CameraModel.default()
@@ -72,7 +73,7 @@ def test_sunlit_paint_follows_the_band_ratio_of_sun_and_reflectance(layers):
     ratio = layers["sun.850"][paint].mean() / layers["sun.808"][paint].mean()
     m = MATERIALS["paint_white"]
     expected = solar_irradiance(850.0) * m[850.0] / (solar_irradiance(808.0) * m[808.0])
-    assert ratio == pytest.approx(expected, rel=0.01)
+    assert ratio == pytest.approx(expected, rel=TOL["band_ratio_rel"])
 
 
 @pytest.mark.xdist_group("layers_sunlit_panels")
@@ -126,7 +127,7 @@ def test_layers_round_trip_through_exr_with_their_provenance(layers, tmp_path):
         pixel_pitch=meta["pixel_pitch"],
     )
     q = np.array([[10.0, 900.0]])
-    np.testing.assert_allclose(cam.unproject(q), CAM.unproject(q), atol=1e-12)
+    np.testing.assert_allclose(cam.unproject(q), CAM.unproject(q), atol=TOL["roundoff_long"])
     assert meta["avgsim_version"] != "not installed"
 
 

@@ -31,7 +31,7 @@ def test_fits_recover_the_true_lens(study):
     # (diff_median above): over campaign seeds 1-5 it comes out 3.4-4.4% low, a bias of the
     # parametrization, not noise, so 5% was met by a margin of one seed's luck; 10%.
     k1 = fit.fitted.intrinsics()[1][4]
-    assert k1 == pytest.approx(CameraModel.default().intrinsics[4], rel=0.1)
+    assert k1 == pytest.approx(CameraModel.default().intrinsics[4], rel=TOL["opencv8_k1_rel"])
 
 
 @pytest.mark.slow

@@ -105,7 +105,9 @@ def test_the_fitted_iload_follows_the_true_lens(study, camera):
     )
     # without the alignment the boresight is off by the fit's frame rotation
     off = np.median(study.azel_fitted_iload_unaligned_urad)
-    assert off == pytest.approx(study.fits["LENSMODEL_OPENCV8"].alignment_urad, rel=0.2)
+    assert off == pytest.approx(
+        study.fits["LENSMODEL_OPENCV8"].alignment_urad, rel=TOL["unaligned_boresight_rel"]
+    )
 
 
 @pytest.mark.slow
@@ -127,7 +129,7 @@ def test_rendered_features_carry_the_perspective_bias(study):
     fb, fd = study.feature_bias, study.feature_bias_drawn
     # the rendered dots' bias follows the disc's image centroid (slope ~1); the drawn
     # spots' is noise, the same at every incidence
-    assert fb.perspective_slope == pytest.approx(1.0, abs=0.1)
+    assert fb.perspective_slope == pytest.approx(1.0, abs=TOL["perspective_slope_abs"])
     assert fb.residual_rms_px < fb.rms_px
     steep, face_on = fb.by_incidence[-1][3], fb.by_incidence[0][3]
     assert steep > 1.5 * face_on
@@ -217,7 +219,9 @@ def test_blur_circle_follows_the_thin_lens_equation(camera):
     for z in (2.5, 5.0, 100.0):
         v, v_s = f * z / (z - f), f * s / (s - f)
         expected = D * abs(v - v_s) / v / camera.pixel_pitch
-        assert 2 * blur_radius_px(camera, z) == pytest.approx(expected, rel=1e-3)
+        assert 2 * blur_radius_px(camera, z) == pytest.approx(
+            expected, rel=TOL["blur_diameter_rel"]
+        )
 
 
 @pytest.mark.slow

@@ -144,7 +144,7 @@ def test_metal_faces_reflect_by_fresnel_for_an_absorbing_medium(kind, outside):
     cosines = np.abs(internal_direction(tilt, azimuth, cube.n_glass))
     mirrors = np.prod(fresnel_absorbing(np.arccos(cosines), m.real, m.imag))
     front = 1.0 if kind == "hollow" else (1.0 - fresnel_dielectric(tilt, cube.n_glass)) ** 2
-    assert throughput(cube, tilt, azimuth) == pytest.approx(front * mirrors, abs=1e-12)
+    assert throughput(cube, tilt, azimuth) == pytest.approx(front * mirrors, abs=TOL["fresnel_abs"])
     if kind == "solid_metal":  # aluminium under glass reflects less than in vacuum
         T0 = 1.0 - fresnel_normal_reflectance(cube.n_glass)
         hollow = throughput(CornerCube(0.01, kind="hollow", metal="Al"), 0.0)
@@ -162,7 +162,7 @@ def test_tir_cube_is_lossless_exactly_while_tir_holds():
             rho = float(throughput(cube, tilt, azimuth))
             if tir_holds(d, n):
                 held += 1
-                assert rho == pytest.approx(T2, abs=1e-12)
+                assert rho == pytest.approx(T2, abs=TOL["fresnel_abs"])
             else:  # partial reflection where a face lost TIR, Hecht's form glass to vacuum
                 lost += 1
                 cos_f = np.abs(d)
@@ -171,7 +171,7 @@ def test_tir_cube_is_lossless_exactly_while_tir_holds():
                     cos_f < np.sqrt(1 - 1 / n**2), 1.0, fresnel_dielectric(angle, 1 / n)
                 )
                 assert rho < T2
-                assert rho == pytest.approx(T2 * np.prod(faces), abs=1e-12)
+                assert rho == pytest.approx(T2 * np.prod(faces), abs=TOL["fresnel_abs"])
     assert held > 20 and lost > 20
 
 
@@ -189,7 +189,7 @@ def test_lens_return_falls_as_d2_near_and_d4_far_turning_at_2_over_k():
     -3 exactly at the transition range 2 / k."""
     cube = CornerCube(0.0095, kind="solid_metal").with_divergence(0.03)
     D_t = transition_range(cube)
-    assert D_t == pytest.approx(2 * cube.radius / 0.03, rel=1e-9)
+    assert D_t == pytest.approx(2 * cube.radius / 0.03, rel=TOL["roundoff_amplified"])
     kw = {"laser_offset": 0.0}
     assert log_slope(cube, D_t, **kw) == pytest.approx(-3.0, abs=TOL["log_slope_abs"])
     assert log_slope(cube, 1e-4 * D_t, **kw) == pytest.approx(-2.0, abs=TOL["log_slope_abs"])
@@ -198,7 +198,7 @@ def test_lens_return_falls_as_d2_near_and_d4_far_turning_at_2_over_k():
     rho = throughput(cube, 0.0) * cube.lobe_gain
     for D, expected in [(1e-5 * D_t, 0.25), (1e5 * D_t, 1.0 / (1e5 * D_t * cube.lobe_scale) ** 2)]:
         e = return_irradiance(cube, D, 0.0, **kw)
-        assert e == pytest.approx(expected * rho * per_irradiance(D), rel=1e-4)
+        assert e == pytest.approx(expected * rho * per_irradiance(D), rel=TOL["asymptote_rel"])
 
 
 def test_lens_return_carries_cos_squared_the_throughput_and_the_gain():
@@ -212,7 +212,9 @@ def test_lens_return_carries_cos_squared_the_throughput_and_the_gain():
         * np.cos(tilt) ** 2
         / (2 + D * cube.lobe_scale) ** 2
     )
-    np.testing.assert_allclose(return_irradiance(cube, D, tilt), expected, rtol=1e-12)
+    np.testing.assert_allclose(
+        return_irradiance(cube, D, tilt), expected, rtol=TOL["roundoff_long"]
+    )
 
 
 def test_camera_leaves_the_lens_return_where_the_overlap_ends():
@@ -238,13 +240,15 @@ def test_bare_cube_near_field_fills_the_doubled_footprint():
     assert return_irradiance(cube, D, 0.0) == 0.0
     rho = throughput(cube, 0.0)
     assert return_irradiance(cube, D, 0.0, laser_offset=0.0) == pytest.approx(
-        per_irradiance(D) * rho / 4, rel=1e-12
+        per_irradiance(D) * rho / 4, rel=TOL["roundoff_long"]
     )
     tilt = np.radians(20.0)
     d = cube.depth * np.tan(np.arcsin(np.sin(tilt) / cube.n_glass))
     edge = 2 * np.cos(tilt) * (cube.radius - d)
     inside = return_irradiance(cube, D, tilt, laser_offset=0.999 * edge)
-    assert inside == pytest.approx(per_irradiance(D) * throughput(cube, tilt) / 4, rel=1e-12)
+    assert inside == pytest.approx(
+        per_irradiance(D) * throughput(cube, tilt) / 4, rel=TOL["roundoff_long"]
+    )
     assert return_irradiance(cube, D, tilt, laser_offset=1.001 * edge) == 0.0
 
 
@@ -287,7 +291,7 @@ def test_thin_lens_ray_trace_reproduces_the_return_across_the_transition(rng):
     both."""
     cube = CornerCube(0.005, kind="solid_metal", metal=None).with_divergence(0.005)
     k = cube.lobe_scale
-    assert transition_range(cube) == pytest.approx(2.0, rel=1e-9)
+    assert transition_range(cube) == pytest.approx(2.0, rel=TOL["roundoff_amplified"])
     for D in [0.5, 2.0, 6.0, 20.0]:
         footprint = cube.radius * (2 + D * k)
         b, r = 0.3 * footprint, 0.5 * footprint
@@ -398,13 +402,15 @@ def test_electrons_are_the_irradiance_through_the_pupil_counted_in_photons():
         * 0.05
         * photons_per_joule
     )
-    np.testing.assert_allclose(n, expected, rtol=1e-12)
+    np.testing.assert_allclose(n, expected, rtol=TOL["roundoff_long"])
     budget = LinkBudget(cube, CAMERA, imager)
     np.testing.assert_allclose(budget.electrons(D, tilt, power=2.0, exposure=0.05), n)
     np.testing.assert_allclose(
         budget.irradiance_per_watt(D, tilt), return_irradiance(cube, D, tilt)
     )
-    assert laser_irradiance(2.0, D) == pytest.approx(2.0 * per_irradiance(D), rel=1e-12)
+    assert laser_irradiance(2.0, D) == pytest.approx(
+        2.0 * per_irradiance(D), rel=TOL["roundoff_long"]
+    )
 
 
 @pytest.mark.parametrize("lens", [True, False])
@@ -489,7 +495,7 @@ def test_design_bounds_the_divergence_from_both_sides():
     # at divergence_max the worst tilt gives min_electrons at signal_range
     widest = cube.with_divergence(design.divergence_max)
     n = spot_electrons(widest, CAMERA, 100.0, tilts, azimuths, power=2.0, exposure=0.05)
-    assert n.min() == pytest.approx(2000.0, rel=1e-3)
+    assert n.min() == pytest.approx(2000.0, rel=TOL["design_electrons_rel"])
     np.testing.assert_allclose(
         design.electrons,
         spot_electrons(
@@ -501,7 +507,9 @@ def test_design_bounds_the_divergence_from_both_sides():
             exposure=0.05,
         ),
     )
-    assert design.cube.return_divergence == pytest.approx(design.divergence_min, rel=1e-9)
+    assert design.cube.return_divergence == pytest.approx(
+        design.divergence_min, rel=TOL["roundoff_amplified"]
+    )
     # a requirement no divergence meets is reported, not hidden
     far = design_lens(cube, CAMERA, signal_range=300.0, min_electrons=2000.0, **kw)
     assert not far.feasible and far.divergence_max < far.divergence_min

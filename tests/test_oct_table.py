@@ -17,6 +17,7 @@ from avgsim.calibration.oct_table import (
 from avgsim.optics.imager import ImagerModel
 from avgsim.pipeline.iload import default_iload
 from avgsim.sim.truth import spot_boxes
+from helpers import TOL
 
 IL = default_iload()
 IMAGER = ImagerModel()
@@ -27,8 +28,12 @@ def test_fit_piecewise_recovers_two_quadratics_and_respects_its_bounds():
     lo, hi = np.array([1e-4, 0.02, 0.5]), np.array([-2e-5, 0.05, 3.0])
     v = np.where(r < 100.0, np.polyval(lo, r), np.polyval(hi, r))
     c = fit_piecewise(r, v)
-    np.testing.assert_allclose(c[0], lo, rtol=1e-8, atol=1e-12)
-    np.testing.assert_allclose(c[1], hi, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(
+        c[0], lo, rtol=TOL["roundoff_least_squares"], atol=TOL["roundoff_long"]
+    )
+    np.testing.assert_allclose(
+        c[1], hi, rtol=TOL["roundoff_least_squares"], atol=TOL["roundoff_long"]
+    )
     assert fit_deviation(r, v, c) < 1e-9
     dense = np.geomspace(r[0], r[-1], 500)
 
@@ -97,7 +102,7 @@ def test_the_companion_lifts_the_energy_where_the_srt_is_faint():
     faint = signal_of(1, srt_edge_e_per_j=1e5)  # 50x dimmer than the LRT at the edge
     _, achieved, margin = choose_settings(faint, np.array([60.0]), IL, IMAGER, c)
     assert achieved[0] > 1.0  # the LRT saturates so that the SRT spot is seen
-    assert margin[0] == pytest.approx(1.0, rel=1e-6)
+    assert margin[0] == pytest.approx(1.0)
     # below 8 m only the SRT is searched: no companion
     _, achieved, margin = choose_settings(faint, np.array([5.0]), IL, IMAGER, c)
     assert achieved[0] == pytest.approx(0.8) and np.isnan(margin[0])

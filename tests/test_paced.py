@@ -9,8 +9,6 @@ import itertools
 import signal
 import socket
 import struct
-import subprocess
-import sys
 import threading
 import time
 
@@ -40,7 +38,7 @@ from avgsim.pipeline.iload import spot_iload
 from avgsim.sim import approach
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor
-from helpers import TOL
+from helpers import TOL, serve_until_signal
 
 EPOCH = datetime.datetime(2030, 1, 1, tzinfo=datetime.UTC)
 DRAWN = default_sensor().replace(iload=spot_iload())  # the OCT that suits drawn spots
@@ -196,12 +194,12 @@ def test_a_paced_session_runs_at_the_sensors_rates():
     # exposures on the 10 Hz grid; Acquisition reports each 0.2 s exposure, Track each
     # second 0.1 s one
     assert all(abs(10 * t - round(10 * t)) < 1e-9 for t in acq + track)
-    np.testing.assert_allclose(np.diff(acq), 0.2, atol=1e-9)
-    np.testing.assert_allclose(np.diff(track), 0.2, atol=1e-9)
+    np.testing.assert_allclose(np.diff(acq), 0.2, atol=TOL["clock_s"])
+    np.testing.assert_allclose(np.diff(track), 0.2, atol=TOL["clock_s"])
     assert track[0] == pytest.approx(acq[-1] + 0.3)  # Track: exposures at +0.2 and +0.3
     # housekeeping once a second: 5 exposures a second in Acquisition, 10 in Track
     hk = housekeeping(tms)
-    np.testing.assert_allclose(np.diff([tm.time for tm in hk]), 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.diff([tm.time for tm in hk]), 1.0, atol=TOL["clock_s"])
     rates = {"acquisition": [], "track": []}
     for a, b in itertools.pairwise(hk):
         if a.message.mode == b.message.mode and a.message.exposures > 0:  # a whole second
@@ -431,7 +429,7 @@ def test_the_stop_event_ends_the_loop_promptly():
         assert client.time_code is None
         tms = collect(client, lambda got: got[-1].kind == "housekeeping" and responses(got))
         assert client.time_code.epoch == EPOCH  # the client learnt the epoch from it
-        assert tms[-1].time == pytest.approx(server.now(), abs=0.5)
+        assert tms[-1].time == pytest.approx(server.now(), abs=TOL["wall_clock_s"])
         start = time.monotonic()  # the sensor imaging in real time
         server.stop.set()
         running.thread.join(timeout=5)
@@ -460,12 +458,8 @@ def test_the_command_serves_paced_until_sigint():
     probe.bind(("127.0.0.1", 0))
     port = probe.getsockname()[1]
     probe.close()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "avgsim", "serve", "--frames", "drawn", "--paced",
-         f"127.0.0.1:{port}"],
-        stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
+
+    def talk(proc):  # a command answered once the server is up
         with PacedClient(("127.0.0.1", port)) as client:
             deadline, ack = time.monotonic() + 60, None
             while ack is None and time.monotonic() < deadline and proc.poll() is None:
@@ -473,10 +467,10 @@ def test_the_command_serves_paced_until_sigint():
                 tm = client.receive(0.5)
                 ack = tm if tm is not None and tm.kind == "response" else None
             assert ack is not None and isinstance(ack.message, msg.AckResponse)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        proc.kill()
-    assert proc.returncode == 0, err
+
+    code, err = serve_until_signal(
+        ["--frames", "drawn", "--paced", f"127.0.0.1:{port}"], talk, signal.SIGINT
+    )
+    assert code == 0, err
     assert f"on udp://127.0.0.1:{port} (paced: telemetry to the last sender" in err
     assert "stopped after 0 exposures, " in err

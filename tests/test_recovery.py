@@ -26,6 +26,20 @@ def closing(r0, v, y=0.3, z=-0.2, R=R0):
     return lambda t: (R, np.array([r0 - v * t, y, z]))
 
 
+def hiding(r0, v, seed):
+    """A sensor commanded to Acquisition at r0 m, closing from there at v m/s on drawn spots
+    that hide the reflectors in ``hide["set"]`` (none to begin with): (pose, hide, source,
+    sensor)."""
+    pose = closing(r0, v)
+    hide = {"set": set()}
+    src = posed(
+        SpotFrameSource(IL, hidden=lambda t: hide["set"], seed=seed, roi_noise_only=True), pose
+    )
+    s = Sensor(IL)
+    s.command(msg.AcquisitionCommand(range_estimate=r0))
+    return pose, hide, src, s
+
+
 def fly(sensor, source, seconds, record=None):
     """Step the sensor for a span of simulated time; returns (time, mode, response) rows."""
     out = [] if record is None else record
@@ -68,13 +82,7 @@ def test_acquisition_after_a_loss_starts_from_the_last_confident_range():
     seed 002's Acquisition range is the last range tracked with Pattern Confidence (the
     SRT's ~14 m), not the LRT's older 27 m, and the sensor re-acquires when the targets
     come back."""
-    pose = closing(30.0, 1.0)
-    hide = {"set": set()}
-    src = posed(
-        SpotFrameSource(IL, hidden=lambda t: hide["set"], seed=11, roi_noise_only=True), pose
-    )
-    s = Sensor(IL)
-    s.command(msg.AcquisitionCommand(range_estimate=30.0))
+    pose, hide, src, s = hiding(30.0, 1.0, seed=11)
     rows = fly(s, src, 3.0)
     assert s.mode == "track" and "srt" in s.tracks  # both tracked below 30 m
     hide["set"] = LRT
@@ -97,13 +105,7 @@ def test_a_target_lost_while_the_other_is_tracked_is_picked_up_again():
     """At ~25 m one LRT reflector is hidden for six 10 Hz cycles while the SRT is tracked:
     the LRT must be tracked again once the reflector is back (within a second), and never
     reported confidently wrong."""
-    pose = closing(26.0, 0.3)
-    hide = {"set": set()}
-    src = posed(
-        SpotFrameSource(IL, hidden=lambda t: hide["set"], seed=12, roi_noise_only=True), pose
-    )
-    s = Sensor(IL)
-    s.command(msg.AcquisitionCommand(range_estimate=26.0))
+    pose, hide, src, s = hiding(26.0, 0.3, seed=12)
     rows = fly(s, src, 2.0)
     assert set(s.tracks) == {"srt", "lrt"}
     hide["set"] = {("lrt", 2)}
@@ -163,16 +165,7 @@ def test_one_reflector_missing_keeps_track_from_three():
     returns once the reflector is back."""
     cases = [("lrt", k, 45.0) for k in range(4)] + [("srt", k, 14.0) for k in range(4)]
     for seed, (role, k, r0) in enumerate(cases):
-        pose = closing(r0, 0.5)
-        hide = {"set": set()}
-        src = posed(
-            SpotFrameSource(
-                IL, hidden=lambda t, h=hide: h["set"], seed=40 + seed, roi_noise_only=True
-            ),
-            pose,
-        )
-        s = Sensor(IL)
-        s.command(msg.AcquisitionCommand(range_estimate=r0))
+        pose, hide, src, s = hiding(r0, 0.5, seed=40 + seed)
         rows = fly(s, src, 2.0)
         assert role in s.tracks
         hide["set"] = {(role, k)}

@@ -57,8 +57,8 @@ def test_refined_pose_reaches_the_cramer_rao_bound(range_m, rng):
     np.testing.assert_allclose(
         np.median(ref.covariance, axis=0),
         bound.covariance,
-        rtol=0.05,
-        atol=1e-3 * np.abs(bound.covariance).max(),
+        rtol=TOL["covariance_at_estimate_rel"],
+        atol=TOL["covariance_at_estimate_of_max"] * np.abs(bound.covariance).max(),
     )
 
 
@@ -85,7 +85,12 @@ def test_crlb_equals_finite_difference_fisher_information():
         J = np.stack([(meas(h * e) - meas(-h * e)) / (2 * h) for e in np.eye(6)], axis=-1)
         cov = np.linalg.inv(J.T @ J) * SIGMA**2
         bound = pose_crlb(Rk, tk, p, SIGMA)
-        np.testing.assert_allclose(bound.covariance, cov, rtol=1e-4, atol=1e-6 * np.abs(cov).max())
+        np.testing.assert_allclose(
+            bound.covariance,
+            cov,
+            rtol=TOL["finite_difference_rel"],
+            atol=TOL["finite_difference_of_max"] * np.abs(cov).max(),
+        )
 
 
 def test_refine_from_a_perturbed_start_recovers_exact_pose():
@@ -95,8 +100,8 @@ def test_refine_from_a_perturbed_start_recovers_exact_pose():
     R0 = Rotation.from_rotvec(np.full((20, 3), 0.01)).as_matrix() @ R
     ref = refine_pose(ae, t.p_target, R0, tt * 1.01)
     assert ref.converged.all()
-    np.testing.assert_allclose(ref.R_sensor_target, R, atol=1e-10)
-    np.testing.assert_allclose(ref.t_sensor, tt, rtol=1e-10)
+    np.testing.assert_allclose(ref.R_sensor_target, R, atol=TOL["roundoff_iterative"])
+    np.testing.assert_allclose(ref.t_sensor, tt, rtol=TOL["roundoff_iterative"])
     assert np.all(ref.rms_residual < 1e-12)
 
 
@@ -110,7 +115,7 @@ def test_refine_uses_only_visible_reflectors():
     ref = refine_pose(ae, t.p_target, R, tt * 1.001, visible=visible)
     assert ref.n_used.tolist() == [3, 4, 2]
     assert ref.converged.tolist() == [True, True, False]
-    np.testing.assert_allclose(ref.t_sensor[:2], tt[:2], rtol=1e-10)
+    np.testing.assert_allclose(ref.t_sensor[:2], tt[:2], rtol=TOL["roundoff_iterative"])
     np.testing.assert_allclose(ref.t_sensor[2], tt[2] * 1.001)  # start kept
     assert np.isnan(ref.covariance[2]).all()
 

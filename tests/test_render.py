@@ -6,9 +6,12 @@ import pytest
 from avgsim.optics.camera import CameraModel
 from avgsim.pipeline import ImagerCalibration, v_sensor_from_azel, xy_to_azel
 from avgsim.render import render_image, render_pixels, use_variant
+from helpers import TOL
 
 # The sensor looking down the world -Z axis from +Z: sensor X -> world -Z, Y -> world X.
 R_LOOK_DOWN = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+# ...from 10 m above the world origin: the plate of plate_scene fills its field.
+ABOVE_PLATE = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=[0.0, 0.0, 10.0])
 
 
 def _mi():
@@ -46,19 +49,11 @@ def test_lambertian_plate_under_the_sun_has_the_closed_form_radiance():
     # A diffuse plate of reflectance rho under irradiance E at normal incidence has
     # radiance rho E / pi in every direction (to within Mitsuba's float32).
     rho, E = 0.37, 966.0  # E ~ the solar constant in a 1 nm band at 850 nm, times 1000
-    scene = plate_scene(rho, E)
-    cam = CameraModel.default()
     pixels = np.array([[512, 512], [400, 600], [620, 450]])
     L = render_pixels(
-        scene,
-        cam,
-        pixels,
-        R_world_sensor=R_LOOK_DOWN,
-        t_world_sensor=[0.0, 0.0, 10.0],
-        spp=16,
-        seed=1,
+        plate_scene(rho, E), CameraModel.default(), pixels, spp=16, seed=1, **ABOVE_PLATE
     )
-    np.testing.assert_allclose(L, rho * E / np.pi, rtol=1e-3)
+    np.testing.assert_allclose(L, rho * E / np.pi, rtol=TOL["sunlit_plate_rel"])
 
 
 def disc_scene(radius, towards):
@@ -114,7 +109,7 @@ def test_a_point_at_known_azel_is_recovered_through_eqs_3_to_5(az_deg, el_deg):
 def test_same_seed_same_render_and_roi_only():
     scene = plate_scene(0.5, 1.0)
     cam = CameraModel.default()
-    kw = dict(R_world_sensor=R_LOOK_DOWN, t_world_sensor=[0.0, 0.0, 10.0], spp=4)
+    kw = dict(spp=4, **ABOVE_PLATE)
     a = render_image(scene, cam, seed=3, rois=[(500, 500, 509, 504)], **kw)
     b = render_image(scene, cam, seed=3, rois=[(500, 500, 509, 504)], **kw)
     np.testing.assert_array_equal(a, b)
@@ -152,29 +147,21 @@ def test_lambertian_plate_under_the_laser_has_the_closed_form_radiance():
     # the seen plate points lie ~3 cm off the laser axis: cos^4-type falloff below 1e-5
     polygon = 256 / (2 * np.pi) * np.sin(2 * np.pi / 256)  # area of the 256-gon / circle
     expected = rho * L * a**2 * polygon / (a**2 + R**2)
-    np.testing.assert_allclose(L_plate, expected, rtol=0.01)
+    np.testing.assert_allclose(L_plate, expected, rtol=TOL["disc_lit_plate_rel"])
 
 
 @pytest.mark.slow
 def test_large_renders_are_split_into_launches(monkeypatch):
     import avgsim.render.trace as trace
 
-    scene = plate_scene(0.5, 1.0)
-    cam = CameraModel.default()
     monkeypatch.setattr(trace, "MAX_WAVEFRONT", 1 << 12)  # 1,024 pixels a launch at 4 spp
     rois = [(400, 400, 499, 449), (600, 600, 619, 619)]
     img = render_image(
-        scene,
-        cam,
-        R_world_sensor=R_LOOK_DOWN,
-        t_world_sensor=[0.0, 0.0, 10.0],
-        spp=4,
-        seed=5,
-        rois=rois,
+        plate_scene(0.5, 1.0), CameraModel.default(), spp=4, seed=5, rois=rois, **ABOVE_PLATE
     )
     assert np.count_nonzero(img) == 100 * 50 + 20 * 20
-    np.testing.assert_allclose(img[400:450, 400:500], 0.5 / np.pi, rtol=1e-5)
-    np.testing.assert_allclose(img[600:620, 600:620], 0.5 / np.pi, rtol=1e-5)
+    np.testing.assert_allclose(img[400:450, 400:500], 0.5 / np.pi, rtol=TOL["float32_long"])
+    np.testing.assert_allclose(img[600:620, 600:620], 0.5 / np.pi, rtol=TOL["float32_long"])
 
 
 def test_one_scene_rendered_from_successive_poses_follows_each_pose():
@@ -210,4 +197,9 @@ def test_merging_meshes_of_one_surface_leaves_the_image_unchanged():
     b = render_image(scene_from_specs(specs + [laser], merge=False), cam, **kw)
     assert a.sum() > 0
     # the same rays meet the same triangles: equal up to float32 intersection round-off
-    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6 * a.max())
+    np.testing.assert_allclose(
+        a,
+        b,
+        rtol=TOL["float32_intersection_rel"],
+        atol=TOL["float32_intersection_of_max"] * a.max(),
+    )

@@ -138,7 +138,7 @@ def test_filter_window_blocks_the_808_nm_return():
     # Through the window twice: the ratio is the filter's, squared (the glass index change
     # between the bands moves it by a few percent at most).
     expected = (filter_transmittance(808.0) / filter_transmittance(850.0)) ** 2
-    assert ratio == pytest.approx(expected, rel=0.05)
+    assert ratio == pytest.approx(expected, rel=TOL["filter_ratio_rel"])
 
 
 @pytest.mark.slow
@@ -199,7 +199,7 @@ def test_layer_sets_sample_the_reflector_spots_adaptively():
         **kw,
     )
     total = layers["laser.850"][box[1] : box[3] + 1, box[0] : box[2] + 1].sum()
-    assert total == pytest.approx(ref, rel=0.03 + 3 * ref_se)
+    assert total == pytest.approx(ref, rel=TOL["layer_spot_rel"] + 3 * ref_se)
 
 
 def test_shared_batches_give_each_spot_its_own_stopping_rule():

@@ -29,7 +29,7 @@ from avgsim.scenes import (
     load_scene,
     single_reflector,
 )
-from helpers import at_path, toml_text
+from helpers import TOL, at_path, toml_text
 
 GOOD = """
 target = "oe_lrt"
@@ -76,7 +76,7 @@ def test_a_scene_file_builds_its_geometry(tmp_path):
     names = {s.name.split("_")[0] for s in specs}
     assert {"LRT1", "LRT2", "LRT3", "LRT4", "panel0", "plate", "strut0"} <= names
     np.testing.assert_allclose(  # the Earth's centre below the target, in the world
-        sphere["center"], R @ [0.0, 0.0, EARTH_RADIUS + 400e3], rtol=1e-12
+        sphere["center"], R @ [0.0, 0.0, EARTH_RADIUS + 400e3], rtol=TOL["roundoff_long"]
     )
     assert sphere["bsdf"]["reflectance"] == EARTH_ALBEDO[850.0]
     s0 = next(s for s in specs if s.name == "strut0")
@@ -130,7 +130,9 @@ def test_single_reflector_geometry(tilt_deg, azimuth_deg):
     vertex = faces[0].vertices[0]  # the cube vertex is every face's first corner
     axis = -vertex / np.linalg.norm(vertex)  # from the vertex to the front-face centre (origin)
     line_of_sight = t_ws / np.linalg.norm(t_ws)
-    assert np.degrees(np.arccos(axis @ line_of_sight)) == pytest.approx(tilt_deg, abs=1e-9)
+    assert np.degrees(np.arccos(axis @ line_of_sight)) == pytest.approx(
+        tilt_deg, abs=TOL["roundoff_amplified"]
+    )
     assert np.linalg.norm(vertex) == pytest.approx(cube.depth)
     assert R_ws @ [1.0, 0.0, 0.0] == pytest.approx([0.0, 0.0, -1.0])  # looking at the cube
 

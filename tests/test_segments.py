@@ -145,85 +145,41 @@ def test_inputs_are_not_modified(rng):
         np.testing.assert_array_equal(a, b)
 
 
+FRAME = np.zeros((4, 4), np.uint8)  # a valid frame, for the cases that spoil something else
+
+
+def bad(error, match, *, fg=FRAME, bg=FRAME, threshold=5, rois=None):
+    """A line_segments call that differs from a valid one where named, and its error."""
+    return fg, bg, threshold, rois, error, match
+
+
 @pytest.mark.parametrize(
     ("fg", "bg", "threshold", "rois", "error", "match"),
     [
-        (np.zeros((4, 4)), np.zeros((4, 4), np.uint8), 5, None, TypeError, "fg has dtype float64"),
-        ([[1, 2]], np.zeros((1, 2), np.uint8), 5, None, TypeError, "fg is list"),
-        (
-            np.zeros((4, 4), np.uint8),
-            np.zeros((4, 5), np.uint8),
-            5,
-            None,
-            ValueError,
-            r"fg has shape \(4, 4\) but bg has \(4, 5\)",
+        bad(TypeError, "fg has dtype float64", fg=np.zeros((4, 4))),
+        bad(TypeError, "fg is list", fg=[[1, 2]], bg=np.zeros((1, 2), np.uint8)),
+        bad(
+            ValueError, r"fg has shape \(4, 4\) but bg has \(4, 5\)", bg=np.zeros((4, 5), np.uint8)
         ),
-        (
-            np.zeros((2, 4, 4), np.uint8),
-            np.zeros((2, 4, 4), np.uint8),
-            5,
-            None,
+        bad(
             ValueError,
             "expected a 2-D frame",
+            fg=np.zeros((2, 4, 4), np.uint8),
+            bg=np.zeros((2, 4, 4), np.uint8),
         ),
-        (np.zeros((0, 4), np.uint8), np.zeros((0, 4), np.uint8), 5, None, ValueError, "non-empty"),
-        (
-            np.zeros((4, 4), np.uint8),
-            np.zeros((4, 4), np.uint8),
-            256,
-            None,
-            ValueError,
-            r"threshold is 256; expected an integer in \[0, 255\]",
-        ),
-        (np.zeros((4, 4), np.uint8), np.zeros((4, 4), np.uint8), -1, None, ValueError, "threshold"),
-        (
-            np.zeros((4, 4), np.uint8),
-            np.zeros((4, 4), np.uint8),
-            5.5,
-            None,
-            TypeError,
-            "threshold is float",
-        ),
-        (
-            np.zeros((4, 4), np.uint8),
-            np.zeros((4, 4), np.uint8),
-            True,
-            None,
-            TypeError,
-            "threshold",
-        ),
-        (
-            np.zeros((4, 4), np.uint8),
-            np.zeros((4, 4), np.uint8),
-            5,
-            [(0, 0, 4, 3)],
+        bad(ValueError, "non-empty", fg=np.zeros((0, 4), np.uint8), bg=np.zeros((0, 4), np.uint8)),
+        bad(ValueError, r"threshold is 256; expected an integer in \[0, 255\]", threshold=256),
+        bad(ValueError, "threshold", threshold=-1),
+        bad(TypeError, "threshold is float", threshold=5.5),
+        bad(TypeError, "threshold", threshold=True),
+        bad(
             ValueError,
             r"rois\[0\] = \(0, 0, 4, 3\) lies outside the 4x4 frame",
+            rois=[(0, 0, 4, 3)],
         ),
-        (
-            np.zeros((4, 4), np.uint8),
-            np.zeros((4, 4), np.uint8),
-            5,
-            [(2, 0, 1, 3)],
-            ValueError,
-            "min > max",
-        ),
-        (
-            np.zeros((4, 4), np.uint8),
-            np.zeros((4, 4), np.uint8),
-            5,
-            [(0, 0, 1)],
-            ValueError,
-            r"shape \(1, 3\)",
-        ),
-        (
-            np.zeros((4, 4), np.uint8),
-            np.zeros((4, 4), np.uint8),
-            5,
-            [(0.0, 0, 1, 1)],
-            TypeError,
-            "integer pixel indices",
-        ),
+        bad(ValueError, "min > max", rois=[(2, 0, 1, 3)]),
+        bad(ValueError, r"shape \(1, 3\)", rois=[(0, 0, 1)]),
+        bad(TypeError, "integer pixel indices", rois=[(0.0, 0, 1, 1)]),
     ],
 )
 def test_bad_input_names_function_and_expectation(fg, bg, threshold, rois, error, match):

@@ -34,6 +34,7 @@ from avgsim.sim.description import (
 )
 from avgsim.sim.source import RenderedFrameSource
 from avgsim.sim.truth import spot_boxes
+from helpers import TOL
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -199,7 +200,7 @@ def test_each_band_has_its_own_laser(dart_frame):
     t_world_sensor = -R.T @ t
     for k, band in enumerate((850.0, 808.0)):  # render_layers' band order
         expected = t_world_sensor + R_world_sensor @ np.asarray(DART.lasers[band].offset_m)
-        np.testing.assert_allclose(centres[k], expected, atol=1e-12)
+        np.testing.assert_allclose(centres[k], expected, atol=TOL["roundoff_long"])
     assert DART.lasers[850.0].offset_m != DART.lasers[808.0].offset_m
 
 
@@ -210,7 +211,7 @@ def test_the_imager_qe_scales_the_electrons_by_its_ratio():
     for band in BANDS_NM:
         e = DART.imager.signal_electrons(radiance, band, 1e-3, DART.camera)
         e_half = half.imager.signal_electrons(radiance, band, 1e-3, half.camera)
-        np.testing.assert_allclose(e_half / e, 0.5, rtol=1e-6)
+        np.testing.assert_allclose(e_half / e, 0.5, rtol=TOL["float32"])
     # against the module formula with the datasheet value, independently: N = L A Omega
     # tau QE t lambda / (h c), A the pupil of FL pitch / N, Omega from the lens model
     cam = DART.camera
@@ -220,7 +221,7 @@ def test_the_imager_qe_scales_the_electrons_by_its_ratio():
     np.testing.assert_allclose(
         DART.imager.signal_electrons(np.full(omega.shape, 3.0, np.float32), 850.0, 1e-3, cam),
         n,
-        rtol=1e-5,
+        rtol=TOL["float32_long"],
     )
     # the shipped example's imager is its own: size from its lens, its noise and gain
     assert (DART.imager.rows, DART.imager.cols) == (1024, 1280)
@@ -265,7 +266,9 @@ def test_target_optics_follow_the_description(tmp_path):
     template = CornerCube(0.01, kind="solid_metal")
     cube = designed_cubes(lrt.target, template, lrt.design)[0]
     expected = dataclasses.replace(template, radius=0.5 * 0.0254).with_divergence(0.012)
-    assert cube.lens_focal_length == pytest.approx(expected.lens_focal_length, rel=1e-12)
+    assert cube.lens_focal_length == pytest.approx(
+        expected.lens_focal_length, rel=TOL["roundoff_long"]
+    )
     # no lens, a filter of one's own, a Target Matrix file of one's own
     matrix = tmp_path / "mine.toml"
     matrix.write_text(
@@ -295,8 +298,10 @@ def test_target_optics_follow_the_description(tmp_path):
     # each side (the DART LRT's reflectors lie on a line: its width is all margin)
     plate = next(m for m in DART.geometry(template)(850.0) if m.name == "lrt_plate")
     extent = np.ptp(plate.vertices, axis=0)
-    np.testing.assert_allclose(extent[1], 2 * (0.0254 + 0.04), rtol=1e-9)
-    np.testing.assert_allclose(extent[2], 2 * 0.3557 + 2 * (0.0254 + 0.04), rtol=1e-9)
+    np.testing.assert_allclose(extent[1], 2 * (0.0254 + 0.04), rtol=TOL["roundoff_amplified"])
+    np.testing.assert_allclose(
+        extent[2], 2 * 0.3557 + 2 * (0.0254 + 0.04), rtol=TOL["roundoff_amplified"]
+    )
 
 
 @pytest.mark.slow

@@ -4,8 +4,6 @@ never stop the server, a client that vanishes does not hang it (docs/interface.m
 
 import json
 import signal
-import subprocess
-import sys
 import threading
 import time
 
@@ -20,7 +18,7 @@ from avgsim.pipeline.iload import spot_iload
 from avgsim.sim import approach
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor
-from helpers import TOL
+from helpers import TOL, serve_until_signal
 
 DRAWN = default_sensor().replace(iload=spot_iload())  # the OCT that suits drawn spots
 TRAJECTORY = approach(60.0, 20.0, 3.0, seed=5)
@@ -202,19 +200,15 @@ def test_the_command_serves_until_sigterm(tmp_path):
     probe = ctx.socket(zmq.REP)
     port = probe.bind_to_random_port("tcp://127.0.0.1")
     probe.close(linger=0)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "avgsim", "serve", "--frames", "drawn", "--bind",
-         f"tcp://127.0.0.1:{port}"],
-        stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
+
+    def talk(_proc):
         with SensorClient(f"tcp://127.0.0.1:{port}", timeout_s=60) as client:
             assert client.info()["frames"] == "drawn"
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        proc.kill()
-    assert proc.returncode == 0 and "stopped after 1 requests" in err
+
+    code, err = serve_until_signal(
+        ["--frames", "drawn", "--bind", f"tcp://127.0.0.1:{port}"], talk, signal.SIGTERM
+    )
+    assert code == 0 and "stopped after 1 requests" in err
 
 
 def _docking():
@@ -243,8 +237,12 @@ def test_the_docking_example_dynamics_are_clohessy_wiltshire():
     r, v = r0, v0
     for _ in range(100):
         r, v = d.cw_step(r, v, np.zeros(3), t / 100)
-    np.testing.assert_allclose(one, [x, y, z], rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(r, [x, y, z], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(
+        one, [x, y, z], rtol=TOL["roundoff_amplified"], atol=TOL["roundoff_amplified"]
+    )
+    np.testing.assert_allclose(
+        r, [x, y, z], rtol=TOL["roundoff_amplified"], atol=TOL["roundoff_amplified"]
+    )
 
 
 @pytest.mark.slow
@@ -265,7 +263,9 @@ def test_the_docking_example_closes_on_the_sensors_measurements(tmp_path):
     lateral = [np.hypot(float(r["r_x_m"]), float(r["r_z_m"])) for r in (first, last)]
     assert lateral[1] < 0.25 * lateral[0]  # the PD law brings it to the axis (0.36 m at start)
     # and it brakes: the closing speed at 4 m is the law's, 0.05 + 0.04 * 4 m/s
-    assert float(last["v_y_m_s"]) == pytest.approx(d.V_CONTACT + d.K_BRAKE * 4.0, rel=0.15)
+    assert float(last["v_y_m_s"]) == pytest.approx(
+        d.V_CONTACT + d.K_BRAKE * 4.0, rel=TOL["docking_brake_rel"]
+    )
     est = np.array([float(r["range_est_m"]) for r in rows])
     epoch = np.array([float(r["range_epoch_m"]) for r in rows])
     ok = np.isfinite(est)
@@ -294,4 +294,4 @@ def test_drawn_frames_fly_the_drawn_spot_oct_with_the_sensors_own_targets():
         tracks += [r for r in client.step(pose=(np.eye(3), t)).responses
                    if isinstance(r, msg.TrackResponse)]  # fmt: skip
     assert service.sensor.mode == "track" and tracks
-    assert tracks[-1].lrt.range == pytest.approx(np.linalg.norm(t), abs=0.01)
+    assert tracks[-1].lrt.range == pytest.approx(np.linalg.norm(t), abs=TOL["drawn_track_range_m"])

@@ -14,6 +14,7 @@ from avgsim.optics import (
     qe,
     solar_irradiance,
 )
+from helpers import TOL
 
 
 @pytest.mark.parametrize(
@@ -28,16 +29,20 @@ from avgsim.optics import (
 )
 def test_metal_normal_reflectance_matches_published(metal, wl, published):
     # Mitsuba's tables come from another source (luxpop): agreement to 0.005.
-    assert fresnel_normal_reflectance(metal_ior(metal, wl)) == pytest.approx(published, abs=0.005)
+    assert fresnel_normal_reflectance(metal_ior(metal, wl)) == pytest.approx(
+        published, abs=TOL["metal_reflectance_abs"]
+    )
 
 
 def test_fresnel_of_a_dielectric():
-    assert fresnel_normal_reflectance(1.5) == pytest.approx(0.04, abs=1e-12)  # (0.5/2.5)^2
+    # ((n - 1) / (n + 1))^2 = (0.5 / 2.5)^2
+    assert fresnel_normal_reflectance(1.5) == pytest.approx(0.04, abs=TOL["roundoff_long"])
 
 
 def test_glass_indices_by_sellmeier():
-    assert glass_index("fused_silica", 850.0) == pytest.approx(1.4525, abs=2e-4)  # Malitson
-    assert glass_index("n-bk7", 850.0) == pytest.approx(1.5098, abs=2e-4)  # Schott
+    # the catalogues' 4-decimal values: Malitson (fused silica), Schott (N-BK7)
+    assert glass_index("fused_silica", 850.0) == pytest.approx(1.4525, abs=TOL["glass_index_abs"])
+    assert glass_index("n-bk7", 850.0) == pytest.approx(1.5098, abs=TOL["glass_index_abs"])
     assert glass_index("fused_silica", 808.0) > glass_index(
         "fused_silica", 850.0
     )  # normal dispersion
@@ -48,8 +53,8 @@ def test_e490_band_ratio():
     ratio = band_value(solar_irradiance, LaserLine(808.0, 10.0)) / band_value(
         solar_irradiance, LaserLine(850.0, 10.0)
     )
-    assert ratio == pytest.approx(1.135, abs=0.01)
-    assert solar_irradiance(850.0) == pytest.approx(0.966, abs=1e-9)
+    assert ratio == pytest.approx(1.135, abs=TOL["e490_ratio_abs"])
+    assert solar_irradiance(850.0) == pytest.approx(0.966, abs=TOL["roundoff_amplified"])
 
 
 def test_qe_filter_and_photon_energy():
@@ -59,7 +64,9 @@ def test_qe_filter_and_photon_energy():
     for v in ("standard", "nir"):  # "QE(850)/QE(808) ~ 0.76-0.81"
         assert 0.75 <= qe(850.0, variant=v) / qe(808.0, variant=v) <= 0.82
     assert filter_transmittance(850.0) > 0.9 and filter_transmittance(808.0) < 0.01
-    assert photon_energy(850.0) == pytest.approx(6.62607015e-34 * 299792458 / 850e-9, rel=1e-15)
+    assert photon_energy(850.0) == pytest.approx(
+        6.62607015e-34 * 299792458 / 850e-9, rel=TOL["roundoff"]
+    )
 
 
 def test_laser_line_average_is_a_weighted_mean():

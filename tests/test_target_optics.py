@@ -83,7 +83,7 @@ def test_with_divergence_inverts_the_paraxial_lens_formula():
     cube = CornerCube(0.019, kind="hollow", metal=None)
     for theta in (0.002, 0.01, 0.04):
         c = cube.with_divergence(theta)
-        assert c.return_divergence == pytest.approx(theta, rel=1e-10)
+        assert c.return_divergence == pytest.approx(theta, rel=TOL["roundoff_iterative"])
         # thin lens: the two passes deflect by R/|f| each; the depth adds a little
         F = abs(c.lens_focal_length)
         assert c.return_divergence == pytest.approx(2 * c.radius / F, rel=2 * c.depth / F)
@@ -166,7 +166,7 @@ def test_sampled_lobe_follows_the_lens_at_tilt(srt_cube):
     ratio's ~0.6%, well inside the 2% the model leaves."""
     lobe = returned_beam(srt_cube, 10.0, lens_model="lobe", rays=50_000)[1].sum()
     ray_traced = returned_beam(srt_cube, 10.0, lens_model="geometry", rays=50_000)[1].sum()
-    assert lobe == pytest.approx(ray_traced, rel=0.05)
+    assert lobe == pytest.approx(ray_traced, rel=TOL["lobe_vs_traced_rel"])
 
 
 def six_beams(d_in, normals):
@@ -192,14 +192,14 @@ def test_dihedral_offsets_split_the_return_into_six_beams(offset):
     # the dihedral angle between each pair of faces is 90 deg + offset
     for a, b in itertools.combinations(range(3), 2):
         assert np.pi - np.arccos(normals[a] @ normals[b]) == pytest.approx(
-            np.pi / 2 + offset, abs=1e-12
+            np.pi / 2 + offset, abs=TOL["roundoff_long"]
         )
     R = cube_to_world([0.0, 0.0, 1.0])
     d_in_cube = R.T @ np.array([0.0, 0.0, -1.0])
     predicted = six_beams(d_in_cube, normals) @ R.T  # world frame
     deviation = np.linalg.norm(predicted + np.array([0.0, 0.0, -1.0]), axis=1)
-    assert np.allclose(deviation, deviation[0], rtol=1e-6)
-    assert deviation[0] == pytest.approx(3.27 * offset, rel=0.01)
+    assert np.allclose(deviation, deviation[0], rtol=TOL["dihedral_symmetry_rel"])
+    assert deviation[0] == pytest.approx(3.27 * offset, rel=TOL["dihedral_deviation_rel"])
     dirs, _ = returned_beam(cube, lens_model="lobe", rays=60_000)
     full = np.column_stack([dirs, np.sqrt(1.0 - (dirs**2).sum(1))])
     nearest = np.argmin(np.linalg.norm(full[:, None] - predicted[None], axis=2), axis=1)
@@ -226,7 +226,7 @@ def test_shipped_targets_carry_their_designed_lenses():
         assert len(fg) == len(target.p_target)
         for c850, c808 in zip(fg, bg, strict=True):
             assert c850.radius == pytest.approx(target.reflector_diameter / 2)
-            assert c850.return_divergence == pytest.approx(theta, rel=1e-9)
+            assert c850.return_divergence == pytest.approx(theta, rel=TOL["roundoff_amplified"])
             assert c808.lens_focal_length == c850.lens_focal_length
     target = load_target("oe_srt")
     rough = designed_cubes(target, CornerCube(0.01, spread_alpha=0.05))

@@ -9,6 +9,7 @@ from avgsim.pipeline import load_target
 from avgsim.render import render_pixels
 from avgsim.render.build import scene_from_specs
 from avgsim.scenes import MATERIALS, CornerCube, target_meshes
+from helpers import TOL
 
 R_WT = Rotation.from_euler("zyx", [20.0, -10.0, 5.0], degrees=True).as_matrix()
 T_WT = np.array([0.1, -0.2, 0.05])
@@ -63,4 +64,4 @@ def test_sunlit_plate_is_lambertian_at_its_band_reflectance():
         seed=1,
     )
     rho = MATERIALS["black"][850.0]
-    assert L.mean() == pytest.approx(rho * e_sun / np.pi, rel=1e-3)
+    assert L.mean() == pytest.approx(rho * e_sun / np.pi, rel=TOL["sunlit_plate_rel"])

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from avgsim.pipeline import Target, load_target, target_names
+from helpers import TOL
 
 
 def test_dart_targets_as_published():
@@ -31,11 +32,11 @@ def test_dart_targets_in_seed_000_terms(name, D, L, H):
     post, a, b = p[0], p[1], p[2]
     assert t.poles() == (0,)
     # Two face reflectors equidistant from the post: the isosceles (D, D, L) target.
-    assert np.linalg.norm(post - a) == pytest.approx(D, abs=1e-12)
-    assert np.linalg.norm(post - b) == pytest.approx(D, abs=1e-12)
+    assert np.linalg.norm(post - a) == pytest.approx(D, abs=TOL["roundoff_long"])
+    assert np.linalg.norm(post - b) == pytest.approx(D, abs=TOL["roundoff_long"])
     # The post stands at the mid-point of the face reflectors, at right angles to their line.
-    assert np.dot(post - 0.5 * (a + b), b - a) == pytest.approx(0.0, abs=1e-15)
-    np.testing.assert_allclose(t.bales_terms(), (D, L, H), atol=1e-12)
+    assert np.dot(post - 0.5 * (a + b), b - a) == pytest.approx(0.0, abs=TOL["roundoff"])
+    np.testing.assert_allclose(t.bales_terms(), (D, L, H), atol=TOL["roundoff_long"])
     # ... and toward the sensor (-X).
     assert (post - 0.5 * (a + b))[0] < 0
 
@@ -95,8 +96,8 @@ def test_project_puts_a_reflector_on_the_boresight_at_the_principal_point():
     # the target placed so that reflector k sits on the sensor's +X axis, 25 m out
     t = np.array([25.0, 0.0, 0.0]) - target.p_target[k]
     x, y = target.project(np.eye(3), t, il.imager)
-    assert x[k] == pytest.approx(il.imager.x0, abs=1e-9)
-    assert y[k] == pytest.approx(il.imager.y0, abs=1e-9)
+    assert x[k] == pytest.approx(il.imager.x0, abs=TOL["roundoff_amplified"])
+    assert y[k] == pytest.approx(il.imager.y0, abs=TOL["roundoff_amplified"])
     # batched poses give what one pose at a time gives
     R = np.stack([np.eye(3), np.diag([1.0, -1.0, -1.0])])
     ts = np.stack([t, t + [5.0, 0.1, -0.2]])

@@ -87,7 +87,7 @@ def test_predicted_limits():
     assert hollow["geometric"] == pytest.approx(math.degrees(math.atan(1 / math.sqrt(2))))
     solid = cube_limits("solid_metal", (0.0,))
     expected = math.degrees(math.asin(N_FUSED_SILICA_850 * math.sin(math.atan(2**-0.5))))
-    assert solid["geometric"] == pytest.approx(expected, abs=0.1)
+    assert solid["geometric"] == pytest.approx(expected, abs=TOL["cube_limit_deg"])
     assert solid["tir"] == {0.0: None}  # coated faces: no TIR limit
     tir = cube_limits("solid_tir", (0.0, 45.0, 90.0))["tir"]
     assert min(tir.values()) < 20.0 < max(tir.values())  # it depends on the azimuth
@@ -141,7 +141,7 @@ def test_corner_cube_distortion_model_and_correction(tmp_path):
         tmp_path, ranges=(3.0,), tilts_deg=(20.0, 30.0), tilt_azimuths_deg=(90.0,), workers=0
     )
     ds = res.dataset.sel(range_m=3.0, tilt_azimuth_deg=90.0)
-    assert res.scale == pytest.approx(1.0, abs=0.1)
+    assert res.scale == pytest.approx(1.0, abs=TOL["distortion_scale_abs"])
     tilted = ds.sel(tilt_deg=[20.0, 30.0])
     assert np.all(tilted["offset_measured_mm"] > 1.5)  # millimetres: ~2 px at 3 m
     face = np.abs(tilted["range_error_face_rel"]).mean()

@@ -13,7 +13,7 @@ from avgsim.pipeline.azel import azel_from_v_sensor
 from avgsim.sim import Trajectory, TrajectoryError, approach, load_trajectory
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.trajectory import COLUMNS
-from helpers import FORMAT_SETTINGS
+from helpers import FORMAT_SETTINGS, TOL
 
 
 def test_approach_closes_along_its_line_of_sight_within_its_envelope():
@@ -21,10 +21,12 @@ def test_approach_closes_along_its_line_of_sight_within_its_envelope():
     assert tr.range(0.0) == pytest.approx(120.0) and tr.range(20.0) == pytest.approx(3.0)
     # closing speed proportional to range: log-range is linear in time
     t = np.linspace(0, 20, 41)
-    np.testing.assert_allclose(np.diff(np.log(tr.range(t))), np.log(3 / 120) / 40, rtol=1e-9)
+    np.testing.assert_allclose(
+        np.diff(np.log(tr.range(t))), np.log(3 / 120) / 40, rtol=TOL["roundoff_amplified"]
+    )
     az, el = azel_from_v_sensor(tr.position(t))
-    np.testing.assert_allclose(az, 0.02, atol=1e-12)
-    np.testing.assert_allclose(el, -0.01, atol=1e-12)
+    np.testing.assert_allclose(az, 0.02, atol=TOL["roundoff_long"])
+    np.testing.assert_allclose(el, -0.01, atol=TOL["roundoff_long"])
     pyr = np.array([euler_pyr_from_matrix(R) for R in tr.attitude(t)])
     assert np.all(np.abs(pyr[:, :2]) <= 0.14 + 1e-9)
     assert np.all(np.abs(pyr[:, 2]) <= 0.17 + 1e-9)
@@ -60,7 +62,7 @@ def test_csv_round_trip(tmp_path):
     back = load_trajectory(path)
     np.testing.assert_allclose(back.time, tr.time)
     np.testing.assert_allclose(back.t_sensor, tr.t_sensor)
-    np.testing.assert_allclose(back.R_sensor_target, tr.R_sensor_target, atol=1e-12)
+    np.testing.assert_allclose(back.R_sensor_target, tr.R_sensor_target, atol=TOL["roundoff_long"])
     # columns in any order, extra columns ignored
     text = (
         "note,roll_deg,pitch_deg,yaw_deg,time_s,z_m,y_m,x_m\n"
@@ -137,7 +139,7 @@ def test_any_trajectory_csv_loads_valid_or_raises_trajectory_error(header, drop,
     assert np.all(np.diff(tr.time) > 0) and np.all(tr.t_sensor[:, 0] > 0)
     assert np.all(np.isfinite(tr.R_sensor_target))
     R = tr.R_sensor_target
-    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-9)
+    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=TOL["roundoff_amplified"])
     # the approach command then checks it against the configuration's bounds
     problems = ApproachConfig().trajectory_problems(tr)
     r = np.linalg.norm(tr.t_sensor, axis=-1)
