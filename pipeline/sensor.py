@@ -478,14 +478,12 @@ class Sensor:
         il = self._iload
         m = il.roi_margin_px
         boxes = [tr.boxes for tr in self._tracks.values()] + list(self._pickup().values())
-        if "srt" not in self._tracks:
-            # where the pose of a target verified by its companion alone puts the SRT
-            boxes += [
-                b
-                for role, tr in self._tracks.items()
-                if self._companion_only(role)
-                for b in predicted_boxes(tr, il, ["srt"]).values()
-            ]
+        if "srt" not in self._tracks and "lrt" in self._tracks:
+            # where the pose of an LRT its SRT companion verifies puts the SRT (the LRT,
+            # where an SRT's pose needs it, is in the pickup's boxes)
+            lrt = self._tracks["lrt"]
+            if self._witness("lrt", lrt) is not None:
+                boxes += list(predicted_boxes(lrt, il, ["srt"]).values())
         rects = []
         for box in (b for group in boxes for b in group):
             rect = (
@@ -644,11 +642,30 @@ class Sensor:
                 kwargs["companion_min"] = len(srt)
         return kwargs
 
-    def _companion_only(self, role):
-        """Whether a tracked target is verified by its companion alone (an LRT without a
-        check reflector): its Track cycles count toward Pattern Confidence only while a
-        spot lies where its pose puts an SRT reflector."""
-        return role == "lrt" and self._iload.lrt.n_reflectors == 3
+    def _witness(self, role, tr):
+        """What must confirm a tracked target without a check reflector in each Track
+        cycle that counts toward Pattern Confidence: ``(p_target, radius)``, the other
+        target's reflectors (target frame, metres) and how far from where ``tr``'s pose
+        puts them (radians) one of their spots must lie; None when nothing is asked.
+
+        - The LRT: its SRT companion, as at Acquisition (a glint beside a reflector can
+          pass for it once, not cycle after cycle).
+        - The SRT: the LRT, where the range rules want it searched and it is imaged inside
+          the frame, unless it is tracked itself (then the two poses must agree). A
+          three-reflector SRT has other roots inside the range gate when the range estimate
+          is 15-25% off, and nothing else tells them from the truth.
+        - Four-reflector targets: nothing (their check reflector verifies each pose).
+        """
+        il = self._iload
+        if getattr(il, role).n_reflectors != 3:
+            return None
+        if role == "lrt":
+            kw = self._companion(role, tr.range)
+            return kw["companion"], kw["companion_radius"]
+        wanted = "lrt" in il.targets_to_search(tr.range)
+        if "lrt" in self._tracks or not wanted or not predicted_boxes(tr, il, ["lrt"]):
+            return None
+        return il.lrt.p_target, 5 * il.match_tolerance_rad
 
     def _cycle_acquisition(self, fg, bg, segments, spots, request):
         ae = self._spot_azel(spots[: 2 * self._iload.max_spots])
@@ -742,16 +759,13 @@ class Sensor:
                 # a cycle without every reflector (no check) is tracked but does not count
                 # toward Pattern Confidence: three spots fix a pose without verifying it
                 good = present.all() and not edge and rate <= il.tbav_rad_s
-                if good and self._companion_only(role):
-                    # no check reflector: the companion, seen where the track's pose puts
-                    # it, is the cycle's only verification (a glint beside a reflector
-                    # can pass for it at Acquisition, not cycle after cycle)
-                    kw = self._companion(role, tr.range)
+                witness = self._witness(role, tr) if good else None
+                if witness is not None:
+                    # no check reflector: the other target, seen where the track's pose
+                    # puts it, is the cycle's verification (``_witness``)
+                    p_other, radius = witness
                     own = assigned[present]
-                    seen = companions_seen(
-                        tr.R, tr.t, kw["companion"], u_all, kw["companion_radius"], own
-                    )
-                    good = seen >= 1
+                    good = companions_seen(tr.R, tr.t, p_other, u_all, radius, own) >= 1
                 tr.good_cycles = tr.good_cycles + 1 if good else 0
                 tr.update(spots, assigned, ae)
                 tr.pending.append(ae)

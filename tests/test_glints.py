@@ -189,3 +189,58 @@ def test_a_glint_passing_for_the_companion_of_a_misidentified_dart_lrt_is_not_tr
         wrong += bool(cy.track.lrt.confidence) and pose_wrong(rel, att)
     assert found >= 1  # the misidentified LRT is still tracked: the mechanism is exercised
     assert wrong == 0
+
+
+@pytest.mark.parametrize("t_sensor", [[12.0, 0.2, -0.1], [20.0, 0.3, -0.2]])
+def test_a_dart_srt_tracked_without_its_lrt_in_view_is_not_confident(t_sensor):
+    """The DART SRT has no check reflector either. Between 8 and 30 m, where the range rules
+    want the LRT searched and it is imaged inside the frame, the SRT's cycles count toward
+    Pattern Confidence only with an LRT spot where the SRT's pose puts an LRT reflector (or
+    the LRT tracked beside it, its pose agreeing). The LRT hidden from the start: the SRT is
+    tracked, never confident; shown, the pair is confident."""
+    t_sensor = np.array(t_sensor)
+    lrt_hidden = {("lrt", i) for i in range(3)}
+    for hidden, expect in ((lambda time: lrt_hidden, False), (lambda time: set(), True)):
+        src = posed(
+            SpotFrameSource(DART, hidden=hidden, seed=7), lambda time: (np.eye(3), t_sensor)
+        )
+        s = Sensor(DART)
+        s.command(msg.AcquisitionCommand(range_estimate=float(np.linalg.norm(t_sensor))))
+        found = confident = 0
+        for _ in range(40):
+            for r in s.step(*src(s.request())):
+                if isinstance(r, msg.TrackResponse) and r.srt.found:
+                    found += 1
+                    confident += bool(r.srt.confidence)
+        assert found >= 10
+        assert (confident > 0) == expect, (hidden, found, confident)
+
+
+def test_a_dart_srt_on_another_root_inside_the_range_gate_is_not_trusted():
+    """The mechanism a campaign on seed 13 found (approach 979: range_error, DART, 26 ->
+    19 m, the first range estimate about 20% short): the SRT's three spots fit a second
+    root 36% short and 25-30 deg off, inside the 25% range gate, and without an LRT to
+    cross-check it the sensor reported it confident (15 rows, all wrong). The frames are the
+    campaign's own draw of that approach."""
+    from avgsim.calibration import campaign as c
+    from avgsim.sim.host import HostModel, fly
+
+    seed = c.campaign_sweep(1150, seed=13).task_seed(979, {"case": 979})
+    draw = c.draw_approach(979, seed=seed)
+    assert (draw.fault, c.TARGET_SETS[draw.target_set]) == ("range_error", "dart")
+    sensor = Sensor(DART)
+    sensor.command(msg.AcquisitionCommand(range_estimate=draw.range_estimate))
+    found = wrong = 0
+    for cy in fly(sensor, c.fault_source(draw, DART), draw.trajectory, host=HostModel(seed=seed)):
+        if cy.track is None:
+            continue
+        R, t = draw.trajectory(cy.epoch_s)
+        for v in (cy.track.srt, cy.track.lrt):
+            if not v.found:
+                continue
+            found += 1
+            rel = abs(v.range - np.linalg.norm(t)) / np.linalg.norm(t)
+            att = math.degrees(float(rotation_angle(v.R_sensor_target, R)))
+            wrong += bool(v.confidence) and pose_wrong(rel, att)
+    assert found >= 1  # the other root is still tracked: the mechanism is exercised
+    assert wrong == 0
