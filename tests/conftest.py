@@ -18,3 +18,10 @@ settings.load_profile("avgsim")
 def rng():
     """A seeded generator: every random draw in the suite is reproducible."""
     return np.random.default_rng(20261212)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The tests marked slow first (a stable sort, the same on every worker): the workers
+    start on the long ones and the short ones fill the end, so that neither waits idle for
+    the other's last long test."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
