@@ -268,7 +268,12 @@ class CameraModel:
             w, h = self.imagersize
             q = np.stack(np.meshgrid(np.arange(-1, w + 1), np.arange(-1, h + 1)), -1).astype(float)
             v = mrcal.unproject(np.ascontiguousarray(q), self.lensmodel, self.intrinsics)
-            cache = v[..., :2] / v[..., 2:]
+            # where a strongly distorted model folds over (OpenCV's sample lens, k2 = -1.04:
+            # a third of its imager) mrcal has no ray and returns NaN; the grid keeps NaN
+            # there. Whether NaN / NaN raises numpy's "invalid" flag depends on the SIMD
+            # loop the array's alignment picks, so the flag is not asked.
+            with np.errstate(invalid="ignore", divide="ignore"):
+                cache = v[..., :2] / v[..., 2:]
             object.__setattr__(self, "_grid", cache)
         return cache
 
