@@ -602,7 +602,7 @@ class Sensor:
             (s.srt_spot_min, s.srt_spot_max) if role == "srt" else (s.lrt_spot_min, s.lrt_spot_max)
         )
         # the companion (the solve triples and the roll envelope are the target's own)
-        kwargs = self._companion(role, range_estimate) if role == "lrt" else {}
+        kwargs = self._companion(range_estimate) if role == "lrt" else {}
         return recognise(
             target,
             ae,
@@ -616,7 +616,7 @@ class Sensor:
             **kwargs,
         )
 
-    def _companion(self, role, range_estimate):
+    def _companion(self, range_estimate):
         """The companion ``recognise`` wants for the LRT at ``range_estimate``.
 
         seed 002: the LRT pattern also needs a spot where the SRT appears (within the
@@ -632,7 +632,7 @@ class Sensor:
             "companion": srt,
             "companion_radius": max(5 * il.match_tolerance_rad, extent / range_estimate),
         }
-        if getattr(il, role).n_reflectors == 3:
+        if il.lrt.n_reflectors == 3:
             sep = min(
                 np.linalg.norm(srt[i] - srt[j])
                 for i in range(len(srt))
@@ -660,7 +660,7 @@ class Sensor:
         if getattr(il, role).n_reflectors != 3:
             return None
         if role == "lrt":
-            kw = self._companion(role, tr.range)
+            kw = self._companion(tr.range)
             return kw["companion"], kw["companion_radius"]
         wanted = "lrt" in il.targets_to_search(tr.range)
         if "lrt" in self._tracks or not wanted or not predicted_boxes(tr, il, ["lrt"]):

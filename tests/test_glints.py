@@ -144,6 +144,20 @@ def _dart_lrt_rows(hidden, seconds, t_sensor, R=None):
     return rows
 
 
+def _campaign_approach(case, campaign_seed, kind):
+    """Approach ``case`` of ``avgsim campaign --approaches 1150 --seed campaign_seed``, flown
+    and scored as the campaign does (``campaign_task``): (target rows found, confident wrong
+    rows). ``kind`` is its (fault, target set), checked so that the draw still is the one
+    that showed the mechanism."""
+    from avgsim.calibration import campaign as c
+
+    seed = c.campaign_sweep(1150, seed=campaign_seed).task_seed(case, {"case": case})
+    draw = c.draw_approach(case, seed=seed)
+    assert (draw.fault, c.TARGET_SETS[draw.target_set]) == kind
+    out = c.campaign_task(case, seed=seed)
+    return out["found_rows"], out["confident_wrong"]
+
+
 @pytest.mark.parametrize("t_sensor", [[45.0, 0.5, -0.3], [70.0, -1.0, 0.8]])
 def test_a_dart_lrt_is_confident_only_while_its_companion_is_where_its_pose_puts_it(t_sensor):
     """The DART LRT has no check reflector: the SRT's spots where the LRT's pose puts them
@@ -170,23 +184,7 @@ def test_a_glint_passing_for_the_companion_of_a_misidentified_dart_lrt_is_not_tr
     the companion. The pose is 14 deg off; the old Track kept the pair's clean spots of its
     merged cycles and declared it confident (7 confident rows, all wrong). The frames are
     the campaign's own draw of that approach."""
-    from avgsim.calibration import campaign as c
-    from avgsim.sim.host import HostModel, fly
-
-    seed = c.campaign_sweep(1150, seed=0).task_seed(1054, {"case": 1054})
-    draw = c.draw_approach(1054, seed=seed)
-    assert (draw.fault, c.TARGET_SETS[draw.target_set]) == ("glints", "dart")
-    sensor = Sensor(DART)
-    sensor.command(msg.AcquisitionCommand(range_estimate=draw.range_estimate))
-    found = wrong = 0
-    for cy in fly(sensor, c.fault_source(draw, DART), draw.trajectory, host=HostModel(seed=seed)):
-        if cy.track is None or not cy.track.lrt.found:
-            continue
-        found += 1
-        R, t = draw.trajectory(cy.epoch_s)
-        rel = abs(cy.track.lrt.range - np.linalg.norm(t)) / np.linalg.norm(t)
-        att = math.degrees(float(rotation_angle(cy.track.lrt.R_sensor_target, R)))
-        wrong += bool(cy.track.lrt.confidence) and pose_wrong(rel, att)
+    found, wrong = _campaign_approach(1054, 0, ("glints", "dart"))
     assert found >= 1  # the misidentified LRT is still tracked: the mechanism is exercised
     assert wrong == 0
 
@@ -222,25 +220,6 @@ def test_a_dart_srt_on_another_root_inside_the_range_gate_is_not_trusted():
     root 36% short and 25-30 deg off, inside the 25% range gate, and without an LRT to
     cross-check it the sensor reported it confident (15 rows, all wrong). The frames are the
     campaign's own draw of that approach."""
-    from avgsim.calibration import campaign as c
-    from avgsim.sim.host import HostModel, fly
-
-    seed = c.campaign_sweep(1150, seed=13).task_seed(979, {"case": 979})
-    draw = c.draw_approach(979, seed=seed)
-    assert (draw.fault, c.TARGET_SETS[draw.target_set]) == ("range_error", "dart")
-    sensor = Sensor(DART)
-    sensor.command(msg.AcquisitionCommand(range_estimate=draw.range_estimate))
-    found = wrong = 0
-    for cy in fly(sensor, c.fault_source(draw, DART), draw.trajectory, host=HostModel(seed=seed)):
-        if cy.track is None:
-            continue
-        R, t = draw.trajectory(cy.epoch_s)
-        for v in (cy.track.srt, cy.track.lrt):
-            if not v.found:
-                continue
-            found += 1
-            rel = abs(v.range - np.linalg.norm(t)) / np.linalg.norm(t)
-            att = math.degrees(float(rotation_angle(v.R_sensor_target, R)))
-            wrong += bool(v.confidence) and pose_wrong(rel, att)
+    found, wrong = _campaign_approach(979, 13, ("range_error", "dart"))
     assert found >= 1  # the other root is still tracked: the mechanism is exercised
     assert wrong == 0
