@@ -40,9 +40,13 @@ CENTROID_SIGMA_PX = 0.025
 NOISE_DRAWS = 48
 
 
-def crlb_row(iload, role, R_true, t_true, centroid_sigma_px=CENTROID_SIGMA_PX, *, exposures=2):
+def crlb_row(
+    iload, role, R_true, t_true, centroid_sigma_px=CENTROID_SIGMA_PX, *, exposures=2, bearing=False
+):
     """The Cramer-Rao bound of a Track estimate of ``role``'s pose at the truth, as the
-    table's ``range_crlb_m`` and ``attitude_crlb_deg``.
+    table's ``range_crlb_m`` and ``attitude_crlb_deg`` (and, with ``bearing``,
+    ``bearing_crlb_deg``: the bound on the direction to the target origin, the translation's
+    error across the line of sight over the range).
 
     ``centroid_sigma_px`` is the centroid noise per axis and exposure: one value, or one per
     reflector (NaN: a reflector without a spot, which informs nothing). The estimate averages
@@ -62,14 +66,21 @@ def crlb_row(iload, role, R_true, t_true, centroid_sigma_px=CENTROID_SIGMA_PX, *
     # noiseless spots (0) are floored far below any noise a frame has: the bound stays defined
     sigma = np.maximum(np.broadcast_to(given, (p.shape[0],)), 1e-9)
     triples = np.array([t for t in target.triples if np.all(np.isfinite(sigma[list(t)]))])
+    keys = ("range_crlb_m", "attitude_crlb_deg") + (("bearing_crlb_deg",) if bearing else ())
     if triples.size == 0:
-        return {"range_crlb_m": math.nan, "attitude_crlb_deg": math.nan}
+        return dict.fromkeys(keys, math.nan)
     sigma_rad = sigma[triples] / iload.imager.fl / math.sqrt(exposures)
     b = pose_crlb(R_true, t_true, p[triples], sigma_rad, per_reflector=True)
-    return {
+    out = {
         "range_crlb_m": float(np.nanmin(b.sigma_range)),
         "attitude_crlb_deg": math.degrees(float(np.nanmin(b.sigma_rotation))),
     }
+    if bearing:
+        across = np.sqrt(np.maximum(b.sigma_translation**2 - b.sigma_range**2, 0.0))
+        out["bearing_crlb_deg"] = math.degrees(
+            float(np.nanmin(across)) / float(np.linalg.norm(t_true))
+        )
+    return out
 
 
 def pair_sigma(first, second):

@@ -50,7 +50,7 @@ from avgsim.calibration.sweep import Sweep, run_sweep
 from avgsim.calibration.tasks import acquire
 from avgsim.files import save_figure, write_text
 from avgsim.pipeline.oct import OCT_COLUMNS, OpticalCalibrationTable
-from avgsim.scenes.cornercube import LASER_MAX_POWER_W, LASER_MIN_POWER_W
+from avgsim.scenes.cornercube import LASER_MAX_GATE_S, LASER_MAX_POWER_W, LASER_MIN_POWER_W
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor, iload_sensor
 
@@ -59,6 +59,8 @@ __all__ = [
     "OctCriteria",
     "OctResult",
     "choose_settings",
+    "difference_threshold_dn",
+    "exposure_cap_s",
     "fit_piecewise",
     "generate_oct",
     "sensor_criteria",
@@ -84,6 +86,9 @@ SIGNAL_OUTPUTS = (
     "sun_p99_808_e_per_s",
     "sun_max_850_e_per_s",
     "sun_max_808_e_per_s",
+    "spot_sun_max_850_e_per_s",
+    "spot_sun_max_808_e_per_s",
+    "sun_glare",
 )
 ACQUIRE_OUTPUTS = (
     "success",
@@ -102,6 +107,12 @@ ACQUIRE_OUTPUTS = (
     "lrt_peak_min_dn",
     "range_error_rel",
     "attitude_error_deg",
+    "bearing_error_deg",
+    "attitude_crlb_deg",
+    "bearing_crlb_deg",
+    "attitude_observable",
+    "n_false_spots",
+    "sun_glare",
 )
 VALIDATION_OUTPUTS = (*ACQUIRE_OUTPUTS, "tilt_deg", "tilt_azimuth_deg", "roll_deg")
 
@@ -116,7 +127,13 @@ class OctCriteria:
     bg_max_power_w: float | None = None  # the background (808 nm) laser's; None: as fg
     bg_min_power_w: float | None = None
     knee_exposure_s: float | None = None  # where the power reaches max_power_w; None: at split_m
-    max_exposure_s: float = 0.05
+    max_exposure_s: float = LASER_MAX_GATE_S  # the lasers' gate
+    # the exposure cap: no pixel a reflector's spot can fall on above cap_fraction of the
+    # full well, at the worst of the sun geometries (phase, deg: 0 is normal incidence on
+    # the plate) the signal sweep renders besides the scene's own; the threshold is made
+    # for the noise there
+    cap_fraction: float = 0.8
+    sun_phases_deg: tuple = (0.0, 45.0)
     threshold_k: float = 5.0  # sigma of the difference-image noise
     min_threshold_dn: int = 4
     companion_factor: float = 3.0  # the SRT spot the LRT needs, x the threshold (docs/oct.md)
@@ -149,25 +166,42 @@ def choose_settings(signal, ranges, iload, imager, criteria):
     cols["threshold_dn"] = np.zeros(len(ranges))
     achieved = np.zeros(len(ranges))
     margin = np.full(len(ranges), np.nan)
+    caps = exposure_caps(signal, len(ranges), imager, c)
     for i, r in enumerate(ranges):
         searched = iload.targets_to_search(r)
         energy = _energy_80(signal, i, r, iload, imager, c)
         peak = (c.peak_fraction * 255.0 - imager.offset) / gain / energy  # e-/J, brightest
         companion = signal["srt_edge_e_per_j"][i] if "lrt" in searched else np.nan
         for _ in range(50):  # the threshold depends on the exposure, the exposure on it
-            power, exposure = _split(energy, c)
-            bg_power, threshold = _background(signal, i, power, exposure, imager, c)
+            power, exposure = _split(energy, c, caps[i])
+            bg_power, near, frame = _background(signal, i, power, exposure, imager, c)
             if not (np.isfinite(companion) and companion > 0):
                 break
             # the LRT is recognised only with an SRT spot beside it: lift the energy until
-            # the brightest SRT reflector reaches companion_factor x the threshold (the
-            # threshold grows with the exposure, up to a full well's shot noise: iterate
-            # until neither moves, or the exposure is at its cap)
-            need = c.companion_factor * threshold / gain / companion
-            at_cap = power >= c.max_power_w and exposure >= c.max_exposure_s
+            # the brightest SRT reflector reaches companion_factor x the threshold where the
+            # spots lie (it grows with the exposure: iterate until neither moves, or the
+            # exposure is at its cap)
+            need = c.companion_factor * near / gain / companion
+            at_cap = power >= c.max_power_w and exposure >= caps[i] * (1 - 1e-12)
             if need <= energy * (1 + 1e-9) or at_cap:
                 break
             energy = need
+        # The threshold: as high as the frame's brightest background needs (no noise pixel
+        # anywhere passes it), where the spots afford it (the dimmest reflector searched at
+        # the envelope's edge, and the companion, at companion_factor x it); never below
+        # the noise where the spots lie (docs/oct.md)
+        afford = [
+            signal[f"{role}_dim_edge_e_per_j"][i]
+            for role in searched
+            if f"{role}_dim_edge_e_per_j" in signal
+        ]
+        afford = [a for a in afford + [companion] if np.isfinite(a) and a > 0]
+        afford_dn = (
+            math.floor(min(afford) * power * exposure * gain / c.companion_factor)
+            if afford
+            else frame
+        )
+        threshold = max(near, min(frame, afford_dn))
         achieved[i] = (peak * power * exposure * gain + imager.offset) / 255.0
         if np.isfinite(companion):
             margin[i] = companion * power * exposure * gain / (c.companion_factor * threshold)
@@ -187,30 +221,119 @@ def _energy_80(signal, i, r, iload, imager, c):
     return (c.peak_fraction * 255.0 - imager.offset) / imager.gain / max(peaks)
 
 
-def _split(energy, c):
+def exposure_caps(signal, n, imager, criteria):
+    """The longest exposure per range: the lasers' gate (``max_exposure_s``), and, where
+    the signal sweep measured the sun on the pixels a spot can fall on
+    (``spot_sun_max_<band>_e_per_s``, the worst sun geometry rendered), the exposure that
+    keeps them below ``cap_fraction`` of the full well (``exposure_cap_s``)."""
+    cap = np.full(n, float(criteria.max_exposure_s))
+    if "spot_sun_max_850_e_per_s" in signal:
+        rate = sum(np.asarray(signal[f"spot_sun_max_{b}_e_per_s"], float) for b in ("850", "808"))
+        cap = np.minimum(cap, exposure_cap_s(imager, rate, fraction=criteria.cap_fraction))
+    return cap
+
+
+def _split(energy, c, cap):
     """Power and exposure of a laser energy: along P / t = max_power / knee_exposure, then
-    exposure alone at max_power, capped at max_exposure."""
+    exposure alone at max_power, capped at ``cap``."""
     power = min(c.max_power_w, math.sqrt(energy * c.max_power_w / c.knee_exposure_s))
     power = max(power, c.min_power_w)
-    return power, min(energy / power, c.max_exposure_s)
+    return power, min(energy / power, cap)
 
 
 def _background(signal, i, power, exposure, imager, c):
-    """Background power nulling the non-retro laser background, and the threshold: k sigma
-    of the difference at the brightest background pixel."""
-    gain, fw = imager.gain, imager.full_well
+    """Background power nulling the non-retro laser background, and two thresholds: k
+    sigma of the difference at the brightest pixel a spot can fall on (the sun there, where
+    the sweep measured it) and at the brightest background pixel anywhere."""
     b850, b808 = signal["bg_sum_850_e_per_j"][i], signal["bg_sum_808_e_per_j"][i]
     ratio = b850 / b808 if b808 > 0 and np.isfinite(b808) else 1.0
     bg_low = c.min_power_w if c.bg_min_power_w is None else c.bg_min_power_w
     bg_high = c.max_power_w if c.bg_max_power_w is None else c.bg_max_power_w
     bg_power = float(np.clip(power * ratio, bg_low, bg_high))
-    # both exposures see the sun through both of the filter's bands (ImagerModel.frame_pair)
-    sun = sum(signal[f"sun_max_{b}_e_per_s"][i] for b in ("850", "808")) * exposure
+    # both exposures see the sun through both of the filter's bands (ImagerModel.frame_pair):
+    # on the pixels a spot can fall on where the sweep measured them (the worst sun), else
+    # at the brightest background pixel anywhere
     laser = signal["bg_max_850_e_per_j"][i] * exposure * np.array([power, bg_power])
-    signal_e = np.minimum(sun + laser, fw)  # noise at most that of a full well
-    var_e = 2 * imager.read_noise**2 + 2 * imager.dark_current * exposure + signal_e.sum()
-    sigma_dn = math.sqrt(gain**2 * var_e + 2.0 / 12.0)
-    return bg_power, max(c.min_threshold_dn, math.ceil(c.threshold_k * sigma_dn))
+    out = []
+    for where in ("spot_sun_max", "sun_max"):
+        key = where if f"{where}_850_e_per_s" in signal else "sun_max"
+        sun = sum(signal[f"{key}_{b}_e_per_s"][i] for b in ("850", "808")) * exposure
+        threshold = difference_threshold_dn(
+            imager, sun + laser, exposure, k=c.threshold_k, min_dn=c.min_threshold_dn
+        )
+        out.append(int(threshold))
+    return bg_power, out[0], max(out)
+
+
+def difference_threshold_dn(imager, background_e, exposure_s, *, k=5.0, min_dn=4):
+    """The Pixel Intensity Threshold over a background: ``k`` standard deviations of the
+    difference of the pair's two exposures at a pixel that holds ``background_e``
+    electrons in each (sun and non-retro laser light; a full well's shot noise at most).
+
+    Read noise and dark current of both frames, the background's shot noise in both, and
+    the quantisation of both; PRNU, DSNU and hot pixels are the same in both frames and
+    cancel in the difference (docs/oct.md).
+
+    Parameters
+    ----------
+    imager : ImagerModel
+        Its read noise, dark current, full well and gain.
+    background_e : array_like
+        Mean background electrons at the pixel, ``(foreground frame, background frame)``
+        or one value for both; broadcasts (leading axes: ranges, cases).
+    exposure_s : array_like
+        The exposure of each frame, s; broadcasts with ``background_e``'s leading axes.
+    k : float
+        Standard deviations of the difference.
+    min_dn : int
+        The lowest threshold, DN.
+
+    Returns
+    -------
+    ndarray or float
+        The threshold, whole DN (rounded up), at least ``min_dn``.
+    """
+    b = np.asarray(background_e, float)
+    b = np.stack([b, b], -1) if b.ndim == 0 or b.shape[-1] != 2 else b
+    t = np.asarray(exposure_s, float)
+    var_e = (
+        2 * imager.read_noise**2
+        + 2 * imager.dark_current * t
+        + np.minimum(b, imager.full_well).sum(-1)
+    )
+    sigma_dn = np.sqrt(imager.gain**2 * var_e + 2.0 / 12.0)
+    out = np.maximum(min_dn, np.ceil(k * sigma_dn - 1e-9))
+    return float(out) if out.ndim == 0 else out
+
+
+def exposure_cap_s(imager, sun_e_per_s, *, laser_e_per_j=0.0, power_w=0.0, fraction=0.8):
+    """The longest exposure that keeps a pixel below ``fraction`` of the full well, s.
+
+    Parameters
+    ----------
+    imager : ImagerModel
+        Its full well.
+    sun_e_per_s : array_like
+        The pixel's sunlight, electrons per second of exposure (both of the filter's bands:
+        each exposure sees both, ImagerModel.frame_pair).
+    laser_e_per_j : array_like
+        The pixel's non-retro laser light, electrons per joule of the laser lighting it.
+    power_w : array_like
+        That laser's power, W.
+    fraction : float
+        Of the full well.
+
+    Returns
+    -------
+    ndarray or float
+        ``fraction * full_well / (sun + power * laser)``; inf where the pixel is dark.
+    """
+    rate = np.asarray(sun_e_per_s, float) + np.asarray(power_w, float) * np.asarray(
+        laser_e_per_j, float
+    )
+    with np.errstate(divide="ignore"):
+        out = np.where(rate > 0, fraction * imager.full_well / np.maximum(rate, 1e-300), np.inf)
+    return float(out) if out.ndim == 0 else out
 
 
 def size_columns(sizes, ranges, criteria):
@@ -241,8 +364,9 @@ def fit_piecewise(range_m, values, split_m=100.0, *, lower=None, upper=None):
 
     ``lower`` / ``upper``: ``"column"`` (the fit stays at or above / below the tabulated
     column, interpolated in log range: a gate it must not tighten, a threshold it must not
-    lower) or a number (a hardware limit: the laser's power, the exposure the cycle
-    allows), enforced on a dense grid over each piece. A piece with fewer than three
+    lower), a number (a hardware limit: the laser's power, its gate) or one value per range
+    (the exposure cap the sun sets, interpolated in log range), enforced on a dense grid
+    over each piece. A piece with fewer than three
     ranges borrows the other piece's ranges nearest the split.
     """
 
@@ -265,16 +389,8 @@ def fit_piecewise(range_m, values, split_m=100.0, *, lower=None, upper=None):
             dense = np.geomspace(max(lo_r, r.min()), min(hi_r, r.max()), 1024)
             ref = np.interp(np.log(dense), np.log(r), v)
             B = np.stack([(dense / scale) ** 2, dense / scale, np.ones_like(dense)], -1)
-            lb = (
-                ref
-                if lower == "column"
-                else np.full(dense.size, -np.inf if lower is None else lower)
-            )
-            ub = (
-                ref
-                if upper == "column"
-                else np.full(dense.size, np.inf if upper is None else upper)
-            )
+            lb = _bound(lower, dense, r, v, -np.inf)
+            ub = _bound(upper, dense, r, v, np.inf)
             norm = np.maximum(np.abs(ref), 1e-30)  # constraints in relative units
             cons = [LinearConstraint(B / norm[:, None], lb / norm, ub / norm)]
         if cons:
@@ -292,16 +408,35 @@ def fit_piecewise(range_m, values, split_m=100.0, *, lower=None, upper=None):
             # between grid points: shift the constant term so the bound holds on a grid
             # eight times finer
             fine = np.geomspace(dense[0], dense[-1], 8192)
-            ref_f = np.interp(np.log(fine), np.log(r), v)
             Bf = np.stack([(fine / scale) ** 2, fine / scale, np.ones_like(fine)], -1)
             if lower is not None:
-                lb_f = ref_f if lower == "column" else np.full(fine.size, lower)
+                lb_f = _bound(lower, fine, r, v, -np.inf)
                 q0 = q0 + np.array([0.0, 0.0, max(np.max(lb_f - Bf @ q0), 0.0)])
             if upper is not None:
-                ub_f = ref_f if upper == "column" else np.full(fine.size, upper)
+                ub_f = _bound(upper, fine, r, v, np.inf)
                 q0 = q0 - np.array([0.0, 0.0, max(np.max(Bf @ q0 - ub_f), 0.0)])
         coeffs[k] = q0 / np.array([scale**2, scale, 1.0])
     return coeffs
+
+
+def _bound(bound, x, r, v, none):
+    """A fit's bound at ranges ``x``: None (``none``), "column" (the column ``v`` over the
+    table's ranges ``r``, interpolated in log range), a number, or one value per table
+    range (interpolated the same way)."""
+    if bound is None:
+        return np.full(x.size, none)
+    if isinstance(bound, str):
+        if bound != "column":
+            raise ValueError(f"fit_piecewise(): a bound is {bound!r}; expected 'column'")
+        return np.interp(np.log(x), np.log(r), v)
+    b = np.asarray(bound, float)
+    if b.ndim == 0:
+        return np.full(x.size, float(b))
+    if b.shape != r.shape:
+        raise ValueError(
+            f"fit_piecewise(): a bound has {b.size} values; expected one per range ({r.size})"
+        )
+    return np.interp(np.log(x), np.log(r), b)
 
 
 def fit_deviation(range_m, values, coeffs, split_m=100.0):
@@ -343,7 +478,8 @@ def _open_table(ranges, signal_cols):
 def sensor_criteria(sensor, criteria, iload=None):
     """``criteria`` for a sensor description: the power limits of its lasers (the
     foreground (850 nm) laser's for the foreground power, the background (808 nm) laser's
-    for the background power; None where they are the foreground's), and a validation roll
+    for the background power; None where they are the foreground's), the exposure at most
+    the shorter of their gates (``max_gate_s``), and a validation roll
     inside the roll envelope of the Target Matrices flown (``iload``, default the
     description's: DART's targets look alike rolled by 180 deg, so 90 deg)."""
     fg, bg = sensor.lasers[850.0], sensor.lasers[808.0]
@@ -354,6 +490,7 @@ def sensor_criteria(sensor, criteria, iload=None):
         min_power_w=fg.min_power_w,
         bg_max_power_w=None if bg.max_power_w == fg.max_power_w else bg.max_power_w,
         bg_min_power_w=None if bg.min_power_w == fg.min_power_w else bg.min_power_w,
+        max_exposure_s=min(criteria.max_exposure_s, fg.max_gate_s, bg.max_gate_s),
         max_roll_deg=min(criteria.max_roll_deg, il.srt.max_roll_deg, il.lrt.max_roll_deg),
     )
 
@@ -407,6 +544,10 @@ def generate_oct(
         cb = None if progress is None else (lambda d, n: progress(stage, d, n))
         return run_sweep(sweep, path, workers=workers, scheduler=scheduler, progress=cb)
 
+    # the scene's own sun and the geometries the exposure cap and threshold are made for
+    phases = [float(cfg.sun_phase_deg)]
+    if cfg.sun:
+        phases += [float(p) for p in criteria.sun_phases_deg if float(p) not in phases]
     sig = run(
         "signal",
         Sweep(
@@ -416,19 +557,39 @@ def generate_oct(
                 "range_m": ranges.tolist(),
                 "tilt_deg": [0.0, float(criteria.max_tilt_deg)],
                 "tilt_azimuth_deg": [45.0],
+                "sun_phase_deg": phases,
             },
             outputs=SIGNAL_OUTPUTS,
             settings={"iload_toml": base.to_toml(), "scene": scene, "sensor": desc},
             seed=seed,
         ),
     )
-    nominal = sig.isel(tilt_deg=0, tilt_azimuth_deg=0)
+    nominal = sig.isel(tilt_deg=0, tilt_azimuth_deg=0, sun_phase_deg=0)
     signal = {k: nominal[k].values for k in SIGNAL_OUTPUTS}
     # the companion SRT spot at the envelope's edge (the dimmer of the two tilts)
     signal["srt_edge_e_per_j"] = (
-        sig["srt_peak_e_per_j"].min(("tilt_deg", "tilt_azimuth_deg")).values
+        sig["srt_peak_e_per_j"].isel(sun_phase_deg=0).min(("tilt_deg", "tilt_azimuth_deg")).values
     )
+    # the brightest background pixel anywhere, at the worst tilt and sun
+    for b in ("850", "808"):
+        k = f"sun_max_{b}_e_per_s"
+        signal[k] = sig[k].max(("tilt_deg", "tilt_azimuth_deg", "sun_phase_deg")).values
+    # the dimmest reflector of each target at the envelope's edge
+    for role in ("srt", "lrt"):
+        signal[f"{role}_dim_edge_e_per_j"] = (
+            sig[f"{role}_dim_e_per_j"]
+            .isel(sun_phase_deg=0)
+            .min(("tilt_deg", "tilt_azimuth_deg"))
+            .values
+        )
+    # the sun on the pixels a spot can fall on: the worst of the tilts and sun geometries,
+    # but for those where the sensor sits in the cubes' return of the sun (tasks.sun_glare)
+    for b in ("850", "808"):
+        k = f"spot_sun_max_{b}_e_per_s"
+        clear = sig[k].where(sig["sun_glare"] == 0, 0.0)
+        signal[k] = clear.max(("tilt_deg", "tilt_azimuth_deg", "sun_phase_deg")).values
     cols, achieved, margin = choose_settings(signal, ranges, base, imager, criteria)
+    caps = exposure_caps(signal, len(ranges), imager, criteria)
     # The acquisition envelope in range: up to the last table range before the first one
     # where the SRT companion cannot reach its margin at full power and exposure.
     short = np.flatnonzero(margin < 1.0 - 1e-6)
@@ -466,7 +627,7 @@ def generate_oct(
             if criteria.bg_max_power_w is None
             else criteria.bg_max_power_w
         },
-        "exposure_s": {"upper": criteria.max_exposure_s},
+        "exposure_s": {"upper": caps},
         "threshold_dn": {"lower": "column"},
     }
     fits, polys, deviation = {}, {}, {}
@@ -496,7 +657,7 @@ def generate_oct(
         Sweep(
             name="oct-validation",
             task="avgsim.calibration.oct_table:validation_task",
-            coords={"range_m": mids.tolist(), "case": list(range(per))},
+            coords={"range_m": mids.tolist(), "case": list(range(per)), "sun_phase_deg": phases},
             outputs=VALIDATION_OUTPUTS,
             settings={
                 "iload_toml": il_fitted.to_toml(),
@@ -508,7 +669,7 @@ def generate_oct(
             seed=seed + 2,
         ),
     )
-    rate = float(val["success"].mean())
+    rate = float(val["success"].where(val["sun_glare"] == 0).mean())
     result = OctResult(
         table, fitted, il_table, il_fitted, achieved, margin, envelope_m, val, rate, out
     )
@@ -517,13 +678,14 @@ def generate_oct(
     return result
 
 
-def validation_task(range_m, case, *, seed, max_tilt_deg, max_roll_deg, **kw):
+def validation_task(range_m, case, sun_phase_deg=None, *, seed, max_tilt_deg, max_roll_deg, **kw):
     """``tasks.acquire`` at a random envelope attitude drawn from the task's seed (``case``
-    only numbers the poses of a range: the grid axis that gives each its own seed)."""
+    only numbers the poses of a range: the grid axis that gives each its own seed), with the
+    sun at ``sun_phase_deg`` (None: the scene's)."""
     del case
 
     tilt, azimuth, roll = envelope_draw(seed, max_tilt_deg, max_roll_deg)
-    out = acquire(range_m, tilt, azimuth, roll, seed=seed, **kw)
+    out = acquire(range_m, tilt, azimuth, roll, seed=seed, sun_phase_deg=sun_phase_deg, **kw)
     return out | {"tilt_deg": tilt, "tilt_azimuth_deg": azimuth, "roll_deg": roll}
 
 
@@ -573,8 +735,10 @@ def _write(result, ranges, cols, criteria, cfg, seed, fits, deviation, sensor):
         + f". Columns within {100 * criteria.fit_tolerance:g}% use the fit in "
         "iload_oct_fitted.toml; the others stay tabulated there.",
     ]
-    n = int(val["success"].size)
-    ok = int(val["success"].sum())
+    flat = val.stack(pose=list(val["success"].dims))
+    clear = flat.where(flat["sun_glare"] == 0, drop=True)
+    n, ok = int(clear["success"].size), int(clear["success"].sum())
+    glare = int(flat["success"].size) - n
     verdict = "meets" if result.success_rate >= criteria.required_success else "MISSES"
     lines += [
         "",
@@ -583,27 +747,59 @@ def _write(result, ranges, cols, criteria, cfg, seed, fits, deviation, sensor):
         f"{verdict}) at ranges between the table's up to the envelope's {result.envelope_m:g} m, "
         f"tilt up to {criteria.max_tilt_deg:g} deg, roll within {criteria.max_roll_deg:g} deg.",
     ]
-    if result.envelope_m < ranges[-1]:
+    if "sun_phase_deg" in val.dims:
         lines += [
             "",
-            f"Beyond {result.envelope_m:g} m the brightest SRT reflector at "
-            f"{criteria.max_tilt_deg:g} deg tilt stays below {criteria.companion_factor:g} x the "
-            "threshold even at full power and exposure (companion margin < 1), and the LRT is "
-            "recognised only with an SRT spot beside it: the table still covers those ranges "
-            "(at smaller tilts), the validation does not.",
+            "| sun phase (deg) | Acquisitions | wrong poses | false spots (mean, max) | "
+            "attitude unobservable |",
+            "|---|---|---|---|---|",
         ]
-    failed = val.where(val["success"] == 0, drop=True)
-    if failed.sizes and int(failed["success"].notnull().sum()):
+        for phase in val["sun_phase_deg"].values:
+            cell = clear.where(clear["sun_phase_deg"] == phase, drop=True)
+            wrong = int(
+                (
+                    (cell["srt_found"] > cell["srt_correct"])
+                    | (cell["lrt_found"] > cell["lrt_correct"])
+                ).sum()
+            )
+            fs = cell["n_false_spots"].values
+            blind = (
+                int((cell["attitude_observable"] == 0).sum())
+                if "attitude_observable" in cell
+                else 0
+            )
+            lines.append(
+                f"| {phase:g} | {int(cell['success'].sum())}/{int(cell['success'].size)} | "
+                f"{wrong} | {fs.mean() if fs.size else math.nan:.2f}, "
+                f"{int(fs.max()) if fs.size else 0} | {blind} |"
+            )
+        lines += [
+            "",
+            "A pose is right within 5% of range and 5 deg of attitude; where the cycle's "
+            "Cramer-Rao bound on attitude is above 5 deg (attitude unobservable), within 5% of "
+            "range, and the bearing and attitude within 3 sigma of their bounds "
+            "(tasks.pose_correct).",
+        ]
+    if glare:
+        lines += [
+            "",
+            f"{glare} poses left out: the sensor inside the reflectors' return of the sun "
+            "(tasks.sun_glare; no exposure sees a spot there).",
+        ]
+    failed = clear.where(clear["success"] == 0, drop=True)
+    if failed["success"].size:
         lines += ["", "Failed validation poses (range m, tilt deg, azimuth deg, roll deg):"]
-        for r in failed["range_m"].values:
-            for c in failed["case"].values:
-                cell = val.sel(range_m=r, case=c)
-                if int(cell["success"]) == 0:
-                    lines.append(
-                        f"- {r:.3g} m, tilt {float(cell['tilt_deg']):.1f}, azimuth "
-                        f"{float(cell['tilt_azimuth_deg']):.0f}, roll {float(cell['roll_deg']):.1f}"
-                        f": SRT found {int(cell['srt_found'])}, LRT found {int(cell['lrt_found'])}"
-                    )
+        for k in range(failed["success"].size):
+            cell = failed.isel(pose=k)
+            phase = (
+                f", sun phase {float(cell['sun_phase_deg']):g}" if "sun_phase_deg" in cell else ""
+            )
+            lines.append(
+                f"- {float(cell['range_m']):.3g} m, tilt {float(cell['tilt_deg']):.1f}, azimuth "
+                f"{float(cell['tilt_azimuth_deg']):.0f}, roll {float(cell['roll_deg']):.1f}{phase}"
+                f": SRT found {int(cell['srt_found'])}, LRT found {int(cell['lrt_found'])}, "
+                f"false spots {int(cell['n_false_spots'])}"
+            )
     write_text(out / "summary.md", "\n".join(lines) + "\n")
 
 

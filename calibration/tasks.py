@@ -16,6 +16,7 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from avgsim.calibration.bound import CENTROID_SIGMA_PX, crlb_row, cycle_sigmas
 from avgsim.pipeline import group_spots, line_segments
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.attitude import invert_pose
@@ -25,9 +26,26 @@ from avgsim.pipeline.synthetic import SpotFrameSource
 from avgsim.render.layers import render_layers
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor, settings_sensor
-from avgsim.sim.truth import pose_errors, pose_wrong, reflector_images, spot_boxes
+from avgsim.sim.truth import (
+    WRONG_ATTITUDE_DEG,
+    WRONG_RANGE,
+    pose_errors,
+    pose_wrong,
+    reflector_images,
+    spot_boxes,
+)
 
-__all__ = ["acquire", "match_spots", "oct_signal", "task_iload", "tilted_pose"]
+__all__ = [
+    "acquire",
+    "bearing_error_deg",
+    "match_spots",
+    "oct_signal",
+    "pose_correct",
+    "spot_neighbourhood",
+    "sun_glare",
+    "task_iload",
+    "tilted_pose",
+]
 
 
 def tilted_pose(range_m, tilt_deg, tilt_azimuth_deg=0.0, roll_deg=0.0):
@@ -83,6 +101,7 @@ def acquire(
     sensor=None,
     source="render",
     range_estimate_factor=1.0,
+    sun_phase_deg=None,
 ):
     """One Acquisition cycle at a tilted pose: what the sensor found and the spots it saw.
 
@@ -92,24 +111,32 @@ def acquire(
     (its ``to_dict()``; default: the shipped one) with ``source="render"``, or drawn as
     Gaussian spots (``"spots"``, no radiometry; fast). Returns
 
-    - ``success``: 1 if a target was found and every found target's pose is within 5% and
-      5 deg of the truth; ``srt_found``, ``lrt_found``, ``srt_correct``, ``lrt_correct``;
+    - ``success``: 1 if a target was found and every found target's pose is right
+      (``pose_correct``: within 5% and 5 deg of the truth, or, where the cycle's Cramer-Rao
+      bound on attitude is above 5 deg, range, bearing and attitude within their bounds);
+      ``srt_found``, ``lrt_found``, ``srt_correct``, ``lrt_correct``;
     - ``n_spots`` in the frame; per target, the spots matched to its reflectors in view:
       ``<role>_seen`` (how many), ``<role>_size_min`` / ``_size_max`` (pixels) and
       ``<role>_peak_min_dn`` (the dimmest spot's brightest difference pixel), NaN when
       none is seen;
-    - ``range_error_rel`` and ``attitude_error_deg`` of the found pose (SRT if both).
+    - ``range_error_rel``, ``attitude_error_deg`` and ``bearing_error_deg`` of the found
+      pose (SRT if both), ``attitude_crlb_deg`` and ``bearing_crlb_deg`` its per-cycle
+      bounds (``bound.crlb_row`` with each spot's frame noise, ``cycle_sigmas``; the fixed
+      ``CENTROID_SIGMA_PX`` on drawn spots), ``attitude_observable`` (bound <= 5 deg);
+    - ``n_false_spots``: spots matched to no reflector; ``sun_glare``: 1 where the sensor
+      sits inside the reflectors' return of the sun (``sun_glare``).
+
+    ``sun_phase_deg`` replaces the scene's.
     """
 
     desc = settings_sensor(sensor)
     il = task_iload(iload_toml, desc)
     R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg, roll_deg)
+    cfg = ApproachConfig.from_settings(scene).replace(seed=int(seed) % 2**31)
+    if sun_phase_deg is not None:
+        cfg = cfg.replace(sun_phase_deg=float(sun_phase_deg))
     if source == "render":
-        src = (
-            ApproachConfig.from_settings(scene)
-            .replace(seed=int(seed) % 2**31)
-            .frame_source(il, sensor=desc)
-        )
+        src = cfg.frame_source(il, sensor=desc)
     elif source == "spots":
         src = SpotFrameSource(il, seed=seed)
     else:
@@ -123,19 +150,37 @@ def acquire(
     out = {"srt_found": int(acq.srt_found), "lrt_found": int(acq.lrt_found)}
     out["n_spots"] = int(acq.n_spots)
     errors = {role: pose_errors(*pose, R, t) for role, pose in sensor.tracks.items()}
+    bounds, pixel_deg = {}, math.degrees(1.0 / il.imager.fl)
+    sigmas = (
+        cycle_sigmas(fg, bg, request, src, desc, R, t)
+        if source == "render" and sensor.tracks
+        else {}
+    )
+    for role, (_, t_est) in sensor.tracks.items():
+        sigma = sigmas[role][0] if role in sigmas else CENTROID_SIGMA_PX
+        bounds[role] = crlb_row(il, role, R, t, sigma, exposures=1, bearing=True)
+        bounds[role]["bearing_error_deg"] = bearing_error_deg(t_est, t)
     for role in ("srt", "lrt"):
         e = errors.get(role)
-        out[f"{role}_correct"] = int(e is not None and not pose_wrong(*e))
+        out[f"{role}_correct"] = int(e is not None and pose_correct(*e, bounds[role], pixel_deg))
     found = [r for r in ("srt", "lrt") if out[f"{r}_found"]]
     out["success"] = int(bool(found) and all(out[f"{r}_correct"] for r in found))
     best = "srt" if "srt" in errors else ("lrt" if "lrt" in errors else None)
     out["range_error_rel"] = errors[best][0] if best else math.nan
     out["attitude_error_deg"] = errors[best][1] if best else math.nan
+    for key in ("attitude_crlb_deg", "bearing_crlb_deg", "bearing_error_deg"):
+        out[key] = bounds[best][key] if best else math.nan
+    out["attitude_observable"] = (
+        int(not out["attitude_crlb_deg"] > WRONG_ATTITUDE_DEG) if best else math.nan
+    )
     spots = group_spots(line_segments(fg, bg, request.threshold_dn))
     diff = fg.astype(np.int16) - bg
+    matched = set()
+    out["sun_glare"] = int(sun_glare(desc, cfg, R, t))
     for role in ("srt", "lrt"):
         idx = match_spots(spots, desc if source == "render" else il, role, R, t, fg.shape)
         seen = idx[idx >= 0]
+        matched |= {int(k) for k in seen}
         out[f"{role}_seen"] = int(seen.size)
         if seen.size:
             s = spots[seen]
@@ -151,6 +196,7 @@ def acquire(
         else:
             out[f"{role}_size_min"] = out[f"{role}_size_max"] = math.nan
             out[f"{role}_peak_min_dn"] = math.nan
+    out["n_false_spots"] = int(len(spots) - len(matched))
     return out
 
 
@@ -164,6 +210,7 @@ def oct_signal(
     scene=None,
     sensor=None,
     spp=2,
+    sun_phase_deg=None,
 ):
     """What one range asks of the imaging settings, per unit laser energy: rendered layers
     of ``scene`` at the tilted pose through the sensor description ``sensor`` (its
@@ -178,12 +225,16 @@ def oct_signal(
     ``bg_max_850_e_per_j``; the 99th percentile and the brightest pixel (outside the
     boxes) of the sunlit scene, ``sun_p99_<band>_e_per_s`` and ``sun_max_<band>_e_per_s``;
     ``leak_808_e_per_j``, the brightest spot pixel in the background band (what the filter
-    lets through).
+    lets through); and ``spot_sun_max_<band>_e_per_s``, the brightest sunlit pixel a
+    reflector's spot can fall on (``spot_neighbourhood``): what the exposure cap and the
+    threshold are made for (docs/oct.md). ``sun_phase_deg`` replaces the scene's.
     """
 
     del iload_toml  # the signal is the scene's and the sensor's, whatever the ILOAD flies
     desc = settings_sensor(sensor)
     cfg = ApproachConfig.from_settings(scene).replace(spp=int(spp), seed=int(seed) % 2**31)
+    if sun_phase_deg is not None:
+        cfg = cfg.replace(sun_phase_deg=float(sun_phase_deg))
     R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg)
     camera = desc.camera
     R_world_sensor, t_world_sensor = invert_pose(R, t)  # the target at the world origin
@@ -224,8 +275,124 @@ def oct_signal(
     out["bg_sum_850_e_per_j"] = float(e["laser.850"][mask].sum())
     out["bg_sum_808_e_per_j"] = float(e["laser.808"][mask].sum())
     out["bg_max_850_e_per_j"] = float(e["laser.850"][mask].max())
+    near = spot_neighbourhood(desc, R, t)
+    out["sun_glare"] = int(sun_glare(desc, cfg, R, t))
     for band in ("850", "808"):
         sun = e.get(f"sun.{band}")
         out[f"sun_p99_{band}_e_per_s"] = float(np.percentile(sun, 99)) if sun is not None else 0.0
         out[f"sun_max_{band}_e_per_s"] = float(sun[mask].max()) if sun is not None else 0.0
+        out[f"spot_sun_max_{band}_e_per_s"] = (
+            float(sun[near].max()) if sun is not None and near.any() else 0.0
+        )
+    return out
+
+
+#: The sun's angular radius, rad (1 au).
+SUN_RADIUS_RAD = 4.65e-3
+
+
+def bearing_error_deg(t_est, t_true):
+    """The angle between an estimated and the true direction to the target origin, deg."""
+    a, b = np.asarray(t_est, float), np.asarray(t_true, float)
+    c = np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return math.degrees(math.acos(min(max(float(c), -1.0), 1.0)))
+
+
+def pose_correct(range_error_rel, attitude_error_deg, bound, pixel_deg):
+    """Whether an Acquisition's pose is right, with its per-cycle Cramer-Rao bound ``bound``
+    (``crlb_row(..., bearing=True)`` and ``bearing_error_deg``); ``pixel_deg`` is the angle
+    of one pixel.
+
+    Where the attitude is observable (its bound at most WRONG_ATTITUDE_DEG), the pose is
+    right when it is not wrong (``pose_wrong``: 5% and 5 deg). Where it is not, a fixed
+    5 deg cannot be met by any estimator: the pose is right when the range is within 5%,
+    the bearing within the larger of 3 sigma of its bound and a tenth of a pixel, and the
+    attitude within 3 sigma of its bound (reported with it)."""
+
+    att_bound = bound["attitude_crlb_deg"]
+    if not att_bound > WRONG_ATTITUDE_DEG:  # observable, or no bound (NaN): the fixed rule
+        return not pose_wrong(range_error_rel, attitude_error_deg)
+    bearing_ok = bound["bearing_error_deg"] <= max(3.0 * bound["bearing_crlb_deg"], 0.1 * pixel_deg)
+    return range_error_rel <= WRONG_RANGE and bearing_ok and attitude_error_deg <= 3.0 * att_bound
+
+
+def sun_glare(truth, config, R_sensor_target, t_sensor):
+    """Whether the sensor sits inside the reflectors' return of the sunlight.
+
+    A corner cube returns light toward its source, spread over its lens's return
+    half-angle: where the sun, seen from the target, lies within that angle (plus the sun's
+    radius) of the sensor, the cubes return the sun into the camera in both exposures, far
+    brighter than the laser (E_sun / E_laser ~ 500 at 300 m for a 4 nm band), and no
+    exposure or threshold sees the spot in the difference. The OCT's cap and threshold, and
+    its validation, leave these geometries out (docs/oct.md).
+
+    Parameters
+    ----------
+    truth : SensorDescription
+        The targets as built (their lenses' return half-angles).
+    config : ApproachConfig
+        The scene: its sun (``sun_direction``, target frame).
+    R_sensor_target, t_sensor : (3, 3) and (3,) array_like
+        The pose (docs/conventions.md).
+
+    Returns
+    -------
+    bool
+        True inside the return; False without sun.
+    """
+    travel = config.sun_direction()
+    if travel is None:
+        return False
+    half = 0.0
+    for t in truth.targets.values():
+        if t.design is not None:
+            half = max(half, float(np.max(t.design["divergence_rad"])))
+    to_sensor = -np.asarray(R_sensor_target, float).T @ np.asarray(t_sensor, float)
+    to_sensor /= np.linalg.norm(to_sensor)
+    to_sun = -np.asarray(travel, float) / np.linalg.norm(travel)
+    angle = math.acos(float(np.clip(to_sun @ to_sensor, -1.0, 1.0)))
+    return angle < half + SUN_RADIUS_RAD
+
+
+def spot_neighbourhood(truth, R_sensor_target, t_sensor, roles=("srt", "lrt")):
+    """The pixels a reflector's spot can light at a pose: within its aperture image's radius
+    plus the lens's defocus blur plus one pixel (its phase) of each reflector's image.
+
+    The blur is the thin lens's: a point at range D images as a disc of diameter
+    ``fl * pupil * |1/D - 1/focus|`` pixels. The sunlit plate and face there add to the
+    spot's pixels in both exposures: the exposure cap keeps them below the full well and
+    the threshold is made for their noise (docs/oct.md).
+
+    Parameters
+    ----------
+    truth : SensorDescription
+        The sensor (its camera and targets as built).
+    R_sensor_target, t_sensor : (3, 3) and (3,) array_like
+        The pose (docs/conventions.md).
+    roles : sequence of str
+        The targets.
+
+    Returns
+    -------
+    (rows, cols) bool ndarray
+        True on those pixels, imager frame.
+    """
+    camera = truth.camera
+    cols, rows = camera.imagersize
+    d = float(np.linalg.norm(t_sensor))
+    blur = 0.5 * camera.fl * camera.pupil_diameter * abs(1.0 / d - 1.0 / camera.focus_distance)
+    out = np.zeros((rows, cols), bool)
+    for role in roles:
+        x, y, r_px = reflector_images(truth, role, R_sensor_target, t_sensor)
+        reach = r_px + blur + 1.0
+        h = math.ceil(reach)
+        for xi, yi in zip(x, y, strict=True):
+            if not (np.isfinite(xi) and np.isfinite(yi)):
+                continue
+            x0, x1 = max(math.floor(xi) - h, 0), min(math.ceil(xi) + h, cols - 1)
+            y0, y1 = max(math.floor(yi) - h, 0), min(math.ceil(yi) + h, rows - 1)
+            if x0 > x1 or y0 > y1:
+                continue
+            gy, gx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
+            out[y0 : y1 + 1, x0 : x1 + 1] |= np.hypot(gx - xi, gy - yi) <= reach
     return out

@@ -29,7 +29,7 @@ __all__ = ["EQ345_CAMERA_FROM_SENSOR", "FILTER_BANDWIDTH_NM", "CameraModel"]
 #: The illustrative camera's band-pass filter width per laser band, nm: how much sunlight it
 #: admits around each line (the scene files', the sensor descriptions' and the renderer's
 #: default).
-FILTER_BANDWIDTH_NM = 10.0
+FILTER_BANDWIDTH_NM = 4.0
 #: Camera (mrcal) axes from sensor axes as eqs 3-5 imply: (x, y, z) = (-Z, -Y, X).
 EQ345_CAMERA_FROM_SENSOR = np.array([[0.0, 0.0, -1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
 

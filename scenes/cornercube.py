@@ -36,6 +36,8 @@ __all__ = [
     "APERTURES",
     "KINDS",
     "LASER_DIVERGENCE_RAD",
+    "LASER_MAX_DUTY",
+    "LASER_MAX_GATE_S",
     "LASER_MAX_POWER_W",
     "LASER_MIN_POWER_W",
     "LASER_OFFSET_M",
@@ -561,9 +563,14 @@ def cube_to_world(axis_world, roll=0.0):
 LASER_OFFSET_M = (0.0, 0.03, 0.0)
 LASER_RADIUS_M = 0.005
 LASER_DIVERGENCE_RAD = 0.14
-#: The power range (W) the illustrative sensor's OCT may command of each laser.
-LASER_MAX_POWER_W = 2.0
+#: The power range (W) the illustrative sensor's OCT may command of each laser: a pulsed
+#: diode array's peak power (docs/sensor.md).
+LASER_MAX_POWER_W = 40.0
 LASER_MIN_POWER_W = 0.001
+#: The longest exposure a laser may be lit for, s (the pulse the exposure is gated to), and
+#: the fraction of the time it may be lit: 10 ms once per 0.1 s Track period.
+LASER_MAX_GATE_S = 0.01
+LASER_MAX_DUTY = 0.1
 
 
 @dataclass(frozen=True)
@@ -580,7 +587,14 @@ class Laser:
     divergence_rad : float
         The beam's half-angle, rad.
     max_power_w, min_power_w : float
-        The power range the OCT may command, W (the renderer draws every laser at 1 W).
+        The power range the OCT may command, W (the renderer draws every laser at 1 W); for
+        a pulsed laser, its peak power.
+    max_gate_s : float
+        The longest exposure the laser may light, s: the gate of a pulsed laser, the
+        exposure the imaging period leaves a CW one. The OCT's exposure column stays below it.
+    max_duty : float
+        The fraction of the time the laser may be lit, in (0, 1] (1 for CW): its gate once
+        per imaging period is at most this fraction of the period.
     """
 
     offset_m: tuple = LASER_OFFSET_M
@@ -588,6 +602,8 @@ class Laser:
     divergence_rad: float = LASER_DIVERGENCE_RAD
     max_power_w: float = LASER_MAX_POWER_W
     min_power_w: float = LASER_MIN_POWER_W
+    max_gate_s: float = LASER_MAX_GATE_S
+    max_duty: float = LASER_MAX_DUTY
 
 
 def disc_emitter(name, centre, normal, radius, radiance, segments=64):

@@ -26,7 +26,7 @@ __all__ = [
 
 DESIGN_BAND_NM = 850.0  # the lenses are designed for the foreground band
 #: How far a target's mounting plate reaches beyond its cubes on each side, m.
-PLATE_MARGIN_M = 0.02
+PLATE_MARGIN_M = 0.15
 
 
 @functools.cache

@@ -152,7 +152,7 @@ def test_crlb_row_is_the_spread_of_the_flight_solution_under_centroid_noise():
     R = matrix_from_euler_pyr(*np.radians([6.0, -4.0, 3.0]))
     t = np.array([8.0, 0.3, -0.2])
     sigma_px = 0.05
-    bound = crlb_row(IL, "srt", R, t, sigma_px)
+    bound = crlb_row(IL, "srt", R, t, sigma_px, bearing=True)
     tri = [0, 1, 3]
     p = IL.srt.p_target[tri]
     x, y = azel_to_xy(*predict_azel(R, t, p), IL.imager)
@@ -171,6 +171,12 @@ def test_crlb_row_is_the_spread_of_the_flight_solution_under_centroid_noise():
     )
     assert np.sqrt(np.mean(att_err**2)) == pytest.approx(
         bound["attitude_crlb_deg"], rel=TOL["crlb_rms_mc_rel"]
+    )
+    # the direction to the target origin: the translation's error across the line of sight
+    u = sol.t_sensor[ok] / np.linalg.norm(sol.t_sensor[ok], axis=-1, keepdims=True)
+    bearing_err = np.degrees(np.arccos(np.clip(u @ (t / np.linalg.norm(t)), -1, 1)))
+    assert np.sqrt(np.mean(bearing_err**2)) == pytest.approx(
+        bound["bearing_crlb_deg"], rel=TOL["crlb_rms_mc_rel"]
     )
     # the LRT's bound is the smallest of its three triples, and scales with the noise
     lrt = crlb_row(IL, "lrt", R, 3 * t, sigma_px)

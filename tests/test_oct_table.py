@@ -97,6 +97,72 @@ def test_choose_settings_meets_its_criteria_in_closed_form():
     assert margin[0] == pytest.approx(2e6 * P * t * g / (factor * cols["threshold_dn"][0]))
 
 
+def test_the_sun_where_the_spots_lie_caps_the_exposure():
+    """At 150 m (LRT searched, the companion faint) the energy the companion needs is more
+    than the full power can give inside the exposure that keeps the plate under the spots at
+    80% of the full well: the exposure stops there, and the shortfall is reported."""
+    c = dataclasses.replace(
+        OctCriteria(), max_power_w=2.0, knee_exposure_s=0.015, max_exposure_s=0.05
+    )  # a 2 W laser gated at 50 ms (oe-cw's)
+    plate = 4.0e5  # e-/s at each band on the pixels a spot can fall on
+    sig = signal_of(1, srt_edge_e_per_j=2e3, lrt_peak_e_per_j=2e4,
+                    spot_sun_max_850_e_per_s=plate, spot_sun_max_808_e_per_s=plate)  # fmt: skip
+    cols, _, margin = choose_settings(sig, np.array([150.0]), IL, IMAGER, c)
+    cap = 0.8 * IMAGER.full_well / (2 * plate)  # both bands in each exposure
+    assert cols["fg_power_w"][0] == c.max_power_w
+    assert cols["exposure_s"][0] == pytest.approx(cap)
+    assert margin[0] < 1.0
+    # without the sun there, the laser's gate is the limit
+    dark = signal_of(1, srt_edge_e_per_j=2e3, lrt_peak_e_per_j=2e4,
+                     spot_sun_max_850_e_per_s=0.0, spot_sun_max_808_e_per_s=0.0)  # fmt: skip
+    cols, _, _ = choose_settings(dark, np.array([150.0]), IL, IMAGER, c)
+    assert cols["exposure_s"][0] == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize("edge", [2e4, 1e6, 1e7])  # near, affordable, frame
+def test_the_threshold_is_as_high_as_the_spots_afford(edge):
+    """The frame's brightest background (a sunlit MLI glint) sets the threshold where the
+    spots afford it; where they do not it comes down, never below the noise where the
+    spots lie. The two thresholds and the affordable one, by hand."""
+    c = dataclasses.replace(OctCriteria(), knee_exposure_s=0.015)
+    sig = signal_of(1, srt_edge_e_per_j=edge, srt_dim_edge_e_per_j=edge,
+                    lrt_dim_edge_e_per_j=10 * edge, sun_max_850_e_per_s=3e7,
+                    sun_max_808_e_per_s=4e7, spot_sun_max_850_e_per_s=2e4,
+                    spot_sun_max_808_e_per_s=2.7e4, bg_max_850_e_per_j=6e2)  # fmt: skip
+    cols, _, _ = choose_settings(sig, np.array([60.0]), IL, IMAGER, c)
+    P, t, bgp = cols["fg_power_w"][0], cols["exposure_s"][0], cols["bg_power_w"][0]
+    g, fw = IMAGER.gain, IMAGER.full_well
+
+    def k_sigma(sun_rate):
+        b = sum(min(sun_rate * t + 6e2 * t * p, fw) for p in (P, bgp))
+        return max(4, math.ceil(5 * math.sqrt(g**2 * (2 * 13.0**2 + 2 * 125.0 * t + b) + 2 / 12)))
+
+    near, frame = k_sigma(4.7e4), k_sigma(7e7)
+    afford = math.floor(edge * P * t * g / c.companion_factor)
+    assert near < frame
+    assert cols["threshold_dn"][0] == max(near, min(frame, afford))
+
+
+def test_the_cap_and_threshold_rules_in_closed_form():
+    from avgsim.calibration.oct_table import difference_threshold_dn, exposure_cap_s
+
+    fw = IMAGER.full_well
+    assert exposure_cap_s(IMAGER, 1e6) == pytest.approx(0.8 * fw / 1e6)
+    assert exposure_cap_s(IMAGER, 1e6, laser_e_per_j=1e5, power_w=10.0) == pytest.approx(
+        0.8 * fw / 2e6
+    )
+    assert exposure_cap_s(IMAGER, 0.0) == math.inf
+    np.testing.assert_allclose(exposure_cap_s(IMAGER, [1e6, 2e6], fraction=0.5),
+                               [0.5 * fw / 1e6, 0.25 * fw / 1e6])  # fmt: skip
+    g = IMAGER.gain
+    for b, t in ((0.0, 1e-3), (2000.0, 0.01), (5e4, 0.01)):
+        var = 2 * 13.0**2 + 2 * 125.0 * t + 2 * min(b, fw)  # a saturated pixel: a full well
+        expected = max(4, math.ceil(5 * math.sqrt(g**2 * var + 2 / 12)))
+        assert difference_threshold_dn(IMAGER, b, t) == expected
+        assert difference_threshold_dn(IMAGER, (b, b), t) == expected
+    assert difference_threshold_dn(IMAGER, 0.0, 1e-3, min_dn=7) == 7
+
+
 def test_the_companion_lifts_the_energy_where_the_srt_is_faint():
     c = dataclasses.replace(OctCriteria(), knee_exposure_s=0.015)
     faint = signal_of(1, srt_edge_e_per_j=1e5)  # 50x dimmer than the LRT at the edge
@@ -219,3 +285,86 @@ def test_the_threshold_keeps_the_sunlit_face_dark(small):
     at 20 m (4 rays per pixel, as the sensor's frames are rendered)."""
     d, face, _, s = composed_difference(small.iload, 20.0, True, spp=4)
     assert np.count_nonzero(d[face] > s.threshold_dn) <= 2
+
+
+@pytest.mark.parametrize("phase_deg, tilt_deg", [(0.0, 0.0), (0.0, 1.0), (45.0, 0.0), (0.0, 3.0)])
+def test_the_sun_glares_only_with_the_sensor_inside_the_cubes_return(phase_deg, tilt_deg):
+    """The reflectors return the sun toward it, spread over their largest return
+    half-angle: the sensor is inside that cone (plus the sun's radius) when the angle at
+    the target between the sun and the sensor is below it. With the sun along the
+    target's boresight (phase 0), that angle is the tilt."""
+    from avgsim.calibration.tasks import SUN_RADIUS_RAD, sun_glare, tilted_pose
+    from avgsim.sim.config import ApproachConfig
+    from avgsim.sim.description import default_sensor
+
+    sensor = default_sensor()
+    half = max(float(np.max(t.design["divergence_rad"])) for t in sensor.targets.values())
+    cfg = ApproachConfig(sun_phase_deg=phase_deg)
+    for azimuth in (0.0, 90.0, 200.0):
+        R, t = tilted_pose(50.0, tilt_deg, azimuth)
+        # the angle between the sun and the sensor, from the two directions by hand
+        to_sun = -np.array(
+            [math.cos(math.radians(phase_deg)), 0, math.sin(math.radians(phase_deg))]
+        )
+        to_sensor = -R.T @ t / np.linalg.norm(t)
+        angle = math.acos(np.clip(to_sun @ to_sensor, -1, 1))
+        assert sun_glare(sensor, cfg, R, t) == (angle < half + SUN_RADIUS_RAD)
+    assert not sun_glare(sensor, ApproachConfig(sun=False), *tilted_pose(50.0, 0.0))
+
+
+@pytest.mark.parametrize("range_m", [3.0, 30.0, 300.0])
+def test_the_spot_neighbourhood_is_the_aperture_and_blur_around_each_reflector(range_m):
+    from avgsim.calibration.tasks import spot_neighbourhood, tilted_pose
+    from avgsim.sim.description import default_sensor
+    from avgsim.sim.truth import reflector_images
+
+    sensor = default_sensor()
+    cam = sensor.camera
+    R, t = tilted_pose(range_m, 10.0, 30.0)
+    near = spot_neighbourhood(sensor, R, t, roles=("lrt",))
+    x, y, r_px = reflector_images(sensor, "lrt", R, t)
+    blur = 0.5 * cam.fl * cam.pupil_diameter * abs(1 / range_m - 1 / cam.focus_distance)
+    reach = r_px + blur + 1.0
+    gy, gx = np.mgrid[: near.shape[0], : near.shape[1]]
+    expected = np.zeros_like(near)
+    for xi, yi in zip(x, y, strict=True):
+        expected |= np.hypot(gx - xi, gy - yi) <= reach
+    assert np.array_equal(near, expected)
+    # where the discs lie inside the frame and apart: about pi reach^2 pixels each (lattice
+    # counting, within a pixel of perimeter)
+    h, w = near.shape
+    inside = (x > reach) & (x < w - 1 - reach) & (y > reach) & (y < h - 1 - reach)
+    apart = np.min(np.hypot(*(np.subtract.outer(v, v) + 1e9 * np.eye(len(v)) for v in (x, y))))
+    if inside.all() and apart > 2 * reach + 2:
+        n = len(x)
+        assert abs(near.sum() - n * math.pi * reach**2) <= n * (2 * math.pi * reach + 4)
+    else:  # overlapping or cut by the frame's edge: the union is at most the discs' sum
+        assert near.sum() <= len(x) * (math.pi * reach**2 + 2 * math.pi * reach + 4)
+
+
+def test_a_pose_is_right_within_its_bound_where_the_attitude_is_unobservable():
+    """tasks.pose_correct: where the cycle's attitude bound is at most 5 deg, the fixed rule
+    (5% range, 5 deg); above it, range within 5%, bearing and attitude within 3 sigma of
+    their bounds (the bearing never asked below a tenth of a pixel)."""
+    from avgsim.calibration.tasks import bearing_error_deg, pose_correct
+
+    pixel = 0.0157  # deg: 1 px at FL 3643
+    seen = {"attitude_crlb_deg": 1.0, "bearing_crlb_deg": 1e-4, "bearing_error_deg": 0.0}
+    assert pose_correct(0.01, 4.9, seen, pixel)
+    assert not pose_correct(0.01, 5.1, seen, pixel)
+    assert not pose_correct(0.06, 1.0, seen, pixel)
+    blind = {"attitude_crlb_deg": 8.0, "bearing_crlb_deg": 1e-4, "bearing_error_deg": 1e-3}
+    assert pose_correct(0.01, 20.0, blind, pixel)  # 20 < 3 x 8
+    assert not pose_correct(0.01, 25.0, blind, pixel)
+    assert not pose_correct(0.06, 1.0, blind, pixel)
+    assert not pose_correct(0.01, 1.0, {**blind, "bearing_error_deg": 0.01}, pixel)
+    assert pose_correct(
+        0.01, 1.0, {**blind, "bearing_crlb_deg": 0.004, "bearing_error_deg": 0.01}, pixel
+    )
+    # no bound (no triple seen whole): the fixed rule
+    none = dict.fromkeys(seen, math.nan)
+    assert pose_correct(0.01, 4.0, none, pixel) and not pose_correct(0.01, 6.0, none, pixel)
+    # the bearing: the angle between the two directions
+    assert bearing_error_deg([10.0, 0.0, 0.0], [10.0, 10.0 * math.tan(math.radians(0.3)), 0.0]) == (
+        pytest.approx(0.3)
+    )

@@ -11,6 +11,7 @@ import warnings
 import numpy as np
 import pytest
 
+from avgsim.optics.camera import FILTER_BANDWIDTH_NM
 from avgsim.optics.imager import ImagerModel
 from avgsim.pipeline import group_spots, line_segments
 from avgsim.pipeline.attitude import matrix_from_euler_pyr
@@ -19,7 +20,15 @@ from avgsim.pipeline.iload import default_iload
 from avgsim.pipeline.sensor import ImagingRequest
 from avgsim.pipeline.targets import load_target
 from avgsim.scenes import CornerCube, spacecraft_face
-from avgsim.scenes.cornercube import LASER_DIVERGENCE_RAD, LASER_OFFSET_M, LASER_RADIUS_M
+from avgsim.scenes.cornercube import (
+    LASER_DIVERGENCE_RAD,
+    LASER_MAX_DUTY,
+    LASER_MAX_GATE_S,
+    LASER_MAX_POWER_W,
+    LASER_OFFSET_M,
+    LASER_RADIUS_M,
+)
+from avgsim.scenes.target import PLATE_MARGIN_M
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import (
     BANDS_NM,
@@ -83,8 +92,35 @@ def test_the_default_description_is_the_built_in_sensor():
     for k in ("pixel_pitch", "f_number", "focus_distance", "transmittance"):
         assert getattr(cam, k) == getattr(old, k), k
     assert OE.imager == ImagerModel(rows=il.rows, cols=il.cols)
-    built_in = Laser(LASER_OFFSET_M, LASER_RADIUS_M, LASER_DIVERGENCE_RAD, 2.0, 0.001)
-    assert OE.lasers == dict.fromkeys(BANDS_NM, built_in) and OE.filter_bandwidth_nm == 10.0
+    # the pulsed, gated design (docs/sensor.md): 40 W peak, a 10 ms gate, 10% duty, 4 nm
+    pulsed = Laser(
+        LASER_OFFSET_M,
+        LASER_RADIUS_M,
+        LASER_DIVERGENCE_RAD,
+        LASER_MAX_POWER_W,
+        0.001,
+        max_gate_s=LASER_MAX_GATE_S,
+        max_duty=LASER_MAX_DUTY,
+    )
+    assert OE.lasers == dict.fromkeys(BANDS_NM, pulsed)
+    assert OE.filter_bandwidth_nm == FILTER_BANDWIDTH_NM == 4.0
+    assert (LASER_MAX_POWER_W, LASER_MAX_GATE_S, LASER_MAX_DUTY) == (40.0, 0.01, 0.1)
+    for role in ("srt", "lrt"):
+        assert OE.targets[role].plate_margin_m == PLATE_MARGIN_M == 0.15
+    # the continuous-wave design it replaced, shipped as "oe-cw": 2 W, no gate, 10 nm
+    cw = load_sensor("oe-cw")
+    cw_laser = Laser(
+        LASER_OFFSET_M,
+        LASER_RADIUS_M,
+        LASER_DIVERGENCE_RAD,
+        2.0,
+        0.001,
+        max_gate_s=0.05,
+        max_duty=1.0,
+    )
+    assert cw.lasers == dict.fromkeys(BANDS_NM, cw_laser) and cw.filter_bandwidth_nm == 10.0
+    assert cw.targets["lrt"].plate_margin_m == 0.02 and cw.filter_bandwidth_nm == 10.0
+    assert cw.iload.oct.columns["exposure_s"].max() <= 0.05
 
 
 @pytest.mark.slow
@@ -263,6 +299,8 @@ def test_target_optics_follow_the_description(tmp_path):
 
     lrt = DART.targets["lrt"]
     assert lrt.design == {"divergence_rad": 0.012}
+    dart_oct = tmp_path / "dart_oct.toml"
+    dart_oct.write_text(DART.iload.to_toml())
     template = CornerCube(0.01, kind="solid_metal")
     cube = designed_cubes(lrt.target, template, lrt.design)[0]
     expected = dataclasses.replace(template, radius=0.5 * 0.0254).with_divergence(0.012)
@@ -281,7 +319,7 @@ def test_target_optics_follow_the_description(tmp_path):
             "srt": {"matrix": str(matrix), "lens": False, "filter": {"808": 0.05, "850": 0.7}},
             "lrt": {"matrix": "dart_lrt"},
         },
-        flight={"iload": "generate"},
+        flight={"iload": "generate", "oct": str(dart_oct)},  # a table DART's lasers fly
     )
     mine = sensor_from_dict(d)
     srt = mine.targets["srt"]
@@ -329,7 +367,7 @@ def test_a_published_cameramodel_loads_and_renders(tmp_path):
     with pytest.raises(SensorDescriptionError, match="radial polynomial follows the lens to"):
         sensor_from_dict(d, base=tmp_path)
     imager = ImagerCalibration(fl=intrinsics[0], x0=intrinsics[2], y0=intrinsics[3])
-    il = default_iload().replace(rows=480, cols=640, imager=imager)
+    il = DART.iload.replace(rows=480, cols=640, imager=imager)  # within DART's lasers
     (tmp_path / "iload.toml").write_text(il.to_toml())
     d["flight"] = {"iload": "iload.toml"}
     sensor = sensor_from_dict(d, base=tmp_path)
@@ -346,6 +384,48 @@ def test_a_published_cameramodel_loads_and_renders(tmp_path):
 
 
 # -- bad descriptions --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "gate, duty, expected",
+    [
+        (0.06, 1.0, "the pair's two exposures need 0.12 s"),  # two exposures per 0.1 s pair
+        (0.02, 0.1, "max_duty allows 0.1 (0.01 s)"),  # lit 20% of the period
+        (0.0, 1.0, "max_gate_s is 0.0; expected > 0"),
+        (0.01, 1.5, "max_duty is 1.5; expected at most 1"),
+    ],
+)
+def test_a_laser_gate_that_does_not_fit_the_imaging_period_is_refused(gate, duty, expected):
+    d = dart_dict()
+    d["laser"]["850"] = d["laser"]["850"] | {"max_gate_s": gate, "max_duty": duty}
+    with pytest.raises(SensorDescriptionError) as e:
+        sensor_from_dict(d)
+    assert any(expected in p and "laser.850" in p for p in e.value.problems), e.value.problems
+
+
+def test_an_oct_beyond_its_lasers_is_refused_and_the_gate_bounds_the_table():
+    from avgsim.calibration.oct_table import OctCriteria, sensor_criteria
+
+    # the DART example's table peaks at 50 ms and 2 W (foreground)
+    exposure = float(np.max(DART.iload.oct.columns["exposure_s"]))
+    power = float(np.max(DART.iload.oct.columns["fg_power_w"]))
+    d = dart_dict()
+    for band in ("850", "808"):
+        d["laser"][band] = d["laser"][band] | {"max_gate_s": exposure / 2}
+    d["laser"]["850"]["max_power_w"] = power / 2
+    with pytest.raises(SensorDescriptionError) as e:
+        sensor_from_dict(d)
+    text = "\n".join(e.value.problems)
+    assert f"exposure_s reaches {exposure:.4g}" in text and "max_gate_s" in text
+    assert f"fg_power_w reaches {power:.4g}" in text and "laser.850's max_power_w" in text
+    # within its lasers, the gate is the table's exposure limit (the shorter of the two)
+    d = dart_dict()
+    d["laser"]["808"] = d["laser"]["808"] | {"max_gate_s": exposure}
+    c = sensor_criteria(sensor_from_dict(d), OctCriteria(max_exposure_s=1.0))
+    assert c.max_exposure_s == exposure
+    # and the self-contained form carries both
+    again = sensor_from_dict(sensor_from_dict(d).to_dict())
+    assert again.lasers[808.0].max_gate_s == exposure and again.lasers[850.0].max_duty == 1.0
 
 
 def test_a_bad_description_is_refused_whole_with_every_problem(tmp_path):

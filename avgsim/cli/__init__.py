@@ -25,7 +25,7 @@ scene options their help and defaults.
 
 import typer
 
-from avgsim.cli import describe, run, serve, studies
+from avgsim.cli import describe, envelope, run, serve, studies
 
 __all__ = ["app", "main"]
 
@@ -46,6 +46,7 @@ app.command()(studies.calibrate)
 app.command("serve")(serve.serve_command)
 app.command()(studies.campaign)
 app.command()(studies.tilt)
+app.command("envelope")(envelope.envelope_command)
 
 distortion_app = typer.Typer(
     help="Distortion studies: the lens (mrcal) and corner cubes.", no_args_is_help=True

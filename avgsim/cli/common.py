@@ -327,7 +327,7 @@ SensorOption = Annotated[
     str | None,
     typer.Option(
         help="Sensor description TOML (camera, imager, lasers, ILOAD, targets; "
-        "docs/sensor.md), or a shipped one: oe (the default), dart. `avgsim sensor show` "
+        "docs/sensor.md), or a shipped one: oe (the default), oe-cw, dart. `avgsim sensor show` "
         "prints it.",
     ),
 ]

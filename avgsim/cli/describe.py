@@ -33,7 +33,7 @@ def config_show(
 def sensor_show(
     sensor: Annotated[
         str,
-        typer.Argument(help="A sensor description TOML, or a shipped one: oe, dart."),
+        typer.Argument(help="A sensor description TOML, or a shipped one: oe, oe-cw, dart."),
     ] = "oe",
     resolved: Annotated[
         bool,

@@ -18,12 +18,21 @@ Sections
   ``filter_bandwidth_nm`` (the band-pass per band: how much sunlight it admits).
 - ``[imager]``: the ImagerModel's parameters (its size is the camera's).
 - ``[laser.850]``, ``[laser.808]``: each laser's position beside the lens (sensor frame),
-  emitting radius, divergence (half-angle) and power limits.
+  emitting radius, divergence (half-angle), power limits (``max_power_w``: the peak power of
+  a pulsed illuminator) and the exposure it can light (``max_gate_s``, the longest gate,
+  and ``max_duty``, the share of the imaging period it may emit: both exposures of a pair
+  must fit). An ILOAD whose OCT asks for more power or a longer exposure than the lasers
+  allow is refused.
 - ``[flight]``: ``iload = "default" | "generate" | "FILE"`` (TOML or binary) or an inline
   ILOAD table; with "generate", ``oct = "FILE"``, an ILOAD whose table it takes.
 - ``[targets.srt]``, ``[targets.lrt]``: ``matrix`` (a shipped Target Matrix name, a TOML
   file or an inline table), ``lens``, ``divergence_rad`` and ``filter``: the optics the
-  reflectors are built with.
+  reflectors are built with; ``plate_margin_m``, how far the black mounting plate reaches
+  beyond the cubes.
+
+Shipped descriptions (``SHIPPED_SENSORS``): "oe" (the default: pulsed, gated lasers of 40 W
+peak and a 10 ms gate behind a 4 nm band), "oe-cw" (the continuous-wave design it
+replaced: 2 W, 50 ms, 10 nm, 2 cm plates) and "dart" (docs/sensor.md).
 """
 
 import copy
@@ -45,6 +54,8 @@ from avgsim.optics.spectra import filter_transmittance
 from avgsim.pipeline import frames as _frames
 from avgsim.pipeline.azel import IdentityCorrection, ImagerCalibration, RadialCorrection
 from avgsim.pipeline.iload import Iload, IloadError, default_iload, roi_margin_px, target_from_dict
+from avgsim.pipeline.sensor import PERIOD as _PERIOD
+from avgsim.pipeline.sensor import Mode as _Mode
 from avgsim.pipeline.targets import load_target, target_names
 from avgsim.scenes.cornercube import Laser
 from avgsim.scenes.target import PLATE_MARGIN_M, target_design, target_meshes
@@ -83,7 +94,7 @@ __all__ = [
 BANDS_NM = (850.0, 808.0)
 
 #: The descriptions shipped with avgsim: name -> file in avgsim/avgsim/sim/data.
-SHIPPED_SENSORS = {"oe": "sensor_oe.toml", "dart": "sensor_dart.toml"}
+SHIPPED_SENSORS = {"oe": "sensor_oe.toml", "oe-cw": "sensor_oe_cw.toml", "dart": "sensor_dart.toml"}
 
 #: The mapping of seed 002's eqs 3-5 (optics.camera.EQ345_CAMERA_FROM_SENSOR).
 EQ345 = "eq345"
@@ -244,6 +255,8 @@ class SensorDescription(Replaceable):
                 "divergence_rad": float(laser.divergence_rad),
                 "max_power_w": float(laser.max_power_w),
                 "min_power_w": float(laser.min_power_w),
+                "max_gate_s": float(laser.max_gate_s),
+                "max_duty": float(laser.max_duty),
             }
             for b, laser in self.lasers.items()
         }
@@ -399,6 +412,10 @@ _LASER = {
     ),
     "max_power_w": Field(float, dataclass_default(Laser, "max_power_w"), high=1e3, **_POSITIVE),
     "min_power_w": Field(float, dataclass_default(Laser, "min_power_w"), high=1e3, **_POSITIVE),
+    "max_gate_s": Field(
+        float, dataclass_default(Laser, "max_gate_s"), high=1.0, unit="s", **_POSITIVE
+    ),
+    "max_duty": Field(float, dataclass_default(Laser, "max_duty"), high=1.0, **_POSITIVE),
 }
 _TARGET = {
     "lens": Field(bool, True),
@@ -651,8 +668,54 @@ def _lasers(d, problems):
                 f"{kw['max_power_w']:g} W"
             )
             continue
+        gate_problem = _gate_problem(kw["max_gate_s"], kw["max_duty"])
+        if gate_problem:
+            problems.append(f"{w}: {gate_problem}")
+            continue
         out[bands[key]] = Laser(offset_m=tuple(float(v) for v in offset), **kw)
     return out if len(out) == len(bands) else None
+
+
+def _gate_problem(gate_s, duty):
+    """Why a laser's longest gate does not fit the imaging period, or None. Track images a
+    pair every ``PERIOD[TRACK]`` (0.1 s): the two exposures must fit in it, and each laser,
+    lit once a period, for at most ``duty`` of it."""
+    period = _PERIOD[_Mode.TRACK]
+    if 2.0 * gate_s > period:
+        return (
+            f"max_gate_s {gate_s:g} s: the pair's two exposures need {2 * gate_s:g} s; Track "
+            f"images a pair every {period:g} s (at most {period / 2:g} s each)"
+        )
+    if gate_s > duty * period * (1 + 1e-12):
+        return (
+            f"max_gate_s {gate_s:g} s is {gate_s / period:.3g} of the {period:g} s imaging "
+            f"period; max_duty allows {duty:g} ({duty * period:g} s)"
+        )
+    return None
+
+
+def _oct_limit_problems(iload, lasers):
+    """What an ILOAD's OCT commands beyond its lasers (power above the peak, an exposure
+    longer than the gate), sampled on a dense grid over the table's ranges."""
+    oct_ = iload.oct
+    r = np.geomspace(float(oct_.range_m[0]), float(oct_.range_m[-1]), 256)
+    r = np.union1d(r, np.asarray(oct_.range_m, float))
+    fg, bg = lasers[850.0], lasers[808.0]
+    gate = min(fg.max_gate_s, bg.max_gate_s)
+    out = []
+    for column, limit, what in (
+        ("exposure_s", gate, "the lasers' max_gate_s"),
+        ("fg_power_w", fg.max_power_w, "laser.850's max_power_w"),
+        ("bg_power_w", bg.max_power_w, "laser.808's max_power_w"),
+    ):
+        values = np.array([getattr(iload.settings(float(x)), column) for x in r])
+        worst = int(np.argmax(values))
+        if values[worst] > limit * (1 + 1e-6):
+            out.append(
+                f"flight.iload: the OCT's {column} reaches {values[worst]:.4g} at "
+                f"{r[worst]:.4g} m, above {what} ({limit:g})"
+            )
+    return out
 
 
 def _matrix(role, v, base, problems, files):
@@ -915,6 +978,8 @@ def sensor_from_dict(data, *, where="sensor description", base=None, files=None)
                 f"flight.iload: the ILOAD's frame is {iload.cols}x{iload.rows}; the camera's is "
                 f"{w}x{h}"
             )
+    if iload is not None and lasers is not None:
+        problems += _oct_limit_problems(iload, lasers)
     if problems:
         raise SensorDescriptionError(where, problems)
     return SensorDescription(
@@ -938,7 +1003,7 @@ def load_sensor(path):
     ----------
     path : str or path-like
         A TOML file (its paths relative to its folder), or the name of a shipped
-        description (``SHIPPED_SENSORS``: "oe", "dart").
+        description (``SHIPPED_SENSORS``: "oe", "oe-cw", "dart").
 
     Returns
     -------

@@ -1,0 +1,125 @@
+"""The envelope's face term (calibration/envelope.py): the MLI's BRDF against Mitsuba's own
+evaluation of the BSDF the scenes render it with, the face's share of a spot's pixels
+against the plate's geometry, and the cap it sets against ``oct_table.exposure_cap_s``."""
+
+import dataclasses
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from avgsim.calibration.envelope import (
+    envelope,
+    face_fraction,
+    face_sun_e_per_s,
+    material_brdf,
+    plate_sun_e_per_s,
+)
+from avgsim.calibration.oct_table import exposure_cap_s
+from avgsim.scenes import MATERIALS
+from avgsim.scenes.spacecraft import material_bsdf
+from avgsim.sim.description import shipped_sensor
+from helpers import TOL
+
+OE = shipped_sensor("oe")
+
+
+def _mitsuba_brdf(name, band, incidence_deg, view_deg):
+    """Mitsuba's BSDF eval (it returns f cos(theta_o)) with the sun and the view in one
+    plane on opposite sides of the normal."""
+    mi.set_variant("llvm_ad_mono")
+    bsdf = mi.load_dict(material_bsdf(name, band))
+    i, o = math.radians(incidence_deg), math.radians(view_deg)
+    si = dr.zeros(mi.SurfaceInteraction3f)
+    si.wi = mi.Vector3f(-math.sin(i), 0.0, math.cos(i))
+    si.n = mi.Normal3f(0.0, 0.0, 1.0)
+    si.sh_frame = mi.Frame3f(si.n)
+    value = bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(math.sin(o), 0.0, math.cos(o)))
+    return float(value[0][0]) / math.cos(o)
+
+
+@pytest.mark.parametrize("band", [808.0, 850.0])
+@pytest.mark.parametrize("name", sorted(MATERIALS))
+def test_the_materials_brdf_is_the_one_mitsuba_renders(name, band):
+    for i_deg, o_deg in ((0.0, 15.0), (15.0, 15.0), (45.0, 0.0), (30.0, 10.0), (60.0, 20.0),
+                         (10.0, 40.0), (0.0, 0.0)):  # fmt: skip
+        want = _mitsuba_brdf(name, band, i_deg, o_deg)
+        got = material_brdf(name, band, i_deg, o_deg)
+        assert got == pytest.approx(want, rel=1e-4), (name, band, i_deg, o_deg)
+
+
+def test_the_brdf_refuses_what_it_cannot_evaluate():
+    with pytest.raises(ValueError, match="unknown material 'gold'"):
+        material_brdf("gold", 850.0, 0.0, 10.0)
+    with pytest.raises(ValueError, match="view_deg is 90"):
+        material_brdf("mli", 850.0, 0.0, 90.0)
+
+
+def test_the_face_is_the_plate_radiometry_with_its_brdf():
+    # a diffuse face of the plate's reflectance is the plate; MLI near the mirror direction
+    # is ~100x the 3% plate (rho / pi = 0.0095 against ~0.9 sr^-1)
+    plate = plate_sun_e_per_s(OE, incidence_deg=20.0)
+    assert face_sun_e_per_s(OE, "black", incidence_deg=20.0, view_deg=5.0) == pytest.approx(
+        plate, rel=TOL["roundoff_long"]
+    )
+    ratio = face_sun_e_per_s(OE, "mli", incidence_deg=0.0, view_deg=15.0) / plate_sun_e_per_s(OE)
+    brdf = np.mean([material_brdf("mli", b, 0.0, 15.0) for b in (808.0, 850.0)])
+    assert ratio == pytest.approx(brdf * math.pi / 0.03, rel=0.01)
+    assert face_sun_e_per_s(OE, "none", incidence_deg=0.0, view_deg=15.0) == 0.0
+
+
+@pytest.mark.parametrize("blur", [0.0, 0.2, 0.4, 1.3])
+def test_the_face_share_is_the_blurred_pixels_beyond_the_edge(blur):
+    """Against a Monte Carlo of the pixel's footprint (uniform) blurred by a uniform disc:
+    the share of light that comes from beyond the edge (4 sigma of 200,000 draws)."""
+    fl, r = 1000.0, 100.0
+    rng = np.random.default_rng(7)
+    n = 200_000
+    u = rng.uniform(-0.5, 0.5, n)
+    rho, phi = blur * np.sqrt(rng.uniform(0.0, 1.0, n)), rng.uniform(0.0, 2 * np.pi, n)
+    x = u + rho * np.cos(phi)
+    for g in (-1.0, -0.3, 0.0, 0.2, 0.45, 0.7, 2.0):
+        edge = (1.5 + g) * r / fl  # the pixel's centre 1.5 px from the spot's
+        got = float(face_fraction(edge, [1.5], [blur], fl, [r])[0])
+        want = float(np.mean(x > g))
+        sigma = math.sqrt(max(want * (1 - want), 1.0 / n) / n)
+        assert abs(got - want) <= 4 * sigma + 2e-4, (g, got, want)
+    # no blur: the pixel's width alone, a linear ramp
+    if blur == 0.0:
+        got = face_fraction(0.2, [1.5, 1.75, 2.0, 2.5], [0.0] * 4, 1000.0, [100.0] * 4)
+        np.testing.assert_allclose(got, [0.0, 0.25, 0.5, 1.0], atol=1e-12)
+
+
+def test_the_cap_drops_where_the_face_enters_a_spots_reach():
+    """Two cm plates (the CW design's) let the MLI into the LRT's reach before 15 cm ones
+    do, and there the cap is the face's, exposure_cap_s of its sun."""
+    wide = envelope(OE, ranges_m=np.geomspace(20.0, 3000.0, 60))
+    narrow_targets = {
+        role: dataclasses.replace(t, plate_margin_m=0.02) for role, t in OE.targets.items()
+    }
+    narrow = envelope(
+        dataclasses.replace(OE, targets=narrow_targets), ranges_m=np.geomspace(20.0, 3000.0, 60)
+    )
+
+    def first_face(ds):
+        share = ds["face_share"].values
+        return float(ds["range_m"].values[np.argmax(share > 0)])
+
+    assert first_face(narrow) < 0.5 * first_face(wide)
+    for ds in (wide, narrow):
+        full = ds["face_share"].values >= 1.0
+        assert full.any()
+        face = float(ds["face_sun_e_per_s"])
+        want = min(0.01, float(exposure_cap_s(OE.imager, face)))
+        np.testing.assert_allclose(ds["exposure_cap_s"].values[full], want, rtol=1e-12)
+        clear = ds["face_share"].values == 0.0
+        np.testing.assert_allclose(
+            ds["sun_e_per_s"].values[clear], float(ds["plate_sun_e_per_s"]), rtol=1e-12
+        )
+    # no face, no drop
+    bare = envelope(OE, ranges_m=np.geomspace(20.0, 3000.0, 60), face="none")
+    assert np.all(bare["exposure_cap_s"].values == bare["exposure_cap_s"].values[0])
+    with pytest.raises(ValueError, match="face is 'tin'"):
+        envelope(OE, ranges_m=[10.0], face="tin")
