@@ -41,7 +41,9 @@ from avgsim.calibration.link_budget import LinkBudget
 from avgsim.calibration.oct_table import OctCriteria, difference_threshold_dn, exposure_cap_s
 from avgsim.files import save_figure, write_text
 from avgsim.optics.spectra import metal_ior, photon_energy
+from avgsim.pipeline.sensor import PERIOD, Mode
 from avgsim.scenes import MATERIALS, CornerCube, designed_cubes, effective_area_fraction
+from avgsim.scenes.cornercube import MOUNT_RADIUS
 from avgsim.scenes.spacecraft import sun_emitter
 from avgsim.sim.description import BANDS_NM, MAX_REFLECTOR_DIAMETER_M
 
@@ -86,10 +88,13 @@ FULL_WELL_FRACTION = 0.8
 #: What ``write_envelope`` writes into its folder (the command's ``--overwrite`` removes them).
 ENVELOPE_FILES = ("envelope.nc", "envelope.md", "envelope.png", "sensor.toml")
 
+#: Track's imaging period, s: a pair every 0.1 s, each gate at most half of it.
+TRACK_PERIOD_S = PERIOD[Mode.TRACK]
 #: The keys ``--vary`` takes: key -> (what it changes, unit, low, high, low open, high open).
 VARY_KEYS = {
     "laser.power_w": ("both lasers' max_power_w (peak power)", "W", 0.0, 1e3, True, False),
-    "laser.gate_s": ("both lasers' max_gate_s (longest exposure lit)", "s", 0.0, 1.0, True, False),
+    "laser.gate_s": ("both lasers' max_gate_s (longest exposure lit; the duty follows)", "s",
+                     0.0, 0.5 * TRACK_PERIOD_S, True, False),
     "filter.bandwidth_nm": ("the band-pass per band (sunlight admitted)", "nm", 0.0, 200.0,
                             True, False),
     "plate.reflectance": ("the mounting plates' diffuse reflectance, both bands", "", 0.0, 1.0,
@@ -447,17 +452,21 @@ def face_sun_e_per_s(sensor, face, *, incidence_deg=0.0, view_deg=0.0, bands=BAN
     return total
 
 
-def plate_edge_m(optics, R_sensor_target):
-    """How near a reflector's image comes to the edge of its plate at an attitude, metres
-    at the target (the worst reflector; negative where an image falls beyond the plate).
+def plate_edge_m(optics, R_sensor_target, range_m):
+    """How near a reflector's image comes to the edge of its plate at a pose, metres at the
+    target's range (the worst reflector; negative where an image falls beyond the plate).
 
     The plate (``scenes.target_meshes``) covers the reflectors' extent across the
     target's boresight plus a cube diameter and ``plate_margin_m`` on each side, behind the
     deepest cube's vertex; a reflector standing in front of it (the Target Matrix's depth,
-    plus its cube's) images off its place on the plate when the target is tilted: a pole
-    in front of the plate comes nearer one edge. Orthographic along the line of sight: the
-    reflectors' front faces and the plate's corners turned by ``R_sensor_target``, and the
-    signed distance of each image to the plate's image, a parallelogram.
+    plus its cube's) images off its place on the plate when the target is tilted, or off
+    the boresight: a pole in front of the plate comes nearer one edge. The reflectors'
+    front faces and the plate's corners at the pose (the target's origin on the boresight
+    at ``range_m``), projected through a pinhole, and the signed distance of each image to
+    the plate's image, a quadrilateral; no nearer than the edge of the reflector's own
+    absorbing mount (``scenes.cornercube.MOUNT_RADIUS`` aperture radii, foreshortened),
+    which hides whatever lies behind it. The shadows the plate and the cubes cast on the
+    face are left out: the face counts as sunlit wherever it shows (a worst case).
 
     Parameters
     ----------
@@ -465,35 +474,47 @@ def plate_edge_m(optics, R_sensor_target):
         The target as built.
     R_sensor_target : (3, 3) array_like
         The attitude (docs/conventions.md; the sensor looks along +X).
+    range_m : (n,) array_like
+        The target origin's range, metres.
 
     Returns
     -------
-    float
-        Metres.
+    (n,) ndarray
+        Metres at the range (image-plane distance times range over focal length).
 
     Examples
     --------
     >>> from avgsim.sim.description import shipped_sensor
     >>> lrt = shipped_sensor("oe").targets["lrt"]  # 38.1 mm cubes, 15 cm margins
-    >>> round(plate_edge_m(lrt, np.eye(3)), 4)
-    0.1881
+    >>> plate_edge_m(lrt, np.eye(3), [1e6]).round(4).tolist()  # far: the margin and a cube
+    [0.1881]
     """
     target = optics.target
     p = np.asarray(target.p_target, float)
     R = np.asarray(R_sensor_target, float)
+    r = np.atleast_1d(np.asarray(range_m, float))
     e = target.reflector_diameter + optics.plate_margin_m
     (ylo, zlo), (yhi, zhi) = p[:, 1:].min(axis=0) - e, p[:, 1:].max(axis=0) + e
     x_plate = p[:, 0].max() + CornerCube(0.5 * target.reflector_diameter, kind="solid_metal").depth
     corners = np.array([[x_plate, ylo, zlo], [x_plate, yhi, zlo], [x_plate, yhi, zhi],
                         [x_plate, ylo, zhi]]) @ R.T  # fmt: skip
-    c = corners[:, 1:]
-    q = (p @ R.T)[:, 1:]
-    edges = np.roll(c, -1, axis=0) - c
-    normal = np.stack([-edges[:, 1], edges[:, 0]], -1)
+
+    def image(points):  # (k, 3) about the origin -> (n, k, 2), metres at the range
+        x = r[:, None] + points[None, :, 0]
+        return points[None, :, 1:] * (r[:, None] / x)[..., None]
+
+    c, q = image(corners), image(p @ R.T)
+    edges = np.roll(c, -1, axis=1) - c
+    normal = np.stack([-edges[..., 1], edges[..., 0]], -1)
     normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
-    inward = np.sign(np.sum(normal * (c.mean(axis=0) - c), axis=-1))[:, None] * normal
-    signed = np.einsum("ej,nej->ne", inward, q[:, None, :] - c[None, :, :])
-    return float(signed.min())
+    inward = np.sign(np.sum(normal * (c.mean(axis=1, keepdims=True) - c), axis=-1))
+    normal = normal * inward[..., None]
+    signed = np.einsum("nej,nkej->nke", normal, q[:, :, None, :] - c[:, None, :, :]).min(-1)
+    # each window's absorbing mount (MOUNT_RADIUS aperture radii, in the front plane) hides
+    # what lies behind it: the face shows no nearer a reflector than the mount's edge
+    tilt = math.acos(float(np.clip(R[0, 0], -1.0, 1.0)))
+    mount = MOUNT_RADIUS * 0.5 * target.reflector_diameter * math.cos(tilt)
+    return np.maximum(signed, mount).min(axis=1)
 
 
 #: Chebyshev nodes of the second kind and weights for the x-marginal of a uniform disc
@@ -518,8 +539,8 @@ def face_fraction(edge_m, reach_px, blur_px, fl_px, range_m):
 
     Parameters
     ----------
-    edge_m : float
-        The plate's reach beyond the outermost reflector centres, metres.
+    edge_m : float or (n,) array_like
+        The plate's reach beyond the outermost reflector centres (``plate_edge_m``), metres.
     reach_px, blur_px : (n,) array_like
         Per range, pixels.
     fl_px : float
@@ -536,7 +557,7 @@ def face_fraction(edge_m, reach_px, blur_px, fl_px, range_m):
     >>> face_fraction(0.1, [2.0], [0.0], 1000.0, [50.0]).tolist()  # the edge on its centre
     [0.5]
     """
-    edge_px = float(edge_m) * float(fl_px) / np.asarray(range_m, float)
+    edge_px = np.asarray(edge_m, float) * float(fl_px) / np.asarray(range_m, float)
     g = edge_px - np.asarray(reach_px, float)
     b = np.asarray(blur_px, float) * np.ones_like(g)
     u = g[..., None] - b[..., None] * _DISC_S  # where U must exceed, per blur node
@@ -606,10 +627,17 @@ def vary_sensor(sensor, key, value, *, plate_reflectance=None):
     plate = {float(b): float(plate[float(b)]) for b in BANDS_NM}
     group, name = key.split(".")
     if group == "laser":
-        field_name = {"power_w": "max_power_w", "gate_s": "max_gate_s"}[name]
-        lasers = {
-            b: dataclasses.replace(laser, **{field_name: v}) for b, laser in sensor.lasers.items()
-        }
+        if name == "power_w":
+            lasers = {
+                b: dataclasses.replace(las, max_power_w=v) for b, las in sensor.lasers.items()
+            }
+        else:  # a longer gate lights a larger share of the period: the duty follows it
+            lasers = {
+                b: dataclasses.replace(
+                    las, max_gate_s=v, max_duty=max(float(las.max_duty), v / TRACK_PERIOD_S)
+                )
+                for b, las in sensor.lasers.items()
+            }
         return sensor.replace(lasers=lasers), plate
     if key == "filter.bandwidth_nm":
         return sensor.replace(filter_bandwidth_nm=v), plate
@@ -781,7 +809,7 @@ def _sun_where_spots_fall(sensor, plate, face, r, blur, *, tilt, R, incidence_de
         optics = sensor.targets[role]
         target = optics.target
         reach = target.image_radius_px(cam.fl, r) + blur + 1.0
-        edge = plate_edge_m(optics, R)
+        edge = plate_edge_m(optics, R, r)
         share = np.maximum(share, face_fraction(edge, reach, blur, cam.fl, r))
     return share, plate_rate + share * max(face_rate - plate_rate, 0.0), plate_rate, face_rate
 
@@ -1124,7 +1152,7 @@ def parse_ranges(text):
     Raises
     ------
     ValueError
-        For anything else (not numbers, not increasing, not > 0, N below 1 or above 10000).
+        For anything else (not numbers, not increasing, not > 0, N below 2 or above 10000).
 
     Examples
     --------
@@ -1639,6 +1667,13 @@ def check_table(rows):
         "Worst analytic / rendered, spots not merged: "
         + ", ".join(f"{k} {v:.3f}" for k, v in worst.items()),
     ]
+    unmeasured = sorted({row["range_m"] for row in rows if not np.isfinite(row["sun_ratio"])})
+    if unmeasured:
+        lines.append(
+            "The plate's sun was not measured at "
+            + ", ".join(f"{r:g}" for r in unmeasured)
+            + " m (no plate pixel clear of the spots): its worst is over the other ranges."
+        )
     return "\n".join(lines) + "\n"
 
 

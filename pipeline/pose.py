@@ -696,6 +696,23 @@ class PoseCRLB:
     sigma_range: np.ndarray
 
 
+def _inverse_or_unbounded(fisher):
+    """The inverse of each Fisher matrix of a batch; infinite where it is singular (a pose
+    direction the reflectors do not inform, e.g. the rotation about a line they lie on, or
+    noise so uneven that the matrix is singular to working precision)."""
+    try:
+        return np.linalg.inv(fisher)
+    except np.linalg.LinAlgError:
+        flat = fisher.reshape(-1, *fisher.shape[-2:])
+        out = np.empty_like(flat)
+        for k, f in enumerate(flat):
+            try:
+                out[k] = np.linalg.inv(f)
+            except np.linalg.LinAlgError:
+                out[k] = np.inf
+        return out.reshape(fisher.shape)
+
+
 def pose_crlb(
     R_sensor_target, t_sensor, p_target, sigma_angle, *, visible=None, per_reflector=False
 ):
@@ -761,12 +778,20 @@ def pose_crlb(
             np.broadcast_to(np.asarray(visible, bool), batch + (n_refl,)), weight, 0.0
         )
     JtJ = np.einsum("...n,...nik,...nil->...kl", weight, J, J)
-    cov = np.linalg.inv(JtJ)
+    cov = _inverse_or_unbounded(JtJ)
+    unbounded = ~np.all(np.isfinite(cov), axis=(-2, -1))
     t_hat = t / np.linalg.norm(t, axis=-1, keepdims=True)
-    var_range = np.einsum("...i,...ij,...j->...", t_hat, cov[..., 3:, 3:], t_hat)
+    with np.errstate(invalid="ignore"):  # inf x 0 where unbounded: replaced below
+        var_range = np.einsum("...i,...ij,...j->...", t_hat, cov[..., 3:, 3:], t_hat)
+        sigmas = [
+            np.sqrt(np.trace(cov[..., :3, :3], axis1=-2, axis2=-1)),
+            np.sqrt(np.trace(cov[..., 3:, 3:], axis1=-2, axis2=-1)),
+            np.sqrt(var_range),
+        ]
+    rotation, translation, range_ = (np.where(unbounded, np.inf, x) for x in sigmas)
     return PoseCRLB(
         covariance=cov,
-        sigma_rotation=np.sqrt(np.trace(cov[..., :3, :3], axis1=-2, axis2=-1)),
-        sigma_translation=np.sqrt(np.trace(cov[..., 3:, 3:], axis1=-2, axis2=-1)),
-        sigma_range=np.sqrt(var_range),
+        sigma_rotation=rotation,
+        sigma_translation=translation,
+        sigma_range=range_,
     )

@@ -109,6 +109,20 @@ def test_pose_crlb_with_a_noise_per_reflector():
         pose_crlb(R, tt, t.p_target, sigma[:3], per_reflector=True)
 
 
+def test_a_pose_the_reflectors_cannot_inform_is_unbounded_not_an_error():
+    """Two reflectors seen of three (visible), or all the information on two: the Fisher
+    matrix is singular (the rotation about their line is free), and the bound is infinite
+    for that batch element while the others keep theirs."""
+    t = load_target("oe_lrt")
+    R, tt = random_poses(3, range_m=(20.0, 300.0), seed=5)
+    seen = np.array([[1, 1, 1, 1], [1, 1, 0, 0], [1, 0, 1, 1]], bool)
+    b = pose_crlb(R, tt, t.p_target, 3e-6, visible=seen)
+    alone = pose_crlb(R[[0, 2]], tt[[0, 2]], t.p_target, 3e-6, visible=seen[[0, 2]])
+    assert not np.isfinite(b.sigma_rotation[1]) and not np.isfinite(b.sigma_translation[1])
+    np.testing.assert_allclose(b.covariance[[0, 2]], alone.covariance, rtol=1e-12)
+    assert np.all(np.isfinite(b.sigma_range[[0, 2]]))
+
+
 def test_crlb_row_takes_the_triples_it_sees():
     """A reflector without a spot (NaN) leaves the triples without it; none seen whole: NaN.
     A noise one reflector has twice over tightens nothing it is not in."""

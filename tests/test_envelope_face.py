@@ -123,3 +123,41 @@ def test_the_cap_drops_where_the_face_enters_a_spots_reach():
     assert np.all(bare["exposure_cap_s"].values == bare["exposure_cap_s"].values[0])
     with pytest.raises(ValueError, match="face is 'tin'"):
         envelope(OE, ranges_m=[10.0], face="tin")
+
+
+def test_the_plate_edge_is_the_rendered_plates_edge_seen_from_the_sensor():
+    """Against the plate mesh the renderer builds (scenes.target_meshes), its corners and
+    the reflectors projected through the camera at 60 m, at tilts and azimuths: the signed
+    distance of each reflector to the plate's image, in metres at the target, and the
+    absorbing mount of each window as the floor."""
+    from avgsim.calibration.envelope import plate_edge_m
+    from avgsim.calibration.tasks import tilted_pose
+    from avgsim.scenes import CornerCube
+    from avgsim.scenes.cornercube import MOUNT_RADIUS
+
+    r = 60.0
+    for margin in (0.0, 0.02, 0.15):
+        sensor = OE.replace(
+            targets={
+                role: dataclasses.replace(t, plate_margin_m=margin)
+                for role, t in OE.targets.items()
+            }
+        )
+        meshes = sensor.geometry(CornerCube(0.01, kind="solid_metal"))(850.0)
+        for tilt, azimuth in ((0.0, 0.0), (15.0, 45.0), (15.0, 200.0), (8.0, 290.0)):
+            R, t = tilted_pose(r, tilt, azimuth)
+            for role, optics in sensor.targets.items():
+                plate = next(m for m in meshes if m.name == f"{role}_plate")
+                c = sensor.camera.project(plate.vertices @ R.T + t)
+                q = sensor.camera.project(optics.target.p_target @ R.T + t)
+                # signed distance to the convex quadrilateral, pixels, then metres
+                edges = np.roll(c, -1, axis=0) - c
+                n = np.stack([-edges[:, 1], edges[:, 0]], -1)
+                n /= np.linalg.norm(n, axis=-1, keepdims=True)
+                n *= np.sign(np.sum(n * (c.mean(axis=0) - c), axis=-1))[:, None]
+                d = np.einsum("ej,kej->ke", n, q[:, None, :] - c[None]).min(axis=1)
+                mount = MOUNT_RADIUS * 0.5 * optics.target.reflector_diameter
+                want = np.maximum(d * r / sensor.camera.fl, mount * math.cos(math.radians(tilt)))
+                got = plate_edge_m(optics, R, [r])[0]
+                # the mesh sits a hair (0.1% of a cube depth + 10 um) behind the vertices
+                assert got == pytest.approx(want.min(), abs=2e-5), (margin, tilt, azimuth, role)

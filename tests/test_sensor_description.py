@@ -119,7 +119,7 @@ def test_the_default_description_is_the_built_in_sensor():
         max_duty=1.0,
     )
     assert cw.lasers == dict.fromkeys(BANDS_NM, cw_laser) and cw.filter_bandwidth_nm == 10.0
-    assert cw.targets["lrt"].plate_margin_m == 0.02 and cw.filter_bandwidth_nm == 10.0
+    assert cw.to_dict()["targets"] == OE.to_dict()["targets"]  # the same targets
     assert cw.iload.oct.columns["exposure_s"].max() <= 0.05
 
 

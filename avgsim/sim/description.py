@@ -32,7 +32,7 @@ Sections
 
 Shipped descriptions (``SHIPPED_SENSORS``): "oe" (the default: pulsed, gated lasers of 40 W
 peak and a 10 ms gate behind a 4 nm band), "oe-cw" (the continuous-wave design it
-replaced: 2 W, 50 ms, 10 nm, 2 cm plates) and "dart" (docs/sensor.md).
+replaced: 2 W, 50 ms, 10 nm, on the same targets) and "dart" (docs/sensor.md).
 """
 
 import copy
