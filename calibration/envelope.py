@@ -66,6 +66,7 @@ __all__ = [
     "material_brdf",
     "parse_ranges",
     "parse_vary",
+    "pattern_peak",
     "peak_pixel_fraction",
     "pixel_fraction",
     "plate_edge_m",
@@ -140,20 +141,21 @@ def _quadrant(u, v):
     return (chords + np.where(v >= 0.0, sides, 0.0)) / np.pi
 
 
-def _disc_nodes():
-    t, w = np.polynomial.legendre.leggauss(_QUAD_R)
+def _disc_nodes(n_r=_QUAD_R, n_t=_QUAD_T):
+    t, w = np.polynomial.legendre.leggauss(n_r)
     r = np.sqrt(0.5 * (t + 1.0))  # r^2 uniform: the area measure
-    theta = (np.arange(_QUAD_T) + 0.5) * (2.0 * np.pi / _QUAD_T)
+    theta = (np.arange(n_t) + 0.5) * (2.0 * np.pi / n_t)
     x = (r[:, None] * np.cos(theta)).ravel()
     y = (r[:, None] * np.sin(theta)).ravel()
-    weights = np.repeat(0.5 * w / _QUAD_T, _QUAD_T)
+    weights = np.repeat(0.5 * w / n_t, n_t)
     return x, y, weights
 
 
 _NODES = _disc_nodes()
+_NODES_COARSE = _disc_nodes(6, 12)  # pattern_peak's many pixels: ~1e-3 of a spot
 
 
-def pixel_fraction(radius_px, blur_radius_px, offset_px=(0.0, 0.0), /):
+def pixel_fraction(radius_px, blur_radius_px, offset_px=(0.0, 0.0), /, *, _nodes=_NODES):
     """Fraction of a spot that falls in one square pixel.
 
     The spot is a uniform disc of radius ``radius_px`` (the reflector's lit area imaged)
@@ -197,7 +199,7 @@ def pixel_fraction(radius_px, blur_radius_px, offset_px=(0.0, 0.0), /):
     a, b, dx, dy = np.broadcast_arrays(a, b, q[..., 0], q[..., 1])
     big = np.maximum(np.maximum(a, b), 1e-12)[..., None]  # integrated exactly
     small = np.minimum(a, b)[..., None]  # by quadrature
-    x, y, w = _NODES
+    x, y, w = _nodes
     cx = dx[..., None] + small * x  # the big disc's centre, from the pixel's centre
     cy = dy[..., None] + small * y
     x0, x1 = (-0.5 - cx) / big, (0.5 - cx) / big
@@ -733,6 +735,67 @@ def _separation_px(target, fl_px, ranges, R):
     return np.linalg.norm(q[:, i] - q[:, j], axis=-1).min(-1)
 
 
+def _images_px(target, fl_px, ranges, R):
+    """Each reflector's image about the boresight, pixels: (n_ranges, n, 2) (pinhole)."""
+    p = np.asarray(target.p_target, float) @ R.T  # (n, 3), sensor frame, about the origin
+    x = ranges[:, None] + p[None, :, 0]
+    return fl_px * np.stack([p[None, :, 1] / x, p[None, :, 2] / x], -1)
+
+
+#: Sub-pixel phases of a pattern sampled by ``pattern_peak`` (a 3 x 3 grid over a pixel).
+_PHASES = np.stack(np.meshgrid(np.arange(3) / 3.0, np.arange(3) / 3.0), -1).reshape(-1, 2)
+
+
+def pattern_peak(electrons, radius_px, blur_px, images_px, *, compact_px=3.0):
+    """The brightest pixel of a target's whole pattern, electrons, at the worst and the
+    best sub-pixel phase: where its reflectors' images fall within ``compact_px`` of one
+    another, their spots add in the pixels they share (a merged SRT is one bright spot);
+    elsewhere the brightest reflector's own peak (``peak_pixel_fraction``).
+
+    Parameters
+    ----------
+    electrons : (n_ranges, n) array_like
+        Each reflector's spot total.
+    radius_px : (n_ranges, n) array_like
+        Each spot's lit disc, pixels (``spot_radius_px``).
+    blur_px : (n_ranges,) array_like
+        The defocus disc's radius, pixels.
+    images_px : (n_ranges, n, 2) array_like
+        The reflectors' image centres, pixels.
+    compact_px : float
+        The pattern's largest extent below which the spots are summed.
+
+    Returns
+    -------
+    worst, best : (n_ranges,) ndarray
+        Electrons in the brightest pixel, minimised and maximised over the phase grid.
+    """
+    n_e = np.asarray(electrons, float)
+    a = np.asarray(radius_px, float)
+    b = np.asarray(blur_px, float)
+    q = np.asarray(images_px, float)
+    frac_b, frac_w = _unique_fractions(a, np.broadcast_to(b[:, None], a.shape))
+    worst = (n_e * frac_w).max(axis=1)  # the brightest reflector on a pixel corner
+    best = (n_e * frac_b).max(axis=1)
+    extent = np.linalg.norm(q[:, :, None, :] - q[:, None, :, :], axis=-1).max(axis=(1, 2))
+    close = np.flatnonzero(extent < compact_px)
+    if close.size == 0:
+        return worst, best
+    qc = q[close] - q[close].mean(axis=1, keepdims=True)  # about the pattern's centroid
+    grid = np.stack(np.meshgrid(np.arange(-1, 2), np.arange(-1, 2)), -1).reshape(-1, 2)
+    # (ranges, phases, candidate pixels, reflectors, 2): each spot's centre from a pixel's
+    offset = (
+        qc[:, None, None, :, :] + _PHASES[None, :, None, None, :] - grid[None, None, :, None, :]
+    )
+    frac = pixel_fraction(
+        a[close][:, None, None, :], b[close][:, None, None, None], offset, _nodes=_NODES_COARSE
+    )
+    peak = np.einsum("rpcn,rn->rpc", frac, n_e[close]).max(axis=2)  # the brightest pixel
+    worst[close] = np.maximum(worst[close], peak.min(axis=1))
+    best[close] = np.maximum(best[close], peak.max(axis=1))
+    return worst, best
+
+
 def _unique_fractions(a, b):
     """``peak_pixel_fraction`` over the distinct (a, b) pairs only."""
     pairs = np.stack(np.broadcast_arrays(a, b), -1)
@@ -851,12 +914,13 @@ def _one(
         "threshold_dn": (("range_m",), threshold),
         "blur_radius_px": (("range_m",), blur),
     }
-    spot, radius = [], []
+    spot, radius, per_reflector = [], [], {}
     for role in ROLES:
         optics = sensor.targets[role]
-        cubes = target_cubes(optics)
-        e = [
-            LinkBudget(
+        cubes = _reflector_cubes(optics)
+        distinct = [c for k, c in enumerate(cubes) if c not in cubes[:k]]
+        e = {
+            k: LinkBudget(
                 cube,
                 cam,
                 im,
@@ -864,10 +928,18 @@ def _one(
                 laser_offset=offset,
             ).electrons(r, tilt, tilt_azimuth, power=power, exposure=1.0, band_nm=_BAND_FG)
             * cap
-            for cube in cubes
-        ]
-        spot.append(np.min(e, axis=0))  # the dimmest reflector
-        radius.append(spot_radius_px(optics.target, cubes[0], cam.fl, r, tilt))
+            for k, cube in enumerate(distinct)
+        }
+        index = [distinct.index(c) for c in cubes]
+        radii = {
+            k: spot_radius_px(optics.target, c, cam.fl, r, tilt) for k, c in enumerate(distinct)
+        }
+        per_reflector[role] = (
+            np.stack([e[k] for k in index], -1),
+            np.stack([radii[k] for k in index], -1),
+        )
+        spot.append(np.min(list(e.values()), axis=0))  # the dimmest reflector
+        radius.append(radii[index[int(np.argmin([e[k][-1] for k in index]))]])
     spot = np.stack(spot, -1)  # (range, role)
     radius = np.stack(radius, -1)
     best, worst = _unique_fractions(radius, blur[:, None])
@@ -881,7 +953,11 @@ def _one(
         + 2.0 / 12.0 / gain**2
     )
     margin = peak_w * gain / threshold[:, None]
-    companion = peak_w[:, 0] * gain / (criteria.companion_factor * threshold)
+    # the LRT's companion: the SRT's brightest pixel (a merged SRT is one bright spot)
+    srt_e, srt_a = per_reflector["srt"]
+    srt_images = _images_px(sensor.targets["srt"].target, cam.fl, r, R)
+    srt_peak, srt_peak_best = pattern_peak(srt_e, srt_a, blur, srt_images)
+    companion = srt_peak * gain / (criteria.companion_factor * threshold)
     acquired = np.stack([margin[:, 0] >= 1.0, (margin[:, 1] >= 1.0) & (companion >= 1.0)], -1)
     tracked = margin >= 1.0
     searched = np.array([[role in sensor.iload.targets_to_search(float(x)) for role in ROLES]
@@ -900,6 +976,8 @@ def _one(
         "snr": (rr, peak_w / np.sqrt(noise_var)),
         "margin": (rr, margin),
         "companion_margin": (("range_m",), companion),
+        "srt_pattern_peak_e_worst": (("range_m",), srt_peak),
+        "srt_pattern_peak_e_best": (("range_m",), srt_peak_best),
         "saturated": (rr, peak_b + sun_e[:, None] > im.full_well),
         "acquired": (rr, acquired),
         "tracked": (rr, tracked),
@@ -933,7 +1011,12 @@ _ATTRS = {
     "spot_radius_px": ("the lit area's equal-area disc, imaged", "px"),
     "snr": ("the worst-phase peak's SNR in the difference image", "1"),
     "margin": ("worst-phase peak over the threshold", "1"),
-    "companion_margin": ("the SRT's worst-phase peak over companion_factor x threshold", "1"),
+    "companion_margin": (
+        "the SRT's brightest pixel (worst phase) over companion_factor x threshold",
+        "1",
+    ),
+    "srt_pattern_peak_e_worst": ("the SRT pattern's brightest pixel, worst phase", "e-"),
+    "srt_pattern_peak_e_best": ("the SRT pattern's brightest pixel, best phase", "e-"),
     "saturated": ("the best-phase peak and the sun exceed the full well", "bool"),
     "acquired": ("margin >= 1 (the LRT: and companion_margin >= 1)", "bool"),
     "tracked": ("margin >= 1", "bool"),

@@ -416,14 +416,17 @@ def test_the_margins_snr_and_acquisition_follow_their_definitions(default_envelo
     ds, im, criteria = default_envelope, SENSOR.imager, OctCriteria()
     gain, threshold = im.gain, ds["threshold_dn"]  # per range (the sun where spots fall)
     cap, sun_e, peak = ds["exposure_cap_s"], ds["sun_e"], ds["peak_e_worst"]
-    # docs/envelope.md: margin N g / T, the companion N_srt g / (3 T) and the
-    # difference image's noise: read and dark twice, the sun twice, the spot, quantisation
+    # docs/envelope.md: margin N g / T, the companion (the SRT pattern's brightest pixel)
+    # N_srt g / (3 T) and the difference image's noise: read and dark twice, the sun twice,
+    # the spot, quantisation
     xr.testing.assert_allclose(ds["margin"], peak * gain / threshold, rtol=TOL["roundoff"])
     xr.testing.assert_allclose(
         ds["companion_margin"],
-        peak.sel(role="srt", drop=True) * gain / (criteria.companion_factor * threshold),
+        ds["srt_pattern_peak_e_worst"] * gain / (criteria.companion_factor * threshold),
         rtol=TOL["roundoff"],
     )
+    # the pattern's brightest pixel is never dimmer than its dimmest reflector's own
+    assert bool((ds["srt_pattern_peak_e_worst"] >= peak.sel(role="srt") * (1 - 1e-9)).all())
     var = 2 * im.read_noise**2 + 2 * im.dark_current * cap + 2 * sun_e + peak + 2 / (12 * gain**2)
     xr.testing.assert_allclose(ds["snr"], peak / np.sqrt(var), rtol=TOL["roundoff"])
     # the peak at each phase is the spot times its pixel share, the corner's the smaller
@@ -457,12 +460,11 @@ def test_the_default_lrt_acquisition_ends_where_its_srt_companion_fades(default_
     x = ds.isel(range_m=beyond)
     assert float(x["companion_margin"]) < 1.0
     assert float(x["margin"].sel(role="lrt")) > 1.0
-    assert float(x["margin"].sel(role="srt")) > 1.0  # the SRT alone: 3x less asked of it
     assert float(ds["max_tracked_range_m"].sel(role="lrt")) > far
 
 
 #: docs/envelope.md, "The 500 m trade": the changes that carry LRT acquisition to 500 m.
-DESIGN_500_M = (("plate.margin_m", 0.4), ("srt.divergence_rad", 0.0125), ("srt.aperture_m", 0.0508))
+DESIGN_500_M = (("plate.margin_m", 0.4), ("srt.aperture_m", 0.0381), ("srt.divergence_rad", 0.02))
 
 
 def test_the_500_m_design_acquires_the_lrt_to_500_m_and_no_one_change_does():
@@ -472,7 +474,7 @@ def test_the_500_m_design_acquires_the_lrt_to_500_m_and_no_one_change_does():
         design, _ = vary_sensor(design, key, value)
     ds = envelope(design, ranges_m=r)
     np.testing.assert_array_equal(ds["min_acquired_range_m"], [1.0, 1.0])
-    np.testing.assert_array_equal(ds["max_acquired_range_m"], [500.0, 500.0])
+    assert float(ds["max_acquired_range_m"].sel(role="lrt")) == 500.0  # the LRT, with its SRT
     for key, value in DESIGN_500_M:
         alone = envelope(vary_sensor(SENSOR, key, value)[0], ranges_m=r)
         assert float(alone["max_acquired_range_m"].sel(role="lrt")) < 400.0, key

@@ -161,3 +161,46 @@ def test_the_plate_edge_is_the_rendered_plates_edge_seen_from_the_sensor():
                 got = plate_edge_m(optics, R, [r])[0]
                 # the mesh sits a hair (0.1% of a cube depth + 10 um) behind the vertices
                 assert got == pytest.approx(want.min(), abs=2e-5), (margin, tilt, azimuth, role)
+
+
+def test_a_merged_pattern_peaks_where_its_spots_add():
+    """``pattern_peak``: point spots on one point put all of them in one pixel at any phase;
+    a compact pattern's brightest pixel against a sum over every pixel of a wide grid at
+    the fine quadrature (``pixel_fraction``, checked against supersampling in
+    tests/test_envelope.py), at the same phases; spread patterns take the brightest
+    reflector's own peak."""
+    from avgsim.calibration.envelope import (
+        _PHASES,
+        pattern_peak,
+        peak_pixel_fraction,
+        pixel_fraction,
+    )
+
+    n = np.array([[1.0e4, 2.0e4, 3.0e4, 4.0e4]])
+    same = np.zeros((1, 4, 2))
+    worst, best = pattern_peak(n, np.full((1, 4), 1e-6), np.array([1e-6]), same)
+    np.testing.assert_allclose([worst[0], best[0]], [n.sum()] * 2, rtol=1e-6)
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        q = rng.uniform(-0.8, 0.8, (1, 4, 2))
+        a, b = np.full((1, 4), rng.uniform(0.05, 0.4)), np.array([rng.uniform(0.1, 0.6)])
+        worst, best = pattern_peak(n, a, b, q)
+        qc = q[0] - q[0].mean(axis=0)
+        grid = np.stack(np.meshgrid(np.arange(-4, 5), np.arange(-4, 5)), -1).reshape(-1, 2)
+        peaks = [
+            max(
+                float(np.sum(n[0] * pixel_fraction(a[0], b[0], qc + phase - pixel)))
+                for pixel in grid
+            )
+            for phase in _PHASES
+        ]
+        single_b, single_w = peak_pixel_fraction(a[0], np.full(4, b[0]))
+        want_w = max(min(peaks), float(np.max(n[0] * single_w)))
+        want_b = max(max(peaks), float(np.max(n[0] * single_b)))
+        np.testing.assert_allclose([worst[0], best[0]], [want_w, want_b], rtol=2e-3)
+    # far apart: each reflector alone
+    far = np.array([[[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]]])
+    a, b = np.full((1, 4), 0.3), np.array([0.4])
+    worst, best = pattern_peak(n, a, b, far)
+    single_b, single_w = peak_pixel_fraction(a[0], np.full(4, 0.4))
+    np.testing.assert_allclose([worst[0], best[0]], [4e4 * single_w[3], 4e4 * single_b[3]])

@@ -290,6 +290,10 @@ def test_the_lasers_power_limits_bound_the_table():
     assert sensor_criteria(OE, OctCriteria()) == OctCriteria()
     c = sensor_criteria(DART, OctCriteria())
     assert (c.max_power_w, c.bg_max_power_w, c.min_power_w) == (2.0, 1.5, 0.001)
+    # the lasers' gate replaces the criteria's default (the pulsed default's 10 ms): a CW
+    # design's exposure reaches its own 50 ms
+    assert c.max_exposure_s == 0.05 and OctCriteria().max_exposure_s == 0.01
+    assert sensor_criteria(load_sensor("oe-cw"), OctCriteria()).max_exposure_s == 0.05
     table = DART.iload.oct  # the OCT the example flies was generated within them
     assert table.columns["bg_power_w"].max() <= 1.5 and table.columns["fg_power_w"].max() <= 2.0
 
