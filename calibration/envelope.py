@@ -742,15 +742,52 @@ def _images_px(target, fl_px, ranges, R):
     return fl_px * np.stack([p[None, :, 1] / x, p[None, :, 2] / x], -1)
 
 
-#: Sub-pixel phases of a pattern sampled by ``pattern_peak`` (a 3 x 3 grid over a pixel).
-_PHASES = np.stack(np.meshgrid(np.arange(3) / 3.0, np.arange(3) / 3.0), -1).reshape(-1, 2)
+#: Sub-pixel phases of a pattern sampled by ``pattern_peak``: the midpoints of a 4 x 4 grid
+#: over a pixel (equal areas: their mean is the phase's mean).
+_PHASES = np.stack(np.meshgrid((np.arange(4) + 0.5) / 4.0, (np.arange(4) + 0.5) / 4.0), -1)
+_PHASES = _PHASES.reshape(-1, 2)
+#: The four pixels about a compact pattern's centroid (at a phase in [0, 1) from the first).
+_NEAR = np.stack(np.meshgrid(np.arange(2), np.arange(2)), -1).reshape(-1, 2)
+
+
+def mean_peak_fraction(radius_px, blur_radius_px, /):
+    """The brightest pixel's share of a spot, averaged over its sub-pixel phase (a spot at a
+    random place on the pixels: what a random attitude gives).
+
+    The brightest pixel of a round spot is the one its centre falls in; by the pixel's
+    symmetry the phase need only run over a quarter of it, 0 to 1/2 of a pixel per axis:
+    the midpoint rule on 6 x 6 phases.
+
+    Parameters
+    ----------
+    radius_px, blur_radius_px : array_like
+        As in ``pixel_fraction``; broadcast together.
+
+    Returns
+    -------
+    ndarray
+        Between ``peak_pixel_fraction``'s worst (corner) and best (centre).
+
+    Examples
+    --------
+    >>> round(float(mean_peak_fraction(0.0, 1e-9)), 3)  # a point: always in one pixel
+    1.0
+    """
+    a, b = np.broadcast_arrays(np.asarray(radius_px, float), np.asarray(blur_radius_px, float))
+    pairs = np.stack([a.ravel(), b.ravel()], -1)
+    uniq, inverse = np.unique(pairs, axis=0, return_inverse=True)
+    u = (np.arange(6) + 0.5) / 12.0
+    phase = np.stack(np.meshgrid(u, u, indexing="ij"), -1).reshape(-1, 2)
+    frac = pixel_fraction(uniq[:, :1], uniq[:, 1:], phase[None, :, :], _nodes=_NODES_COARSE)
+    return frac.mean(axis=1)[inverse.ravel()].reshape(a.shape)
 
 
 def pattern_peak(electrons, radius_px, blur_px, images_px, *, compact_px=3.0):
     """The brightest pixel of a target's whole pattern, electrons, at the worst and the
-    best sub-pixel phase: where its reflectors' images fall within ``compact_px`` of one
-    another, their spots add in the pixels they share (a merged SRT is one bright spot);
-    elsewhere the brightest reflector's own peak (``peak_pixel_fraction``).
+    best sub-pixel phase and averaged over it: where its reflectors' images fall within
+    ``compact_px`` of one another, their spots add in the pixels they share (a merged SRT is
+    one bright spot); elsewhere the brightest reflector's own peak (``peak_pixel_fraction``,
+    ``mean_peak_fraction``).
 
     Parameters
     ----------
@@ -767,33 +804,33 @@ def pattern_peak(electrons, radius_px, blur_px, images_px, *, compact_px=3.0):
 
     Returns
     -------
-    worst, best : (n_ranges,) ndarray
-        Electrons in the brightest pixel, minimised and maximised over the phase grid.
+    worst, best, mean : (n_ranges,) ndarray
+        Electrons in the brightest pixel: its least and most over the phase, and its mean.
     """
     n_e = np.asarray(electrons, float)
     a = np.asarray(radius_px, float)
     b = np.asarray(blur_px, float)
     q = np.asarray(images_px, float)
-    frac_b, frac_w = _unique_fractions(a, np.broadcast_to(b[:, None], a.shape))
+    bb = np.broadcast_to(b[:, None], a.shape)
+    frac_b, frac_w = _unique_fractions(a, bb)
     worst = (n_e * frac_w).max(axis=1)  # the brightest reflector on a pixel corner
     best = (n_e * frac_b).max(axis=1)
+    mean = (n_e * mean_peak_fraction(a, bb)).max(axis=1)
     extent = np.linalg.norm(q[:, :, None, :] - q[:, None, :, :], axis=-1).max(axis=(1, 2))
     close = np.flatnonzero(extent < compact_px)
     if close.size == 0:
-        return worst, best
+        return worst, best, mean
     qc = q[close] - q[close].mean(axis=1, keepdims=True)  # about the pattern's centroid
-    grid = np.stack(np.meshgrid(np.arange(-1, 2), np.arange(-1, 2)), -1).reshape(-1, 2)
     # (ranges, phases, candidate pixels, reflectors, 2): each spot's centre from a pixel's
-    offset = (
-        qc[:, None, None, :, :] + _PHASES[None, :, None, None, :] - grid[None, None, :, None, :]
-    )
+    offset = qc[:, None, None, :, :] + _PHASES[None, :, None, None, :] - _NEAR[None, None, :, None]
     frac = pixel_fraction(
         a[close][:, None, None, :], b[close][:, None, None, None], offset, _nodes=_NODES_COARSE
     )
     peak = np.einsum("rpcn,rn->rpc", frac, n_e[close]).max(axis=2)  # the brightest pixel
     worst[close] = np.maximum(worst[close], peak.min(axis=1))
     best[close] = np.maximum(best[close], peak.max(axis=1))
-    return worst, best
+    mean[close] = np.maximum(mean[close], peak.mean(axis=1))
+    return worst, best, mean
 
 
 def _unique_fractions(a, b):
@@ -878,7 +915,17 @@ def _sun_where_spots_fall(sensor, plate, face, r, blur, *, tilt, R, incidence_de
 
 
 def _one(
-    sensor, plate, face, r, *, tilt, tilt_azimuth, incidence_deg, criteria, full_well_fraction
+    sensor,
+    plate,
+    face,
+    r,
+    *,
+    tilt,
+    tilt_azimuth,
+    incidence_deg,
+    criteria,
+    full_well_fraction,
+    phase="worst",
 ):
     """The envelope's arrays for one sensor: dict name -> (dims, array) (no value dim)."""
     cam, im = sensor.camera, sensor.imager
@@ -943,21 +990,24 @@ def _one(
     spot = np.stack(spot, -1)  # (range, role)
     radius = np.stack(radius, -1)
     best, worst = _unique_fractions(radius, blur[:, None])
-    peak_w, peak_b = spot * worst, spot * best
+    mean = mean_peak_fraction(radius, blur[:, None])
+    peak_w, peak_b, peak_m = spot * worst, spot * best, spot * mean
+    peak = peak_w if phase == "worst" else peak_m  # what the margins are made of
     gain = im.gain
     noise_var = (
         2 * im.read_noise**2
         + 2 * im.dark_current * cap[:, None]
         + 2 * np.minimum(sun_e, im.full_well)[:, None]
-        + peak_w
+        + peak
         + 2.0 / 12.0 / gain**2
     )
-    margin = peak_w * gain / threshold[:, None]
+    margin = peak * gain / threshold[:, None]
     # the LRT's companion: the SRT's brightest pixel (a merged SRT is one bright spot)
     srt_e, srt_a = per_reflector["srt"]
     srt_images = _images_px(sensor.targets["srt"].target, cam.fl, r, R)
-    srt_peak, srt_peak_best = pattern_peak(srt_e, srt_a, blur, srt_images)
-    companion = srt_peak * gain / (criteria.companion_factor * threshold)
+    srt_peak, srt_peak_best, srt_peak_mean = pattern_peak(srt_e, srt_a, blur, srt_images)
+    srt_used = srt_peak if phase == "worst" else srt_peak_mean
+    companion = srt_used * gain / (criteria.companion_factor * threshold)
     acquired = np.stack([margin[:, 0] >= 1.0, (margin[:, 1] >= 1.0) & (companion >= 1.0)], -1)
     tracked = margin >= 1.0
     searched = np.array([[role in sensor.iload.targets_to_search(float(x)) for role in ROLES]
@@ -970,14 +1020,16 @@ def _one(
         "spot_e": (rr, spot),
         "peak_e_worst": (rr, peak_w),
         "peak_e_best": (rr, peak_b),
+        "peak_e_mean": (rr, peak_m),
         "peak_fraction_worst": (rr, worst),
         "peak_fraction_best": (rr, best),
         "spot_radius_px": (rr, radius),
-        "snr": (rr, peak_w / np.sqrt(noise_var)),
+        "snr": (rr, peak / np.sqrt(noise_var)),
         "margin": (rr, margin),
         "companion_margin": (("range_m",), companion),
         "srt_pattern_peak_e_worst": (("range_m",), srt_peak),
         "srt_pattern_peak_e_best": (("range_m",), srt_peak_best),
+        "srt_pattern_peak_e_mean": (("range_m",), srt_peak_mean),
         "saturated": (rr, peak_b + sun_e[:, None] > im.full_well),
         "acquired": (rr, acquired),
         "tracked": (rr, tracked),
@@ -1006,17 +1058,19 @@ _ATTRS = {
     "spot_e": ("the dimmest reflector's spot total at full power and the cap", "e-"),
     "peak_e_worst": ("its brightest pixel, the spot on a pixel corner", "e-"),
     "peak_e_best": ("its brightest pixel, the spot on a pixel centre", "e-"),
+    "peak_e_mean": ("its brightest pixel, averaged over the spot's pixel phase", "e-"),
     "peak_fraction_worst": ("the brightest pixel's share, corner phase", "1"),
     "peak_fraction_best": ("the brightest pixel's share, centre phase", "1"),
     "spot_radius_px": ("the lit area's equal-area disc, imaged", "px"),
-    "snr": ("the worst-phase peak's SNR in the difference image", "1"),
-    "margin": ("worst-phase peak over the threshold", "1"),
+    "snr": ("the peak's SNR in the difference image (the phase of attrs['phase'])", "1"),
+    "margin": ("the peak over the threshold (the phase of attrs['phase'])", "1"),
     "companion_margin": (
-        "the SRT's brightest pixel (worst phase) over companion_factor x threshold",
+        "the SRT pattern's brightest pixel over companion_factor x threshold (attrs['phase'])",
         "1",
     ),
     "srt_pattern_peak_e_worst": ("the SRT pattern's brightest pixel, worst phase", "e-"),
     "srt_pattern_peak_e_best": ("the SRT pattern's brightest pixel, best phase", "e-"),
+    "srt_pattern_peak_e_mean": ("the SRT pattern's brightest pixel, mean over the phase", "e-"),
     "saturated": ("the best-phase peak and the sun exceed the full well", "bool"),
     "acquired": ("margin >= 1 (the LRT: and companion_margin >= 1)", "bool"),
     "tracked": ("margin >= 1", "bool"),
@@ -1043,6 +1097,7 @@ def envelope(
     plate_reflectance=None,
     face="mli",
     full_well_fraction=FULL_WELL_FRACTION,
+    phase="worst",
 ):
     """The sensor's envelope per range and target, analytic (module docstring).
 
@@ -1081,6 +1136,10 @@ def envelope(
     full_well_fraction : float
         The exposure cap keeps the brightest pixel a spot can fall on below this fraction
         of the full well.
+    phase : {"worst", "mean"}
+        The spots' sub-pixel phase the margins, the SNR and the limits are made at: the
+        worst (a corner: what every attitude is sure of) or the mean over the phase (a
+        random attitude's typical case; ``mean_peak_fraction``, ``pattern_peak``).
 
     Returns
     -------
@@ -1116,6 +1175,8 @@ def envelope(
             ok = False
         if not ok:
             raise ValueError(f"envelope(): {name} is {v!r}; expected {lo:g} to {hi:g}")
+    if phase not in ("worst", "mean"):
+        raise ValueError(f"envelope(): phase is {phase!r}; expected 'worst' or 'mean'")
     if face != "none" and face not in MATERIALS:
         raise ValueError(
             f"envelope(): face is {face!r}; expected 'none' or one of {sorted(MATERIALS)}"
@@ -1132,6 +1193,7 @@ def envelope(
         incidence_deg=float(sun_incidence_deg),
         criteria=criteria,
         full_well_fraction=float(full_well_fraction),
+        phase=phase,
     )
     parts = [_one(s, p, face, r, **kw) for s, p in cases]
     data = {}
@@ -1154,6 +1216,7 @@ def envelope(
         "tilt_azimuth_deg": float(tilt_azimuth_deg),
         "sun_incidence_deg": float(sun_incidence_deg),
         "face": face,
+        "phase": phase,
         "full_well_fraction": float(full_well_fraction),
         "criteria": json.dumps({k: getattr(criteria, k) for k in _CRITERIA}),
         "model": "docs/envelope.md: link budget x peak-pixel fraction; diffraction off",
@@ -1294,13 +1357,16 @@ def envelope_table(ds):
     key = ds.attrs.get("vary_key", "")
     head = [key] if key else []
     r = ds["range_m"].values
+    mean = ds.attrs.get("phase", "worst") == "mean"
+    phase_text = "the mean over the pixel phase" if mean else "the worst pixel phase (a corner)"
     lines = [
         f"Envelope: {ds.attrs['sensor']}",
         "",
         f"Tilt {ds.attrs['tilt_deg']:g} deg toward the laser's side, sun at "
         f"{ds.attrs['sun_incidence_deg']:g} deg from the plates' normal (face: "
         f"{ds.attrs.get('face', 'mli')}), full laser power, the exposure at its cap; peaks at "
-        "the worst pixel phase (a corner); sun e- on the brightest pixel a spot can fall on.",
+        + phase_text
+        + "; sun e- on the brightest pixel a spot can fall on.",
         "",
         "| " + " | ".join([*head, "SRT acquired (m)", "LRT acquired (m)", "SRT tracked (m)",
                           "LRT tracked (m)"]) + " |",
@@ -1340,7 +1406,8 @@ def envelope_table(ds):
                       _fmt(x["threshold_dn"])]  # fmt: skip
             for role in ROLES:
                 y = x.sel(role=role)
-                cells += [_fmt(y["spot_e"]), _fmt(y["peak_e_worst"]), _fmt(y["margin"])]
+                peak = y["peak_e_mean"] if mean else y["peak_e_worst"]
+                cells += [_fmt(y["spot_e"]), _fmt(peak), _fmt(y["margin"])]
             cells += [_fmt(x["companion_margin"])]
             cells += [_fmt(x["snr"].sel(role=role)) for role in ROLES]
             cells += [f"{_fmt(x['srt_separation_px'])} / {_fmt(x['srt_spot_diameter_px'])}"]

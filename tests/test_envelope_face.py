@@ -178,13 +178,14 @@ def test_a_merged_pattern_peaks_where_its_spots_add():
 
     n = np.array([[1.0e4, 2.0e4, 3.0e4, 4.0e4]])
     same = np.zeros((1, 4, 2))
-    worst, best = pattern_peak(n, np.full((1, 4), 1e-6), np.array([1e-6]), same)
-    np.testing.assert_allclose([worst[0], best[0]], [n.sum()] * 2, rtol=1e-6)
+    worst, best, mean = pattern_peak(n, np.full((1, 4), 1e-6), np.array([1e-6]), same)
+    np.testing.assert_allclose([worst[0], best[0], mean[0]], [n.sum()] * 3, rtol=1e-6)
     rng = np.random.default_rng(3)
     for _ in range(4):
         q = rng.uniform(-0.8, 0.8, (1, 4, 2))
         a, b = np.full((1, 4), rng.uniform(0.05, 0.4)), np.array([rng.uniform(0.1, 0.6)])
-        worst, best = pattern_peak(n, a, b, q)
+        worst, best, mean = pattern_peak(n, a, b, q)
+        assert worst[0] <= mean[0] <= best[0]
         qc = q[0] - q[0].mean(axis=0)
         grid = np.stack(np.meshgrid(np.arange(-4, 5), np.arange(-4, 5)), -1).reshape(-1, 2)
         peaks = [
@@ -201,6 +202,37 @@ def test_a_merged_pattern_peaks_where_its_spots_add():
     # far apart: each reflector alone
     far = np.array([[[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]]])
     a, b = np.full((1, 4), 0.3), np.array([0.4])
-    worst, best = pattern_peak(n, a, b, far)
+    worst, best, _ = pattern_peak(n, a, b, far)
     single_b, single_w = peak_pixel_fraction(a[0], np.full(4, 0.4))
     np.testing.assert_allclose([worst[0], best[0]], [4e4 * single_w[3], 4e4 * single_b[3]])
+
+
+@pytest.mark.parametrize(("a", "b"), [(0.05, 0.4), (0.3, 0.2), (0.8, 0.5), (3.0, 1.0)])
+def test_the_mean_peak_is_the_brightest_pixel_over_random_phases(a, b):
+    """``mean_peak_fraction`` against the brightest of the 3 x 3 pixels about a spot placed
+    uniformly at random on a pixel (2,000 phases, the fine quadrature): within the
+    sampling's 4 sigma and the phase grid's rule; between the corner and the centre."""
+    from avgsim.calibration.envelope import mean_peak_fraction, peak_pixel_fraction, pixel_fraction
+
+    rng = np.random.default_rng(11)
+    phases = rng.uniform(-0.5, 0.5, (2000, 2))
+    around = np.stack(np.meshgrid(np.arange(-1, 2), np.arange(-1, 2)), -1).reshape(-1, 2)
+    peaks = pixel_fraction(a, b, phases[:, None, :] - around[None]).max(axis=1)
+    got = float(mean_peak_fraction(a, b))
+    sigma = float(peaks.std()) / math.sqrt(peaks.size)
+    assert abs(got - peaks.mean()) < 4 * sigma + 0.01 * peaks.mean()
+    best, worst = peak_pixel_fraction(a, b)
+    assert float(worst) * (1 - 1e-9) <= got <= float(best) * (1 + 1e-9)  # flat when large
+
+
+def test_the_mean_phase_moves_the_limits_outward_and_is_refused_misspelt():
+    worst = envelope(OE, ranges_m=np.geomspace(50.0, 600.0, 80))
+    mean = envelope(OE, ranges_m=np.geomspace(50.0, 600.0, 80), phase="mean")
+    assert mean.attrs["phase"] == "mean" and worst.attrs["phase"] == "worst"
+    assert np.all(mean["max_acquired_range_m"].values >= worst["max_acquired_range_m"].values)
+    assert np.all(mean["margin"].values >= worst["margin"].values * (1 - 1e-12))
+    np.testing.assert_allclose(
+        mean["margin"], mean["peak_e_mean"] * OE.imager.gain / mean["threshold_dn"], rtol=1e-12
+    )
+    with pytest.raises(ValueError, match="phase is 'typical'"):
+        envelope(OE, ranges_m=[10.0], phase="typical")
