@@ -643,6 +643,18 @@ def test_the_command_varies_a_key_and_refuses_a_bad_one(tmp_path):
         assert not fresh.exists()  # refused before any work
     result = runner.invoke(app, ["envelope", "--out", str(tmp_path / "r"), "--ranges", "9:1:3"])
     assert result.exit_code == 2 and "--ranges" in result.output
+    # the mean phase: the library's, and a misspelt one refused before any work
+    out = tmp_path / "mean"
+    result = runner.invoke(
+        app, ["envelope", "--out", str(out), "--ranges", FEW_RANGES, "--phase", "mean"]
+    )
+    assert result.exit_code == 0, result.output
+    mean = envelope(SENSOR, ranges_m=parse_ranges(FEW_RANGES), phase="mean")
+    assert envelope_table(mean) in result.output
+    assert "the mean over the pixel phase" in result.output
+    result = runner.invoke(app, ["envelope", "--out", str(tmp_path / "p"), "--phase", "typical"])
+    assert result.exit_code != 0 and "phase is 'typical'" in result.output
+    assert not (tmp_path / "p").exists()
 
 
 # -- against a render ---------------------------------------------------------------------

@@ -56,6 +56,13 @@ def envelope_command(
         str,
         typer.Option(help="Ranges, m: FIRST:LAST:N (N geometrically spaced) or comma-separated."),
     ] = DEFAULT_RANGES,
+    phase: Annotated[
+        str,
+        typer.Option(
+            help="The spots' sub-pixel phase the margins and limits are made at: worst (a "
+            "corner, what every attitude is sure of) or mean (a random attitude's typical case)."
+        ),
+    ] = library_default(_envelope, "phase"),
     check: Annotated[
         bool,
         typer.Option(
@@ -103,6 +110,7 @@ def envelope_command(
             tilt_deg=tilt_deg,
             sun_incidence_deg=sun_incidence_deg,
             vary=varied,
+            phase=phase,
         )
     except ValueError as e:
         fail(f"envelope: {e}")
