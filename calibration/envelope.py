@@ -896,9 +896,11 @@ def _check_ranges(ranges_m):
     return r
 
 
-def _sun_where_spots_fall(sensor, plate, face, r, blur, *, tilt, R, incidence_deg):
+def _sun_where_spots_fall(sensor, plate, face, r, blur, *, tilt, R, incidence_deg, phase):
     """Per range: the face's share of the brightest pixel a spot can fall on (the worse
-    target's), and that pixel's sun, e-/s (the plate's, and the face's where it shows)."""
+    target's), and that pixel's sun, e-/s (the plate's, and the face's where it shows).
+    At the worst phase a pixel centre lies at the spots' reach toward the edge; on the
+    mean, half a pixel inside it."""
     cam = sensor.camera
     plate_rate = plate_sun_e_per_s(sensor, incidence_deg=incidence_deg, reflectance=plate)
     view = min(math.degrees(tilt), 89.0)
@@ -908,7 +910,7 @@ def _sun_where_spots_fall(sensor, plate, face, r, blur, *, tilt, R, incidence_de
     for role in ROLES:
         optics = sensor.targets[role]
         target = optics.target
-        reach = target.image_radius_px(cam.fl, r) + blur + 1.0
+        reach = target.image_radius_px(cam.fl, r) + blur + (1.0 if phase == "worst" else 0.5)
         edge = plate_edge_m(optics, R, r)
         share = np.maximum(share, face_fraction(edge, reach, blur, cam.fl, r))
     return share, plate_rate + share * max(face_rate - plate_rate, 0.0), plate_rate, face_rate
@@ -936,7 +938,7 @@ def _one(
     offset, toward = _laser_offset_m(laser)
     R = _R_sensor_target(tilt, toward + tilt_azimuth)
     share, sun_rate, plate_rate, face_rate = _sun_where_spots_fall(
-        sensor, plate, face, r, blur, tilt=tilt, R=R, incidence_deg=incidence_deg
+        sensor, plate, face, r, blur, tilt=tilt, R=R, incidence_deg=incidence_deg, phase=phase
     )
     cap = np.minimum(gate, exposure_cap_s(im, sun_rate, fraction=full_well_fraction))
     sun_e = sun_rate * cap
