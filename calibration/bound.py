@@ -76,7 +76,8 @@ def crlb_row(
         "attitude_crlb_deg": math.degrees(float(np.nanmin(b.sigma_rotation))),
     }
     if bearing:
-        across = np.sqrt(np.maximum(b.sigma_translation**2 - b.sigma_range**2, 0.0))
+        with np.errstate(invalid="ignore"):  # inf - inf where a triple is unbounded: NaN
+            across = np.sqrt(np.maximum(b.sigma_translation**2 - b.sigma_range**2, 0.0))
         out["bearing_crlb_deg"] = math.degrees(
             float(np.nanmin(across)) / float(np.linalg.norm(t_true))
         )
