@@ -489,7 +489,7 @@ def test_the_500_m_design_acquires_the_lrt_to_500_m_and_no_one_change_does():
     ],
 )
 def test_the_acquired_range_moves_one_way_under_vary(key, values, sign):
-    ds = envelope(SENSOR, vary=(key, values))
+    ds = envelope(SENSOR, ranges_m=np.geomspace(1.0, 1000.0, 80), vary=(key, values))
     for role in ("srt", "lrt"):
         far = ds["max_acquired_range_m"].sel(role=role).values
         assert np.isfinite(far).all()

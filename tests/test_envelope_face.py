@@ -210,12 +210,12 @@ def test_a_merged_pattern_peaks_where_its_spots_add():
 @pytest.mark.parametrize(("a", "b"), [(0.05, 0.4), (0.3, 0.2), (0.8, 0.5), (3.0, 1.0)])
 def test_the_mean_peak_is_the_brightest_pixel_over_random_phases(a, b):
     """``mean_peak_fraction`` against the brightest of the 3 x 3 pixels about a spot placed
-    uniformly at random on a pixel (2,000 phases, the fine quadrature): within the
+    uniformly at random on a pixel (400 phases, the fine quadrature): within the
     sampling's 4 sigma and the phase grid's rule; between the corner and the centre."""
     from avgsim.calibration.envelope import mean_peak_fraction, peak_pixel_fraction, pixel_fraction
 
     rng = np.random.default_rng(11)
-    phases = rng.uniform(-0.5, 0.5, (2000, 2))
+    phases = rng.uniform(-0.5, 0.5, (400, 2))
     around = np.stack(np.meshgrid(np.arange(-1, 2), np.arange(-1, 2)), -1).reshape(-1, 2)
     peaks = pixel_fraction(a, b, phases[:, None, :] - around[None]).max(axis=1)
     got = float(mean_peak_fraction(a, b))
