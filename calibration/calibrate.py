@@ -71,6 +71,9 @@ class CalibrationPlan:
         Tilt envelope of the table's sizes and validation.
     oct_size_tilt_azimuths_deg : tuple of float
         Tilt azimuths of its size sweep.
+    oct_sun_phases_deg : tuple of float
+        The sun phases its cap, threshold and validation take besides the scene's
+        (``OctCriteria.sun_phases_deg``; () for the scene's alone).
     srt_ranges, lrt_ranges : tuple of float
         Ranges of each target's corner-cube study, m.
     cube_tilts_deg, cube_tilt_azimuths_deg : tuple of float
@@ -87,6 +90,7 @@ class CalibrationPlan:
     oct_validation_poses: int = Field(int, 160, low=1).dataclass_field()
     oct_max_tilt_deg: float = Field(float, 15.0, low=0.0, high=60.0, unit="deg").dataclass_field()
     oct_size_tilt_azimuths_deg: tuple = (0.0, 90.0, 225.0)
+    oct_sun_phases_deg: tuple = OctCriteria().sun_phases_deg
     srt_ranges: tuple = (3.0, 6.0)
     lrt_ranges: tuple = (10.0, 30.0)
     cube_tilts_deg: tuple = (0.0, 10.0, 20.0, 30.0)
@@ -331,6 +335,7 @@ def _run_oct(folder, sensor, config, plan, workers, scheduler):
             OctCriteria(),
             max_tilt_deg=plan.oct_max_tilt_deg,
             size_tilt_azimuths_deg=plan.oct_size_tilt_azimuths_deg,
+            sun_phases_deg=tuple(float(p) for p in plan.oct_sun_phases_deg),
         ),
         validation_poses=plan.oct_validation_poses,
         seed=plan.seed,

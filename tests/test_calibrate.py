@@ -27,6 +27,7 @@ PLAN = CalibrationPlan(
     oct_ranges=(5.0, 20.0, 60.0),
     oct_validation_poses=2,
     oct_size_tilt_azimuths_deg=(45.0,),
+    oct_sun_phases_deg=(),  # the scene's sun alone: tests/test_oct_table.py takes both
     srt_ranges=(3.0,),
     lrt_ranges=(20.0,),
     cube_tilts_deg=(20.0,),
