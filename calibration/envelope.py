@@ -746,6 +746,12 @@ def _images_px(target, fl_px, ranges, R):
 #: over a pixel (equal areas: their mean is the phase's mean).
 _PHASES = np.stack(np.meshgrid((np.arange(4) + 0.5) / 4.0, (np.arange(4) + 0.5) / 4.0), -1)
 _PHASES = _PHASES.reshape(-1, 2)
+#: The phase search of ``pattern_peak``: a 4 x 4 grid over a pixel (its centre and corner
+#: among them), then three refinements of the least on a 3 x 3 stencil of half the step.
+_SEARCH_N = 4
+_SEARCH = np.stack(np.meshgrid(np.arange(_SEARCH_N) / _SEARCH_N,
+                               np.arange(_SEARCH_N) / _SEARCH_N), -1).reshape(-1, 2)  # fmt: skip
+_LOCAL = np.stack(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]), -1).reshape(-1, 2)
 #: The four pixels about a compact pattern's centroid (at a phase in [0, 1) from the first).
 _NEAR = np.stack(np.meshgrid(np.arange(2), np.arange(2)), -1).reshape(-1, 2)
 
@@ -805,7 +811,10 @@ def pattern_peak(electrons, radius_px, blur_px, images_px, *, compact_px=3.0):
     Returns
     -------
     worst, best, mean : (n_ranges,) ndarray
-        Electrons in the brightest pixel: its least and most over the phase, and its mean.
+        Electrons in the brightest pixel: its least over the phase (searched: a 4 x 4 grid
+        refined three times about its least, to 1/32 of a pixel; a local search, which can
+        stay above the true least by a few percent), its most over the grids, and its mean
+        (the midpoints of a 4 x 4 grid).
     """
     n_e = np.asarray(electrons, float)
     a = np.asarray(radius_px, float)
@@ -821,15 +830,30 @@ def pattern_peak(electrons, radius_px, blur_px, images_px, *, compact_px=3.0):
     if close.size == 0:
         return worst, best, mean
     qc = q[close] - q[close].mean(axis=1, keepdims=True)  # about the pattern's centroid
-    # (ranges, phases, candidate pixels, reflectors, 2): each spot's centre from a pixel's
-    offset = qc[:, None, None, :, :] + _PHASES[None, :, None, None, :] - _NEAR[None, None, :, None]
-    frac = pixel_fraction(
-        a[close][:, None, None, :], b[close][:, None, None, None], offset, _nodes=_NODES_COARSE
-    )
-    peak = np.einsum("rpcn,rn->rpc", frac, n_e[close]).max(axis=2)  # the brightest pixel
-    worst[close] = np.maximum(worst[close], peak.min(axis=1))
-    best[close] = np.maximum(best[close], peak.max(axis=1))
-    mean[close] = np.maximum(mean[close], peak.mean(axis=1))
+    ac, bc, nc = a[close], b[close], n_e[close]
+
+    def brightest(phase):  # (ranges, P, 2) phases -> (ranges, P) the brightest pixel's e-
+        offset = qc[:, None, None, :, :] + phase[:, :, None, None, :] - _NEAR[None, None, :, None]
+        frac = pixel_fraction(
+            ac[:, None, None, :], bc[:, None, None, None], offset, _nodes=_NODES_COARSE
+        )
+        return np.einsum("rpcn,rn->rpc", frac, nc).max(axis=2)
+
+    grid = np.broadcast_to(_SEARCH, (close.size, *_SEARCH.shape))
+    coarse = brightest(grid)
+    at = grid[np.arange(close.size), coarse.argmin(axis=1)]
+    low = coarse.min(axis=1)
+    step = 1.0 / _SEARCH_N
+    for _ in range(3):  # the least: refined about the grid's least
+        step *= 0.5
+        trial = at[:, None, :] + step * _LOCAL[None]
+        value = brightest(trial)
+        at = trial[np.arange(close.size), value.argmin(axis=1)]
+        low = np.minimum(low, value.min(axis=1))
+    mid = brightest(np.broadcast_to(_PHASES, (close.size, *_PHASES.shape)))
+    worst[close] = np.maximum(worst[close], low)
+    best[close] = np.maximum(best[close], np.maximum(coarse.max(axis=1), mid.max(axis=1)))
+    mean[close] = np.maximum(mean[close], mid.mean(axis=1))
     return worst, best, mean
 
 

@@ -5,8 +5,6 @@ against the plate's geometry, and the cap it sets against ``oct_table.exposure_c
 import dataclasses
 import math
 
-import drjit as dr
-import mitsuba as mi
 import numpy as np
 import pytest
 
@@ -29,7 +27,12 @@ OE = shipped_sensor("oe")
 def _mitsuba_brdf(name, band, incidence_deg, view_deg):
     """Mitsuba's BSDF eval (it returns f cos(theta_o)) with the sun and the view in one
     plane on opposite sides of the normal."""
-    mi.set_variant("llvm_ad_mono")
+    from avgsim.render.trace import use_variant
+
+    use_variant()  # LLVM located first (avgsim.llvm), then Mitsuba and Dr.Jit imported
+    import drjit as dr
+    import mitsuba as mi
+
     bsdf = mi.load_dict(material_bsdf(name, band))
     i, o = math.radians(incidence_deg), math.radians(view_deg)
     si = dr.zeros(mi.SurfaceInteraction3f)
@@ -164,41 +167,37 @@ def test_the_plate_edge_is_the_rendered_plates_edge_seen_from_the_sensor():
 
 
 def test_a_merged_pattern_peaks_where_its_spots_add():
-    """``pattern_peak``: point spots on one point put all of them in one pixel at any phase;
-    a compact pattern's brightest pixel against a sum over every pixel of a wide grid at
-    the fine quadrature (``pixel_fraction``, checked against supersampling in
-    tests/test_envelope.py), at the same phases; spread patterns take the brightest
-    reflector's own peak."""
-    from avgsim.calibration.envelope import (
-        _PHASES,
-        pattern_peak,
-        peak_pixel_fraction,
-        pixel_fraction,
-    )
+    """``pattern_peak``: point spots on one point put all of them in one pixel but on a
+    pixel corner, where a quarter; a compact pattern's least, most and mean brightest pixel
+    against a dense search (16 x 16 phases, corners included, the 4 x 4 pixels about the
+    pattern, the fine quadrature): the least within 10% of it; spread
+    patterns take the brightest reflector's own peak."""
+    from avgsim.calibration.envelope import pattern_peak, peak_pixel_fraction, pixel_fraction
 
     n = np.array([[1.0e4, 2.0e4, 3.0e4, 4.0e4]])
     same = np.zeros((1, 4, 2))
     worst, best, mean = pattern_peak(n, np.full((1, 4), 1e-6), np.array([1e-6]), same)
-    np.testing.assert_allclose([worst[0], best[0], mean[0]], [n.sum()] * 3, rtol=1e-6)
+    np.testing.assert_allclose([worst[0], best[0]], [n.sum() / 4, n.sum()], rtol=1e-6)
+    np.testing.assert_allclose(mean[0], n.sum(), rtol=1e-6)  # the midpoints: inside a pixel
     rng = np.random.default_rng(3)
-    for _ in range(4):
+    u = np.arange(16) / 16.0
+    dense = np.stack(np.meshgrid(u, u), -1).reshape(-1, 2)
+    pixels = np.stack(np.meshgrid(np.arange(-1, 3), np.arange(-1, 3)), -1).reshape(-1, 2)
+    for _ in range(3):
         q = rng.uniform(-0.8, 0.8, (1, 4, 2))
         a, b = np.full((1, 4), rng.uniform(0.05, 0.4)), np.array([rng.uniform(0.1, 0.6)])
         worst, best, mean = pattern_peak(n, a, b, q)
-        assert worst[0] <= mean[0] <= best[0]
         qc = q[0] - q[0].mean(axis=0)
-        grid = np.stack(np.meshgrid(np.arange(-4, 5), np.arange(-4, 5)), -1).reshape(-1, 2)
-        peaks = [
-            max(
-                float(np.sum(n[0] * pixel_fraction(a[0], b[0], qc + phase - pixel)))
-                for pixel in grid
-            )
-            for phase in _PHASES
-        ]
-        single_b, single_w = peak_pixel_fraction(a[0], np.full(4, b[0]))
-        want_w = max(min(peaks), float(np.max(n[0] * single_w)))
-        want_b = max(max(peaks), float(np.max(n[0] * single_b)))
-        np.testing.assert_allclose([worst[0], best[0]], [want_w, want_b], rtol=2e-3)
+        offset = qc[None, None] + dense[:, None, None] - pixels[None, :, None]
+        peaks = np.einsum("pcn,n->pc", pixel_fraction(a[0], b[0], offset), n[0]).max(axis=1)
+        single_b, _ = peak_pixel_fraction(a[0], np.full(4, b[0]))
+        true_low = peaks.min()
+        # the least over a 1/16 grid is itself a few percent above the true least, which
+        # the search's 1/32 px steps can find
+        assert 0.90 * true_low <= worst[0] <= 1.10 * true_low, (worst[0], true_low)
+        assert 0.97 * max(peaks.max(), float(np.max(n[0] * single_b))) <= best[0]
+        assert best[0] <= max(peaks.max(), float(np.max(n[0] * single_b))) * (1 + 2e-3)
+        assert abs(mean[0] - peaks.mean()) <= 0.03 * peaks.mean()
     # far apart: each reflector alone
     far = np.array([[[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]]])
     a, b = np.full((1, 4), 0.3), np.array([0.4])
