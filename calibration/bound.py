@@ -76,8 +76,9 @@ def crlb_row(
         "attitude_crlb_deg": math.degrees(float(np.nanmin(b.sigma_rotation))),
     }
     if bearing:
-        with np.errstate(invalid="ignore"):  # inf - inf where a triple is unbounded: NaN
+        with np.errstate(invalid="ignore"):  # inf - inf where a triple is unbounded
             across = np.sqrt(np.maximum(b.sigma_translation**2 - b.sigma_range**2, 0.0))
+        across = np.where(np.isfinite(b.sigma_translation), across, np.inf)  # unbounded
         out["bearing_crlb_deg"] = math.degrees(
             float(np.nanmin(across)) / float(np.linalg.norm(t_true))
         )

@@ -788,7 +788,8 @@ def pose_crlb(
             np.sqrt(np.trace(cov[..., 3:, 3:], axis1=-2, axis2=-1)),
             np.sqrt(var_range),
         ]
-    rotation, translation, range_ = (np.where(unbounded, np.inf, x) for x in sigmas)
+    # a matrix singular to working precision inverts to negative variances: unbounded too
+    rotation, translation, range_ = (np.where(unbounded | np.isnan(x), np.inf, x) for x in sigmas)
     return PoseCRLB(
         covariance=cov,
         sigma_rotation=rotation,

@@ -3,6 +3,7 @@ dark and read noise and their render noise, the pose bound with a noise per refl
 the flight solution's own error at the pair's motion (docs/approach.md, "The Cramer-Rao
 columns")."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -121,6 +122,19 @@ def test_a_pose_the_reflectors_cannot_inform_is_unbounded_not_an_error():
     assert not np.isfinite(b.sigma_rotation[1]) and not np.isfinite(b.sigma_translation[1])
     np.testing.assert_allclose(b.covariance[[0, 2]], alone.covariance, rtol=1e-12)
     assert np.all(np.isfinite(b.sigma_range[[0, 2]]))
+    # crlb_row where the only triple seen lies on a line (the LRT's pole moved between two
+    # others): an attitude the reflectors do not inform, a bearing bound that is a number
+    # (not NaN), and the pose judged by its range alone, without a warning
+    from avgsim.calibration.tasks import pose_correct
+
+    il = spot_iload()
+    p = il.lrt.p_target
+    line = dataclasses.replace(il.lrt, p_target=np.stack([p[0], p[1], p[2], 0.5 * (p[0] + p[1])]))
+    flat = dataclasses.replace(il, lrt=line)
+    row = crlb_row(flat, "lrt", R[0], tt[0], [1e-3, 1e-3, np.nan, 1e-3], exposures=1, bearing=True)
+    assert row["attitude_crlb_deg"] > 100.0 and not np.isnan(row["bearing_crlb_deg"])
+    row |= {"bearing_error_deg": 0.01}
+    assert pose_correct(0.01, 30.0, row, 0.016) and not pose_correct(0.2, 1.0, row, 0.016)
 
 
 def test_crlb_row_takes_the_triples_it_sees():
