@@ -346,6 +346,13 @@ def plate_sun_e_per_s(sensor, *, incidence_deg=0.0, reflectance=None, bands=BAND
         )
     cam, im = sensor.camera, sensor.imager
     rho = MATERIALS["black"] if reflectance is None else reflectance
+    for band in bands:
+        v = rho.get(float(band)) if hasattr(rho, "get") else None
+        if v is None or not (math.isfinite(float(v)) and 0.0 <= float(v) <= 1.0):
+            raise ValueError(
+                f"plate_sun_e_per_s(): the reflectance at {float(band):g} nm is {v!r}; "
+                f"expected 0 to 1 at each of the bands {[float(b) for b in bands]} nm"
+            )
     cos_i = max(math.cos(i), 0.0) if incidence_deg < 90.0 else 0.0
     omega = (cam.pixel_pitch / cam.focal_length) ** 2  # sr, the on-axis pixel
     total = 0.0
@@ -409,6 +416,11 @@ def material_brdf(name, band_nm, incidence_deg, view_deg):
             raise ValueError(f"material_brdf(): {what} is {v!r}; expected 0 to 90 deg")
     m = MATERIALS[name]
     if m["kind"] == "diffuse":
+        if float(band_nm) not in m:
+            raise ValueError(
+                f"material_brdf(): {name} is tabulated at "
+                f"{sorted(k for k in m if k != 'kind')} nm, not {band_nm!r}"
+            )
         return float(m[float(band_nm)]) / math.pi
     i, o = math.radians(float(incidence_deg)), math.radians(float(view_deg))
     cos_h = math.cos(0.5 * (o - i) if o >= i else 0.5 * (i - o))  # the half vector, mirror side
@@ -456,7 +468,8 @@ def face_sun_e_per_s(sensor, face, *, incidence_deg=0.0, view_deg=0.0, bands=BAN
 
 def plate_edge_m(optics, R_sensor_target, range_m):
     """How near a reflector's image comes to the edge of its plate at a pose, metres at the
-    target's range (the worst reflector; negative where an image falls beyond the plate).
+    target's range (the worst reflector; never below its window's mount, which hides what
+    lies behind it even where the image falls beyond the plate).
 
     The plate (``scenes.target_meshes``) covers the reflectors' extent across the
     target's boresight plus a cube diameter and ``plate_margin_m`` on each side, behind the

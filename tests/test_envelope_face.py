@@ -58,6 +58,13 @@ def test_the_brdf_refuses_what_it_cannot_evaluate():
         material_brdf("gold", 850.0, 0.0, 10.0)
     with pytest.raises(ValueError, match="view_deg is 90"):
         material_brdf("mli", 850.0, 0.0, 90.0)
+    with pytest.raises(ValueError, match=r"black is tabulated at \[808.0, 850.0\] nm, not 900"):
+        material_brdf("black", 900.0, 0.0, 10.0)
+    for bad in ({850.0: -1.0, 808.0: -1.0}, {850.0: 0.1}, {850.0: math.nan, 808.0: 0.1}):
+        with pytest.raises(ValueError, match=r"plate_sun_e_per_s\(\): the reflectance at"):
+            plate_sun_e_per_s(OE, reflectance=bad)
+        with pytest.raises(ValueError, match="expected 0 to 1"):
+            envelope(OE, ranges_m=[10.0], plate_reflectance=bad)
 
 
 def test_the_face_is_the_plate_radiometry_with_its_brdf():
