@@ -303,6 +303,17 @@ def spot_radius_px(target, cube, fl_px, range_m, tilt_rad):
 # -- the sun on the plate --------------------------------------------------------------------
 
 
+def _check_reflectance(func, rho, bands, *, high=1.0):
+    """Refuse a reflectance that is missing at a band, not finite, or out of [0, high]."""
+    for band in bands:
+        v = rho.get(float(band)) if hasattr(rho, "get") else None
+        if v is None or not (math.isfinite(float(v)) and 0.0 <= float(v) <= high):
+            raise ValueError(
+                f"{func}(): the reflectance at {float(band):g} nm is {v!r}; expected 0 to "
+                f"{high:g} at each of the bands {[float(b) for b in bands]} nm"
+            )
+
+
 def plate_sun_e_per_s(sensor, *, incidence_deg=0.0, reflectance=None, bands=BANDS_NM):
     """Sunlight electrons per second in a pixel that sees a target's mounting plate.
 
@@ -346,13 +357,7 @@ def plate_sun_e_per_s(sensor, *, incidence_deg=0.0, reflectance=None, bands=BAND
         )
     cam, im = sensor.camera, sensor.imager
     rho = MATERIALS["black"] if reflectance is None else reflectance
-    for band in bands:
-        v = rho.get(float(band)) if hasattr(rho, "get") else None
-        if v is None or not (math.isfinite(float(v)) and 0.0 <= float(v) <= 1.0):
-            raise ValueError(
-                f"plate_sun_e_per_s(): the reflectance at {float(band):g} nm is {v!r}; "
-                f"expected 0 to 1 at each of the bands {[float(b) for b in bands]} nm"
-            )
+    _check_reflectance("plate_sun_e_per_s", rho, bands, high=math.inf)
     cos_i = max(math.cos(i), 0.0) if incidence_deg < 90.0 else 0.0
     omega = (cam.pixel_pitch / cam.focal_length) ** 2  # sr, the on-axis pixel
     total = 0.0
@@ -1216,6 +1221,8 @@ def envelope(
             raise ValueError(f"envelope(): {name} is {v!r}; expected {lo:g} to {hi:g}")
     if phase not in ("worst", "mean"):
         raise ValueError(f"envelope(): phase is {phase!r}; expected 'worst' or 'mean'")
+    if plate_reflectance is not None:
+        _check_reflectance("envelope", plate_reflectance, BANDS_NM)
     if face != "none" and face not in MATERIALS:
         raise ValueError(
             f"envelope(): face is {face!r}; expected 'none' or one of {sorted(MATERIALS)}"

@@ -63,8 +63,10 @@ def test_the_brdf_refuses_what_it_cannot_evaluate():
     for bad in ({850.0: -1.0, 808.0: -1.0}, {850.0: 0.1}, {850.0: math.nan, 808.0: 0.1}):
         with pytest.raises(ValueError, match=r"plate_sun_e_per_s\(\): the reflectance at"):
             plate_sun_e_per_s(OE, reflectance=bad)
-        with pytest.raises(ValueError, match="expected 0 to 1"):
+        with pytest.raises(ValueError, match=r"envelope\(\): the reflectance at .* 0 to 1"):
             envelope(OE, ranges_m=[10.0], plate_reflectance=bad)
+    with pytest.raises(ValueError, match=r"envelope\(\): the reflectance at 808 nm is 1.5"):
+        envelope(OE, ranges_m=[10.0], plate_reflectance={850.0: 0.5, 808.0: 1.5})
 
 
 def test_the_face_is_the_plate_radiometry_with_its_brdf():
