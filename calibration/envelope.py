@@ -1005,7 +1005,7 @@ def _one(
         "threshold_dn": (("range_m",), threshold),
         "blur_radius_px": (("range_m",), blur),
     }
-    spot, radius, per_reflector = [], [], {}
+    spot, radius, brightest, per_reflector = [], [], [], {}
     for role in ROLES:
         optics = sensor.targets[role]
         cubes = _reflector_cubes(optics)
@@ -1029,10 +1029,17 @@ def _one(
             np.stack([e[k] for k in index], -1),
             np.stack([radii[k] for k in index], -1),
         )
-        spot.append(np.min(list(e.values()), axis=0))  # the dimmest reflector
-        radius.append(radii[index[int(np.argmin([e[k][-1] for k in index]))]])
+        e_all = np.stack([e[k] for k in range(len(distinct))], -1)  # (range, design)
+        r_all = np.stack([radii[k] for k in range(len(distinct))], -1)
+        dim = np.argmin(e_all, axis=1)  # the dimmest reflector, range by range
+        rows = np.arange(r.size)
+        spot.append(e_all[rows, dim])
+        radius.append(r_all[rows, dim])
+        frac_best, _ = _unique_fractions(r_all, np.broadcast_to(blur[:, None], r_all.shape))
+        brightest.append((e_all * frac_best).max(axis=1))  # for saturation: the brightest
     spot = np.stack(spot, -1)  # (range, role)
     radius = np.stack(radius, -1)
+    brightest = np.stack(brightest, -1)
     best, worst = _unique_fractions(radius, blur[:, None])
     mean = mean_peak_fraction(radius, blur[:, None])
     peak_w, peak_b, peak_m = spot * worst, spot * best, spot * mean
@@ -1074,7 +1081,7 @@ def _one(
         "srt_pattern_peak_e_worst": (("range_m",), srt_peak),
         "srt_pattern_peak_e_best": (("range_m",), srt_peak_best),
         "srt_pattern_peak_e_mean": (("range_m",), srt_peak_mean),
-        "saturated": (rr, peak_b + sun_e[:, None] > im.full_well),
+        "saturated": (rr, brightest + sun_e[:, None] > im.full_well),
         "acquired": (rr, acquired),
         "tracked": (rr, tracked),
         "searched": (rr, searched),
@@ -1115,7 +1122,10 @@ _ATTRS = {
     "srt_pattern_peak_e_worst": ("the SRT pattern's brightest pixel, worst phase", "e-"),
     "srt_pattern_peak_e_best": ("the SRT pattern's brightest pixel, best phase", "e-"),
     "srt_pattern_peak_e_mean": ("the SRT pattern's brightest pixel, mean over the phase", "e-"),
-    "saturated": ("the best-phase peak and the sun exceed the full well", "bool"),
+    "saturated": (
+        "the brightest reflector's best-phase peak and the sun exceed the full well",
+        "bool",
+    ),
     "acquired": ("margin >= 1 (the LRT: and companion_margin >= 1)", "bool"),
     "tracked": ("margin >= 1", "bool"),
     "searched": ("the flight software searches the target there (targets_to_search)", "bool"),
