@@ -40,11 +40,11 @@ import numpy as np
 from avgsim.calibration.link_budget import LinkBudget
 from avgsim.calibration.oct_table import OctCriteria, difference_threshold_dn, exposure_cap_s
 from avgsim.files import save_figure, write_text
-from avgsim.optics.spectra import metal_ior, photon_energy
+from avgsim.optics.spectra import photon_energy
 from avgsim.pipeline.sensor import PERIOD, Mode
 from avgsim.scenes import MATERIALS, CornerCube, designed_cubes, effective_area_fraction
 from avgsim.scenes.cornercube import MOUNT_RADIUS
-from avgsim.scenes.spacecraft import sun_emitter
+from avgsim.scenes.spacecraft import material_bsdf, sun_emitter
 from avgsim.sim.description import BANDS_NM, MAX_REFLECTOR_DIAMETER_M
 
 __all__ = [
@@ -414,27 +414,23 @@ def material_brdf(name, band_nm, incidence_deg, view_deg):
     >>> round(material_brdf("black", 850.0, 0.0, 15.0) * math.pi, 3)
     0.03
     """
-    if name not in MATERIALS:
-        raise ValueError(f"material_brdf(): unknown material {name!r}; known: {sorted(MATERIALS)}")
     for what, v in (("incidence_deg", incidence_deg), ("view_deg", view_deg)):
         if not (math.isfinite(float(v)) and 0.0 <= float(v) < 90.0):
             raise ValueError(f"material_brdf(): {what} is {v!r}; expected 0 to 90 deg")
-    m = MATERIALS[name]
-    if m["kind"] == "diffuse":
-        if float(band_nm) not in m:
-            raise ValueError(
-                f"material_brdf(): {name} is tabulated at "
-                f"{sorted(k for k in m if k != 'kind')} nm, not {band_nm!r}"
-            )
-        return float(m[float(band_nm)]) / math.pi
+    try:
+        bsdf = material_bsdf(name, band_nm)  # the scenes' own: what the renderer is given
+    except ValueError as e:
+        raise ValueError(str(e).replace("material_bsdf()", "material_brdf()")) from None
+    if bsdf["type"] == "diffuse":
+        return float(bsdf["reflectance"]) / math.pi
     i, o = math.radians(float(incidence_deg)), math.radians(float(view_deg))
     cos_h = math.cos(0.5 * (o - i) if o >= i else 0.5 * (i - o))  # the half vector, mirror side
     cos_d = math.cos(0.5 * (i + o))  # the sun's angle from it
-    alpha = float(m["alpha"])
+    alpha = float(bsdf["alpha"])
     tan2 = (1.0 - cos_h * cos_h) / (cos_h * cos_h)
     d = math.exp(-tan2 / alpha**2) / (math.pi * alpha**2 * cos_h**4)
     g = _beckmann_g1(math.cos(i), alpha) * _beckmann_g1(math.cos(o), alpha)
-    f = _fresnel_conductor(cos_d, complex(metal_ior(m["metal"], band_nm)))
+    f = _fresnel_conductor(cos_d, complex(bsdf["eta"], bsdf["k"]))
     return float(f * d * g / (4.0 * math.cos(i) * math.cos(o)))
 
 

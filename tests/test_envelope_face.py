@@ -58,7 +58,7 @@ def test_the_brdf_refuses_what_it_cannot_evaluate():
         material_brdf("gold", 850.0, 0.0, 10.0)
     with pytest.raises(ValueError, match="view_deg is 90"):
         material_brdf("mli", 850.0, 0.0, 90.0)
-    with pytest.raises(ValueError, match=r"black is tabulated at \[808.0, 850.0\] nm, not 900"):
+    with pytest.raises(ValueError, match=r"material_brdf\(\): black has reflectances at .* 900"):
         material_brdf("black", 900.0, 0.0, 10.0)
     for bad in ({850.0: -1.0, 808.0: -1.0}, {850.0: 0.1}, {850.0: math.nan, 808.0: 0.1}):
         with pytest.raises(ValueError, match=r"plate_sun_e_per_s\(\): the reflectance at"):
