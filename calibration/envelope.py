@@ -1652,8 +1652,8 @@ def render_point(
         electrons per second, the pixel solid angle's fall-off off the boresight taken
         out: the on-axis pixel's).
     """
-    from avgsim.pipeline.attitude import invert_pose
-    from avgsim.render import render_layers, use_variant
+    from avgsim.calibration.tasks import scene_electrons
+    from avgsim.render import use_variant
     from avgsim.sim.config import ApproachConfig
     from avgsim.sim.truth import reflector_images
 
@@ -1663,8 +1663,15 @@ def render_point(
     laser_offset = np.array([0.0, *laser.offset_m[1:]], float)
     R = _R_sensor_target(math.radians(tilt_deg), toward + math.radians(tilt_azimuth_deg))
     t = np.array([float(range_m), 0.0, 0.0])
-    cfg = ApproachConfig(face="none", plate="black", sun=True, sun_phase_deg=sun_incidence_deg)
-    camera, imager = sensor.camera, sensor.imager
+    cfg = ApproachConfig(
+        face="none",
+        plate="black",
+        sun=True,
+        sun_phase_deg=sun_incidence_deg,
+        spp=int(spp),
+        seed=int(seed),
+    )
+    camera = sensor.camera
     w, h = camera.imagersize
     boxes = {}  # one per reflector in the frame: its image radius + 3 px, as spot_boxes
     for role in ROLES:
@@ -1676,24 +1683,8 @@ def render_point(
             for k, (xi, yi) in enumerate(zip(x, y, strict=True))
             if m <= xi < w - m and m <= yi < h - m
         ]  # fmt: skip
-    R_world_sensor, t_world_sensor = invert_pose(R, t)
-    layers = render_layers(
-        cfg.geometry(sensor),
-        camera,
-        R_world_sensor=R_world_sensor,
-        t_world_sensor=t_world_sensor,
-        lasers=sensor.lasers,
-        sun_direction=cfg.sun_direction(),
-        sun_bandwidth_nm=sensor.filter_bandwidth_nm,
-        spp=int(spp),
-        seed=int(seed),
-        spots=[box for role in ROLES for _, box in boxes[role]],
-        spot_rel_error=spot_rel_error,
-    )
-    e = {
-        name: imager.signal_electrons(layer, float(name.split(".", 1)[1]), 1.0, camera)
-        for name, layer in layers.items()
-    }
+    spots = [box for role in ROLES for _, box in boxes[role]]
+    e = scene_electrons(sensor, cfg, R, t, spots, spot_rel_error=spot_rel_error)
     reflectors = []
     v_axis = R @ np.array([-1.0, 0.0, 0.0])  # the cubes face the sensor
     mask = np.ones(camera.imagersize[::-1], bool)

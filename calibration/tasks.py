@@ -200,6 +200,50 @@ def acquire(
     return out
 
 
+def scene_electrons(desc, cfg, R_sensor_target, t_sensor, spots, *, spot_rel_error=0.02):
+    """The scene of ``cfg`` at a pose through the sensor description ``desc``, rendered
+    (``render.render_layers``, the target at the world origin, adaptive ``spots``) and
+    turned into mean signal electrons per unit of each source (per joule of a laser's
+    energy, per second of sun; ``ImagerModel.signal_electrons``).
+
+    Parameters
+    ----------
+    desc : SensorDescription
+        The sensor (camera, imager, lasers, filter band, targets).
+    cfg : ApproachConfig
+        The scene, its sun, ``spp`` and ``seed``.
+    R_sensor_target, t_sensor : (3, 3) and (3,) array_like
+        The pose (docs/conventions.md).
+    spots : list of (x0, y0, x1, y1)
+        Pixel boxes rendered to ``spot_rel_error``.
+    spot_rel_error : float
+        Their relative render noise.
+
+    Returns
+    -------
+    dict of str to (rows, cols) ndarray
+        Layer name (``"laser.850"``, ``"sun.808"``, ...) to electrons.
+    """
+    R_world_sensor, t_world_sensor = invert_pose(R_sensor_target, t_sensor)
+    layers = render_layers(
+        cfg.geometry(desc),
+        desc.camera,
+        R_world_sensor=R_world_sensor,
+        t_world_sensor=t_world_sensor,
+        lasers=desc.lasers,
+        sun_direction=cfg.sun_direction(),
+        sun_bandwidth_nm=desc.filter_bandwidth_nm,
+        spp=cfg.spp,
+        seed=cfg.seed,
+        spots=spots,
+        spot_rel_error=spot_rel_error,
+    )
+    return {
+        name: desc.imager.signal_electrons(layer, float(name.split(".", 1)[1]), 1.0, desc.camera)
+        for name, layer in layers.items()
+    }
+
+
 def oct_signal(
     range_m,
     tilt_deg=0.0,
@@ -237,26 +281,8 @@ def oct_signal(
         cfg = cfg.replace(sun_phase_deg=float(sun_phase_deg))
     R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg)
     camera = desc.camera
-    R_world_sensor, t_world_sensor = invert_pose(R, t)  # the target at the world origin
     boxes = {role: spot_boxes(desc, R, t, roles=(role,)) for role in ("srt", "lrt")}
-    layers = render_layers(
-        cfg.geometry(desc),
-        camera,
-        R_world_sensor=R_world_sensor,
-        t_world_sensor=t_world_sensor,
-        lasers=desc.lasers,
-        sun_direction=cfg.sun_direction(),
-        sun_bandwidth_nm=desc.filter_bandwidth_nm,
-        spp=cfg.spp,
-        seed=cfg.seed,
-        spots=boxes["srt"] + boxes["lrt"],
-        spot_rel_error=0.02,
-    )
-    imager = desc.imager
-    e = {
-        name: imager.signal_electrons(layer, float(name.split(".", 1)[1]), 1.0, camera)
-        for name, layer in layers.items()
-    }
+    e = scene_electrons(desc, cfg, R, t, boxes["srt"] + boxes["lrt"], spot_rel_error=0.02)
     out = {}
     mask = np.ones(camera.imagersize[::-1], bool)
     for role in ("srt", "lrt"):
