@@ -642,7 +642,7 @@ def test_the_command_varies_a_key_and_refuses_a_bad_one(tmp_path):
         assert named in result.output and "--vary" in result.output
         assert not fresh.exists()  # refused before any work
     result = runner.invoke(app, ["envelope", "--out", str(tmp_path / "r"), "--ranges", "9:1:3"])
-    assert result.exit_code == 2 and "--ranges" in result.output
+    assert result.exit_code == 2 and "--ranges '9:1:3'; expected FIRST:LAST:N" in result.output
     # the mean phase: the library's, and a misspelt one refused before any work
     out = tmp_path / "mean"
     result = runner.invoke(

@@ -102,7 +102,7 @@ def envelope_command(
     try:
         grid = parse_ranges(ranges)
     except ValueError as e:
-        fail(f"envelope: --ranges {e}")
+        fail(f"envelope: --ranges {str(e).removeprefix('ranges: ')}")
     try:
         ds = envelope(
             desc,
