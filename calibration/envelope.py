@@ -740,20 +740,18 @@ def _R_sensor_target(tilt_rad, toward_rad):
     return Rotation.from_rotvec(tilt_rad * axis).as_matrix()
 
 
-def _separation_px(target, fl_px, ranges, R):
-    """The smallest distance between two reflectors' images, pixels, per range (pinhole)."""
-    p = np.asarray(target.p_target, float) @ R.T  # (n, 3), sensor frame, about the origin
-    x = ranges[:, None] + p[None, :, 0]
-    q = fl_px * np.stack([p[None, :, 1] / x, p[None, :, 2] / x], -1)  # (n_ranges, n, 2)
-    i, j = np.triu_indices(p.shape[0], 1)
-    return np.linalg.norm(q[:, i] - q[:, j], axis=-1).min(-1)
-
-
 def _images_px(target, fl_px, ranges, R):
     """Each reflector's image about the boresight, pixels: (n_ranges, n, 2) (pinhole)."""
     p = np.asarray(target.p_target, float) @ R.T  # (n, 3), sensor frame, about the origin
     x = ranges[:, None] + p[None, :, 0]
     return fl_px * np.stack([p[None, :, 1] / x, p[None, :, 2] / x], -1)
+
+
+def _separation_px(target, fl_px, ranges, R):
+    """The smallest distance between two reflectors' images, pixels, per range (pinhole)."""
+    q = _images_px(target, fl_px, ranges, R)
+    i, j = np.triu_indices(q.shape[1], 1)
+    return np.linalg.norm(q[:, i] - q[:, j], axis=-1).min(-1)
 
 
 #: Sub-pixel phases of a pattern sampled by ``pattern_peak``: the midpoints of a 4 x 4 grid
