@@ -19,6 +19,7 @@ from avgsim.pipeline.attitude import (
 )
 from avgsim.pipeline.azel import (
     Correction,
+    GridCorrection,
     IdentityCorrection,
     ImagerCalibration,
     RadialCorrection,
@@ -47,6 +48,7 @@ __all__ = [
     "SPOT_DTYPE",
     "ClusterCentroid",
     "Correction",
+    "GridCorrection",
     "IdentityCorrection",
     "ImagerCalibration",
     "PoseCRLB",

@@ -16,6 +16,7 @@ from avgsim.validation import check_finite
 
 __all__ = [
     "Correction",
+    "GridCorrection",
     "IdentityCorrection",
     "ImagerCalibration",
     "RadialCorrection",
@@ -185,6 +186,212 @@ class RadialCorrection(Correction):
         s = np.where(rho_c > 0, rho / np.where(rho_c > 0, rho_c, 1.0), 1.0)
         s = np.where(ok, s, np.nan)
         return x_c * s, y_c * s
+
+
+def _bspline_weights(u, n):
+    """Uniform cubic B-spline: first control point and weights (and their derivatives).
+
+    ``u`` is the coordinate in cells from the grid's start; the segment is clipped to the
+    ``n`` control points, so that beyond the grid the edge segment's cubic continues.
+    """
+    k = np.clip(np.floor(u), 0, n - 4).astype(np.int64)
+    t = u - k
+    s = 1.0 - t
+    w = np.stack([s**3, 3 * t**3 - 6 * t**2 + 4, -3 * t**3 + 3 * t**2 + 3 * t + 1, t**3], -1)
+    dw = np.stack([-3 * s**2, 9 * t**2 - 12 * t, -9 * t**2 + 6 * t + 3, 3 * t**2], -1)
+    return k, w / 6.0, dw / 6.0
+
+
+def _bspline_basis(u, n):
+    """The (len(u), n) matrix of the n uniform cubic B-splines at ``u`` (cells)."""
+    k, w, _ = _bspline_weights(np.asarray(u, np.float64), n)
+    b = np.zeros((len(u), n))
+    rows = np.arange(len(u))[:, None]
+    np.add.at(b, (rows, k[:, None] + np.arange(4)), w)
+    return b
+
+
+@dataclass(frozen=True, eq=False)
+class GridCorrection(Correction):
+    """A 2-D correction over the imager: ``(X_C, Y_C) = (X_M, Y_M) + (dx, dy)(X_M, Y_M)``.
+
+    ``dx`` and ``dy`` are uniform bicubic B-splines (tensor products of cubic B-splines)
+    whose control points lie on a square grid of ``step`` pixels; the grid's cells cover the
+    imager from ``(x_start, y_start)``, eq 3's coordinates (relative to the optical centre).
+    Such a grid follows any smooth lens, tangential and thin-prism terms included, where
+    eq 4's radial polynomial cannot. Beyond the grid the edge cells' cubics continue. The
+    inverse is solved by Newton's method; a point where it does not converge maps to NaN.
+
+    Parameters
+    ----------
+    x_start, y_start : float
+        Where the grid's first cell starts, pixels, eq 3's coordinates (X_M, Y_M).
+    step : float
+        The cell size, pixels.
+    dx, dy : (ny, nx) array_like
+        Control points of the X and Y offsets, pixels; at least 4 x 4 (a grid of
+        ``nx - 3`` by ``ny - 3`` cells).
+
+    Examples
+    --------
+    >>> g = GridCorrection(-512.0, -512.0, 256.0, np.full((7, 7), 0.5), np.zeros((7, 7)))
+    >>> [float(v) for v in g.apply(10.0, 20.0)]   # a constant shift
+    [10.5, 20.0]
+    """
+
+    x_start: float
+    y_start: float
+    step: float
+    dx: np.ndarray
+    dy: np.ndarray
+
+    def __post_init__(self):
+        for name in ("x_start", "y_start"):
+            check_finite("GridCorrection", name, getattr(self, name))
+        check_finite("GridCorrection", "step", self.step, positive=True)
+        for name in ("dx", "dy"):
+            a = np.array(getattr(self, name), np.float64)
+            if a.ndim != 2 or min(a.shape) < 4:
+                raise ValueError(
+                    f"GridCorrection(): {name} has shape {a.shape}; expected (ny, nx) control "
+                    f"points, at least 4 x 4"
+                )
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"GridCorrection(): {name} is not finite everywhere")
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        if self.dx.shape != self.dy.shape:
+            raise ValueError(
+                f"GridCorrection(): dx has shape {self.dx.shape} and dy {self.dy.shape}; "
+                f"expected the same grid"
+            )
+
+    @classmethod
+    def fit(cls, offset, x_range, y_range, cells, *, samples=4):
+        """The grid of ``cells`` cells on the longer side fitted to an offset by least squares.
+
+        Parameters
+        ----------
+        offset : callable
+            ``offset(x_m, y_m) -> (dx, dy)`` on (n,) arrays: the correction to follow,
+            pixels; finite over the ranges.
+        x_range, y_range : (2,) float
+            The area to cover, eq 3's coordinates, pixels (the imager's edges).
+        cells : int
+            Cells along the longer side (at least 1).
+        samples : int
+            Samples per cell and axis the fit uses.
+
+        Returns
+        -------
+        GridCorrection
+            The fitted grid.
+
+        Raises
+        ------
+        ValueError
+            For an offset that is not finite at every sample.
+        """
+        (x0, x1), (y0, y1) = sorted(map(float, x_range)), sorted(map(float, y_range))
+        step = max(x1 - x0, y1 - y0) / int(cells)
+        nx, ny = (int(np.ceil((hi - lo) / step - 1e-9)) + 3 for lo, hi in ((x0, x1), (y0, y1)))
+        xs = np.linspace(x0, x1, samples * (nx - 3) + 1)
+        ys = np.linspace(y0, y1, samples * (ny - 3) + 1)
+        xx, yy = np.meshgrid(xs, ys)
+        dx, dy = (
+            np.asarray(v, np.float64).reshape(xx.shape) for v in offset(xx.ravel(), yy.ravel())
+        )
+        if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(dy))):
+            raise ValueError(
+                "GridCorrection.fit(): the offset is not finite at every sample; expected a "
+                "correction defined over the whole area (a lens that inverts over the imager)"
+            )
+        bx = np.linalg.pinv(_bspline_basis((xs - x0) / step, nx))
+        by = np.linalg.pinv(_bspline_basis((ys - y0) / step, ny))
+        return cls(x0, y0, step, by @ dx @ bx.T, by @ dy @ bx.T)
+
+    def _evaluate(self, x_m, y_m, jacobian=False):
+        """Offsets at (X_M, Y_M): [dx, dy], with the Jacobian [dx, dx_x, dx_y, dy, dy_x, dy_y]."""
+        ny, nx = self.dx.shape
+        kx, wx, dwx = _bspline_weights((x_m - self.x_start) / self.step, nx)
+        ky, wy, dwy = _bspline_weights((y_m - self.y_start) / self.step, ny)
+        iy = ky[..., None, None] + np.arange(4)[:, None]
+        ix = kx[..., None, None] + np.arange(4)
+        w = wy[..., :, None] * wx[..., None, :]
+        if not jacobian:
+            return [np.sum(c[iy, ix] * w, axis=(-2, -1)) for c in (self.dx, self.dy)]
+        w_x = wy[..., :, None] * dwx[..., None, :] / self.step
+        w_y = dwy[..., :, None] * wx[..., None, :] / self.step
+        out = []
+        for c in (self.dx, self.dy):
+            patch = c[iy, ix]  # (..., 4, 4): rows y, columns x
+            out += [np.sum(patch * v, axis=(-2, -1)) for v in (w, w_x, w_y)]
+        return out
+
+    def apply(self, x_m, y_m):
+        """Corrected pixel coordinates ``(X_M, Y_M) + (dx, dy)(X_M, Y_M)``.
+
+        Parameters
+        ----------
+        x_m, y_m : array_like, broadcasting
+            Measured imager coordinates after eq 3 (relative to the optical centre), pixels.
+
+        Returns
+        -------
+        x_c, y_c : ndarray
+            Corrected imager coordinates, pixels; the broadcast shape of the inputs.
+        """
+        x_m, y_m = np.broadcast_arrays(np.asarray(x_m, np.float64), np.asarray(y_m, np.float64))
+        dx, dy = self._evaluate(x_m, y_m)
+        return x_m + dx, y_m + dy
+
+    def invert(self, x_c, y_c):
+        """Measured pixel coordinates of corrected ones, by Newton's method.
+
+        Parameters
+        ----------
+        x_c, y_c : array_like, broadcasting
+            Corrected imager coordinates (relative to the optical centre), pixels.
+
+        Returns
+        -------
+        x_m, y_m : ndarray
+            Measured imager coordinates, pixels; the broadcast shape of the inputs. NaN where
+            Newton's method does not converge (a correction that folds over).
+        """
+        x_c, y_c = np.broadcast_arrays(np.asarray(x_c, np.float64), np.asarray(y_c, np.float64))
+        x, y = x_c.copy(), y_c.copy()
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            for _ in range(20):
+                dx, dxx, dxy, dy, dyx, dyy = self._evaluate(x, y, jacobian=True)
+                fx, fy = x + dx - x_c, y + dy - y_c
+                a, b, c, d = 1.0 + dxx, dxy, dyx, 1.0 + dyy
+                det = a * d - b * c
+                x = x - (d * fx - b * fy) / det
+                y = y - (a * fy - c * fx) / det
+            dx, dxx, dxy, dy, dyx, dyy = self._evaluate(x, y, jacobian=True)
+            err = np.hypot(x + dx - x_c, y + dy - y_c)
+            det = (1.0 + dxx) * (1.0 + dyy) - dxy * dyx
+            ok = (err <= 1e-9 * (1.0 + np.hypot(x_c, y_c))) & (det > 0)
+        return np.where(ok, x, np.nan), np.where(ok, y, np.nan)
+
+    def __eq__(self, other):
+        if type(other) is not GridCorrection:
+            return NotImplemented
+        return (self.x_start, self.y_start, self.step) == (
+            other.x_start,
+            other.y_start,
+            other.step,
+        ) and all(np.array_equal(getattr(self, k), getattr(other, k)) for k in ("dx", "dy"))
+
+    __hash__ = None
+
+    def __repr__(self):
+        ny, nx = self.dx.shape
+        return (
+            f"GridCorrection(x_start={self.x_start!r}, y_start={self.y_start!r}, "
+            f"step={self.step!r}, {ny} x {nx} control points)"
+        )
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,12 @@ from importlib import resources
 import numpy as np
 
 from avgsim.files import toml_document
-from avgsim.pipeline.azel import IdentityCorrection, ImagerCalibration, RadialCorrection
+from avgsim.pipeline.azel import (
+    GridCorrection,
+    IdentityCorrection,
+    ImagerCalibration,
+    RadialCorrection,
+)
 from avgsim.pipeline.oct import INTERPOLATIONS, OCT_COLUMNS, OpticalCalibrationTable
 from avgsim.pipeline.targets import ROLES, Target, load_target
 from avgsim.validation import (
@@ -124,14 +129,25 @@ _TOP = {
 }
 _IMAGER = {k: Field(float, dataclass_default(ImagerCalibration, k)) for k in ("fl", "x0", "y0")}
 _IMAGER["theta"] = Field(float, dataclass_default(ImagerCalibration, "theta"), unit="rad")
-_CORRECTION_KIND = Field(str, "identity", choices=("identity", "radial"))
+_CORRECTION_KIND = Field(str, "identity", choices=("identity", "radial", "grid"))
+#: The binary image's correction kinds, by their byte
+_CORRECTION_KINDS = ("identity", "radial", "grid")
+#: The most control points a grid correction has along a side (the image's uint16)
+MAX_GRID_POINTS = 1024
 _RADIAL = {"k1": Field(float)} | {
     k: Field(float, dataclass_default(RadialCorrection, k)) for k in ("k2", "k3", "scale")
 }
+_GRID = {
+    "x_start": Field(float, unit="px"),
+    "y_start": Field(float, unit="px"),
+    "step": Field(float, unit="px", **{"low": 0.0, "low_open": True}),
+}
+_GRID_OTHERS = ("dx", "dy")  # (ny, nx) arrays of control points
 #: [imager.correction]: its keys by kind
 _CORRECTIONS = {
     "identity": {"kind": _CORRECTION_KIND},
     "radial": {"kind": _CORRECTION_KIND, **_RADIAL},
+    "grid": {"kind": _CORRECTION_KIND, **_GRID},
 }
 _ROLES = {"srt": Field(dict), "lrt": Field(dict)}  # [targets.srt], [targets.lrt]
 _TARGET = {
@@ -187,10 +203,17 @@ def _imager_problems(imager):
     corr = imager.correction
     if isinstance(corr, RadialCorrection):
         out += value_problems(_RADIAL, corr, "imager.correction")
+    elif isinstance(corr, GridCorrection):
+        out += value_problems(_GRID, corr, "imager.correction")
+        if max(corr.dx.shape) > MAX_GRID_POINTS:
+            out.append(
+                f"imager.correction has a grid of {corr.dx.shape} control points; expected at "
+                f"most {MAX_GRID_POINTS} a side"
+            )
     elif not isinstance(corr, IdentityCorrection):
         out.append(
-            f"imager.correction is {type(corr).__name__}; expected IdentityCorrection or "
-            f"RadialCorrection (the corrections an ILOAD carries)"
+            f"imager.correction is {type(corr).__name__}; expected IdentityCorrection, "
+            f"RadialCorrection or GridCorrection (the corrections an ILOAD carries)"
         )
     return out
 
@@ -356,7 +379,8 @@ class Iload(Replaceable):
         Raises
         ------
         TypeError
-            For an imager correction other than IdentityCorrection or RadialCorrection.
+            For an imager correction other than IdentityCorrection, RadialCorrection or
+            GridCorrection.
         """
         correction = self.imager.correction
         if isinstance(correction, RadialCorrection):
@@ -367,12 +391,21 @@ class Iload(Replaceable):
                 "k3": correction.k3,
                 "scale": correction.scale,
             }
+        elif isinstance(correction, GridCorrection):
+            corr = {
+                "kind": "grid",
+                "x_start": correction.x_start,
+                "y_start": correction.y_start,
+                "step": correction.step,
+                "dx": correction.dx.tolist(),
+                "dy": correction.dy.tolist(),
+            }
         elif isinstance(correction, IdentityCorrection):
             corr = {"kind": "identity"}
         else:
             raise TypeError(
                 f"Iload.to_dict(): correction {type(correction).__name__} has no ILOAD form; "
-                f"expected IdentityCorrection or RadialCorrection"
+                f"expected IdentityCorrection, RadialCorrection or GridCorrection"
             )
         oct_ = {"interpolation": self.oct.interpolation, "range_m": self.oct.range_m.tolist()}
         oct_ |= {k: self.oct.columns[k].tolist() for k in OCT_COLUMNS}
@@ -517,15 +550,21 @@ class Iload(Replaceable):
         out += struct.pack(_SCALARS_FORMAT, *(getattr(self, k) for k in _SCALARS))
         corr = self.imager.correction
         radial = isinstance(corr, RadialCorrection)
+        kind = _CORRECTION_KINDS.index(
+            "radial" if radial else "grid" if isinstance(corr, GridCorrection) else "identity"
+        )
         out += struct.pack(
             "<4dB4d",
             self.imager.fl,
             self.imager.x0,
             self.imager.y0,
             self.imager.theta,
-            radial,
+            kind,
             *((corr.k1, corr.k2, corr.k3, corr.scale) if radial else (0,) * 4),
         )
+        if kind == 2:  # the grid: its start, step, shape and control points
+            out += struct.pack("<3d2H", corr.x_start, corr.y_start, corr.step, *corr.dx.shape)
+            out += corr.dx.astype("<f8").tobytes() + corr.dy.astype("<f8").tobytes()
         for t in (self.srt, self.lrt):
             p = t.p_target
             out += struct.pack("<B", p.shape[0]) + p.astype("<f8").tobytes()
@@ -610,9 +649,10 @@ _SCALARS = {
 _SCALARS_FORMAT = "<" + "".join("d" if f.kind is float else "q" for f in _SCALARS.values())
 
 _MAGIC = b"AVIL"
-_VERSION = 3  # 2: targets carry their solve triples and roll envelope; 3: and the
-# corner-cube correction (apparent depth, glass index). Images of version 2 still load.
-_READS = (2, 3)
+_VERSION = 4  # 2: targets carry their solve triples and roll envelope; 3: and the
+# corner-cube correction (apparent depth, glass index); 4: eq 4's correction may be a grid
+# (its kind byte 2). Images of versions 2 and 3 still load.
+_READS = (2, 3, 4)
 
 
 def _decode_binary(body, where):
@@ -628,9 +668,24 @@ def _decode_binary(body, where):
     values = struct.unpack_from(_SCALARS_FORMAT, body, pos)
     pos += struct.calcsize(_SCALARS_FORMAT)
     kwargs = {k: spec.load(v) for (k, spec), v in zip(_SCALARS.items(), values, strict=True)}
-    fl, x0, y0, theta, radial, k1, k2, k3, scale = struct.unpack_from("<4dB4d", body, pos)
+    fl, x0, y0, theta, kind, k1, k2, k3, scale = struct.unpack_from("<4dB4d", body, pos)
     pos += struct.calcsize("<4dB4d")
-    corr = RadialCorrection(k1, k2, k3, scale) if radial else IdentityCorrection()
+    if kind > (2 if version >= 4 else 1):
+        raise IloadError(where, [f"correction kind byte {kind}; expected 0 (identity), 1 (radial) "
+                                 f"or 2 (grid, format version 4)"])  # fmt: skip
+    if kind == 2:
+        x_start, y_start, step, ny, nx = struct.unpack_from("<3d2H", body, pos)
+        pos += struct.calcsize("<3d2H")
+        if len(body) - pos < 16 * ny * nx:
+            raise IloadError(where, ["image is truncated inside the grid correction"])
+        dx, dy = (
+            np.frombuffer(body, "<f8", ny * nx, pos + k * 8 * ny * nx).reshape(ny, nx)
+            for k in (0, 1)
+        )
+        pos += 16 * ny * nx
+        corr = GridCorrection(x_start, y_start, step, dx.astype(np.float64), dy.astype(np.float64))
+    else:
+        corr = RadialCorrection(k1, k2, k3, scale) if kind == 1 else IdentityCorrection()
     imager = ImagerCalibration(fl=fl, x0=x0, y0=y0, theta=theta, correction=corr)
     targets = []
     for _ in range(2):
@@ -713,12 +768,29 @@ def _imager_from_dict(d):
     if problem:  # the kind says which keys the table has
         return None, [*problems, f"imager.correction.kind {problem}"]
     kind = corr.get("kind", _CORRECTION_KIND.default)
-    coefficients = read_table(_CORRECTIONS[kind], corr, problems, "imager.correction")
+    others = _GRID_OTHERS if kind == "grid" else ()
+    coefficients = read_table(
+        _CORRECTIONS[kind], corr, problems, "imager.correction", others=others
+    )
+    for k in others:
+        if k not in corr:
+            problems.append(f"imager.correction.{k} is missing; expected (ny, nx) control points")
+        else:
+            problem = real_array_problem(corr[k], ndim=2)
+            if problem:
+                problems.append(f"imager.correction.{k} {problem}")
+            else:
+                coefficients[k] = np.asarray(corr[k], np.float64)
     if problems:
         return None, problems
     del coefficients["kind"]
     try:
-        correction = RadialCorrection(**coefficients) if kind == "radial" else IdentityCorrection()
+        if kind == "grid":
+            correction = GridCorrection(**coefficients)
+        elif kind == "radial":
+            correction = RadialCorrection(**coefficients)
+        else:
+            correction = IdentityCorrection()
         return ImagerCalibration(**values, correction=correction), []
     except ValueError as e:
         return None, [f"imager: {e}"]

@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 
 from avgsim.pipeline import (
     Correction,
+    GridCorrection,
     IdentityCorrection,
     ImagerCalibration,
     RadialCorrection,
@@ -30,6 +31,16 @@ calibrations = st.builds(
             k1=st.floats(-0.2, 0.2),
             k2=st.floats(-0.05, 0.05),
             scale=st.just(3643.0),
+        ),
+        st.builds(
+            lambda seed, amplitude: GridCorrection(
+                -520.0,
+                -520.0,
+                130.0,
+                *np.random.default_rng(seed).normal(0.0, amplitude, (2, 11, 11)),
+            ),
+            st.integers(0, 2**32 - 1),
+            st.floats(0.0, 5.0),
         ),
     ),
 )
@@ -150,3 +161,73 @@ def test_bad_calibration(kwargs, error, match):
 def test_bad_direction_shape():
     with pytest.raises(ValueError, match=r"azel_from_v_sensor\(\): v_sensor has shape \(4, 2\)"):
         azel_from_v_sensor(np.zeros((4, 2)))
+
+
+# -- the grid correction (GridCorrection) ------------------------------------------------------
+
+
+def _cubic_offset(x, y):
+    """An offset field that is a bicubic polynomial: a uniform cubic B-spline grid holds it
+    exactly (cubic B-splines reproduce every polynomial of degree 3 per axis)."""
+    u, v = x / 500.0, y / 500.0
+    return (
+        0.3 + 2.0 * u - 1.5 * u**2 * v + 0.7 * u**3 - 0.2 * (u * v) ** 3,
+        -0.4 + 1.1 * v + 0.9 * u * v**2 - 0.6 * v**3 + 0.3 * u**3 * v,
+    )
+
+
+@pytest.mark.parametrize("cells", [1, 3, 8])
+def test_grid_fit_holds_a_bicubic_offset_exactly(cells, rng):
+    grid = GridCorrection.fit(_cubic_offset, (-512.0, 512.0), (-400.0, 380.0), cells)
+    x, y = rng.uniform(-512.0, 512.0, 2000), rng.uniform(-400.0, 380.0, 2000)
+    x_c, y_c = grid.apply(x, y)
+    dx, dy = _cubic_offset(x, y)
+    np.testing.assert_allclose(x_c - x, dx, atol=1e-9)
+    np.testing.assert_allclose(y_c - y, dy, atol=1e-9)
+    # beyond the grid the edge cells' cubics continue: a cubic is still held
+    x, y = rng.uniform(-600.0, 600.0, 200), rng.uniform(-500.0, 450.0, 200)
+    x_c, y_c = grid.apply(x, y)
+    np.testing.assert_allclose((x_c - x, y_c - y), _cubic_offset(x, y), atol=1e-8)
+
+
+def test_grid_inverse_is_newtons_and_refuses_a_fold(rng):
+    # a smooth, strong correction (a 3% scale change and a twist) inverts to round-off...
+    def offset(x, y):
+        return 0.03 * x - 2e-5 * y * y, 0.03 * y + 1e-5 * x * y
+
+    grid = GridCorrection.fit(offset, (-512.0, 512.0), (-512.0, 512.0), 8)
+    x, y = rng.uniform(-512.0, 512.0, (2, 5000))
+    x_m, y_m = grid.invert(*grid.apply(x, y))
+    np.testing.assert_allclose(x_m, x, atol=TOL["xy_roundtrip_px"])
+    np.testing.assert_allclose(y_m, y, atol=TOL["xy_roundtrip_px"])
+    # ...and a correction that folds the image over (x_c = -1.5 x: orientation reversed)
+    # has no measured point: NaN, not a wrong one
+    folded = GridCorrection.fit(lambda x, y: (-2.5 * x, 0.0 * y), (-512, 512), (-512, 512), 2)
+    x_m, _ = folded.invert(np.array([10.0, 200.0]), np.array([0.0, 30.0]))
+    assert np.all(np.isnan(x_m))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"dx": np.zeros((3, 8))}, "dx has shape \\(3, 8\\)"),
+        ({"dy": np.zeros((8, 7))}, "expected the same grid"),
+        ({"dx": np.full((8, 8), np.nan)}, "dx is not finite"),
+        ({"step": 0.0}, "step"),
+        ({"x_start": np.inf}, "x_start"),
+    ],
+)
+def test_grid_correction_refuses_bad_grids(kwargs, match):
+    args = {"x_start": -512.0, "y_start": -512.0, "step": 200.0,
+            "dx": np.zeros((8, 8)), "dy": np.zeros((8, 8))} | kwargs  # fmt: skip
+    with pytest.raises(ValueError, match=match):
+        GridCorrection(**args)
+
+
+def test_grid_correction_keeps_its_own_copy():
+    dx = np.zeros((5, 5))
+    grid = GridCorrection(0.0, 0.0, 10.0, dx, dx)
+    dx[2, 2] = 1.0  # the caller's array changes; the correction does not
+    assert grid.dx[2, 2] == 0.0 and not grid.dx.flags.writeable
+    assert grid == GridCorrection(0.0, 0.0, 10.0, np.zeros((5, 5)), np.zeros((5, 5)))
+    assert grid != GridCorrection(0.0, 0.0, 11.0, np.zeros((5, 5)), np.zeros((5, 5)))

@@ -20,7 +20,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from avgsim.pipeline import load_target
+from avgsim.pipeline import GridCorrection, load_target
 from avgsim.pipeline.iload import Iload, IloadError, default_iload, roi_margin_px
 from avgsim.pipeline.oct import OCT_COLUMNS, OpticalCalibrationTable
 from helpers import PROPERTY, at_path, is_integer, mangle, nested, toml_text
@@ -28,6 +28,20 @@ from helpers import PROPERTY, at_path, is_integer, mangle, nested, toml_text
 SHIPPED = {
     name: resources.files("avgsim.pipeline").joinpath(f"data/{name}").read_text()
     for name in ("iload_oe.toml", "iload_spots.toml")
+}
+
+
+def grid_iload(shape=(6, 7), seed=0):
+    """The default ILOAD flying a grid correction (eq 4) of random control points."""
+    il = default_iload()
+    dx, dy = np.random.default_rng(seed).normal(0.0, 0.3, (2, *shape))
+    grid = GridCorrection(-512.0, -512.0, 1024.0 / (shape[1] - 3), dx, dy)
+    return il.replace(imager=dataclasses.replace(il.imager, correction=grid))
+
+
+#: The images the mangling tests start from: the shipped ILOADs, and one with a grid
+IMAGES = {name: Iload.from_toml(text) for name, text in SHIPPED.items()} | {
+    "grid": grid_iload((5, 5))
 }
 
 
@@ -44,6 +58,54 @@ def test_default_iload_round_trips_through_toml_and_binary(tmp_path):
         t = getattr(il, role)
         plain = dataclasses.replace(t, apparent_depth_m=0.0, refractive_index=1.0)
         assert plain == load_target(f"oe_{role}") and t.apparent_depth_m > 0
+
+
+def test_grid_correction_round_trips_through_toml_and_binary(tmp_path):
+    il = grid_iload()
+    assert Iload.from_toml(il.to_toml()) == il
+    assert Iload.from_bytes(il.to_bytes()) == il
+    assert il != default_iload() and il != grid_iload(seed=1)
+    # the image carries every control point once per axis, as float64, after its header
+    assert len(il.to_bytes()) == len(default_iload().to_bytes()) + 3 * 8 + 2 * 2 + 2 * 6 * 7 * 8
+    # the corrections are what eqs 3-5 fly: identical Az/El from either form
+    from avgsim.pipeline import xy_to_azel
+
+    back = Iload.from_bytes(il.to_bytes())
+    q = np.random.default_rng(2).uniform(0, 1023, (2, 100))
+    np.testing.assert_array_equal(xy_to_azel(*q, back.imager), xy_to_azel(*q, il.imager))
+
+
+def test_older_images_still_load():
+    # versions 2 and 3 differ from 4 only where 4 adds: a version-3 image of an ILOAD with
+    # no grid is the version-4 image with its version field changed
+    for il in (default_iload(), IMAGES["iload_spots.toml"]):
+        body = bytearray(il.to_bytes()[:-4])
+        body[4:6] = struct.pack("<H", 3)
+        assert Iload.from_bytes(bytes(body) + struct.pack("<I", zlib.crc32(body))) == il
+    body = bytearray(grid_iload().to_bytes()[:-4])  # a grid needs version 4
+    body[4:6] = struct.pack("<H", 3)
+    with pytest.raises(IloadError, match="correction kind byte 2"):
+        Iload.from_bytes(bytes(body) + struct.pack("<I", zlib.crc32(body)))
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda c: c.pop("dy"), "imager.correction.dy is missing"),
+        (lambda c: c.update(dx=[[0.0] * 7] * 5 + [[0.0] * 6]), "dx has rows of different"),
+        (lambda c: c.update(dx=[[0.0] * 3] * 3, dy=[[0.0] * 3] * 3), "at least 4 x 4"),
+        (lambda c: c.update(dx=[[0.0] * 6] * 6), "expected the same grid"),
+        (lambda c: c.update(dx=[[float("nan")] * 7] * 6), "dx has an entry at \\[0, 0\\]"),
+        (lambda c: c.update(step=0.0), "imager.correction.step is 0.0; expected > 0"),
+        (lambda c: c.update(k1=0.1), "unknown key 'k1' in \\[imager.correction\\]"),
+        (lambda c: c.update(dx="grid.bin"), "dx is str"),
+    ],
+)
+def test_a_bad_grid_correction_is_refused_with_its_reason(change, message):
+    data = grid_iload().to_dict()
+    change(data["imager"]["correction"])
+    with pytest.raises(IloadError, match=message):
+        Iload.from_dict(data)
 
 
 def test_binary_image_rejects_corruption_and_truncation():
@@ -394,7 +456,7 @@ def test_mangled_iload_text_is_loaded_or_refused(name, data):
 def mangled_images(draw):
     """A shipped ILOAD's binary image with bytes flipped, cut or inserted, and its CRC-32 made
     good again: only the loader's own checks stand between it and the sensor."""
-    body = bytearray(Iload.from_toml(SHIPPED[draw(st.sampled_from(sorted(SHIPPED)))]).to_bytes())
+    body = bytearray(IMAGES[draw(st.sampled_from(sorted(IMAGES)))].to_bytes())
     del body[-4:]
     mangle(draw, body, ["flip", "flip", "cut", "insert"], start=4)  # the magic comes before the CRC
     return bytes(body) + struct.pack("<I", zlib.crc32(body))

@@ -32,11 +32,13 @@ from avgsim.scenes.target import PLATE_MARGIN_M
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import (
     BANDS_NM,
+    MAX_CORRECTION_RESIDUAL_PX,
     Laser,
     SensorDescriptionError,
     default_sensor,
     iload_camera,
     iload_geometry,
+    lens_correction,
     load_sensor,
     sensor_from_dict,
     shipped_sensor,
@@ -196,10 +198,10 @@ def mrcal_projection(sensor, R, t, camera=None):
     p = np.concatenate([sensor.targets[r].target.p_target for r in ("srt", "lrt")])
     v_sensor = p @ R.T + t
     v_camera = v_sensor @ camera.R_camera_sensor.T
-    return mrcal.project(np.ascontiguousarray(v_camera), *_lens(camera))
+    return mrcal.project(np.ascontiguousarray(v_camera), *_lens_of(camera))
 
 
-def _lens(camera):
+def _lens_of(camera):
     return camera.lensmodel, camera.intrinsics
 
 
@@ -274,7 +276,7 @@ def test_a_generated_iload_is_the_lens_calibration_of_eqs_3_to_5():
     assert il.roi_margin_px == math.ceil(math.sqrt(2) * 3011.0 * math.tan(il.tbav_rad_s * 0.1))
     assert il.srt == load_target("dart_srt") and il.lrt == load_target("dart_lrt")
     q = np.stack(np.meshgrid(np.linspace(0, 1279, 17), np.linspace(0, 1023, 13)), -1)
-    v = mrcal.unproject(np.ascontiguousarray(q), *_lens(cam)) @ cam.R_camera_sensor
+    v = mrcal.unproject(np.ascontiguousarray(q), *_lens_of(cam)) @ cam.R_camera_sensor
     az_t, el_t = azel_from_v_sensor(v)
     az, el = xy_to_azel(q[..., 0], q[..., 1], il.imager)
     assert np.hypot(az - az_t, el - el_t).max() < 1e-7
@@ -282,6 +284,125 @@ def test_a_generated_iload_is_the_lens_calibration_of_eqs_3_to_5():
     oe = sensor_from_dict(OE.to_dict() | {"flight": {"iload": "generate"}})
     assert oe.iload.imager == default_iload().imager
     assert oe.iload.roi_margin_px == default_iload().roi_margin_px == 18
+
+
+def _lens(name, seed=None):
+    """Lenses eq 4's radial polynomial does not follow within 0.01 px, on the default's
+    frame and focal length: the DART example's distortion with tangential terms, a
+    rational OPENCV8 and a thin-prism OPENCV12 with tangential terms, and random OPENCV8
+    lenses of that class."""
+    from avgsim.optics.camera import CameraModel
+
+    base = OE.camera
+    extra = {
+        "opencv4-tangential": ("LENSMODEL_OPENCV4", [-0.08, 0.02, 1e-4, 2e-4]),
+        "opencv8-rational": ("LENSMODEL_OPENCV8",
+                             [-0.1, 0.03, -1.5e-4, 2e-4, 0.01, 0.05, 0.0, 0.02]),
+        "opencv12-prism": ("LENSMODEL_OPENCV12",
+                           [0.05, -0.02, 2e-4, 1e-4, 0.0, 0.0, 0.0, 0.0, 3e-4, 0.0, -2e-4, 1e-4]),
+    }  # fmt: skip
+    if name == "random":
+        rng = np.random.default_rng(seed)
+        lensmodel = "LENSMODEL_OPENCV8"
+        k = [*rng.uniform(-0.15, 0.15, 2), *rng.uniform(-3e-4, 3e-4, 2)]
+        k += [*rng.uniform(-0.05, 0.05, 4)]
+    else:
+        lensmodel, k = extra[name]
+    return CameraModel(
+        lensmodel=lensmodel,
+        intrinsics=np.array([*base.intrinsics[:4], *k]),
+        imagersize=base.imagersize,
+        R_camera_sensor=base.R_camera_sensor,
+    )
+
+
+@pytest.mark.parametrize(
+    "name, seed",
+    [("opencv4-tangential", None), ("opencv8-rational", None), ("opencv12-prism", None)]
+    + [("random", s) for s in range(4)],
+)
+def test_generate_flies_a_grid_where_eq_4_cannot_follow_the_lens(name, seed):
+    """Where eq 4's radial polynomial misses the lens by more than 0.01 px (the issue's
+    OPENCV4 with p1, p2 of 1e-4 and 2e-4 by 0.1 px), the generated ILOAD flies a grid
+    correction, and eqs 3-5 then give every pixel's direction through the lens as mrcal
+    unprojects it within 0.01 px, at points the fit did not use (the pixel corners too)."""
+    cam = _lens(name, seed)
+    (k1, k2, k3), _ = cam.fit_radial_correction()
+    from avgsim.pipeline.azel import GridCorrection, ImagerCalibration, RadialCorrection
+
+    cx, cy = cam.intrinsics[2:4]
+    w, h = cam.imagersize
+    rng = np.random.default_rng(7)
+    q = np.concatenate(
+        [rng.uniform((-0.5, -0.5), (w - 0.5, h - 0.5), (4000, 2)),
+         np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])]
+    )  # fmt: skip
+    v = mrcal.unproject(np.ascontiguousarray(q), *_lens_of(cam)) @ cam.R_camera_sensor
+    az_t, el_t = azel_from_v_sensor(v)
+
+    def miss_px(correction):
+        imager = ImagerCalibration(fl=cam.fl, x0=cx, y0=cy, correction=correction)
+        az, el = xy_to_azel(q[:, 0], q[:, 1], imager)
+        return cam.fl * np.hypot(az - az_t, el - el_t).max()
+
+    assert miss_px(RadialCorrection(k1, k2, k3, scale=cam.fl)) > MAX_CORRECTION_RESIDUAL_PX
+    correction = lens_correction(cam)
+    assert isinstance(correction, GridCorrection)
+    assert miss_px(correction) < MAX_CORRECTION_RESIDUAL_PX
+    # the description generates the same ILOAD, and flies it in both forms
+    d = tomllib.loads(OE.to_toml())
+    d["camera"] |= {"lensmodel": cam.lensmodel, "intrinsics": cam.intrinsics.tolist()}
+    d["flight"] = {"iload": "generate"}
+    sensor = sensor_from_dict(d)
+    assert sensor.iload.imager.correction == correction
+    from avgsim.pipeline.iload import Iload
+
+    assert Iload.from_bytes(sensor.iload.to_bytes()) == sensor.iload
+
+
+@pytest.mark.slow
+def test_a_lens_with_tangential_and_rational_terms_flies_an_approach():
+    """End to end through a lens eq 4 cannot follow (the rational OPENCV8 with tangential
+    terms: its radial fit misses by 0.11 px): rendered through that lens, flown with the
+    generated ILOAD's grid (and the shipped corner-cube correction, which "generate" does
+    not carry), 25 -> 6 m in 2 s. Every pair gives a pose, none is wrong, and each is
+    within 5 of its per-cycle bound (range with the pair's motion taken out), as on the
+    pinhole (the centroid bias of issue 28 reaches ~4 there)."""
+    from avgsim.calibration import run_approach
+    from avgsim.pipeline.azel import GridCorrection
+    from avgsim.pipeline.sensor import Sensor
+    from avgsim.sim import approach
+
+    cam = _lens("opencv8-rational")
+    d = tomllib.loads(OE.to_toml())
+    d["camera"] |= {"lensmodel": cam.lensmodel, "intrinsics": cam.intrinsics.tolist()}
+    d["flight"] = {"iload": "generate"}
+    sensor = sensor_from_dict(d)
+    assert isinstance(sensor.iload.imager.correction, GridCorrection)
+    il = sensor.iload.replace(srt=OE.iload.srt, lrt=OE.iload.lrt)
+    cfg = ApproachConfig(seed=4)
+    rows = run_approach(
+        approach(25.0, 6.0, 2.0, seed=4), cfg.frame_source(il, sensor=sensor), Sensor(il)
+    ).rows
+    posed = [r for r in rows if np.isfinite(r["range_est_m"])]
+    assert len(posed) == (len(rows) - 1) // 2 and sum(r["wrong_pose"] for r in rows) == 0
+    for r in posed:
+        z = (r["range_est_m"] - r["range_true_m"] - r["range_ideal_error_m"]) / r["range_crlb_m"]
+        assert abs(z) <= TOL["crlb_k"], r
+        assert r["attitude_error_deg"] <= TOL["crlb_k"] * r["attitude_crlb_deg"], r
+
+
+def test_eq_4_stays_where_it_suffices():
+    # the DART example's radial lens and the default's pinhole keep their corrections
+    assert type(lens_correction(DART.camera)).__name__ == "RadialCorrection"
+    assert DART.iload.imager.correction == lens_correction(DART.camera)
+    assert type(lens_correction(OE.camera)).__name__ == "IdentityCorrection"
+    with pytest.raises(ValueError, match="does not invert over the whole imager"):
+        from avgsim.optics.camera import CameraModel
+
+        lensmodel, intrinsics, size = OPENCV_SAMPLE
+        lens_correction(CameraModel(lensmodel=lensmodel, intrinsics=np.array(intrinsics),
+                                    imagersize=size))  # fmt: skip
 
 
 def test_the_lasers_power_limits_bound_the_table():
@@ -351,9 +472,10 @@ def test_a_published_cameramodel_loads_and_renders(tmp_path):
     """OpenCV's sample camera (written here as an mrcal .cameramodel from its published
     numbers) under the OE-like targets at 9 m: the description reads it, and the rendered
     spots land where mrcal projects them (0.5 px: 1.5 px spots through a strongly
-    distorted f/1.4 lens, the LRT near the edge of its narrow return cone). Eq 4's
-    polynomial cannot follow this lens (k2 = -1.04), so "generate" refuses it and the
-    sensor flies an ILOAD of the lens's frame and centre given as a file."""
+    distorted f/1.4 lens, the LRT near the edge of its narrow return cone). The lens folds
+    over near the imager's corners (k2 = -1.04: mrcal cannot unproject there), so no
+    correction follows it: "generate" refuses it and the sensor flies an ILOAD of the
+    lens's frame and centre given as a file."""
     from avgsim.pipeline.azel import ImagerCalibration
 
     lensmodel, intrinsics, size = OPENCV_SAMPLE
@@ -368,7 +490,7 @@ def test_a_published_cameramodel_loads_and_renders(tmp_path):
     d["imager"] = {}
     d["targets"] = {"srt": {"matrix": "oe_srt"}, "lrt": {"matrix": "oe_lrt"}}
     d["flight"] = {"iload": "generate"}
-    with pytest.raises(SensorDescriptionError, match="radial polynomial follows the lens to"):
+    with pytest.raises(SensorDescriptionError, match="does not invert over the whole imager"):
         sensor_from_dict(d, base=tmp_path)
     imager = ImagerCalibration(fl=intrinsics[0], x0=intrinsics[2], y0=intrinsics[3])
     il = DART.iload.replace(rows=480, cols=640, imager=imager)  # within DART's lasers

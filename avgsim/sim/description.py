@@ -52,7 +52,12 @@ from avgsim.optics.camera import EQ345_CAMERA_FROM_SENSOR, FILTER_BANDWIDTH_NM, 
 from avgsim.optics.imager import ImagerModel
 from avgsim.optics.spectra import filter_transmittance
 from avgsim.pipeline import frames as _frames
-from avgsim.pipeline.azel import IdentityCorrection, ImagerCalibration, RadialCorrection
+from avgsim.pipeline.azel import (
+    GridCorrection,
+    IdentityCorrection,
+    ImagerCalibration,
+    RadialCorrection,
+)
 from avgsim.pipeline.iload import Iload, IloadError, default_iload, roi_margin_px, target_from_dict
 from avgsim.pipeline.sensor import PERIOD as _PERIOD
 from avgsim.pipeline.sensor import Mode as _Mode
@@ -81,6 +86,7 @@ __all__ = [
     "TargetOptics",
     "default_sensor",
     "iload_sensor",
+    "lens_correction",
     "load_sensor",
     "sensor_from_dict",
     "settings_sensor",
@@ -427,8 +433,13 @@ _MAX_PIXELS = _frames.MAX_SIDE
 #: The largest corner-cube aperture a target may be built with, metres.
 MAX_REFLECTOR_DIAMETER_M = 1.0
 #: How closely a generated ILOAD's eq 4 must follow the lens, pixels (at worst over the
-#: imager): half the 0.1 px Az/El residual a lens calibration is held to.
-MAX_CORRECTION_RESIDUAL_PX = 0.05
+#: imager): a tenth of the 0.1 px Az/El residual a lens calibration is held to. Where eq 4's
+#: radial polynomial does not, the ILOAD flies a grid correction (GridCorrection).
+MAX_CORRECTION_RESIDUAL_PX = 0.01
+#: What a generated grid correction is fitted to, pixels at worst over the imager: the grid
+#: is refined (cells doubled from GRID_CELLS[0]) until it follows the lens this closely.
+GRID_TOLERANCE_PX = 0.001
+GRID_CELLS = (4, 8, 16, 32, 64, 128)
 
 
 def _tables(keys):
@@ -878,9 +889,103 @@ def _read_iload(path, where, problems):
         return None, None
 
 
+def _correction_residual(camera, correction):
+    """The largest distance (px) between ``correction`` and the lens's own eq 4, over the
+    imager: at the pixel edges of its border and at points between the fit's samples."""
+    w, h = camera.imagersize
+    cx, cy = float(camera.intrinsics[2]), float(camera.intrinsics[3])
+    edge_x, edge_y = np.linspace(-0.5, w - 0.5, 257), np.linspace(-0.5, h - 0.5, 257)
+    inner = np.stack(np.meshgrid(edge_x[1::2] - 0.13, edge_y[1::2] + 0.29), -1).reshape(-1, 2)
+    border = np.concatenate(
+        [np.stack([edge_x, np.full_like(edge_x, v)], -1) for v in (-0.5, h - 0.5)]
+        + [np.stack([np.full_like(edge_y, v), edge_y], -1) for v in (-0.5, w - 0.5)]
+    )
+    q = np.concatenate([inner, border])
+    ideal = camera.ideal_from_measured(q) - (cx, cy)
+    x_c, y_c = correction.apply(q[:, 0] - cx, q[:, 1] - cy)
+    return float(np.max(np.hypot(x_c - ideal[:, 0], y_c - ideal[:, 1])))
+
+
+def lens_correction(camera, problems=None):
+    """Eq 4's correction of a lens, as a generated ILOAD flies it.
+
+    The identity for a pinhole; eq 4's radial polynomial
+    (``CameraModel.fit_radial_correction``) where it follows the lens within
+    ``MAX_CORRECTION_RESIDUAL_PX`` at worst over the imager; otherwise a
+    :class:`GridCorrection`, its cells doubled (``GRID_CELLS``) until it follows the lens
+    within ``GRID_TOLERANCE_PX``, and within ``MAX_CORRECTION_RESIDUAL_PX`` at least.
+
+    Parameters
+    ----------
+    camera : CameraModel
+        The lens; its ``R_camera_sensor`` is not used (eqs 3-5's axes are checked apart).
+    problems : list of str, optional
+        Where a lens no correction follows is reported; without it, ValueError.
+
+    Returns
+    -------
+    Correction or None
+        The correction, in eq 3's coordinates (relative to the lens's centre); None with a
+        problem appended.
+
+    Raises
+    ------
+    ValueError
+        Without ``problems``, for a lens no correction follows (one that does not invert
+        over the imager).
+    """
+
+    def refuse(message):
+        if problems is None:
+            raise ValueError(f"lens_correction(): {message}")
+        problems.append(f'flight.iload = "generate": {message}')
+
+    if camera.lensmodel == "LENSMODEL_PINHOLE":
+        return IdentityCorrection()
+    fl = camera.fl
+    try:
+        (k1, k2, k3), _ = camera.fit_radial_correction()
+        radial = RadialCorrection(k1, k2, k3, scale=fl)
+        if _correction_residual(camera, radial) <= MAX_CORRECTION_RESIDUAL_PX:
+            return radial
+    except ValueError:  # eq 4's polynomial cannot be fitted: a grid may still follow
+        pass
+    w, h = camera.imagersize
+    cx, cy = float(camera.intrinsics[2]), float(camera.intrinsics[3])
+
+    def offset(x_m, y_m):
+        ideal = camera.ideal_from_measured(np.stack([x_m + cx, y_m + cy], -1)) - (cx, cy)
+        return ideal[:, 0] - x_m, ideal[:, 1] - y_m
+
+    x_range, y_range = (-0.5 - cx, w - 0.5 - cx), (-0.5 - cy, h - 0.5 - cy)
+    best = None
+    for cells in GRID_CELLS:
+        try:
+            grid = GridCorrection.fit(offset, x_range, y_range, cells)
+        except ValueError:
+            refuse(
+                f"the lens ({camera.lensmodel}) does not invert over the whole imager, so no "
+                "correction of eq 4 follows it: give an ILOAD file with your correction"
+            )
+            return None
+        residual = _correction_residual(camera, grid)
+        if best is None or residual < best[1]:
+            best = (grid, residual)
+        if residual <= GRID_TOLERANCE_PX:
+            break
+    if best[1] > MAX_CORRECTION_RESIDUAL_PX:
+        refuse(
+            f"a grid of {GRID_CELLS[-1]} cells follows the lens ({camera.lensmodel}) to "
+            f"{best[1]:.3g} px at worst; expected within {MAX_CORRECTION_RESIDUAL_PX:g} px: "
+            "give an ILOAD file with your correction"
+        )
+        return None
+    return best[0]
+
+
 def _generate_iload(camera, targets, oct_, problems, name):
     """The ILOAD of a description: its Target Matrices, the imager calibration of its lens
-    (eqs 3-5: the focal length, the centre, eq 4's radial correction fitted to the lens),
+    (eqs 3-5: the focal length, the centre, eq 4's correction fitted to the lens),
     its frame size, the ROI margin for its focal length, and the given OCT."""
 
     if not np.allclose(camera.R_camera_sensor, EQ345_CAMERA_FROM_SENSOR):
@@ -897,22 +1002,9 @@ def _generate_iload(camera, targets, oct_, problems, name):
             "have one focal length: give an ILOAD file"
         )
         return None
-    if camera.lensmodel == "LENSMODEL_PINHOLE":
-        correction = IdentityCorrection()
-    else:
-        try:
-            (k1, k2, k3), residual = camera.fit_radial_correction()
-        except ValueError as e:
-            problems.append(f'flight.iload = "generate": eq 4 cannot follow the lens: {e}')
-            return None
-        if residual > MAX_CORRECTION_RESIDUAL_PX:
-            problems.append(
-                f'flight.iload = "generate": eq 4\'s radial polynomial follows the lens to '
-                f"{residual:.3g} px at worst; expected within {MAX_CORRECTION_RESIDUAL_PX:g} px "
-                "(a lens eq 4 cannot correct): give an ILOAD file with your correction"
-            )
-            return None
-        correction = RadialCorrection(k1, k2, k3, scale=fl)
+    correction = lens_correction(camera, problems)
+    if correction is None:
+        return None
     w, h = camera.imagersize
     base = Iload.__dataclass_fields__
     return Iload(
