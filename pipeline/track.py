@@ -276,9 +276,17 @@ def drop_merged(track, spots, assigned):
     xy = np.column_stack([s["x_centroid"], s["y_centroid"]])
     seen = np.ones(len(assigned), bool) if track.seen_last is None else track.seen_last
     # a glint only adds light: the least-grown reflector is the target's own growth
+    # the pixel count of a spot of a few pixels swings with its sub-pixel phase (4 to 8
+    # lit pixels from one cycle to the next at 80 m): it says nothing of a merge below
+    # JUMP_MIN_PIXELS, where the total (a glint only adds light) still does
+    sized = track.sizes[k] >= JUMP_MIN_PIXELS
     grown = (grow_sum > MERGE_SUM * np.min(grow_sum)) | (
-        np.asarray(s["n_pixels"], float)
-        > MERGE_SIZE * np.min(grow_size) * track.sizes[k] + MERGE_SIZE_SLACK
+        sized
+        & (
+            np.asarray(s["n_pixels"], float)
+            > MERGE_SIZE * np.min(grow_size[sized], initial=np.inf) * track.sizes[k]
+            + MERGE_SIZE_SLACK
+        )
     )
     jump = np.full(k.size, np.nan)
     for i in range(k.size):
@@ -324,10 +332,25 @@ def pair_average(pair):
     Returns
     -------
     (n, 2) float ndarray
-        The mean, rad; a row missing in one cycle taken from the other; NaN where missing
-        in both.
+        The mean, rad; NaN where missing in both. A row missing in one cycle is first
+        carried to it by the motion of the reflectors seen in both (a similarity: shift,
+        scale and roll of their Az/El, least squares; two or more of them), so that the
+        mean stays the pair's, not the one exposure's: closing at 37 m/s at 80 m the LRT's
+        outer spots move 1-2 px a cycle. With fewer than two in both, the other cycle's.
     """
     a, b = np.asarray(pair[0], float), np.asarray(pair[1], float)
+    both = ~(np.isnan(a).any(-1) | np.isnan(b).any(-1))
+    if both.sum() >= 2 and not both.all():
+        za, zb = a[:, 0] + 1j * a[:, 1], b[:, 0] + 1j * b[:, 1]
+        ca, cb = za[both] - za[both].mean(), zb[both] - zb[both].mean()
+        den = np.sum(np.abs(ca) ** 2)
+        if den > 0:
+            m = np.sum(cb * np.conj(ca)) / den  # zb = m (za - mean a) + mean b
+            with np.errstate(invalid="ignore"):
+                zb_pred = m * (za - za[both].mean()) + zb[both].mean()
+                za_pred = (zb - zb[both].mean()) / m + za[both].mean()
+            a = np.where(np.isnan(a), np.column_stack([za_pred.real, za_pred.imag]), a)
+            b = np.where(np.isnan(b), np.column_stack([zb_pred.real, zb_pred.imag]), b)
     out = 0.5 * (a + b)
     out = np.where(np.isnan(a), b, out)
     return np.where(np.isnan(b), a, out)

@@ -74,6 +74,57 @@ def test_one_merged_spot_is_still_dropped_alone():
     assert (out < 0).sum() == 1 and out[2] < 0
 
 
+def test_small_spots_whose_pixel_count_swings_with_phase_are_not_merges():
+    """Spots of a few pixels light 4 or 8 pixels as their sub-pixel phase changes (the
+    demo's LRT at 75 m: 4 -> 8, 5 -> 8 from one cycle to the next, its total steady): not a
+    merge. Their total still tells one: a glint adding 60% of a spot's light is dropped."""
+    # on a pixel corner, two edges, a pixel centre: 4, 6, 6 and 9 pixels
+    xy = np.array([[12.5, 12.5], [40.0, 14.5], [16.5, 44.0], [44.0, 46.0]])
+    base = spots_of(xy, np.full(4, 200.0), sigma=0.6)
+    order = [int(np.argmin(np.hypot(*(np.stack([base["x_centroid"], base["y_centroid"]], -1)
+                                      - p).T))) for p in xy]  # fmt: skip
+    track = TargetTrack.from_spots(base[order], np.zeros((4, 2)), np.eye(3), np.ones(3))
+    np.testing.assert_array_equal(track.sizes, [4, 6, 6, 9])
+    from avgsim.pipeline.track import associate
+
+    # the target moves half a pixel: 9, 6, 6 and 4 pixels, the same totals
+    moved = spots_of(xy + 0.5, np.full(4, 200.0), sigma=0.6)
+    assert moved["n_pixels"][0] >= 2 * track.sizes[0]  # the swing the old rule dropped
+    assigned = associate(track, moved, IL.roi_margin_px)
+    np.testing.assert_array_equal(drop_merged(track, moved, assigned), assigned)
+    brighter = spots_of(xy, np.array([200.0, 200.0, 320.0, 200.0]), sigma=0.6)
+    assigned = associate(track, brighter, IL.roi_margin_px)
+    out = drop_merged(track, brighter, assigned)
+    assert (out < 0).sum() == 1 and out[2] < 0
+
+
+def test_a_reflector_missing_from_one_exposure_is_carried_by_its_siblings_motion(rng):
+    """``pair_average`` of a pair whose second exposure lost a reflector: the siblings'
+    motion between the exposures (a similarity) carries the lost one, so the mean is the
+    full pair's (exactly, for a motion that is a similarity), not half a cycle's motion
+    off as the one exposure's value was."""
+    from avgsim.pipeline.track import pair_average
+
+    a = rng.normal(0.0, 0.01, (4, 2))
+    m, c = 1.02 * np.exp(0.01j), 3e-4 - 2e-4j  # closing (scale), roll, a shift
+    zb = m * (a[:, 0] + 1j * a[:, 1]) + c
+    b = np.column_stack([zb.real, zb.imag])
+    full = pair_average((a, b))
+    for lost in range(4):
+        for first in (True, False):
+            x, y = a.copy(), b.copy()
+            (x if first else y)[lost] = np.nan
+            np.testing.assert_allclose(pair_average((x, y)), full, atol=1e-15)
+    # two lost in one exposure: the two in both still carry them
+    y = b.copy()
+    y[[0, 2]] = np.nan
+    np.testing.assert_allclose(pair_average((a, y)), full, atol=1e-15)
+    # with one reflector in both there is no motion to fit: the other exposure's value
+    y[[1]] = np.nan
+    out = pair_average((a, y))
+    np.testing.assert_array_equal(out[[0, 1, 2]], a[[0, 1, 2]])
+
+
 def test_glints_merged_with_two_lrt_spots_make_no_confident_wrong_pose():
     """The LRT tracked alone at 110 m, confident; then, in one foreground exposure of every
     few, glints land 2.5 px beside two of its reflectors (merging with them). No confident
