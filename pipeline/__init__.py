@@ -28,6 +28,7 @@ from avgsim.pipeline.azel import (
     v_sensor_from_azel,
     xy_to_azel,
 )
+from avgsim.pipeline.centroid import CentroidCorrection
 from avgsim.pipeline.pose import (
     PoseCRLB,
     PoseSolution,
@@ -46,6 +47,7 @@ from avgsim.pipeline.targets import Target, load_target, target_names
 __all__ = [
     "SEGMENT_DTYPE",
     "SPOT_DTYPE",
+    "CentroidCorrection",
     "ClusterCentroid",
     "Correction",
     "GridCorrection",

@@ -30,6 +30,7 @@ from avgsim.pipeline.azel import (
     ImagerCalibration,
     RadialCorrection,
 )
+from avgsim.pipeline.centroid import CentroidCorrection
 from avgsim.pipeline.oct import INTERPOLATIONS, OCT_COLUMNS, OpticalCalibrationTable
 from avgsim.pipeline.targets import ROLES, Target, load_target
 from avgsim.validation import (
@@ -126,6 +127,7 @@ _TOP = {
     "imager": Field(dict),
     "targets": Field(dict),
     "oct": Field(dict),
+    "centroid": Field(dict, None),  # None: no centroid correction
 }
 _IMAGER = {k: Field(float, dataclass_default(ImagerCalibration, k)) for k in ("fl", "x0", "y0")}
 _IMAGER["theta"] = Field(float, dataclass_default(ImagerCalibration, "theta"), unit="rad")
@@ -258,6 +260,9 @@ class Iload(Replaceable):
         Tilt envelope the pattern recognition accepts, radians.
     match_tolerance_rad : float
         Largest Spot Tolerance Angle accepted for a pattern, radians.
+    centroid : dict of str to CentroidCorrection
+        The centroid bias correction of each target it holds (``"srt"``, ``"lrt"``),
+        applied to Track's centroids before eqs 3-5 (``pipeline.centroid``); empty: none.
 
     Raises
     ------
@@ -282,6 +287,7 @@ class Iload(Replaceable):
     roi_margin_px: int = 18
     max_tilt_rad: float = math.radians(40.0)
     match_tolerance_rad: float = 2.0e-4
+    centroid: dict = field(default_factory=dict)
 
     def __post_init__(self):
         problems = self.problems()
@@ -293,7 +299,7 @@ class Iload(Replaceable):
             return NotImplemented
         return all(
             getattr(self, f) == getattr(other, f)
-            for f in ("name", "srt", "lrt", "oct", "imager", *_SCALARS)
+            for f in ("name", "srt", "lrt", "oct", "imager", "centroid", *_SCALARS)
         )
 
     __hash__ = None
@@ -321,6 +327,7 @@ class Iload(Replaceable):
         else:
             out += _imager_problems(self.imager)
         out += value_problems(_SCALARS, self)
+        out += _centroid_problems(self.centroid)
         if not out and self.srt_only_below_m > self.lrt_only_above_m:
             out.append(
                 f"srt_only_below_m ({self.srt_only_below_m}) is above lrt_only_above_m "
@@ -373,8 +380,9 @@ class Iload(Replaceable):
         Returns
         -------
         dict
-            Keys ``name``, ``parameters``, ``imager``, ``targets`` and ``oct``; numbers as
-            Python floats and ints, arrays as lists, in the units of the field names.
+            Keys ``name``, ``parameters``, ``imager``, ``targets`` and ``oct``, and
+            ``centroid`` when the ILOAD has a centroid correction; numbers as Python floats
+            and ints, arrays as lists, in the units of the field names.
 
         Raises
         ------
@@ -418,6 +426,10 @@ class Iload(Replaceable):
                 for k in OCT_COLUMNS
                 if k in self.oct.polynomials
             }
+        centroid = {
+            role: {"range_m": c.range_m.tolist(), "x": c.x.tolist(), "y": c.y.tolist()}
+            for role, c in sorted(self.centroid.items())
+        }
         return {
             "name": self.name,
             "parameters": {k: getattr(self, k) for k in _SCALARS},
@@ -433,7 +445,7 @@ class Iload(Replaceable):
                 "lrt": self.lrt.to_dict() | {"name": self.lrt.name},
             },
             "oct": oct_,
-        }
+        } | ({"centroid": centroid} if centroid else {})
 
     def to_toml(self):
         """The ILOAD as TOML text (every value at full precision).
@@ -516,8 +528,9 @@ class Iload(Replaceable):
             ("imager", _imager_from_dict),
             ("targets", _targets_from_dict),
             ("oct", _oct_from_dict),
+            ("centroid", _centroid_from_dict),
         ):
-            if key in top:
+            if top.get(key) is not None:
                 read[key], p = reader(top[key])
                 problems += p
         if problems:
@@ -529,6 +542,7 @@ class Iload(Replaceable):
                 lrt=read["targets"]["lrt"],
                 oct=read["oct"],
                 imager=read["imager"],
+                centroid=read.get("centroid", {}),
                 **read["parameters"],
             )
         except IloadError as e:
@@ -584,6 +598,11 @@ class Iload(Replaceable):
         if poly:  # a column without a polynomial (tabulated) is written as NaN
             for k in OCT_COLUMNS:
                 out += o.polynomials.get(k, np.full((2, 3), np.nan)).astype("<f8").tobytes()
+        out += struct.pack("<B", len(self.centroid))
+        for role, c in sorted(self.centroid.items()):
+            out += struct.pack("<BHB", _CENTROID_ROLES.index(role), *c.x.shape)
+            for a in (c.range_m, c.x, c.y):
+                out += a.astype("<f8").tobytes()
         out += struct.pack("<I", zlib.crc32(out) & 0xFFFFFFFF)
         return bytes(out)
 
@@ -651,7 +670,8 @@ _SCALARS_FORMAT = "<" + "".join("d" if f.kind is float else "q" for f in _SCALAR
 _MAGIC = b"AVIL"
 _VERSION = 4  # 2: targets carry their solve triples and roll envelope; 3: and the
 # corner-cube correction (apparent depth, glass index); 4: eq 4's correction may be a grid
-# (its kind byte 2). Images of versions 2 and 3 still load.
+# (its kind byte 2), and the centroid correction follows the OCT. Images of versions 2 and
+# 3 still load.
 _READS = (2, 3, 4)
 
 
@@ -746,10 +766,80 @@ def _decode_binary(body, where):
             if not np.all(np.isnan(p)):
                 polys[k] = p
             pos += 48
+    centroid = {}
+    if version >= 4:
+        (n_roles,) = struct.unpack_from("<B", body, pos)
+        pos += 1
+        for _ in range(n_roles):
+            role, n, width = struct.unpack_from("<BHB", body, pos)
+            pos += 4
+            if role >= len(_CENTROID_ROLES) or len(body) - pos < 8 * n * (1 + 2 * width):
+                raise IloadError(where, ["malformed or truncated centroid correction"])
+            a = np.frombuffer(body, "<f8", n * (1 + 2 * width), pos).astype(np.float64)
+            pos += 8 * a.size
+            x, y = a[n : n + n * width].reshape(n, width), a[n + n * width :].reshape(n, width)
+            try:
+                centroid[_CENTROID_ROLES[role]] = CentroidCorrection(a[:n], x, y)
+            except ValueError as e:
+                raise IloadError(where, [f"centroid.{_CENTROID_ROLES[role]}: {e}"]) from None
     if pos != len(body):
         raise IloadError(where, [f"{len(body) - pos} unexpected bytes after the OCT"])
     oct_ = OpticalCalibrationTable(rng, cols, INTERPOLATIONS[poly], polys, split)
-    return Iload(name=name, srt=targets[0], lrt=targets[1], oct=oct_, imager=imager, **kwargs)
+    return Iload(
+        name=name,
+        srt=targets[0],
+        lrt=targets[1],
+        oct=oct_,
+        imager=imager,
+        centroid=centroid,
+        **kwargs,
+    )
+
+
+_CENTROID_ROLES = ("srt", "lrt")  # the binary image's role byte
+
+
+def _centroid_problems(centroid):
+    """What keeps a centroid correction mapping from the ILOAD's forms."""
+    if not isinstance(centroid, dict):
+        return [f"centroid is {describe(centroid)}; expected a dict of target to correction"]
+    out = []
+    for role, c in centroid.items():
+        if role not in _CENTROID_ROLES:
+            out.append(f"centroid has target {role!r}; expected 'srt' or 'lrt'")
+        elif not isinstance(c, CentroidCorrection):
+            out.append(f"centroid.{role} is {describe(c)}; expected a CentroidCorrection")
+        elif c.range_m.size > _MAX_OCT_ROWS:
+            out.append(f"centroid.{role} has {c.range_m.size} rows; expected <= {_MAX_OCT_ROWS}")
+    return out
+
+
+def _centroid_from_dict(d):
+    """[centroid.srt], [centroid.lrt]: range_m, and x, y as rows of coefficients."""
+    problems = []
+    out = {}
+    schema = {role: Field(dict, None) for role in _CENTROID_ROLES}
+    for role, table in read_table(schema, d, problems, "centroid").items():
+        if table is None:
+            continue
+        where = f"centroid.{role}"
+        read_table({}, table, problems, where, others=("range_m", "x", "y"))
+        arrays = {}
+        for key, ndim in (("range_m", 1), ("x", 2), ("y", 2)):
+            if key not in table:
+                problems.append(f"{where}.{key} is missing")
+                continue
+            problem = real_array_problem(table[key], ndim=ndim)
+            if problem:
+                problems.append(f"{where}.{key} {problem}")
+            else:
+                arrays[key] = np.asarray(table[key], np.float64)
+        if len(arrays) == 3:
+            try:
+                out[role] = CentroidCorrection(**arrays)
+            except ValueError as e:
+                problems.append(f"{where}: {e}")
+    return out, problems
 
 
 def _parameters_from_dict(d):

@@ -550,6 +550,15 @@ class Sensor:
             xy_to_azel(spots["x_centroid"], spots["y_centroid"], self._iload.imager), -1
         )
 
+    def _target_azel(self, spots, role, range_m):
+        """Az/El of a target's spots, their centroids corrected for the ILOAD's centroid
+        bias of that target at the track's range (``Iload.centroid``; none: eqs 1-2's)."""
+        correction = self._iload.centroid.get(role)
+        if correction is None:
+            return self._spot_azel(spots)
+        x, y = correction.apply(spots["x_centroid"], spots["y_centroid"], range_m)
+        return np.stack(xy_to_azel(x, y, self._iload.imager), -1)
+
     def _cycle_spot(self, fg, bg, segments, spots, request):
         top = spots[: self._iload.max_spots]
         ae = self._spot_azel(top)
@@ -754,7 +763,7 @@ class Sensor:
                     )
                 )
                 ae = np.full((n, 2), np.nan)
-                ae[present] = ae_all[assigned[present]]
+                ae[present] = self._target_azel(s, role, tr.range)
                 rate = np.max(np.abs(ae[present] - tr.azel[present])) / dt
                 # a cycle without every reflector (no check) is tracked but does not count
                 # toward Pattern Confidence: three spots fix a pose without verifying it

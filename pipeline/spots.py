@@ -8,7 +8,14 @@ from scipy import ndimage
 from avgsim.pipeline import _kernels
 from avgsim.pipeline.segments import SEGMENT_DTYPE
 
-__all__ = ["SPOT_DTYPE", "ClusterCentroid", "centroid_scatter", "cluster_centroid", "group_spots"]
+__all__ = [
+    "SPOT_DTYPE",
+    "ClusterCentroid",
+    "centroid_scatter",
+    "cluster_centroid",
+    "group_spots",
+    "window_centroids",
+]
 
 #: One spot: adjacent lit pixels lumped together (seed 002). Sums are of difference
 #: intensities (DN); the bounding rectangle is inclusive; centroids are eqs 1-2, in imager
@@ -186,13 +193,69 @@ def cluster_centroid(spots):
     )
 
 
-def centroid_scatter(fg, bg, threshold):
-    """Spread of a spot's centroid (eqs 1-2) over draws of the frame noise of its window.
+def _draws(func, fg, bg):
+    fg, bg = np.asarray(fg), np.asarray(bg)
+    if fg.shape != bg.shape or fg.ndim != 3:
+        raise ValueError(
+            f"{func}(): fg {fg.shape} and bg {bg.shape}; expected equal (draws, h, w) stacks"
+        )
+    return fg, bg
+
+
+def window_centroids(fg, bg, threshold):
+    """Eqs 1-2 centroid of the brightest spot in each draw of a window.
 
     Each draw is a foreground/background pair of the same window; its lit pixels
     (``fg - bg`` above ``threshold``) are lumped as ``group_spots`` does (8-connected), and
     the brightest spot's centroid is taken (the window is the spot's, grown a little).
-    Draws where nothing is lit do not count.
+
+    Parameters
+    ----------
+    fg, bg : (draws, h, w) uint8 ndarray
+        The draws (``ImagerModel.read_out_window``), DN.
+    threshold : int
+        The Pixel Intensity Threshold, DN.
+
+    Returns
+    -------
+    xy : (draws, 2) float64 ndarray
+        The centroid (x, y) of each draw, pixels from the window's corner pixel; NaN where
+        nothing is lit.
+    n_pixels : (draws,) int64 ndarray
+        Lit pixels of that spot (0 where nothing is lit).
+    """
+    fg, bg = _draws("window_centroids", fg, bg)
+    xy = np.full((fg.shape[0], 2), np.nan)
+    n_pixels = np.zeros(fg.shape[0], np.int64)
+    d = np.maximum(fg.astype(np.int64) - bg.astype(np.int64), 0)
+    lit = d > threshold
+    structure = np.zeros((3, 3, 3), bool)
+    structure[1] = True  # 8-connected within a draw, never across draws
+    labels, n = ndimage.label(lit, structure=structure)
+    if n == 0:
+        return xy, n_pixels
+    flat = labels.ravel()
+    zz, yy, xx = np.indices(d.shape)
+    wgt = np.where(lit, d, 0).ravel().astype(np.float64)
+    total = np.bincount(flat, wgt, n + 1)[1:]
+    sx = np.bincount(flat, wgt * xx.ravel(), n + 1)[1:]
+    sy = np.bincount(flat, wgt * yy.ravel(), n + 1)[1:]
+    count = np.bincount(flat, None, n + 1)[1:]
+    draw_of = np.zeros(n + 1, np.int64)
+    draw_of[flat] = zz.ravel()
+    draw_of = draw_of[1:]
+    order = np.lexsort((-total, draw_of))  # by draw, brightest first
+    first = order[np.r_[True, draw_of[order][1:] != draw_of[order][:-1]]]
+    xy[draw_of[first]] = np.stack([sx[first] / total[first], sy[first] / total[first]], -1)
+    n_pixels[draw_of[first]] = count[first]
+    return xy, n_pixels
+
+
+def centroid_scatter(fg, bg, threshold):
+    """Spread of a spot's centroid (eqs 1-2) over draws of the frame noise of its window.
+
+    Each draw's brightest spot is taken (``window_centroids``); draws where nothing is lit
+    do not count.
 
     Parameters
     ----------
@@ -209,32 +272,8 @@ def centroid_scatter(fg, bg, threshold):
     found : int
         Draws with a spot.
     """
-
-    fg, bg = np.asarray(fg), np.asarray(bg)
-    if fg.shape != bg.shape or fg.ndim != 3:
-        raise ValueError(
-            f"centroid_scatter(): fg {fg.shape} and bg {bg.shape}; expected equal (draws, h, w) "
-            f"stacks"
-        )
-    d = np.maximum(fg.astype(np.int64) - bg.astype(np.int64), 0)
-    lit = d > threshold
-    structure = np.zeros((3, 3, 3), bool)
-    structure[1] = True  # 8-connected within a draw, never across draws
-    labels, n = ndimage.label(lit, structure=structure)
-    if n == 0:
-        return np.full(2, np.nan), 0
-    flat = labels.ravel()
-    zz, yy, xx = np.indices(d.shape)
-    wgt = np.where(lit, d, 0).ravel().astype(np.float64)
-    total = np.bincount(flat, wgt, n + 1)[1:]
-    sx = np.bincount(flat, wgt * xx.ravel(), n + 1)[1:]
-    sy = np.bincount(flat, wgt * yy.ravel(), n + 1)[1:]
-    draw_of = np.zeros(n + 1, np.int64)
-    draw_of[flat] = zz.ravel()
-    draw_of = draw_of[1:]
-    order = np.lexsort((-total, draw_of))  # by draw, brightest first
-    first = order[np.r_[True, draw_of[order][1:] != draw_of[order][:-1]]]
-    if first.size < 2:
-        return np.full(2, np.nan), int(first.size)
-    cx, cy = sx[first] / total[first], sy[first] / total[first]
-    return np.array([np.std(cx, ddof=1), np.std(cy, ddof=1)]), int(first.size)
+    xy, _ = window_centroids(*_draws("centroid_scatter", fg, bg), threshold)
+    xy = xy[np.isfinite(xy[:, 0])]
+    if xy.shape[0] < 2:
+        return np.full(2, np.nan), int(xy.shape[0])
+    return np.std(xy, axis=0, ddof=1), int(xy.shape[0])

@@ -13,11 +13,13 @@ it, is ours to design. The rules here:
   (one spot, a shifted centroid). A glint only adds light, so the least-grown reflector
   says how the target's spots grew since they were last trusted (range, exposure); every
   reflector whose spot grew in total intensity or pixel count far more than that
-  (``MERGE_SUM``, ``MERGE_SIZE``) is treated as missing for the cycle: its centroid is
-  not used, nor taken as its new baseline. Two glints on two reflectors of four in one
-  frame are two merges (judged against each reflector's siblings, the merged pair could
-  not be told apart from the clean one, and their shifted centroids made a confident pose
-  8-16 deg off).
+  (``MERGE_SUM``, ``MERGE_SIZE``; the pixel count only for spots of ``JUMP_MIN_PIXELS``
+  or more, whose count does not swing with sub-pixel phase) is treated as missing for the
+  cycle: its centroid is not used, nor taken as its new baseline. The pair's other
+  exposure gives it, carried by its siblings' motion (``pair_average``). Two glints on two
+  reflectors of four in one frame are two merges (judged against each reflector's
+  siblings, the merged pair could not be told apart from the clean one, and their shifted
+  centroids made a confident pose 8-16 deg off).
 - **Jumps are dropped.** A spot of 9 pixels or more lying 0.3 px or more from where its
   siblings' motion since the last cycle (a similarity: shift, scale and roll, least
   squares) puts it (a glint arriving or leaving, a cosmic-ray hit) is treated as missing

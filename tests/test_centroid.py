@@ -107,3 +107,93 @@ def test_synthetic_frames_are_seeded():
     np.testing.assert_array_equal(a[0], b[0])
     np.testing.assert_array_equal(a[1], b[1])
     assert not np.array_equal(a[0], c[0])
+
+
+# -- the centroid bias correction (pipeline.centroid) ------------------------------------------
+
+
+def test_centroid_correction_is_its_fourier_model(rng):
+    from avgsim.pipeline import CentroidCorrection
+
+    cx = [[0.02, 0.04, -0.01, 0.005, 0.0], [-0.01, 0.02, 0.0, 0.0, 0.003]]
+    cy = [[0.0, -0.03, 0.0, 0.0, 0.0], [0.01, -0.01, 0.002, 0.0, 0.0]]
+    c = CentroidCorrection([20.0, 80.0], cx, cy)
+    x, y = rng.uniform(0, 1023, (2, 500))
+    r = 35.0  # a quarter of the way from 20 to 80 m: the coefficients interpolate linearly
+    kx = 0.75 * np.array(cx[0]) + 0.25 * np.array(cx[1])
+    ky = 0.75 * np.array(cy[0]) + 0.25 * np.array(cy[1])
+    px, py = x - np.round(x), y - np.round(y)  # pixel centres at integers
+
+    def series(k, p):
+        w = 2 * np.pi * p
+        return (
+            k[0] + k[1] * np.sin(w) + k[2] * np.cos(w) + k[3] * np.sin(2 * w) + k[4] * np.cos(2 * w)
+        )
+
+    xc, yc = c.apply(x, y, r)
+    np.testing.assert_allclose(x - xc, series(kx, px), atol=TOL["roundoff"])
+    np.testing.assert_allclose(y - yc, series(ky, py), atol=TOL["roundoff"])
+    # clamped beyond the rows, as the OCT is; one row is a constant model
+    np.testing.assert_allclose(c.bias(x, y, 5.0)[0], c.bias(x, y, 20.0)[0], atol=0)
+    np.testing.assert_allclose(c.bias(x, y, 500.0)[1], c.bias(x, y, 80.0)[1], atol=0)
+    one = CentroidCorrection([50.0], [[0.1]], [[-0.2]])
+    np.testing.assert_allclose(one.apply(x, y, 3.0), (x - 0.1, y + 0.2), atol=TOL["roundoff"])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"range_m": [10.0, 10.0]}, "not strictly increasing"),
+        ({"range_m": [-1.0, 10.0]}, "range_m has shape"),
+        ({"x": [[0.0, 0.0], [0.0, 0.0]]}, "x has shape \\(2, 2\\)"),
+        ({"x": [[0.0]] * 2}, "x has shape \\(2, 1\\) and y \\(2, 3\\)"),
+        ({"y": [[0.0, 2.0, 0.0]] * 2}, "above 1.0 px"),
+        ({"x": [[0.0] * 11] * 2, "y": [[0.0] * 11] * 2}, "5 harmonics"),
+        ({"x": [[np.nan, 0.0, 0.0]] * 2}, "not finite"),
+    ],
+)
+def test_centroid_correction_refuses_bad_tables(kwargs, match):
+    from avgsim.pipeline import CentroidCorrection
+
+    args = {"range_m": [10.0, 50.0], "x": [[0.0, 0.01, 0.0]] * 2, "y": [[0.0] * 3] * 2}
+    with pytest.raises(ValueError, match=match):
+        CentroidCorrection(**(args | kwargs))
+
+
+def test_track_flies_the_centroid_correction_of_each_target():
+    """A constant correction of d px along X is eq 3's optical centre moved by d (X_M = X -
+    X_0): Track's poses with one equal those with the other to round-off, and differ from
+    the uncorrected; a correction of the other target changes nothing."""
+    import dataclasses
+
+    from avgsim.pipeline import CentroidCorrection
+    from avgsim.pipeline import messages as msg
+    from avgsim.pipeline.attitude import matrix_from_euler_pyr
+    from avgsim.pipeline.sensor import Sensor
+    from avgsim.pipeline.synthetic import SpotFrameSource
+    from helpers import posed, spot_iload
+
+    il = spot_iload()
+    d = 0.3
+    shift = CentroidCorrection([10.0, 100.0], [[d]] * 2, [[-0.5 * d]] * 2)
+    moved = dataclasses.replace(il.imager, x0=il.imager.x0 + d, y0=il.imager.y0 - 0.5 * d)
+    R = matrix_from_euler_pyr(0.08, -0.05, 0.3)
+    pose = lambda t: (R, np.array([50.0, 0.3, -0.2]))  # noqa: E731
+
+    def track_ranges(iload):
+        s = Sensor(iload)
+        s.command(msg.AcquisitionCommand(range_estimate=45.0))
+        src = posed(SpotFrameSource(il, seed=1), pose)  # the same drawn spots for each
+        out = []
+        while s.time < 1.6 and s.request() is not None:
+            fg, bg = src(s.request())
+            out += [r.targets[1, 2:5] for r in s.step(fg, bg) if isinstance(r, msg.TrackResponse)]
+        return np.array(out)
+
+    plain = track_ranges(il)  # range, azimuth, elevation of the LRT's Track responses
+    corrected = track_ranges(il.replace(centroid={"lrt": shift}))
+    assert plain.shape[0] >= 5
+    np.testing.assert_allclose(corrected, track_ranges(il.replace(imager=moved)), rtol=1e-12)
+    # the bearing moves by the correction's angle (d / FL along elevation)
+    assert np.abs(corrected - plain).max() > 0.9 * d / il.imager.fl
+    np.testing.assert_array_equal(track_ranges(il.replace(centroid={"srt": shift})), plain)

@@ -298,6 +298,9 @@ def test_distortion_commands(tmp_path):
         (["distortion", "cornercube", "--target", "xrt"], "expected srt or lrt"),
         (["distortion", "cornercube", "--cube", "hollow"], "no refraction"),
         (["distortion", "cornercube", "--tilts", "a"], "--tilts is 'a'"),
+        (["distortion", "centroid", "--targets", "srt,xrt"], "expected srt, lrt or srt,lrt"),
+        (["distortion", "centroid", "--targets", "lrt,lrt"], "expected srt, lrt or srt,lrt"),
+        (["distortion", "centroid", "--supersample", "1"], "--supersample"),
     ):
         result = runner.invoke(app, [*bad, "--out", str(tmp_path / "refused")])
         assert result.exit_code == 2 and message in result.output, (bad, result.output)
@@ -398,6 +401,7 @@ def test_approach_options_outside_their_bounds(tmp_path, option, value):
         ["tilt", "--out", "o"],
         ["distortion", "lens", "--out", "o"],
         ["distortion", "cornercube", "--out", "o"],
+        ["distortion", "centroid", "--out", "o"],
     ],
 )
 @pytest.mark.parametrize("seed", [-1, SEED_MAX + 1, 2**64])
@@ -435,6 +439,7 @@ def test_non_finite_numbers_are_refused(tmp_path, args):
         (["tilt", "--tilts", "0,inf"], "finite"),
         (["distortion", "cornercube", "--ranges", "3,nan"], "finite"),
         (["distortion", "cornercube", "--ranges", "0,3"], "> 0"),
+        (["distortion", "centroid", "--ranges", "30,nan"], "finite"),
     ],
 )
 def test_grids_with_non_finite_or_non_positive_values(tmp_path, args, fragment):

@@ -38,8 +38,9 @@ def test_the_correction_round_trips_and_version_2_images_still_load():
     assert Iload.from_toml(il.to_toml()) == il and Iload.from_bytes(il.to_bytes()) == il
     assert il != IL and "apparent_depth_m" not in IL.to_dict()["targets"]["srt"]
     # a version 2 image (before the correction existed): the same bytes less each target's
-    # two doubles, read with the correction off
-    body = bytearray(IL.to_bytes()[:-4])
+    # two doubles (and less version 4's count of centroid corrections), read with the
+    # correction off
+    body = bytearray(IL.to_bytes()[:-5])
     body[4:6] = struct.pack("<H", 2)
     v3 = struct.pack("<2d", 0.0, 1.0)
     assert body.count(v3) == 2

@@ -241,3 +241,33 @@ def test_crlb_row_with_noiseless_spots_and_a_wrong_noise():
         crlb_row(IL, "lrt", R[0], tt[0], [0.01, 0.01])
     with pytest.raises(ValueError, match=r"pose_crlb\(\): sigma_angle has values <= 0"):
         pose_crlb(R[0], tt[0], IL.lrt.p_target, 0.0)
+
+
+@pytest.mark.parametrize("range_m", [60.0, 100.0])
+def test_the_lrt_bound_at_long_range_is_what_the_flight_solve_attains(rng, range_m):
+    """The attitude bound at 60-100 m, where the demo's errors were 2-6 times it, checked
+    against a Monte Carlo of the flight solution: 1,000 pairs of the LRT's apparent points
+    with 0.007 px of noise per axis and exposure, solved as Track solves them
+    (``track.solve_target``: the triple with the best check, the apparent-point passes).
+    RMS range and attitude errors equal ``crlb_row`` within 10% (the RMS of 1,000 draws has
+    about 2% of sampling error): the bound is right, and what exceeds it on rendered
+    frames is in the centroids."""
+    from avgsim.pipeline.attitude import matrix_from_euler_pyr, rotation_angle
+    from avgsim.pipeline.iload import default_iload
+    from avgsim.pipeline.pose import predict_azel
+    from avgsim.pipeline.track import solve_target
+
+    il = default_iload()
+    R = matrix_from_euler_pyr(*np.radians([2.8, -1.5, -6.2]))  # the demo's LRT attitude
+    t = np.array([range_m, 0.3, -0.2])
+    ae0 = np.stack(predict_azel(R, t, il.lrt.apparent_points(R, t)), -1)
+    bound = crlb_row(il, "lrt", R, t, 0.007)
+    sigma = 0.007 / math.sqrt(2.0) / il.imager.fl  # the pair's mean
+    range_err, angle = [], []
+    for _ in range(1000):
+        sol = solve_target(il, "lrt", ae0 + rng.normal(0.0, sigma, ae0.shape), range_m)
+        range_err.append(sol.range - np.linalg.norm(t))
+        angle.append(math.degrees(rotation_angle(sol.R_sensor_target, R)))
+    rms = lambda v: math.sqrt(np.mean(np.square(v)))  # noqa: E731
+    assert rms(range_err) == pytest.approx(bound["range_crlb_m"], rel=0.1)
+    assert rms(angle) == pytest.approx(bound["attitude_crlb_deg"], rel=0.1)

@@ -20,7 +20,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from avgsim.pipeline import GridCorrection, load_target
+from avgsim.pipeline import CentroidCorrection, GridCorrection, load_target
 from avgsim.pipeline.iload import Iload, IloadError, default_iload, roi_margin_px
 from avgsim.pipeline.oct import OCT_COLUMNS, OpticalCalibrationTable
 from helpers import PROPERTY, at_path, is_integer, mangle, nested, toml_text
@@ -39,9 +39,21 @@ def grid_iload(shape=(6, 7), seed=0):
     return il.replace(imager=dataclasses.replace(il.imager, correction=grid))
 
 
-#: The images the mangling tests start from: the shipped ILOADs, and one with a grid
+def centroid_iload(seed=0):
+    """The default ILOAD with centroid corrections of random coefficients for both targets."""
+    rng = np.random.default_rng(seed)
+    corrections = {
+        "srt": CentroidCorrection([1.5, 5.0, 10.0], *rng.normal(0, 0.02, (2, 3, 5))),
+        "lrt": CentroidCorrection([10.0, 300.0], *rng.normal(0, 0.02, (2, 2, 3))),
+    }
+    return default_iload().replace(centroid=corrections)
+
+
+#: The images the mangling tests start from: the shipped ILOADs, one with a grid and one
+#: with centroid corrections
 IMAGES = {name: Iload.from_toml(text) for name, text in SHIPPED.items()} | {
-    "grid": grid_iload((5, 5))
+    "grid": grid_iload((5, 5)),
+    "centroid": centroid_iload(),
 }
 
 
@@ -75,11 +87,42 @@ def test_grid_correction_round_trips_through_toml_and_binary(tmp_path):
     np.testing.assert_array_equal(xy_to_azel(*q, back.imager), xy_to_azel(*q, il.imager))
 
 
+def test_centroid_correction_round_trips_through_toml_and_binary():
+    il = centroid_iload()
+    assert Iload.from_toml(il.to_toml()) == il and Iload.from_bytes(il.to_bytes()) == il
+    assert il != default_iload() and il != centroid_iload(seed=1)
+    one = default_iload().replace(centroid={"lrt": il.centroid["lrt"]})
+    assert Iload.from_bytes(one.to_bytes()) == one and one != il
+    # the image: a count byte, then per target its role, shape and float64 rows
+    n = len(default_iload().to_bytes())
+    assert len(il.to_bytes()) == n + 2 * 4 + 8 * (3 * 11 + 2 * 7)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda c: c["lrt"].pop("x"), "centroid.lrt.x is missing"),
+        (lambda c: c["lrt"].update(range_m=[300.0, 10.0]), "not strictly increasing"),
+        (lambda c: c["srt"].update(y=[[0.0] * 5] * 2), "y has shape \\(2, 5\\); expected \\(3"),
+        (lambda c: c["srt"].update(x=[[0.0, 1.5, 0, 0, 0]] * 3), "above 1.0 px"),
+        (lambda c: c.update(pole={}), "unknown key 'pole' in \\[centroid\\]"),
+        (lambda c: c["lrt"].update(z=1), "unknown key 'z' in \\[centroid.lrt\\]"),
+        (lambda c: c["lrt"].update(x="table"), "centroid.lrt.x is str"),
+    ],
+)
+def test_a_bad_centroid_correction_is_refused_with_its_reason(change, message):
+    data = centroid_iload().to_dict()
+    change(data["centroid"])
+    with pytest.raises(IloadError, match=message):
+        Iload.from_dict(data)
+
+
 def test_older_images_still_load():
     # versions 2 and 3 differ from 4 only where 4 adds: a version-3 image of an ILOAD with
-    # no grid is the version-4 image with its version field changed
+    # no grid and no centroid correction is the version-4 image with its version field
+    # changed and the corrections' count byte left out
     for il in (default_iload(), IMAGES["iload_spots.toml"]):
-        body = bytearray(il.to_bytes()[:-4])
+        body = bytearray(il.to_bytes()[:-5])  # less the centroid corrections' count (0)
         body[4:6] = struct.pack("<H", 3)
         assert Iload.from_bytes(bytes(body) + struct.pack("<I", zlib.crc32(body))) == il
     body = bytearray(grid_iload().to_bytes()[:-4])  # a grid needs version 4

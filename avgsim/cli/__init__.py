@@ -10,7 +10,7 @@ run
     cycle, approach, demo, render, process: the commands that fly the sensor.
 studies
     oct, calibrate (the calibration campaign), campaign, tilt, distortion lens, distortion
-    cornercube.
+    cornercube, distortion centroid.
 serve
     serve: the sensor served to GN&C simulations.
 describe
@@ -49,10 +49,12 @@ app.command()(studies.tilt)
 app.command("envelope")(envelope.envelope_command)
 
 distortion_app = typer.Typer(
-    help="Distortion studies: the lens (mrcal) and corner cubes.", no_args_is_help=True
+    help="Distortion studies: the lens (mrcal), corner cubes and centroid bias.",
+    no_args_is_help=True,
 )
 distortion_app.command("lens")(studies.distortion_lens)
 distortion_app.command("cornercube")(studies.distortion_cornercube)
+distortion_app.command("centroid")(studies.distortion_centroid)
 app.add_typer(distortion_app, name="distortion")
 
 config_app = typer.Typer(

@@ -38,6 +38,7 @@ from avgsim.cli.common import (
 __all__ = [
     "calibrate",
     "campaign",
+    "distortion_centroid",
     "distortion_cornercube",
     "distortion_lens",
     "oct_command",
@@ -74,6 +75,12 @@ def _lens_study():
     from avgsim.calibration.lens import lens_study
 
     return lens_study
+
+
+def _centroid_study():
+    from avgsim.calibration.centroid_bias import centroid_study
+
+    return centroid_study
 
 
 def _distortion_study():
@@ -403,6 +410,61 @@ def distortion_cornercube(
         workers=workers,
         scheduler=scheduler,
         **grid,
+    )
+
+
+def distortion_centroid(
+    ctx: typer.Context,
+    out: ResumedOut = Path("centroid-out"),
+    config: SceneConfigOption = None,
+    ranges: Annotated[str, typer.Option(help="Ranges, m.")] = library_default(
+        _centroid_study, "ranges", text=True
+    ),
+    targets: Annotated[str, typer.Option(help="Targets: srt, lrt or srt,lrt.")] = "srt,lrt",
+    supersample: Annotated[
+        int, typer.Option(min=2, max=16, help="Sub-pixel phases per axis (one render).")
+    ] = library_default(_centroid_study, "supersample"),
+    draws: Annotated[
+        int, typer.Option(min=2, max=4096, help="Frame-noise draws per phase.")
+    ] = library_default(_centroid_study, "draws"),
+    harmonics: Annotated[
+        int, typer.Option(min=0, max=4, help="Harmonics of the sub-pixel phase in the model.")
+    ] = library_default(_centroid_study, "harmonics"),
+    cube: CubeOption = DEFAULTS.cube,
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
+    seed: Annotated[int, seed_option("Render and noise seed.")] = library_default(
+        _centroid_study, "seed"
+    ),
+    sensor: SensorOption = None,
+):
+    """Centroid bias (docs/distortion.md): eqs 1-2's systematic error against sub-pixel
+    phase and range, from renders of the sensor at its OCT settings (one render a
+    target and range, binned at every phase; the imager's noise redrawn), against the
+    reflectors' apparent points; the ILOAD's correction fitted to it. Writes
+    OUT/centroid.nc, centroid.png, summary.md, iload_centroid.toml, sensor.toml."""
+    from avgsim.calibration.centroid_bias import centroid_study
+
+    cfg = config_from(ctx, config, {"cube": cube})
+    desc = sensor_from("distortion centroid", sensor)
+    roles = tuple(r.strip() for r in targets.split(",") if r.strip())
+    if not roles or any(r not in ("srt", "lrt") for r in roles) or len(set(roles)) < len(roles):
+        fail(f"distortion centroid: --targets is {targets!r}; expected srt, lrt or srt,lrt")
+    run_study(
+        "distortion centroid",
+        out,
+        centroid_study,
+        wrote="centroid.nc, centroid.png, summary.md, iload_centroid.toml, sensor.toml",
+        ranges=parse_floats("distortion centroid: --ranges", ranges, positive=True),
+        roles=roles,
+        config=cfg,
+        sensor=desc,
+        supersample=supersample,
+        draws=draws,
+        harmonics=harmonics,
+        seed=seed,
+        workers=workers,
+        scheduler=scheduler,
     )
 
 

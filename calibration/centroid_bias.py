@@ -1,0 +1,447 @@
+"""Centroid bias (``avgsim distortion centroid``): eqs 1-2's systematic error against
+sub-pixel phase and range, from renders of the sensor description, and the ILOAD's
+correction fitted to it (``pipeline.centroid``, docs/distortion.md).
+
+Each task renders one target at one range (tilted 3 deg, the sensor's OCT settings there: its
+lasers' power, exposure and threshold) through a camera ``supersample`` times finer than
+the sensor's (the same lens, pupil and focus; its pixels a ``supersample``-th of a pixel
+across). Binning that image back to the sensor's pixels with the grid shifted by a
+sub-pixel ``(a, b) / supersample`` gives the mean image of the same spot at
+``supersample^2`` sub-pixel phases from one render. Each phase's window is read out by the
+imager (``ImagerModel.read_out_window``: photon, dark and read noise, the fixed patterns,
+8 bits) ``draws`` times, lit and dark, and eqs 1-2 find the spot (its brightest 8-connected
+group above the threshold, ``pipeline.spots.window_centroids``). The bias is the mean
+measured centroid less the projection of the reflector's apparent point (the ILOAD's
+corner-cube correction at the pose, ``Target.apparent_points``): what is left for the
+centroid's own correction. The task fits the model of ``pipeline.centroid`` (a constant and
+``harmonics`` harmonics of the measured phase per axis) to its reflectors' phases and
+returns the coefficients with the residuals, the standard errors and the spots' sizes.
+"""
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from avgsim.calibration.sweep import Sweep, run_sweep
+from avgsim.calibration.tasks import tilted_pose
+from avgsim.files import save_figure, write_text
+from avgsim.pipeline.attitude import invert_pose
+from avgsim.pipeline.centroid import MAX_BIAS_PX, CentroidCorrection, harmonic_basis
+from avgsim.pipeline.spots import window_centroids
+from avgsim.sim.config import ApproachConfig
+from avgsim.sim.description import default_sensor, settings_sensor
+from avgsim.sim.truth import reflector_images
+
+__all__ = [
+    "CENTROID_RANGES_M",
+    "CentroidBiasResult",
+    "centroid_bias_task",
+    "centroid_outputs",
+    "centroid_study",
+    "fit_centroid_correction",
+]
+
+#: The ranges the study and ``avgsim calibrate`` measure by default, metres: 32 from 5 to
+#: 300 m, 14% apart (3 significant digits). The S-curve's amplitude changes sign as the
+#: spots shrink (the LRT: -0.016 px at 45 m, 0 at 60 m, +0.034 px at 80 m, -0.05 px at
+#: 150 m), so the rows must be close for the linear interpolation between them. Closer
+#: than 5 m the spots are tens of pixels across and their phase bias vanishes; what is
+#: left there (the defocused pupil's light, up to 0.1 px, different for each reflector) is
+#: not this model's.
+CENTROID_RANGES_M = tuple(float(f"{r:.3g}") for r in np.geomspace(5.0, 300.0, 32))
+#: The study's pose: a small tilt (deg, about the target's Y and Z alike), so that no flat
+#: face of the housings or the plate faces the sensor squarely (at zero tilt a metal face
+#: returns a specular glint into a reflector's spot).
+STUDY_TILT_DEG = 3.0
+#: Window margin around the spot's predicted box, sensor pixels.
+_MARGIN_PX = 2
+
+
+def centroid_outputs(harmonics):
+    """The task's output names for a model of ``harmonics`` harmonics."""
+    names = ["c0"] + [f"{t}{k}" for k in range(1, harmonics + 1) for t in ("a", "b")]
+    return (
+        *(f"x_{n}" for n in names),
+        *(f"y_{n}" for n in names),
+        "rms_before_px",
+        "rms_after_px",
+        "max_before_px",
+        "se_px",
+        "n_pixels",
+        "peak_dn",
+        "threshold_dn",
+        "found",
+    )
+
+
+def _windows(desc, role, R, t):
+    """Each reflector's analysis window: its image radius, 3 px of blur and ``_MARGIN_PX``
+    about its projection, but at most half-way to the nearest other reflector, so that a
+    window holds its own spot only (far off, a target's reflectors are a few pixels apart)."""
+    x, y, r_px = reflector_images(desc, role, R, t)
+    q = np.stack([x, y], -1)
+    d = np.linalg.norm(q[:, None] - q[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    out = []
+    for (xi, yi), nearest in zip(q, d.min(axis=1), strict=True):
+        half = max(1, min(int(np.ceil(r_px)) + 3 + _MARGIN_PX, int(np.floor(nearest / 2 - 0.5))))
+        cx, cy = int(np.round(xi)), int(np.round(yi))
+        out.append((cx - half, cy - half, cx + half, cy + half))
+    return out
+
+
+def _fine_camera(camera, k):
+    """The camera with pixels ``k`` times finer: same lens, pupil and focus."""
+    if camera.lensmodel != "LENSMODEL_PINHOLE" and not camera.lensmodel.startswith(
+        "LENSMODEL_OPENCV"
+    ):
+        raise ValueError(
+            f"centroid_bias_task(): the {camera.lensmodel} lens cannot be resampled finer; "
+            "expected a PINHOLE or OPENCV lens (their distortion is in normalised "
+            "coordinates)"
+        )
+    intr = np.array(camera.intrinsics, float)
+    intr[:2] *= k
+    intr[2:4] = k * (intr[2:4] + 0.5) - 0.5  # pixel centres at integers at both scales
+    w, h = camera.imagersize
+    return replace(
+        camera, intrinsics=intr, imagersize=(k * w, k * h), pixel_pitch=camera.pixel_pitch / k
+    )
+
+
+def centroid_bias_task(
+    range_m,
+    role,
+    *,
+    sensor,
+    scene=None,
+    supersample=4,
+    draws=32,
+    harmonics=2,
+    spot_rel_error=0.003,
+    seed=0,
+):
+    """One target at one range: its centroid bias model fitted to renders (module docstring).
+
+    Parameters
+    ----------
+    range_m : float
+        Range of the target origin, m (tilted by ``STUDY_TILT_DEG``, ``tasks.tilted_pose``).
+    role : str
+        ``"srt"`` or ``"lrt"``; a target the ILOAD's range rules do not search at this
+        range, or whose spots are not all inside the imager, returns NaN.
+    sensor : dict
+        The sensor description (``SensorDescription.to_dict()``).
+    scene : dict, optional
+        ``ApproachConfig.scene_settings()`` (its cube, plate, seed); the sun and the
+        spacecraft face are left out: they cancel in the difference image but for noise.
+    supersample : int
+        The fine camera's pixels per sensor pixel and axis (phases per axis).
+    draws : int
+        Frame-noise read-outs per phase.
+    harmonics : int
+        Harmonics of the sub-pixel phase in the model.
+    spot_rel_error : float
+        Relative render noise of each spot's total at which adaptive sampling stops.
+    seed : int
+        Render and frame-noise seed.
+
+    Returns
+    -------
+    dict of str to float
+        ``centroid_outputs(harmonics)``: the coefficients (px), the RMS bias over the
+        phases before and after the model (px), the largest before, the RMS standard error
+        of the phase means, the mean lit pixels and peak DN, the threshold, and the
+        fraction of draws with a spot.
+    """
+    names = centroid_outputs(harmonics)
+    desc = settings_sensor(sensor)
+    il = desc.iload
+    if role not in il.targets_to_search(range_m):
+        return dict.fromkeys(names, math.nan)
+    k = int(supersample)
+    cfg = ApproachConfig(**(scene or {})).replace(sun=False, face="none", spp=1, seed=seed)
+    cam = desc.camera
+    fine = _fine_camera(cam, k)
+    R, t = tilted_pose(range_m, STUDY_TILT_DEG, 45.0)
+    boxes = _windows(desc, role, R, t)
+    w, h = cam.imagersize
+    if any(b[0] < 1 or b[1] < 1 or b[2] > w - 2 or b[3] > h - 2 for b in boxes):
+        return dict.fromkeys(names, math.nan)  # not wholly in the field (the LRT close in)
+    fine_boxes = [(k * (x0 - 1), k * (y0 - 1), k * (x1 + 2) - 1, k * (y1 + 2) - 1)
+                  for x0, y0, x1, y1 in boxes]  # fmt: skip
+    from avgsim.render.layers import render_layers
+
+    R_world_sensor, t_world_sensor = invert_pose(R, t)
+    layer = render_layers(
+        cfg.geometry(desc),
+        fine,
+        R_world_sensor=R_world_sensor,
+        t_world_sensor=t_world_sensor,
+        bands=(850.0,),
+        lasers=desc.lasers,
+        spp=1,
+        seed=seed,
+        rois=fine_boxes,
+        spots=fine_boxes,
+        spot_rel_error=spot_rel_error,
+    )["laser.850"]
+    target = getattr(il, role)
+    q_true = cam.project(target.apparent_points(R, t) @ np.asarray(R).T + t)
+    s = il.settings(range_m)
+    energy = s.fg_power_w * s.exposure_s
+    threshold = int(s.threshold_dn)
+    bias, phase, se, n_pix, peak, found = [], [], [], [], [], []
+    rng = np.random.SeedSequence([seed, 1 + ("srt", "lrt").index(role), round(1e3 * range_m)])
+    stream = int(rng.generate_state(1)[0])
+    for r, ((x0, y0, x1, y1), q) in enumerate(zip(boxes, q_true, strict=True)):
+        shape = (y1 - y0 + 1, x1 - x0 + 1)
+        dark = desc.imager.read_out_window(
+            np.zeros(shape, np.float32), s.exposure_s, [[stream, r, j, 1] for j in range(draws)],
+            (x0, y0, x1, y1), f_number=cam.f_number, pixel_pitch=cam.pixel_pitch,
+        )  # fmt: skip
+        for a in range(k):
+            for b in range(k):
+                # sensor pixel i takes fine cells k i - a .. k i - a + k - 1: the image
+                # moves by +a / k px
+                cells = layer[k * y0 - b : k * (y1 + 1) - b, k * x0 - a : k * (x1 + 1) - a]
+                radiance = cells.reshape(shape[0], k, shape[1], k).mean(axis=(1, 3))
+                e = desc.imager.signal_electrons(
+                    radiance, 850.0, energy, cam, window=(x0, y0, x1, y1)
+                )
+                lit = desc.imager.read_out_window(
+                    e, s.exposure_s, [[stream, r, j, 0, a, b] for j in range(draws)],
+                    (x0, y0, x1, y1), f_number=cam.f_number, pixel_pitch=cam.pixel_pitch,
+                )  # fmt: skip
+                xy, n = window_centroids(lit, dark, threshold)
+                ok = np.isfinite(xy[:, 0])
+                found.append(ok.mean())
+                peak.append(float(np.mean((lit.astype(int) - dark).max(axis=(1, 2)))))
+                if ok.sum() < 2:
+                    continue
+                measured = xy[ok].mean(axis=0) + (x0, y0)
+                bias.append(measured - (q[0] + a / k, q[1] + b / k))
+                phase.append(measured - np.round(measured))
+                se.append(xy[ok].std(axis=0, ddof=1) / math.sqrt(ok.sum()))
+                n_pix.append(n[ok].mean())
+    out = dict.fromkeys(names, math.nan)
+    out["found"] = float(np.mean(found))
+    out["peak_dn"] = float(np.mean(peak))
+    out["threshold_dn"] = float(threshold)
+    if len(bias) < 1 + 2 * harmonics:
+        return out
+    bias, phase, se = np.array(bias), np.array(phase), np.array(se)
+    after = np.empty_like(bias)
+    for axis, name in enumerate("xy"):
+        A = harmonic_basis(phase[:, axis], harmonics)
+        c, *_ = np.linalg.lstsq(A, bias[:, axis], rcond=None)
+        after[:, axis] = bias[:, axis] - A @ c
+        for key, v in zip(names[: 1 + 2 * harmonics], c, strict=True):
+            out[f"{name}_{key[2:]}"] = float(v)
+    out |= {
+        "rms_before_px": float(np.sqrt(np.mean(bias**2))),
+        "rms_after_px": float(np.sqrt(np.mean(after**2))),
+        "max_before_px": float(np.abs(bias).max()),
+        "se_px": float(np.sqrt(np.mean(se**2))),
+        "n_pixels": float(np.mean(n_pix)),
+    }
+    return out
+
+
+def fit_centroid_correction(ds, harmonics=None):
+    """The ILOAD's centroid corrections from a study's Dataset: each target's rows.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        ``centroid_study``'s, dimensions ``range_m`` and ``role``.
+    harmonics : int, optional
+        Harmonics kept (default: all the study fitted).
+
+    Returns
+    -------
+    dict of str to CentroidCorrection
+        Per target with at least one measured range; coefficients clipped to
+        ``MAX_BIAS_PX``.
+    """
+    out = {}
+    h_all = (sum(1 for v in ds.data_vars if v.startswith("x_")) - 1) // 2
+    h = h_all if harmonics is None else min(int(harmonics), h_all)
+    keys = ["c0"] + [f"{t}{k}" for k in range(1, h + 1) for t in ("a", "b")]
+    for role in ds["role"].values:
+        cell = ds.sel(role=role)
+        ok = np.isfinite(cell["x_c0"].values) & np.isfinite(cell["y_c0"].values)
+        if not ok.any():
+            continue
+        coef = {
+            axis: np.clip(
+                np.stack([cell[f"{axis}_{k}"].values[ok] for k in keys], -1),
+                -MAX_BIAS_PX,
+                MAX_BIAS_PX,
+            )
+            for axis in "xy"
+        }
+        out[str(role)] = CentroidCorrection(ds["range_m"].values[ok], coef["x"], coef["y"])
+    return out
+
+
+class CentroidBiasResult:
+    """``centroid_study``'s result: the Dataset, the corrections and the ILOAD with them.
+
+    Parameters
+    ----------
+    dataset : xarray.Dataset
+        The study (``range_m`` x ``role``, ``centroid_outputs``).
+    corrections : dict of str to CentroidCorrection
+        ``fit_centroid_correction(dataset)``.
+    iload : Iload
+        The sensor's ILOAD with the corrections.
+    out : Path or None
+        The output folder.
+    """
+
+    def __init__(self, dataset, corrections, iload, out):
+        self.dataset, self.corrections, self.iload, self.out = dataset, corrections, iload, out
+
+
+def centroid_study(
+    out=None,
+    *,
+    ranges=CENTROID_RANGES_M,
+    roles=("srt", "lrt"),
+    config=None,
+    sensor=None,
+    supersample=4,
+    draws=32,
+    harmonics=2,
+    seed=1,
+    workers=None,
+    scheduler=None,
+    progress=None,
+):
+    """Run the centroid-bias sweep on a sensor description and fit the ILOAD's correction.
+
+    Parameters
+    ----------
+    out : path, optional
+        Output folder: ``centroid.nc`` (resumable), ``centroid.png``, ``summary.md``,
+        ``iload_centroid.toml`` (the sensor's ILOAD with the correction), ``sensor.toml``.
+    ranges : sequence of float
+        Ranges, m.
+    roles : sequence of str
+        Targets measured (each where the ILOAD's range rules search it).
+    config : ApproachConfig, optional
+        The scene (its cube and plate; default the demo's).
+    sensor : SensorDescription, optional
+        Default: the shipped one.
+    supersample, draws, harmonics : int
+        As ``centroid_bias_task``'s.
+    seed : int
+        Render and noise seed.
+    workers, scheduler, progress
+        As ``run_sweep``'s.
+
+    Returns
+    -------
+    CentroidBiasResult
+    """
+    cfg = config or ApproachConfig()
+    sensor = sensor or default_sensor()
+    out = None if out is None else Path(out)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    sweep = Sweep(
+        name="centroid",
+        task="avgsim.calibration.centroid_bias:centroid_bias_task",
+        coords={"range_m": [float(r) for r in ranges], "role": [str(r) for r in roles]},
+        outputs=centroid_outputs(harmonics),
+        settings={
+            "sensor": sensor.to_dict(),
+            "scene": cfg.scene_settings(),
+            "supersample": int(supersample),
+            "draws": int(draws),
+            "harmonics": int(harmonics),
+        },
+        seed=seed,
+    )
+    ds = run_sweep(
+        sweep,
+        None if out is None else out / "centroid.nc",
+        workers=workers,
+        scheduler=scheduler,
+        progress=progress,
+    )
+    corrections = fit_centroid_correction(ds)
+    iload = sensor.iload.replace(centroid=corrections)
+    result = CentroidBiasResult(ds, corrections, iload, out)
+    if out is not None:
+        _write(result, sensor, supersample, draws)
+    return result
+
+
+def _write(result, sensor, supersample, draws):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ds, out = result.dataset, result.out
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
+    for role in ds["role"].values:
+        c = ds.sel(role=role)
+        r = ds["range_m"].values
+        a1.semilogx(r, c["rms_before_px"], "o-", ms=3, label=f"{role.upper()} eqs 1-2")
+        a1.semilogx(r, c["rms_after_px"], "s--", ms=3, label=f"{role.upper()} corrected")
+        amp = np.hypot(c["x_a1"], c["x_b1"])
+        a2.semilogx(r, amp, "o-", ms=3, label=f"{role.upper()} |S-curve| x")
+        a2.semilogx(r, c["x_c0"], "^:", ms=3, label=f"{role.upper()} constant x")
+        a2.semilogx(r, c["y_c0"], "v:", ms=3, label=f"{role.upper()} constant y")
+    a1.set(xlabel="range (m)", ylabel="RMS bias over phases (px)", title="Centroid bias")
+    a2.set(xlabel="range (m)", ylabel="px", title="Model terms")
+    a1.legend(fontsize="small")
+    a2.legend(fontsize="small")
+    save_figure(fig, out / "centroid.png", dpi=90)
+    plt.close(fig)
+    rows = []
+    for r in ds["range_m"].values:
+        for role in ds["role"].values:
+            c = ds.sel(range_m=r, role=role)
+            if not np.isfinite(float(c["rms_before_px"])):
+                continue
+            rows.append(
+                f"| {r:g} | {role.upper()} | {float(c['n_pixels']):.1f} | "
+                f"{float(c['peak_dn']):.0f} / {float(c['threshold_dn']):.0f} | "
+                f"{float(c['x_c0']):+.4f} / {float(c['y_c0']):+.4f} | "
+                f"{float(np.hypot(c['x_a1'], c['x_b1'])):.4f} | "
+                f"{float(c['rms_before_px']):.4f} | {float(c['rms_after_px']):.4f} | "
+                f"{float(c['se_px']):.4f} |"
+            )
+    lines = [
+        "# avgsim distortion centroid",
+        "",
+        f"Eqs 1-2's centroid bias from renders at {supersample} sub-pixel phases per axis "
+        f"({draws} frame-noise draws each), tilt {STUDY_TILT_DEG:g} deg, the OCT's settings at "
+        "each range; "
+        "against the "
+        "reflectors' apparent points. Model: a constant and harmonics of the measured "
+        "sub-pixel phase per axis (pipeline.centroid).",
+        "",
+        sensor.provenance() + " (sensor.toml).",
+        "",
+        "| range (m) | target | lit pixels | peak / threshold (DN) | constant x / y (px) | "
+        "S-curve x (px) | RMS bias (px) | after the model (px) | standard error (px) |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        "iload_centroid.toml: the sensor's ILOAD with this correction (`[centroid.srt]`, "
+        "`[centroid.lrt]`); Track corrects each target's centroids before eqs 3-5.",
+    ]
+    write_text(
+        out / "iload_centroid.toml",
+        "# avgsim distortion centroid: the centroid bias correction fitted to the renders\n"
+        f"# {sensor.provenance()}\n" + result.iload.to_toml(),
+    )
+    sensor.write(out, ["avgsim distortion centroid: the sensor description of this study"])
+    write_text(out / "summary.md", "\n".join(lines) + "\n")

@@ -1,0 +1,51 @@
+"""The centroid bias study (``avgsim distortion centroid``, calibration.centroid_bias): the
+S-curve of eqs 1-2 measured on renders, and the correction fitted to it."""
+
+import numpy as np
+import pytest
+
+from avgsim.calibration.centroid_bias import (
+    centroid_bias_task,
+    centroid_outputs,
+    fit_centroid_correction,
+)
+from avgsim.pipeline.centroid import harmonic_basis
+from avgsim.sim.description import default_sensor
+
+
+def test_the_correction_is_the_studys_rows():
+    """fit_centroid_correction takes each target's measured rows (NaN rows: a target not
+    searched there) as they are, and evaluates them as the task's model."""
+    import xarray as xr
+
+    names = centroid_outputs(1)
+    ranges = [10.0, 50.0, 100.0]
+    data = {n: (("range_m", "role"), np.full((3, 2), np.nan)) for n in names}
+    ds = xr.Dataset(data, coords={"range_m": ranges, "role": ["srt", "lrt"]})
+    rng = np.random.default_rng(3)
+    for n in names[:6]:  # x_c0, x_a1, x_b1, y_c0, y_a1, y_b1
+        ds[n][:, 1] = rng.normal(0, 0.02, 3)
+        ds[n][0, 0] = rng.normal(0, 0.02)
+    c = fit_centroid_correction(ds)
+    assert sorted(c) == ["lrt", "srt"] and c["srt"].range_m.tolist() == [10.0]
+    lrt = c["lrt"]
+    x = rng.uniform(0, 1023, 50)
+    basis = harmonic_basis(x - np.round(x), 1)
+    expected = basis @ np.array([float(ds[n][1, 1]) for n in names[:3]])
+    np.testing.assert_allclose(lrt.bias(x, x, 50.0)[0], expected, atol=1e-15)
+
+
+@pytest.mark.slow
+def test_the_lrt_at_90_m_has_an_s_curve_the_model_removes():
+    """From renders of the default sensor's LRT at 90 m (5-pixel spots, its OCT's 8 DN
+    threshold of a ~170 DN peak): the centroid bias over sub-pixel phases is far above its
+    standard error (a bias, not noise), it follows the phase (the fitted first harmonic
+    carries most of it) and the model leaves less than half of it."""
+    out = centroid_bias_task(90.0, "lrt", sensor=default_sensor().to_dict(), draws=16, seed=2)
+    assert out["found"] == 1.0 and 3 < out["n_pixels"] < 8
+    assert out["rms_before_px"] > 10 * out["se_px"]
+    assert out["rms_after_px"] < 0.5 * out["rms_before_px"]
+    amplitude = np.hypot(out["x_a1"], out["x_b1"])
+    assert amplitude > out["rms_after_px"]
+    # a target the range rules do not search there: nothing measured
+    assert np.isnan(centroid_bias_task(90.0, "srt", sensor=default_sensor().to_dict())["x_c0"])
