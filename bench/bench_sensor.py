@@ -6,6 +6,7 @@ is the sensor's own work on one frame pair, on one core.
     .venv/bin/python bench/bench_sensor.py
 """
 
+import dataclasses
 import statistics
 import time
 
@@ -13,7 +14,7 @@ import numpy as np
 
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.attitude import matrix_from_euler_pyr
-from avgsim.pipeline.iload import default_iload
+from avgsim.pipeline.iload import spot_iload
 from avgsim.pipeline.sensor import Sensor
 from avgsim.pipeline.synthetic import SpotFrameSource
 
@@ -56,7 +57,7 @@ def _timed(il, command, frames):
 
 
 def main(cycles=60):
-    il = default_iload()
+    il = spot_iload()  # drawn spots: the OCT that suits them
     R = matrix_from_euler_pyr(0.08, -0.05, 0.3)
 
     def pose(t):
@@ -100,6 +101,43 @@ def main(cycles=60):
         f"  Track, mean per 10 Hz cycle:                        {per_cycle * 1e3:7.3f} ms"
         f"   (target < 1 ms: {per_cycle / 0.001:.2f} of it)"
     )
+    # The same Track frames through ILOADs with the corrections of docs/distortion.md: a
+    # centroid correction of both targets (32 range rows, 2 harmonics), eq 4's radial
+    # polynomial and an eq 4 grid (7 x 7 control points), against the plain ILOAD, in
+    # turns so that drift cancels.
+    from avgsim.pipeline import CentroidCorrection, GridCorrection, RadialCorrection
+
+    rng = np.random.default_rng(0)
+    ranges = np.geomspace(5.0, 300.0, 32)
+    centroid = {
+        role: CentroidCorrection(ranges, *rng.normal(0.0, 0.02, (2, 32, 5)))
+        for role in ("srt", "lrt")
+    }
+    grid = GridCorrection(-512.0, -512.0, 256.0, *rng.normal(0.0, 0.3, (2, 7, 7)))
+    variants = {
+        "plain": il,
+        "centroid": il.replace(centroid=centroid),
+        "eq 4 radial": il.replace(
+            imager=dataclasses.replace(il.imager, correction=RadialCorrection(0.05))
+        ),
+        "eq 4 grid": il.replace(imager=dataclasses.replace(il.imager, correction=grid)),
+    }
+    # per variant, the smallest of 7 rounds' mean Track cycle: the machine's interference
+    # only adds
+    cycle = {name: [] for name in variants}
+    for _ in range(7):
+        for name, iload in variants.items():
+            rows = _timed(iload, trk_cmd, frames)
+            times = [dt for (dt, mode, _), (_, before, _) in zip(rows[1:], rows[:-1],
+                     strict=True) if before == "track" and mode == "track"]  # fmt: skip
+            cycle[name].append(statistics.mean(times))
+    base = min(cycle["plain"])
+    for name in ("centroid", "eq 4 radial", "eq 4 grid"):
+        extra = min(cycle[name]) - base
+        print(
+            f"  Track with the {name} correction: {extra * 1e3:+7.3f} ms a cycle "
+            f"({min(cycle[name]) / base:.2f} x plain; target <= 0.2 ms: {extra / 2e-4:.2f} of it)"
+        )
     return {
         "acquisition_s": med(acq),
         "track_imaging_s": med(imaging),

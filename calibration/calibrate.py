@@ -12,12 +12,15 @@ own under the campaign's:
    tabulated OCT replaces the ILOAD's.
 3. ``cornercube-srt/``, ``cornercube-lrt/``: ``distortion_study`` per target; the fitted
    apparent depth and glass index go on the target.
+4. ``centroid/``: ``centroid_study`` against the apparent points of the ILOAD so far; the
+   fitted centroid bias correction of each target goes into the ILOAD
+   (``Iload.centroid``).
 
 A stage is done when its folder holds its product (``iload_lens.toml``, ``iload_oct.toml``,
-``iload_cornercube.toml``) and the settings it was run with (``stage.json``) are the
-campaign's: then it is read back, not run again. An interrupted stage resumes where its
-sweep stopped (the sweep engine's NetCDF checkpoints), on local workers or a Dask
-scheduler. A folder made with other settings is refused, not overwritten.
+``iload_cornercube.toml``, ``iload_centroid.toml``) and the settings it was run with
+(``stage.json``) are the campaign's: then it is read back, not run again. An interrupted
+stage resumes where its sweep stopped (the sweep engine's NetCDF checkpoints), on local
+workers or a Dask scheduler. A folder made with other settings is refused, not overwritten.
 
 The product is ``iload_calibrated.toml`` and its binary image ``iload_calibrated.bin``
 (with its CRC), both checked to read back to the same ILOAD, with a header saying what
@@ -31,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from avgsim.calibration.centroid_bias import CENTROID_RANGES_M, centroid_study
 from avgsim.calibration.cube_distortion import distortion_study
 from avgsim.calibration.lens import lens_study
 from avgsim.calibration.oct_table import OCT_RANGES, OctCriteria, generate_oct
@@ -45,7 +49,7 @@ from avgsim.validation import Field, dataclass_schema, value_problems
 __all__ = ["STAGES", "CalibrationError", "CalibrationPlan", "CalibrationResult", "calibrate"]
 
 #: The stages, in the order they run.
-STAGES = ("lens", "oct", "cornercube-srt", "cornercube-lrt")
+STAGES = ("lens", "oct", "cornercube-srt", "cornercube-lrt", "centroid")
 
 
 class CalibrationError(ValueError):
@@ -78,6 +82,10 @@ class CalibrationPlan:
         Ranges of each target's corner-cube study, m.
     cube_tilts_deg, cube_tilt_azimuths_deg : tuple of float
         Its tilts and tilt azimuths.
+    centroid_ranges : tuple of float
+        Ranges of the centroid bias study, m (``centroid_bias.CENTROID_RANGES_M``).
+    centroid_draws : int
+        Its frame-noise draws per sub-pixel phase.
     seed : int
         Every stage's seed.
     """
@@ -95,6 +103,8 @@ class CalibrationPlan:
     lrt_ranges: tuple = (10.0, 30.0)
     cube_tilts_deg: tuple = (0.0, 10.0, 20.0, 30.0)
     cube_tilt_azimuths_deg: tuple = (0.0, 90.0)
+    centroid_ranges: tuple = CENTROID_RANGES_M
+    centroid_draws: int = Field(int, 32, low=2, high=4096).dataclass_field()
     seed: int = Field(int, 1, low=0).dataclass_field()
 
     def __post_init__(self):
@@ -108,6 +118,7 @@ class CalibrationPlan:
             ("oct_ranges", 0.0, 1e4, "ranges > 0 m"),
             ("srt_ranges", 0.0, 1e4, "ranges > 0 m"),
             ("lrt_ranges", 0.0, 1e4, "ranges > 0 m"),
+            ("centroid_ranges", 0.0, 1e4, "ranges > 0 m"),
             ("cube_tilts_deg", -1e-9, 90.0, "tilts from 0 to below 90 deg"),
             ("cube_tilt_azimuths_deg", -360.0, 360.0, "azimuths inside +-360 deg"),
             ("oct_size_tilt_azimuths_deg", -360.0, 360.0, "azimuths inside +-360 deg"),
@@ -140,6 +151,8 @@ class CalibrationPlan:
                 "max_tilt_deg": self.oct_max_tilt_deg,
                 "size_tilt_azimuths_deg": list(self.oct_size_tilt_azimuths_deg),
             }
+        if stage == "centroid":
+            return common | {"ranges": list(self.centroid_ranges), "draws": self.centroid_draws}
         role = stage.removeprefix("cornercube-")
         return common | {
             "ranges": list(getattr(self, f"{role}_ranges")),
@@ -363,6 +376,38 @@ def _run_cube(role):
     return run
 
 
+def _run_centroid(folder, sensor, config, plan, workers, scheduler):
+    centroid_study(
+        folder,
+        ranges=plan.centroid_ranges,
+        config=config,
+        sensor=sensor,
+        draws=plan.centroid_draws,
+        seed=plan.seed,
+        workers=workers,
+        scheduler=scheduler,
+    )
+
+
+def _merge_centroid(iload, made, folder):
+    """The fitted corrections, and the study's RMS bias before and after them."""
+    import xarray as xr
+
+    figures = {role: made.centroid[role].range_m.size if role in made.centroid else 0
+               for role in ("srt", "lrt")}  # fmt: skip
+    figures = {f"{role}_rows": n for role, n in figures.items()}
+    try:
+        with xr.open_dataset(folder / "centroid.nc", engine="h5netcdf") as ds:
+            for key in ("rms_before_px", "rms_after_px"):
+                v = ds[key].values
+                figures[key] = float(np.sqrt(np.nanmean(v**2))) if np.isfinite(v).any() else 0.0
+    except (OSError, KeyError, ValueError):
+        figures["warning"] = f"no centroid study in {folder / 'centroid.nc'}"
+    if not made.centroid:
+        figures["warning"] = "the centroid study measured no target: no correction"
+    return iload.replace(centroid=made.centroid), figures
+
+
 def _merge_lens(iload, made, folder):
     im = made.imager
     figures = {"fl_px": im.fl, "x0_px": im.x0, "y0_px": im.y0, "theta_rad": im.theta}
@@ -418,6 +463,7 @@ _STAGES = {
     "oct": ("iload_oct.toml", _run_oct, _merge_oct),
     "cornercube-srt": ("iload_cornercube.toml", _run_cube("srt"), _merge_cube("srt")),
     "cornercube-lrt": ("iload_cornercube.toml", _run_cube("lrt"), _merge_cube("lrt")),
+    "centroid": ("iload_centroid.toml", _run_centroid, _merge_centroid),
 }
 
 
@@ -429,7 +475,7 @@ def _write_products(out, iload, sensor, plan, figures, made_by):
         raise CalibrationError(
             "calibrate(): the calibrated ILOAD does not read back to itself (TOML or binary)"
         )
-    lens, oct_, srt, lrt = (figures[s] for s in STAGES)
+    lens, oct_, srt, lrt, centroid = (figures[s] for s in STAGES)
     lines = [
         "avgsim calibrate: the calibrated ILOAD",
         sensor.provenance(),
@@ -442,6 +488,10 @@ def _write_products(out, iload, sensor, plan, figures, made_by):
         f"{srt['refractive_index']:.4f}",
         f"cornercube-lrt/: LRT apparent depth {1e3 * lrt['apparent_depth_m']:.2f} mm, index "
         f"{lrt['refractive_index']:.4f}",
+        f"centroid/: centroid bias correction, {centroid['srt_rows']} SRT and "
+        f"{centroid['lrt_rows']} LRT ranges; RMS bias over the study "
+        f"{centroid.get('rms_before_px', float('nan')):.4f} px, "
+        f"{centroid.get('rms_after_px', float('nan')):.4f} px after it",
         "versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()),
     ]
     header = "".join(f"# {line}\n" for line in lines)
@@ -464,7 +514,7 @@ def _write_products(out, iload, sensor, plan, figures, made_by):
         f"({len(image)} bytes with its CRC; both read back to the same ILOAD). Each stage's "
         "folder has its own summary.md.",
         "",
-        *[f"- {line}" for line in lines[2:6]],
+        *[f"- {line}" for line in lines[2:7]],
         "",
         *[f"**Warning** ({st}): {f['warning']}." for st, f in figures.items() if "warning" in f],
         "",

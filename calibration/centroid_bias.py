@@ -111,70 +111,19 @@ def _fine_camera(camera, k):
     )
 
 
-def centroid_bias_task(
-    range_m,
-    role,
-    *,
-    sensor,
-    scene=None,
-    supersample=4,
-    draws=32,
-    harmonics=2,
-    spot_rel_error=0.003,
-    seed=0,
-):
-    """One target at one range: its centroid bias model fitted to renders (module docstring).
-
-    Parameters
-    ----------
-    range_m : float
-        Range of the target origin, m (tilted by ``STUDY_TILT_DEG``, ``tasks.tilted_pose``).
-    role : str
-        ``"srt"`` or ``"lrt"``; a target the ILOAD's range rules do not search at this
-        range, or whose spots are not all inside the imager, returns NaN.
-    sensor : dict
-        The sensor description (``SensorDescription.to_dict()``).
-    scene : dict, optional
-        ``ApproachConfig.scene_settings()`` (its cube, plate, seed); the sun and the
-        spacecraft face are left out: they cancel in the difference image but for noise.
-    supersample : int
-        The fine camera's pixels per sensor pixel and axis (phases per axis).
-    draws : int
-        Frame-noise read-outs per phase.
-    harmonics : int
-        Harmonics of the sub-pixel phase in the model.
-    spot_rel_error : float
-        Relative render noise of each spot's total at which adaptive sampling stops.
-    seed : int
-        Render and frame-noise seed.
-
-    Returns
-    -------
-    dict of str to float
-        ``centroid_outputs(harmonics)``: the coefficients (px), the RMS bias over the
-        phases before and after the model (px), the largest before, the RMS standard error
-        of the phase means, the mean lit pixels and peak DN, the threshold, and the
-        fraction of draws with a spot.
-    """
-    names = centroid_outputs(harmonics)
-    desc = settings_sensor(sensor)
-    il = desc.iload
-    if role not in il.targets_to_search(range_m):
-        return dict.fromkeys(names, math.nan)
-    k = int(supersample)
-    cfg = ApproachConfig(**(scene or {})).replace(sun=False, face="none", spp=1, seed=seed)
-    cam = desc.camera
-    fine = _fine_camera(cam, k)
-    R, t = tilted_pose(range_m, STUDY_TILT_DEG, 45.0)
-    boxes = _windows(desc, role, R, t)
-    w, h = cam.imagersize
-    if any(b[0] < 1 or b[1] < 1 or b[2] > w - 2 or b[3] > h - 2 for b in boxes):
-        return dict.fromkeys(names, math.nan)  # not wholly in the field (the LRT close in)
-    fine_boxes = [(k * (x0 - 1), k * (y0 - 1), k * (x1 + 2) - 1, k * (y1 + 2) - 1)
-                  for x0, y0, x1, y1 in boxes]  # fmt: skip
+def _phase_samples(desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_error, seed, out):
+    """One render's samples: for every reflector and sub-pixel phase, the mean eqs 1-2
+    centroid's bias and measured phase, its standard error, lit pixels, peak and found
+    share, appended to the lists of ``out``."""
     from avgsim.render.layers import render_layers
 
+    bias, phase, se, n_pix, peak, found = out
+    cam = desc.camera
+    fine_boxes = [(k * (x0 - 1), k * (y0 - 1), k * (x1 + 2) - 1, k * (y1 + 2) - 1)
+                  for x0, y0, x1, y1 in boxes]  # fmt: skip
     R_world_sensor, t_world_sensor = invert_pose(R, t)
+    stream = np.random.SeedSequence([*seed, 1 + ("srt", "lrt").index(role), round(1e3 * t[0])])
+    render_seed, stream = (int(v) for v in stream.generate_state(2) % (2**31))
     layer = render_layers(
         cfg.geometry(desc),
         fine,
@@ -183,19 +132,14 @@ def centroid_bias_task(
         bands=(850.0,),
         lasers=desc.lasers,
         spp=1,
-        seed=seed,
+        seed=render_seed,
         rois=fine_boxes,
         spots=fine_boxes,
         spot_rel_error=spot_rel_error,
     )["laser.850"]
-    target = getattr(il, role)
-    q_true = cam.project(target.apparent_points(R, t) @ np.asarray(R).T + t)
-    s = il.settings(range_m)
+    q_true = cam.project(getattr(desc.iload, role).apparent_points(R, t) @ np.asarray(R).T + t)
     energy = s.fg_power_w * s.exposure_s
     threshold = int(s.threshold_dn)
-    bias, phase, se, n_pix, peak, found = [], [], [], [], [], []
-    rng = np.random.SeedSequence([seed, 1 + ("srt", "lrt").index(role), round(1e3 * range_m)])
-    stream = int(rng.generate_state(1)[0])
     for r, ((x0, y0, x1, y1), q) in enumerate(zip(boxes, q_true, strict=True)):
         shape = (y1 - y0 + 1, x1 - x0 + 1)
         dark = desc.imager.read_out_window(
@@ -226,6 +170,85 @@ def centroid_bias_task(
                 phase.append(measured - np.round(measured))
                 se.append(xy[ok].std(axis=0, ddof=1) / math.sqrt(ok.sum()))
                 n_pix.append(n[ok].mean())
+
+
+def centroid_bias_task(
+    range_m,
+    role,
+    *,
+    sensor,
+    scene=None,
+    supersample=4,
+    draws=32,
+    harmonics=2,
+    renders=4,
+    spot_rel_error=0.003,
+    seed=0,
+):
+    """One target at one range: its centroid bias model fitted to renders (module docstring).
+
+    Parameters
+    ----------
+    range_m : float
+        Range of the target origin, m (tilted by ``STUDY_TILT_DEG``, ``tasks.tilted_pose``).
+    role : str
+        ``"srt"`` or ``"lrt"``; a target the ILOAD's range rules do not search at this
+        range, or whose spots are not all inside the imager, returns NaN.
+    sensor : dict
+        The sensor description (``SensorDescription.to_dict()``).
+    scene : dict, optional
+        ``ApproachConfig.scene_settings()`` (its cube, plate, seed); the sun and the
+        spacecraft face are left out: they cancel in the difference image but for noise.
+    supersample : int
+        The fine camera's pixels per sensor pixel and axis (phases per axis).
+    draws : int
+        Frame-noise read-outs per phase.
+    harmonics : int
+        Harmonics of the sub-pixel phase in the model.
+    renders : int
+        Independent renders pooled (each its own seed, the target moved by a fraction of a
+        fine pixel): the model's coefficients carry a render's noise over its root
+        (one render at 80 m: the first harmonic 0.037-0.046 px over three seeds).
+    spot_rel_error : float
+        Relative render noise of each spot's total at which adaptive sampling stops.
+    seed : int
+        Render and frame-noise seed.
+
+    Returns
+    -------
+    dict of str to float
+        ``centroid_outputs(harmonics)``: the coefficients (px; the constant is fitted with
+        the harmonics but not flown, ``fit_centroid_correction``), the RMS bias over the
+        phases before and after the harmonics (px), the largest before, the RMS standard
+        error of the phase means, the mean lit pixels and peak DN, the threshold, and the
+        fraction of draws with a spot.
+    """
+    names = centroid_outputs(harmonics)
+    desc = settings_sensor(sensor)
+    il = desc.iload
+    if role not in il.targets_to_search(range_m):
+        return dict.fromkeys(names, math.nan)
+    k = int(supersample)
+    cfg = ApproachConfig(**(scene or {})).replace(sun=False, face="none", spp=1, seed=seed)
+    cam = desc.camera
+    fine = _fine_camera(cam, k)
+    R, t0 = tilted_pose(range_m, STUDY_TILT_DEG, 45.0)
+    w, h = cam.imagersize
+    s = il.settings(range_m)
+    threshold = int(s.threshold_dn)
+    bias, phase, se, n_pix, peak, found = [], [], [], [], [], []
+    for j in range(int(renders)):
+        # each render its own seed, the target moved by a fraction of a fine pixel across
+        # the line of sight: other phases, independent render noise
+        shift = (j + 0.5) / (renders * k) - 0.5 / k
+        t = t0 + np.array([0.0, -shift, -0.7 * shift]) * range_m / cam.fl
+        boxes = _windows(desc, role, R, t)
+        if any(b[0] < 1 or b[1] < 1 or b[2] > w - 2 or b[3] > h - 2 for b in boxes):
+            return dict.fromkeys(names, math.nan)  # not wholly in the field (the LRT close in)
+        _phase_samples(
+            desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_error, [seed, j],
+            (bias, phase, se, n_pix, peak, found),
+        )  # fmt: skip
     out = dict.fromkeys(names, math.nan)
     out["found"] = float(np.mean(found))
     out["peak_dn"] = float(np.mean(peak))
@@ -237,7 +260,7 @@ def centroid_bias_task(
     for axis, name in enumerate("xy"):
         A = harmonic_basis(phase[:, axis], harmonics)
         c, *_ = np.linalg.lstsq(A, bias[:, axis], rcond=None)
-        after[:, axis] = bias[:, axis] - A @ c
+        after[:, axis] = bias[:, axis] - A[:, 1:] @ c[1:]  # what the flown harmonics leave
         for key, v in zip(names[: 1 + 2 * harmonics], c, strict=True):
             out[f"{name}_{key[2:]}"] = float(v)
     out |= {
@@ -250,8 +273,22 @@ def centroid_bias_task(
     return out
 
 
+#: A range row is flown only where its harmonics take out at least this share of the RMS
+#: bias (``rms_after_px <= (1 - MIN_GAIN) rms_before_px``); elsewhere its coefficients are
+#: zero: the SRT at 5-7 m (spots of 130-260 pixels, peak 12-17 DN) has 0.02-0.03 px of bias
+#: the phase does not explain.
+MIN_GAIN = 0.25
+
+
 def fit_centroid_correction(ds, harmonics=None):
     """The ILOAD's centroid corrections from a study's Dataset: each target's rows.
+
+    The constant term is not flown (its coefficients are zero): it is what is common to the
+    target's reflectors at the study's one pose, and at close range each reflector's
+    defocused pupil image moves its spot its own way (+-0.01-0.09 px at 3 m), with the pose;
+    a target-wide constant measured at one pose mis-corrects the others (the demo's SRT at
+    5-10 m: attitude 1.27 -> 1.58 bounds with it). Rows whose harmonics gain less than
+    ``MIN_GAIN`` are zero.
 
     Parameters
     ----------
@@ -275,14 +312,15 @@ def fit_centroid_correction(ds, harmonics=None):
         ok = np.isfinite(cell["x_c0"].values) & np.isfinite(cell["y_c0"].values)
         if not ok.any():
             continue
-        coef = {
-            axis: np.clip(
-                np.stack([cell[f"{axis}_{k}"].values[ok] for k in keys], -1),
-                -MAX_BIAS_PX,
-                MAX_BIAS_PX,
-            )
-            for axis in "xy"
-        }
+        gain = (
+            cell["rms_after_px"].values[ok] <= (1.0 - MIN_GAIN) * cell["rms_before_px"].values[ok]
+        )
+        coef = {}
+        for axis in "xy":
+            c = np.stack([cell[f"{axis}_{k}"].values[ok] for k in keys], -1)
+            c[:, 0] = 0.0  # the constant: not flown
+            c[~gain] = 0.0
+            coef[axis] = np.clip(c, -MAX_BIAS_PX, MAX_BIAS_PX)
         out[str(role)] = CentroidCorrection(ds["range_m"].values[ok], coef["x"], coef["y"])
     return out
 
@@ -316,6 +354,7 @@ def centroid_study(
     supersample=4,
     draws=32,
     harmonics=2,
+    renders=4,
     seed=1,
     workers=None,
     scheduler=None,
@@ -336,7 +375,7 @@ def centroid_study(
         The scene (its cube and plate; default the demo's).
     sensor : SensorDescription, optional
         Default: the shipped one.
-    supersample, draws, harmonics : int
+    supersample, draws, harmonics, renders : int
         As ``centroid_bias_task``'s.
     seed : int
         Render and noise seed.
@@ -363,6 +402,7 @@ def centroid_study(
             "supersample": int(supersample),
             "draws": int(draws),
             "harmonics": int(harmonics),
+            "renders": int(renders),
         },
         seed=seed,
     )

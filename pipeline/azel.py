@@ -188,6 +188,12 @@ class RadialCorrection(Correction):
         return x_c * s, y_c * s
 
 
+#: The uniform cubic B-spline's four weights as polynomials of t in [0, 1):
+#: ``[1, t, t^2, t^3] @ _BSPLINE``, and their derivatives ``[1, t, t^2] @ _DBSPLINE``.
+_BSPLINE = np.array([[1, 4, 1, 0], [-3, 0, 3, 0], [3, -6, 3, 0], [-1, 3, -3, 1]]) / 6.0
+_DBSPLINE = np.array([[-3, 0, 3, 0], [6, -12, 6, 0], [-3, 9, -9, 3]]) / 6.0
+
+
 def _bspline_weights(u, n):
     """Uniform cubic B-spline: first control point and weights (and their derivatives).
 
@@ -195,11 +201,8 @@ def _bspline_weights(u, n):
     ``n`` control points, so that beyond the grid the edge segment's cubic continues.
     """
     k = np.clip(np.floor(u), 0, n - 4).astype(np.int64)
-    t = u - k
-    s = 1.0 - t
-    w = np.stack([s**3, 3 * t**3 - 6 * t**2 + 4, -3 * t**3 + 3 * t**2 + 3 * t + 1, t**3], -1)
-    dw = np.stack([-3 * s**2, 9 * t**2 - 12 * t, -9 * t**2 + 6 * t + 3, 3 * t**2], -1)
-    return k, w / 6.0, dw / 6.0
+    t = (u - k)[..., None] ** np.arange(4)
+    return k, t @ _BSPLINE, t[..., :3] @ _DBSPLINE
 
 
 def _bspline_basis(u, n):
@@ -265,6 +268,11 @@ class GridCorrection(Correction):
                 f"GridCorrection(): dx has shape {self.dx.shape} and dy {self.dy.shape}; "
                 f"expected the same grid"
             )
+        # both grids flat, for one gather of each point's 4 x 4 control points
+        nx = self.dx.shape[1]
+        offsets = (np.arange(4)[:, None] * nx + np.arange(4)).ravel()
+        object.__setattr__(self, "_flat", np.stack([self.dx.ravel(), self.dy.ravel()]))
+        object.__setattr__(self, "_offsets", offsets)
 
     @classmethod
     def fit(cls, offset, x_range, y_range, cells, *, samples=4):
@@ -315,18 +323,15 @@ class GridCorrection(Correction):
         ny, nx = self.dx.shape
         kx, wx, dwx = _bspline_weights((x_m - self.x_start) / self.step, nx)
         ky, wy, dwy = _bspline_weights((y_m - self.y_start) / self.step, ny)
-        iy = ky[..., None, None] + np.arange(4)[:, None]
-        ix = kx[..., None, None] + np.arange(4)
-        w = wy[..., :, None] * wx[..., None, :]
+        patch = self._flat[:, (ky * nx + kx)[..., None] + self._offsets]  # (2, ..., 16)
+        w = (wy[..., :, None] * wx[..., None, :]).reshape(*wx.shape[:-1], 16)
         if not jacobian:
-            return [np.sum(c[iy, ix] * w, axis=(-2, -1)) for c in (self.dx, self.dy)]
-        w_x = wy[..., :, None] * dwx[..., None, :] / self.step
-        w_y = dwy[..., :, None] * wx[..., None, :] / self.step
-        out = []
-        for c in (self.dx, self.dy):
-            patch = c[iy, ix]  # (..., 4, 4): rows y, columns x
-            out += [np.sum(patch * v, axis=(-2, -1)) for v in (w, w_x, w_y)]
-        return out
+            dx, dy = np.sum(patch * w, axis=-1)
+            return [dx, dy]
+        w_x = (wy[..., :, None] * dwx[..., None, :]).reshape(w.shape) / self.step
+        w_y = (dwy[..., :, None] * wx[..., None, :]).reshape(w.shape) / self.step
+        v, v_x, v_y = (np.sum(patch * q, axis=-1) for q in (w, w_x, w_y))
+        return [v[0], v_x[0], v_y[0], v[1], v_x[1], v_y[1]]
 
     def apply(self, x_m, y_m):
         """Corrected pixel coordinates ``(X_M, Y_M) + (dx, dy)(X_M, Y_M)``.
@@ -360,19 +365,24 @@ class GridCorrection(Correction):
             Newton's method does not converge (a correction that folds over).
         """
         x_c, y_c = np.broadcast_arrays(np.asarray(x_c, np.float64), np.asarray(y_c, np.float64))
-        x, y = x_c.copy(), y_c.copy()
+        dx, dy = self._evaluate(x_c, y_c)
+        x, y = x_c - dx, y_c - dy  # the first fixed-point step: Newton from there
+        tol = 1e-9 * (1.0 + np.hypot(x_c, y_c))
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            for _ in range(20):
+            for _ in range(20):  # quadratic convergence: 2-4 steps for a lens
                 dx, dxx, dxy, dy, dyx, dyy = self._evaluate(x, y, jacobian=True)
                 fx, fy = x + dx - x_c, y + dy - y_c
                 a, b, c, d = 1.0 + dxx, dxy, dyx, 1.0 + dyy
                 det = a * d - b * c
+                if np.all(np.hypot(fx, fy) <= tol):
+                    break
                 x = x - (d * fx - b * fy) / det
                 y = y - (a * fy - c * fx) / det
-            dx, dxx, dxy, dy, dyx, dyy = self._evaluate(x, y, jacobian=True)
-            err = np.hypot(x + dx - x_c, y + dy - y_c)
-            det = (1.0 + dxx) * (1.0 + dyy) - dxy * dyx
-            ok = (err <= 1e-9 * (1.0 + np.hypot(x_c, y_c))) & (det > 0)
+            else:
+                dx, dxx, dxy, dy, dyx, dyy = self._evaluate(x, y, jacobian=True)
+                fx, fy = x + dx - x_c, y + dy - y_c
+                det = (1.0 + dxx) * (1.0 + dyy) - dxy * dyx
+            ok = (np.hypot(fx, fy) <= tol) & (det > 0)
         return np.where(ok, x, np.nan), np.where(ok, y, np.nan)
 
     def __eq__(self, other):

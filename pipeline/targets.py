@@ -231,7 +231,9 @@ class Target:
             "triples": [list(t) for t in self.triples],
             "max_roll_deg": float(self.max_roll_deg),
         }
-        if self.apparent_depth_m > 0:
+        # the correction's keys when it is not the default (no correction, index 1), so that
+        # every Target reads back equal
+        if self.apparent_depth_m > 0 or self.refractive_index != 1.0:
             out["apparent_depth_m"] = self.apparent_depth_m
             out["refractive_index"] = self.refractive_index
         return out

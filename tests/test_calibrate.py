@@ -32,6 +32,8 @@ PLAN = CalibrationPlan(
     lrt_ranges=(20.0,),
     cube_tilts_deg=(20.0,),
     cube_tilt_azimuths_deg=(90.0,),
+    centroid_ranges=(20.0, 60.0),
+    centroid_draws=4,
 )
 
 
@@ -78,6 +80,10 @@ def test_the_calibrated_iload_carries_every_stage(campaign):
             getattr(SENSOR.iload, role), **plain
         )
     assert il.range_gate == SENSOR.iload.range_gate and il.rows == SENSOR.iload.rows
+    # the centroid stage's correction: the SRT measured at 20 m, the LRT at 20 and 60 m
+    assert il.centroid == stage["centroid"].centroid and il.centroid
+    assert il.centroid["lrt"].range_m.tolist() == [20.0, 60.0]
+    assert il.centroid["srt"].range_m.tolist() == [20.0]
 
 
 @pytest.mark.slow
@@ -220,6 +226,7 @@ def test_stage_settings_are_plain_data():
 
 
 _PRODUCTS = {
+    "centroid": "iload_centroid.toml",
     "lens": "iload_lens.toml",
     "oct": "iload_oct.toml",
     "cornercube-srt": "iload_cornercube.toml",

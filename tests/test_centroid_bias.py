@@ -15,8 +15,11 @@ from avgsim.sim.description import default_sensor
 
 def test_the_correction_is_the_studys_rows():
     """fit_centroid_correction takes each target's measured rows (NaN rows: a target not
-    searched there) as they are, and evaluates them as the task's model."""
+    searched there) and flies their harmonics as the task's model (not the constant); a
+    row whose harmonics took out less than MIN_GAIN of its bias flies nothing."""
     import xarray as xr
+
+    from avgsim.calibration.centroid_bias import MIN_GAIN
 
     names = centroid_outputs(1)
     ranges = [10.0, 50.0, 100.0]
@@ -26,13 +29,19 @@ def test_the_correction_is_the_studys_rows():
     for n in names[:6]:  # x_c0, x_a1, x_b1, y_c0, y_a1, y_b1
         ds[n][:, 1] = rng.normal(0, 0.02, 3)
         ds[n][0, 0] = rng.normal(0, 0.02)
+    ds["rms_before_px"][:, 1] = 0.02
+    ds["rms_after_px"][:, 1] = 0.005
+    ds["rms_before_px"][0, 0] = 0.02
+    ds["rms_after_px"][0, 0] = (1.0 - 0.5 * MIN_GAIN) * 0.02  # too little gain
     c = fit_centroid_correction(ds)
     assert sorted(c) == ["lrt", "srt"] and c["srt"].range_m.tolist() == [10.0]
+    assert not np.any(c["srt"].x) and not np.any(c["srt"].y)
     lrt = c["lrt"]
     x = rng.uniform(0, 1023, 50)
     basis = harmonic_basis(x - np.round(x), 1)
-    expected = basis @ np.array([float(ds[n][1, 1]) for n in names[:3]])
+    expected = basis[:, 1:] @ np.array([float(ds[n][1, 1]) for n in names[1:3]])
     np.testing.assert_allclose(lrt.bias(x, x, 50.0)[0], expected, atol=1e-15)
+    assert np.all(lrt.x[:, 0] == 0.0) and np.all(lrt.y[:, 0] == 0.0)
 
 
 @pytest.mark.slow

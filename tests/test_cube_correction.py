@@ -30,7 +30,7 @@ def corrected(il, role, depth=None, n=None):
 
 SHIPPED = default_iload()  # it flies the fitted corrections
 CUBE = CornerCube(0.5 * SHIPPED.srt.reflector_diameter, kind="solid_metal")  # the renders'
-IL = corrected(corrected(SHIPPED, "srt", 0.0), "lrt", 0.0)  # the face centres alone
+IL = corrected(corrected(SHIPPED, "srt", 0.0), "lrt", 0.0).replace(centroid={})  # face centres
 
 
 def test_the_correction_round_trips_and_version_2_images_still_load():

@@ -94,7 +94,7 @@ def test_centroid_correction_round_trips_through_toml_and_binary():
     one = default_iload().replace(centroid={"lrt": il.centroid["lrt"]})
     assert Iload.from_bytes(one.to_bytes()) == one and one != il
     # the image: a count byte, then per target its role, shape and float64 rows
-    n = len(default_iload().to_bytes())
+    n = len(default_iload().replace(centroid={}).to_bytes())
     assert len(il.to_bytes()) == n + 2 * 4 + 8 * (3 * 11 + 2 * 7)
 
 
@@ -121,7 +121,7 @@ def test_older_images_still_load():
     # versions 2 and 3 differ from 4 only where 4 adds: a version-3 image of an ILOAD with
     # no grid and no centroid correction is the version-4 image with its version field
     # changed and the corrections' count byte left out
-    for il in (default_iload(), IMAGES["iload_spots.toml"]):
+    for il in (default_iload().replace(centroid={}), IMAGES["iload_spots.toml"]):
         body = bytearray(il.to_bytes()[:-5])  # less the centroid corrections' count (0)
         body[4:6] = struct.pack("<H", 3)
         assert Iload.from_bytes(bytes(body) + struct.pack("<I", zlib.crc32(body))) == il

@@ -511,6 +511,12 @@ def calibrate(
     azimuths: Annotated[str, typer.Option(help="Corner-cube stages: tilt azimuths, deg.")] = _plan(
         "cube_tilt_azimuths_deg", text=True
     ),
+    centroid_ranges: Annotated[
+        str | None, typer.Option(help="Centroid stage: ranges, m (default: 32 from 5 to 300 m).")
+    ] = None,
+    centroid_draws: Annotated[
+        int, typer.Option(min=2, max=4096, help="Centroid stage: noise draws per phase.")
+    ] = _plan("centroid_draws"),
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
     cube: CubeOption = DEFAULTS.cube,
@@ -521,7 +527,8 @@ def calibrate(
     sensor: SensorOption = None,
 ):
     """The calibration campaign (docs/calibrate.md): lens calibration on a board, OCT
-    generation and the corner-cube corrections of both targets for one sensor description,
+    generation, the corner-cube corrections of both targets and the centroid bias
+    correction for one sensor description,
     each stage on the ILOAD the ones before made, into one validated ILOAD with
     provenance. Each stage has its folder under OUT and resumes (the same command picks
     up where it stopped; local workers or Dask). Writes OUT/iload_calibrated.toml,
@@ -547,6 +554,16 @@ def calibrate(
             lrt_ranges=parse_floats("calibrate: --lrt-ranges", lrt_ranges, positive=True),
             cube_tilts_deg=parse_floats("calibrate: --tilts", tilts),
             cube_tilt_azimuths_deg=parse_floats("calibrate: --azimuths", azimuths),
+            **(
+                {}
+                if centroid_ranges is None
+                else {
+                    "centroid_ranges": parse_floats(
+                        "calibrate: --centroid-ranges", centroid_ranges, positive=True
+                    )
+                }
+            ),
+            centroid_draws=centroid_draws,
             seed=seed,
         )
     except CalibrationError as e:
@@ -560,7 +577,7 @@ def calibrate(
         out,
         run_calibration,
         wrote="iload_calibrated.toml, iload_calibrated.bin, summary.md, sensor.toml, and a "
-        "folder per stage (lens, oct, cornercube-srt, cornercube-lrt)",
+        "folder per stage (lens, oct, cornercube-srt, cornercube-lrt, centroid)",
         errors=(CalibrationError,),
         sensor=desc,
         config=cfg,
