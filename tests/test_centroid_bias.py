@@ -50,7 +50,9 @@ def test_the_lrt_at_90_m_has_an_s_curve_the_model_removes():
     threshold of a ~170 DN peak): the centroid bias over sub-pixel phases is far above its
     standard error (a bias, not noise), it follows the phase (the fitted first harmonic
     carries most of it) and the model leaves less than half of it."""
-    out = centroid_bias_task(90.0, "lrt", sensor=default_sensor().to_dict(), draws=16, seed=2)
+    out = centroid_bias_task(
+        90.0, "lrt", sensor=default_sensor().to_dict(), draws=16, renders=1, seed=2
+    )
     assert out["found"] == 1.0 and 3 < out["n_pixels"] < 8
     assert out["rms_before_px"] > 10 * out["se_px"]
     assert out["rms_after_px"] < 0.5 * out["rms_before_px"]
