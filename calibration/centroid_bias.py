@@ -41,6 +41,7 @@ __all__ = [
     "centroid_outputs",
     "centroid_study",
     "fit_centroid_correction",
+    "mortensen_sigma_px",
 ]
 
 #: The ranges the study and ``avgsim calibrate`` measure by default, metres: 32 from 5 to
@@ -69,6 +70,8 @@ def centroid_outputs(harmonics):
         "rms_after_px",
         "max_before_px",
         "se_px",
+        "noise_px",
+        "crlb_px",
         "n_pixels",
         "peak_dn",
         "threshold_dn",
@@ -111,14 +114,54 @@ def _fine_camera(camera, k):
     )
 
 
+def mortensen_sigma_px(electrons, background_e, read_noise_e):
+    """The Cramer-Rao bound on a spot's centre per axis, one exposure (Mortensen et al.
+    2010, Nature Methods 7, 377: a pixelated Gaussian of the spot's own second moment, the
+    read noise folded into the background, ../shared/data): ``var = (s_a^2 / N) / [1 +
+    int_0^1 ln(t) / (1 + t / tau) dt]``, ``tau = 2 pi s_a^2 (b + r^2) / N``, ``s_a^2`` the
+    spot's second moment (its PSF's variance plus a pixel's 1/12).
+
+    Parameters
+    ----------
+    electrons : (h, w) array_like
+        The spot's mean signal electrons per pixel.
+    background_e : float
+        Background electrons per pixel (dark current in the exposure).
+    read_noise_e : float
+        Read noise per pixel, electrons RMS (quantisation folded in by the caller).
+
+    Returns
+    -------
+    float
+        The bound's standard deviation per axis, pixels (NaN without light).
+    """
+    from scipy.integrate import quad
+
+    e = np.asarray(electrons, np.float64)
+    n = float(e.sum())
+    if not n > 0:
+        return math.nan
+    yy, xx = np.indices(e.shape)
+    mx, my = (e * xx).sum() / n, (e * yy).sum() / n
+    s2 = 0.5 * ((e * (xx - mx) ** 2).sum() + (e * (yy - my) ** 2).sum()) / n
+    tau = 2.0 * math.pi * s2 * (background_e + read_noise_e**2) / n
+    integral = 0.0  # photon-limited (tau = 0): s_a^2 / N
+    if tau > 0:
+        integral, _ = quad(lambda t: math.log(t) / (1.0 + t / tau) if t > 0 else 0.0, 0, 1)
+    return math.sqrt(s2 / n / (1.0 + integral))
+
+
 def _phase_samples(desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_error, seed, out):
     """One render's samples: for every reflector and sub-pixel phase, the mean eqs 1-2
     centroid's bias and measured phase, its standard error, lit pixels, peak and found
     share, appended to the lists of ``out``."""
     from avgsim.render.layers import render_layers
 
-    bias, phase, se, n_pix, peak, found = out
+    bias, phase, se, n_pix, peak, found, noise, crlb = out
     cam = desc.camera
+    im = desc.imager
+    # the read noise with the 8-bit quantisation (1/12 DN^2) folded in, electrons
+    read_e = math.sqrt(im.read_noise**2 + 1.0 / (12.0 * im.gain**2))
     fine_boxes = [(k * (x0 - 1), k * (y0 - 1), k * (x1 + 2) - 1, k * (y1 + 2) - 1)
                   for x0, y0, x1, y1 in boxes]  # fmt: skip
     R_world_sensor, t_world_sensor = invert_pose(R, t)
@@ -169,6 +212,10 @@ def _phase_samples(desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_err
                 bias.append(measured - (q[0] + a / k, q[1] + b / k))
                 phase.append(measured - np.round(measured))
                 se.append(xy[ok].std(axis=0, ddof=1) / math.sqrt(ok.sum()))
+                noise.append(xy[ok].std(axis=0, ddof=1))
+                # eqs 1-2 see fg - bg: both frames' dark and read noise
+                dark_e = 2.0 * im.dark_current * s.exposure_s
+                crlb.append(mortensen_sigma_px(e, dark_e, math.sqrt(2.0) * read_e))
                 n_pix.append(n[ok].mean())
 
 
@@ -220,8 +267,9 @@ def centroid_bias_task(
         ``centroid_outputs(harmonics)``: the coefficients (px; the constant is fitted with
         the harmonics but not flown, ``fit_centroid_correction``), the RMS bias over the
         phases before and after the harmonics (px), the largest before, the RMS standard
-        error of the phase means, the mean lit pixels and peak DN, the threshold, and the
-        fraction of draws with a spot.
+        error of the phase means, eqs 1-2's noise per exposure and the spot's Cramer-Rao
+        bound per exposure (``mortensen_sigma_px``; RMS over phases, px), the mean lit
+        pixels and peak DN, the threshold, and the fraction of draws with a spot.
     """
     names = centroid_outputs(harmonics)
     desc = settings_sensor(sensor)
@@ -236,7 +284,7 @@ def centroid_bias_task(
     w, h = cam.imagersize
     s = il.settings(range_m)
     threshold = int(s.threshold_dn)
-    bias, phase, se, n_pix, peak, found = [], [], [], [], [], []
+    bias, phase, se, n_pix, peak, found, noise, crlb = [], [], [], [], [], [], [], []
     for j in range(int(renders)):
         # each render its own seed, the target moved by a fraction of a fine pixel across
         # the line of sight: other phases, independent render noise
@@ -247,7 +295,7 @@ def centroid_bias_task(
             return dict.fromkeys(names, math.nan)  # not wholly in the field (the LRT close in)
         _phase_samples(
             desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_error, [seed, j],
-            (bias, phase, se, n_pix, peak, found),
+            (bias, phase, se, n_pix, peak, found, noise, crlb),
         )  # fmt: skip
     out = dict.fromkeys(names, math.nan)
     out["found"] = float(np.mean(found))
@@ -268,6 +316,8 @@ def centroid_bias_task(
         "rms_after_px": float(np.sqrt(np.mean(after**2))),
         "max_before_px": float(np.abs(bias).max()),
         "se_px": float(np.sqrt(np.mean(se**2))),
+        "noise_px": float(np.sqrt(np.mean(np.square(noise)))),
+        "crlb_px": float(np.sqrt(np.mean(np.square(crlb)))),
         "n_pixels": float(np.mean(n_pix)),
     }
     return out

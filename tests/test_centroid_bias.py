@@ -49,7 +49,8 @@ def test_the_lrt_at_90_m_has_an_s_curve_the_model_removes():
     """From renders of the default sensor's LRT at 90 m (5-pixel spots, its OCT's 8 DN
     threshold of a ~170 DN peak): the centroid bias over sub-pixel phases is far above its
     standard error (a bias, not noise), it follows the phase (the fitted first harmonic
-    carries most of it) and the model leaves less than half of it."""
+    carries most of it) and the model leaves less than half of it; eqs 1-2's noise is at
+    the spot's Cramer-Rao bound, the bias above it."""
     out = centroid_bias_task(
         90.0, "lrt", sensor=default_sensor().to_dict(), draws=16, renders=1, seed=2
     )
@@ -58,5 +59,41 @@ def test_the_lrt_at_90_m_has_an_s_curve_the_model_removes():
     assert out["rms_after_px"] < 0.5 * out["rms_before_px"]
     amplitude = np.hypot(out["x_a1"], out["x_b1"])
     assert amplitude > out["rms_after_px"]
+    # eqs 1-2's noise is near the spot's Cramer-Rao bound (Mortensen's, measured 1.1-1.3 of
+    # it at 80-104 m): what stands above the bound is the bias, not the noise
+    assert 0.8 < out["noise_px"] / out["crlb_px"] < 1.6
+    assert out["rms_before_px"] > 3 * out["crlb_px"]
     # a target the range rules do not search there: nothing measured
     assert np.isnan(centroid_bias_task(90.0, "srt", sensor=default_sensor().to_dict())["x_c0"])
+
+
+@pytest.mark.parametrize("background, read_noise", [(0.0, 0.0), (20.0, 13.0), (400.0, 30.0)])
+def test_the_per_spot_bound_is_the_fisher_information_of_a_pixelated_gaussian(
+    background, read_noise
+):
+    """mortensen_sigma_px against a second computation: the Fisher information of a
+    pixel-integrated Gaussian's centre under Poisson noise with the background and read
+    variance added, I = sum (d mu / d x)^2 / (mu + b + r^2) (Mortensen's formula is that
+    model's bound within a few percent; photon-limited it is s_a^2 / N exactly)."""
+    from scipy.special import erf
+
+    from avgsim.calibration.centroid_bias import mortensen_sigma_px
+
+    sigma, n, x0, y0 = 1.3, 2.0e4, 15.3, 14.8
+    edges = np.arange(31) - 0.5
+
+    def mu(cx):
+        px = 0.5 * np.diff(erf((edges - cx) / (np.sqrt(2) * sigma)))
+        py = 0.5 * np.diff(erf((edges - y0) / (np.sqrt(2) * sigma)))
+        return n * np.outer(py, px)
+
+    e = mu(x0)
+    h = 1e-4
+    d = (mu(x0 + h) - mu(x0 - h)) / (2 * h)
+    var = e + background + read_noise**2
+    fisher = np.sum(np.divide(d**2, var, out=np.zeros_like(e), where=var > 0))
+    expected = 1.0 / np.sqrt(fisher)
+    got = mortensen_sigma_px(e, background, read_noise)
+    assert got == pytest.approx(expected, rel=0.05)
+    if background == read_noise == 0.0:  # photon-limited: s_a^2 / N
+        assert got == pytest.approx(np.sqrt((sigma**2 + 1 / 12) / n), rel=0.01)
