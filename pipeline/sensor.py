@@ -704,18 +704,25 @@ class Sensor:
         if found:
             self._tracks = {}
             for role, rec in found.items():
-                idx = rec.spot_index
-                s = cand[idx]
-                self._tracks[role] = self._new_track(s, ae[idx], rec)
+                self._tracks[role] = self._new_track(role, cand[rec.spot_index], rec)
             self._enter(FOUND)  # Track from the next cycle on
             self._range_estimate = self._preferred_range(
                 {r: t.range for r, t in self._tracks.items()}
             )
         return [response]
 
-    @staticmethod
-    def _new_track(s, ae, rec):
-        return TargetTrack.from_spots(s, ae, rec.R_sensor_target, rec.t_sensor)
+    def _new_track(self, role, s, rec):
+        """A track from an identification: its spots' Az/El with the ILOAD's centroid
+        correction of that target, and, where it has one and all four reflectors are seen,
+        the pose solved again from them (``solve_target``; the identification's pose where
+        that finds none). Acquisition reports no pose; this one seeds Track."""
+        ae = self._target_azel(s, role, rec.range)
+        R, t = rec.R_sensor_target, rec.t_sensor
+        if role in self._iload.centroid and s.size == 4 and np.all(rec.spot_index >= 0):
+            sol = solve_target(self._iload, role, ae, rec.range)
+            if sol is not None:
+                R, t = sol.R_sensor_target, sol.t_sensor
+        return TargetTrack.from_spots(s, ae, R, t)
 
     #: SRT and LRT poses agree (they describe one target frame) within these.
     AGREE_RANGE, AGREE_ATTITUDE_RAD = 0.03, np.radians(5.0)
@@ -873,9 +880,7 @@ class Sensor:
             near = spots_near(spots, boxes, self._iload.roi_margin_px)
             rec = self._recognise(role, spots, ae_all, self._range_estimate, candidates=near)
             if rec.found:
-                self._tracks[role] = self._new_track(
-                    spots[rec.spot_index], ae_all[rec.spot_index], rec
-                )
+                self._tracks[role] = self._new_track(role, spots[rec.spot_index], rec)
 
     def _reidentify(self, role, tr, spots, ae_all):
         """Recognise a tracked target afresh among the spots of this cycle's ROIs:
@@ -886,7 +891,7 @@ class Sensor:
         rec = self._recognise(role, spots, ae_all, tr.range)
         if not rec.found:
             return tr, None
-        new = self._new_track(spots[rec.spot_index], ae_all[rec.spot_index], rec)
+        new = self._new_track(role, spots[rec.spot_index], rec)
         self._tracks[role] = new
         return new, self._solve(role, new.azel, new)
 

@@ -32,7 +32,7 @@ PLAN = CalibrationPlan(
     lrt_ranges=(20.0,),
     cube_tilts_deg=(20.0,),
     cube_tilt_azimuths_deg=(90.0,),
-    centroid_ranges=(20.0,),
+    centroid_ranges=(40.0,),  # the LRT alone (the SRT is searched below 30 m)
     centroid_draws=4,
 )
 
@@ -80,9 +80,9 @@ def test_the_calibrated_iload_carries_every_stage(campaign):
             getattr(SENSOR.iload, role), **plain
         )
     assert il.range_gate == SENSOR.iload.range_gate and il.rows == SENSOR.iload.rows
-    # the centroid stage's correction: both targets measured at 20 m
+    # the centroid stage's correction: the LRT measured at 40 m, the SRT not searched there
     assert il.centroid == stage["centroid"].centroid and il.centroid
-    assert il.centroid["lrt"].range_m.tolist() == il.centroid["srt"].range_m.tolist() == [20.0]
+    assert sorted(il.centroid) == ["lrt"] and il.centroid["lrt"].range_m.tolist() == [40.0]
 
 
 @pytest.mark.slow

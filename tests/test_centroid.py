@@ -197,3 +197,45 @@ def test_track_flies_the_centroid_correction_of_each_target():
     # the bearing moves by the correction's angle (d / FL along elevation)
     assert np.abs(corrected - plain).max() > 0.9 * d / il.imager.fl
     np.testing.assert_array_equal(track_ranges(il.replace(centroid={"srt": shift})), plain)
+
+
+def test_acquisition_seeds_track_with_the_corrected_pose():
+    """A target identified with a centroid correction starts its track at the pose solved
+    from the corrected centroids: for a constant correction of d px, the pose the same
+    spots give through eq 3's centre moved by d (``solve_target``, a second path); without
+    a correction, the identification's own pose."""
+    import dataclasses
+
+    from avgsim.pipeline import CentroidCorrection, group_spots, line_segments, xy_to_azel
+    from avgsim.pipeline import messages as msg
+    from avgsim.pipeline.attitude import matrix_from_euler_pyr
+    from avgsim.pipeline.sensor import Sensor
+    from avgsim.pipeline.synthetic import SpotFrameSource
+    from avgsim.pipeline.track import solve_target
+    from helpers import spot_iload
+
+    il = spot_iload()
+    d = 0.4
+    corrected = il.replace(centroid={"lrt": CentroidCorrection([50.0], [[d]], [[-d]])})
+    moved = il.replace(imager=dataclasses.replace(il.imager, x0=il.imager.x0 + d,
+                                                  y0=il.imager.y0 - d))  # fmt: skip
+    R = matrix_from_euler_pyr(0.08, -0.05, 0.3)
+    t = np.array([50.0, 0.3, -0.2])
+    src = SpotFrameSource(il, seed=1)
+    poses = {}
+    for name, iload in (("plain", il), ("corrected", corrected)):
+        s = Sensor(iload)
+        s.command(msg.AcquisitionCommand(range_estimate=48.0))
+        request = s.request()
+        fg, bg = src(request, (R, t))
+        s.step(fg, bg)
+        poses[name] = s.tracks["lrt"]
+    spots = group_spots(line_segments(fg, bg, request.threshold_dn))
+    q = moved.lrt.project(R, t, moved.imager)
+    idx = [int(np.argmin(np.hypot(spots["x_centroid"] - x, spots["y_centroid"] - y)))
+           for x, y in zip(*q, strict=True)]  # fmt: skip
+    ae = np.stack(xy_to_azel(spots["x_centroid"][idx], spots["y_centroid"][idx], moved.imager), -1)
+    expected = solve_target(moved, "lrt", ae, 50.0)
+    np.testing.assert_allclose(poses["corrected"][1], expected.t_sensor, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(poses["corrected"][0], expected.R_sensor_target, atol=1e-9)
+    assert np.linalg.norm(poses["corrected"][1] - poses["plain"][1]) > 1e-4

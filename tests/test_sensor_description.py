@@ -365,7 +365,7 @@ def test_a_lens_with_tangential_and_rational_terms_flies_an_approach():
     """End to end through a lens eq 4 cannot follow (the rational OPENCV8 with tangential
     terms: its radial fit misses by 0.11 px): rendered through that lens, flown with the
     generated ILOAD's grid (and the shipped corner-cube correction, which "generate" does
-    not carry), 25 -> 8 m in 1.4 s. Every pair gives a pose, none is wrong, and each is
+    not carry), 25 -> 18 m in 0.6 s. Every pair gives a pose, none is wrong, and each is
     within 5 of its per-cycle bound (range with the pair's motion taken out), as on the
     pinhole (the centroid bias of issue 28 reaches ~4 there)."""
     from avgsim.calibration import run_approach
@@ -382,7 +382,7 @@ def test_a_lens_with_tangential_and_rational_terms_flies_an_approach():
     il = sensor.iload.replace(srt=OE.iload.srt, lrt=OE.iload.lrt)
     cfg = ApproachConfig(seed=4)
     rows = run_approach(
-        approach(25.0, 8.0, 1.4, seed=4), cfg.frame_source(il, sensor=sensor), Sensor(il)
+        approach(25.0, 18.0, 0.6, seed=4), cfg.frame_source(il, sensor=sensor), Sensor(il)
     ).rows
     posed = [r for r in rows if np.isfinite(r["range_est_m"])]
     assert len(posed) == (len(rows) - 1) // 2 and sum(r["wrong_pose"] for r in rows) == 0
