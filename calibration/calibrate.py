@@ -86,6 +86,8 @@ class CalibrationPlan:
         Ranges of the centroid bias study, m (``centroid_bias.CENTROID_RANGES_M``).
     centroid_draws : int
         Its frame-noise draws per sub-pixel phase.
+    centroid_renders : int
+        Its renders pooled per target and range.
     seed : int
         Every stage's seed.
     """
@@ -105,6 +107,7 @@ class CalibrationPlan:
     cube_tilt_azimuths_deg: tuple = (0.0, 90.0)
     centroid_ranges: tuple = CENTROID_RANGES_M
     centroid_draws: int = Field(int, 32, low=2, high=4096).dataclass_field()
+    centroid_renders: int = Field(int, 4, low=1, high=64).dataclass_field()
     seed: int = Field(int, 1, low=0).dataclass_field()
 
     def __post_init__(self):
@@ -152,7 +155,11 @@ class CalibrationPlan:
                 "size_tilt_azimuths_deg": list(self.oct_size_tilt_azimuths_deg),
             }
         if stage == "centroid":
-            return common | {"ranges": list(self.centroid_ranges), "draws": self.centroid_draws}
+            return common | {
+                "ranges": list(self.centroid_ranges),
+                "draws": self.centroid_draws,
+                "renders": self.centroid_renders,
+            }
         role = stage.removeprefix("cornercube-")
         return common | {
             "ranges": list(getattr(self, f"{role}_ranges")),
@@ -383,6 +390,7 @@ def _run_centroid(folder, sensor, config, plan, workers, scheduler):
         config=config,
         sensor=sensor,
         draws=plan.centroid_draws,
+        renders=plan.centroid_renders,
         seed=plan.seed,
         workers=workers,
         scheduler=scheduler,

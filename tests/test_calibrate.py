@@ -34,6 +34,7 @@ PLAN = CalibrationPlan(
     cube_tilt_azimuths_deg=(90.0,),
     centroid_ranges=(40.0,),  # the LRT alone (the SRT is searched below 30 m)
     centroid_draws=4,
+    centroid_renders=1,
 )
 
 

@@ -430,6 +430,9 @@ def distortion_centroid(
     harmonics: Annotated[
         int, typer.Option(min=0, max=4, help="Harmonics of the sub-pixel phase in the model.")
     ] = library_default(_centroid_study, "harmonics"),
+    renders: Annotated[
+        int, typer.Option(min=1, max=64, help="Renders pooled per target and range.")
+    ] = library_default(_centroid_study, "renders"),
     cube: CubeOption = DEFAULTS.cube,
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
@@ -439,8 +442,8 @@ def distortion_centroid(
     sensor: SensorOption = None,
 ):
     """Centroid bias (docs/distortion.md): eqs 1-2's systematic error against sub-pixel
-    phase and range, from renders of the sensor at its OCT settings (one render a
-    target and range, binned at every phase; the imager's noise redrawn), against the
+    phase and range, from renders of the sensor at its OCT settings (--renders pooled a
+    target and range, each binned at every phase; the imager's noise redrawn), against the
     reflectors' apparent points; the ILOAD's correction fitted to it. Writes
     OUT/centroid.nc, centroid.png, summary.md, iload_centroid.toml, sensor.toml."""
     from avgsim.calibration.centroid_bias import centroid_study
@@ -462,6 +465,7 @@ def distortion_centroid(
         supersample=supersample,
         draws=draws,
         harmonics=harmonics,
+        renders=renders,
         seed=seed,
         workers=workers,
         scheduler=scheduler,
@@ -517,6 +521,9 @@ def calibrate(
     centroid_draws: Annotated[
         int, typer.Option(min=2, max=4096, help="Centroid stage: noise draws per phase.")
     ] = _plan("centroid_draws"),
+    centroid_renders: Annotated[
+        int, typer.Option(min=1, max=64, help="Centroid stage: renders pooled a range.")
+    ] = _plan("centroid_renders"),
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
     cube: CubeOption = DEFAULTS.cube,
@@ -564,6 +571,7 @@ def calibrate(
                 }
             ),
             centroid_draws=centroid_draws,
+            centroid_renders=centroid_renders,
             seed=seed,
         )
     except CalibrationError as e:
