@@ -401,9 +401,10 @@ def _merge_centroid(iload, made, folder):
     """The fitted corrections, and the study's RMS bias before and after them."""
     import xarray as xr
 
-    figures = {role: made.centroid[role].range_m.size if role in made.centroid else 0
-               for role in ("srt", "lrt")}  # fmt: skip
-    figures = {f"{role}_rows": n for role, n in figures.items()}
+    figures = {
+        f"{role}_rows": made.centroid[role].range_m.size if role in made.centroid else 0
+        for role in ("srt", "lrt")
+    }
     try:
         with xr.open_dataset(folder / "centroid.nc", engine="h5netcdf") as ds:
             for key in ("rms_before_px", "rms_after_px"):

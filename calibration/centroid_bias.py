@@ -151,17 +151,21 @@ def mortensen_sigma_px(electrons, background_e, read_noise_e):
     return math.sqrt(s2 / n / (1.0 + integral))
 
 
-def _phase_samples(desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_error, seed, out):
-    """One render's samples: for every reflector and sub-pixel phase, the mean eqs 1-2
-    centroid's bias and measured phase, its standard error, lit pixels, peak and found
-    share, appended to the lists of ``out``."""
+def _phase_samples(desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_error, seed):
+    """One render's samples, one dict per reflector and sub-pixel phase: the share of
+    draws with a spot (``found``) and their mean peak (``peak``, DN); where two or more
+    found it, the mean eqs 1-2 centroid's ``bias`` and measured ``phase`` (x, y; px), the
+    spread over the draws (``noise``), their number (``n``), the spot's per-exposure bound
+    (``crlb``, px) and its lit pixels (``n_pixels``)."""
     from avgsim.render.layers import render_layers
 
-    bias, phase, se, n_pix, peak, found, noise, crlb = out
     cam = desc.camera
     im = desc.imager
-    # the read noise with the 8-bit quantisation (1/12 DN^2) folded in, electrons
-    read_e = math.sqrt(im.read_noise**2 + 1.0 / (12.0 * im.gain**2))
+    # eqs 1-2 see fg - bg: both frames' dark and read noise, the read noise with the 8-bit
+    # quantisation (1/12 DN^2) folded in, electrons
+    read_e = math.sqrt(2.0 * (im.read_noise**2 + 1.0 / (12.0 * im.gain**2)))
+    dark_e = 2.0 * im.dark_current * s.exposure_s
+    samples = []
     fine_boxes = [(k * (x0 - 1), k * (y0 - 1), k * (x1 + 2) - 1, k * (y1 + 2) - 1)
                   for x0, y0, x1, y1 in boxes]  # fmt: skip
     R_world_sensor, t_world_sensor = invert_pose(R, t)
@@ -204,19 +208,22 @@ def _phase_samples(desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_err
                 )  # fmt: skip
                 xy, n = window_centroids(lit, dark, threshold)
                 ok = np.isfinite(xy[:, 0])
-                found.append(ok.mean())
-                peak.append(float(np.mean((lit.astype(int) - dark).max(axis=(1, 2)))))
-                if ok.sum() < 2:
-                    continue
-                measured = xy[ok].mean(axis=0) + (x0, y0)
-                bias.append(measured - (q[0] + a / k, q[1] + b / k))
-                phase.append(measured - np.round(measured))
-                se.append(xy[ok].std(axis=0, ddof=1) / math.sqrt(ok.sum()))
-                noise.append(xy[ok].std(axis=0, ddof=1))
-                # eqs 1-2 see fg - bg: both frames' dark and read noise
-                dark_e = 2.0 * im.dark_current * s.exposure_s
-                crlb.append(mortensen_sigma_px(e, dark_e, math.sqrt(2.0) * read_e))
-                n_pix.append(n[ok].mean())
+                sample = {
+                    "found": ok.mean(),
+                    "peak": float(np.mean((lit.astype(int) - dark).max(axis=(1, 2)))),
+                }
+                if ok.sum() >= 2:
+                    measured = xy[ok].mean(axis=0) + (x0, y0)
+                    sample |= {
+                        "bias": measured - (q[0] + a / k, q[1] + b / k),
+                        "phase": measured - np.round(measured),
+                        "noise": xy[ok].std(axis=0, ddof=1),
+                        "n": int(ok.sum()),
+                        "crlb": mortensen_sigma_px(e, dark_e, read_e),
+                        "n_pixels": n[ok].mean(),
+                    }
+                samples.append(sample)
+    return samples
 
 
 def centroid_bias_task(
@@ -284,7 +291,7 @@ def centroid_bias_task(
     w, h = cam.imagersize
     s = il.settings(range_m)
     threshold = int(s.threshold_dn)
-    bias, phase, se, n_pix, peak, found, noise, crlb = [], [], [], [], [], [], [], []
+    samples = []
     for j in range(int(renders)):
         # each render its own seed, the target moved by a fraction of a fine pixel across
         # the line of sight: other phases, independent render noise
@@ -293,17 +300,18 @@ def centroid_bias_task(
         boxes = _windows(desc, role, R, t)
         if any(b[0] < 1 or b[1] < 1 or b[2] > w - 2 or b[3] > h - 2 for b in boxes):
             return dict.fromkeys(names, math.nan)  # not wholly in the field (the LRT close in)
-        _phase_samples(
-            desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_error, [seed, j],
-            (bias, phase, se, n_pix, peak, found, noise, crlb),
-        )  # fmt: skip
+        samples += _phase_samples(
+            desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_error, [seed, j]
+        )
     out = dict.fromkeys(names, math.nan)
-    out["found"] = float(np.mean(found))
-    out["peak_dn"] = float(np.mean(peak))
+    out["found"] = float(np.mean([x["found"] for x in samples]))
+    out["peak_dn"] = float(np.mean([x["peak"] for x in samples]))
     out["threshold_dn"] = float(threshold)
-    if len(bias) < 1 + 2 * harmonics:
+    measured = [x for x in samples if "bias" in x]
+    if len(measured) < 1 + 2 * harmonics:
         return out
-    bias, phase, se = np.array(bias), np.array(phase), np.array(se)
+    bias, phase, noise = (np.array([x[f] for x in measured]) for f in ("bias", "phase", "noise"))
+    se = noise / np.sqrt([[x["n"]] for x in measured])
     after = np.empty_like(bias)
     for axis, name in enumerate("xy"):
         A = harmonic_basis(phase[:, axis], harmonics)
@@ -316,9 +324,9 @@ def centroid_bias_task(
         "rms_after_px": float(np.sqrt(np.mean(after**2))),
         "max_before_px": float(np.abs(bias).max()),
         "se_px": float(np.sqrt(np.mean(se**2))),
-        "noise_px": float(np.sqrt(np.mean(np.square(noise)))),
-        "crlb_px": float(np.sqrt(np.mean(np.square(crlb)))),
-        "n_pixels": float(np.mean(n_pix)),
+        "noise_px": float(np.sqrt(np.mean(noise**2))),
+        "crlb_px": float(np.sqrt(np.mean([x["crlb"] ** 2 for x in measured]))),
+        "n_pixels": float(np.mean([x["n_pixels"] for x in measured])),
     }
     return out
 
