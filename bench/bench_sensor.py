@@ -44,9 +44,9 @@ def _recorded(il, source, pose, command, cycles):
     return frames
 
 
-def _timed(il, command, frames):
+def _timed(il, command, frames, centroid="moments"):
     """Replay recorded frames into a fresh sensor; per-cycle times and responses."""
-    s = Sensor(il)
+    s = Sensor(il, centroid=centroid)
     s.command(command)
     out = []
     for fg, bg in frames:
@@ -104,7 +104,7 @@ def main(cycles=60):
     # The same Track frames through ILOADs with the corrections of docs/distortion.md: a
     # centroid correction of both targets (32 range rows, 2 harmonics), eq 4's radial
     # polynomial and an eq 4 grid (7 x 7 control points), against the plain ILOAD, in
-    # turns so that drift cancels.
+    # turns so that drift cancels; and the fitted (Gaussian) centroid estimator.
     from avgsim.pipeline import CentroidCorrection, GridCorrection, RadialCorrection
 
     rng = np.random.default_rng(0)
@@ -124,18 +124,23 @@ def main(cycles=60):
     }
     # per variant, the smallest of 7 rounds' mean Track cycle: the machine's interference
     # only adds
-    cycle = {name: [] for name in variants}
+    cycle = {name: [] for name in (*variants, "gaussian")}
     for _ in range(7):
-        for name, iload in variants.items():
-            rows = _timed(iload, trk_cmd, frames)
+        for name in cycle:
+            iload, estimator = (
+                variants.get(name, il),
+                "gaussian" if name == "gaussian" else "moments",
+            )
+            rows = _timed(iload, trk_cmd, frames, estimator)
             times = [dt for (dt, mode, _), (_, before, _) in zip(rows[1:], rows[:-1],
                      strict=True) if before == "track" and mode == "track"]  # fmt: skip
             cycle[name].append(statistics.mean(times))
     base = min(cycle["plain"])
-    for name in ("centroid", "eq 4 radial", "eq 4 grid"):
+    for name in ("centroid", "eq 4 radial", "eq 4 grid", "gaussian"):
         extra = min(cycle[name]) - base
+        what = "fitted Gaussian centroids" if name == "gaussian" else f"the {name} correction"
         print(
-            f"  Track with the {name} correction: {extra * 1e3:+7.3f} ms a cycle "
+            f"  Track with {what}: {extra * 1e3:+7.3f} ms a cycle "
             f"({min(cycle[name]) / base:.2f} x plain; target <= 0.2 ms: {extra / 2e-4:.2f} of it)"
         )
     return {

@@ -28,7 +28,13 @@ from avgsim.calibration.sweep import Sweep, run_sweep
 from avgsim.calibration.tasks import tilted_pose
 from avgsim.files import save_figure, write_text
 from avgsim.pipeline.attitude import invert_pose
-from avgsim.pipeline.centroid import MAX_BIAS_PX, CentroidCorrection, harmonic_basis
+from avgsim.pipeline.centroid import (
+    MAX_BIAS_PX,
+    CentroidCorrection,
+    gaussian_centroids,
+    harmonic_basis,
+    peak_centroids,
+)
 from avgsim.pipeline.spots import window_centroids
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor, settings_sensor
@@ -76,6 +82,13 @@ def centroid_outputs(harmonics):
         "peak_dn",
         "threshold_dn",
         "found",
+        "phase_rms_px",
+        "fit_rms_px",
+        "fit_phase_rms_px",
+        "fit_noise_px",
+        "fit_found",
+        "peak_rms_px",
+        "peak_noise_px",
     )
 
 
@@ -212,10 +225,27 @@ def _phase_samples(desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_err
                     "found": ok.mean(),
                     "peak": float(np.mean((lit.astype(int) - dark).max(axis=(1, 2)))),
                 }
+                truth = (q[0] + a / k, q[1] + b / k)
                 if ok.sum() >= 2:
+                    # the fitted estimator from the same draws, started at eqs 1-2's
+                    fit, _ = gaussian_centroids(lit, dark, xy[ok], np.flatnonzero(ok))
+                    fit = fit[np.isfinite(fit[:, 0])]
+                    sample["fit_found"] = fit.shape[0] / draws
+                    if fit.shape[0] >= 2:
+                        sample |= {
+                            "fit_bias": fit.mean(axis=0) + (x0, y0) - truth,
+                            "fit_noise": fit.std(axis=0, ddof=1),
+                        }
+                    pk = peak_centroids(lit, dark, xy[ok], np.flatnonzero(ok))
+                    pk = pk[np.all(np.isfinite(pk), axis=1)]
+                    if pk.shape[0] >= 2:
+                        sample |= {
+                            "peak_bias": pk.mean(axis=0) + (x0, y0) - truth,
+                            "peak_noise": pk.std(axis=0, ddof=1),
+                        }
                     measured = xy[ok].mean(axis=0) + (x0, y0)
                     sample |= {
-                        "bias": measured - (q[0] + a / k, q[1] + b / k),
+                        "bias": measured - truth,
                         "phase": measured - np.round(measured),
                         "noise": xy[ok].std(axis=0, ddof=1),
                         "n": int(ok.sum()),
@@ -276,7 +306,12 @@ def centroid_bias_task(
         phases before and after the harmonics (px), the largest before, the RMS standard
         error of the phase means, eqs 1-2's noise per exposure and the spot's Cramer-Rao
         bound per exposure (``mortensen_sigma_px``; RMS over phases, px), the mean lit
-        pixels and peak DN, the threshold, and the fraction of draws with a spot.
+        pixels and peak DN, the threshold, and the fraction of draws with a spot. Then the
+        fitted estimators measured on the same draws (docs/distortion.md, "Fitted
+        estimators"): eqs 1-2's bias with its mean over phases out (``phase_rms_px``);
+        ``gaussian_centroids``' RMS bias, the same with its mean out, its noise per
+        exposure and the share of draws it converged on; ``peak_centroids``' bias with its
+        mean out and its noise.
     """
     names = centroid_outputs(harmonics)
     desc = settings_sensor(sensor)
@@ -327,7 +362,24 @@ def centroid_bias_task(
         "noise_px": float(np.sqrt(np.mean(noise**2))),
         "crlb_px": float(np.sqrt(np.mean([x["crlb"] ** 2 for x in measured]))),
         "n_pixels": float(np.mean([x["n_pixels"] for x in measured])),
+        "phase_rms_px": float(np.sqrt(np.mean((bias - bias.mean(axis=0)) ** 2))),
+        "fit_found": float(np.mean([x.get("fit_found", 0.0) for x in samples])),
     }
+    fitted = [x for x in samples if "fit_bias" in x]
+    if fitted:
+        fb = np.array([x["fit_bias"] for x in fitted])
+        out |= {
+            "fit_rms_px": float(np.sqrt(np.mean(fb**2))),
+            "fit_phase_rms_px": float(np.sqrt(np.mean((fb - fb.mean(axis=0)) ** 2))),
+            "fit_noise_px": float(np.sqrt(np.mean([x["fit_noise"] ** 2 for x in fitted]))),
+        }
+    peaked = [x for x in samples if "peak_bias" in x]
+    if peaked:
+        pb = np.array([x["peak_bias"] for x in peaked])
+        out |= {
+            "peak_rms_px": float(np.sqrt(np.mean((pb - pb.mean(axis=0)) ** 2))),
+            "peak_noise_px": float(np.sqrt(np.mean([x["peak_noise"] ** 2 for x in peaked]))),
+        }
     return out
 
 
@@ -514,7 +566,8 @@ def _write(result, sensor, supersample, draws):
                 f"{float(c['x_c0']):+.4f} / {float(c['y_c0']):+.4f} | "
                 f"{float(np.hypot(c['x_a1'], c['x_b1'])):.4f} | "
                 f"{float(c['rms_before_px']):.4f} | {float(c['rms_after_px']):.4f} | "
-                f"{float(c['se_px']):.4f} |"
+                f"{float(c['se_px']):.4f} | {float(c['fit_phase_rms_px']):.4f} | "
+                f"{float(c['peak_rms_px']):.4f} |"
             )
     lines = [
         "# avgsim distortion centroid",
@@ -529,8 +582,9 @@ def _write(result, sensor, supersample, draws):
         sensor.provenance() + " (sensor.toml).",
         "",
         "| range (m) | target | lit pixels | peak / threshold (DN) | constant x / y (px) | "
-        "S-curve x (px) | RMS bias (px) | after the model (px) | standard error (px) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "S-curve x (px) | RMS bias (px) | after the model (px) | standard error (px) | "
+        "Gaussian fit, phase part (px) | 3-point, phase part (px) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
         "iload_centroid.toml: the sensor's ILOAD with this correction (`[centroid.srt]`, "

@@ -28,7 +28,7 @@ from avgsim.pipeline.azel import (
     v_sensor_from_azel,
     xy_to_azel,
 )
-from avgsim.pipeline.centroid import CentroidCorrection
+from avgsim.pipeline.centroid import CentroidCorrection, gaussian_centroids, peak_centroids
 from avgsim.pipeline.pose import (
     PoseCRLB,
     PoseSolution,
@@ -63,6 +63,7 @@ __all__ = [
     "azel_to_xy",
     "cluster_centroid",
     "euler_pyr_from_matrix",
+    "gaussian_centroids",
     "group_spots",
     "inverse_perspective",
     "invert_pose",
@@ -70,6 +71,7 @@ __all__ = [
     "load_target",
     "matrix_from_euler_pyr",
     "matrix_from_quaternion",
+    "peak_centroids",
     "pose_crlb",
     "predict_azel",
     "quaternion_from_matrix",

@@ -7,6 +7,8 @@ every other pixel): its pages are only touched as segments are written, so a spa
 costs no more than its segments.
 """
 
+import math
+
 import numba
 import numpy as np
 
@@ -185,3 +187,178 @@ def group_segments(y, xs, xe, sum_i, sum_xi):
         stats[s, 6] = max(stats[s, 6], xe[i])
         stats[s, 7] = max(stats[s, 7], y[i])
     return stats
+
+
+@numba.njit(**_JIT)
+def _solve5(a, b):
+    """Solve the 5x5 system ``a x = b`` in place (Gaussian elimination, partial pivoting);
+    False where it is singular."""
+    n = 5
+    for c in range(n):
+        p = c
+        for r in range(c + 1, n):
+            if abs(a[r, c]) > abs(a[p, c]):
+                p = r
+        if not abs(a[p, c]) > 1e-300:
+            return False
+        if p != c:
+            for k in range(n):
+                a[c, k], a[p, k] = a[p, k], a[c, k]
+            b[c], b[p] = b[p], b[c]
+        for r in range(c + 1, n):
+            f = a[r, c] / a[c, c]
+            for k in range(c, n):
+                a[r, k] -= f * a[c, k]
+            b[r] -= f * b[c]
+    for c in range(n - 1, -1, -1):
+        s = b[c]
+        for k in range(c + 1, n):
+            s -= a[c, k] * b[k]
+        b[c] = s / a[c, c]
+    return True
+
+
+@numba.njit(**_JIT)
+def _pixel_gaussian(u, x0, s, e, de_dx, de_ds):
+    """A unit Gaussian of centre ``x0`` and width ``s`` integrated over the pixels centred
+    at ``u`` (edges at u +- 1/2), with its derivatives in ``x0`` and ``s``."""
+    k = 1.0 / math.sqrt(2.0)
+    g = 1.0 / math.sqrt(2.0 * math.pi)
+    for i in range(u.size):
+        a = (u[i] - 0.5 - x0) / s
+        b = (u[i] + 0.5 - x0) / s
+        pa = g * math.exp(-0.5 * a * a)
+        pb = g * math.exp(-0.5 * b * b)
+        e[i] = 0.5 * (math.erf(b * k) - math.erf(a * k))
+        de_dx[i] = (pa - pb) / s
+        de_ds[i] = (a * pa - b * pb) / s
+
+
+@numba.njit(**_JIT)
+def gaussian_fit(fg, bg, image, cx, cy, half, max_shift, iterations, out):
+    """Least-squares fit of a pixel-integrated Gaussian spot (centre, width, total and a
+    constant) to each spot's ``fg - bg`` in the ``(2 half + 1)^2`` pixels about its start
+    ``(cx, cy)`` in frame ``image`` (Levenberg-Marquardt). A pixel is left out where it is
+    off the frame, saturated in either exposure, or nearer another spot of the same frame.
+    ``out`` rows: x, y, width, total, constant, converged (1) or not (0)."""
+    n = cx.size
+    h, w = fg.shape[1], fg.shape[2]
+    m = 2 * half + 1
+    u = np.empty(m)
+    v = np.empty(m)
+    ex = np.empty(m)
+    ey = np.empty(m)
+    dxx = np.empty(m)
+    dxs = np.empty(m)
+    dyy = np.empty(m)
+    dys = np.empty(m)
+    d = np.empty((m, m))
+    use = np.empty((m, m), np.bool_)
+    jt = np.empty(5)
+    a = np.empty((5, 5))
+    a2 = np.empty((5, 5))
+    a0 = np.empty((5, 5))
+    g = np.empty(5)
+    g0 = np.empty(5)
+    step = np.empty(5)
+    p = np.empty(5)
+    q = np.empty(5)
+    for s in range(n):
+        out[s, :] = np.nan
+        out[s, 5] = 0.0
+        f = image[s]
+        x0 = math.floor(cx[s] + 0.5) - half
+        y0 = math.floor(cy[s] + 0.5) - half
+        count = 0
+        total = 0.0
+        for j in range(m):
+            for i in range(m):
+                x, y = x0 + i, y0 + j
+                ok = 0 <= x < w and 0 <= y < h
+                if ok:
+                    ok = fg[f, y, x] < 255 and bg[f, y, x] < 255
+                if ok:
+                    r2 = (x - cx[s]) ** 2 + (y - cy[s]) ** 2
+                    for o in range(n):
+                        if o != s and image[o] == f:
+                            if (x - cx[o]) ** 2 + (y - cy[o]) ** 2 < r2:
+                                ok = False
+                                break
+                use[j, i] = ok
+                d[j, i] = np.float64(fg[f, y, x]) - np.float64(bg[f, y, x]) if ok else 0.0
+                if ok:
+                    count += 1
+                    total += d[j, i]
+        if count < 9 or not total > 0.0:
+            continue
+        for i in range(m):
+            u[i] = x0 + i
+            v[i] = y0 + i
+        # the start: the given centre, a width of a pixel, the window's sum, no constant
+        p[0], p[1], p[2], p[3], p[4] = cx[s], cy[s], 1.0, total, 0.0
+        lam = 1e-3
+        chi2 = np.inf
+        converged = False
+        for _ in range(iterations):
+            _pixel_gaussian(u, p[0], p[2], ex, dxx, dxs)
+            _pixel_gaussian(v, p[1], p[2], ey, dyy, dys)
+            a[:, :] = 0.0
+            g[:] = 0.0
+            c2 = 0.0
+            for j in range(m):
+                for i in range(m):
+                    if not use[j, i]:
+                        continue
+                    r = d[j, i] - (p[3] * ey[j] * ex[i] + p[4])
+                    c2 += r * r
+                    jt[0] = p[3] * ey[j] * dxx[i]
+                    jt[1] = p[3] * dyy[j] * ex[i]
+                    jt[2] = p[3] * (dys[j] * ex[i] + ey[j] * dxs[i])
+                    jt[3] = ey[j] * ex[i]
+                    jt[4] = 1.0
+                    for k in range(5):
+                        g[k] += jt[k] * r
+                        for kk in range(k, 5):
+                            a[k, kk] += jt[k] * jt[kk]
+            for k in range(5):
+                for kk in range(k):
+                    a[k, kk] = a[kk, k]
+            if c2 > chi2:  # the step made it worse: back to the last point, damp harder
+                lam *= 10.0
+                if lam > 1e8:
+                    break
+            else:
+                if chi2 < np.inf:  # a step that helped: damp less
+                    lam = max(lam * 0.1, 1e-9)
+                chi2 = c2
+                for k in range(5):
+                    q[k] = p[k]
+                    g0[k] = g[k]
+                    for kk in range(5):
+                        a0[k, kk] = a[k, kk]
+            for k in range(5):
+                for kk in range(5):
+                    a2[k, kk] = a0[k, kk]
+                a2[k, k] *= 1.0 + lam
+                step[k] = g0[k]
+            if not _solve5(a2, step):
+                break
+            for k in range(5):
+                p[k] = q[k] + step[k]
+            if p[2] < 0.2:
+                p[2] = 0.2
+            if abs(step[0]) < 1e-6 and abs(step[1]) < 1e-6 and lam <= 1.0:
+                converged = True
+                break
+        if not converged:
+            continue
+        if (
+            abs(p[0] - cx[s]) > max_shift
+            or abs(p[1] - cy[s]) > max_shift
+            or not p[3] > 0.0
+            or not 0.2 < p[2] < half
+        ):
+            continue
+        for k in range(5):
+            out[s, k] = p[k]
+        out[s, 5] = 1.0

@@ -23,7 +23,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MAX_BIAS_PX", "MAX_HARMONICS", "CentroidCorrection", "harmonic_basis"]
+from avgsim.pipeline import _kernels
+
+__all__ = [
+    "CENTROID_ESTIMATORS",
+    "FIT_HALF_WIDTH_PX",
+    "FIT_MAX_SPAN_PX",
+    "MAX_BIAS_PX",
+    "MAX_HARMONICS",
+    "CentroidCorrection",
+    "gaussian_centroids",
+    "harmonic_basis",
+    "peak_centroids",
+]
 
 #: The largest coefficient a correction holds, pixels: a bias of a pixel is a wrong spot,
 #: not a centroid to correct.
@@ -195,3 +207,152 @@ class CentroidCorrection:
             f"CentroidCorrection({self.range_m.size} ranges {self.range_m[0]:g}-"
             f"{self.range_m[-1]:g} m, {self.harmonics} harmonics)"
         )
+
+
+#: The flight software's centroid estimators: ``"moments"``, seed 002's eqs 1-2 (the
+#: reference path, with the ILOAD's centroid correction), and ``"gaussian"``, a
+#: pixel-integrated Gaussian fitted about each small spot (``gaussian_centroids``).
+CENTROID_ESTIMATORS = ("moments", "gaussian")
+#: The fit's window: ``2 FIT_HALF_WIDTH_PX + 1`` pixels square about the spot's eqs 1-2
+#: centroid (+-3 widths of the undersampled spots it is for).
+FIT_HALF_WIDTH_PX = 3
+#: Spots whose lit pixels span more than this many pixels along either axis keep eqs 1-2:
+#: their phase bias is small, and a defocused spot is not a Gaussian.
+FIT_MAX_SPAN_PX = 5
+#: A fitted centre further than this from its start (pixels, along either axis) is a
+#: failed fit: the start is kept.
+_FIT_MAX_SHIFT_PX = 1.0
+_FIT_ITERATIONS = 30
+
+
+def gaussian_centroids(fg, bg, centres, image=None, half_width=FIT_HALF_WIDTH_PX):
+    """Spot centres by a least-squares fit of a pixel-integrated Gaussian to ``fg - bg``.
+
+    The model of a spot's pixel ``(i, j)`` is ``N E(i; x, s) E(j; y, s) + c``, ``E`` a
+    unit Gaussian of centre ``x`` and width ``s`` integrated over the pixel (edges at
+    ``i +- 1/2``, docs/conventions.md), ``N`` the spot's total and ``c`` a constant; it is
+    fitted (Levenberg-Marquardt, unweighted) to the difference of the exposures in the
+    ``(2 half_width + 1)^2`` pixels about the start, thresholded or not: the threshold that
+    truncates eqs 1-2's pixels unevenly with the sub-pixel phase (their "S-curve") does not
+    enter. Pixels off the frame, saturated in either exposure, or nearer another centre of
+    the same frame are left out. A fit that does not converge, or that moves the centre by
+    more than a pixel, gives NaN.
+
+    Parameters
+    ----------
+    fg, bg : (h, w) or (m, h, w) uint8 array_like
+        Exposures, DN, indexed ``[y, x]`` (a stack: one frame pair per item of ``image``).
+    centres : (n, 2) array_like
+        Start centres (x, y), pixels of the frame (eqs 1-2's centroids).
+    image : (n,) array_like of int, optional
+        The frame of the stack each centre is in (default: all in frame 0).
+    half_width : int
+        The window's half width, pixels.
+
+    Returns
+    -------
+    xy : (n, 2) float64 ndarray
+        Fitted centres, pixels (NaN where the fit failed).
+    width : (n,) float64 ndarray
+        Fitted Gaussian widths, pixels (NaN where the fit failed).
+
+    Examples
+    --------
+    >>> from scipy.special import erf
+    >>> e = lambda u, c: 0.5 * (erf((u + 0.5 - c) / 2**0.5) - erf((u - 0.5 - c) / 2**0.5))
+    >>> u = np.arange(16.0)
+    >>> fg = np.rint(20 + 1000 * e(u, 7.3)[:, None] * e(u, 8.6)).astype(np.uint8)
+    >>> xy, s = gaussian_centroids(fg, np.full_like(fg, 20), [[8.6, 7.3]])
+    >>> np.round(xy, 2).tolist(), np.round(s, 1).tolist()
+    ([[8.6, 7.3]], [1.0])
+    """
+    fg = np.asarray(fg)
+    bg = np.asarray(bg)
+    if fg.dtype != np.uint8 or bg.dtype != np.uint8 or fg.shape != bg.shape:
+        raise ValueError(
+            f"gaussian_centroids(): fg is {fg.dtype} {fg.shape} and bg {bg.dtype} "
+            f"{bg.shape}; expected uint8 exposures of one shape"
+        )
+    if fg.ndim == 2:
+        fg, bg = fg[None], bg[None]
+    if fg.ndim != 3:
+        raise ValueError(
+            f"gaussian_centroids(): fg has {fg.ndim} dimensions; expected (h, w) or (m, h, w)"
+        )
+    c = np.asarray(centres, np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(c)):
+        raise ValueError("gaussian_centroids(): centres are not all finite")
+    f = np.zeros(c.shape[0], np.int64) if image is None else np.asarray(image, np.int64)
+    if f.shape != (c.shape[0],) or np.any((f < 0) | (f >= fg.shape[0])):
+        raise ValueError(
+            f"gaussian_centroids(): image has shape {f.shape} or a frame outside 0.."
+            f"{fg.shape[0] - 1}; expected one frame index per centre"
+        )
+    half = int(half_width)
+    if half < 1:
+        raise ValueError(f"gaussian_centroids(): half_width is {half}; expected >= 1")
+    out = np.empty((c.shape[0], 6))
+    _kernels.gaussian_fit(
+        np.ascontiguousarray(fg), np.ascontiguousarray(bg), f,
+        np.ascontiguousarray(c[:, 0]), np.ascontiguousarray(c[:, 1]),
+        half, _FIT_MAX_SHIFT_PX, _FIT_ITERATIONS, out,
+    )  # fmt: skip
+    return out[:, :2].copy(), out[:, 2].copy()
+
+
+def peak_centroids(fg, bg, centres, image=None):
+    """Spot centres by three-point Gaussian interpolation about the brightest pixel.
+
+    The brightest pixel of ``fg - bg`` within a pixel of each start, and its neighbours
+    along each axis, fitted by a parabola in the logarithm (exact for a sampled Gaussian):
+    ``x = i + (ln d[i-1] - ln d[i+1]) / (2 (ln d[i-1] - 2 ln d[i] + ln d[i+1]))``. NaN
+    where a neighbour is not lit (``d <= 0``), is off the frame, or saturated.
+
+    Parameters
+    ----------
+    fg, bg : (h, w) or (m, h, w) uint8 array_like
+        Exposures, DN (as ``gaussian_centroids``).
+    centres : (n, 2) array_like
+        Start centres (x, y), pixels.
+    image : (n,) array_like of int, optional
+        The frame of the stack each centre is in (default 0).
+
+    Returns
+    -------
+    xy : (n, 2) float64 ndarray
+        Centres, pixels (NaN where it is not defined).
+
+    Examples
+    --------
+    >>> fg = np.zeros((5, 5), np.uint8)
+    >>> fg[2, 1:4] = [50, 200, 100]; fg[1:4, 2] = [100, 200, 100]
+    >>> np.round(peak_centroids(fg, np.zeros_like(fg), [[2.0, 2.0]]), 3).tolist()
+    [[2.167, 2.0]]
+    """
+    fg = np.asarray(fg)
+    bg = np.asarray(bg)
+    if fg.ndim == 2:
+        fg, bg = fg[None], bg[None]
+    c = np.asarray(centres, np.float64).reshape(-1, 2)
+    f = np.zeros(c.shape[0], np.int64) if image is None else np.asarray(image, np.int64)
+    h, w = fg.shape[1:]
+    d = fg.astype(np.float64) - bg
+    d[(fg == 255) | (bg == 255)] = np.nan
+    d = np.pad(d, ((0, 0), (2, 2), (2, 2)), constant_values=np.nan)
+    ix = np.rint(c[:, 0]).astype(np.int64) + 2
+    iy = np.rint(c[:, 1]).astype(np.int64) + 2
+    ix, iy = np.clip(ix, 1, w + 2), np.clip(iy, 1, h + 2)
+    # the brightest of the 3x3 about the start
+    off = np.array([(a, b) for b in (-1, 0, 1) for a in (-1, 0, 1)])
+    vals = d[f[:, None], iy[:, None] + off[:, 1], ix[:, None] + off[:, 0]]
+    best = np.argmax(np.nan_to_num(vals, nan=-np.inf), axis=1)
+    ix, iy = ix + off[best, 0], iy + off[best, 1]
+    out = np.full((c.shape[0], 2), np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for axis, (sx, sy) in enumerate(((1, 0), (0, 1))):
+            lo, mid, hi = (np.log(d[f, iy + k * sy, ix + k * sx]) for k in (-1, 0, 1))
+            curv = lo - 2.0 * mid + hi
+            frac = (lo - hi) / (2.0 * curv)
+            ok = np.isfinite(frac) & (curv < 0) & (np.abs(frac) <= 1.0)
+            out[ok, axis] = ((ix, iy)[axis] - 2 + frac)[ok]
+    return out

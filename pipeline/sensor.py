@@ -27,6 +27,7 @@ import numpy as np
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.attitude import rotation_angle
 from avgsim.pipeline.azel import v_sensor_from_azel, xy_to_azel
+from avgsim.pipeline.centroid import CENTROID_ESTIMATORS, FIT_MAX_SPAN_PX, gaussian_centroids
 from avgsim.pipeline.iload import Iload, IloadError
 from avgsim.pipeline.pattern import companions_seen, recognise
 from avgsim.pipeline.segments import line_segments
@@ -133,6 +134,20 @@ class ImagingRequest:
 BLINDED_PIXELS = 3
 
 
+def _fit_small_spots(spots, fg, bg):
+    """Replace, in place, the eqs 1-2 centroids of the spots no wider than
+    ``FIT_MAX_SPAN_PX`` by ``gaussian_centroids``' fit, where it converges."""
+    span = np.maximum(spots["x_max"] - spots["x_min"], spots["y_max"] - spots["y_min"]) + 1
+    small = np.flatnonzero(span <= FIT_MAX_SPAN_PX)
+    if small.size == 0:
+        return
+    start = np.stack([spots["x_centroid"][small], spots["y_centroid"][small]], -1)
+    xy, _ = gaussian_centroids(fg, bg, start)
+    ok = np.isfinite(xy[:, 0])
+    spots["x_centroid"][small[ok]] = xy[ok, 0]
+    spots["y_centroid"][small[ok]] = xy[ok, 1]
+
+
 def _blinded(spots, bg):
     """Spots on a saturated background: ``BLINDED_PIXELS`` or more pixels at 255 in the
     background exposure inside their rectangle (a saturated surface merely beside a spot,
@@ -209,12 +224,24 @@ class Sensor:
     ----------
     iload : Iload
         The active initial load.
+    centroid : str
+        The centroid estimator of Acquisition and Track (``CENTROID_ESTIMATORS``):
+        ``"moments"``, seed 002's eqs 1-2 with the ILOAD's centroid correction (the
+        reference path), or ``"gaussian"``, a pixel-integrated Gaussian fitted to each
+        spot of at most ``FIT_MAX_SPAN_PX`` pixels across (``gaussian_centroids``; the
+        ILOAD's correction, calibrated for eqs 1-2, is then not applied). Spot, Segment
+        and Diagnostic modes always report eqs 1-2.
     """
 
-    def __init__(self, iload):
+    def __init__(self, iload, centroid="moments"):
         if not isinstance(iload, Iload):
             raise TypeError(f"Sensor(): iload is {type(iload).__name__}; expected an Iload")
+        if centroid not in CENTROID_ESTIMATORS:
+            raise ValueError(
+                f"Sensor(): centroid is {centroid!r}; expected one of {CENTROID_ESTIMATORS}"
+            )
         self._iload = iload
+        self._estimator = centroid
         self._staged = None
         self._time = 0.0
         self._reset_state()
@@ -538,6 +565,8 @@ class Sensor:
         spots = group_spots(segments)
         if self._mode in (Mode.ACQUISITION, Mode.TRACK) and spots.size:
             spots = spots[~_blinded(spots, bg)]
+            if self._estimator == "gaussian":
+                _fit_small_spots(spots, fg, bg)
         period = PERIOD[self._mode]
         responses = self._CYCLES[self._mode](self, fg, bg, segments, spots, request)
         self._request = None
@@ -554,7 +583,7 @@ class Sensor:
         """Az/El of a target's spots, their centroids corrected for the ILOAD's centroid
         bias of that target at the track's range (``Iload.centroid``; none: eqs 1-2's)."""
         correction = self._iload.centroid.get(role)
-        if correction is None:
+        if correction is None or self._estimator != "moments":
             return self._spot_azel(spots)
         x, y = correction.apply(spots["x_centroid"], spots["y_centroid"], range_m)
         return np.stack(xy_to_azel(x, y, self._iload.imager), -1)

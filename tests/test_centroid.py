@@ -239,3 +239,172 @@ def test_acquisition_seeds_track_with_the_corrected_pose():
     np.testing.assert_allclose(poses["corrected"][1], expected.t_sensor, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(poses["corrected"][0], expected.R_sensor_target, atol=1e-9)
     assert np.linalg.norm(poses["corrected"][1] - poses["plain"][1]) > 1e-4
+
+
+def _integrated_gaussian(shape, cx, cy, sigma, total):
+    """A pixel-integrated Gaussian (scipy's erf, independent of the kernel), DN."""
+    from scipy.special import erf
+
+    def e(n, c):
+        u = np.arange(n, dtype=float)
+        k = 1.0 / (np.sqrt(2.0) * sigma)
+        return 0.5 * (erf((u + 0.5 - c) * k) - erf((u - 0.5 - c) * k))
+
+    return total * e(shape[0], cy)[:, None] * e(shape[1], cx)[None, :]
+
+
+def test_gaussian_fit_is_the_least_squares_optimum_scipy_finds(rng):
+    """The kernel minimises the same sum of squares scipy.optimize.least_squares does
+    (same model, window and start): the centres agree to 1e-5 px on noisy, undersampled
+    spots at several phases and widths."""
+    from scipy.optimize import least_squares
+    from scipy.special import erf
+
+    from avgsim.pipeline.centroid import FIT_HALF_WIDTH_PX, gaussian_centroids
+
+    h = FIT_HALF_WIDTH_PX
+    for sigma in (0.45, 0.8, 1.3):
+        for fx, fy in ((0.0, 0.1), (0.27, 0.5), (0.61, 0.83)):
+            cx, cy = 10 + fx, 9 + fy
+            img = 12.0 + _integrated_gaussian((20, 21), cx, cy, sigma, 900.0)
+            fg = np.clip(np.rint(img + rng.normal(0, 1.0, img.shape)), 0, 254).astype(np.uint8)
+            bg = np.clip(np.rint(12.0 + rng.normal(0, 1.0, img.shape)), 0, 254).astype(np.uint8)
+            start = np.array([cx + 0.2, cy - 0.15])
+            xy, _ = gaussian_centroids(fg, bg, [start])
+            x0, y0 = np.rint(start).astype(int) - h
+            d = (fg.astype(float) - bg)[y0 : y0 + 2 * h + 1, x0 : x0 + 2 * h + 1]
+            u, v = np.arange(x0, x0 + 2 * h + 1), np.arange(y0, y0 + 2 * h + 1)
+
+            def e(w, c, s):
+                k = 1.0 / (np.sqrt(2.0) * s)
+                return 0.5 * (erf((w + 0.5 - c) * k) - erf((w - 0.5 - c) * k))
+
+            def residual(p, d=d, u=u, v=v):
+                return (p[3] * e(v, p[1], p[2])[:, None] * e(u, p[0], p[2]) + p[4] - d).ravel()
+
+            ref = least_squares(residual, [*start, 1.0, d.sum(), 0.0], xtol=1e-12, ftol=1e-12)
+            np.testing.assert_allclose(xy[0], ref.x[:2], atol=1e-5)
+
+
+def test_gaussian_fit_has_no_s_curve_where_eqs_1_2_do(rng):
+    """Undersampled pixel-integrated Gaussians (sigma 0.45 px, the spots of 60-300 m) at
+    a 4 x 4 grid of sub-pixel phases, 40 noise draws each: the fit's mean error stays within
+    its standard error (4 sigma + 0.002 px), while eqs 1-2 over the thresholded pixels miss
+    by more than 0.008 px at some phase (their S-curve; measured 0.014 px), twice the fit's
+    worst."""
+    from avgsim.pipeline.centroid import gaussian_centroids
+
+    worst_eq12 = worst = 0.0
+    for fx in (0.0, 0.2, 0.45, 0.7):
+        for fy in (0.1, 0.35, 0.6, 0.85):
+            cx, cy = 20 + fx, 19 + fy
+            signal = _integrated_gaussian((40, 41), cx, cy, 0.45, 450.0)
+            err, err12 = [], []
+            for _ in range(40):
+                fg, bg = synthetic_frame_pair(signal, offset=10.0, noise_dn=1.0, seed=rng)
+                spot = group_spots(line_segments(fg, bg, 6))[0]
+                start = [[spot["x_centroid"], spot["y_centroid"]]]
+                err.append(gaussian_centroids(fg, bg, start)[0][0] - (cx, cy))
+                err12.append(np.array(start[0]) - (cx, cy))
+            err = np.asarray(err)
+            assert np.all(np.isfinite(err))
+            sem = err.std(axis=0, ddof=1) / np.sqrt(len(err))
+            assert np.all(np.abs(err.mean(axis=0)) < 4 * sem + 0.002), (fx, fy, err.mean(0))
+            worst_eq12 = max(worst_eq12, float(np.abs(np.mean(err12, axis=0)).max()))
+            worst = max(worst, float(np.abs(err.mean(axis=0)).max()))
+    assert worst_eq12 > 0.008 and worst < 0.5 * worst_eq12, (worst, worst_eq12)
+
+
+def test_gaussian_fit_leaves_out_neighbours_saturation_and_the_frame(rng):
+    """A neighbour 3.5 px away, a saturated core and the frame's edge: the pixels they
+    spoil are left out, so each centre is still found within 0.03 px (the same spots fitted
+    with those pixels in would be pulled 0.1 px or more); an empty window gives NaN."""
+    from avgsim.pipeline.centroid import gaussian_centroids
+
+    truth = np.array([[10.3, 10.6], [13.8, 10.4]])  # two spots 3.5 px apart
+    img = 8.0 + sum(_integrated_gaussian((24, 24), x, y, 0.7, 600.0) for x, y in truth)
+    fg = np.rint(img).astype(np.uint8)
+    bg = np.full_like(fg, 8)
+    xy, _ = gaussian_centroids(fg, bg, truth + 0.1)
+    np.testing.assert_allclose(xy, truth, atol=0.03)
+    alone, _ = gaussian_centroids(fg, bg, truth[:1] + 0.1, half_width=4)
+    assert np.isfinite(alone).all()
+    # a core over full scale: its clipped pixels are not data
+    hot = np.clip(np.rint(8.0 + _integrated_gaussian((24, 24), 11.2, 12.7, 0.9, 2500.0)), 0, 255)
+    fg = hot.astype(np.uint8)
+    assert (fg == 255).sum() >= 1
+    np.testing.assert_allclose(gaussian_centroids(fg, bg, [[11.0, 12.9]])[0][0], (11.2, 12.7),
+                               atol=0.03)  # fmt: skip
+    # a spot 1.3 px from the frame's corner
+    fg = np.rint(8.0 + _integrated_gaussian((24, 24), 1.3, 22.6, 0.8, 800.0)).astype(np.uint8)
+    np.testing.assert_allclose(gaussian_centroids(fg, bg, [[1.5, 22.4]])[0][0], (1.3, 22.6),
+                               atol=0.03)  # fmt: skip
+    xy, width = gaussian_centroids(bg, bg, [[12.0, 12.0]])
+    assert np.isnan(xy).all() and np.isnan(width).all()
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        ((np.zeros((5, 5)), np.zeros((5, 5), np.uint8), [[2, 2]]), "uint8"),
+        ((np.zeros((5, 5), np.uint8), np.zeros((5, 6), np.uint8), [[2, 2]]), "one shape"),
+        ((np.zeros((5,), np.uint8), np.zeros((5,), np.uint8), [[2, 2]]), "dimensions"),
+        ((np.zeros((5, 5), np.uint8), np.zeros((5, 5), np.uint8), [[np.nan, 2]]), "finite"),
+    ],
+)
+def test_gaussian_fit_refuses_bad_input(args, match):
+    from avgsim.pipeline.centroid import gaussian_centroids
+
+    with pytest.raises(ValueError, match=f"gaussian_centroids.*{match}"):
+        gaussian_centroids(*args)
+    if match == "finite":  # a frame index outside the stack
+        with pytest.raises(ValueError, match=r"gaussian_centroids.*image"):
+            gaussian_centroids(*args[:2], [[2, 2]], image=[1])
+
+
+def test_peak_interpolation_is_exact_for_a_sampled_gaussian():
+    """Three-point Gaussian interpolation: exact (to 1e-9 px) for a Gaussian sampled at
+    pixel centres, the closed form it is derived from; NaN without lit neighbours."""
+    from avgsim.pipeline.centroid import peak_centroids
+
+    u = np.arange(15.0)
+    for cx, cy, s in ((7.2, 6.9, 0.8), (6.6, 7.45, 1.4)):
+        g = 200.0 * np.exp(-((u - cy)[:, None] ** 2 + (u - cx)[None] ** 2) / (2 * s * s))
+        bg = np.zeros((15, 15))
+        xy = peak_centroids(g, bg, [[cx + 0.4, cy - 0.4]])
+        np.testing.assert_allclose(xy[0], (cx, cy), atol=1e-9)
+    lone = np.zeros((9, 9), np.uint8)
+    lone[4, 4] = 100
+    assert np.isnan(peak_centroids(lone, np.zeros_like(lone), [[4.0, 4.0]])).all()
+
+
+def test_the_gaussian_estimator_flies_closer_to_truth_on_undersampled_spots():
+    """Drawn pixel-integrated Gaussian spots of 0.45 px (SpotFrameSource, projected through
+    eqs 3-5 exactly) at eight random LRT poses 45-90 m: Acquisition's pose with the fitted
+    centres is closer to the truth than with eqs 1-2's (their S-curve; RMS translation error
+    measured 0.2x, attitude 0.37x); an unknown estimator is refused."""
+    from avgsim.pipeline import messages as msg
+    from avgsim.pipeline.attitude import matrix_from_euler_pyr, rotation_angle
+    from avgsim.pipeline.sensor import Sensor
+    from avgsim.pipeline.synthetic import SpotFrameSource
+    from helpers import spot_iload
+
+    il = spot_iload()
+    rng = np.random.default_rng(3)
+    err = {"moments": [], "gaussian": []}
+    for k in range(8):
+        R = matrix_from_euler_pyr(*rng.uniform(-0.15, 0.15, 3))
+        r = rng.uniform(45, 90)
+        t = np.array([r, *rng.uniform(-0.03, 0.03, 2) * r])
+        for estimator, e in err.items():
+            s = Sensor(il, centroid=estimator)
+            s.command(msg.AcquisitionCommand(range_estimate=r))
+            fg, bg = SpotFrameSource(il, sigma_px=0.45, total_dn=500.0, seed=k)(s.request(), (R, t))
+            s.step(fg, bg)
+            R_est, t_est = s.tracks["lrt"][:2]
+            e.append((np.linalg.norm(t_est - t), rotation_angle(R_est, R)))
+    rms = {k: np.sqrt(np.mean(np.square(v), axis=0)) for k, v in err.items()}
+    assert rms["gaussian"][0] < 0.5 * rms["moments"][0], rms
+    assert rms["gaussian"][1] < 0.7 * rms["moments"][1], rms
+    with pytest.raises(ValueError, match=r"Sensor.*centroid.*moments"):
+        Sensor(il, centroid="median")

@@ -151,6 +151,7 @@ def approach(
     host_range_error: Annotated[
         float, typer.Option(help=config_help("host_range_error"))
     ] = DEFAULTS.host_range_error,
+    centroid: Annotated[str, typer.Option(help=config_help("centroid"))] = DEFAULTS.centroid,
     save_every: Annotated[int, typer.Option(help=config_help("save_every"))] = DEFAULTS.save_every,
     max_cycles: Annotated[int | None, typer.Option(help=config_help("max_cycles"))] = None,
     seed: Annotated[int, typer.Option(help=config_help("seed"))] = DEFAULTS.seed,
@@ -254,7 +255,7 @@ def _run_approach(cfg, out, *, overwrite, sensor, title="avgsim approach"):
         result = run_approach(
             tr,
             source,
-            Sensor(il),
+            Sensor(il, centroid=cfg.centroid),
             range_estimate=cfg.range_estimate,
             max_cycles=cfg.max_cycles,
             out=out,

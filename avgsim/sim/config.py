@@ -17,6 +17,7 @@ from types import MappingProxyType
 import numpy as np
 
 from avgsim.files import toml_value
+from avgsim.pipeline.centroid import CENTROID_ESTIMATORS
 from avgsim.render.layers import SPOT_BATCH_SPP, SPOT_REL_ERROR, SPP
 from avgsim.scenes import CornerCube, spacecraft_face
 from avgsim.scenes.cornercube import KINDS
@@ -156,6 +157,14 @@ class ApproachConfig(Replaceable):
         "Relative error (1 sigma) of the host's navigation range in those commands",
         low=0.0,
         high=0.08,
+    )
+    centroid: str = _f(
+        str,
+        "moments",
+        "Flight centroid estimator of Acquisition and Track: 'moments' (seed 002's eqs 1-2 "
+        "with the ILOAD's centroid correction) or 'gaussian' (a pixel-integrated Gaussian "
+        "fitted to each small spot; docs/distortion.md)",
+        choices=lambda: CENTROID_ESTIMATORS,
     )
     save_every: int = _f(int, 20, "Save frames and layers every N cycles (0: none)", low=0)
     max_cycles: int | None = _f(int, None, "Stop after N cycles", low=1, high=36000, optional=True)
