@@ -42,6 +42,7 @@ from avgsim.sim.truth import reflector_images
 
 __all__ = [
     "CENTROID_RANGES_M",
+    "STUDY_SPOT_REL_ERROR",
     "CentroidBiasResult",
     "centroid_bias_task",
     "centroid_outputs",
@@ -62,6 +63,11 @@ CENTROID_RANGES_M = tuple(float(f"{r:.3g}") for r in np.geomspace(5.0, 300.0, 32
 #: face of the housings or the plate faces the sensor squarely (at zero tilt a metal face
 #: returns a specular glint into a reflector's spot).
 STUDY_TILT_DEG = 3.0
+#: The study's render noise: the relative standard error of each spot's total at which
+#: the renders' adaptive sampling stops. The coefficients carry this noise: fitted on two
+#: renders and checked on two others, the LRT's model misses by 0.024 px at 150 m and
+#: 0.016 px at 104 m at 0.003, by 0.0076 and 0.0124 px at 0.001 (0.008 and 0.011 at 0.0005).
+STUDY_SPOT_REL_ERROR = 0.001
 #: Window margin around the spot's predicted box, sensor pixels.
 _MARGIN_PX = 2
 
@@ -266,7 +272,7 @@ def centroid_bias_task(
     draws=32,
     harmonics=2,
     renders=4,
-    spot_rel_error=0.003,
+    spot_rel_error=STUDY_SPOT_REL_ERROR,
     seed=0,
 ):
     """One target at one range: its centroid bias model fitted to renders (module docstring).
@@ -465,6 +471,7 @@ def centroid_study(
     draws=32,
     harmonics=2,
     renders=4,
+    spot_rel_error=STUDY_SPOT_REL_ERROR,
     seed=1,
     workers=None,
     scheduler=None,
@@ -487,6 +494,8 @@ def centroid_study(
         Default: the shipped one.
     supersample, draws, harmonics, renders : int
         As ``centroid_bias_task``'s.
+    spot_rel_error : float
+        As ``centroid_bias_task``'s (``STUDY_SPOT_REL_ERROR``).
     seed : int
         Render and noise seed.
     workers, scheduler, progress
@@ -513,6 +522,7 @@ def centroid_study(
             "draws": int(draws),
             "harmonics": int(harmonics),
             "renders": int(renders),
+            "spot_rel_error": float(spot_rel_error),
         },
         seed=seed,
     )

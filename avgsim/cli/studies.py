@@ -433,6 +433,12 @@ def distortion_centroid(
     renders: Annotated[
         int, typer.Option(min=1, max=64, help="Renders pooled per target and range.")
     ] = library_default(_centroid_study, "renders"),
+    spot_rel_error: Annotated[
+        float,
+        typer.Option(
+            min=1e-4, max=0.1, help="Render noise of each spot's total the renders stop at."
+        ),
+    ] = library_default(_centroid_study, "spot_rel_error"),
     cube: CubeOption = DEFAULTS.cube,
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
@@ -466,6 +472,7 @@ def distortion_centroid(
         draws=draws,
         harmonics=harmonics,
         renders=renders,
+        spot_rel_error=spot_rel_error,
         seed=seed,
         workers=workers,
         scheduler=scheduler,
