@@ -12,8 +12,11 @@ collected as ``"<dotted path> <problem>"`` (docs/validation.md, "One validation 
 """
 
 import dataclasses
+import errno
 import math
 import numbers
+import os
+import stat
 from collections.abc import Callable, Mapping
 from dataclasses import KW_ONLY, dataclass
 from types import MappingProxyType
@@ -21,12 +24,16 @@ from types import MappingProxyType
 import numpy as np
 
 __all__ = [
+    "MAX_DATA_FILE_BYTES",
+    "MAX_TEXT_FILE_BYTES",
     "REQUIRED",
     "Field",
+    "InputFileError",
     "ProblemsError",
     "Replaceable",
     "check_finite",
     "check_frame",
+    "check_input_file",
     "check_integer",
     "check_rectangles",
     "dataclass_default",
@@ -34,6 +41,7 @@ __all__ = [
     "describe",
     "integer_problem",
     "key_path",
+    "read_input_file",
     "read_table",
     "real_array_problem",
     "real_problem",
@@ -60,6 +68,129 @@ class Replaceable:
             The copy, of this class.
         """
         return dataclasses.replace(self, **changes)
+
+
+#: The largest text file a reader takes, bytes (a TOML description, configuration, ILOAD,
+#: Target Matrix or plan, a trajectory CSV, a camera model, a JSON record): the largest
+#: shipped is 0.1 MiB.
+MAX_TEXT_FILE_BYTES = 64 * 2**20
+#: The largest data file a reader takes, bytes (a frame, a layer file, a sweep's NetCDF): a
+#: 4096 x 4096 frame is 16 MiB, a 1024 x 1024 layer file of ten float32 layers 40 MiB.
+MAX_DATA_FILE_BYTES = 2**30
+
+
+class InputFileError(OSError):
+    """A path that names no regular file within a reader's size bound: a device, a FIFO,
+    a socket, or a file over the bound. An ``OSError`` whose ``strerror`` says which, so
+    that a reader's ``except OSError`` reports it like any file it cannot read."""
+
+
+def _not_regular(mode):
+    if stat.S_ISDIR(mode):
+        return None
+    for test, kind in (
+        (stat.S_ISFIFO, "a FIFO (a named pipe)"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    ):
+        if test(mode):
+            return kind
+    return None if stat.S_ISREG(mode) else "not a regular file"
+
+
+def _check_stat(st, path, max_bytes):
+    if stat.S_ISDIR(st.st_mode):
+        raise IsADirectoryError(errno.EISDIR, "is a folder; expected a file", os.fspath(path))
+    kind = _not_regular(st.st_mode)
+    if kind is not None:
+        raise InputFileError(
+            errno.EINVAL, f"is {kind}, not a regular file; expected a file", os.fspath(path)
+        )
+    if st.st_size > max_bytes:
+        raise InputFileError(
+            errno.EFBIG,
+            f"is {st.st_size} bytes; expected a file of at most {max_bytes} bytes",
+            os.fspath(path),
+        )
+
+
+def check_input_file(path, max_bytes=MAX_TEXT_FILE_BYTES):
+    """Check that ``path`` names a regular file of at most ``max_bytes``, before a library
+    that opens it by name reads it (mrcal, OpenEXR, NetCDF).
+
+    Nothing is opened: a device such as /dev/zero, which would be read until memory runs
+    out, and a FIFO nobody writes, which would block forever, are refused by their kind.
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+    max_bytes : int
+        The largest size taken (``MAX_TEXT_FILE_BYTES``, ``MAX_DATA_FILE_BYTES``).
+
+    Raises
+    ------
+    FileNotFoundError, PermissionError, NotADirectoryError
+        As ``os.stat`` raises them.
+    IsADirectoryError
+        For a folder.
+    InputFileError
+        For a device, FIFO or socket, or a file over ``max_bytes``.
+    ValueError
+        For a path with a NUL character.
+    """
+    _check_stat(os.stat(path), path, max_bytes)
+
+
+def read_input_file(path, max_bytes=MAX_TEXT_FILE_BYTES):
+    """The bytes of the regular file ``path``, read only once it is known to be one of at
+    most ``max_bytes`` (``check_input_file``; checked again on the open file, so that one
+    swapped for a FIFO meanwhile cannot block, and read no further than the bound).
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+    max_bytes : int
+        The largest size taken.
+
+    Returns
+    -------
+    bytes
+
+    Raises
+    ------
+    OSError, ValueError
+        As ``check_input_file``.
+
+    Examples
+    --------
+    >>> try:
+    ...     read_input_file("/dev/zero")
+    ... except OSError as e:
+    ...     print(e.strerror)
+    is a character device, not a regular file; expected a file
+    """
+    check_input_file(path, max_bytes)
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    with open(fd, "rb", closefd=True) as f:
+        st = os.fstat(f.fileno())
+        _check_stat(st, path, max_bytes)
+        # in buffers of the file's size, then of 1 MiB should it grow: never the bound's
+        chunks, total, want = [], 0, st.st_size + 1
+        while total <= max_bytes:
+            chunk = f.read(min(want, max_bytes + 1 - total))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            total, want = total + len(chunk), 1 << 20
+        data = b"".join(chunks)
+    if len(data) > max_bytes:  # it grew while it was read
+        raise InputFileError(
+            errno.EFBIG, f"holds over {max_bytes} bytes; expected at most that", os.fspath(path)
+        )
+    return data
 
 
 class ProblemsError(ValueError):

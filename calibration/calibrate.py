@@ -34,17 +34,22 @@ from pathlib import Path
 
 import numpy as np
 
-from avgsim.calibration.centroid_bias import CENTROID_RANGES_M, centroid_study
+from avgsim.calibration.centroid_bias import (
+    CENTROID_RANGES_M,
+    STUDY_SPOT_REL_ERROR,
+    centroid_study,
+)
 from avgsim.calibration.cube_distortion import distortion_study
 from avgsim.calibration.lens import lens_study
 from avgsim.calibration.oct_table import OCT_RANGES, OctCriteria, generate_oct
+from avgsim.calibration.sweep import differences_text
 from avgsim.files import atomic_path, write_text
 from avgsim.pipeline.iload import Iload, IloadError
 from avgsim.provenance import versions
 from avgsim.render import use_variant
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor
-from avgsim.validation import Field, dataclass_schema, value_problems
+from avgsim.validation import Field, dataclass_schema, read_input_file, value_problems
 
 __all__ = ["STAGES", "CalibrationError", "CalibrationPlan", "CalibrationResult", "calibrate"]
 
@@ -88,6 +93,8 @@ class CalibrationPlan:
         Its frame-noise draws per sub-pixel phase.
     centroid_renders : int
         Its renders pooled per target and range.
+    centroid_spot_rel_error : float
+        Its renders' noise on each spot's total (``centroid_bias.STUDY_SPOT_REL_ERROR``).
     seed : int
         Every stage's seed.
     """
@@ -108,6 +115,9 @@ class CalibrationPlan:
     centroid_ranges: tuple = CENTROID_RANGES_M
     centroid_draws: int = Field(int, 32, low=2, high=4096).dataclass_field()
     centroid_renders: int = Field(int, 4, low=1, high=64).dataclass_field()
+    centroid_spot_rel_error: float = Field(
+        float, STUDY_SPOT_REL_ERROR, low=1e-4, high=0.1
+    ).dataclass_field()
     seed: int = Field(int, 1, low=0).dataclass_field()
 
     def __post_init__(self):
@@ -159,6 +169,7 @@ class CalibrationPlan:
                 "ranges": list(self.centroid_ranges),
                 "draws": self.centroid_draws,
                 "renders": self.centroid_renders,
+                "spot_rel_error": self.centroid_spot_rel_error,
             }
         role = stage.removeprefix("cornercube-")
         return common | {
@@ -288,9 +299,9 @@ def _done(folder, product, text, stage):
             )
         return False
     try:
-        recorded = json.loads(record.read_text())
+        recorded = json.loads(read_input_file(record).decode("utf-8"))
         done, settings = recorded["done"], recorded["settings"]
-    except (OSError, ValueError, KeyError, TypeError) as e:
+    except (OSError, ValueError, KeyError, TypeError, RecursionError) as e:
         raise CalibrationError(
             f"calibrate(): {record} is not a stage record ({type(e).__name__}: {e}); expected "
             f'{{"done": ..., "settings": ...}} as calibrate() writes it; remove the folder to '
@@ -298,23 +309,13 @@ def _done(folder, product, text, stage):
         ) from None
     wanted = json.loads(text)
     if settings != wanted:
-        changed = _differences(settings, wanted)
+        changed = differences_text(settings, wanted)
         raise CalibrationError(
-            f"calibrate(): {folder} was made with other settings ({', '.join(changed[:6])} "
+            f"calibrate(): {folder} was made with other settings ({changed} "
             f"differ: another sensor, scene, plan or an earlier stage's result); choose a new "
             f"output folder, or remove this one and the stages after it"
         )
     return done is True and product.is_file()
-
-
-def _differences(a, b, where=""):
-    """Dotted paths at which two JSON values differ."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = []
-        for k in sorted(set(a) | set(b)):
-            out += _differences(a.get(k), b.get(k), f"{where}.{k}" if where else k)
-        return out
-    return [] if a == b else [where or "the settings"]
 
 
 def _load_iload(path, stage):
@@ -391,6 +392,7 @@ def _run_centroid(folder, sensor, config, plan, workers, scheduler):
         sensor=sensor,
         draws=plan.centroid_draws,
         renders=plan.centroid_renders,
+        spot_rel_error=plan.centroid_spot_rel_error,
         seed=plan.seed,
         workers=workers,
         scheduler=scheduler,

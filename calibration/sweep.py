@@ -37,6 +37,7 @@ from urllib.parse import urlsplit
 import numpy as np
 
 from avgsim.provenance import versions
+from avgsim.validation import MAX_DATA_FILE_BYTES, check_input_file
 
 __all__ = ["Sweep", "SweepError", "run_sweep"]
 
@@ -192,6 +193,13 @@ def _load(sweep, out):
     import xarray as xr
 
     try:
+        check_input_file(out, MAX_DATA_FILE_BYTES)  # a FIFO or a device in its place
+    except (OSError, ValueError) as e:
+        reason = getattr(e, "strerror", None) or e
+        raise SweepError(
+            f"run_sweep(): cannot read {out}: {reason}; choose another output or remove it"
+        ) from None
+    try:
         with xr.open_dataset(out, engine="h5netcdf") as f:
             ds = f.load()
     except Exception as e:
@@ -200,12 +208,46 @@ def _load(sweep, out):
             "choose another output or remove it"
         ) from None
     if ds.attrs.get("sweep") != sweep.definition():
-        other = json.loads(ds.attrs.get("sweep", "{}")).get("name", "?")
+        try:
+            recorded = json.loads(ds.attrs.get("sweep", "{}"))
+        except (ValueError, RecursionError):
+            recorded = None
+        if not isinstance(recorded, dict) or recorded.get("name") != sweep.name:
+            other = recorded.get("name", "?") if isinstance(recorded, dict) else "?"
+            raise SweepError(
+                f"run_sweep(): {out} holds another sweep ({other!r}, not {sweep.name!r}); "
+                "choose another output file to keep it"
+            )
+        changed = differences_text(recorded, json.loads(sweep.definition()))
         raise SweepError(
-            f"run_sweep(): {out} holds another sweep ({other!r}, or other axes or settings); "
-            "choose another output file to keep it"
+            f"run_sweep(): {out} was made with other settings ({changed} differ); choose "
+            "another output file to keep it, or remove it to start again"
         )
     return ds
+
+
+def differences(a, b, where=""):
+    """Dotted paths at which two JSON values differ.
+
+    Examples
+    --------
+    >>> differences({"seed": 1, "settings": {"draws": 4, "ranges": [1, 2]}},
+    ...             {"seed": 1, "settings": {"draws": 8, "ranges": [1, 3]}, "x": 0})
+    ['settings.draws', 'settings.ranges', 'x']
+    """
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += differences(a.get(k), b.get(k), f"{where}.{k}" if where else k)
+        return out
+    return [] if a == b else [where or "the settings"]
+
+
+def differences_text(a, b, limit=6):
+    """``differences(a, b)`` as a phrase: the first ``limit`` paths, then how many more."""
+    changed = differences(a, b)
+    more = f" and {len(changed) - limit} more" if len(changed) > limit else ""
+    return ", ".join(changed[:limit]) + more
 
 
 def _save(ds, out):

@@ -22,7 +22,7 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore")
     import mrcal
 
-from avgsim.validation import check_finite
+from avgsim.validation import check_finite, check_input_file
 
 __all__ = ["EQ345_CAMERA_FROM_SENSOR", "FILTER_BANDWIDTH_NM", "CameraModel"]
 
@@ -173,6 +173,7 @@ class CameraModel:
             The file's lens model, intrinsics and imager size.
         """
         try:
+            check_input_file(path)
             m = mrcal.cameramodel(str(path))
         except Exception as e:
             raise ValueError(
@@ -385,13 +386,16 @@ class CameraModel:
             np.ascontiguousarray(np.asarray(q, float)), self.lensmodel, self.intrinsics
         )
         cx, cy = self.intrinsics[2:4]
-        return np.stack(
-            [
-                cx + self.fl * v_cam[..., 0] / v_cam[..., 2],
-                cy + self.fl * v_cam[..., 1] / v_cam[..., 2],
-            ],
-            -1,
-        )
+        # NaN where mrcal has no ray; whether NaN / NaN raises numpy's "invalid" flag
+        # depends on the SIMD loop the arrays' alignment picks (as for the grid above)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.stack(
+                [
+                    cx + self.fl * v_cam[..., 0] / v_cam[..., 2],
+                    cy + self.fl * v_cam[..., 1] / v_cam[..., 2],
+                ],
+                -1,
+            )
 
     def measured_from_ideal(self, q_ideal):
         """Inverse of :meth:`ideal_from_measured`: ideal (FL-pinhole) pixels to measured.

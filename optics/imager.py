@@ -34,11 +34,54 @@ from avgsim.optics._random import seed_state, xoshiro_step, ziggurat_fast, ziggu
 from avgsim.optics.spectra import photon_energy, qe
 from avgsim.validation import check_finite
 
-__all__ = ["PAIR_BANDS_NM", "ImagerModel"]
+__all__ = ["PAIR_BANDS_NM", "ImagerModel", "layer_set_problems"]
 
 #: The bands of a frame pair's two exposures, nm: the foreground laser's (850, which the
 #: targets' filters pass) and the background laser's (808, which they absorb).
 PAIR_BANDS_NM = (850.0, 808.0)
+
+
+def layer_set_problems(names, camera):
+    """What keeps a set of radiance layers from composing into a frame pair.
+
+    The pair's two exposures need both lasers' layers (``laser.850`` and ``laser.808``:
+    one missing would be read as a laser that is off, a dark exposure, in silence), and
+    every layer's band must be one the camera has a transmittance for (the optics pass it).
+
+    Parameters
+    ----------
+    names : iterable of str
+        Layer names, ``"<source>.<band nm>"``.
+    camera : CameraModel
+        The camera the layers were rendered with (its ``transmittance`` bands).
+
+    Returns
+    -------
+    list of str
+        One sentence per problem; empty when the layers compose.
+    """
+    names = list(names)
+    out = []
+    for band in PAIR_BANDS_NM:
+        if f"laser.{band:g}" not in names:
+            out.append(
+                f"no laser.{band:g} layer: a frame pair needs both lasers' layers (laser.850 "
+                f"for the foreground exposure, laser.808 for the background)"
+            )
+    bands = sorted(camera.transmittance)
+    for name in names:
+        _, _, b = name.partition(".")
+        try:
+            band = float(b)
+        except ValueError:
+            out.append(f"layer {name!r} is not '<source>.<band nm>'")
+            continue
+        if band not in camera.transmittance:
+            out.append(
+                f"layer {name} is at {band:g} nm, where the camera has no transmittance "
+                f"(its bands: {', '.join(f'{x:g}' for x in bands)} nm)"
+            )
+    return out
 
 
 @dataclass(frozen=True)

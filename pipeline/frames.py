@@ -27,7 +27,12 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from avgsim.validation import check_frame, check_integer
+from avgsim.validation import (
+    MAX_DATA_FILE_BYTES,
+    check_frame,
+    check_integer,
+    read_input_file,
+)
 
 __all__ = ["MAX_SIDE", "FrameError", "RecordedFrames", "read_frame", "write_png"]
 
@@ -249,9 +254,11 @@ def read_frame(path, *, shape=None):
     if suffix not in (".png", ".raw", ".npy"):
         raise FrameError(f"read_frame(): {path} has suffix {suffix!r}; expected .png, .raw or .npy")
     try:
-        data = path.read_bytes()
+        data = read_input_file(path, MAX_DATA_FILE_BYTES)
     except OSError as e:
         raise FrameError(f"read_frame(): cannot read {path}: {e.strerror}") from None
+    except ValueError as e:  # a NUL in the path
+        raise FrameError(f"read_frame(): cannot read {path}: {e}") from None
     if suffix == ".png":
         return _read_png(path, data)
     if suffix == ".raw":

@@ -31,6 +31,7 @@ from avgsim.pipeline.azel import (
     RadialCorrection,
 )
 from avgsim.pipeline.centroid import CentroidCorrection
+from avgsim.pipeline.frames import MAX_SIDE
 from avgsim.pipeline.oct import INTERPOLATIONS, OCT_COLUMNS, OpticalCalibrationTable
 from avgsim.pipeline.targets import ROLES, Target, load_target
 from avgsim.validation import (
@@ -40,6 +41,7 @@ from avgsim.validation import (
     dataclass_default,
     describe,
     integer_problem,
+    read_input_file,
     read_table,
     real_array_problem,
     real_problem,
@@ -488,14 +490,35 @@ class Iload(Replaceable):
         if isinstance(source, os.PathLike) or ("=" not in source and "[" not in source):
             where = f"Iload.from_toml({str(source)!r})"
             try:
-                with open(source, "rb") as f:
-                    text = f.read().decode("utf-8")
-            except (OSError, UnicodeDecodeError) as e:
-                raise IloadError(where, [f"cannot read the file: {e}"]) from None
+                text = read_input_file(source).decode("utf-8")
+            except (OSError, ValueError) as e:  # UnicodeDecodeError is a ValueError
+                reason = getattr(e, "strerror", None) or e
+                raise IloadError(where, [f"cannot read the file: {reason}"]) from None
+        return cls.from_toml_text(text, where=where)
+
+    @classmethod
+    def from_toml_text(cls, text, *, where="Iload.from_toml_text()"):
+        """Load from TOML text (never taken for a path); raises IloadError listing every
+        problem.
+
+        Parameters
+        ----------
+        text : str
+            TOML text of :meth:`to_dict`.
+        where : str
+            What the error message names as the source.
+
+        Returns
+        -------
+        Iload
+            The validated ILOAD.
+        """
         try:
             data = tomllib.loads(text)
         except ValueError as e:  # TOMLDecodeError, or an integer of too many digits
             raise IloadError(where, [f"not valid TOML: {e}"]) from None
+        except RecursionError:
+            raise IloadError(where, ["not valid TOML: nested too deeply"]) from None
         return cls.from_dict(data, where=where)
 
     @classmethod
@@ -661,8 +684,8 @@ _SCALARS = {
         ("roi_margin_px", int, {**_COUNT, "low": 0}, "Track-mode ROI margin, pixels"),
         ("max_tilt_rad", float, _POSITIVE, "tilt envelope the pattern recognition accepts"),
         ("match_tolerance_rad", float, _POSITIVE, "largest Spot Tolerance Angle accepted"),
-        ("rows", int, _COUNT, "imager rows"),
-        ("cols", int, _COUNT, "imager columns"),
+        ("rows", int, {"low": 1, "high": MAX_SIDE}, "imager rows"),
+        ("cols", int, {"low": 1, "high": MAX_SIDE}, "imager columns"),
     )
 }  # fmt: skip
 _SCALARS_FORMAT = "<" + "".join("d" if f.kind is float else "q" for f in _SCALARS.values())

@@ -10,6 +10,7 @@ published DART targets and illustrative Orbital Express-like ones ship in
 approach loop and the studies all take the rules from here.
 """
 
+import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -21,10 +22,15 @@ from avgsim.pipeline.azel import azel_to_xy
 from avgsim.pipeline.pose import apparent_points, predict_azel
 from avgsim.validation import check_finite
 
-__all__ = ["Target", "load_target", "target_names"]
+__all__ = ["MAX_REFLECTORS", "Target", "load_target", "target_names"]
 
 ROLES = ("plane", "pole")
 MIN_SEPARATION_M = 1e-4  # reflectors closer than this are one spot at any range
+#: The most reflectors a Target Matrix holds. Pattern recognition and the pose solve try
+#: the target's reflector triples against triples of the spots found, so the work grows
+#: with the cube of the count (16 reflectors: 560 triples; a matrix of 200 took a minute
+#: to load); the flown targets have 3 to 5, and Acquisition searches at most 20 spots.
+MAX_REFLECTORS = 16
 MIN_COLLINEARITY_M = 1e-4  # the smallest height of a reflector triangle that still fixes a pose
 MAX_APPARENT_DEPTH_M = 1.0  # the corner-cube correction's largest apparent depth
 
@@ -86,9 +92,11 @@ class Target:
     def __post_init__(self):
         where = f"Target({self.name!r})"
         p = check_finite(where, "p_target", self.p_target)
-        if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 3:
+        if p.ndim != 2 or p.shape[1] != 3 or not 3 <= p.shape[0] <= MAX_REFLECTORS:
             raise ValueError(
-                f"{where}: p_target has shape {p.shape}; expected (n, 3) with n >= 3 reflectors"
+                f"{where}: p_target has shape {p.shape}; expected (n, 3) with 3 <= n <= "
+                f"{MAX_REFLECTORS} reflectors (MAX_REFLECTORS: the work of recognising a "
+                f"target grows as the cube of n)"
             )
         p = p.copy()
         p.setflags(write=False)
@@ -148,6 +156,11 @@ class Target:
                 return tuple((poles[0], a, b) for a, b in combinations(plane, 2))
             return tuple(combinations(range(n), 3))
         out = []
+        if len(self.triples) > math.comb(n, 3):
+            raise ValueError(
+                f"{where}: triples has {len(self.triples)} entries; expected at most "
+                f"{math.comb(n, 3)}, the distinct triples of {n} reflectors"
+            )
         for tri in self.triples:
             try:
                 tri = tuple(int(i) for i in tri)
@@ -164,6 +177,8 @@ class Target:
                     f"distinct reflector indices in 0..{n - 1}"
                 )
             out.append(tri)
+        if len({tuple(sorted(t)) for t in out}) != len(out):
+            raise ValueError(f"{where}: triples has {self.triples!r}; a triple is listed twice")
         return tuple(out)
 
     def check_of(self, triple):

@@ -17,11 +17,12 @@ import OpenEXR
 
 from avgsim.optics.camera import CameraModel
 from avgsim.provenance import version
-from avgsim.validation import check_integer
+from avgsim.validation import MAX_DATA_FILE_BYTES, check_input_file, check_integer
 
 __all__ = [
     "LayerFileError",
     "camera_from_metadata",
+    "read_layer_header",
     "read_layers",
     "render_metadata",
     "write_layers",
@@ -143,13 +144,7 @@ def read_layers(path):
         For a missing, foreign, damaged or truncated file, or channels that are not
         radiance layers (the module docstring).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise LayerFileError(f"read_layers(): {path} does not exist")
-    with open(path, "rb") as f:
-        magic = f.read(4)
-    if magic != b"\x76\x2f\x31\x01":
-        raise LayerFileError(f"read_layers(): {path} is not an OpenEXR file (bad magic number)")
+    path = _checked(path)
     try:
         with OpenEXR.File(str(path)) as f:
             header = dict(f.header())
@@ -162,14 +157,71 @@ def read_layers(path):
                 f"read_layers(): {path} channel {name} holds {arr.dtype}; expected float32"
             )
     layers = _check_layers(f"read_layers({str(path)!r})", channels)
+    return layers, _metadata(header, path)
+
+
+def _checked(path):
+    """``path`` as a Path once it is a regular file within the bound, of OpenEXR's magic."""
+    path = Path(path)
+    try:
+        check_input_file(path, MAX_DATA_FILE_BYTES)
+    except FileNotFoundError:
+        raise LayerFileError(f"read_layers(): {path} does not exist") from None
+    except (OSError, ValueError) as e:
+        reason = getattr(e, "strerror", None) or e
+        raise LayerFileError(f"read_layers(): cannot read {path}: {reason}") from None
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic != b"\x76\x2f\x31\x01":
+        raise LayerFileError(f"read_layers(): {path} is not an OpenEXR file (bad magic number)")
+    return path
+
+
+def _metadata(header, path):
+    """The header attributes other than OpenEXR's own; arrays as float64 ndarrays."""
     metadata = {}
     for k, v in header.items():
         if k in _RESERVED:
             continue
         if isinstance(v, str) and v.startswith(_ARRAY):
-            v = np.asarray(json.loads(v[len(_ARRAY) :]), np.float64)
+            try:
+                v = np.asarray(json.loads(v[len(_ARRAY) :]), np.float64)
+            except (ValueError, TypeError, RecursionError):
+                raise LayerFileError(
+                    f"read_layers(): {path} header attribute {k} is not an array of numbers"
+                ) from None
         metadata[k] = v
-    return layers, metadata
+    return metadata
+
+
+def read_layer_header(path):
+    """The layer names and header of a layer file, without its pixels.
+
+    Parameters
+    ----------
+    path : str or path-like
+        An OpenEXR file of radiance layers (``write_layers``).
+
+    Returns
+    -------
+    names : list of str
+        Its layers' names.
+    metadata : dict
+        The header attributes, as ``read_layers`` returns them.
+
+    Raises
+    ------
+    LayerFileError
+        As ``read_layers`` for the file and its header.
+    """
+    path = _checked(path)
+    try:
+        with OpenEXR.File(str(path), header_only=True) as f:
+            header = dict(f.header())
+    except Exception as e:  # OpenEXR raises plain exceptions for damaged files
+        raise LayerFileError(f"read_layer_header(): {path} is damaged or truncated: {e}") from None
+    names = [c.name for c in header.get("channels", [])]
+    return names, _metadata(header, path)
 
 
 def camera_from_metadata(metadata, where="camera_from_metadata()"):

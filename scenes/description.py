@@ -63,7 +63,6 @@ import os
 import re
 import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -88,6 +87,7 @@ from avgsim.validation import (
     dataclass_default,
     describe,
     key_path,
+    read_input_file,
     read_table,
 )
 
@@ -417,7 +417,7 @@ def _read(source):
         )
     where = f"load_scene({os.fsdecode(source)!r})"
     try:
-        raw = Path(source).read_bytes()
+        raw = read_input_file(source)
     except OSError as e:
         raise SceneError(where, [f"cannot read the file: {e.strerror or e}"]) from None
     except ValueError:  # a NUL character in the path

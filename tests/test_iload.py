@@ -294,7 +294,9 @@ def test_the_test_writer_writes_the_shipped_iloads():
 TOML_DEFECTS = [
     (("name",), 5, r"name is int 5; expected a string"),
     (("parameters", "rows"), 2**63, r"parameters\.rows is int 9223372036854775808; expected an "
-                                    r"integer in \[1, 9223372036854775807\]"),
+                                    r"integer in \[1, 8192\]"),
+    (("parameters", "cols"), 8193, r"parameters\.cols is int 8193; expected an integer in "
+                                   r"\[1, 8192\]"),
     (("parameters", "max_spots"), -(2**70), r"parameters\.max_spots is int -11805916207174113034"),
     (("parameters", "tbav_rad_s"), True, r"parameters\.tbav_rad_s is bool True; expected a finite"),
     (("parameters", "confidence_cycles"), 5.0, r"parameters\.confidence_cycles is float 5\.0; exp"),

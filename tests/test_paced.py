@@ -280,9 +280,15 @@ def test_bad_packets_get_named_errors_and_the_server_goes_on():
             tm = reply(client)
             assert tm.kind == "event" and tm.message.event == event, (datagram, tm)
             assert tm.message.text.startswith(event.name + ": ") and text in tm.message.text
+        # a state tagged a century ahead of the sensor clock is refused (MAX_STATE_LEAD_S):
+        # held, it would make every current state stale
+        client.state(R0, T0, time=100 * 365.25 * 86400.0)
+        tm = reply(client)
+        assert tm.message.event == Event.STATE and "ahead of the sensor clock" in tm.message.text
         # a state older than the one held is refused
-        client.state(R0, T0, time=10.0)
-        client.state(R0, T0, time=5.0)
+        now = fake.t
+        client.state(R0, T0, time=now + 0.5)
+        client.state(R0, T0, time=now)
         tm = reply(client)
         assert tm.message.event == Event.STALE_STATE
         assert "older than the one held" in tm.message.text
@@ -302,7 +308,7 @@ def test_bad_packets_get_named_errors_and_the_server_goes_on():
         assert isinstance(reply_in(tms).message, msg.AckResponse)
         assert responses(tms, msg.AcquisitionResponse)
         hk = tms[-1].message
-        assert hk.rejected == len(bad) + 1 and hk.commands == 4 + 1 and hk.states == 1
+        assert hk.rejected == len(bad) + 2 and hk.commands == 4 + 1 and hk.states == 1
         assert not [tm for tm in tms if tm.apid == APID_EVENT]  # nothing wrong since
         # a cycle that fails is an event, and the next exposure goes ahead
         source.fail_next = True
@@ -325,7 +331,7 @@ def test_bad_packets_get_named_errors_and_the_server_goes_on():
         assert tm.message.event == Event.STEP_FAILED and "command at" in tm.message.text
         assert "RuntimeError: the flight software fell over" in tm.message.text
     assert [e[1] for e in server.events] == [e for _, e, _ in bad] + [
-        Event.STALE_STATE, Event.STEP_FAILED, Event.STEP_FAILED]  # fmt: skip
+        Event.STATE, Event.STALE_STATE, Event.STEP_FAILED, Event.STEP_FAILED]  # fmt: skip
 
 
 def test_the_server_refuses_settings_it_cannot_run_with():

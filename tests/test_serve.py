@@ -295,3 +295,40 @@ def test_drawn_frames_fly_the_drawn_spot_oct_with_the_sensors_own_targets():
                    if isinstance(r, msg.TrackResponse)]  # fmt: skip
     assert service.sensor.mode == "track" and tracks
     assert tracks[-1].lrt.range == pytest.approx(np.linalg.norm(t), abs=TOL["drawn_track_range_m"])
+
+
+def test_every_malformed_request_is_the_clients_error_and_is_answered():
+    """Nesting past any parser's depth, integers beyond a float, booleans for numbers and
+    requests over the size limit (through the socket, up to MAX_RECEIVED_BYTES): each gets
+    an ``ok: false`` reply naming it, and ``failures`` (the server's own faults) stays 0."""
+    from avgsim.interfaces.serve import MAX_REQUEST_BYTES
+
+    big = "1" + "0" * 400
+    eye = "[[1, 0, 0], [0, 1, 0], [0, 0, 1]]"
+    service = SensorService(DRAWN, ApproachConfig(), frames="drawn")
+    for header, message in (
+        (b"[" * 100_000 + b"]" * 100_000, "nested too deeply"),
+        (b'{"pose": ' + b"[" * 5000 + b"]" * 5000 + b"}", "nested too deeply"),
+        (f'{{"time": {big}}}'.encode(), "time is int of"),
+        (f'{{"time": {"9" * 5000}}}'.encode(), "not JSON"),  # past Python's digit limit
+        (b'{"time": true}', "time is bool True"),
+        (b'{"time": NaN}', "time is float nan"),
+        (f'{{"pose": {{"R_sensor_target": {eye}, "t_sensor": [{big}, 0, 0]}}}}'.encode(),
+         "pose is not"),
+        (b'{"pose": {"R_sensor_target": [[true, 0, 0], [0, 1, 0], [0, 0, 1]], '
+         b'"t_sensor": [10, 0, 0]}}', "pose is not"),
+        (b'{"pose": {"R_sensor_target": ' + b"[" * 40 + b"1" + b"]" * 40 + b', "t_sensor": 1}}',
+         "pose has R_sensor_target (1, 1"),
+    ):  # fmt: skip
+        reply = json.loads(service.handle([header])[0])
+        assert reply["ok"] is False and message in reply["error"], (header[:60], reply)
+    assert service.failures == 0
+    with Server(service) as server:
+        s = zmq.Context.instance().socket(zmq.REQ)
+        s.setsockopt(zmq.RCVTIMEO, 10_000)
+        s.connect(server.endpoint)
+        s.send_multipart([b'{"op": "info"}', b"\0" * (2 * MAX_REQUEST_BYTES)])
+        reply = json.loads(s.recv_multipart()[0])
+        s.close(linger=0)
+        assert reply["ok"] is False and f"over {MAX_REQUEST_BYTES} bytes" in reply["error"]
+    assert service.failures == 0

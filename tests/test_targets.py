@@ -65,7 +65,7 @@ def test_all_shipped_targets_load():
 @pytest.mark.parametrize(
     ("p", "kwargs", "match"),
     [
-        ([[0, 0, 0], [0, 1, 0]], {}, r"expected \(n, 3\) with n >= 3"),
+        ([[0, 0, 0], [0, 1, 0]], {}, r"expected \(n, 3\) with 3 <= n <= 16"),
         ([[0, 0, 0], [0, 1, 0], [0, 2, 0], [0, 3, 0]], {}, "collinear"),
         ([[0, 0, 0], [0, 1, 0], [0, 0, 1e-5]], {}, "coincide"),
         ([[0, 0, 0], [0, 1, 0], [0, 0, np.nan]], {}, "NaN"),

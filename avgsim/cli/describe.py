@@ -10,6 +10,7 @@ from typing import Annotated
 import typer
 
 from avgsim.cli.common import fail, sensor_from
+from avgsim.validation import read_input_file
 
 __all__ = ["config_show", "info", "sensor_show"]
 
@@ -55,7 +56,7 @@ def sensor_show(
     elif sensor in SHIPPED_SENSORS:
         typer.echo(shipped_text(sensor), nl=False)
     else:
-        typer.echo(Path(sensor).read_text(), nl=False)
+        typer.echo(read_input_file(sensor).decode("utf-8"), nl=False)
     typer.echo(f"# {desc.provenance()}", err=True)
 
 

@@ -33,6 +33,7 @@ from avgsim.cli.common import (
 )
 from avgsim.files import save_figure, write_text
 from avgsim.sim.config import ApproachConfig
+from avgsim.validation import read_input_file
 
 __all__ = ["approach", "cycle", "demo", "process", "render"]
 
@@ -200,8 +201,8 @@ def _warn_other_sensor(config, desc):
     if config is None:
         return
     try:
-        flown = tomllib.loads(Path(config).read_text()).get("run", {}).get("sensor")
-    except (OSError, ValueError, AttributeError):
+        flown = tomllib.loads(read_input_file(config).decode()).get("run", {}).get("sensor")
+    except (OSError, ValueError, AttributeError, RecursionError):
         return  # load_config has already read it; nothing more to say
     if isinstance(flown, str) and flown != desc.name:
         typer.echo(
@@ -509,6 +510,10 @@ def _recorded_source(frames, layers, rows_cols, desc, seed):
             from avgsim.sim.source import RecordedLayers
 
             source = RecordedLayers(exr, imager=desc.imager, seed=seed)
+            try:
+                source.check()  # every file's layers, before any work
+            except LayerFileError as e:
+                fail(f"process: {e}")
             errors = (FrameError, LayerFileError)
         else:
             source, errors = RecordedFrames(frames, shape=rows_cols), (FrameError,)

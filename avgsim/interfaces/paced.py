@@ -67,6 +67,10 @@ log = logging.getLogger("avgsim.paced")
 TICK_HZ = 10
 #: An exposure the loop reaches more than this late is missed (an overrun), s.
 LATE_S = 0.05
+#: A state tagged more than this ahead of the sensor clock is refused, s: a host's state
+#: is a measurement, not a forecast, and one accepted from far ahead would make every
+#: current state older than it (stale) until a restart.
+MAX_STATE_LEAD_S = 1.0
 _EPS = 1e-6
 
 
@@ -337,6 +341,17 @@ class PacedServer(_Endpoint):
             self._reject(PacedError(Event.STATE, str(e)), addr, now)
             return
         tag = self.time_code.seconds(packet.time_code)
+        if not tag <= now + MAX_STATE_LEAD_S:
+            self._reject(
+                PacedError(
+                    Event.STATE,
+                    f"state at t={tag:.3f} s is over {MAX_STATE_LEAD_S:g} s ahead of the "
+                    f"sensor clock (t={now:.3f} s); ignored",
+                ),
+                addr,
+                now,
+            )
+            return
         if self._state is not None and tag < self._state[1]:
             self._reject(
                 PacedError(

@@ -15,6 +15,7 @@ reply is a JSON header, then the response packets. The transport-free part,
 it behind a REP socket.
 """
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -33,6 +34,7 @@ from avgsim.render import use_variant
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor
 from avgsim.sim.trajectory import approach, load_trajectory
+from avgsim.validation import describe
 
 __all__ = [
     "OPS",
@@ -53,6 +55,10 @@ PROTOCOL = "avgsim-serve/1"
 OPS = ("step", "info")
 #: The largest request accepted, bytes (a command packet is at most an ILOAD chunk).
 MAX_REQUEST_BYTES = 1 << 20
+#: The largest message part the socket takes in, bytes: a request over MAX_REQUEST_BYTES
+#: and up to this is read and answered as a bad request; a peer that sends a part over
+#: this is disconnected by ZeroMQ (the bound on the memory one request can hold).
+MAX_RECEIVED_BYTES = 64 << 20
 
 
 class ServeError(ValueError):
@@ -315,8 +321,13 @@ class SensorService:
         ServeError
             Not a finite time inside the trajectory.
         """
-        if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
-            raise ServeError(f"serve: time is {t!r}; expected seconds into the trajectory")
+        seconds = None
+        if isinstance(t, int | float) and not isinstance(t, bool):
+            with contextlib.suppress(OverflowError):  # an integer beyond any float
+                seconds = float(t)
+        if seconds is None or not math.isfinite(seconds):
+            raise ServeError(f"serve: time is {describe(t)}; expected seconds into the trajectory")
+        t = seconds
         tr = self._trajectory_of()
         if not tr.start <= tr.start + t <= tr.end:
             raise ServeError(
@@ -352,6 +363,9 @@ class SensorService:
             pose = self._pose_of(header)
         except ServeError as e:
             return [_json({"ok": False, "error": str(e)})]
+        except (ValueError, TypeError, OverflowError, RecursionError) as e:
+            # what a malformed request can still raise while it is read: the client's
+            return [_json({"ok": False, "error": f"serve: a malformed request: {e}"})]
         try:
             result = self.step(pose, packets)
         except ServeError as e:
@@ -376,7 +390,11 @@ class SensorService:
             raise ServeError(f"serve: the request is over {MAX_REQUEST_BYTES} bytes")
         try:
             header = json.loads(bytes(frames[0]).decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        except RecursionError:
+            raise ServeError(
+                "serve: the request's header is not JSON (nested too deeply)"
+            ) from None
+        except ValueError as e:  # JSONDecodeError, UnicodeDecodeError, too many digits
             raise ServeError(f"serve: the request's header is not JSON ({e})") from None
         if not isinstance(header, dict):
             raise ServeError(
@@ -452,7 +470,7 @@ def serve(service, bind="tcp://127.0.0.1:5555", *, stop=None, poll_ms=100, on_bo
     ctx = zmq.Context.instance()
     sock = ctx.socket(zmq.REP)
     sock.setsockopt(zmq.LINGER, 0)
-    sock.setsockopt(zmq.MAXMSGSIZE, MAX_REQUEST_BYTES + 4096)
+    sock.setsockopt(zmq.MAXMSGSIZE, MAX_RECEIVED_BYTES)
     try:
         sock.bind(bind)
         if on_bound is not None:

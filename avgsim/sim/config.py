@@ -30,6 +30,7 @@ from avgsim.validation import (
     ProblemsError,
     Replaceable,
     dataclass_schema,
+    read_input_file,
     read_table,
     value_problems,
 )
@@ -475,7 +476,7 @@ def load_config(path, base=None):
     """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(read_input_file(path).decode("utf-8"))
     except FileNotFoundError:
         raise ConfigError(path, [f"{path} does not exist"]) from None
     except IsADirectoryError:
@@ -484,6 +485,10 @@ def load_config(path, base=None):
         raise ConfigError(path, [f"cannot read {path}: {e.strerror}"]) from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ConfigError(path, [f"not TOML: {e}"]) from None
+    except RecursionError:
+        raise ConfigError(path, ["not TOML we read: nested too deeply"]) from None
+    except ValueError as e:  # a NUL in the path, an integer of too many digits
+        raise ConfigError(path, [f"cannot read {path}: {e}"]) from None
     if "config" in data:
         # a run's config.toml: the keys under [config], beside the [run] and [versions]
         # tables it records; anything else at the top level is a mistake, not ignored

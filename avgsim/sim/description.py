@@ -69,9 +69,11 @@ from avgsim.validation import (
     Field,
     ProblemsError,
     Replaceable,
+    check_input_file,
     dataclass_default,
     describe,
     integer_problem,
+    read_input_file,
     read_table,
     real_array_problem,
     real_problem,
@@ -450,15 +452,15 @@ def _tables(keys):
 def _read_toml(path, what, problems):
     """The parsed TOML file ``path`` and its SHA-256, or (None, None) with a problem."""
     try:
-        data = Path(path).read_bytes()
+        data = read_input_file(path)
     except FileNotFoundError:
         problems.append(f"{what}: {path} does not exist")
         return None, None
     except IsADirectoryError:
         problems.append(f"{what}: {path} is a folder; expected a file")
         return None, None
-    except OSError as e:
-        problems.append(f"{what}: cannot read {path}: {e.strerror}")
+    except (OSError, ValueError) as e:
+        problems.append(f"{what}: cannot read {path}: {getattr(e, 'strerror', None) or e}")
         return None, None
     digest = hashlib.sha256(data).hexdigest()
     try:
@@ -466,10 +468,13 @@ def _read_toml(path, what, problems):
     except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValueError) as e:
         problems.append(f"{what}: {path} is not TOML: {e}")
         return None, digest
+    except RecursionError:
+        problems.append(f"{what}: {path} is not TOML we read: nested too deeply")
+        return None, digest
 
 
 def _hash(path):
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return hashlib.sha256(read_input_file(path)).hexdigest()
 
 
 def _path(base, text):
@@ -502,8 +507,14 @@ def _camera(d, base, problems, files):
             problems.append(f"{where}.cameramodel is {describe(text)}; expected a file path")
         else:
             path = _path(base, text)
-            if not path.is_file():
-                problems.append(f"{where}.cameramodel: {path} does not exist or is not a file")
+            try:
+                check_input_file(path)
+            except FileNotFoundError:
+                problems.append(f"{where}.cameramodel: {path} does not exist")
+            except (OSError, ValueError) as e:
+                problems.append(
+                    f"{where}.cameramodel: cannot read {path}: {getattr(e, 'strerror', None) or e}"
+                )
             else:
                 try:
                     m = mrcal.cameramodel(str(path))
@@ -875,15 +886,19 @@ def _read_iload(path, where, problems):
         problems.append(f"{where} is {describe(path)}; expected a file path")
         return None, None
     try:
-        data = Path(path).read_bytes()
-    except OSError as e:
-        problems.append(f"{where}: cannot read {path}: {e.strerror}")
+        data = read_input_file(path)
+    except (OSError, ValueError) as e:
+        problems.append(f"{where}: cannot read {path}: {getattr(e, 'strerror', None) or e}")
         return None, None
     digest = hashlib.sha256(data).hexdigest()
     try:
         if data[:4] == b"AVIL":
             return Iload.from_bytes(data), digest
-        return Iload.from_toml(Path(path)), digest
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise IloadError(str(path), [f"not UTF-8 text: {e.reason} at byte {e.start}"]) from None
+        return Iload.from_toml_text(text, where=f"Iload.from_toml({str(path)!r})"), digest
     except IloadError as e:
         problems.extend(f"{where} ({path}): {p}" for p in e.problems)
         return None, None

@@ -16,11 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from avgsim.optics.camera import FILTER_BANDWIDTH_NM
-from avgsim.optics.imager import ImagerModel
+from avgsim.optics.imager import ImagerModel, layer_set_problems
 from avgsim.pipeline.attitude import invert_pose
 from avgsim.render.exr import (
     LayerFileError,
     camera_from_metadata,
+    read_layer_header,
     read_layers,
     render_metadata,
     write_layers,
@@ -314,6 +315,31 @@ class RecordedLayers(_Composed):
     def __len__(self):
         return len(self.paths)
 
+    def check(self):
+        """Check every file before any is composed, from its header alone: a layer file
+        that is not one, a camera it does not record, or layers that do not compose into
+        a pair (``layer_set_problems``: both lasers' layers, each band one the camera
+        transmits).
+
+        Raises
+        ------
+        LayerFileError
+            Naming the first file with a problem and every problem of it.
+        """
+        for path in self.paths:
+            names, meta = read_layer_header(path)
+            self._check_set(path, names, meta)
+
+    def _check_set(self, path, names, meta):
+        camera = camera_from_metadata(meta, where=f"RecordedLayers(): {path}")
+        problems = layer_set_problems(names, camera)
+        if problems:
+            raise LayerFileError(
+                f"RecordedLayers(): {path} cannot be composed into a frame pair: "
+                + "; ".join(problems)
+            )
+        return camera
+
     def __call__(self, request, pose=None):
         """The next recorded file's layers composed at ``request``'s settings.
 
@@ -332,7 +358,7 @@ class RecordedLayers(_Composed):
             raise StopIteration("RecordedLayers: no more recorded layer files")
         path = self.paths[self._next]
         layers, meta = read_layers(path)
-        camera = camera_from_metadata(meta, where=f"RecordedLayers(): {path}")
+        camera = self._check_set(path, layers, meta)
         w, h = camera.imagersize
         imager = self.imager or ImagerModel(rows=h, cols=w)
         if (imager.cols, imager.rows) != (w, h):

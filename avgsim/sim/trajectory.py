@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from avgsim.files import write_text
 from avgsim.pipeline.attitude import EULER_PYR
+from avgsim.validation import read_input_file
 
 __all__ = ["Trajectory", "TrajectoryError", "approach", "load_trajectory"]
 
@@ -223,11 +224,13 @@ def load_trajectory(source):
     if isinstance(source, Path) or "\n" not in str(source):
         where = f"load_trajectory({str(source)!r})"
         try:
-            text = Path(source).read_text()
+            text = read_input_file(source).decode("utf-8")
         except OSError as e:
             raise TrajectoryError(f"{where}: cannot read the file: {e.strerror}") from None
         except UnicodeDecodeError:
             raise TrajectoryError(f"{where}: not a text file; expected CSV") from None
+        except ValueError as e:  # a NUL in the path
+            raise TrajectoryError(f"{where}: cannot read the file: {e}") from None
     else:
         where, text = "load_trajectory()", str(source)
     try:
