@@ -751,7 +751,7 @@ class Sensor:
             sol = solve_target(self._iload, role, ae, rec.range)
             if sol is not None:
                 R, t = sol.R_sensor_target, sol.t_sensor
-        return TargetTrack.from_spots(s, ae, R, t)
+        return TargetTrack.from_spots(s, ae, R, t, time=self._time)
 
     #: SRT and LRT poses agree (they describe one target frame) within these.
     AGREE_RANGE, AGREE_ATTITUDE_RAD = 0.03, np.radians(5.0)
@@ -773,8 +773,13 @@ class Sensor:
         il = self._iload
         ae_all = self._spot_azel(spots) if spots.size else np.zeros((0, 2))
         u_all = v_sensor_from_azel(ae_all[:, 0], ae_all[:, 1]).reshape(-1, 3)
-        dt = PERIOD[Mode.TRACK]
         for role, tr in self._tracks.items():
+            # the rate check over the real time since the spots it compares with: 0.2 s
+            # after an Acquisition cycle, 0.1 s within Track, more where a host's clock
+            # skipped exposures (a paced overrun) or stepped late
+            dt = self._time - tr.time
+            if not dt > 0:
+                dt = PERIOD[Mode.TRACK]
             n = getattr(il, role).n_reflectors
             nearest = associate(tr, spots, il.roi_margin_px)
             assigned = drop_merged(tr, spots, nearest)
@@ -812,7 +817,7 @@ class Sensor:
                     own = assigned[present]
                     good = companions_seen(tr.R, tr.t, p_other, u_all, radius, own) >= 1
                 tr.good_cycles = tr.good_cycles + 1 if good else 0
-                tr.update(spots, assigned, ae)
+                tr.update(spots, assigned, ae, self._time)
                 tr.pending.append(ae)
             else:
                 tr.good_cycles = 0

@@ -35,6 +35,7 @@ it, is ours to design. The rules here:
   0.7-2.5 deg).
 """
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -100,6 +101,9 @@ class TargetTrack:
         (Pattern Confidence).
     seen_last : (n,) bool ndarray or None
         Each reflector used in the last cycle; None before the first update.
+    time : float
+        Sensor time of the exposure ``azel`` is from, s (the rate check's dt is the time
+        since then); NaN when not known.
     """
 
     spots_xy: np.ndarray  # (n, 2) centroid of each reflector's spot when last seen
@@ -113,9 +117,10 @@ class TargetTrack:
     pending: list = field(default_factory=list)  # Az/El of the first cycle of a pair
     good_cycles: int = 0  # consecutive 10 Hz cycles with no edge spot and no excess rate
     seen_last: np.ndarray | None = None  # (n,) bool: each reflector used in the last cycle
+    time: float = math.nan  # sensor time of the exposure azel is from, s
 
     @classmethod
-    def from_spots(cls, spots, azel, R, t):
+    def from_spots(cls, spots, azel, R, t, time=math.nan):
         """A new track from the identified spots.
 
         Parameters
@@ -128,6 +133,8 @@ class TargetTrack:
             ``R_sensor_target`` of the identification's pose.
         t : (3,) float ndarray
             Its ``t_sensor``, m, sensor frame.
+        time : float
+            Sensor time of the exposure the spots are from, s.
 
         Returns
         -------
@@ -143,9 +150,10 @@ class TargetTrack:
             range=float(np.linalg.norm(t)),
             R=np.array(R, np.float64),
             t=np.array(t, np.float64),
+            time=float(time),
         )
 
-    def update(self, spots, assigned, azel):
+    def update(self, spots, assigned, azel, time=math.nan):
         """Take this cycle's spots of the reflectors with ``assigned >= 0``.
 
         The others keep their last position, and their photometric baselines follow the
@@ -162,6 +170,8 @@ class TargetTrack:
         azel : (n, 2) float ndarray
             Az/El of each reflector's spot this cycle, rad, sensor frame (rows by
             reflector; rows with ``assigned < 0`` are not read).
+        time : float
+            Sensor time of this cycle's exposure, s.
         """
         k = np.flatnonzero(assigned >= 0)
         s = spots[assigned[k]]
@@ -179,6 +189,7 @@ class TargetTrack:
         self.sums[k] = s["sum_i"]
         self.sizes[k] = s["n_pixels"]
         self.seen_last = assigned >= 0
+        self.time = float(time)
 
     def move_missing(self, k, x, y, azel):
         """Look for missing reflector ``k`` where the pose says it is.

@@ -573,3 +573,26 @@ def test_sensor_answers_every_input_and_changes_nothing_on_an_error(mode, inputs
             assert r.mode == s.mode
         if not isinstance(item, bytes) and not is_message(item):
             assert isinstance(r, msg.ErrorResponse) and r.command == 0, (command, r)
+
+
+def test_the_rate_check_takes_the_real_time_since_the_spots_it_compares():
+    """A target whose bearing moves at 1.2 deg/s (under the 2 deg/s TBAV): the first Track
+    cycle is 0.2 s after the Acquisition cycle that identified it, and its spots moved
+    0.24 deg; over that real time the rate is 1.2 deg/s and the cycle counts toward
+    Pattern Confidence (reached at 2 cycles here, so the first report has it), where a
+    fixed 0.1 s would read 2.4 deg/s. At 0.5 deg/s both readings pass."""
+    from avgsim.pipeline.attitude import matrix_from_euler_pyr
+    from helpers import posed
+
+    il = spot_iload().replace(confidence_cycles=2)
+    R = matrix_from_euler_pyr(0.05, -0.04, 0.2)
+    for deg_s in (0.5, 1.2):
+        w = np.radians(deg_s)
+        pose = lambda t, w=w: (R, 40.0 * np.array([np.cos(w * t), np.sin(w * t), 0.02]))  # noqa: E731
+        s = Sensor(il)
+        s.command(msg.AcquisitionCommand(range_estimate=40.0))
+        source = posed(SpotFrameSource(il, seed=1), pose)
+        reports = []
+        for _ in range(12):
+            reports += [r for r in s.step(*source(s.request())) if isinstance(r, msg.TrackResponse)]
+        assert len(reports) >= 4 and all(r.lrt.confidence for r in reports), (deg_s, reports)
