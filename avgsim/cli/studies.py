@@ -531,6 +531,10 @@ def calibrate(
     centroid_renders: Annotated[
         int, typer.Option(min=1, max=64, help="Centroid stage: renders pooled a range.")
     ] = _plan("centroid_renders"),
+    centroid_spot_rel_error: Annotated[
+        float,
+        typer.Option(min=1e-4, max=0.1, help="Centroid stage: render noise of each spot's total."),
+    ] = _plan("centroid_spot_rel_error"),
     workers: WorkersOption = None,
     scheduler: SchedulerOption = None,
     cube: CubeOption = DEFAULTS.cube,
@@ -579,6 +583,7 @@ def calibrate(
             ),
             centroid_draws=centroid_draws,
             centroid_renders=centroid_renders,
+            centroid_spot_rel_error=centroid_spot_rel_error,
             seed=seed,
         )
     except CalibrationError as e:
