@@ -143,7 +143,7 @@ def check_input_file(path, max_bytes=MAX_TEXT_FILE_BYTES):
     _check_stat(os.stat(path), path, max_bytes)
 
 
-def read_input_file(path, max_bytes=MAX_TEXT_FILE_BYTES):
+def read_input_file(path, max_bytes=MAX_TEXT_FILE_BYTES, *, head=None):
     """The bytes of the regular file ``path``, read only once it is known to be one of at
     most ``max_bytes`` (``check_input_file``; checked again on the open file, so that one
     swapped for a FIFO meanwhile cannot block, and read no further than the bound).
@@ -154,6 +154,8 @@ def read_input_file(path, max_bytes=MAX_TEXT_FILE_BYTES):
         The file.
     max_bytes : int
         The largest size taken.
+    head : int, optional
+        Read only the first ``head`` bytes (a magic number).
 
     Returns
     -------
@@ -173,10 +175,13 @@ def read_input_file(path, max_bytes=MAX_TEXT_FILE_BYTES):
     is a character device, not a regular file; expected a file
     """
     check_input_file(path, max_bytes)
-    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    flags = os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NOCTTY", 0)
+    fd = os.open(path, flags)
     with open(fd, "rb", closefd=True) as f:
         st = os.fstat(f.fileno())
         _check_stat(st, path, max_bytes)
+        if head is not None:
+            return f.read(int(head))
         # in buffers of the file's size, then of 1 MiB should it grow: never the bound's
         chunks, total, want = [], 0, st.st_size + 1
         while total <= max_bytes:

@@ -49,7 +49,14 @@ from avgsim.provenance import versions
 from avgsim.render import use_variant
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor
-from avgsim.validation import Field, dataclass_schema, read_input_file, value_problems
+from avgsim.validation import (
+    MAX_DATA_FILE_BYTES,
+    Field,
+    check_input_file,
+    dataclass_schema,
+    read_input_file,
+    value_problems,
+)
 
 __all__ = ["STAGES", "CalibrationError", "CalibrationPlan", "CalibrationResult", "calibrate"]
 
@@ -311,8 +318,8 @@ def _done(folder, product, text, stage):
     if settings != wanted:
         changed = differences_text(settings, wanted)
         raise CalibrationError(
-            f"calibrate(): {folder} was made with other settings ({changed} "
-            f"differ: another sensor, scene, plan or an earlier stage's result); choose a new "
+            f"calibrate(): {folder} was made with other settings ({changed}: "
+            f"another sensor, scene, plan or an earlier stage's result); choose a new "
             f"output folder, or remove this one and the stages after it"
         )
     return done is True and product.is_file()
@@ -408,6 +415,7 @@ def _merge_centroid(iload, made, folder):
         for role in ("srt", "lrt")
     }
     try:
+        check_input_file(folder / "centroid.nc", MAX_DATA_FILE_BYTES)
         with xr.open_dataset(folder / "centroid.nc", engine="h5netcdf") as ds:
             for key in ("rms_before_px", "rms_after_px"):
                 v = ds[key].values
@@ -437,6 +445,7 @@ def _oct_validation(path):
     import xarray as xr
 
     try:
+        check_input_file(path, MAX_DATA_FILE_BYTES)
         with xr.open_dataset(path, engine="h5netcdf") as ds:
             ok = ds["success"].values.ravel()
     except (OSError, KeyError, ValueError):

@@ -210,7 +210,7 @@ def _load(sweep, out):
     if ds.attrs.get("sweep") != sweep.definition():
         try:
             recorded = json.loads(ds.attrs.get("sweep", "{}"))
-        except (ValueError, RecursionError):
+        except (ValueError, TypeError, RecursionError):
             recorded = None
         if not isinstance(recorded, dict) or recorded.get("name") != sweep.name:
             other = recorded.get("name", "?") if isinstance(recorded, dict) else "?"
@@ -220,9 +220,19 @@ def _load(sweep, out):
             )
         changed = differences_text(recorded, json.loads(sweep.definition()))
         raise SweepError(
-            f"run_sweep(): {out} was made with other settings ({changed} differ); choose "
+            f"run_sweep(): {out} was made with other settings ({changed}); choose "
             "another output file to keep it, or remove it to start again"
         )
+    try:  # what run_sweep reads back besides the outputs
+        errors = json.loads(ds.attrs.get("errors", "{}"))
+        if not isinstance(errors, dict):
+            raise TypeError("errors is not a table")
+        ds["done"].values.reshape(sweep.shape)
+    except (ValueError, TypeError, KeyError, RecursionError) as e:
+        raise SweepError(
+            f"run_sweep(): {out} is not a readable sweep file ({type(e).__name__}: {e}); "
+            "choose another output or remove it"
+        ) from None
     return ds
 
 
@@ -244,10 +254,23 @@ def differences(a, b, where=""):
 
 
 def differences_text(a, b, limit=6):
-    """``differences(a, b)`` as a phrase: the first ``limit`` paths, then how many more."""
+    """``differences(a, b)`` as a phrase: the first ``limit`` paths, then how many more,
+    and the verb (``"seed differs"``, ``"seed, settings.draws differ"``); where the values
+    are equal but written otherwise (``1`` and ``1.0``), ``"the definition differs"``.
+
+    Examples
+    --------
+    >>> differences_text({"seed": 1, "k": 2}, {"seed": 2, "k": 3})
+    'k, seed differ'
+    >>> differences_text({"k": 1.0}, {"k": 1})
+    'the definition differs (as written)'
+    """
     changed = differences(a, b)
+    if not changed:
+        return "the definition differs (as written)"
     more = f" and {len(changed) - limit} more" if len(changed) > limit else ""
-    return ", ".join(changed[:limit]) + more
+    verb = "differs" if len(changed) == 1 else "differ"
+    return ", ".join(changed[:limit]) + more + " " + verb
 
 
 def _save(ds, out):

@@ -17,7 +17,12 @@ import OpenEXR
 
 from avgsim.optics.camera import CameraModel
 from avgsim.provenance import version
-from avgsim.validation import MAX_DATA_FILE_BYTES, check_input_file, check_integer
+from avgsim.validation import (
+    MAX_DATA_FILE_BYTES,
+    check_input_file,
+    check_integer,
+    read_input_file,
+)
 
 __all__ = [
     "LayerFileError",
@@ -170,8 +175,11 @@ def _checked(path):
     except (OSError, ValueError) as e:
         reason = getattr(e, "strerror", None) or e
         raise LayerFileError(f"read_layers(): cannot read {path}: {reason}") from None
-    with open(path, "rb") as f:
-        magic = f.read(4)
+    try:
+        magic = read_input_file(path, MAX_DATA_FILE_BYTES, head=4)
+    except (OSError, ValueError) as e:
+        reason = getattr(e, "strerror", None) or e
+        raise LayerFileError(f"read_layers(): cannot read {path}: {reason}") from None
     if magic != b"\x76\x2f\x31\x01":
         raise LayerFileError(f"read_layers(): {path} is not an OpenEXR file (bad magic number)")
     return path
@@ -254,26 +262,31 @@ def camera_from_metadata(metadata, where="camera_from_metadata()"):
             "attributes render_metadata() writes"
         )
     m = metadata
-    tau = None  # files written before the header carried it: the camera's default
-    if "transmittance_bands_nm" in m and "transmittance" in m:
-        bands = np.atleast_1d(np.asarray(m["transmittance_bands_nm"], float))
-        values = np.atleast_1d(np.asarray(m["transmittance"], float))
-        if bands.shape != values.shape:
-            raise LayerFileError(
-                f"{where}: the header's transmittance has {values.size} values for "
-                f"{bands.size} bands"
-            )
-        tau = {float(b): float(v) for b, v in zip(bands, values, strict=True)}
-    return CameraModel(
-        m["lensmodel"],
-        np.asarray(m["intrinsics"], float),
-        imagersize=tuple(int(v) for v in np.asarray(m["imagersize"])),
-        R_camera_sensor=np.asarray(m["R_camera_sensor"], float).reshape(3, 3),
-        pixel_pitch=float(m.get("pixel_pitch", 5.5e-6)),
-        f_number=float(m["f_number"]),
-        focus_distance=float(m.get("focus_distance", 30.0)),
-        **({} if tau is None else {"transmittance": tau}),
-    )
+    try:
+        tau = None  # files written before the header carried it: the camera's default
+        if "transmittance_bands_nm" in m and "transmittance" in m:
+            bands = np.atleast_1d(np.asarray(m["transmittance_bands_nm"], float))
+            values = np.atleast_1d(np.asarray(m["transmittance"], float))
+            if bands.shape != values.shape:
+                raise LayerFileError(
+                    f"{where}: the header's transmittance has {values.size} values for "
+                    f"{bands.size} bands"
+                )
+            tau = {float(b): float(v) for b, v in zip(bands, values, strict=True)}
+        return CameraModel(
+            m["lensmodel"],
+            np.asarray(m["intrinsics"], float),
+            imagersize=tuple(int(v) for v in np.asarray(m["imagersize"])),
+            R_camera_sensor=np.asarray(m["R_camera_sensor"], float).reshape(3, 3),
+            pixel_pitch=float(m.get("pixel_pitch", 5.5e-6)),
+            f_number=float(m["f_number"]),
+            focus_distance=float(m.get("focus_distance", 30.0)),
+            **({} if tau is None else {"transmittance": tau}),
+        )
+    except (ValueError, TypeError, OverflowError) as e:  # a value the camera cannot take
+        if isinstance(e, LayerFileError):
+            raise
+        raise LayerFileError(f"{where}: the header's camera is not one: {e}") from None
 
 
 def render_metadata(*, camera, R_world_sensor, t_world_sensor, spp, seed, variant=None):

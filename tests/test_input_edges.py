@@ -236,7 +236,7 @@ def test_a_resume_with_other_settings_names_the_keys_that_differ(tmp_path):
 
     out = tmp_path / "s.nc"
     run_sweep(sweep(), out, workers=0)
-    with pytest.raises(SweepError, match=r"other settings \(settings\.max_tilt_deg differ\)"):
+    with pytest.raises(SweepError, match=r"other settings \(settings\.max_tilt_deg differs\)"):
         run_sweep(sweep(max_tilt_deg=20.0), out, workers=0)
     renamed = Sweep(**{**json.loads(sweep().definition()), "name": "other"})
     with pytest.raises(SweepError, match="holds another sweep \\('acquire-spots', not 'other'"):
@@ -290,3 +290,84 @@ def test_a_sweep_output_that_is_a_fifo_is_refused_not_read(tmp_path):
     )
     e = _in_time(lambda: run_sweep(sweep, fifo, workers=0))
     assert isinstance(e, SweepError) and "FIFO" in str(e) and str(fifo) in str(e), e
+
+
+def test_a_layer_file_whose_header_camera_is_not_one_is_refused(tmp_path):
+    """A header value the camera cannot take (an f-number that is not a number, an axes
+    matrix of four values, an unknown lens) is a LayerFileError naming the file, and
+    `avgsim process` exits 2 on it."""
+    from typer.testing import CliRunner
+
+    from avgsim.cli import app
+    from avgsim.optics.camera import CameraModel
+    from avgsim.render.exr import LayerFileError, render_metadata, write_layers
+    from avgsim.sim.source import RecordedLayers
+
+    camera = CameraModel("LENSMODEL_PINHOLE", [20.0, 20.0, 7.5, 7.5], imagersize=(16, 16))
+    good = render_metadata(camera=camera, R_world_sensor=np.eye(3), t_world_sensor=np.zeros(3),
+                           spp=1, seed=0)  # fmt: skip
+    ones = np.ones((16, 16), np.float32)
+    layers = {"laser.850": ones, "laser.808": ones}
+    for k, change in enumerate(
+        (
+            {"f_number": "abc"},
+            {"R_camera_sensor": [1.0, 0.0, 0.0, 1.0]},
+            {"lensmodel": "LENSMODEL_NONE"},
+        )
+    ):
+        folder = tmp_path / f"f{k}"
+        folder.mkdir()
+        write_layers(folder / "a.exr", layers, metadata={**good, **change})
+        with pytest.raises(LayerFileError, match=r"a\.exr"):
+            RecordedLayers(folder).check()
+        r = CliRunner().invoke(app, ["process", str(folder), "--range-estimate", "10"])
+        assert r.exit_code == 2 and "a.exr" in r.output and "Traceback" not in r.output
+
+
+def test_serve_reads_its_trajectory_when_it_starts(tmp_path):
+    """A configuration's trajectory that cannot be read refuses the service at once (the
+    command exits 2), not each request later as if it were the client's."""
+    from avgsim.interfaces.serve import SensorService, ServeError
+    from avgsim.pipeline.iload import spot_iload
+    from avgsim.sim.config import ApproachConfig
+    from avgsim.sim.description import default_sensor
+
+    fifo = tmp_path / "t.csv"
+    os.mkfifo(fifo)
+    desc = default_sensor().replace(iload=spot_iload())
+    for path in (fifo, tmp_path / "none.csv"):
+        e = _in_time(
+            lambda path=path: SensorService(
+                desc, ApproachConfig(trajectory=str(path)), frames="drawn"
+            )
+        )
+        assert isinstance(e, ServeError) and str(path) in str(e), e
+
+
+def test_a_resume_file_with_odd_contents_is_a_sweep_error(tmp_path):
+    """A NetCDF in a sweep's place whose attributes or variables are not a sweep's (a
+    'sweep' that is not text, an 'errors' that is not a table, no 'done'): SweepError, not
+    a traceback; a definition equal but for how a number is written is named as such."""
+    import xarray as xr
+
+    from avgsim.calibration.sweep import Sweep, SweepError, differences_text, run_sweep
+
+    sweep = Sweep(
+        name="acquire-spots",
+        task="avgsim.calibration.tasks:acquire",
+        coords={"range_m": [12.0], "tilt_deg": [0.0], "tilt_azimuth_deg": [30.0]},
+        outputs=("success",),
+        settings={"source": "spots"},
+        seed=3,
+    )
+    out = tmp_path / "s.nc"
+    ds = run_sweep(sweep, out, workers=0)
+    for k, bad in enumerate(
+        (ds.assign_attrs(sweep=7), ds.assign_attrs(errors="[1, 2]"), ds.drop_vars("done"))
+    ):
+        path = tmp_path / f"bad{k}.nc"
+        bad.to_netcdf(path, engine="h5netcdf")
+        with pytest.raises(SweepError, match=rf"bad{k}\.nc"):
+            run_sweep(sweep, path, workers=0)
+    assert differences_text({"k": 1.0}, {"k": 1}) == "the definition differs (as written)"
+    assert isinstance(xr.open_dataset(out, engine="h5netcdf").load(), xr.Dataset)

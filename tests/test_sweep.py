@@ -106,7 +106,7 @@ def test_resume_skips_what_is_done_and_refuses_another_sweep(tmp_path, serial):
     again = run_sweep(spot_sweep(), out, workers=0, progress=lambda d, n: calls.append((d, n)))
     assert calls == [(4, 4)]  # nothing left to run
     assert again.identical(ds)
-    with pytest.raises(SweepError, match=r"made with other settings \(seed differ\)"):
+    with pytest.raises(SweepError, match=r"made with other settings \(seed differs\)"):
         run_sweep(spot_sweep(seed=4), out, workers=0)
     assert run_sweep(spot_sweep(), out, workers=0).identical(ds)  # the file survived
 

@@ -33,7 +33,7 @@ from avgsim.provenance import versions
 from avgsim.render import use_variant
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor
-from avgsim.sim.trajectory import approach, load_trajectory
+from avgsim.sim.trajectory import TrajectoryError, approach, load_trajectory
 from avgsim.validation import describe
 
 __all__ = [
@@ -207,6 +207,11 @@ class SensorService:
         self.frames = frames
         self.sensor = Sensor(self.description.iload)
         self._trajectory = None
+        if self.config.trajectory is not None:  # a file: read and checked now, not at a request
+            try:
+                self._trajectory = load_trajectory(self.config.trajectory)
+            except TrajectoryError as e:
+                raise ServeError(f"SensorService(): {e}") from None
         self.variant = None
         if source is not None:
             self.source = source
@@ -358,14 +363,19 @@ class SensorService:
         self.requests += 1
         try:
             header, packets = self._parse(frames)
-            if header["op"] == "info":
-                return [_json(self.info())]
-            pose = self._pose_of(header)
+            pose = None if header["op"] == "info" else self._pose_of(header)
         except ServeError as e:
             return [_json({"ok": False, "error": str(e)})]
         except (ValueError, TypeError, OverflowError, RecursionError) as e:
             # what a malformed request can still raise while it is read: the client's
             return [_json({"ok": False, "error": f"serve: a malformed request: {e}"})]
+        if header["op"] == "info":
+            try:
+                return [_json(self.info())]
+            except Exception as e:  # the server's own fault: counted, said, served on
+                self.failures += 1
+                _log.exception("serve: request %d failed", self.requests)
+                return [_json({"ok": False, "error": f"serve: info failed: {e}"})]
         try:
             result = self.step(pose, packets)
         except ServeError as e:
@@ -457,6 +467,24 @@ def _json(obj):
     return json.dumps(obj, sort_keys=True, allow_nan=True).encode("utf-8")
 
 
+def _receive(sock):
+    """One request's frames, read part by part; None for a request over
+    MAX_REQUEST_BYTES in all, whose parts are drained and dropped as they come, so that a
+    request holds at most that much memory and one part's MAX_RECEIVED_BYTES."""
+    import zmq
+
+    frames, total = [], 0
+    while True:
+        part = sock.recv(copy=True)
+        total += len(part)
+        if total <= MAX_REQUEST_BYTES:
+            frames.append(part)
+        else:
+            frames = None
+        if not sock.getsockopt(zmq.RCVMORE):
+            return frames if total <= MAX_REQUEST_BYTES else None
+
+
 def serve(service, bind="tcp://127.0.0.1:5555", *, stop=None, poll_ms=100, on_bound=None):
     """Serve ``service`` on a ZeroMQ REP socket bound to ``bind`` until ``stop`` (a
     ``threading.Event``) is set or the process is interrupted.
@@ -480,7 +508,12 @@ def serve(service, bind="tcp://127.0.0.1:5555", *, stop=None, poll_ms=100, on_bo
         while stop is None or not stop.is_set():
             if not poller.poll(poll_ms):
                 continue
-            frames = sock.recv_multipart(copy=True)
+            frames = _receive(sock)
+            if frames is None:  # over the size limit: drained, not kept
+                service.requests += 1
+                error = f"serve: the request is over {MAX_REQUEST_BYTES} bytes"
+                sock.send_multipart([_json({"ok": False, "error": error})])
+                continue
             sock.send_multipart(service.handle(frames))
     finally:
         sock.close(linger=0)

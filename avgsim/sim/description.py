@@ -478,7 +478,10 @@ def _hash(path):
 
 
 def _path(base, text):
-    p = Path(text).expanduser()
+    try:
+        p = Path(text).expanduser()
+    except RuntimeError:  # ~user with no such user: the path as written (then not found)
+        p = Path(text)
     return p if p.is_absolute() or base is None else Path(base) / p
 
 
