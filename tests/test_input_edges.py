@@ -221,18 +221,24 @@ def test_nesting_at_any_depth_is_a_malformed_file_not_a_recursion_error(tmp_path
     assert isinstance(e, CalibrationError), e  # not a record, or one of other settings
 
 
+def _tiny_sweep(**settings):
+    """One Acquisition on drawn spots: a sweep that runs in a moment."""
+    from avgsim.calibration.sweep import Sweep
+
+    return Sweep(
+        name="acquire-spots",
+        task="avgsim.calibration.tasks:acquire",
+        coords={"range_m": [12.0], "tilt_deg": [0.0], "tilt_azimuth_deg": [30.0]},
+        outputs=("success",),
+        settings={"source": "spots", **settings},
+        seed=3,
+    )
+
+
 def test_a_resume_with_other_settings_names_the_keys_that_differ(tmp_path):
     from avgsim.calibration.sweep import Sweep, SweepError, run_sweep
 
-    def sweep(**settings):
-        return Sweep(
-            name="acquire-spots",
-            task="avgsim.calibration.tasks:acquire",
-            coords={"range_m": [12.0], "tilt_deg": [0.0], "tilt_azimuth_deg": [30.0]},
-            outputs=("success",),
-            settings={"source": "spots", **settings},
-            seed=3,
-        )
+    sweep = _tiny_sweep
 
     out = tmp_path / "s.nc"
     run_sweep(sweep(), out, workers=0)
@@ -276,18 +282,11 @@ def test_process_refuses_layer_files_that_do_not_compose_before_any_work(tmp_pat
 
 
 def test_a_sweep_output_that_is_a_fifo_is_refused_not_read(tmp_path):
-    from avgsim.calibration.sweep import Sweep, SweepError, run_sweep
+    from avgsim.calibration.sweep import SweepError, run_sweep
 
     fifo = tmp_path / "s.nc"
     os.mkfifo(fifo)
-    sweep = Sweep(
-        name="acquire-spots",
-        task="avgsim.calibration.tasks:acquire",
-        coords={"range_m": [12.0], "tilt_deg": [0.0], "tilt_azimuth_deg": [30.0]},
-        outputs=("success",),
-        settings={"source": "spots"},
-        seed=3,
-    )
+    sweep = _tiny_sweep()
     e = _in_time(lambda: run_sweep(sweep, fifo, workers=0))
     assert isinstance(e, SweepError) and "FIFO" in str(e) and str(fifo) in str(e), e
 
@@ -350,16 +349,9 @@ def test_a_resume_file_with_odd_contents_is_a_sweep_error(tmp_path):
     a traceback; a definition equal but for how a number is written is named as such."""
     import xarray as xr
 
-    from avgsim.calibration.sweep import Sweep, SweepError, differences_text, run_sweep
+    from avgsim.calibration.sweep import SweepError, differences_text, run_sweep
 
-    sweep = Sweep(
-        name="acquire-spots",
-        task="avgsim.calibration.tasks:acquire",
-        coords={"range_m": [12.0], "tilt_deg": [0.0], "tilt_azimuth_deg": [30.0]},
-        outputs=("success",),
-        settings={"source": "spots"},
-        seed=3,
-    )
+    sweep = _tiny_sweep()
     out = tmp_path / "s.nc"
     ds = run_sweep(sweep, out, workers=0)
     for k, bad in enumerate(
