@@ -317,6 +317,8 @@ def test_every_malformed_request_is_the_clients_error_and_is_answered():
          "pose is not"),
         (b'{"pose": {"R_sensor_target": [[true, 0, 0], [0, 1, 0], [0, 0, 1]], '
          b'"t_sensor": [10, 0, 0]}}', "pose is not"),
+        (f'{{"pose": {{"R_sensor_target": {eye}, "t_sensor": ["10", 0, 0]}}}}'.encode(),
+         "pose is not"),
         (b'{"pose": {"R_sensor_target": ' + b"[" * 40 + b"1" + b"]" * 40 + b', "t_sensor": 1}}',
          "pose has R_sensor_target (1, 1"),
     ):  # fmt: skip

@@ -102,8 +102,9 @@ class Pose:
             return value
         try:
             R_in, t_in = value
-            for v in (R_in, t_in):  # a bool is not a number here, as in every reader
-                if any(isinstance(x, bool | np.bool_) for x in np.ravel(np.asarray(v, object))):
+            for v in (R_in, t_in):  # a bool or a string is not a number here, as in every reader
+                flat = np.ravel(np.asarray(v, object))
+                if any(isinstance(x, bool | np.bool_ | str | bytes) for x in flat):
                     raise TypeError
             R = np.asarray(R_in, float)
             t = np.asarray(t_in, float)
