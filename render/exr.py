@@ -25,6 +25,7 @@ from avgsim.validation import (
 )
 
 __all__ = [
+    "MAX_LAYER_SIDE",
     "LayerFileError",
     "camera_from_metadata",
     "read_layer_header",
@@ -149,11 +150,15 @@ def read_layers(path):
         For a missing, foreign, damaged or truncated file, or channels that are not
         radiance layers (the module docstring).
     """
-    path = _checked(path)
+    names, _ = read_layer_header(path)  # the pixels' size, before they are decoded
+    path = Path(path)
     try:
         with OpenEXR.File(str(path)) as f:
             header = dict(f.header())
+            _check_decoded_size(path, header, len(names))
             channels = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
+    except LayerFileError:
+        raise
     except Exception as e:  # OpenEXR raises plain exceptions for damaged files
         raise LayerFileError(f"read_layers(): {path} is damaged or truncated: {e}") from None
     for name, arr in channels.items():
@@ -163,6 +168,31 @@ def read_layers(path):
             )
     layers = _check_layers(f"read_layers({str(path)!r})", channels)
     return layers, _metadata(header, path)
+
+
+#: The largest layer a file may hold, pixels a side (as a frame: ``frames.MAX_SIDE``).
+MAX_LAYER_SIDE = 8192
+
+
+def _check_decoded_size(path, header, n_layers):
+    """Refuse a file whose pixels would decode past ``MAX_DATA_FILE_BYTES`` (a compressed
+    file can be a thousand times smaller than its pixels) or a side past MAX_LAYER_SIDE."""
+    try:
+        (x0, y0), (x1, y1) = (np.asarray(v, np.int64) for v in header["dataWindow"])
+        w, h = int(x1 - x0 + 1), int(y1 - y0 + 1)
+    except (KeyError, TypeError, ValueError):
+        raise LayerFileError(f"read_layers(): {path} has no valid data window") from None
+    if not (1 <= w <= MAX_LAYER_SIDE and 1 <= h <= MAX_LAYER_SIDE):
+        raise LayerFileError(
+            f"read_layers(): {path} holds {w} x {h} pixel layers; expected at most "
+            f"{MAX_LAYER_SIDE} a side"
+        )
+    decoded = 4 * w * h * max(n_layers, 1)
+    if decoded > MAX_DATA_FILE_BYTES:
+        raise LayerFileError(
+            f"read_layers(): {path} would decode to {decoded} bytes ({n_layers} layers of "
+            f"{w} x {h}); expected at most {MAX_DATA_FILE_BYTES}"
+        )
 
 
 def _checked(path):

@@ -363,3 +363,24 @@ def test_a_resume_file_with_odd_contents_is_a_sweep_error(tmp_path):
             run_sweep(sweep, path, workers=0)
     assert differences_text({"k": 1.0}, {"k": 1}) == "the definition differs (as written)"
     assert isinstance(xr.open_dataset(out, engine="h5netcdf").load(), xr.Dataset)
+
+
+def test_a_layer_file_is_refused_by_its_decoded_size_before_its_pixels(tmp_path, monkeypatch):
+    """A compressed layer file can be a thousand times smaller than its pixels: its data
+    window and layer count are checked against the bounds before anything is decoded (a
+    side over MAX_LAYER_SIDE; the decoded bytes over MAX_DATA_FILE_BYTES, lowered here so
+    that a small file shows it)."""
+
+    from avgsim.render import exr
+    from avgsim.render.exr import MAX_LAYER_SIDE, LayerFileError, read_layers, write_layers
+
+    wide = np.zeros((1, MAX_LAYER_SIDE + 1), np.float32)
+    write_layers(tmp_path / "wide.exr", {"laser.850": wide})
+    with pytest.raises(LayerFileError, match=f"1 pixel|{MAX_LAYER_SIDE + 1} x 1"):
+        read_layers(tmp_path / "wide.exr")
+    small = {"laser.850": np.ones((16, 16), np.float32), "laser.808": np.ones((16, 16), np.float32)}
+    write_layers(tmp_path / "small.exr", small)
+    assert read_layers(tmp_path / "small.exr")[0].keys() == small.keys()
+    monkeypatch.setattr(exr, "MAX_DATA_FILE_BYTES", 2047)
+    with pytest.raises(LayerFileError, match="would decode to 2048 bytes"):
+        read_layers(tmp_path / "small.exr")
