@@ -233,22 +233,20 @@ def _phase_samples(desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_err
                 }
                 truth = (q[0] + a / k, q[1] + b / k)
                 if ok.sum() >= 2:
-                    # the fitted estimator from the same draws, started at eqs 1-2's
-                    fit, _ = gaussian_centroids(lit, dark, xy[ok], np.flatnonzero(ok))
-                    fit = fit[np.isfinite(fit[:, 0])]
-                    sample["fit_found"] = fit.shape[0] / draws
-                    if fit.shape[0] >= 2:
-                        sample |= {
-                            "fit_bias": fit.mean(axis=0) + (x0, y0) - truth,
-                            "fit_noise": fit.std(axis=0, ddof=1),
-                        }
-                    pk = peak_centroids(lit, dark, xy[ok], np.flatnonzero(ok))
-                    pk = pk[np.all(np.isfinite(pk), axis=1)]
-                    if pk.shape[0] >= 2:
-                        sample |= {
-                            "peak_bias": pk.mean(axis=0) + (x0, y0) - truth,
-                            "peak_noise": pk.std(axis=0, ddof=1),
-                        }
+                    # the fitted estimators from the same draws, started at eqs 1-2's
+                    found = np.flatnonzero(ok)
+                    for prefix, estimated in (
+                        ("fit", gaussian_centroids(lit, dark, xy[ok], found)[0]),
+                        ("peak", peak_centroids(lit, dark, xy[ok], found)),
+                    ):
+                        kept = estimated[np.all(np.isfinite(estimated), axis=1)]
+                        if prefix == "fit":
+                            sample["fit_found"] = kept.shape[0] / draws
+                        if kept.shape[0] >= 2:
+                            sample |= {
+                                f"{prefix}_bias": kept.mean(axis=0) + (x0, y0) - truth,
+                                f"{prefix}_noise": kept.std(axis=0, ddof=1),
+                            }
                     measured = xy[ok].mean(axis=0) + (x0, y0)
                     sample |= {
                         "bias": measured - truth,
@@ -371,22 +369,33 @@ def centroid_bias_task(
         "phase_rms_px": float(np.sqrt(np.mean((bias - bias.mean(axis=0)) ** 2))),
         "fit_found": float(np.mean([x.get("fit_found", 0.0) for x in samples])),
     }
-    fitted = [x for x in samples if "fit_bias" in x]
-    if fitted:
-        fb = np.array([x["fit_bias"] for x in fitted])
+    fit = _estimator_figures(samples, "fit")
+    if fit:
         out |= {
-            "fit_rms_px": float(np.sqrt(np.mean(fb**2))),
-            "fit_phase_rms_px": float(np.sqrt(np.mean((fb - fb.mean(axis=0)) ** 2))),
-            "fit_noise_px": float(np.sqrt(np.mean([x["fit_noise"] ** 2 for x in fitted]))),
+            "fit_rms_px": fit["rms"],
+            "fit_phase_rms_px": fit["phase_rms"],
+            "fit_noise_px": fit["noise"],
         }
-    peaked = [x for x in samples if "peak_bias" in x]
-    if peaked:
-        pb = np.array([x["peak_bias"] for x in peaked])
-        out |= {
-            "peak_rms_px": float(np.sqrt(np.mean((pb - pb.mean(axis=0)) ** 2))),
-            "peak_noise_px": float(np.sqrt(np.mean([x["peak_noise"] ** 2 for x in peaked]))),
-        }
+    peak = _estimator_figures(samples, "peak")
+    if peak:
+        out |= {"peak_rms_px": peak["phase_rms"], "peak_noise_px": peak["noise"]}
     return out
+
+
+def _estimator_figures(samples, prefix):
+    """A fitted estimator's figures over the samples that have them (``<prefix>_bias``,
+    ``<prefix>_noise``): RMS bias, the same with its mean over phases out, RMS noise, px;
+    {} where none has."""
+    got = [x for x in samples if f"{prefix}_bias" in x]
+    if not got:
+        return {}
+    bias = np.array([x[f"{prefix}_bias"] for x in got])
+    noise = np.array([x[f"{prefix}_noise"] for x in got])
+    return {
+        "rms": float(np.sqrt(np.mean(bias**2))),
+        "phase_rms": float(np.sqrt(np.mean((bias - bias.mean(axis=0)) ** 2))),
+        "noise": float(np.sqrt(np.mean(noise**2))),
+    }
 
 
 #: A range row is flown only where its harmonics take out at least this share of the RMS

@@ -225,6 +225,29 @@ _FIT_MAX_SHIFT_PX = 1.0
 _FIT_ITERATIONS = 30
 
 
+def _stacked(func, fg, bg, centres, image):
+    """The exposures as (m, h, w) stacks, the centres as (n, 2) and each centre's frame
+    index, checked: finite centres, one frame of the stack each."""
+    fg, bg = np.asarray(fg), np.asarray(bg)
+    if fg.ndim == 2:
+        fg, bg = fg[None], bg[None]
+    if fg.ndim != 3 or fg.shape != bg.shape:
+        raise ValueError(
+            f"{func}(): fg has shape {fg.shape} and bg {bg.shape}; expected (h, w) or "
+            f"(m, h, w) dimensions, one shape"
+        )
+    c = np.asarray(centres, np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(c)):
+        raise ValueError(f"{func}(): centres are not all finite")
+    f = np.zeros(c.shape[0], np.int64) if image is None else np.asarray(image, np.int64)
+    if f.shape != (c.shape[0],) or np.any((f < 0) | (f >= fg.shape[0])):
+        raise ValueError(
+            f"{func}(): image has shape {f.shape} or a frame outside 0..{fg.shape[0] - 1}; "
+            f"expected one frame index per centre"
+        )
+    return fg, bg, c, f
+
+
 def gaussian_centroids(fg, bg, centres, image=None, half_width=FIT_HALF_WIDTH_PX):
     """Spot centres by a least-squares fit of a pixel-integrated Gaussian to ``fg - bg``.
 
@@ -266,28 +289,13 @@ def gaussian_centroids(fg, bg, centres, image=None, half_width=FIT_HALF_WIDTH_PX
     >>> np.round(xy, 2).tolist(), np.round(s, 1).tolist()
     ([[8.6, 7.3]], [1.0])
     """
-    fg = np.asarray(fg)
-    bg = np.asarray(bg)
+    fg, bg = np.asarray(fg), np.asarray(bg)
     if fg.dtype != np.uint8 or bg.dtype != np.uint8 or fg.shape != bg.shape:
         raise ValueError(
             f"gaussian_centroids(): fg is {fg.dtype} {fg.shape} and bg {bg.dtype} "
             f"{bg.shape}; expected uint8 exposures of one shape"
         )
-    if fg.ndim == 2:
-        fg, bg = fg[None], bg[None]
-    if fg.ndim != 3:
-        raise ValueError(
-            f"gaussian_centroids(): fg has {fg.ndim} dimensions; expected (h, w) or (m, h, w)"
-        )
-    c = np.asarray(centres, np.float64).reshape(-1, 2)
-    if not np.all(np.isfinite(c)):
-        raise ValueError("gaussian_centroids(): centres are not all finite")
-    f = np.zeros(c.shape[0], np.int64) if image is None else np.asarray(image, np.int64)
-    if f.shape != (c.shape[0],) or np.any((f < 0) | (f >= fg.shape[0])):
-        raise ValueError(
-            f"gaussian_centroids(): image has shape {f.shape} or a frame outside 0.."
-            f"{fg.shape[0] - 1}; expected one frame index per centre"
-        )
+    fg, bg, c, f = _stacked("gaussian_centroids", fg, bg, centres, image)
     half = int(half_width)
     if half < 1:
         raise ValueError(f"gaussian_centroids(): half_width is {half}; expected >= 1")
@@ -329,12 +337,7 @@ def peak_centroids(fg, bg, centres, image=None):
     >>> np.round(peak_centroids(fg, np.zeros_like(fg), [[2.0, 2.0]]), 3).tolist()
     [[2.167, 2.0]]
     """
-    fg = np.asarray(fg)
-    bg = np.asarray(bg)
-    if fg.ndim == 2:
-        fg, bg = fg[None], bg[None]
-    c = np.asarray(centres, np.float64).reshape(-1, 2)
-    f = np.zeros(c.shape[0], np.int64) if image is None else np.asarray(image, np.int64)
+    fg, bg, c, f = _stacked("peak_centroids", fg, bg, centres, image)
     h, w = fg.shape[1:]
     d = fg.astype(np.float64) - bg
     d[(fg == 255) | (bg == 255)] = np.nan

@@ -150,15 +150,13 @@ def read_layers(path):
         For a missing, foreign, damaged or truncated file, or channels that are not
         radiance layers (the module docstring).
     """
-    names, _ = read_layer_header(path)  # the pixels' size, before they are decoded
-    path = Path(path)
+    path = _checked(path)
+    header = _header(path)
+    # the pixels' size from the header, before the file is opened to decode them
+    _check_decoded_size(path, header, len(header.get("channels", [])))
     try:
         with OpenEXR.File(str(path)) as f:
-            header = dict(f.header())
-            _check_decoded_size(path, header, len(names))
             channels = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
-    except LayerFileError:
-        raise
     except Exception as e:  # OpenEXR raises plain exceptions for damaged files
         raise LayerFileError(f"read_layers(): {path} is damaged or truncated: {e}") from None
     for name, arr in channels.items():
@@ -253,13 +251,18 @@ def read_layer_header(path):
         As ``read_layers`` for the file and its header.
     """
     path = _checked(path)
-    try:
-        with OpenEXR.File(str(path), header_only=True) as f:
-            header = dict(f.header())
-    except Exception as e:  # OpenEXR raises plain exceptions for damaged files
-        raise LayerFileError(f"read_layer_header(): {path} is damaged or truncated: {e}") from None
+    header = _header(path)
     names = [c.name for c in header.get("channels", [])]
     return names, _metadata(header, path)
+
+
+def _header(path):
+    """A checked layer file's header, its pixels left undecoded."""
+    try:
+        with OpenEXR.File(str(path), header_only=True) as f:
+            return dict(f.header())
+    except Exception as e:  # OpenEXR raises plain exceptions for damaged files
+        raise LayerFileError(f"read_layers(): {path} is damaged or truncated: {e}") from None
 
 
 def camera_from_metadata(metadata, where="camera_from_metadata()"):
