@@ -38,6 +38,7 @@ from avgsim.sim.truth import (
 __all__ = [
     "acquire",
     "bearing_error_deg",
+    "difference_peaks",
     "match_spots",
     "oct_signal",
     "pose_correct",
@@ -262,8 +263,9 @@ def oct_signal(
     formula).
 
     Returns, for each target with reflectors in view, ``<role>_peak_e_per_j`` (the
-    brightest reflector's brightest pixel in the foreground band, electrons per joule of
-    850 nm laser energy) and ``<role>_dim_e_per_j`` (the dimmest reflector's); the
+    brightest reflector's brightest pixel in the difference of the two bands,
+    ``difference_peaks``, electrons per joule of 850 nm laser energy) and
+    ``<role>_dim_e_per_j`` (the dimmest reflector's); the
     non-retro laser background (every pixel outside the reflector boxes) summed at each
     band, ``bg_sum_850_e_per_j`` and ``bg_sum_808_e_per_j``, and its brightest pixel
     ``bg_max_850_e_per_j``; the 99th percentile and the brightest pixel (outside the
@@ -285,11 +287,12 @@ def oct_signal(
     e = scene_electrons(desc, cfg, R, t, boxes["srt"] + boxes["lrt"], spot_rel_error=0.02)
     out = {}
     mask = np.ones(camera.imagersize[::-1], bool)
+    for x0, y0, x1, y1 in boxes["srt"] + boxes["lrt"]:
+        mask[y0 : y1 + 1, x0 : x1 + 1] = False
+    b850, b808 = float(e["laser.850"][mask].sum()), float(e["laser.808"][mask].sum())
+    ratio = b850 / b808 if b808 > 0 else 1.0  # the OCT's background power over its power
     for role in ("srt", "lrt"):
-        peaks = []
-        for x0, y0, x1, y1 in boxes[role]:
-            peaks.append(float(e["laser.850"][y0 : y1 + 1, x0 : x1 + 1].max()))
-            mask[y0 : y1 + 1, x0 : x1 + 1] = False
+        peaks = difference_peaks(e["laser.850"], e["laser.808"], boxes[role], ratio)
         out[f"{role}_peak_e_per_j"] = max(peaks) if peaks else math.nan
         out[f"{role}_dim_e_per_j"] = min(peaks) if peaks else math.nan
     leak = [
@@ -298,8 +301,7 @@ def oct_signal(
         for x0, y0, x1, y1 in b
     ]
     out["leak_808_e_per_j"] = max(leak) if leak else math.nan
-    out["bg_sum_850_e_per_j"] = float(e["laser.850"][mask].sum())
-    out["bg_sum_808_e_per_j"] = float(e["laser.808"][mask].sum())
+    out["bg_sum_850_e_per_j"], out["bg_sum_808_e_per_j"] = b850, b808
     out["bg_max_850_e_per_j"] = float(e["laser.850"][mask].max())
     near = spot_neighbourhood(desc, R, t)
     out["sun_glare"] = int(sun_glare(desc, cfg, R, t))
@@ -311,6 +313,39 @@ def oct_signal(
             float(sun[near].max()) if sun is not None and near.any() else 0.0
         )
     return out
+
+
+def difference_peaks(e850, e808, boxes, ratio):
+    """Each box's brightest pixel in the difference of the two laser bands, per joule of
+    foreground (850 nm) energy: ``e850 - ratio * e808``, with ``ratio`` the background
+    laser's energy over the foreground's (the OCT's background power nulls the non-retro
+    return: its background electrons at 850 nm over those at 808 nm).
+
+    This, not the foreground band alone, is the spot the flight software thresholds and
+    centroids. A specular glint of the lasers in a reflector's window or on the plate
+    (the face square to the line of sight, both bands reflected alike) is the brightest
+    foreground pixel at close range and nominal tilt, 16-18 times the spot at 1.5-5 m
+    (docs/oct.md): it cancels in the difference, and sizing the laser energy on it left
+    every spot at a sixteenth of the peak it was meant to have at every other attitude.
+
+    Parameters
+    ----------
+    e850, e808 : (rows, cols) ndarray
+        Electrons per joule of each band's laser energy (``scene_electrons``).
+    boxes : list of (x0, y0, x1, y1)
+        Pixel boxes, inclusive, one per reflector.
+    ratio : float
+        Background laser energy over foreground laser energy.
+
+    Returns
+    -------
+    list of float
+        One peak per box, electrons per joule of foreground energy.
+    """
+    return [
+        float((e850[y0 : y1 + 1, x0 : x1 + 1] - ratio * e808[y0 : y1 + 1, x0 : x1 + 1]).max())
+        for x0, y0, x1, y1 in boxes
+    ]
 
 
 #: The sun's angular radius, rad (1 au).

@@ -368,3 +368,40 @@ def test_a_pose_is_right_within_its_bound_where_the_attitude_is_unobservable():
     assert bearing_error_deg([10.0, 0.0, 0.0], [10.0, 10.0 * math.tan(math.radians(0.3)), 0.0]) == (
         pytest.approx(0.3)
     )
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_spot_peak_is_the_difference_a_glint_in_both_bands_cancels_in(seed):
+    """tasks.difference_peaks: the peak the OCT sizes the laser energy on is the spot in the
+    difference of the two bands. A specular glint of the lasers (in both bands, in the
+    proportion the background power nulls) leaves it unchanged however bright; what the
+    filter lets through at 808 nm lowers it by exactly ratio x that leak."""
+    from avgsim.calibration.tasks import difference_peaks
+
+    rng = np.random.default_rng(seed)
+    ratio = rng.uniform(0.5, 1.2)
+    yy, xx = np.mgrid[:64, :64]
+    e850, e808 = np.zeros((64, 64)), np.zeros((64, 64))
+    boxes, truth = [], []
+    for x0, y0 in ((4, 4), (36, 8), (10, 40)):
+        cx, cy = x0 + rng.uniform(5, 15), y0 + rng.uniform(5, 15)
+        peak = rng.uniform(1e6, 1e8)
+        e850 += peak * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * rng.uniform(1, 4) ** 2))
+        boxes.append((x0, y0, x0 + 19, y0 + 19))
+        truth.append(e850[y0 : y0 + 20, x0 : x0 + 20].max())
+    got = difference_peaks(e850, e808, boxes, ratio)
+    np.testing.assert_allclose(got, truth, rtol=TOL["roundoff"])
+    spots = e850.copy()
+    # a glint 30x the brightest spot, at a random pixel of each box, in both bands
+    for x0, y0, x1, y1 in boxes:
+        gx, gy = rng.integers(x0, x1 + 1), rng.integers(y0, y1 + 1)
+        glint = 30.0 * max(truth)
+        e850[gy, gx] += glint
+        e808[gy, gx] += glint / ratio
+    assert max(e850[y0 : y1 + 1, x0 : x1 + 1].max() for x0, y0, x1, y1 in boxes) > 20 * max(truth)
+    got = difference_peaks(e850, e808, boxes, ratio)
+    np.testing.assert_allclose(got, truth, rtol=1e-9)
+    # a leak of the spots at 808 nm: 10% of each spot, where the spot is
+    leak = 0.1 * spots
+    got = difference_peaks(e850, e808 + leak, boxes, ratio)
+    np.testing.assert_allclose(got, (1 - 0.1 * ratio) * np.array(truth), rtol=1e-9)

@@ -98,10 +98,13 @@ def test_small_study_on_renders(tmp_path):
     from avgsim.sim.config import ApproachConfig
 
     # the optics alone (no sun, no face, one ray per pixel away from the spots, spot totals
-    # to 8%): what the limits depend on, in a fraction of the render time
+    # to 8%): what the limits depend on, in a fraction of the render time. At 10 m, where
+    # the LRT sets the laser energy and the SRT's peak stays far below full scale: at 5 m
+    # the OCT puts the metal-backed SRT at 80% of it, and the uncoated cube, which loses
+    # nothing to the coating, saturates on both sides of its TIR limit.
     res = tilt_study(
         tmp_path,
-        ranges=(5.0,),
+        ranges=(10.0,),
         cubes=("hollow", "solid_tir"),
         tilts_deg=(0.0, 22.5, 30.0, 40.0),
         tilt_azimuths_deg=(90.0,),
@@ -110,7 +113,7 @@ def test_small_study_on_renders(tmp_path):
         workers=0,
     )
     lim, ds = res.limits, res.dataset
-    sel = {"range_m": 5.0, "tilt_azimuth_deg": 90.0}
+    sel = {"range_m": 10.0, "tilt_azimuth_deg": 90.0}
     # the hollow cube is lost before its active area vanishes at 35.26 deg
     assert float(lim.sel(cube="hollow", **sel)) < 35.26
     assert int(ds["success"].sel(cube="hollow", tilt_deg=40.0, **sel)) == 0
