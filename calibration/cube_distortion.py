@@ -59,11 +59,14 @@ DISTORTION_OUTPUTS = (
 )
 
 
-def apparent_points(p_face, R_sensor_target, t_sensor, depth, n, scale=1.0):
-    """``pose.apparent_points`` (the flight software's corner-cube correction) with the
-    model depth scaled by ``scale``: the study fits that scale."""
+def apparent_points(p_face, R_sensor_target, t_sensor, depth, n, scale=1.0, radius=None):
+    """``pose.apparent_points`` (the flight software's corner-cube correction, with the
+    near-field fan across the aperture ``radius``) with the model depth scaled by
+    ``scale``: the study fits that scale."""
 
-    return flight_apparent_points(p_face, R_sensor_target, t_sensor, scale * depth, n)
+    return flight_apparent_points(
+        p_face, R_sensor_target, t_sensor, scale * depth, n, radius=radius
+    )
 
 
 def distortion_task(
@@ -109,7 +112,9 @@ def distortion_task(
     depth, n = cube.depth, cube.n_glass
     # lateral offsets at the target: measured spot direction vs the face centre's
     pa, pe = predict_azel(R, t, target.p_target)
-    qa, qe = predict_azel(R, t, apparent_points(target.p_target, R, t, depth, n))
+    qa, qe = predict_azel(
+        R, t, apparent_points(target.p_target, R, t, depth, n, radius=cube.radius)
+    )
     rng = np.linalg.norm(target.p_target @ R.T + t, axis=-1)
     measured = rng * np.hypot(az - pa, (el - pe))
     model = rng * np.hypot(qa - pa, qe - pe)
@@ -137,7 +142,9 @@ def distortion_task(
     for _ in range(3):  # pose -> incidence -> apparent points -> pose
         if corrected is None:
             break
-        corrected = solve(apparent_points(flown.p_target, *corrected, depth, n, scale))
+        corrected = solve(
+            apparent_points(flown.p_target, *corrected, depth, n, scale, radius=cube.radius)
+        )
     out["range_error_corrected_rel"], out["attitude_error_corrected_deg"] = errors(corrected)
     return out
 

@@ -32,6 +32,7 @@ __all__ = [
     "PoseStatus",
     "RefinedPose",
     "apparent_points",
+    "fan_offset",
     "inverse_perspective",
     "pose_crlb",
     "predict_azel",
@@ -165,14 +166,23 @@ def spot_tolerance_angle(R_sensor_target, t_sensor, p_target, az_el):
     return np.hypot(d_az, az_el[..., 1] - el_p)
 
 
-def apparent_points(p_face, R_sensor_target, t_sensor, depth, n):
+def apparent_points(p_face, R_sensor_target, t_sensor, depth, n, radius=None):
     """Apparent reflection points (target frame) of solid corner cubes seen at a pose.
 
     The cubes' front-face centres are ``p_face`` and their axes point along the target's
     -X; seen from the sensor at the pose, each point moves d(theta) along +X (into the
     cube), with d(theta) = L cos(theta) tan(theta_r) / sin(theta) (-> L / n at normal
     incidence), L = ``depth`` metres, theta_r the refracted angle in glass of index ``n``
-    (H. D. Eckhardt, Appl. Opt. 10, 1559, 1971; docs/distortion.md).
+    (H. D. Eckhardt, Appl. Opt. 10, 1559, 1971; docs/distortion.md): the lateral offset
+    L tan(theta_r) of the active area's centre, for parallel rays.
+
+    With the aperture ``radius`` the sensor's rays are a fan from a point at distance D,
+    not parallel: across the aperture the incidence changes by y / D, and with it the
+    vertex's projection, so the rays entering at y leave at ``2 v0 - (1 + eps) y``, eps =
+    2 L cos(theta) / (n cos^3(theta_r) D). The active area is then the aperture's overlap
+    with a disc of radius R / (1 + eps) about ``2 v0 / (1 + eps)`` (``fan_offset``), not
+    with its own copy about ``2 v0``: its centre lies beyond Eckhardt's by up to ~0.8 R eps
+    (0.06 mm at 3 m for the 25.4 mm cubes, 0.08 px; docs/distortion.md, "Near field").
 
     Parameters
     ----------
@@ -185,6 +195,8 @@ def apparent_points(p_face, R_sensor_target, t_sensor, depth, n):
         The cubes' apparent depth L, metres.
     n : float
         Refractive index of the cubes' glass, dimensionless.
+    radius : float, optional
+        The cubes' aperture radius, metres: the near-field fan term. None: parallel rays.
 
     Returns
     -------
@@ -196,15 +208,68 @@ def apparent_points(p_face, R_sensor_target, t_sensor, depth, n):
     t = np.asarray(t_sensor, float)
     sensor_in_target = -R.T @ t
     u = sensor_in_target - p  # toward the sensor
-    u /= np.linalg.norm(u, axis=-1, keepdims=True)
+    dist = np.linalg.norm(u, axis=-1)
+    u = u / dist[:, None]
     cos_t = np.clip(-u[:, 0], -1.0, 1.0)  # the cube axis is -X
     sin_t = np.sqrt(np.maximum(1.0 - cos_t**2, 0.0))
     sin_r = sin_t / n
     cos_r = np.sqrt(1.0 - sin_r**2)
-    d = np.where(
-        sin_t > 1e-9, depth * cos_t * (sin_r / cos_r) / np.maximum(sin_t, 1e-300), depth / n
-    )
+    lateral = depth * sin_r / cos_r  # Eckhardt's offset in the window plane
+    if radius is None:
+        d = np.where(sin_t > 1e-9, lateral * cos_t / np.maximum(sin_t, 1e-300), depth / n)
+    else:
+        eps = 2.0 * depth * cos_t / (n * cos_r**3 * dist)
+        ratio = fan_offset(lateral, float(radius), eps) / np.maximum(lateral, 1e-300)
+        # the normal-incidence limit: the whole displaced disc inside the aperture
+        d = np.where(
+            sin_t > 1e-9,
+            ratio * lateral * cos_t / np.maximum(sin_t, 1e-300),
+            2.0 * depth / (n * (1.0 + eps)),
+        )
     return p + d[:, None] * np.array([1.0, 0.0, 0.0])
+
+
+def fan_offset(v0, radius, eps):
+    """Centre of a corner cube's active area for a fan of rays, as an offset from the
+    aperture's centre along Eckhardt's (``apparent_points``).
+
+    The active area is the overlap of the aperture (radius R about 0) with the disc of
+    radius R / (1 + eps) about c = 2 v0 / (1 + eps); its centroid, from the two circular
+    segments the radical line cuts (area r^2 acos(h / r) - h sqrt(r^2 - h^2), centroid
+    (2 / 3) (r^2 - h^2)^(3/2) / area from the centre). eps = 0 gives Eckhardt's v0; a disc
+    wholly inside the aperture gives c; no overlap gives v0.
+
+    Parameters
+    ----------
+    v0 : array_like
+        Eckhardt's offset (>= 0), metres.
+    radius : float
+        Aperture radius R, metres.
+    eps : array_like
+        The fan's scale, 2 L cos(theta) / (n cos^3(theta_r) D) (>= 0).
+
+    Returns
+    -------
+    ndarray
+        The centroid's offset along v0, metres.
+    """
+    v0, eps = np.broadcast_arrays(np.asarray(v0, float), np.asarray(eps, float))
+    r1, r2 = radius, radius / (1.0 + eps)
+    c = 2.0 * v0 / (1.0 + eps)
+    inside = c + r2 <= r1
+    lens = ~inside & (c < r1 + r2) & (c > 0)
+    cs = np.where(lens, c, 1.0)
+    h1 = np.clip((cs**2 + r1**2 - r2**2) / (2.0 * cs), -r1, r1)  # radical line from 0
+    h2 = np.clip(cs - h1, -r2, r2)  # ... and from c
+
+    def segment(r, h):
+        area = r**2 * np.arccos(h / r) - h * np.sqrt(np.maximum(r**2 - h**2, 0.0))
+        return area, (2.0 / 3.0) * np.maximum(r**2 - h**2, 0.0) ** 1.5
+
+    a1, m1 = segment(r1, h1)  # the aperture's part beyond the line, toward c
+    a2, m2 = segment(r2, h2)  # the disc's part on the aperture's side
+    centre = (m1 + a2 * cs - m2) / np.maximum(a1 + a2, 1e-300)
+    return np.where(inside, c, np.where(lens, centre, v0))
 
 
 def inverse_perspective(

@@ -256,7 +256,8 @@ class Target:
     def apparent_points(self, R_sensor_target, t_sensor):
         """Where the reflectors return light from at a pose (target frame).
 
-        Their face centres moved by the corner-cube correction (``pose.apparent_points``),
+        Their face centres moved by the corner-cube correction (``pose.apparent_points``,
+        with the near-field fan of the sensor's rays across the ``reflector_diameter``),
         or the face centres when it is off.
 
         Parameters
@@ -273,7 +274,12 @@ class Target:
         if self.apparent_depth_m == 0:
             return self.p_target
         return apparent_points(
-            self.p_target, R_sensor_target, t_sensor, self.apparent_depth_m, self.refractive_index
+            self.p_target,
+            R_sensor_target,
+            t_sensor,
+            self.apparent_depth_m,
+            self.refractive_index,
+            radius=0.5 * self.reflector_diameter,
         )
 
     def project(self, R_sensor_target, t_sensor, imager):

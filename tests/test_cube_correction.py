@@ -14,7 +14,7 @@ import pytest
 
 from avgsim.pipeline.attitude import matrix_from_euler_pyr, rotation_angle
 from avgsim.pipeline.iload import Iload, IloadError, default_iload, spot_iload
-from avgsim.pipeline.pose import apparent_points, predict_azel
+from avgsim.pipeline.pose import apparent_points, fan_offset, predict_azel
 from avgsim.pipeline.track import solve_target
 from avgsim.scenes import CornerCube
 from helpers import TOL
@@ -84,6 +84,70 @@ def test_apparent_points_lie_l_over_n_behind_the_face_at_normal_incidence():
     np.testing.assert_allclose(
         apparent_points(p, R, t, 0.02, 1.45)[0, 0], d, rtol=TOL["roundoff_long"]
     )
+
+
+def _rays_that_get_out(depth, n, radius, range_m, tilt_rad, points=801):
+    """The centroid of a cube's active area for a point sensor at ``range_m`` on its
+    tilted line of sight, by counting rays: a grid of entry points over the aperture, each
+    with its own incidence (the tilt plus its position over the range), its own vertex
+    projection L tan(theta_r), and its exit point 2 v - y kept where it lies in the
+    aperture. The offset along Eckhardt's (against the tilt), metres."""
+    g = np.linspace(-radius, radius, points)
+    x, y = np.meshgrid(g, g)
+    ax, ay = tilt_rad + x / range_m, y / range_m  # the incidence, a 2-vector
+    th = np.hypot(ax, ay)
+    tr = np.arcsin(np.sin(th) / n)
+    s = np.where(th > 0, depth * np.tan(tr) / np.maximum(th, 1e-300), depth / n)
+    # the vertex projects against the ray's travel: v = -L tan(theta_r) along the incidence
+    ex, ey = -2 * s * ax - x, -2 * s * ay - y  # the exit point, 2 v - y
+    m = (x**2 + y**2 <= radius**2) & (ex**2 + ey**2 <= radius**2)
+    return -float(x[m].mean())  # along v
+
+
+@pytest.mark.parametrize("range_m", [1.5, 3.0, 10.0])
+@pytest.mark.parametrize("tilt_deg", [0.3, 2.0, 15.0])
+def test_the_fan_of_rays_moves_the_active_area_beyond_eckhardts(range_m, tilt_deg):
+    """pose.fan_offset (closed form, two circular segments) against a count of the rays
+    that get out of the SRT's cube (25.4 mm, its depth and glass); within 2 um, where the
+    excess over Eckhardt's offset is 13-130 um; and its limits."""
+    cube = CornerCube(0.0127, kind="solid_metal")
+    L, n, R = cube.depth, cube.n_glass, cube.radius
+    th = np.radians(tilt_deg)
+    tr = np.arcsin(np.sin(th) / n)
+    v0 = L * np.tan(tr)
+    eps = 2 * L * np.cos(th) / (n * np.cos(tr) ** 3 * range_m)
+    counted = _rays_that_get_out(L, n, R, range_m, th)
+    assert float(fan_offset(v0, R, eps)) == pytest.approx(counted, abs=2e-6)
+    assert counted - v0 > 1e-5  # the excess the test is about, well above the tolerance
+    # limits: no fan (parallel rays) is Eckhardt's; a disc inside the aperture its centre
+    assert float(fan_offset(v0, R, 0.0)) == pytest.approx(v0, rel=1e-9)
+    small = 0.25 * R * eps
+    assert float(fan_offset(small, R, eps)) == pytest.approx(2 * small / (1 + eps), rel=1e-9)
+    # the flight model: the lateral offset seen is the fan's (d sin(theta) = s cos(theta))
+    p = np.zeros((1, 3))
+    R_st = matrix_from_euler_pyr(th, 0.0, 0.0)
+    t = np.array([range_m, 0.0, 0.0])
+    d = apparent_points(p, R_st, t, L, n, radius=R)[0, 0]
+    u = -R_st.T @ t
+    th_seen = np.arccos(-u[0] / np.linalg.norm(u))
+    tr_seen = np.arcsin(np.sin(th_seen) / n)
+    eps_seen = 2 * L * np.cos(th_seen) / (n * np.cos(tr_seen) ** 3 * range_m)
+    lateral = float(fan_offset(L * np.tan(tr_seen), R, eps_seen))
+    assert d * np.sin(th_seen) == pytest.approx(lateral * np.cos(th_seen), rel=1e-9)
+
+
+def test_the_fan_term_vanishes_far_away():
+    """Where the spots image: the fan falls as 1 / D, under 3 um at the target at 100 m
+    (1e-4 px), 10-150 um at 3 m (the SRT's cubes, 2-3 deg of tilt)."""
+    target = SHIPPED.srt
+    R_st = matrix_from_euler_pyr(np.radians(3.0), np.radians(-2.0), 0.0)
+    for range_m, lo, hi in ((100.0, 0.0, 3e-6), (3.0, 1e-5, 1.5e-4)):
+        t = np.array([range_m, 0.02, -0.01])
+        args = (target.p_target, R_st, t, target.apparent_depth_m, target.refractive_index)
+        fan = predict_azel(R_st, t, apparent_points(*args, radius=0.5 * target.reflector_diameter))
+        plain = predict_azel(R_st, t, apparent_points(*args))
+        shift = range_m * np.hypot(fan[0] - plain[0], fan[1] - plain[1]).max()
+        assert lo <= shift < hi
 
 
 @pytest.mark.parametrize(
