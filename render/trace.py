@@ -16,13 +16,17 @@ from avgsim.optics.camera import _concentric_disc
 __all__ = ["render_image", "render_pixels", "trace_rays", "use_variant"]
 
 _VARIANT = None
+#: The variants avgsim renders with (``use_variant``).
+VARIANTS = ("llvm_ad_mono", "cuda_ad_mono")
 
 
 def use_variant(prefer_gpu=True):
     """Select and return the Mitsuba variant.
 
     ``cuda_ad_mono`` if a GPU works, else ``llvm_ad_mono`` (after locating LLVM >= 16 for
-    Dr.Jit's CPU backend). The first call decides: later calls return its choice.
+    Dr.Jit's CPU backend). The environment variable ``AVGSIM_VARIANT`` (``llvm_ad_mono``
+    or ``cuda_ad_mono``) names the variant instead; one that cannot be set is an error,
+    never a quiet fall back. The first call decides: later calls return its choice.
 
     Parameters
     ----------
@@ -39,6 +43,22 @@ def use_variant(prefer_gpu=True):
         return _VARIANT
     import mitsuba as mi
 
+    forced = os.environ.get("AVGSIM_VARIANT", "").strip()
+    if forced:
+        if forced not in VARIANTS:
+            raise RuntimeError(
+                f"use_variant(): AVGSIM_VARIANT is {forced!r}; expected one of {VARIANTS}"
+            )
+        if forced == "llvm_ad_mono":
+            require_llvm()
+        try:
+            mi.set_variant(forced)
+        except Exception as exc:
+            raise RuntimeError(
+                f"use_variant(): AVGSIM_VARIANT={forced} cannot be set on this machine: {exc}"
+            ) from exc
+        _VARIANT = forced
+        return forced
     variant = None
     if prefer_gpu and os.path.exists("/dev/nvidia0"):
         try:
