@@ -3,40 +3,30 @@
 Depends on numpy, scipy, mrcal and colour-science; never imports Mitsuba.
 """
 
-from avgsim.optics.diffraction import (
-    airy_pattern,
-    circle_pupil,
-    cross_section,
-    cube_pupil,
-    far_field,
-)
-from avgsim.optics.spectra import (
-    GLASSES,
-    LaserLine,
-    band_value,
-    filter_transmittance,
-    fresnel_normal_reflectance,
-    glass_index,
-    metal_ior,
-    photon_energy,
-    qe,
-    solar_irradiance,
-)
+from avgsim._lazy import lazy_exports
 
-__all__ = [
-    "GLASSES",
-    "LaserLine",
-    "airy_pattern",
-    "band_value",
-    "circle_pupil",
-    "cross_section",
-    "cube_pupil",
-    "far_field",
-    "filter_transmittance",
-    "fresnel_normal_reflectance",
-    "glass_index",
-    "metal_ior",
-    "photon_energy",
-    "qe",
-    "solar_irradiance",
-]
+# imported on first use (avgsim._lazy): the package's import costs nothing
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "diffraction": (
+            "airy_pattern",
+            "circle_pupil",
+            "cross_section",
+            "cube_pupil",
+            "far_field",
+        ),
+        "spectra": (
+            "GLASSES",
+            "LaserLine",
+            "band_value",
+            "filter_transmittance",
+            "fresnel_normal_reflectance",
+            "glass_index",
+            "metal_ior",
+            "photon_energy",
+            "qe",
+            "solar_irradiance",
+        ),
+    },
+)

@@ -26,11 +26,8 @@ noise from the frame's own seed):
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
-from scipy import ndimage
 
-from avgsim.optics._random import seed_state, xoshiro_step, ziggurat_fast, ziggurat_slow
 from avgsim.optics.spectra import photon_energy, qe
 from avgsim.validation import check_finite
 
@@ -393,8 +390,12 @@ class ImagerModel:
         prnu, dsnu, hot = patterns
         if self.psf:
             sigma_px = 0.42 * wavelength_nm * 1e-9 * f_number / pixel_pitch
+            from scipy import ndimage
+
             e = ndimage.gaussian_filter(e * prnu, sigma_px, mode="constant")
             prnu = np.ones_like(prnu)
+        from avgsim.optics._exposure import digitise, expose, seed_state  # numba, on first use
+
         dark = np.float32(self.dark_current * exposure)
         electrons = np.empty_like(e)
         if self.exact_poisson and self.shot_noise:
@@ -403,7 +404,7 @@ class ImagerModel:
             z = rng.standard_normal(e.shape, dtype=np.float32)
             electrons = shot + np.float32(self.read_noise) * z + dsnu
         else:
-            _expose(
+            expose(
                 e,
                 prnu,
                 hot,
@@ -418,7 +419,7 @@ class ImagerModel:
         if self.blooming:
             electrons = _bloom(electrons, self.full_well)
         out = np.empty(e.shape, np.uint8)
-        _digitise(
+        digitise(
             electrons,
             np.float32(self.full_well),
             np.float32(self.gain),
@@ -538,7 +539,9 @@ class ImagerModel:
         means = (np.zeros(shape, np.float32), np.zeros(shape, np.float32))
         level = np.empty((1, 1), np.uint8)
         dark = np.full((1, 1), self.dark_current * exposure_s, np.float32)
-        _digitise(dark, np.float32(self.full_well), np.float32(self.gain),
+        from avgsim.optics._exposure import digitise
+
+        digitise(dark, np.float32(self.full_well), np.float32(self.gain),
                   np.float32(self.offset), level)  # fmt: skip
         frames = [np.full(shape, level[0, 0], np.uint8) for _ in PAIR_BANDS_NM]
         for box in boxes:
@@ -630,42 +633,6 @@ def _solid_angles(camera):
         _SOLID_ANGLE_CACHE.clear()
         _SOLID_ANGLE_CACHE[key] = camera.pixel_solid_angles().astype(np.float32)
     return _SOLID_ANGLE_CACHE[key]
-
-
-@numba.njit(cache=True, nogil=True)
-def _expose(e, prnu, hot, dark, exposure, read_noise, dsnu, shot_scale, state, out):
-    """Electrons of each pixel: signal x PRNU, dark current, hot pixels, then shot and read
-    noise as one Gaussian of variance ``shot_scale * mean + read_noise^2``, then DSNU.
-
-    The generator state lives in locals (see _random.xoshiro_step); the ziggurat's rare
-    slow path goes through the state array.
-    """
-    rn2 = read_noise * read_noise
-    s0, s1, s2, s3 = state[0], state[1], state[2], state[3]
-    for i in range(e.shape[0]):
-        for j in range(e.shape[1]):
-            mean = e[i, j] * prnu[i, j] + dark + hot[i, j] * exposure
-            while True:
-                w, s0, s1, s2, s3 = xoshiro_step(s0, s1, s2, s3)
-                z, ok = ziggurat_fast(w)
-                if ok:
-                    break
-                state[0], state[1], state[2], state[3] = s0, s1, s2, s3
-                z = ziggurat_slow(state, w)
-                s0, s1, s2, s3 = state[0], state[1], state[2], state[3]
-                if z == z:
-                    break
-            out[i, j] = mean + np.sqrt(shot_scale * mean + rn2) * z + dsnu[i, j]
-    state[0], state[1], state[2], state[3] = s0, s1, s2, s3
-
-
-@numba.njit(cache=True, nogil=True)
-def _digitise(electrons, full_well, gain, offset, out):
-    """Full-well clip, gain, offset, rounding and 8-bit saturation."""
-    for i in range(electrons.shape[0]):
-        for j in range(electrons.shape[1]):
-            x = min(max(electrons[i, j], 0.0), full_well) * gain + offset + 0.5
-            out[i, j] = np.uint8(min(max(x, 0.0), 255.0))
 
 
 def _bloom(electrons, full_well):

@@ -362,3 +362,32 @@ def gaussian_fit(fg, bg, image, cx, cy, half, max_shift, iterations, out):
         for k in range(5):
             out[s, k] = p[k]
         out[s, 5] = 1.0
+
+
+@numba.njit(cache=True, nogil=True)
+def png_unfilter(raw, rows, cols):
+    """Undo PNG's per-row filters (1 byte per pixel)."""
+    out = np.zeros((rows, cols), np.uint8)
+    stride = cols + 1
+    for y in range(rows):
+        ftype = raw[y * stride]
+        line = raw[y * stride + 1 : (y + 1) * stride]
+        for x in range(cols):
+            a = np.int32(out[y, x - 1]) if x > 0 else 0
+            b = np.int32(out[y - 1, x]) if y > 0 else 0
+            c = np.int32(out[y - 1, x - 1]) if (x > 0 and y > 0) else 0
+            v = np.int32(line[x])
+            if ftype == 1:
+                v += a
+            elif ftype == 2:
+                v += b
+            elif ftype == 3:
+                v += (a + b) // 2
+            elif ftype == 4:
+                p = a + b - c
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                v += a if (pa <= pb and pa <= pc) else (b if pb <= pc else c)
+            elif ftype != 0:
+                return out, y + 1  # error marker: row with an unknown filter
+            out[y, x] = v & 0xFF
+    return out, 0

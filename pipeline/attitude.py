@@ -21,9 +21,6 @@ Euler angles
 """
 
 import numpy as np
-from scipy.spatial.transform import Rotation
-
-from avgsim.pipeline import _pose_kernels
 
 __all__ = [
     "EULER_PYR",
@@ -69,6 +66,8 @@ def quaternion_from_matrix(R_sensor_target):
     shape = R.shape[:-2]
     flat = np.ascontiguousarray(R.reshape(-1, 3, 3))
     q = np.empty((flat.shape[0], 4))
+    from avgsim.pipeline import _pose_kernels  # numba, on first use
+
     _pose_kernels.quaternion_eq21(flat, q)
     return q.reshape(*shape, 4)
 
@@ -92,6 +91,8 @@ def matrix_from_quaternion(q):
     shape = q.shape[:-1]
     h = q.reshape(-1, 4).copy()
     h[:, :3] *= -1.0
+    from scipy.spatial.transform import Rotation  # here: importing the pipeline stays light
+
     return Rotation.from_quat(h).as_matrix().reshape(*shape, 3, 3)
 
 
@@ -113,6 +114,8 @@ def matrix_from_euler_pyr(pitch, yaw, roll):
         np.asarray(pitch, np.float64), np.asarray(yaw, np.float64), np.asarray(roll, np.float64)
     )
     angles = np.stack([p.ravel(), y.ravel(), r.ravel()], axis=-1)
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_euler(EULER_PYR, angles).as_matrix().reshape(*p.shape, 3, 3)
 
 

@@ -23,8 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from avgsim.pipeline import _kernels
-
 __all__ = [
     "CENTROID_ESTIMATORS",
     "FIT_HALF_WIDTH_PX",
@@ -300,6 +298,8 @@ def gaussian_centroids(fg, bg, centres, image=None, half_width=FIT_HALF_WIDTH_PX
     if half < 1:
         raise ValueError(f"gaussian_centroids(): half_width is {half}; expected >= 1")
     out = np.empty((c.shape[0], 6))
+    from avgsim.pipeline import _kernels  # numba: compiled on the fit's first use
+
     _kernels.gaussian_fit(
         np.ascontiguousarray(fg), np.ascontiguousarray(bg), f,
         np.ascontiguousarray(c[:, 0]), np.ascontiguousarray(c[:, 1]),

@@ -24,7 +24,6 @@ import struct
 import zlib
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from avgsim.validation import (
@@ -46,35 +45,6 @@ _IHDR = struct.Struct(">IIBBBBB")  # width, height, bit depth, colour type, comp
 
 class FrameError(ValueError):
     """A frame file that cannot be read as an 8-bit frame."""
-
-
-@numba.njit(cache=True, nogil=True)
-def _unfilter(raw, rows, cols):
-    """Undo PNG's per-row filters (1 byte per pixel)."""
-    out = np.zeros((rows, cols), np.uint8)
-    stride = cols + 1
-    for y in range(rows):
-        ftype = raw[y * stride]
-        line = raw[y * stride + 1 : (y + 1) * stride]
-        for x in range(cols):
-            a = np.int32(out[y, x - 1]) if x > 0 else 0
-            b = np.int32(out[y - 1, x]) if y > 0 else 0
-            c = np.int32(out[y - 1, x - 1]) if (x > 0 and y > 0) else 0
-            v = np.int32(line[x])
-            if ftype == 1:
-                v += a
-            elif ftype == 2:
-                v += b
-            elif ftype == 3:
-                v += (a + b) // 2
-            elif ftype == 4:
-                p = a + b - c
-                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-                v += a if (pa <= pb and pa <= pc) else (b if pb <= pc else c)
-            elif ftype != 0:
-                return out, y + 1  # error marker: row with an unknown filter
-            out[y, x] = v & 0xFF
-    return out, 0
 
 
 def _png_chunks(path, data):
@@ -186,7 +156,9 @@ def _read_png(path, data):
         raise FrameError(f"read_frame(): {path} has no IHDR chunk")
     rows, cols = header
     raw = np.frombuffer(_inflate(path, bytes(idat), rows * (cols + 1)), np.uint8)
-    out, bad_row = _unfilter(raw, rows, cols)
+    from avgsim.pipeline._kernels import png_unfilter  # numba, on first use
+
+    out, bad_row = png_unfilter(raw, rows, cols)
     if bad_row:
         raise FrameError(f"read_frame(): {path}: unknown PNG filter on row {bad_row - 1}")
     return out

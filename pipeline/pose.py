@@ -15,14 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from avgsim.pipeline import _pose_kernels
 from avgsim.pipeline.attitude import euler_pyr_from_matrix, quaternion_from_matrix
 from avgsim.pipeline.azel import azel_from_v_sensor, v_sensor_from_azel
-from avgsim.pipeline.p3p import (
-    ranges_closed_form,
-    ranges_fixed_point,
-    seed_midpoint,
-)
 
 __all__ = [
     "METHODS",
@@ -387,6 +381,9 @@ def inverse_perspective(
     w = np.empty((n, 3))
     d2 = np.empty((n, 3))
     status = np.empty(n, np.int64)
+    from avgsim.pipeline import _pose_kernels  # numba, on first use
+    from avgsim.pipeline.p3p import ranges_closed_form, ranges_fixed_point, seed_midpoint
+
     u = _pose_kernels.geometry(az_el, p, est, ak_all, pk_all, MIN_CHORD2, MIN_SPREAD, w, d2, status)
     good = np.flatnonzero(status == 0)
     # Solve only the good problems (no copies when every problem is good).

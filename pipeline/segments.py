@@ -8,7 +8,6 @@ Intensity Threshold, and compresses each row's runs of lit pixels into line-segm
 
 import numpy as np
 
-from avgsim.pipeline import _kernels
 from avgsim.validation import check_frame, check_integer, check_rectangles
 
 __all__ = ["SEGMENT_DTYPE", "line_segments"]
@@ -67,6 +66,8 @@ def line_segments(fg, bg, threshold, *, rois=None):
         )
     t = check_integer("line_segments", "threshold", threshold, low=0, high=255)
     rects = None if rois is None else check_rectangles("line_segments", "rois", rois, fg.shape)
+
+    from avgsim.pipeline import _kernels  # numba, on first use
 
     rows, cols = fg.shape
     out = np.empty((rows * ((cols + 1) // 2), 5), np.int64)  # at most one run per two pixels

@@ -3,9 +3,7 @@
 from typing import NamedTuple
 
 import numpy as np
-from scipy import ndimage
 
-from avgsim.pipeline import _kernels
 from avgsim.pipeline.segments import SEGMENT_DTYPE
 
 __all__ = [
@@ -99,6 +97,8 @@ def group_spots(segments):
     (3, 2.4, 1.6)
     """
     cols = _check_segments("group_spots", segments)
+    from avgsim.pipeline import _kernels  # numba, on first use
+
     stats = _kernels.group_segments(
         cols["y"], cols["x_start"], cols["x_end"], cols["sum_i"], cols["sum_xi"]
     )
@@ -231,6 +231,8 @@ def window_centroids(fg, bg, threshold):
     lit = d > threshold
     structure = np.zeros((3, 3, 3), bool)
     structure[1] = True  # 8-connected within a draw, never across draws
+    from scipy import ndimage  # here: importing the pipeline stays light
+
     labels, n = ndimage.label(lit, structure=structure)
     if n == 0:
         return xy, n_pixels

@@ -6,20 +6,25 @@ after ``avgsim.llvm.require_llvm()`` has pointed Dr.Jit at a usable LLVM. Rays c
 Mitsuba's integrator only traces them (docs/render.md).
 """
 
-from avgsim.render.exr import LayerFileError, read_layers, render_metadata, write_layers
-from avgsim.render.layers import render_layers
-from avgsim.render.retrolobe import aim_lobes
-from avgsim.render.trace import render_image, render_pixels, trace_rays, use_variant
+from avgsim._lazy import lazy_exports
 
-__all__ = [
-    "LayerFileError",
-    "aim_lobes",
-    "read_layers",
-    "render_image",
-    "render_layers",
-    "render_metadata",
-    "render_pixels",
-    "trace_rays",
-    "use_variant",
-    "write_layers",
-]
+# imported on first use (avgsim._lazy): the package's import costs nothing
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "exr": (
+            "LayerFileError",
+            "read_layers",
+            "render_metadata",
+            "write_layers",
+        ),
+        "layers": ("render_layers",),
+        "retrolobe": ("aim_lobes",),
+        "trace": (
+            "render_image",
+            "render_pixels",
+            "trace_rays",
+            "use_variant",
+        ),
+    },
+)

@@ -10,19 +10,13 @@ import numpy as np
 from avgsim.optics.camera import FILTER_BANDWIDTH_NM
 from avgsim.render.adaptive import render_spots
 from avgsim.render.build import scene_from_specs
+from avgsim.render.quality import SPOT_BATCH_SPP, SPOT_REL_ERROR, SPP
 from avgsim.render.retrolobe import aim_scene
 from avgsim.render.trace import _mi, render_image
 from avgsim.scenes.cornercube import Laser, disc_emitter, laser_radiance
 from avgsim.scenes.spacecraft import sun_emitter
 
 __all__ = ["SPOT_BATCH_SPP", "SPOT_REL_ERROR", "SPP", "LayerScenes", "render_layers"]
-
-#: Rays per pixel away from the reflector spots.
-SPP = 4
-#: The relative standard error of each spot's total at which adaptive sampling stops.
-SPOT_REL_ERROR = 0.03
-#: Rays per pixel in each adaptive batch over a spot.
-SPOT_BATCH_SPP = 64
 
 
 def render_layers(

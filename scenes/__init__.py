@@ -5,56 +5,45 @@ Builders return :class:`MeshSpec` lists (vertices, triangles and a BSDF descript
 Every optical constant is evaluated at the band by ``avgsim.optics.spectra``.
 """
 
-from avgsim.scenes.cornercube import (
-    APERTURES,
-    KINDS,
-    CornerCube,
-    Laser,
-    MeshSpec,
-    cube_to_world,
-    disc_emitter,
-    effective_area_fraction,
-    laser_radiance,
-    tir_holds,
-)
-from avgsim.scenes.description import SceneDescription, SceneError, load_scene, single_reflector
-from avgsim.scenes.spacecraft import (
-    EARTH_ALBEDO,
-    EARTH_RADIUS,
-    MATERIALS,
-    earth,
-    material_bsdf,
-    panel,
-    strut,
-    sun_emitter,
-)
-from avgsim.scenes.target import designed_cubes, spacecraft_face, target_design, target_meshes
+from avgsim._lazy import lazy_exports
 
-__all__ = [
-    "APERTURES",
-    "EARTH_ALBEDO",
-    "EARTH_RADIUS",
-    "KINDS",
-    "MATERIALS",
-    "CornerCube",
-    "Laser",
-    "MeshSpec",
-    "SceneDescription",
-    "SceneError",
-    "cube_to_world",
-    "designed_cubes",
-    "disc_emitter",
-    "earth",
-    "effective_area_fraction",
-    "laser_radiance",
-    "load_scene",
-    "material_bsdf",
-    "panel",
-    "single_reflector",
-    "spacecraft_face",
-    "strut",
-    "sun_emitter",
-    "target_design",
-    "target_meshes",
-    "tir_holds",
-]
+# imported on first use (avgsim._lazy): the package's import costs nothing
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "cornercube": (
+            "APERTURES",
+            "KINDS",
+            "CornerCube",
+            "Laser",
+            "MeshSpec",
+            "cube_to_world",
+            "disc_emitter",
+            "effective_area_fraction",
+            "laser_radiance",
+            "tir_holds",
+        ),
+        "description": (
+            "SceneDescription",
+            "SceneError",
+            "load_scene",
+            "single_reflector",
+        ),
+        "spacecraft": (
+            "EARTH_ALBEDO",
+            "EARTH_RADIUS",
+            "MATERIALS",
+            "earth",
+            "material_bsdf",
+            "panel",
+            "strut",
+            "sun_emitter",
+        ),
+        "target": (
+            "designed_cubes",
+            "spacecraft_face",
+            "target_design",
+            "target_meshes",
+        ),
+    },
+)

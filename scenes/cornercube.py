@@ -26,8 +26,6 @@ import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import brentq
-from scipy.spatial.transform import Rotation
 
 from avgsim.optics.spectra import glass_index, metal_ior
 from avgsim.validation import check_finite
@@ -281,6 +279,8 @@ class CornerCube:
             c = dataclasses.replace(self, lens_focal_length=-np.exp(log_f), spread_alpha=0.0)
             return c.return_divergence - theta
 
+        from scipy.optimize import brentq  # here: importing the scenes stays light
+
         log_f = brentq(miss, np.log(1e-4), np.log(1e6), xtol=1e-14, rtol=1e-14)
         return dataclasses.replace(self, lens_focal_length=-float(np.exp(log_f)), spread_alpha=0.0)
 
@@ -530,6 +530,8 @@ def face_normals(dihedral_offset=0.0):
 
     # dihedral 90 deg + offset <=> n_0 . n_1 = sin(offset); tilting toward the axis
     # (eps > 0) closes the corner (n_0 . n_1 > 0 means the faces open wider than 90 deg)
+    from scipy.optimize import brentq
+
     eps = brentq(lambda x: tilted(x)[0] @ tilted(x)[1] - np.sin(offset), -0.2, 0.2, xtol=1e-15)
     return tilted(eps)
 
@@ -553,6 +555,8 @@ def cube_to_world(axis_world, roll=0.0):
 
     axis_world = np.asarray(axis_world, float)
     axis_world = axis_world / np.linalg.norm(axis_world)
+    from scipy.spatial.transform import Rotation
+
     align, _ = Rotation.align_vectors(axis_world[None], AXIS[None])
     return (Rotation.from_rotvec(axis_world * roll) * align).as_matrix()
 

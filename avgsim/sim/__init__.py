@@ -10,35 +10,38 @@
   against a frame source and a truth.
 """
 
-from avgsim.sim.config import ApproachConfig, ConfigError, load_config
-from avgsim.sim.description import (
-    SensorDescription,
-    SensorDescriptionError,
-    default_sensor,
-    load_sensor,
-    shipped_sensor,
-)
-from avgsim.sim.host import HostModel
-from avgsim.sim.source import RecordedLayers, RenderedFrameSource
-from avgsim.sim.trajectory import Trajectory, TrajectoryError, approach, load_trajectory
-from avgsim.sim.truth import pose_errors, pose_wrong
+from avgsim._lazy import lazy_exports
 
-__all__ = [
-    "ApproachConfig",
-    "ConfigError",
-    "HostModel",
-    "RecordedLayers",
-    "RenderedFrameSource",
-    "SensorDescription",
-    "SensorDescriptionError",
-    "Trajectory",
-    "TrajectoryError",
-    "approach",
-    "default_sensor",
-    "load_config",
-    "load_sensor",
-    "load_trajectory",
-    "pose_errors",
-    "pose_wrong",
-    "shipped_sensor",
-]
+# imported on first use (avgsim._lazy): the package's import costs nothing
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "config": (
+            "ApproachConfig",
+            "ConfigError",
+            "load_config",
+        ),
+        "description": (
+            "SensorDescription",
+            "SensorDescriptionError",
+            "default_sensor",
+            "load_sensor",
+            "shipped_sensor",
+        ),
+        "host": ("HostModel",),
+        "source": (
+            "RecordedLayers",
+            "RenderedFrameSource",
+        ),
+        "trajectory": (
+            "Trajectory",
+            "TrajectoryError",
+            "approach",
+            "load_trajectory",
+        ),
+        "truth": (
+            "pose_errors",
+            "pose_wrong",
+        ),
+    },
+)

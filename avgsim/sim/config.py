@@ -17,14 +17,7 @@ from types import MappingProxyType
 import numpy as np
 
 from avgsim.files import toml_value
-from avgsim.pipeline.centroid import CENTROID_ESTIMATORS
-from avgsim.render.layers import SPOT_BATCH_SPP, SPOT_REL_ERROR, SPP
-from avgsim.scenes import CornerCube, spacecraft_face
-from avgsim.scenes.cornercube import KINDS
-from avgsim.scenes.spacecraft import MATERIALS
-from avgsim.sim.description import SensorDescription, default_sensor, iload_sensor
-from avgsim.sim.host import HOST_RANGE_ERROR, REACQUIRE_AFTER_CYCLES
-from avgsim.sim.source import RenderedFrameSource
+from avgsim.render.quality import SPOT_BATCH_SPP, SPOT_REL_ERROR, SPP
 from avgsim.validation import (
     Field,
     ProblemsError,
@@ -45,6 +38,11 @@ SCENE_KEYS = (
 
 #: The largest seed: layer files carry the seed as a 32-bit integer header attribute.
 SEED_MAX = 2**31 - 1
+#: The host re-sends Acquisition after this many consecutive cycles in Acquisition
+#: (``sim.host.HostModel``).
+REACQUIRE_AFTER_CYCLES = 10
+#: The relative error (1 sigma) of the host's navigation range in those commands.
+HOST_RANGE_ERROR = 0.05
 
 
 class ConfigError(ProblemsError):
@@ -68,13 +66,21 @@ def _f(kind, default, help, **spec):
 
 
 def _cube_kinds():
+    from avgsim.scenes.cornercube import KINDS
 
     return tuple(KINDS)
 
 
 def _materials():
+    from avgsim.scenes.spacecraft import MATERIALS
 
     return tuple(MATERIALS)
+
+
+def _centroid_estimators():
+    from avgsim.pipeline.centroid import CENTROID_ESTIMATORS
+
+    return CENTROID_ESTIMATORS
 
 
 @dataclass(frozen=True)
@@ -165,7 +171,7 @@ class ApproachConfig(Replaceable):
         "Flight centroid estimator of Acquisition and Track: 'moments' (seed 002's eqs 1-2 "
         "with the ILOAD's centroid correction) or 'gaussian' (a pixel-integrated Gaussian "
         "fitted to each small spot; docs/distortion.md)",
-        choices=lambda: CENTROID_ESTIMATORS,
+        choices=_centroid_estimators,
     )
     save_every: int = _f(int, 20, "Save frames and layers every N cycles (0: none)", low=0)
     max_cycles: int | None = _f(int, None, "Stop after N cycles", low=1, high=36000, optional=True)
@@ -340,6 +346,8 @@ class ApproachConfig(Replaceable):
             kind on ``plate`` plates, and, unless ``face`` is "none", the spacecraft face
             behind them (target frame, m; ``band`` in nm).
         """
+        from avgsim.scenes import CornerCube, spacecraft_face
+        from avgsim.sim.description import SensorDescription, default_sensor, iload_sensor
 
         if sensor is None:
             sensor = default_sensor()
@@ -377,6 +385,9 @@ class ApproachConfig(Replaceable):
         RenderedFrameSource
             Called as ``source(request, pose)``.
         """
+        from avgsim.sim.description import iload_sensor
+        from avgsim.sim.source import RenderedFrameSource
+
         sensor = sensor or iload_sensor(iload)
         return RenderedFrameSource(
             self.geometry(sensor=sensor),

@@ -30,6 +30,7 @@ import numpy as np
 from avgsim.pipeline import messages as msg
 from avgsim.pipeline.iload import SRT_PREFERRED_BELOW_M
 from avgsim.pipeline.sensor import ImagingRequest, Mode
+from avgsim.sim.config import HOST_RANGE_ERROR, REACQUIRE_AFTER_CYCLES
 
 __all__ = [
     "HOST_RANGE_ERROR",
@@ -40,11 +41,6 @@ __all__ = [
     "fly",
     "select_target",
 ]
-
-#: The host re-sends Acquisition after this many consecutive cycles in Acquisition.
-REACQUIRE_AFTER_CYCLES = 10
-#: The relative error (1 sigma) of the host's navigation range in those commands.
-HOST_RANGE_ERROR = 0.05
 
 
 @dataclass(frozen=True)
