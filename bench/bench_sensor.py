@@ -103,9 +103,18 @@ def main(cycles=60):
     )
     # The same Track frames through ILOADs with the corrections of docs/distortion.md: a
     # centroid correction of both targets (32 range rows, 2 harmonics), eq 4's radial
-    # polynomial and an eq 4 grid (7 x 7 control points), against the plain ILOAD, in
-    # turns so that drift cancels; and the fitted (Gaussian) centroid estimator.
+    # polynomial, an eq 4 grid (7 x 7 control points) and the corner-cube correction of
+    # both targets (apparent points with the near-field fan, three solves more a target),
+    # against the plain ILOAD, in turns so that drift cancels; and the fitted (Gaussian)
+    # centroid estimator.
+    from avgsim.calibration.cube_distortion import corrected_iload
     from avgsim.pipeline import CentroidCorrection, GridCorrection, RadialCorrection
+    from avgsim.scenes import CornerCube
+
+    cubes = il
+    for role in ("srt", "lrt"):
+        radius = 0.5 * getattr(il, role).reflector_diameter
+        cubes = corrected_iload(cubes, role, CornerCube(radius, kind="solid_metal"), 1.0)
 
     rng = np.random.default_rng(0)
     ranges = np.geomspace(5.0, 300.0, 32)
@@ -121,6 +130,7 @@ def main(cycles=60):
             imager=dataclasses.replace(il.imager, correction=RadialCorrection(0.05))
         ),
         "eq 4 grid": il.replace(imager=dataclasses.replace(il.imager, correction=grid)),
+        "corner-cube": cubes,
     }
     # per variant, the smallest of 7 rounds' mean Track cycle: the machine's interference
     # only adds
@@ -136,12 +146,15 @@ def main(cycles=60):
                      strict=True) if before == "track" and mode == "track"]  # fmt: skip
             cycle[name].append(statistics.mean(times))
     base = min(cycle["plain"])
-    for name in ("centroid", "eq 4 radial", "eq 4 grid", "gaussian"):
+    for name in ("centroid", "eq 4 radial", "eq 4 grid", "corner-cube", "gaussian"):
         extra = min(cycle[name]) - base
         what = "fitted Gaussian centroids" if name == "gaussian" else f"the {name} correction"
+        # the 0.2 ms of the centroid-bias issue applies to its corrections and estimator;
+        # the corner-cube correction (the shipped ILOAD flies it) is reported against plain
+        target = "" if name == "corner-cube" else f"; target <= 0.2 ms: {extra / 2e-4:.2f} of it"
         print(
             f"  Track with {what}: {extra * 1e3:+7.3f} ms a cycle "
-            f"({min(cycle[name]) / base:.2f} x plain; target <= 0.2 ms: {extra / 2e-4:.2f} of it)"
+            f"({min(cycle[name]) / base:.2f} x plain{target})"
         )
     return {
         "acquisition_s": med(acq),

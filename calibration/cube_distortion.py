@@ -15,7 +15,8 @@ sensor's Acquisition settings, the frame pair, the spots matched to their reflec
 pose the measured lateral offset of each spot from its face centre's projection (metres
 at the target, along the tilt) against the model's; then the flight triple's pose solved
 from the face centres and again from the apparent points, iterated from the first
-solution (pose -> incidence per reflector -> apparent points -> pose, three passes).
+solution (pose -> incidence per reflector -> apparent points -> pose, the flight software's
+``track.APPARENT_POINT_PASSES``).
 ``fit_scale`` fits k on the offsets; the report is the pose error with and without.
 """
 
@@ -36,6 +37,7 @@ from avgsim.pipeline.azel import xy_to_azel
 from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
 from avgsim.pipeline.pose import apparent_points as flight_apparent_points
 from avgsim.pipeline.sensor import Sensor
+from avgsim.pipeline.track import APPARENT_POINT_PASSES
 from avgsim.scenes import CornerCube
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor, settings_sensor
@@ -139,7 +141,7 @@ def distortion_task(
     pose = solve(np.asarray(flown.p_target, float))
     out["range_error_face_rel"], out["attitude_error_face_deg"] = errors(pose)
     corrected = pose
-    for _ in range(3):  # pose -> incidence -> apparent points -> pose
+    for _ in range(APPARENT_POINT_PASSES):  # pose -> incidence -> apparent points -> pose
         if corrected is None:
             break
         corrected = solve(
@@ -279,7 +281,8 @@ def _write(result, role, cfg, sensor):
         "# avgsim distortion cornercube",
         "",
         f"{role.upper()} of {cfg.cube} cubes; spots matched to their reflectors by the truth; "
-        f"flight triple solved from face centres and from apparent points (3 passes). "
+        f"flight triple solved from face centres and from apparent points "
+        f"({APPARENT_POINT_PASSES} passes). "
         f"Fitted scale on the model depth: k = {result.scale:.3f}.",
         "",
         sensor.provenance() + " (sensor.toml).",
@@ -296,7 +299,8 @@ def _write(result, role, cfg, sensor):
             f"The flight correction (iload_cornercube.toml, an extension beyond seed 002): the "
             f"{role.upper()}'s apparent depth {1e3 * t.apparent_depth_m:.2f} mm (k x the cubes' "
             f"depth), glass index {t.refractive_index:.4f}; the Sensor's Track solution "
-            "moves each reflector to its apparent point at the last pose, three passes.",
+            "moves each reflector to its apparent point at the last pose, "
+            f"{APPARENT_POINT_PASSES} passes.",
         ]
         write_text(
             out / "iload_cornercube.toml",

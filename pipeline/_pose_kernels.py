@@ -307,3 +307,50 @@ def newton_candidates(
         else:
             R_best[i] = np.nan
             t_best[i] = np.nan
+
+
+@numba.njit(**_JIT)
+def _segment(r, h):
+    """Area and first moment (about the centre, along h) of a disc's segment beyond h."""
+    q = max(r * r - h * h, 0.0)
+    return r * r * np.arccos(h / r) - h * np.sqrt(q), (2.0 / 3.0) * q * np.sqrt(q)
+
+
+@numba.njit(**_JIT)
+def fan_offset_one(v0, radius, eps):
+    """``pose.fan_offset`` of one cube (scalar arithmetic; the numpy form is the reference)."""
+    r1, r2 = radius, radius / (1.0 + eps)
+    c = 2.0 * v0 / (1.0 + eps)
+    if c + r2 <= r1:
+        return c
+    if c <= 0.0 or c >= r1 + r2:
+        return v0
+    h1 = min(max((c * c + r1 * r1 - r2 * r2) / (2.0 * c), -r1), r1)
+    h2 = min(max(c - h1, -r2), r2)
+    a1, m1 = _segment(r1, h1)
+    a2, m2 = _segment(r2, h2)
+    return (m1 + a2 * c - m2) / max(a1 + a2, 1e-300)
+
+
+@numba.njit(**_JIT)
+def apparent_depths(p, sensor_in_target, depth, n, radius, out):
+    """Each cube's move along +X (``pose.apparent_points``): Eckhardt's, with the
+    near-field fan where ``radius`` > 0."""
+    for k in range(p.shape[0]):
+        u0 = sensor_in_target[0] - p[k, 0]
+        u1 = sensor_in_target[1] - p[k, 1]
+        u2 = sensor_in_target[2] - p[k, 2]
+        dist = np.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+        cos_t = min(max(-u0 / dist, -1.0), 1.0)
+        sin_t = np.sqrt(max(1.0 - cos_t * cos_t, 0.0))
+        sin_r = sin_t / n
+        cos_r = np.sqrt(1.0 - sin_r * sin_r)
+        lateral = depth * sin_r / cos_r
+        if radius > 0.0:
+            eps = 2.0 * depth * cos_t / (n * cos_r * cos_r * cos_r * dist)
+            if sin_t > 1e-9:
+                out[k] = fan_offset_one(lateral, radius, eps) * cos_t / sin_t
+            else:
+                out[k] = 2.0 * depth / (n * (1.0 + eps))
+        else:
+            out[k] = lateral * cos_t / sin_t if sin_t > 1e-9 else depth / n

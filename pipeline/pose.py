@@ -197,30 +197,18 @@ def apparent_points(p_face, R_sensor_target, t_sensor, depth, n, radius=None):
     p_target : (k, 3) ndarray
         Apparent reflection points, target frame, metres.
     """
-    p = np.asarray(p_face, float)
+    from avgsim.pipeline import _pose_kernels  # numba, on first use
+
+    p = np.ascontiguousarray(p_face, float)
     R = np.asarray(R_sensor_target, float)
     t = np.asarray(t_sensor, float)
-    sensor_in_target = -R.T @ t
-    u = sensor_in_target - p  # toward the sensor
-    dist = np.linalg.norm(u, axis=-1)
-    u = u / dist[:, None]
-    cos_t = np.clip(-u[:, 0], -1.0, 1.0)  # the cube axis is -X
-    sin_t = np.sqrt(np.maximum(1.0 - cos_t**2, 0.0))
-    sin_r = sin_t / n
-    cos_r = np.sqrt(1.0 - sin_r**2)
-    lateral = depth * sin_r / cos_r  # Eckhardt's offset in the window plane
-    if radius is None:
-        d = np.where(sin_t > 1e-9, lateral * cos_t / np.maximum(sin_t, 1e-300), depth / n)
-    else:
-        eps = 2.0 * depth * cos_t / (n * cos_r**3 * dist)
-        ratio = fan_offset(lateral, float(radius), eps) / np.maximum(lateral, 1e-300)
-        # the normal-incidence limit: the whole displaced disc inside the aperture
-        d = np.where(
-            sin_t > 1e-9,
-            ratio * lateral * cos_t / np.maximum(sin_t, 1e-300),
-            2.0 * depth / (n * (1.0 + eps)),
-        )
-    return p + d[:, None] * np.array([1.0, 0.0, 0.0])
+    sensor_in_target = np.ascontiguousarray(-R.T @ t)
+    d = np.empty(p.shape[0])
+    r = 0.0 if radius is None else float(radius)
+    _pose_kernels.apparent_depths(p, sensor_in_target, float(depth), float(n), r, d)
+    out = p.copy()
+    out[:, 0] += d
+    return out
 
 
 def fan_offset(v0, radius, eps):

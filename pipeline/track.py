@@ -45,6 +45,7 @@ from avgsim.pipeline.azel import azel_to_xy
 from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
 
 __all__ = [
+    "APPARENT_POINT_PASSES",
     "JUMP_PX",
     "MERGE_SIZE",
     "MERGE_SUM",
@@ -56,6 +57,11 @@ __all__ = [
     "predicted_boxes",
     "solve_target",
 ]
+
+#: Solves from the apparent points of the last pose (``solve_target``): the range moves by
+#: at most 3e-6 of itself after the first, 3e-9 after the second, 1e-12 after a third
+#: (400 poses of both targets at 1.5-200 m, docs/distortion.md).
+APPARENT_POINT_PASSES = 2
 
 #: A spot whose total intensity grew by this factor more than its siblings' (median) since
 #: its reflector was last trusted is a merge.
@@ -414,8 +420,9 @@ def solve_target(il, role, ae, range_estimate, track=None):
     The target's triples with their check reflectors; three of four by continuity with
     ``track``; a three-reflector target by continuity (an off-axis point where the last
     pose put it). With the target's corner-cube correction (``Target.apparent_depth_m``),
-    the pose is solved again from the apparent points of the last pose, three passes (pose
-    -> incidence -> apparent points -> pose). The range gate and the roll envelope apply.
+    the pose is solved again from the apparent points of the last pose,
+    ``APPARENT_POINT_PASSES`` times (pose -> incidence -> apparent points -> pose). The
+    range gate and the roll envelope apply.
 
     Parameters
     ----------
@@ -511,7 +518,7 @@ def solve_target(il, role, ae, range_estimate, track=None):
     else:
         return None
     if target.apparent_depth_m > 0:
-        for _ in range(3):  # pose -> incidence -> apparent points -> pose
+        for _ in range(APPARENT_POINT_PASSES):  # pose -> incidence -> apparent points -> pose
             sol, tol = resolve(target.apparent_points(R_sensor_target, t_sensor))
             if sol.status != PoseStatus.OK:
                 return None

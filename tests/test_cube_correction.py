@@ -150,6 +150,39 @@ def test_the_fan_term_vanishes_far_away():
         assert lo <= shift < hi
 
 
+@pytest.mark.parametrize("role, lo, hi", [("srt", 1.5, 30.0), ("lrt", 10.0, 200.0)])
+def test_two_passes_from_the_apparent_points_converge(role, lo, hi):
+    """track.APPARENT_POINT_PASSES: a third solve from the apparent points of the last pose
+    moves the range by under 1e-7 of itself (3e-9 measured) on spots where the shipped
+    ILOAD's apparent points image, at random poses, while the first moves it by more."""
+    from avgsim.pipeline.pose import inverse_perspective
+    from avgsim.pipeline.track import APPARENT_POINT_PASSES
+
+    target = getattr(SHIPPED, role)
+    tri = list(target.triples[0])
+    chk = target.check_of(tri)
+    rng = np.random.default_rng(7)
+    first, last = 0.0, 0.0
+    for _ in range(50):
+        D = rng.uniform(lo, hi)
+        R = matrix_from_euler_pyr(*np.radians(rng.uniform(-15.0, 15.0, 3)))
+        t = np.array([D, *rng.uniform(-0.05, 0.05, 2) * D])
+        ae = np.stack(predict_azel(R, t, target.apparent_points(R, t)), -1)
+
+        def solve(p, ae=ae, D=D):
+            s = inverse_perspective(ae[tri], p[tri], range_estimate=D, check=(ae[chk], p[chk]))
+            return s.R_sensor_target, s.t_sensor
+
+        pose = solve(target.p_target)
+        ranges = [np.linalg.norm(pose[1])]
+        for _ in range(APPARENT_POINT_PASSES + 1):
+            pose = solve(target.apparent_points(*pose))
+            ranges.append(np.linalg.norm(pose[1]))
+        first = max(first, abs(ranges[1] - ranges[0]) / D)
+        last = max(last, abs(ranges[-1] - ranges[-2]) / D)
+    assert last < 1e-7 < first
+
+
 @pytest.mark.parametrize(
     "il, role",
     [
