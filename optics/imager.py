@@ -266,7 +266,9 @@ class ImagerModel:
             Mean signal electrons, indexed ``[y, x]``.
         """
         L = np.asarray(radiance, np.float32)
-        if not np.isfinite(L).all() or (L < 0).any():
+        # two reductions instead of two full-size masks: NaN propagates into the minimum,
+        # an infinity shows in the maximum
+        if L.size and not (L.min() >= 0 and np.isfinite(L.max())):
             raise ValueError(
                 "ImagerModel.signal_electrons(): radiance must be finite and >= 0 "
                 "(NaN, infinite or negative values found)"

@@ -232,3 +232,18 @@ def test_optics_and_scenes_do_not_import_the_renderer():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, -1e-9, -1e30])
+@pytest.mark.parametrize("where", [(0, 0), (511, 700), (1023, 1023)])
+def test_radiance_that_is_not_finite_or_is_negative_is_refused(bad, where):
+    """One bad pixel anywhere in a layer: the function names what is wrong; a layer of
+    zeros is read."""
+    cam, im = CameraModel.default(), ImagerModel()
+    L = np.zeros((1024, 1024), np.float32)
+    assert not im.signal_electrons(L, 850.0, 1e-3, cam).any()
+    L[where] = bad
+    with pytest.raises(ValueError, match=r"signal_electrons\(\): radiance must be finite"):
+        im.signal_electrons(L, 850.0, 1e-3, cam)
+    with pytest.raises(ValueError, match="radiance must be finite"):
+        im.frame_pair({"laser.850": L}, cam, fg_power_w=1.0, bg_power_w=1.0, exposure_s=1e-3)
