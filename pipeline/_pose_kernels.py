@@ -318,7 +318,7 @@ def _segment(r, h):
 
 @numba.njit(**_JIT)
 def fan_offset_one(v0, radius, eps):
-    """``pose.fan_offset`` of one cube (scalar arithmetic; the numpy form is the reference)."""
+    """``pose.fan_offset`` of one cube (its formulas are documented there)."""
     r1, r2 = radius, radius / (1.0 + eps)
     c = 2.0 * v0 / (1.0 + eps)
     if c + r2 <= r1:

@@ -235,23 +235,13 @@ def fan_offset(v0, radius, eps):
     ndarray
         The centroid's offset along v0, metres.
     """
+    from avgsim.pipeline import _pose_kernels  # numba, on first use
+
     v0, eps = np.broadcast_arrays(np.asarray(v0, float), np.asarray(eps, float))
-    r1, r2 = radius, radius / (1.0 + eps)
-    c = 2.0 * v0 / (1.0 + eps)
-    inside = c + r2 <= r1
-    lens = ~inside & (c < r1 + r2) & (c > 0)
-    cs = np.where(lens, c, 1.0)
-    h1 = np.clip((cs**2 + r1**2 - r2**2) / (2.0 * cs), -r1, r1)  # radical line from 0
-    h2 = np.clip(cs - h1, -r2, r2)  # ... and from c
-
-    def segment(r, h):
-        area = r**2 * np.arccos(h / r) - h * np.sqrt(np.maximum(r**2 - h**2, 0.0))
-        return area, (2.0 / 3.0) * np.maximum(r**2 - h**2, 0.0) ** 1.5
-
-    a1, m1 = segment(r1, h1)  # the aperture's part beyond the line, toward c
-    a2, m2 = segment(r2, h2)  # the disc's part on the aperture's side
-    centre = (m1 + a2 * cs - m2) / np.maximum(a1 + a2, 1e-300)
-    return np.where(inside, c, np.where(lens, centre, v0))
+    out = np.empty(v0.shape)
+    for i in np.ndindex(v0.shape):
+        out[i] = _pose_kernels.fan_offset_one(float(v0[i]), float(radius), float(eps[i]))
+    return out
 
 
 def inverse_perspective(
