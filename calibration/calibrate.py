@@ -90,6 +90,9 @@ class CalibrationPlan:
     oct_sun_phases_deg : tuple of float
         The sun phases its cap, threshold and validation take besides the scene's
         (``OctCriteria.sun_phases_deg``; () for the scene's alone).
+    oct_signal_rel_error : float
+        Its signal sweep's render noise on each spot's total
+        (``OctCriteria.signal_rel_error``).
     srt_ranges, lrt_ranges : tuple of float
         Ranges of each target's corner-cube study, m.
     cube_tilts_deg, cube_tilt_azimuths_deg : tuple of float
@@ -115,6 +118,9 @@ class CalibrationPlan:
     oct_max_tilt_deg: float = Field(float, 15.0, low=0.0, high=60.0, unit="deg").dataclass_field()
     oct_size_tilt_azimuths_deg: tuple = (0.0, 90.0, 225.0)
     oct_sun_phases_deg: tuple = OctCriteria().sun_phases_deg
+    oct_signal_rel_error: float = Field(
+        float, OctCriteria().signal_rel_error, low=1e-4, high=0.2
+    ).dataclass_field()
     srt_ranges: tuple = (3.0, 6.0)
     lrt_ranges: tuple = (10.0, 30.0)
     cube_tilts_deg: tuple = (0.0, 10.0, 20.0, 30.0)
@@ -170,6 +176,7 @@ class CalibrationPlan:
                 "validation_poses": self.oct_validation_poses,
                 "max_tilt_deg": self.oct_max_tilt_deg,
                 "size_tilt_azimuths_deg": list(self.oct_size_tilt_azimuths_deg),
+                "signal_rel_error": self.oct_signal_rel_error,
             }
         if stage == "centroid":
             return common | {
@@ -364,6 +371,7 @@ def _run_oct(folder, sensor, config, plan, workers, scheduler):
             max_tilt_deg=plan.oct_max_tilt_deg,
             size_tilt_azimuths_deg=plan.oct_size_tilt_azimuths_deg,
             sun_phases_deg=tuple(float(p) for p in plan.oct_sun_phases_deg),
+            signal_rel_error=plan.oct_signal_rel_error,
         ),
         validation_poses=plan.oct_validation_poses,
         seed=plan.seed,

@@ -146,6 +146,8 @@ class OctCriteria:
     max_tilt_deg: float = 15.0  # validation envelope
     max_roll_deg: float = 180.0  # and within the Target Matrices' roll envelopes
     required_success: float = 0.99
+    # the signal sweep's spot totals rendered to this relative noise (tests: coarser)
+    signal_rel_error: float = 0.02
 
 
 def choose_settings(signal, ranges, iload, imager, criteria):
@@ -561,7 +563,12 @@ def generate_oct(
                 "sun_phase_deg": phases,
             },
             outputs=SIGNAL_OUTPUTS,
-            settings={"iload_toml": base.to_toml(), "scene": scene, "sensor": desc},
+            settings={
+                "iload_toml": base.to_toml(),
+                "scene": scene,
+                "sensor": desc,
+                "spot_rel_error": float(criteria.signal_rel_error),
+            },
             seed=seed,
         ),
     )

@@ -256,6 +256,7 @@ def oct_signal(
     sensor=None,
     spp=2,
     sun_phase_deg=None,
+    spot_rel_error=0.02,
 ):
     """What one range asks of the imaging settings, per unit laser energy: rendered layers
     of ``scene`` at the tilted pose through the sensor description ``sensor`` (its
@@ -273,7 +274,8 @@ def oct_signal(
     ``leak_808_e_per_j``, the brightest spot pixel in the background band (what the filter
     lets through); and ``spot_sun_max_<band>_e_per_s``, the brightest sunlit pixel a
     reflector's spot can fall on (``spot_neighbourhood``): what the exposure cap and the
-    threshold are made for (docs/oct.md). ``sun_phase_deg`` replaces the scene's.
+    threshold are made for (docs/oct.md). ``sun_phase_deg`` replaces the scene's; the
+    reflectors' boxes are rendered to ``spot_rel_error`` (``OctCriteria.signal_rel_error``).
     """
 
     del iload_toml  # the signal is the scene's and the sensor's, whatever the ILOAD flies
@@ -284,7 +286,7 @@ def oct_signal(
     R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg)
     camera = desc.camera
     boxes = {role: spot_boxes(desc, R, t, roles=(role,)) for role in ("srt", "lrt")}
-    e = scene_electrons(desc, cfg, R, t, boxes["srt"] + boxes["lrt"], spot_rel_error=0.02)
+    e = scene_electrons(desc, cfg, R, t, boxes["srt"] + boxes["lrt"], spot_rel_error=spot_rel_error)
     out = {}
     mask = np.ones(camera.imagersize[::-1], bool)
     for x0, y0, x1, y1 in boxes["srt"] + boxes["lrt"]:

@@ -20,7 +20,7 @@ from avgsim.sim.description import default_sensor, load_sensor
 from helpers import TOL
 
 SENSOR = default_sensor()
-CONFIG = ApproachConfig(sun=False, face="none", spp=1)
+CONFIG = ApproachConfig(sun=False, face="none", spp=1, spot_rel_error=0.08)
 PLAN = CalibrationPlan(
     lens_board="drawn",
     lens_frames=8,
@@ -28,6 +28,7 @@ PLAN = CalibrationPlan(
     oct_validation_poses=2,
     oct_size_tilt_azimuths_deg=(45.0,),
     oct_sun_phases_deg=(),  # the scene's sun alone: tests/test_oct_table.py takes both
+    oct_signal_rel_error=0.08,
     srt_ranges=(3.0,),
     lrt_ranges=(20.0,),
     cube_tilts_deg=(20.0,),

@@ -188,8 +188,9 @@ def small(tmp_path_factory):
     from avgsim.sim.config import ApproachConfig
 
     crit = dataclasses.replace(
-        OctCriteria(), size_tilts_deg=(12.0,), size_tilt_azimuths_deg=(45.0,)
-    )
+        OctCriteria(), size_tilts_deg=(12.0,), size_tilt_azimuths_deg=(45.0,),
+        signal_rel_error=0.08,
+    )  # fmt: skip
     return generate_oct(
         tmp_path_factory.mktemp("oct"),
         config=ApproachConfig(spp=1, spot_rel_error=0.08),

@@ -522,6 +522,10 @@ def calibrate(
     azimuths: Annotated[str, typer.Option(help="Corner-cube stages: tilt azimuths, deg.")] = _plan(
         "cube_tilt_azimuths_deg", text=True
     ),
+    oct_signal_rel_error: Annotated[
+        float,
+        typer.Option(min=1e-4, max=0.2, help="OCT stage: signal renders' noise on each spot."),
+    ] = _plan("oct_signal_rel_error"),
     centroid_ranges: Annotated[
         str | None, typer.Option(help="Centroid stage: ranges, m (default: 32 from 5 to 300 m).")
     ] = None,
@@ -581,6 +585,7 @@ def calibrate(
                     )
                 }
             ),
+            oct_signal_rel_error=oct_signal_rel_error,
             centroid_draws=centroid_draws,
             centroid_renders=centroid_renders,
             centroid_spot_rel_error=centroid_spot_rel_error,
