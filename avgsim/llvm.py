@@ -17,10 +17,13 @@ from pathlib import Path
 
 __all__ = [
     "MIN_LLVM_MAJOR",
+    "VARIANTS",
     "LLVMLibrary",
     "LLVMNotFoundError",
+    "VariantError",
     "configure_llvm",
     "find_llvm_libraries",
+    "forced_variant",
     "require_llvm",
 ]
 
@@ -50,6 +53,31 @@ _DIR_VERSION = re.compile(r"llvm-(\d+)")
 
 class LLVMNotFoundError(RuntimeError):
     """No shared LLVM library of a version Dr.Jit's CPU backend supports was found."""
+
+
+class VariantError(RuntimeError):
+    """The Mitsuba variant named in ``AVGSIM_VARIANT`` is unknown or cannot be set here
+    (``render.use_variant``)."""
+
+
+#: The Mitsuba variants avgsim renders with (``render.use_variant``).
+VARIANTS = ("llvm_ad_mono", "cuda_ad_mono")
+
+
+def forced_variant(environ=os.environ):
+    """The variant ``AVGSIM_VARIANT`` names, or None when it is unset or empty.
+
+    Raises
+    ------
+    VariantError
+        For a name that is not one of ``VARIANTS``.
+    """
+    forced = environ.get("AVGSIM_VARIANT", "").strip()
+    if forced and forced not in VARIANTS:
+        raise VariantError(
+            f"use_variant(): AVGSIM_VARIANT is {forced!r}; expected one of {VARIANTS}"
+        )
+    return forced or None
 
 
 @dataclass(frozen=True, order=True)

@@ -10,14 +10,12 @@ import os
 
 import numpy as np
 
-from avgsim.llvm import require_llvm
+from avgsim.llvm import VariantError, forced_variant, require_llvm
 from avgsim.optics.camera import _concentric_disc
 
 __all__ = ["render_image", "render_pixels", "trace_rays", "use_variant"]
 
 _VARIANT = None
-#: The variants avgsim renders with (``use_variant``).
-VARIANTS = ("llvm_ad_mono", "cuda_ad_mono")
 
 
 def use_variant(prefer_gpu=True):
@@ -43,18 +41,14 @@ def use_variant(prefer_gpu=True):
         return _VARIANT
     import mitsuba as mi
 
-    forced = os.environ.get("AVGSIM_VARIANT", "").strip()
+    forced = forced_variant()
     if forced:
-        if forced not in VARIANTS:
-            raise RuntimeError(
-                f"use_variant(): AVGSIM_VARIANT is {forced!r}; expected one of {VARIANTS}"
-            )
         if forced == "llvm_ad_mono":
             require_llvm()
         try:
             mi.set_variant(forced)
         except Exception as exc:
-            raise RuntimeError(
+            raise VariantError(
                 f"use_variant(): AVGSIM_VARIANT={forced} cannot be set on this machine: {exc}"
             ) from exc
         _VARIANT = forced

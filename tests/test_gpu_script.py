@@ -81,3 +81,15 @@ def test_a_variant_named_in_the_environment_is_set_or_refused():
     )  # fmt: skip
     assert bad.returncode != 0
     assert "AVGSIM_VARIANT is 'scalar_rgb'" in bad.stderr and "llvm_ad_mono" in bad.stderr
+
+
+def test_the_command_line_reports_a_variant_it_cannot_set_without_a_traceback(tmp_path):
+    out = tmp_path / "render-out"
+    run = subprocess.run(
+        [sys.executable, "-m", "avgsim", "render", "--range", "10", "--out", str(out)],
+        env={**os.environ, "AVGSIM_VARIANT": "cuda_mono_nonsense"}, capture_output=True,
+        text=True,
+    )  # fmt: skip
+    assert run.returncode == 2
+    assert run.stderr.startswith("avgsim: use_variant(): AVGSIM_VARIANT is 'cuda_mono_nonsense'")
+    assert "Traceback" not in run.stderr and not out.exists()

@@ -74,5 +74,14 @@ app.command()(describe.info)
 
 
 def main():
-    """Run the command line (the ``avgsim`` script)."""
-    app()
+    """Run the command line (the ``avgsim`` script). A renderer that cannot run here (no
+    LLVM for Dr.Jit's CPU backend, an ``AVGSIM_VARIANT`` that cannot be set) is reported
+    as ``avgsim: <what>`` with exit status 2, not a traceback."""
+    from avgsim.llvm import LLVMNotFoundError, VariantError, forced_variant
+
+    try:
+        forced_variant()  # a name it does not know: refused before any command runs
+        app()
+    except (LLVMNotFoundError, VariantError) as e:
+        typer.echo(f"avgsim: {e}", err=True)
+        raise SystemExit(2) from None
