@@ -23,17 +23,22 @@ overlap scaled by ``2 + D k`` (the retroreflection doubles the aperture, the len
 ``D k``), so the irradiance there is ``E / (2 + D k)^2``, not the far field's
 ``E / (D k)^2``. The lobe reproduces it exactly, wherever the camera lies inside the
 far-field cone, when its scale is ``k + 2 / D``: with ``source`` given the BSDF takes D
-per shading point. Without a source (the sun) the far field is used.
+per shading point. Without a source (the sun) the far field is used. The overlap the
+density is normalised by is the cube's, for the direction from the window's centre
+(``centre_x/y/z``) to the source, not each shading point's own (docs/render.md).
 
 Properties: ``int_ior``, ``ext_ior`` (the glass and the outside), ``transmittance`` (the
 filter, per crossing), ``lobe_k`` (1/m; 0 gives a smooth window with no lobe),
 ``lobe_gain`` (the fraction of the entering light the lens returns; the rest walks onto the
 mount: ``CornerCube.lobe_gain``), ``radius``
 and ``depth`` (the aperture radius and the cube depth, metres), ``source_x/y/z`` (the
-laser's position, world frame, metres; optional).
+laser's position, world frame, metres; optional), ``centre_x/y/z`` (the window's centre,
+world frame, metres; with a source, optional).
 """
 
 import dataclasses
+
+import numpy as np
 
 from avgsim.render.trace import _mi
 
@@ -73,6 +78,10 @@ def register():
             self.radius = dr.opaque(mi.Float, get("radius", 1.0))
             self.depth = dr.opaque(mi.Float, get("depth", 0.0))
             self.has_source = "source_x" in props
+            # the window's centre: the lobe's overlap is the cube's, for the direction from
+            # there to the source, not each shading point's (docs/render.md)
+            self.has_centre = self.has_source and "centre_x" in props
+            self.centre = [get(f"centre_{c}", 0.0) for c in "xyz"]
             self.aim([get(f"source_{c}", 0.0) for c in "xyz"])
             self.lobe = get("lobe_k", 0.0) > 0.0
             delta_r = mi.BSDFFlags.DeltaReflection | mi.BSDFFlags.FrontSide
@@ -89,6 +98,9 @@ def register():
             """Aim the near-field lobe at a source moved to ``source_world`` (metres): an
             opaque variable, so the compiled kernels stay valid."""
             self.source = mi.Point3f(*(dr.opaque(mi.Float, float(v)) for v in source_world))
+            d = [float(a) - b for a, b in zip(source_world, self.centre, strict=True)]
+            norm = max(sum(v * v for v in d) ** 0.5, 1e-30)
+            self.light_world = mi.Vector3f(*(dr.opaque(mi.Float, v / norm) for v in d))
 
         # -- the lobe ---------------------------------------------------------------------
         def _scale(self, si):
@@ -128,7 +140,9 @@ def register():
             # The active area belongs to the light coming in: from wo when tracing from the
             # camera (wo points at the laser), from the specular exit when tracing light
             # (wi is then where it came from, inside; the retroreflection reverses it).
-            if ctx.mode == mi.TransportMode.Radiance:
+            if ctx.mode == mi.TransportMode.Radiance and self.has_centre:
+                light = si.to_local(self.light_world)
+            elif ctx.mode == mi.TransportMode.Radiance:
                 light = wo
             else:
                 light = mi.Vector3f(sx, sy, dr.sqrt(dr.maximum(1.0 - sx * sx - sy * sy, 0.0)))
@@ -282,8 +296,13 @@ def aim_lobes(specs, source_world):
     for spec in specs:
         bsdf = None if isinstance(spec, dict) else spec.bsdf
         if isinstance(bsdf, dict) and bsdf.get("type") == PLUGIN:
+            v = np.asarray(spec.vertices, float)
+            cx, cy, cz = (float(c) for c in 0.5 * (v.min(0) + v.max(0)))
             spec = dataclasses.replace(
-                spec, bsdf=bsdf | {"source_x": x, "source_y": y, "source_z": z}
+                spec,
+                bsdf=bsdf
+                | {"source_x": x, "source_y": y, "source_z": z}
+                | {"centre_x": cx, "centre_y": cy, "centre_z": cz},
             )
         out.append(spec)
     return out
