@@ -272,7 +272,8 @@ def oct_signal(
     ``bg_max_850_e_per_j``; the 99th percentile and the brightest pixel (outside the
     boxes) of the sunlit scene, ``sun_p99_<band>_e_per_s`` and ``sun_max_<band>_e_per_s``;
     ``leak_808_e_per_j``, the brightest spot pixel in the background band (what the filter
-    lets through); and ``spot_sun_max_<band>_e_per_s``, the brightest sunlit pixel a
+    lets through, or the lasers' glint where one falls in a box: ``difference_peaks``);
+    and ``spot_sun_max_<band>_e_per_s``, the brightest sunlit pixel a
     reflector's spot can fall on (``spot_neighbourhood``): what the exposure cap and the
     threshold are made for (docs/oct.md). ``sun_phase_deg`` replaces the scene's; the
     reflectors' boxes are rendered to ``spot_rel_error`` (``OctCriteria.signal_rel_error``).
