@@ -26,6 +26,7 @@ from avgsim.pipeline.synthetic import SpotFrameSource
 from avgsim.render.layers import render_layers
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor, settings_sensor
+from avgsim.sim.trajectory import aim_points, tracked_aim
 from avgsim.sim.truth import (
     WRONG_ATTITUDE_DEG,
     WRONG_RANGE,
@@ -49,9 +50,14 @@ __all__ = [
 ]
 
 
-def tilted_pose(range_m, tilt_deg, tilt_azimuth_deg=0.0, roll_deg=0.0):
+def tilted_pose(range_m, tilt_deg, tilt_azimuth_deg=0.0, roll_deg=0.0, *, aim=None):
     """``(R_sensor_target, t_sensor)`` of a target on the boresight at ``range_m``, tilted
-    by ``tilt_deg`` about the axis at ``tilt_azimuth_deg`` and rolled by ``roll_deg``."""
+    by ``tilt_deg`` about the axis at ``tilt_azimuth_deg`` and rolled by ``roll_deg``.
+
+    The boresight passes through the aim point ``a`` of the target frame at ``range_m``
+    along it: ``t_sensor = (range_m, 0, 0) - R_sensor_target a``. ``aim``: a (3,) point,
+    metres, or a callable of range (``sim.tracked_aim``: the target a host tracks there);
+    default the target frame's origin."""
 
     phi = math.radians(tilt_azimuth_deg)
     axis = np.array([0.0, math.cos(phi), math.sin(phi)])
@@ -59,7 +65,19 @@ def tilted_pose(range_m, tilt_deg, tilt_azimuth_deg=0.0, roll_deg=0.0):
         Rotation.from_rotvec(math.radians(tilt_deg) * axis)
         * Rotation.from_rotvec([math.radians(roll_deg), 0.0, 0.0])
     ).as_matrix()
-    return R, np.array([float(range_m), 0.0, 0.0])
+    t = np.array([float(range_m), 0.0, 0.0])
+    if aim is not None:
+        t = t - R @ aim_points("tilted_pose", aim, np.array([float(range_m)]))[0]
+    return R, t
+
+
+def _aim(aim, iload):
+    """``acquire``'s ``aim``: ``"tracked"`` made ``tracked_aim(iload)``; others as given."""
+    if isinstance(aim, str):
+        if aim != "tracked":
+            raise ValueError(f"acquire(): aim is {aim!r}; expected 'tracked', a (3,) point or None")
+        return tracked_aim(iload)
+    return aim
 
 
 def task_iload(iload_toml, sensor=None):
@@ -103,6 +121,7 @@ def acquire(
     source="render",
     range_estimate_factor=1.0,
     sun_phase_deg=None,
+    aim=None,
 ):
     """One Acquisition cycle at a tilted pose: what the sensor found and the spots it saw.
 
@@ -127,12 +146,14 @@ def acquire(
     - ``n_false_spots``: spots matched to no reflector; ``sun_glare``: 1 where the sensor
       sits inside the reflectors' return of the sun (``sun_glare``).
 
-    ``sun_phase_deg`` replaces the scene's.
+    ``sun_phase_deg`` replaces the scene's. ``aim`` is where the boresight points
+    (``tilted_pose``): None for the target frame's origin, ``"tracked"`` for the target
+    the ILOAD's sensor tracks at the range (``sim.tracked_aim``), or a (3,) point.
     """
 
     desc = settings_sensor(sensor)
     il = task_iload(iload_toml, desc)
-    R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg, roll_deg)
+    R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg, roll_deg, aim=_aim(aim, il))
     cfg = ApproachConfig.from_settings(scene).replace(seed=int(seed) % 2**31)
     if sun_phase_deg is not None:
         cfg = cfg.replace(sun_phase_deg=float(sun_phase_deg))

@@ -10,8 +10,17 @@ from scipy.spatial.transform import Rotation
 
 from avgsim.pipeline import euler_pyr_from_matrix
 from avgsim.pipeline.azel import azel_from_v_sensor
-from avgsim.sim import Trajectory, TrajectoryError, approach, load_trajectory
+from avgsim.calibration.tasks import tilted_pose
+from avgsim.sim import (
+    Trajectory,
+    TrajectoryError,
+    approach,
+    load_sensor,
+    load_trajectory,
+    tracked_aim,
+)
 from avgsim.sim.config import ApproachConfig
+from avgsim.sim.truth import frame_size, reflector_images
 from avgsim.sim.trajectory import COLUMNS
 from helpers import FORMAT_SETTINGS, TOL
 
@@ -100,6 +109,82 @@ def test_missing_file_and_bad_arguments():
         load_trajectory("/nonexistent/trajectory.csv")
     with pytest.raises(TrajectoryError, match="start_range"):
         approach(start_range=-5.0)
+
+
+# -- aiming: the point of the target a host keeps on the line of sight ----------------------
+
+
+def test_an_aimed_approach_keeps_its_aim_point_on_the_line_of_sight_at_the_range():
+    a = np.array([0.3, -0.2, 0.5])
+    los = (0.03, -0.02)
+    plain = approach(80.0, 2.0, 10.0, los=los, seed=2)
+    aimed = approach(80.0, 2.0, 10.0, los=los, seed=2, aim=a)
+    # the attitude is the same; the aim point R a + t lies along u at the plain range
+    np.testing.assert_array_equal(aimed.R_sensor_target, plain.R_sensor_target)
+    p = np.einsum("nij,j->ni", aimed.R_sensor_target, a) + aimed.t_sensor
+    np.testing.assert_allclose(p, plain.t_sensor, atol=TOL["roundoff_long"])
+
+
+def test_tracked_aim_moves_from_the_srt_to_the_lrt_in_log_range():
+    il = load_sensor("dart").iload
+    srt, lrt = il.srt.p_target.mean(axis=0), il.lrt.p_target.mean(axis=0)
+    lo = il.srt_preferred_below_m
+    aim = tracked_aim(il)
+    np.testing.assert_allclose(aim([0.5, lo]), [srt, srt], atol=1e-15)
+    np.testing.assert_allclose(aim([2 * lo, 1000.0]), [lrt, lrt], atol=1e-15)
+    np.testing.assert_allclose(aim(np.sqrt(2) * lo), 0.5 * (srt + lrt), atol=1e-12)
+    w = np.linspace(lo, 2 * lo, 50)
+    s = (aim(w) - srt) @ (lrt - srt) / np.sum((lrt - srt) ** 2)
+    assert np.all(np.diff(s) > 0)  # monotonic, no step
+    custom = tracked_aim(il, srt_below_m=3.0, lrt_beyond_m=30.0)
+    np.testing.assert_allclose(custom([3.0, 30.0]), [srt, lrt], atol=1e-15)
+    for bad in ({"srt_below_m": 0.0}, {"srt_below_m": 5.0, "lrt_beyond_m": 5.0}):
+        with pytest.raises(TrajectoryError, match="tracked_aim"):
+            tracked_aim(il, **bad)
+
+
+@pytest.mark.parametrize("range_m", [1.6, 2.0])
+def test_the_dart_srt_stays_in_view_at_close_range_only_when_it_is_aimed_at(range_m):
+    """DART's SRT sits 0.64 m from the target frame's origin: aimed at the origin, it leaves
+    the field at close range (below ~2.3 m at this attitude); aimed at (tracked_aim), it
+    images on the boresight."""
+    desc = load_sensor("dart")
+    cols, rows = frame_size(desc)
+    for aim, in_view in ((None, False), (tracked_aim(desc.iload), True)):
+        R, t = tilted_pose(range_m, 5.0, 30.0, 10.0, aim=aim)
+        x, y, _ = reflector_images(desc, "srt", R, t)
+        inside = (x >= 0) & (x < cols) & (y >= 0) & (y < rows)
+        assert bool(np.all(inside)) is in_view
+        if in_view:
+            bore = desc.camera.project(np.array([[range_m, 0.0, 0.0]]))[0]
+            assert np.hypot(x.mean() - bore[0], y.mean() - bore[1]) < 0.05 * cols
+
+
+def test_tilted_pose_puts_its_aim_point_on_the_boresight():
+    a = np.array([0.1, -0.9, 0.07])
+    R, t = tilted_pose(40.0, 12.0, 70.0, -30.0, aim=a)
+    np.testing.assert_allclose(R @ a + t, [40.0, 0.0, 0.0], atol=TOL["roundoff_long"])
+    R0, t0 = tilted_pose(40.0, 12.0, 70.0, -30.0)
+    np.testing.assert_array_equal(R, R0)
+    np.testing.assert_array_equal(t0, [40.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("aim", [[0.0, 1.0], [np.nan, 0.0, 0.0], lambda r: np.zeros((2, 3))])
+def test_a_bad_aim_point_is_refused(aim):
+    with pytest.raises(TrajectoryError, match="approach\\(\\): the aim point"):
+        approach(50.0, 5.0, 4.0, aim=aim, step=1.0)
+
+
+def test_the_configuration_flies_the_aim_it_names():
+    il = load_sensor("dart").iload
+    cfg = ApproachConfig(start_range=40.0, end_range=2.0, duration=4.0, aim="tracked")
+    tr = cfg.flown_trajectory(il)
+    srt = il.srt.p_target.mean(axis=0)
+    p = tr.R_sensor_target[-1] @ srt + tr.t_sensor[-1]
+    assert np.linalg.norm(p) == pytest.approx(2.0)
+    plain = cfg.replace(aim="origin").flown_trajectory(il)
+    assert plain.range(plain.end) == pytest.approx(2.0)
+    assert any("aim" in p for p in cfg.replace(aim="lrt").problems())
 
 
 # -- property: any trajectory CSV loads valid or raises TrajectoryError ------------------------

@@ -134,6 +134,7 @@ def approach(
     end_range: Annotated[float, typer.Option(help=config_help("end_range"))] = DEFAULTS.end_range,
     duration: Annotated[float, typer.Option(help=config_help("duration"))] = DEFAULTS.duration,
     trajectory: Annotated[Path | None, typer.Option(help=config_help("trajectory"))] = None,
+    aim: Annotated[str, typer.Option(help=config_help("aim"))] = DEFAULTS.aim,
     range_estimate: Annotated[
         float | None, typer.Option(help=config_help("range_estimate"))
     ] = None,
@@ -212,17 +213,13 @@ def _warn_other_sensor(config, desc):
         )
 
 
-def _trajectory(cfg, command):
-    """The run's trajectory: the file of ``cfg.trajectory``, else the generated approach;
-    a usage error if it does not fit the configuration."""
-    from avgsim.sim import TrajectoryError, load_trajectory
-    from avgsim.sim import approach as make_approach
+def _trajectory(cfg, command, iload):
+    """The run's trajectory (``ApproachConfig.flown_trajectory``); a usage error if it
+    cannot be made or does not fit the configuration."""
+    from avgsim.sim import TrajectoryError
 
     try:
-        if cfg.trajectory is not None:
-            tr = load_trajectory(cfg.trajectory)
-        else:
-            tr = make_approach(cfg.start_range, cfg.end_range, cfg.duration, seed=cfg.seed)
+        tr = cfg.flown_trajectory(iload)
     except TrajectoryError as e:
         fail(str(e))
     problems = cfg.trajectory_problems(tr)
@@ -240,7 +237,7 @@ def _run_approach(cfg, out, *, overwrite, sensor, title="avgsim approach"):
     from avgsim.sim import HostModel
 
     command = title.removeprefix("avgsim ")
-    tr = _trajectory(cfg, command)
+    tr = _trajectory(cfg, command, sensor.iload)
     out_folder(command, out, run_files=APPROACH_FILES, overwrite=overwrite)
     from avgsim.render import use_variant
 

@@ -33,7 +33,7 @@ from avgsim.provenance import versions
 from avgsim.render import use_variant
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor
-from avgsim.sim.trajectory import TrajectoryError, approach, load_trajectory
+from avgsim.sim.trajectory import TrajectoryError, load_trajectory
 from avgsim.validation import describe
 
 __all__ = [
@@ -438,12 +438,7 @@ class SensorService:
 
     def _trajectory_of(self):
         if self._trajectory is None:
-            c = self.config
-            self._trajectory = (
-                load_trajectory(c.trajectory)
-                if c.trajectory is not None
-                else approach(c.start_range, c.end_range, c.duration, seed=c.seed)
-            )
+            self._trajectory = self.config.flown_trajectory(self.description.iload)
         return self._trajectory
 
 

@@ -36,8 +36,10 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "trajectory": (
             "Trajectory",
             "TrajectoryError",
+            "aim_points",
             "approach",
             "load_trajectory",
+            "tracked_aim",
         ),
         "truth": (
             "pose_errors",

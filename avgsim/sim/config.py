@@ -99,6 +99,14 @@ class ApproachConfig(Replaceable):
         "generated approach",
         optional=True,
     )
+    aim: str = _f(
+        str,
+        "origin",
+        "Where the generated approach points the boresight: 'origin' (the target frame's "
+        "origin) or 'tracked' (the target the sensor tracks: the SRT's reflectors up to the "
+        "ILOAD's srt_preferred_below_m, the LRT's from twice that; sim.tracked_aim)",
+        choices=("origin", "tracked"),
+    )
     range_estimate: float | None = _f(
         float,
         None,
@@ -227,6 +235,31 @@ class ApproachConfig(Replaceable):
         if problems:
             raise ConfigError(where, problems)
         return self
+
+    def flown_trajectory(self, iload):
+        """The trajectory this configuration flies: its ``trajectory`` file, else the
+        generated approach (``sim.approach``, aimed as ``aim`` says).
+
+        Parameters
+        ----------
+        iload : Iload
+            The sensor's ILOAD (its targets, for ``aim = "tracked"``).
+
+        Returns
+        -------
+        Trajectory
+
+        Raises
+        ------
+        TrajectoryError
+            For a file that cannot be read or a trajectory that cannot be made.
+        """
+        from avgsim.sim.trajectory import approach, load_trajectory, tracked_aim
+
+        if self.trajectory is not None:
+            return load_trajectory(self.trajectory)
+        aim = tracked_aim(iload) if self.aim == "tracked" else None
+        return approach(self.start_range, self.end_range, self.duration, seed=self.seed, aim=aim)
 
     def trajectory_problems(self, trajectory):
         """The problems of a trajectory against this configuration's bounds.

@@ -19,7 +19,14 @@ from avgsim.files import write_text
 from avgsim.pipeline.attitude import EULER_PYR
 from avgsim.validation import read_input_file
 
-__all__ = ["Trajectory", "TrajectoryError", "approach", "load_trajectory"]
+__all__ = [
+    "Trajectory",
+    "TrajectoryError",
+    "aim_points",
+    "approach",
+    "load_trajectory",
+    "tracked_aim",
+]
 
 COLUMNS = ("time_s", "x_m", "y_m", "z_m", "pitch_deg", "yaw_deg", "roll_deg")
 
@@ -276,6 +283,7 @@ def approach(
     attitude=(0.0, 0.0, 0.0),
     step=0.05,
     seed=0,
+    aim=None,
 ):
     """A closing approach along a line of sight.
 
@@ -284,6 +292,11 @@ def approach(
     sight is fixed, and the target's attitude wanders about ``attitude``: on each axis a
     sum of two sinusoids of random phase whose frequencies keep each axis's rate at or
     below ``max_rate``.
+
+    The line of sight passes through the aim point ``a`` of the target frame, at the range
+    ``r`` along it: ``t_sensor = r u - R_sensor_target a`` (``u`` the line of sight's unit
+    vector). Without ``aim`` it is the target frame's origin; ``tracked_aim`` gives the
+    point a host keeps on the line of sight, the target it tracks.
 
     Parameters
     ----------
@@ -305,6 +318,9 @@ def approach(
         Sample interval, s.
     seed : int
         Seed of the sinusoids' phases and frequencies.
+    aim : (3,) array_like or callable, optional
+        The aim point in the target frame, m, or a function of the range (an (n,) array, m)
+        that gives one per range, (n, 3) (``tracked_aim``). Default: the origin.
 
     Returns
     -------
@@ -314,7 +330,8 @@ def approach(
     Raises
     ------
     TrajectoryError
-        For a range, duration or step that is not > 0.
+        For a range, duration or step that is not > 0, or an aim point that is not finite
+        or not of shape (3,) (or (n, 3) from a callable).
     """
     for name, v in (("start_range", start_range), ("end_range", end_range)):
         if not (np.isfinite(v) and v > 0):
@@ -337,4 +354,97 @@ def approach(
             np.sin(w[0] * t + phase[0]) + np.sin(w[1] * t + phase[1])
         )
     R = Rotation.from_euler(EULER_PYR, angles).as_matrix()
-    return Trajectory(t, r[:, None] * u, R)
+    a = aim_points("approach", aim, r)
+    return Trajectory(t, r[:, None] * u - np.einsum("nij,nj->ni", R, a), R)
+
+
+def aim_points(func, aim, range_m):
+    """The aim point at each range, checked.
+
+    Parameters
+    ----------
+    func : str
+        The caller's name, for the error.
+    aim : None, (3,) array_like or callable
+        None (the target frame's origin), a point of the target frame (m), or a function
+        of the (n,) ranges giving (n, 3) points (``tracked_aim``).
+    range_m : (n,) ndarray
+        The ranges, metres.
+
+    Returns
+    -------
+    (n, 3) ndarray
+        The aim points, target frame, metres.
+
+    Raises
+    ------
+    TrajectoryError
+        For an aim point that is not finite or not of shape (3,) or (n, 3).
+    """
+    n = len(range_m)
+    if aim is None:
+        return np.zeros((n, 3))
+    a = np.asarray(aim(range_m) if callable(aim) else aim, float)
+    if a.shape not in ((3,), (n, 3)) or not np.all(np.isfinite(a)):
+        raise TrajectoryError(
+            f"{func}(): the aim point has shape {a.shape} or is not finite; expected a "
+            f"finite (3,) point of the target frame (or (n, 3), one per range), metres"
+        )
+    return np.broadcast_to(a, (n, 3))
+
+
+def tracked_aim(iload, *, srt_below_m=None, lrt_beyond_m=None):
+    """Where a host points the sensor: at the target the sensor tracks at each range.
+
+    A host keeps the target it flies to on the boresight: the SRT's reflectors at close
+    range, the LRT's far off. The aim point is the centroid of the SRT's reflectors up to
+    ``srt_below_m`` and of the LRT's from ``lrt_beyond_m``, moved between them linearly in
+    the logarithm of range, so that the line of sight sweeps smoothly across the target
+    (a step would move every spot by the targets' separation in one cycle, 170 px for
+    DART's at 10 m).
+
+    Parameters
+    ----------
+    iload : Iload
+        The sensor's ILOAD: its Target Matrices (``srt``, ``lrt``) and
+        ``srt_preferred_below_m``.
+    srt_below_m : float, optional
+        Range, m, up to which the SRT is aimed at; default the ILOAD's
+        ``srt_preferred_below_m`` (the range below which the sensor prefers the SRT's).
+    lrt_beyond_m : float, optional
+        Range, m, from which the LRT is aimed at; default twice ``srt_below_m``.
+
+    Returns
+    -------
+    callable
+        ``aim(range_m)``: (n,) ranges, m, to (n, 3) aim points in the target frame, m;
+        ``approach(..., aim=)`` and ``calibration.tasks.tilted_pose(..., aim=)`` take it.
+
+    Raises
+    ------
+    TrajectoryError
+        For ranges that are not 0 < ``srt_below_m`` < ``lrt_beyond_m``.
+
+    Examples
+    --------
+    >>> from avgsim.sim import load_sensor
+    >>> aim = tracked_aim(load_sensor("dart").iload)
+    >>> aim([1.5, 300.0]).round(3).tolist()
+    [[0.341, 0.0, -0.548], [-0.047, 0.0, 0.0]]
+    """
+    lo = float(iload.srt_preferred_below_m if srt_below_m is None else srt_below_m)
+    hi = 2.0 * lo if lrt_beyond_m is None else float(lrt_beyond_m)
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 < lo < hi):
+        raise TrajectoryError(
+            f"tracked_aim(): srt_below_m {lo} m and lrt_beyond_m {hi} m; expected "
+            f"0 < srt_below_m < lrt_beyond_m"
+        )
+    srt = iload.srt.p_target.mean(axis=0)
+    lrt = iload.lrt.p_target.mean(axis=0)
+
+    def aim(range_m):
+        r = np.asarray(range_m, float)
+        w = np.clip(np.log(np.maximum(r, 1e-9) / lo) / np.log(hi / lo), 0.0, 1.0)
+        return srt + w[..., None] * (lrt - srt)
+
+    return aim
