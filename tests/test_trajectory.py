@@ -8,9 +8,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from avgsim.calibration.tasks import tilted_pose
 from avgsim.pipeline import euler_pyr_from_matrix
 from avgsim.pipeline.azel import azel_from_v_sensor
-from avgsim.calibration.tasks import tilted_pose
 from avgsim.sim import (
     Trajectory,
     TrajectoryError,
@@ -20,8 +20,8 @@ from avgsim.sim import (
     tracked_aim,
 )
 from avgsim.sim.config import ApproachConfig
-from avgsim.sim.truth import frame_size, reflector_images
 from avgsim.sim.trajectory import COLUMNS
+from avgsim.sim.truth import frame_size, reflector_images
 from helpers import FORMAT_SETTINGS, TOL
 
 
