@@ -73,6 +73,7 @@ __all__ = [
     "plate_sun_e_per_s",
     "plot_envelope",
     "render_point",
+    "spot_blur_px",
     "spot_radius_px",
     "target_cubes",
     "vary_sensor",
@@ -123,24 +124,6 @@ _QUAD_R, _QUAD_T = 16, 32
 # -- the spot on the pixels ---------------------------------------------------------------
 
 
-def _segment(x):
-    """``integral_0^x sqrt(1 - t^2) dt`` for x in [-1, 1]."""
-    return 0.5 * (x * np.sqrt(np.maximum(1.0 - x * x, 0.0)) + np.arcsin(x))
-
-
-def _quadrant(u, v):
-    """Fraction of the unit disc (centred at 0) with X <= u and Y <= v, exactly."""
-    u = np.clip(u, -1.0, 1.0)
-    v = np.clip(v, -1.0, 1.0)
-    c = np.sqrt(np.maximum(1.0 - v * v, 0.0))  # where the chord at height v meets the circle
-    m = np.clip(u, -c, c)
-    chords = v * (m + c) + _segment(m) - _segment(-c)  # |X| < c: from the bottom up to v
-    # |X| > c, below v >= 0 only: the whole chord
-    sides = 2.0 * (_segment(np.minimum(u, -c)) - _segment(-1.0))
-    sides = sides + 2.0 * (_segment(np.maximum(u, c)) - _segment(c))
-    return (chords + np.where(v >= 0.0, sides, 0.0)) / np.pi
-
-
 def _disc_nodes(n_r=_QUAD_R, n_t=_QUAD_T):
     t, w = np.polynomial.legendre.leggauss(n_r)
     r = np.sqrt(0.5 * (t + 1.0))  # r^2 uniform: the area measure
@@ -153,16 +136,48 @@ def _disc_nodes(n_r=_QUAD_R, n_t=_QUAD_T):
 
 _NODES = _disc_nodes()
 _NODES_COARSE = _disc_nodes(6, 12)  # pattern_peak's many pixels: ~1e-3 of a spot
+# Gauss-Hermite nodes of a unit normal per axis (the diffraction's Gaussian, a product rule)
+_GH_T, _GH_W = np.polynomial.hermite_e.hermegauss(3)
+_GH_W = _GH_W / _GH_W.sum()
 
 
-def pixel_fraction(radius_px, blur_radius_px, offset_px=(0.0, 0.0), /, *, _nodes=_NODES):
+# with the diffraction's Gaussian on top, the smaller disc's rule of each: 6 x 12 for the
+# fine one, 3 x 6 for the coarse (the Gauss-Hermite rule's own error, 1.3e-2 of the spot at
+# worst, is far above either's)
+_BLURRED_NODES = {id(_NODES): _disc_nodes(6, 12), id(_NODES_COARSE): _disc_nodes(3, 6)}
+
+
+def _with_gaussian(nodes, sigma_px):
+    """The smaller disc's nodes ``(x, y, w)`` combined with a normal draw of ``sigma_px`` per
+    axis (3 x 3 Gauss-Hermite): ``(x, y, w, gx, gy)``, the Gaussian's offsets in pixels."""
+    x, y, w = nodes
+    gx = np.repeat(_GH_T, 3) * sigma_px
+    gy = np.tile(_GH_T, 3) * sigma_px
+    gw = np.repeat(_GH_W, 3) * np.tile(_GH_W, 3)
+    return (
+        np.repeat(x, 9),
+        np.repeat(y, 9),
+        np.repeat(w, 9) * np.tile(gw, x.size),
+        np.tile(gx, x.size),
+        np.tile(gy, x.size),
+    )
+
+
+def pixel_fraction(
+    radius_px, blur_radius_px, offset_px=(0.0, 0.0), /, *, sigma_px=0.0, _nodes=_NODES
+):
     """Fraction of a spot that falls in one square pixel.
 
     The spot is a uniform disc of radius ``radius_px`` (the reflector's lit area imaged)
-    convolved with a uniform disc of radius ``blur_radius_px`` (the lens's defocus), its
-    centre ``offset_px`` from the pixel's centre; the pixel is 1 x 1 pixel. The larger disc
-    is integrated over the pixel exactly (the area of a disc inside a rectangle), the
-    smaller one by a 512-point quadrature (at most 1.2e-4 of the spot off).
+    convolved with a uniform disc of radius ``blur_radius_px`` (the lens's defocus) and a
+    Gaussian of ``sigma_px`` (its diffraction, ``CameraModel.blur_sigma_px``), its centre
+    ``offset_px`` from the pixel's centre; the pixel is 1 x 1 pixel. The larger disc is
+    integrated over the pixel exactly (the area of a disc inside a rectangle), the smaller
+    one by a 512-point quadrature (at most 1.2e-4 of the spot off), the Gaussian by a 3 x 3
+    Gauss-Hermite rule on top of a 72-point one (2e-3 of the spot from a Monte Carlo of the
+    three for the shipped sensors' spots to 300 m, 1.3e-2 at worst, a 0.1 px spot on a
+    pixel's centre at 500 m: the rule meets the pixel's edges; tests/test_envelope.py).
+    The sums are compiled (``_spot_kernels``).
 
     Parameters
     ----------
@@ -171,6 +186,8 @@ def pixel_fraction(radius_px, blur_radius_px, offset_px=(0.0, 0.0), /, *, _nodes
     offset_px : (..., 2) array_like
         The spot's centre minus the pixel's centre, ``(x, y)``, pixels
         (docs/conventions.md: pixel ``i`` covers ``[i - 0.5, i + 0.5]``).
+    sigma_px : float
+        The Gaussian's sigma per axis, pixels (>= 0; 0: none).
 
     Returns
     -------
@@ -196,19 +213,30 @@ def pixel_fraction(radius_px, blur_radius_px, offset_px=(0.0, 0.0), /, *, _nodes
         raise ValueError(
             f"pixel_fraction(): offset_px has shape {q.shape}; expected finite (..., 2) pixels"
         )
+    sigma = float(sigma_px)
+    if not (np.isfinite(sigma) and sigma >= 0):
+        raise ValueError(f"pixel_fraction(): sigma_px is {sigma_px!r}; expected >= 0 pixels")
     a, b, dx, dy = np.broadcast_arrays(a, b, q[..., 0], q[..., 1])
-    big = np.maximum(np.maximum(a, b), 1e-12)[..., None]  # integrated exactly
-    small = np.minimum(a, b)[..., None]  # by quadrature
-    x, y, w = _nodes
-    cx = dx[..., None] + small * x  # the big disc's centre, from the pixel's centre
-    cy = dy[..., None] + small * y
-    x0, x1 = (-0.5 - cx) / big, (0.5 - cx) / big
-    y0, y1 = (-0.5 - cy) / big, (0.5 - cy) / big
-    inside = _quadrant(x1, y1) - _quadrant(x0, y1) - _quadrant(x1, y0) + _quadrant(x0, y0)
-    return np.clip(inside @ w, 0.0, 1.0)
+    big = np.maximum(np.maximum(a, b), 1e-12)  # integrated exactly
+    small = np.minimum(a, b)  # by quadrature
+    if sigma > 0:  # the Gaussian smooths the smaller disc: a quarter of its nodes suffice
+        x, y, w, gx, gy = _with_gaussian(_BLURRED_NODES.get(id(_nodes), _nodes), sigma)
+    else:
+        (x, y, w), gx, gy = _nodes, 0.0, 0.0
+    from avgsim.calibration._spot_kernels import disc_in_pixel  # numba, on first use
+
+    shape = a.shape
+    out = np.empty(a.size)
+    gx, gy = np.broadcast_to(gx, x.shape), np.broadcast_to(gy, x.shape)
+    disc_in_pixel(
+        *(np.ascontiguousarray(v, np.float64).ravel() for v in (dx, dy, big, small)),
+        *(np.ascontiguousarray(v, np.float64) for v in (x, y, w, gx, gy)),
+        out,
+    )
+    return out.reshape(shape)
 
 
-def peak_pixel_fraction(radius_px, blur_radius_px, /):
+def peak_pixel_fraction(radius_px, blur_radius_px, /, *, sigma_px=0.0):
     """The brightest pixel's share of a spot, at the best and the worst pixel phase.
 
     Best: the spot centred on a pixel's centre; worst: on a pixel's corner (four pixels
@@ -220,6 +248,8 @@ def peak_pixel_fraction(radius_px, blur_radius_px, /):
     ----------
     radius_px, blur_radius_px : (...) array_like
         The lit area's image radius and the defocus radius, pixels (>= 0).
+    sigma_px : float
+        The diffraction's Gaussian, pixels (``pixel_fraction``).
 
     Returns
     -------
@@ -232,8 +262,8 @@ def peak_pixel_fraction(radius_px, blur_radius_px, /):
     >>> best.round(3).tolist(), worst.round(3).tolist()  # within the pixel: all of it
     ([1.0, 1.0], [0.25, 0.25])
     """
-    best = pixel_fraction(radius_px, blur_radius_px, (0.0, 0.0))
-    worst = pixel_fraction(radius_px, blur_radius_px, (0.5, 0.5))
+    best = pixel_fraction(radius_px, blur_radius_px, (0.0, 0.0), sigma_px=sigma_px)
+    worst = pixel_fraction(radius_px, blur_radius_px, (0.5, 0.5), sigma_px=sigma_px)
     return best, worst
 
 
@@ -267,6 +297,35 @@ def blur_radius_px(camera, range_m):
     if np.any(~np.isfinite(r) | (r <= 0)):
         raise ValueError(f"blur_radius_px(): range_m is {range_m!r}; expected ranges > 0 m")
     return 0.5 * camera.fl * camera.pupil_diameter * np.abs(1.0 / r - 1.0 / camera.focus_distance)
+
+
+def spot_blur_px(camera, range_m, band_nm=_BAND_FG):
+    """Radius of the uniform disc that stands for the lens's blur of a point, pixels.
+
+    The defocus disc (``blur_radius_px``) and, where the camera models it, its diffraction
+    (``CameraModel.blur_sigma_px``, a Gaussian of sigma s): one disc of the same second
+    moment, radius ``sqrt(b^2 + 4 s^2)`` (a uniform disc of radius b has the variance
+    ``b^2 / 4`` per axis). Its brightest pixel is within 2% of the exact convolution's for
+    the spots of the shipped sensors, 0.1-2 px across, at every pixel phase (a Monte Carlo
+    of the three, tests/test_envelope.py).
+
+    Parameters
+    ----------
+    camera : CameraModel
+        The lens (its pupil, focus and ``diffraction``).
+    range_m : (...) array_like
+        Ranges along the boresight, metres (> 0).
+    band_nm : float
+        The band, nanometres (the diffraction's).
+
+    Returns
+    -------
+    (...) ndarray
+        Pixels.
+    """
+    b = blur_radius_px(camera, range_m)
+    s = camera.blur_sigma_px(band_nm)
+    return np.sqrt(b * b + 4.0 * s * s)
 
 
 def spot_radius_px(target, cube, fl_px, range_m, tilt_rad):
@@ -768,7 +827,7 @@ _LOCAL = np.stack(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]), -1).reshape(-
 _NEAR = np.stack(np.meshgrid(np.arange(2), np.arange(2)), -1).reshape(-1, 2)
 
 
-def mean_peak_fraction(radius_px, blur_radius_px, /):
+def mean_peak_fraction(radius_px, blur_radius_px, /, *, sigma_px=0.0):
     """The brightest pixel's share of a spot, averaged over its sub-pixel phase (a spot at a
     random place on the pixels: what a random attitude gives).
 
@@ -780,6 +839,8 @@ def mean_peak_fraction(radius_px, blur_radius_px, /):
     ----------
     radius_px, blur_radius_px : array_like
         As in ``pixel_fraction``; broadcast together.
+    sigma_px : float
+        The diffraction's Gaussian, pixels (``pixel_fraction``).
 
     Returns
     -------
@@ -796,11 +857,13 @@ def mean_peak_fraction(radius_px, blur_radius_px, /):
     uniq, inverse = np.unique(pairs, axis=0, return_inverse=True)
     u = (np.arange(6) + 0.5) / 12.0
     phase = np.stack(np.meshgrid(u, u, indexing="ij"), -1).reshape(-1, 2)
-    frac = pixel_fraction(uniq[:, :1], uniq[:, 1:], phase[None, :, :], _nodes=_NODES_COARSE)
+    frac = pixel_fraction(
+        uniq[:, :1], uniq[:, 1:], phase[None, :, :], sigma_px=sigma_px, _nodes=_NODES_COARSE
+    )
     return frac.mean(axis=1)[inverse.ravel()].reshape(a.shape)
 
 
-def pattern_peak(electrons, radius_px, blur_px, images_px, *, compact_px=3.0):
+def pattern_peak(electrons, radius_px, blur_px, images_px, *, compact_px=3.0, sigma_px=0.0):
     """The brightest pixel of a target's whole pattern, electrons, at the worst and the
     best sub-pixel phase and averaged over it: where its reflectors' images fall within
     ``compact_px`` of one another, their spots add in the pixels they share (a merged SRT is
@@ -819,6 +882,8 @@ def pattern_peak(electrons, radius_px, blur_px, images_px, *, compact_px=3.0):
         The reflectors' image centres, pixels.
     compact_px : float
         The pattern's largest extent below which the spots are summed.
+    sigma_px : float
+        The diffraction's Gaussian, pixels (``pixel_fraction``).
 
     Returns
     -------
@@ -833,10 +898,10 @@ def pattern_peak(electrons, radius_px, blur_px, images_px, *, compact_px=3.0):
     b = np.asarray(blur_px, float)
     q = np.asarray(images_px, float)
     bb = np.broadcast_to(b[:, None], a.shape)
-    frac_b, frac_w = _unique_fractions(a, bb)
+    frac_b, frac_w = _unique_fractions(a, bb, sigma_px)
     worst = (n_e * frac_w).max(axis=1)  # the brightest reflector on a pixel corner
     best = (n_e * frac_b).max(axis=1)
-    mean = (n_e * mean_peak_fraction(a, bb)).max(axis=1)
+    mean = (n_e * mean_peak_fraction(a, bb, sigma_px=sigma_px)).max(axis=1)
     extent = np.linalg.norm(q[:, :, None, :] - q[:, None, :, :], axis=-1).max(axis=(1, 2))
     close = np.flatnonzero(extent < compact_px)
     if close.size == 0:
@@ -847,7 +912,11 @@ def pattern_peak(electrons, radius_px, blur_px, images_px, *, compact_px=3.0):
     def brightest(phase):  # (ranges, P, 2) phases -> (ranges, P) the brightest pixel's e-
         offset = qc[:, None, None, :, :] + phase[:, :, None, None, :] - _NEAR[None, None, :, None]
         frac = pixel_fraction(
-            ac[:, None, None, :], bc[:, None, None, None], offset, _nodes=_NODES_COARSE
+            ac[:, None, None, :],
+            bc[:, None, None, None],
+            offset,
+            sigma_px=sigma_px,
+            _nodes=_NODES_COARSE,
         )
         return np.einsum("rpcn,rn->rpc", frac, nc).max(axis=2)
 
@@ -869,12 +938,12 @@ def pattern_peak(electrons, radius_px, blur_px, images_px, *, compact_px=3.0):
     return worst, best, mean
 
 
-def _unique_fractions(a, b):
+def _unique_fractions(a, b, sigma_px=0.0):
     """``peak_pixel_fraction`` over the distinct (a, b) pairs only."""
     pairs = np.stack(np.broadcast_arrays(a, b), -1)
     flat = pairs.reshape(-1, 2)
     uniq, inverse = np.unique(flat, axis=0, return_inverse=True)
-    best, worst = peak_pixel_fraction(uniq[:, 0], uniq[:, 1])
+    best, worst = peak_pixel_fraction(uniq[:, 0], uniq[:, 1], sigma_px=sigma_px)
     shape = pairs.shape[:-1]
     return best[inverse.ravel()].reshape(shape), worst[inverse.ravel()].reshape(shape)
 
@@ -936,7 +1005,9 @@ def _sun_where_spots_fall(sensor, plate, face, r, blur, *, tilt, R, incidence_de
     """Per range: the face's share of the brightest pixel a spot can fall on (the worse
     target's), and that pixel's sun, e-/s (the plate's, and the face's where it shows).
     At the worst phase a pixel centre lies at the spots' reach toward the edge; on the
-    mean, half a pixel inside it."""
+    mean, half a pixel inside it. The reach is the OCT's (``tasks.spot_neighbourhood``:
+    the aperture's image, the defocus disc and the pixel of phase); the face's light
+    reaches that pixel through the whole blur, the diffraction's too (``blur``)."""
     cam = sensor.camera
     plate_rate = plate_sun_e_per_s(sensor, incidence_deg=incidence_deg, reflectance=plate)
     view = min(math.degrees(tilt), 89.0)
@@ -946,7 +1017,8 @@ def _sun_where_spots_fall(sensor, plate, face, r, blur, *, tilt, R, incidence_de
     for role in ROLES:
         optics = sensor.targets[role]
         target = optics.target
-        reach = target.image_radius_px(cam.fl, r) + blur + (1.0 if phase == "worst" else 0.5)
+        defocus = blur_radius_px(cam, r)
+        reach = target.image_radius_px(cam.fl, r) + defocus + (1.0 if phase == "worst" else 0.5)
         edge = plate_edge_m(optics, R, r)
         share = np.maximum(share, face_fraction(edge, reach, blur, cam.fl, r))
     return share, plate_rate + share * max(face_rate - plate_rate, 0.0), plate_rate, face_rate
@@ -970,7 +1042,8 @@ def _one(
     laser = sensor.lasers[_BAND_FG]
     power = float(laser.max_power_w)
     gate = min(float(las.max_gate_s) for las in sensor.lasers.values())
-    blur = blur_radius_px(cam, r)
+    blur = spot_blur_px(cam, r)  # the extent of the lens's blur (the face's spill, sizes)
+    defocus, sigma = blur_radius_px(cam, r), cam.blur_sigma_px(_BAND_FG)  # its shape
     offset, toward = _laser_offset_m(laser)
     R = _R_sensor_target(tilt, toward + tilt_azimuth)
     share, sun_rate, plate_rate, face_rate = _sun_where_spots_fall(
@@ -1029,13 +1102,15 @@ def _one(
         rows = np.arange(r.size)
         spot.append(e_all[rows, dim])
         radius.append(r_all[rows, dim])
-        frac_best, _ = _unique_fractions(r_all, np.broadcast_to(blur[:, None], r_all.shape))
+        frac_best, _ = _unique_fractions(
+            r_all, np.broadcast_to(defocus[:, None], r_all.shape), sigma
+        )
         brightest.append((e_all * frac_best).max(axis=1))  # for saturation: the brightest
     spot = np.stack(spot, -1)  # (range, role)
     radius = np.stack(radius, -1)
     brightest = np.stack(brightest, -1)
-    best, worst = _unique_fractions(radius, blur[:, None])
-    mean = mean_peak_fraction(radius, blur[:, None])
+    best, worst = _unique_fractions(radius, defocus[:, None], sigma)
+    mean = mean_peak_fraction(radius, defocus[:, None], sigma_px=sigma)
     peak_w, peak_b, peak_m = spot * worst, spot * best, spot * mean
     peak = peak_w if phase == "worst" else peak_m  # what the margins are made of
     gain = im.gain
@@ -1050,7 +1125,9 @@ def _one(
     # the LRT's companion: the SRT's brightest pixel (a merged SRT is one bright spot)
     srt_e, srt_a = per_reflector["srt"]
     srt_images = _images_px(sensor.targets["srt"].target, cam.fl, r, R)
-    srt_peak, srt_peak_best, srt_peak_mean = pattern_peak(srt_e, srt_a, blur, srt_images)
+    srt_peak, srt_peak_best, srt_peak_mean = pattern_peak(
+        srt_e, srt_a, defocus, srt_images, sigma_px=sigma
+    )
     srt_used = srt_peak if phase == "worst" else srt_peak_mean
     companion = srt_used * gain / (criteria.companion_factor * threshold)
     acquired = np.stack([margin[:, 0] >= 1.0, (margin[:, 1] >= 1.0) & (companion >= 1.0)], -1)
@@ -1099,7 +1176,7 @@ _ATTRS = {
     "sun_e_per_s": ("sunlight on the brightest pixel a spot can fall on, both bands", "e-/s"),
     "sun_e": ("that pixel's sunlight at the cap, each exposure", "e-"),
     "threshold_dn": ("the Pixel Intensity Threshold over that pixel's noise", "DN"),
-    "blur_radius_px": ("the defocus disc's radius", "px"),
+    "blur_radius_px": ("the lens's blur: the defocus disc and the diffraction as one disc", "px"),
     "spot_e": ("the dimmest reflector's spot total at full power and the cap", "e-"),
     "peak_e_worst": ("its brightest pixel, the spot on a pixel corner", "e-"),
     "peak_e_best": ("its brightest pixel, the spot on a pixel centre", "e-"),
@@ -1698,7 +1775,7 @@ def render_point(
             # the pixels whose centres lie within the aperture's image, the blur and a
             # pixel of the lit centre: this spot's, not a neighbour's
             reach = optics.target.image_radius_px(camera.fl, range_k)
-            reach += float(blur_radius_px(camera, range_k)) + 1.0
+            reach += float(spot_blur_px(camera, range_k)) + 1.0
             yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
             near = np.hypot(xx - centre[0], yy - centre[1]) <= reach
             spot = e["laser.850"][y0 : y1 + 1, x0 : x1 + 1][near]
@@ -1806,7 +1883,7 @@ def check_envelope(
             phase = q - np.round(q)
             a = spot_radius_px(optics.target, cube, cam.fl, ref["range_m"], incidence)
             b = blur_radius_px(cam, ref["range_m"])
-            fraction = float(pixel_fraction(a, b, phase))
+            fraction = float(pixel_fraction(a, b, phase, sigma_px=cam.blur_sigma_px(_BAND_FG)))
             rows.append(
                 {
                     "range_m": float(r),

@@ -23,7 +23,8 @@ from avgsim.pipeline.attitude import invert_pose
 from avgsim.pipeline.iload import Iload
 from avgsim.pipeline.sensor import Sensor
 from avgsim.pipeline.synthetic import SpotFrameSource
-from avgsim.render.layers import render_layers
+from avgsim.render.layers import LayerScenes, render_layers
+from avgsim.render.trace import render_image
 from avgsim.sim.config import ApproachConfig
 from avgsim.sim.description import default_sensor, settings_sensor
 from avgsim.sim.trajectory import aim_points, tracked_aim
@@ -329,13 +330,76 @@ def oct_signal(
     out["bg_max_850_e_per_j"] = float(e["laser.850"][mask].max())
     near = spot_neighbourhood(desc, R, t)
     out["sun_glare"] = int(sun_glare(desc, cfg, R, t))
+    converged = (
+        neighbourhood_sun(desc, cfg, R, t, near)
+        if e.get("sun.850") is not None and near.any()
+        else {}
+    )
     for band in ("850", "808"):
         sun = e.get(f"sun.{band}")
         out[f"sun_p99_{band}_e_per_s"] = float(np.percentile(sun, 99)) if sun is not None else 0.0
         out[f"sun_max_{band}_e_per_s"] = float(sun[mask].max()) if sun is not None else 0.0
-        out[f"spot_sun_max_{band}_e_per_s"] = (
-            float(sun[near].max()) if sun is not None and near.any() else 0.0
+        out[f"spot_sun_max_{band}_e_per_s"] = converged.get(band, 0.0)
+    return out
+
+
+#: Rays per pixel of the sunlit pixels a spot can fall on (``neighbourhood_sun``).
+NEIGHBOURHOOD_SUN_SPP = 256
+
+
+def neighbourhood_sun(desc, cfg, R_sensor_target, t_sensor, near):
+    """The brightest sunlit pixel a reflector's spot can fall on, per band, electrons per
+    second: the sun layer rendered again on those pixels at ``NEIGHBOURHOOD_SUN_SPP`` rays
+    a pixel.
+
+    The frame's sun layer is rendered at the scene's few rays a pixel (``cfg.spp``), where
+    one ray on a specular glint of the crinkled MLI makes its pixel tens of times its mean
+    (5.5e6 against 1.2e5 e-/s at 300 m in one seed of six, with or without the lens's
+    diffraction): the brightest of those pixels is the noise's, and it set the exposure cap
+    of a whole OCT row. The cap is made of the pixels' means.
+
+    Parameters
+    ----------
+    desc : SensorDescription
+        The sensor (camera, imager, lasers, filter band).
+    cfg : ApproachConfig
+        The scene (its sun and ``seed``).
+    R_sensor_target, t_sensor : (3, 3) and (3,) array_like
+        The pose (docs/conventions.md).
+    near : (rows, cols) bool ndarray
+        The pixels (``spot_neighbourhood``).
+
+    Returns
+    -------
+    dict of str to float
+        ``{"850": e-/s, "808": e-/s}``, the brightest pixel of ``near`` in each band.
+    """
+    from scipy import ndimage
+
+    labels, _ = ndimage.label(near)
+    boxes = [(s[1].start, s[0].start, s[1].stop - 1, s[0].stop - 1)
+             for s in ndimage.find_objects(labels)]  # fmt: skip
+    R_world_sensor, t_world_sensor = invert_pose(R_sensor_target, t_sensor)
+    scenes = LayerScenes(
+        cfg.geometry(desc),
+        lasers=desc.lasers,
+        sun_direction=cfg.sun_direction(),
+        sun_bandwidth_nm=desc.filter_bandwidth_nm,
+    )
+    out = {}
+    for band in ("850", "808"):
+        radiance = render_image(
+            scenes.sun(float(band)),
+            desc.camera,
+            R_world_sensor=R_world_sensor,
+            t_world_sensor=t_world_sensor,
+            spp=NEIGHBOURHOOD_SUN_SPP,
+            seed=cfg.seed + 7,
+            rois=boxes,
+            blur_px=desc.camera.blur_sigma_px(float(band)),
         )
+        e = desc.imager.signal_electrons(radiance, float(band), 1.0, desc.camera)
+        out[band] = float(e[near].max())
     return out
 
 
@@ -441,10 +505,12 @@ def sun_glare(truth, config, R_sensor_target, t_sensor):
 
 def spot_neighbourhood(truth, R_sensor_target, t_sensor, roles=("srt", "lrt")):
     """The pixels a reflector's spot can light at a pose: within its aperture image's radius
-    plus the lens's defocus blur plus one pixel (its phase) of each reflector's image.
+    plus the lens's blur plus one pixel (its phase) of each reflector's image.
 
     The blur is the thin lens's: a point at range D images as a disc of diameter
-    ``fl * pupil * |1/D - 1/focus|`` pixels. The sunlit plate and face there add to the
+    ``fl * pupil * |1/D - 1/focus|`` pixels. The lens's diffraction (a Gaussian of 0.18 px
+    for the default, ``CameraModel.blur_sigma_px``) is left to the pixel of phase: it puts
+    under 1e-6 of a spot a pixel beyond the two discs. The sunlit plate and face there add to the
     spot's pixels in both exposures: the exposure cap keeps them below the full well and
     the threshold is made for their noise (docs/oct.md).
 

@@ -68,6 +68,10 @@ class CameraModel:
         Metres, along the boresight.
     transmittance : dict of float -> float
         Optics transmittance per band (wavelength, nm).
+    diffraction : bool
+        The lens's diffraction in the rendered image (``blur_sigma_px``): the Airy core of
+        the entrance pupil at the band, as a Gaussian of sigma ``0.42 lambda N`` in the image
+        plane, convolved with the pixel (docs/optics.md). False: geometric optics alone.
     """
 
     lensmodel: str
@@ -78,6 +82,7 @@ class CameraModel:
     f_number: float = 2.8
     focus_distance: float = 30.0
     transmittance: dict = field(default_factory=lambda: {808.0: 0.9, 850.0: 0.9})
+    diffraction: bool = False
 
     def __post_init__(self):
         where = "CameraModel"
@@ -213,6 +218,34 @@ class CameraModel:
     def pupil_diameter(self):
         """Entrance pupil diameter, metres."""
         return self.focal_length / self.f_number
+
+    def blur_sigma_px(self, band_nm):
+        """The image-plane blur the renderer adds at a band, pixels (1 sigma per axis).
+
+        With ``diffraction``, the Airy pattern of the entrance pupil: its core is a Gaussian
+        of sigma ``0.42 lambda N`` (0.18 px at 850 nm, f/2.8 and 5.5 um pixels), which
+        matters where a spot is smaller than a pixel (a reflector far away: its image and
+        defocus at 300 m are 0.23 and 0.39 px in radius). 0 without.
+
+        Parameters
+        ----------
+        band_nm : float
+            Wavelength, nanometres.
+
+        Returns
+        -------
+        float
+            Pixels.
+
+        Examples
+        --------
+        >>> cam = CameraModel.pinhole(3643.0, diffraction=True)
+        >>> round(cam.blur_sigma_px(850.0), 4)
+        0.1817
+        """
+        if not self.diffraction:
+            return 0.0
+        return 0.42 * float(band_nm) * 1e-9 * self.f_number / self.pixel_pitch
 
     @property
     def pupil_area(self):

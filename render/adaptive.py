@@ -87,6 +87,7 @@ def render_spots(
     seed=0,
     pupil_groups=2,
     batches=None,
+    blur_px=0.0,
 ):
     """Render the pixels of every box, in shared batches, until each spot total is known.
 
@@ -127,6 +128,8 @@ def render_spots(
         seed draws the same camera rays and choices, so that what both bands see alike
         (a window's own glint) cancels in their difference instead of leaving render
         noise (``render_layers`` does this for the bands after the first).
+    blur_px : float
+        Image-plane blur, pixels (``render_pixels``: the lens's diffraction).
 
     Returns
     -------
@@ -164,6 +167,7 @@ def render_spots(
             seed=int(seed) * 100003 + k,
             pupil_groups=pupil_groups,
             pupil_period=len(block),
+            blur_px=blur_px,
         ).reshape(reps, len(block))
         k += 1
         still = []

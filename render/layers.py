@@ -46,7 +46,8 @@ def render_layers(
     geometry : callable
         ``geometry(band_nm) -> list of MeshSpec`` (targets and spacecraft at that band).
     camera : CameraModel
-        The camera the rays are made with (imager size, lens model, pupil, focus).
+        The camera the rays are made with (imager size, lens model, pupil, focus, and its
+        diffraction at each band: ``CameraModel.blur_sigma_px``).
     R_world_sensor, t_world_sensor : (3, 3), (3,) array_like
         The sensor's pose in the world (the world is centred on the target):
         p_world = R p_sensor + t, t in metres.
@@ -107,10 +108,14 @@ def render_layers(
         )
     kw = dict(R_world_sensor=R, t_world_sensor=t, spp=spp, rois=rois)
     first_batches = None
+    # the lens's diffraction, if modelled: the first band's for every band, so that the
+    # bands share their camera rays exactly (below); the bands' own differ by their
+    # wavelengths' ratio, 5% of 0.18 px for 808 and 850 nm
+    blur = camera.blur_sigma_px(bands[0])
     for band in bands:
         tag = f"{band:g}"
         scene = scenes.laser(band, R, t)
-        image = render_image(scene, camera, seed=seed, **kw)
+        image = render_image(scene, camera, seed=seed, blur_px=blur, **kw)
         if spots:
             # The bands after the first are rendered with the first band's batches and
             # seeds: the same camera rays and choices, so that what both bands see alike
@@ -126,6 +131,7 @@ def render_layers(
                 batch_spp=spot_batch_spp,
                 seed=seed * 1009 + 1,
                 batches=first_batches,
+                blur_px=blur,
             )
             for (x0, y0, x1, y1), r in zip(spots, results, strict=True):
                 image[y0 : y1 + 1, x0 : x1 + 1] = r.image
@@ -137,7 +143,9 @@ def render_layers(
                 first_batches = [r[3] // int(spot_batch_spp) for r in results]
         layers[f"laser.{tag}"] = image
         if scenes.sun_direction is not None:
-            layers[f"sun.{tag}"] = render_image(scenes.sun(band), camera, seed=seed + 1, **kw)
+            layers[f"sun.{tag}"] = render_image(
+                scenes.sun(band), camera, seed=seed + 1, blur_px=blur, **kw
+            )
     return layers
 
 

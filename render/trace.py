@@ -148,6 +148,7 @@ def render_pixels(
     seed=0,
     pupil_groups=None,
     pupil_period=None,
+    blur_px=0.0,
 ):
     """Mean radiance of given pixels, each from ``spp`` camera rays (see _render_wavefront).
 
@@ -179,6 +180,11 @@ def render_pixels(
     pupil_period : int, optional
         Pixels per block sharing pupil points with ``pupil_groups``, counted in the order
         the pixels are given; None: one block of all the pixels of a launch.
+    blur_px : float
+        An image-plane blur, pixels (1 sigma per axis, Gaussian): each ray's point in its
+        pixel is moved by a normal draw of this spread, so that a pixel integrates the
+        scene through the blur convolved with its square (``CameraModel.blur_sigma_px``:
+        the lens's diffraction). 0: none.
 
     Returns
     -------
@@ -192,6 +198,7 @@ def render_pixels(
         spp=spp,
         pupil_groups=pupil_groups,
         pupil_period=pupil_period,
+        blur_px=blur_px,
     )
     per_launch = max(MAX_WAVEFRONT // max(int(spp), 1), 1)  # pixels per launch
     if isinstance(pixels, tuple) and len(pixels) == 4 and np.ndim(pixels[0]) == 0:
@@ -239,7 +246,7 @@ def _pupil_points(count, groups, seed):
 
 
 def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, spp, seed,
-                      pupil_groups, pupil_period):  # fmt: skip
+                      pupil_groups, pupil_period, blur_px=0.0):  # fmt: skip
     """One Mitsuba launch of render_pixels (its parameters, all given).
 
     The rays are made on Dr.Jit's side, in the same wavefront Mitsuba traces: per sample a
@@ -319,6 +326,14 @@ def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, 
         s = dr.arange(mi.UInt32, n) % spp % per_group
         cell = mi.Point2f(mi.Float(s % cols), mi.Float(s // cols))
         jitter = mi.Point2f((cell.x + jitter.x) * (1.0 / cols), (cell.y + jitter.y) * (1.0 / rows))
+    if blur_px < 0 or not np.isfinite(blur_px):
+        raise ValueError(f"render_pixels(): blur_px is {blur_px!r}; expected a spread >= 0 pixels")
+    if blur_px > 0:
+        # the image-plane blur: the ray's point in the pixel moved by a normal draw (its
+        # own sample dimension, after the pupil's: the other draws stay as they were); the
+        # spread is opaque, so every band and lens shares one kernel
+        offset = mi.warp.square_to_std_normal(sampler.next_2d()) * dr.opaque(mi.Float, blur_px)
+        jitter = mi.Point2f(jitter.x + offset.x, jitter.y + offset.y)
     # Bilinear interpolation of the image-plane grid (which has a one-pixel border).
     gx = dr.clip(px + jitter.x - 0.5 + 1.0, 0.0, w2 - 1.001)
     gy = dr.clip(py + jitter.y - 0.5 + 1.0, 0.0, h2 - 1.001)
@@ -371,7 +386,9 @@ def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, 
     return np.asarray(per_pixel.numpy(), np.float64)
 
 
-def render_image(scene, camera, *, R_world_sensor, t_world_sensor, spp=16, seed=0, rois=None):
+def render_image(
+    scene, camera, *, R_world_sensor, t_world_sensor, spp=16, seed=0, rois=None, blur_px=0.0
+):
     """A radiance image (height, width) float32; only pixels inside ``rois`` are traced.
 
     Generating rays only for the ROI pixels avoids re-compiling Mitsuba's kernels for new
@@ -392,6 +409,8 @@ def render_image(scene, camera, *, R_world_sensor, t_world_sensor, spp=16, seed=
     rois : sequence of (x_min, y_min, x_max, y_max), optional
         Rectangles of pixel indices, inclusive (docs/conventions.md), clipped to the
         imager; None renders every pixel.
+    blur_px : float
+        Image-plane blur, pixels (``render_pixels``).
 
     Returns
     -------
@@ -399,7 +418,13 @@ def render_image(scene, camera, *, R_world_sensor, t_world_sensor, spp=16, seed=
         Mean radiance per pixel, W m^-2 sr^-1, indexed ``[y, x]``; 0 outside ``rois``.
     """
     w, h = camera.imagersize
-    kw = dict(R_world_sensor=R_world_sensor, t_world_sensor=t_world_sensor, spp=spp, seed=seed)
+    kw = dict(
+        R_world_sensor=R_world_sensor,
+        t_world_sensor=t_world_sensor,
+        spp=spp,
+        seed=seed,
+        blur_px=blur_px,
+    )
     rects = (
         [(0, 0, w - 1, h - 1)]
         if rois is None

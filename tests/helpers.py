@@ -277,6 +277,19 @@ TOL = {
     # estimator exact (next-event estimation of a delta light), float32 rounds to ~1e-7;
     # 1e-3, as held.
     "sunlit_plate_rel": 1e-3,
+    # a blurred spot's pixel fractions, rendered (about 18k rays on the disc) against a
+    # Monte Carlo of 4e6 points: each fraction to 2% of the spot (3x the worst of 8 seeds),
+    # its spread (second moment) to 5% (the worst of 8 seeds: 1.9%; the blur doubles it)
+    "blurred_spot_fraction": 0.02,
+    "blurred_spot_spread_rel": 0.05,
+    # pixel_fraction with a Gaussian (3 x 3 Gauss-Hermite) against a Monte Carlo of the
+    # lit disc, the defocus disc and the Gaussian (1e6 points: 5e-4 of the spot, 1 sigma):
+    # the rule's own error is 1.3e-2 of the spot at worst (a 0.1 px spot on a pixel's
+    # centre at 500 m), 2e-3 to 300 m
+    "blurred_pixel_fraction": 0.02,
+    # the black plate's sun rendered at 256 rays a pixel against its Lambertian closed form
+    # (1.5% apart: the brightest pixel of ~100, each to ~1%)
+    "neighbourhood_sun_rel": 0.05,
     # A plate lit by a 256-gon disc emitter 12 m away, 256 spp per pixel, against
     # rho L a^2 / (a^2 + R^2) (the 256-gon's area): Monte Carlo noise and the 3 cm off-axis
     # fall-off (< 1e-5); 1%.

@@ -4,6 +4,7 @@ convolution and by its closed forms, the Gaussian thin lens's blur circle, the L
 plate's radiance through the pupil, the exposure-cap and threshold rules written out,
 constructed conditions for the range limits, a Mitsuba render of one pose, and the command."""
 
+import dataclasses
 import doctest
 import math
 
@@ -29,6 +30,7 @@ from avgsim.calibration.envelope import (
     peak_pixel_fraction,
     pixel_fraction,
     plate_sun_e_per_s,
+    spot_blur_px,
     vary_sensor,
 )
 from avgsim.calibration.oct_table import OctCriteria
@@ -240,6 +242,40 @@ def test_the_blur_circle_is_the_gaussian_thin_lens():
     assert float(blur_radius_px(cam, cam.focus_distance)) == pytest.approx(0.0, abs=1e-12)
     with pytest.raises(ValueError, match=r"blur_radius_px\(\): range_m is"):
         blur_radius_px(cam, [10.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    ("radius", "range_m"), [(0.23, 300.0), (0.35, 200.0), (0.69, 100.0), (0.1, 500.0), (2.0, 20.0)]
+)
+def test_the_spot_on_a_pixel_holds_the_lens_diffraction(radius, range_m):
+    """``pixel_fraction`` with the camera's diffraction (``sigma_px``) against the exact
+    convolution of the lit disc, the defocus disc and the Gaussian (a Monte Carlo of 1e6
+    points), at the best, an edge, an inner and the worst pixel phase; ``spot_blur_px`` is
+    the extent of both blurs as one disc of their second moment."""
+    cam = SENSOR.camera
+    assert cam.diffraction
+    b, s = float(blur_radius_px(cam, range_m)), cam.blur_sigma_px(850.0)
+    assert float(spot_blur_px(cam, range_m)) == pytest.approx(math.sqrt(b * b + 4 * s * s))
+    plain = dataclasses.replace(cam, diffraction=False)
+    assert float(spot_blur_px(plain, range_m)) == float(blur_radius_px(cam, range_m))
+    rng = np.random.default_rng(3)
+    n = 1_000_000
+
+    def disc(rad):
+        r, a = rad * np.sqrt(rng.random(n)), 2 * np.pi * rng.random(n)
+        return r * np.cos(a), r * np.sin(a)
+
+    (x1, y1), (x2, y2) = disc(radius), disc(b)
+    x, y = x1 + x2 + s * rng.standard_normal(n), y1 + y2 + s * rng.standard_normal(n)
+    for off in ((0.0, 0.0), (0.5, 0.0), (0.25, 0.1), (0.5, 0.5)):
+        exact = np.mean((np.abs(x + off[0]) < 0.5) & (np.abs(y + off[1]) < 0.5))
+        got = float(pixel_fraction(radius, b, off, sigma_px=s))
+        assert got == pytest.approx(exact, abs=TOL["blurred_pixel_fraction"]), off
+        without = float(pixel_fraction(radius, b, off))
+        if off == (0.0, 0.0) and radius < 0.4:  # a far spot: the diffraction matters
+            assert abs(without - exact) > 2 * TOL["blurred_pixel_fraction"]
+    with pytest.raises(ValueError, match="sigma_px"):
+        pixel_fraction(radius, b, (0.0, 0.0), sigma_px=-1.0)
 
 
 # -- the sun on the plate and the exposure cap ------------------------------------------

@@ -313,6 +313,25 @@ def test_the_sun_glares_only_with_the_sensor_inside_the_cubes_return(phase_deg, 
     assert not sun_glare(sensor, ApproachConfig(sun=False), *tilted_pose(50.0, 0.0))
 
 
+def test_the_sun_where_a_spot_can_fall_is_rendered_to_its_mean():
+    """At 100 m, face-on, the sun 45 deg off the normal: the pixels a spot can fall on see
+    the black plate (it reaches 5.5 px beyond the cubes there), and their brightest pixel,
+    rendered to its mean, is the plate's Lambertian sun (``plate_sun_e_per_s``, both bands),
+    where the frame's 2-ray render of those pixels is a draw of the MLI's and the plate's
+    noise."""
+    from avgsim.calibration.envelope import plate_sun_e_per_s
+    from avgsim.calibration.tasks import neighbourhood_sun, spot_neighbourhood, tilted_pose
+    from avgsim.sim.config import ApproachConfig
+    from avgsim.sim.description import default_sensor
+
+    sensor = default_sensor()
+    cfg = ApproachConfig().replace(sun_phase_deg=45.0, seed=3)
+    R, t = tilted_pose(100.0, 0.0, 45.0)
+    got = neighbourhood_sun(sensor, cfg, R, t, spot_neighbourhood(sensor, R, t))
+    want = plate_sun_e_per_s(sensor, incidence_deg=45.0)
+    assert got["850"] + got["808"] == pytest.approx(want, rel=TOL["neighbourhood_sun_rel"])
+
+
 @pytest.mark.parametrize("range_m", [3.0, 30.0, 300.0])
 def test_the_spot_neighbourhood_is_the_aperture_and_blur_around_each_reflector(range_m):
     from avgsim.calibration.tasks import spot_neighbourhood, tilted_pose

@@ -203,3 +203,70 @@ def test_merging_meshes_of_one_surface_leaves_the_image_unchanged():
         rtol=TOL["float32_intersection_rel"],
         atol=TOL["float32_intersection_of_max"] * a.max(),
     )
+
+
+def _pixel_fractions_mc(radius_px, sigma_px, centre, half, n=4_000_000, seed=5):
+    """Independent truth: a uniform disc of radius ``radius_px`` about ``centre`` blurred by a
+    Gaussian of ``sigma_px``, integrated over the square pixels of the (2 half + 1)^2 window
+    about the centre's pixel: the fractions of points drawn in the disc, moved by normal
+    draws, that land in each pixel."""
+    rng = np.random.default_rng(seed)
+    r = radius_px * np.sqrt(rng.random(n))
+    a = 2 * np.pi * rng.random(n)
+    x = centre[0] + r * np.cos(a) + sigma_px * rng.standard_normal(n)
+    y = centre[1] + r * np.sin(a) + sigma_px * rng.standard_normal(n)
+    i0, j0 = round(centre[0]), round(centre[1])
+    ix, iy = np.rint(x).astype(int) - i0 + half, np.rint(y).astype(int) - j0 + half
+    ok = (ix >= 0) & (ix <= 2 * half) & (iy >= 0) & (iy <= 2 * half)
+    counts = np.zeros((2 * half + 1, 2 * half + 1))
+    np.add.at(counts, (iy[ok], ix[ok]), 1.0)
+    return counts / n
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sigma_px", [0.0, 0.35])
+def test_the_image_plane_blur_convolves_a_spot_with_its_gaussian(sigma_px):
+    """A small emitting disc in focus (0.3 px image radius) at a sub-pixel phase, rendered
+    with the blur of ``render_pixels(blur_px=)``: its pixel fractions are the disc, blurred
+    by the Gaussian, integrated over each pixel (a Monte Carlo of that, not of the render).
+    The unblurred render puts far more in its brightest pixel, so the comparison can fail."""
+    r = 30.0
+    cam = CameraModel.pinhole(3643.0, focus_distance=r)
+    cal = ImagerCalibration(fl=3643.0)
+    q = np.array([530.2, 498.65])  # phase (0.2, -0.35)
+    v = v_sensor_from_azel(*xy_to_azel(q[0], q[1], cal))
+    t = -R_LOOK_DOWN @ (r * v)
+    radius_px = 0.3
+    scene = disc_scene(radius=radius_px * r / 3643.0, towards=t)
+    half = 3
+    x0, y0 = (round(float(c)) for c in q)
+    roi = (x0 - half, y0 - half, x0 + half, y0 + half)
+    img = render_image(
+        scene, cam, R_world_sensor=R_LOOK_DOWN, t_world_sensor=t, spp=65536, seed=4,
+        rois=[roi], blur_px=sigma_px,
+    )[y0 - half : y0 + half + 1, x0 - half : x0 + half + 1]  # fmt: skip
+    got = img / img.sum()
+    want = _pixel_fractions_mc(radius_px, sigma_px, q, half)
+    want = want / want.sum()
+    # render noise: ~18k rays hit the disc, a 48% pixel is known to ~0.4% of the spot (the
+    # largest of 49 pixels' errors over 8 seeds: 0.0025-0.0065); the spot's spread per axis
+    # (its second moment about its centroid) is known far better
+    np.testing.assert_allclose(got, want, atol=TOL["blurred_spot_fraction"])
+    ys, xs = np.indices(got.shape)
+
+    def spread(f):
+        cx, cy = (f * xs).sum(), (f * ys).sum()
+        return np.array([(f * (xs - cx) ** 2).sum(), (f * (ys - cy) ** 2).sum()])
+
+    np.testing.assert_allclose(
+        spread(got), spread(want), rtol=TOL["blurred_spot_spread_rel"], atol=1e-6
+    )
+    other = _pixel_fractions_mc(radius_px, 0.35 - sigma_px, q, half)
+    assert np.abs(got - other / other.sum()).max() > 5 * TOL["blurred_spot_fraction"]
+
+
+def test_a_negative_or_unknown_blur_is_refused():
+    scene = plate_scene(0.5, 1.0)
+    with pytest.raises(ValueError, match="blur_px"):
+        render_pixels(scene, CameraModel.default(), np.array([[5, 5]]), blur_px=-0.1,
+                      **ABOVE_PLATE)  # fmt: skip

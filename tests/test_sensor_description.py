@@ -93,6 +93,7 @@ def test_the_default_description_is_the_built_in_sensor():
     np.testing.assert_array_equal(cam.R_camera_sensor, old.R_camera_sensor)
     for k in ("pixel_pitch", "f_number", "focus_distance", "transmittance"):
         assert getattr(cam, k) == getattr(old, k), k
+    assert cam.diffraction and not old.diffraction  # the description's lens diffracts
     assert OE.imager == ImagerModel(rows=il.rows, cols=il.cols)
     # the pulsed, gated design (docs/sensor.md): 40 W peak, a 10 ms gate, 10% duty, 4 nm
     pulsed = Laser(
@@ -141,6 +142,7 @@ def test_the_default_description_renders_the_same_frames():
     before = RenderedFrameSource(
         iload_geometry(il, cube, plate=cfg.plate, extra=face),
         il,
+        camera=dataclasses.replace(iload_camera(il), diffraction=True),  # the lens's own
         sun_direction=cfg.sun_direction(),
         spp=cfg.spp,
         seed=cfg.seed,
@@ -620,6 +622,22 @@ def test_bad_lenses_are_named(camera, expected):
     with pytest.raises(SensorDescriptionError, match="invalid sensor description") as e:
         sensor_from_dict(d)
     assert any(expected in p for p in e.value.problems), e.value.problems
+
+
+def test_the_lens_diffraction_is_a_camera_key_and_never_doubled_by_the_imager_psf():
+    assert OE.to_dict()["camera"]["diffraction"] is True  # the shipped default renders it
+    d = DART.to_dict()  # DART's table was rendered without it: off
+    assert d["camera"]["diffraction"] is False and DART.camera.blur_sigma_px(850.0) == 0.0
+    on = sensor_from_dict(d | {"camera": d["camera"] | {"diffraction": True}})
+    assert on.camera.diffraction and on.to_dict()["camera"]["diffraction"] is True
+    # 0.42 lambda N / pitch: the Airy core at DART's f/2 and 4.8 um pixels
+    assert on.camera.blur_sigma_px(808.0) == pytest.approx(0.42 * 808e-9 * 2.0 / 4.8e-6)
+    both = on.to_dict() | {"imager": d["imager"] | {"psf": True}}
+    with pytest.raises(SensorDescriptionError, match=r"camera\.diffraction and imager\.psf"):
+        sensor_from_dict(both)
+    sensor_from_dict(d | {"imager": d["imager"] | {"psf": True}})  # psf alone stays allowed
+    with pytest.raises(SensorDescriptionError, match=r"camera\.diffraction"):
+        sensor_from_dict(d | {"camera": d["camera"] | {"diffraction": "yes"}})
 
 
 def test_unreadable_files_are_named(tmp_path):

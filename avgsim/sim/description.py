@@ -250,6 +250,7 @@ class SensorDescription(Replaceable):
             "focus_distance_m": float(cam.focus_distance),
             "transmittance": {_band_key(b): float(t) for b, t in cam.transmittance.items()},
             "filter_bandwidth_nm": float(self.filter_bandwidth_nm),
+            "diffraction": bool(cam.diffraction),
         }
         imager = {key: getattr(im, attr) for key, (attr, *_) in _IMAGER.items()}
         imager["gain_dn_per_e"] = float(im.gain)
@@ -383,6 +384,7 @@ _CAMERA = {
         float, dataclass_default(CameraModel, "focus_distance"), high=1e6, unit="m", **_POSITIVE
     ),
     "filter_bandwidth_nm": Field(float, FILTER_BANDWIDTH_NM, high=200.0, unit="nm", **_POSITIVE),
+    "diffraction": Field(bool, dataclass_default(CameraModel, "diffraction")),
 }
 _CAMERA_OTHERS = (
     "pinhole", "cameramodel", "lensmodel", "intrinsics", "imagersize", "axes", "transmittance",
@@ -606,6 +608,7 @@ def _camera(d, base, problems, files):
         "pixel_pitch": kw["pixel_pitch_m"],
         "f_number": kw["f_number"],
         "focus_distance": kw["focus_distance_m"],
+        "diffraction": kw["diffraction"],
     }
     try:
         return CameraModel(
@@ -1074,6 +1077,12 @@ def sensor_from_dict(data, *, where="sensor description", base=None, files=None)
     cam_d = top.get("camera")
     camera, bandwidth = (None, None) if cam_d is None else _camera(cam_d, base, problems, files)
     imager = _imager(top.get("imager") or {}, camera, problems)
+    if camera is not None and imager is not None and camera.diffraction and imager.psf:
+        problems.append(
+            "camera.diffraction and imager.psf are both true: each blurs the image by the "
+            "lens's diffraction (the render's sub-pixel blur, and a sampled kernel on the "
+            "electrons); expected at most one (camera.diffraction, docs/sensor.md)"
+        )
     las_d = top.get("laser")
     lasers = None if las_d is None else _lasers(las_d, problems)
     tar_d = top.get("targets")
