@@ -223,7 +223,20 @@ def acquire(
     return out
 
 
-def scene_electrons(desc, cfg, R_sensor_target, t_sensor, spots, *, spot_rel_error=0.02):
+def layer_scenes(desc, cfg):
+    """The Mitsuba scenes of ``cfg`` through ``desc`` (``render.LayerScenes``), built once
+    for the renders of one pose."""
+    return LayerScenes(
+        cfg.geometry(desc),
+        lasers=desc.lasers,
+        sun_direction=cfg.sun_direction(),
+        sun_bandwidth_nm=desc.filter_bandwidth_nm,
+    )
+
+
+def scene_electrons(
+    desc, cfg, R_sensor_target, t_sensor, spots, *, spot_rel_error=0.02, scenes=None
+):
     """The scene of ``cfg`` at a pose through the sensor description ``desc``, rendered
     (``render.render_layers``, the target at the world origin, adaptive ``spots``) and
     turned into mean signal electrons per unit of each source (per joule of a laser's
@@ -241,6 +254,8 @@ def scene_electrons(desc, cfg, R_sensor_target, t_sensor, spots, *, spot_rel_err
         Pixel boxes rendered to ``spot_rel_error``.
     spot_rel_error : float
         Their relative render noise.
+    scenes : LayerScenes, optional
+        The scenes to render (``layer_scenes``); built here if not given.
 
     Returns
     -------
@@ -260,6 +275,7 @@ def scene_electrons(desc, cfg, R_sensor_target, t_sensor, spots, *, spot_rel_err
         seed=cfg.seed,
         spots=spots,
         spot_rel_error=spot_rel_error,
+        scenes=scenes,
     )
     return {
         name: desc.imager.signal_electrons(layer, float(name.split(".", 1)[1]), 1.0, desc.camera)
@@ -309,7 +325,10 @@ def oct_signal(
     R, t = tilted_pose(range_m, tilt_deg, tilt_azimuth_deg)
     camera = desc.camera
     boxes = {role: spot_boxes(desc, R, t, roles=(role,)) for role in ("srt", "lrt")}
-    e = scene_electrons(desc, cfg, R, t, boxes["srt"] + boxes["lrt"], spot_rel_error=spot_rel_error)
+    scenes = layer_scenes(desc, cfg)  # one build for the frame's renders and the cap's
+    e = scene_electrons(
+        desc, cfg, R, t, boxes["srt"] + boxes["lrt"], spot_rel_error=spot_rel_error, scenes=scenes
+    )
     out = {}
     mask = np.ones(camera.imagersize[::-1], bool)
     for x0, y0, x1, y1 in boxes["srt"] + boxes["lrt"]:
@@ -331,7 +350,7 @@ def oct_signal(
     near = spot_neighbourhood(desc, R, t)
     out["sun_glare"] = int(sun_glare(desc, cfg, R, t))
     converged = (
-        neighbourhood_sun(desc, cfg, R, t, near)
+        neighbourhood_sun(desc, cfg, R, t, near, scenes=scenes)
         if e.get("sun.850") is not None and near.any()
         else {}
     )
@@ -347,7 +366,7 @@ def oct_signal(
 NEIGHBOURHOOD_SUN_SPP = 256
 
 
-def neighbourhood_sun(desc, cfg, R_sensor_target, t_sensor, near):
+def neighbourhood_sun(desc, cfg, R_sensor_target, t_sensor, near, *, scenes=None):
     """The brightest sunlit pixel a reflector's spot can fall on, per band, electrons per
     second: the sun layer rendered again on those pixels at ``NEIGHBOURHOOD_SUN_SPP`` rays
     a pixel.
@@ -368,6 +387,8 @@ def neighbourhood_sun(desc, cfg, R_sensor_target, t_sensor, near):
         The pose (docs/conventions.md).
     near : (rows, cols) bool ndarray
         The pixels (``spot_neighbourhood``).
+    scenes : LayerScenes, optional
+        The scenes (``layer_scenes``); built here if not given.
 
     Returns
     -------
@@ -380,12 +401,7 @@ def neighbourhood_sun(desc, cfg, R_sensor_target, t_sensor, near):
     boxes = [(s[1].start, s[0].start, s[1].stop - 1, s[0].stop - 1)
              for s in ndimage.find_objects(labels)]  # fmt: skip
     R_world_sensor, t_world_sensor = invert_pose(R_sensor_target, t_sensor)
-    scenes = LayerScenes(
-        cfg.geometry(desc),
-        lasers=desc.lasers,
-        sun_direction=cfg.sun_direction(),
-        sun_bandwidth_nm=desc.filter_bandwidth_nm,
-    )
+    scenes = layer_scenes(desc, cfg) if scenes is None else scenes
     out = {}
     for band in ("850", "808"):
         radiance = render_image(

@@ -192,6 +192,8 @@ def render_pixels(
         Mean radiance of each pixel, in the order given (rectangles: one after another,
         each in raster order).
     """
+    if not (np.isfinite(blur_px) and blur_px >= 0):
+        raise ValueError(f"render_pixels(): blur_px is {blur_px!r}; expected a spread >= 0 pixels")
     kw = dict(
         R_world_sensor=R_world_sensor,
         t_world_sensor=t_world_sensor,
@@ -326,8 +328,6 @@ def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, 
         s = dr.arange(mi.UInt32, n) % spp % per_group
         cell = mi.Point2f(mi.Float(s % cols), mi.Float(s // cols))
         jitter = mi.Point2f((cell.x + jitter.x) * (1.0 / cols), (cell.y + jitter.y) * (1.0 / rows))
-    if blur_px < 0 or not np.isfinite(blur_px):
-        raise ValueError(f"render_pixels(): blur_px is {blur_px!r}; expected a spread >= 0 pixels")
     if blur_px > 0:
         # the image-plane blur: the ray's point in the pixel moved by a normal draw (its
         # own sample dimension, after the pupil's: the other draws stay as they were); the

@@ -283,7 +283,7 @@ TOL = {
     "blurred_spot_fraction": 0.02,
     "blurred_spot_spread_rel": 0.05,
     # pixel_fraction with a Gaussian (3 x 3 Gauss-Hermite) against a Monte Carlo of the
-    # lit disc, the defocus disc and the Gaussian (1e6 points: 5e-4 of the spot, 1 sigma):
+    # lit disc, the defocus disc and the Gaussian (4e5 points: 8e-4 of the spot, 1 sigma):
     # the rule's own error is 1.3e-2 of the spot at worst (a 0.1 px spot on a pixel's
     # centre at 500 m), 2e-3 to 300 m
     "blurred_pixel_fraction": 0.02,

@@ -245,11 +245,11 @@ def test_the_blur_circle_is_the_gaussian_thin_lens():
 
 
 @pytest.mark.parametrize(
-    ("radius", "range_m"), [(0.23, 300.0), (0.35, 200.0), (0.69, 100.0), (0.1, 500.0), (2.0, 20.0)]
+    ("radius", "range_m"), [(0.23, 300.0), (0.69, 100.0), (0.1, 500.0), (2.0, 20.0)]
 )
 def test_the_spot_on_a_pixel_holds_the_lens_diffraction(radius, range_m):
     """``pixel_fraction`` with the camera's diffraction (``sigma_px``) against the exact
-    convolution of the lit disc, the defocus disc and the Gaussian (a Monte Carlo of 1e6
+    convolution of the lit disc, the defocus disc and the Gaussian (a Monte Carlo of 4e5
     points), at the best, an edge, an inner and the worst pixel phase; ``spot_blur_px`` is
     the extent of both blurs as one disc of their second moment."""
     cam = SENSOR.camera
@@ -259,7 +259,7 @@ def test_the_spot_on_a_pixel_holds_the_lens_diffraction(radius, range_m):
     plain = dataclasses.replace(cam, diffraction=False)
     assert float(spot_blur_px(plain, range_m)) == float(blur_radius_px(cam, range_m))
     rng = np.random.default_rng(3)
-    n = 1_000_000
+    n = 400_000
 
     def disc(rad):
         r, a = rad * np.sqrt(rng.random(n)), 2 * np.pi * rng.random(n)

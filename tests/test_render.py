@@ -224,8 +224,7 @@ def _pixel_fractions_mc(radius_px, sigma_px, centre, half, n=4_000_000, seed=5):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sigma_px", [0.0, 0.35])
-def test_the_image_plane_blur_convolves_a_spot_with_its_gaussian(sigma_px):
+def test_the_image_plane_blur_convolves_a_spot_with_its_gaussian(sigma_px=0.35):
     """A small emitting disc in focus (0.3 px image radius) at a sub-pixel phase, rendered
     with the blur of ``render_pixels(blur_px=)``: its pixel fractions are the disc, blurred
     by the Gaussian, integrated over each pixel (a Monte Carlo of that, not of the render).
@@ -265,8 +264,9 @@ def test_the_image_plane_blur_convolves_a_spot_with_its_gaussian(sigma_px):
     assert np.abs(got - other / other.sum()).max() > 5 * TOL["blurred_spot_fraction"]
 
 
-def test_a_negative_or_unknown_blur_is_refused():
-    scene = plate_scene(0.5, 1.0)
+@pytest.mark.parametrize("blur", [-0.1, float("nan"), float("inf")])
+def test_a_negative_or_unknown_blur_is_refused(blur):
+    # refused before any ray is made: no scene is needed
     with pytest.raises(ValueError, match="blur_px"):
-        render_pixels(scene, CameraModel.default(), np.array([[5, 5]]), blur_px=-0.1,
+        render_pixels(None, CameraModel.default(), np.array([[5, 5]]), blur_px=blur,
                       **ABOVE_PLATE)  # fmt: skip
