@@ -144,7 +144,8 @@ _GH_W = _GH_W / _GH_W.sum()
 # with the diffraction's Gaussian on top, the smaller disc's rule of each: 6 x 12 for the
 # fine one, 3 x 6 for the coarse (the Gauss-Hermite rule's own error, 1.3e-2 of the spot at
 # worst, is far above either's)
-_BLURRED_NODES = {id(_NODES): _disc_nodes(6, 12), id(_NODES_COARSE): _disc_nodes(3, 6)}
+_NODES_BLURRED = _disc_nodes(6, 12)
+_NODES_COARSE_BLURRED = _disc_nodes(3, 6)
 
 
 def _with_gaussian(nodes, sigma_px):
@@ -220,7 +221,8 @@ def pixel_fraction(
     big = np.maximum(np.maximum(a, b), 1e-12)  # integrated exactly
     small = np.minimum(a, b)  # by quadrature
     if sigma > 0:  # the Gaussian smooths the smaller disc: a quarter of its nodes suffice
-        x, y, w, gx, gy = _with_gaussian(_BLURRED_NODES.get(id(_nodes), _nodes), sigma)
+        coarse = _nodes is _NODES_COARSE
+        x, y, w, gx, gy = _with_gaussian(_NODES_COARSE_BLURRED if coarse else _NODES_BLURRED, sigma)
     else:
         (x, y, w), gx, gy = _nodes, 0.0, 0.0
     from avgsim.calibration._spot_kernels import disc_in_pixel  # numba, on first use
@@ -305,9 +307,10 @@ def spot_blur_px(camera, range_m, band_nm=_BAND_FG):
     The defocus disc (``blur_radius_px``) and, where the camera models it, its diffraction
     (``CameraModel.blur_sigma_px``, a Gaussian of sigma s): one disc of the same second
     moment, radius ``sqrt(b^2 + 4 s^2)`` (a uniform disc of radius b has the variance
-    ``b^2 / 4`` per axis). Its brightest pixel is within 2% of the exact convolution's for
-    the spots of the shipped sensors, 0.1-2 px across, at every pixel phase (a Monte Carlo
-    of the three, tests/test_envelope.py).
+    ``b^2 / 4`` per axis). It is the blur's extent (how far the face's light reaches into a
+    spot's pixels, a merged pattern's size), not its shape: a spot's pixel shares take the
+    Gaussian itself (``pixel_fraction(..., sigma_px=)``), since one disc's brightest pixel is
+    5% off the exact convolution's for a 0.1 px spot at 500 m.
 
     Parameters
     ----------
