@@ -123,9 +123,15 @@ def main(cycles=60):
         for role in ("srt", "lrt")
     }
     grid = GridCorrection(-512.0, -512.0, 256.0, *rng.normal(0.0, 0.3, (2, 7, 7)))
+    # the same tables with every row's fixed-width fit calibrated (the drawn spots' width)
+    fitted = {
+        role: CentroidCorrection(c.range_m, c.x, c.y, np.full(c.range_m.size, 1.2))
+        for role, c in centroid.items()
+    }
     variants = {
         "plain": il,
         "centroid": il.replace(centroid=centroid),
+        "fixed-width fit": il.replace(centroid=fitted),
         "eq 4 radial": il.replace(
             imager=dataclasses.replace(il.imager, correction=RadialCorrection(0.05))
         ),
@@ -146,9 +152,12 @@ def main(cycles=60):
                      strict=True) if before == "track" and mode == "track"]  # fmt: skip
             cycle[name].append(statistics.mean(times))
     base = min(cycle["plain"])
-    for name in ("centroid", "eq 4 radial", "eq 4 grid", "corner-cube", "gaussian"):
+    for name in ("centroid", "fixed-width fit", "eq 4 radial", "eq 4 grid", "corner-cube",
+                 "gaussian"):  # fmt: skip
         extra = min(cycle[name]) - base
-        what = "fitted Gaussian centroids" if name == "gaussian" else f"the {name} correction"
+        what = {"gaussian": "fitted Gaussian centroids",
+                "fixed-width fit": "the correction's fixed-width fit"}.get(
+            name, f"the {name} correction")  # fmt: skip
         # the 0.2 ms of the centroid-bias issue applies to its corrections and estimator;
         # the corner-cube correction (the shipped ILOAD flies it) is reported against plain
         target = "" if name == "corner-cube" else f"; target <= 0.2 ms: {extra / 2e-4:.2f} of it"

@@ -24,12 +24,15 @@ from pathlib import Path
 
 import numpy as np
 
+from avgsim.calibration.envelope import spot_sigma_px, target_cubes
+from avgsim.calibration.oct_table import OctCriteria
 from avgsim.calibration.sweep import Sweep, run_sweep
 from avgsim.calibration.tasks import tilted_pose
 from avgsim.files import save_figure, write_text
 from avgsim.pipeline.attitude import invert_pose
 from avgsim.pipeline.centroid import (
     MAX_BIAS_PX,
+    MAX_FIT_WIDTH_PX,
     CentroidCorrection,
     gaussian_centroids,
     harmonic_basis,
@@ -42,6 +45,7 @@ from avgsim.sim.truth import reflector_images
 
 __all__ = [
     "CENTROID_RANGES_M",
+    "FIT_WIDTH_SCALES",
     "STUDY_SPOT_REL_ERROR",
     "CentroidBiasResult",
     "centroid_bias_task",
@@ -70,6 +74,12 @@ STUDY_TILT_DEG = 3.0
 STUDY_SPOT_REL_ERROR = 0.001
 #: Window margin around the spot's predicted box, sensor pixels.
 _MARGIN_PX = 2
+#: The widths the study holds the fixed-width fit at, as multiples of the spot's optical
+#: width (``envelope.spot_sigma_px``), 5% apart: the one of least bias is the row's
+#: calibrated width. The fit's bias is steep in the width and its least sits at 1.0-1.2 of
+#: the optical width (the rendered spots' wings fall off faster than a Gaussian's): at 91 m
+#: 0.0055 px at 1.1, 0.011 and 0.0073 px at 1.05 and 1.15; at 300 m 0.005 px at 1.0.
+FIT_WIDTH_SCALES = np.round(np.arange(0.8, 1.501, 0.05), 2)
 
 
 def centroid_outputs(harmonics):
@@ -95,6 +105,12 @@ def centroid_outputs(harmonics):
         "fit_found",
         "peak_rms_px",
         "peak_noise_px",
+        "wfit_width_px",
+        "wfit_rms_px",
+        "wfit_noise_px",
+        "wfit_found",
+        "wfit_rms_5pct_px",
+        "wfit_tilt_rel",
     )
 
 
@@ -170,12 +186,13 @@ def mortensen_sigma_px(electrons, background_e, read_noise_e):
     return math.sqrt(s2 / n / (1.0 + integral))
 
 
-def _phase_samples(desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_error, seed):
+def _phase_samples(desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_error, seed, widths):
     """One render's samples, one dict per reflector and sub-pixel phase: the share of
     draws with a spot (``found``) and their mean peak (``peak``, DN); where two or more
     found it, the mean eqs 1-2 centroid's ``bias`` and measured ``phase`` (x, y; px), the
     spread over the draws (``noise``), their number (``n``), the spot's per-exposure bound
-    (``crlb``, px) and its lit pixels (``n_pixels``)."""
+    (``crlb``, px) and its lit pixels (``n_pixels``); and the fitted estimators' bias and
+    noise (``fit_*``, ``peak_*``, and ``w<i>_*`` for the fit held at ``widths[i]``)."""
     from avgsim.render.layers import render_layers
 
     cam = desc.camera
@@ -235,13 +252,18 @@ def _phase_samples(desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_err
                 if ok.sum() >= 2:
                     # the fitted estimators from the same draws, started at eqs 1-2's
                     found = np.flatnonzero(ok)
+                    fixed = [
+                        (f"w{i}", gaussian_centroids(lit, dark, xy[ok], found, width=w)[0])
+                        for i, w in enumerate(widths)
+                    ]
                     for prefix, estimated in (
                         ("fit", gaussian_centroids(lit, dark, xy[ok], found)[0]),
                         ("peak", peak_centroids(lit, dark, xy[ok], found)),
+                        *fixed,
                     ):
                         kept = estimated[np.all(np.isfinite(estimated), axis=1)]
-                        if prefix == "fit":
-                            sample["fit_found"] = kept.shape[0] / draws
+                        if prefix != "peak":
+                            sample[f"{prefix}_found"] = kept.shape[0] / draws
                         if kept.shape[0] >= 2:
                             sample |= {
                                 f"{prefix}_bias": kept.mean(axis=0) + (x0, y0) - truth,
@@ -330,6 +352,14 @@ def centroid_bias_task(
     w, h = cam.imagersize
     s = il.settings(range_m)
     threshold = int(s.threshold_dn)
+    target = getattr(il, role)
+    widths = FIT_WIDTH_SCALES * float(spot_sigma_px(cam, target, range_m))
+    # how much narrower the spot is at the OCT's tilt envelope than at the study's tilt
+    # (the cube's active area shrinks): the fixed-width fit must bear that
+    cube = target_cubes(desc.targets[role])[0]
+    tilted = [float(spot_sigma_px(cam, target, range_m, cube=cube, tilt_rad=math.radians(a)))
+              for a in (STUDY_TILT_DEG, OctCriteria.max_tilt_deg)]  # fmt: skip
+    tilt_rel = 1.0 - tilted[1] / tilted[0]
     samples = []
     for j in range(int(renders)):
         # each render its own seed, the target moved by a fraction of a fine pixel across
@@ -340,7 +370,7 @@ def centroid_bias_task(
         if any(b[0] < 1 or b[1] < 1 or b[2] > w - 2 or b[3] > h - 2 for b in boxes):
             return dict.fromkeys(names, math.nan)  # not wholly in the field (the LRT close in)
         samples += _phase_samples(
-            desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_error, [seed, j]
+            desc, cfg, fine, k, role, R, t, boxes, s, draws, spot_rel_error, [seed, j], widths
         )
     out = dict.fromkeys(names, math.nan)
     out["found"] = float(np.mean([x["found"] for x in samples]))
@@ -379,6 +409,24 @@ def centroid_bias_task(
     peak = _estimator_figures(samples, "peak")
     if peak:
         out |= {"peak_rms_px": peak["phase_rms"], "peak_noise_px": peak["noise"]}
+    # the fixed-width fit: the width of the scan whose bias is least (its RMS with the
+    # mean in: the fit is flown without a correction)
+    held = [_estimator_figures(samples, f"w{i}") for i in range(widths.size)]
+    rms = np.array([f["rms"] if f else np.inf for f in held])
+    if np.isfinite(rms).any():
+        i = int(np.argmin(rms))
+        # the worse of the widths 5% either side (inf at the scan's ends): how far the fit
+        # degrades where the spot is not the study's (a tilted cube's smaller aperture: 10%
+        # less radius narrows the 150 m LRT spot by 4.5%, the 300 m one by 1.6%)
+        side = max(rms[i - 1] if i > 0 else np.inf, rms[i + 1] if i + 1 < rms.size else np.inf)
+        out |= {
+            "wfit_width_px": float(widths[i]),
+            "wfit_rms_px": float(rms[i]),
+            "wfit_noise_px": held[i]["noise"],
+            "wfit_found": float(np.mean([x.get(f"w{i}_found", 0.0) for x in samples])),
+            "wfit_rms_5pct_px": float(side),
+            "wfit_tilt_rel": float(tilt_rel),
+        }
     return out
 
 
@@ -403,6 +451,12 @@ def _estimator_figures(samples, prefix):
 #: zero: the SRT at 5-7 m (spots of 130-260 pixels, peak 12-17 DN) has 0.02-0.03 px of bias
 #: the phase does not explain.
 MIN_GAIN = 0.25
+#: A row flies the fixed-width fit only where it converged on this share of the draws
+#: eqs 1-2 found the spot in (a failed fit keeps eqs 1-2's centroid in flight).
+FIT_MIN_FOUND = 0.99
+#: The least relative error of the calibrated width a flown fit must bear (the spot's
+#: width between range rows, render noise): 1%.
+FIT_MIN_WIDTH_REL = 0.01
 
 
 def fit_centroid_correction(ds, harmonics=None):
@@ -446,8 +500,46 @@ def fit_centroid_correction(ds, harmonics=None):
             c[:, 0] = 0.0  # the constant: not flown
             c[~gain] = 0.0
             coef[axis] = np.clip(c, -MAX_BIAS_PX, MAX_BIAS_PX)
-        out[str(role)] = CentroidCorrection(ds["range_m"].values[ok], coef["x"], coef["y"])
+        out[str(role)] = CentroidCorrection(
+            ds["range_m"].values[ok], coef["x"], coef["y"], _fit_widths(cell, ok, gain)
+        )
     return out
+
+
+def _fit_widths(cell, ok, gain):
+    """Each measured row's fixed-width fit width where it is flown, else 0. A row flies the
+    fit where it converged on the draws eqs 1-2 found a spot in (``FIT_MIN_FOUND`` of
+    them), and its error per exposure (bias and noise in quadrature) is at most
+    ``1 - MIN_GAIN`` of what eqs 1-2 leave with the row's correction at the study's pose,
+    and no more than theirs where a reflector tilted to the OCT's envelope narrows the
+    spot (``wfit_tilt_rel``, at least ``FIT_MIN_WIDTH_REL``): the fit's bias there is
+    interpolated between the calibrated width's and the worse of the scan's 5% neighbours'
+    (``wfit_rms_5pct_px``; the bias is V-shaped about its least, linear in the width's
+    error). A fit good only at its exact width is not flown: at 91-230 m the LRT's doubles
+    or triples 5% off, and a 15 deg tilt narrows the spot by 4-12% there. A row that fits
+    between two that do not is not flown either: the fit would serve its range alone."""
+    if "wfit_tilt_rel" not in cell:  # a study from before the fit was measured
+        return np.zeros(int(ok.sum()))
+    v = {k: cell[k].values[ok] for k in ("rms_before_px", "rms_after_px", "noise_px",
+                                          "found", "wfit_width_px", "wfit_rms_px",
+                                          "wfit_noise_px", "wfit_found",
+                                          "wfit_rms_5pct_px", "wfit_tilt_rel")}  # fmt: skip
+    moments = np.hypot(np.where(gain, v["rms_after_px"], v["rms_before_px"]), v["noise_px"])
+    share = np.clip(np.maximum(v["wfit_tilt_rel"], FIT_MIN_WIDTH_REL) / 0.05, 0.0, 1.0)
+    off = v["wfit_rms_px"] + share * (v["wfit_rms_5pct_px"] - v["wfit_rms_px"])
+    with np.errstate(invalid="ignore"):
+        flown = (
+            (np.hypot(v["wfit_rms_px"], v["wfit_noise_px"]) <= (1.0 - MIN_GAIN) * moments)
+            & (np.hypot(np.maximum(v["wfit_rms_px"], off), v["wfit_noise_px"]) <= moments)
+            & (v["wfit_found"] >= FIT_MIN_FOUND * v["found"])
+            & (v["wfit_width_px"] <= MAX_FIT_WIDTH_PX)
+        )
+    alone = flown.copy()
+    alone[:-1] &= ~flown[1:]
+    alone[1:] &= ~flown[:-1]
+    alone[[0, -1]] = False  # an end row serves the ranges beyond it (clamped)
+    flown &= ~alone
+    return np.where(flown, v["wfit_width_px"], 0.0)
 
 
 class CentroidBiasResult:
@@ -563,6 +655,7 @@ def _write(result, sensor, supersample, draws):
         r = ds["range_m"].values
         a1.semilogx(r, c["rms_before_px"], "o-", ms=3, label=f"{role.upper()} eqs 1-2")
         a1.semilogx(r, c["rms_after_px"], "s--", ms=3, label=f"{role.upper()} corrected")
+        a1.semilogx(r, c["wfit_rms_px"], "d:", ms=3, label=f"{role.upper()} fixed-width fit")
         amp = np.hypot(c["x_a1"], c["x_b1"])
         a2.semilogx(r, amp, "o-", ms=3, label=f"{role.upper()} |S-curve| x")
         a2.semilogx(r, c["x_c0"], "^:", ms=3, label=f"{role.upper()} constant x")
@@ -579,6 +672,8 @@ def _write(result, sensor, supersample, draws):
             c = ds.sel(range_m=r, role=role)
             if not np.isfinite(float(c["rms_before_px"])):
                 continue
+            table = result.corrections.get(str(role))
+            flown = table is not None and table.fit_width(float(r)) > 0
             rows.append(
                 f"| {r:g} | {role.upper()} | {float(c['n_pixels']):.1f} | "
                 f"{float(c['peak_dn']):.0f} / {float(c['threshold_dn']):.0f} | "
@@ -586,7 +681,9 @@ def _write(result, sensor, supersample, draws):
                 f"{float(np.hypot(c['x_a1'], c['x_b1'])):.4f} | "
                 f"{float(c['rms_before_px']):.4f} | {float(c['rms_after_px']):.4f} | "
                 f"{float(c['se_px']):.4f} | {float(c['fit_phase_rms_px']):.4f} | "
-                f"{float(c['peak_rms_px']):.4f} |"
+                f"{float(c['peak_rms_px']):.4f} | {float(c['wfit_width_px']):.3f} / "
+                f"{float(c['wfit_rms_px']):.4f} / {float(c['wfit_noise_px']):.4f} | "
+                f"{'fit' if flown else 'eqs 1-2'} |"
             )
     lines = [
         "# avgsim distortion centroid",
@@ -602,12 +699,15 @@ def _write(result, sensor, supersample, draws):
         "",
         "| range (m) | target | lit pixels | peak / threshold (DN) | constant x / y (px) | "
         "S-curve x (px) | RMS bias (px) | after the model (px) | standard error (px) | "
-        "Gaussian fit, phase part (px) | 3-point, phase part (px) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "Gaussian fit, phase part (px) | 3-point, phase part (px) | fixed-width fit: "
+        "width / RMS bias / noise (px) | flown |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
         "iload_centroid.toml: the sensor's ILOAD with this correction (`[centroid.srt]`, "
-        "`[centroid.lrt]`); Track corrects each target's centroids before eqs 3-5.",
+        "`[centroid.lrt]`); Track corrects each target's centroids before eqs 3-5, and "
+        "centres its small spots by the fixed-width fit at the rows marked 'fit' "
+        "(`fit_width_px`; fit_centroid_correction).",
     ]
     write_text(
         out / "iload_centroid.toml",

@@ -75,6 +75,7 @@ __all__ = [
     "render_point",
     "spot_blur_px",
     "spot_radius_px",
+    "spot_sigma_px",
     "target_cubes",
     "vary_sensor",
     "write_envelope",
@@ -329,6 +330,56 @@ def spot_blur_px(camera, range_m, band_nm=_BAND_FG):
     b = blur_radius_px(camera, range_m)
     s = camera.blur_sigma_px(band_nm)
     return np.sqrt(b * b + 4.0 * s * s)
+
+
+def spot_sigma_px(camera, target, range_m, band_nm=_BAND_FG, *, cube=None, tilt_rad=0.0):
+    """The Gaussian width of a reflector's spot, pixels (sigma per axis).
+
+    The second moment of the aperture's image (a uniform disc of radius
+    ``target.image_radius_px``; with a ``cube``, of its active area at ``tilt_rad``,
+    ``spot_radius_px``), the defocus disc (``blur_radius_px``) and the diffraction's
+    Gaussian (``CameraModel.blur_sigma_px``) added: ``sqrt(a^2/4 + b^2/4 + s^2)``. A
+    pixel-integrated Gaussian of this width centres the rendered 300 m LRT spots to 0.02 px
+    RMS, 10% narrower or wider to 0.03 px (docs/distortion.md); the centroid study
+    calibrates the width about it (``centroid_bias.FIT_WIDTH_SCALES``).
+
+    Parameters
+    ----------
+    camera : CameraModel
+        The lens (its focal length, pupil, focus and ``diffraction``).
+    target : Target
+        The reflectors' aperture (``reflector_diameter``).
+    range_m : (...) array_like
+        Ranges, metres (> 0).
+    band_nm : float
+        The band, nanometres (the diffraction's).
+    cube : CornerCube, optional
+        The reflector as built; without it the aperture is seen face-on.
+    tilt_rad : float
+        The cube axis's angle from the line of sight (with ``cube``), radians.
+
+    Returns
+    -------
+    (...) ndarray
+        Pixels.
+
+    Examples
+    --------
+    >>> from avgsim.optics.camera import CameraModel
+    >>> from avgsim.pipeline import load_target
+    >>> cam = CameraModel.pinhole(3643.0)  # focused at 30 m: no defocus there
+    >>> a = load_target("oe_lrt").image_radius_px(cam.fl, 30.0)
+    >>> bool(np.isclose(spot_sigma_px(cam, load_target("oe_lrt"), 30.0), a / 2))
+    True
+    """
+    r = np.asarray(range_m, float)
+    if cube is None:
+        a = target.image_radius_px(camera.fl, r)
+    else:
+        a = spot_radius_px(target, cube, camera.fl, r, tilt_rad)
+    b = blur_radius_px(camera, range_m)
+    s = camera.blur_sigma_px(band_nm)
+    return np.sqrt(a * a / 4.0 + b * b / 4.0 + s * s)
 
 
 def spot_radius_px(target, cube, fl_px, range_m, tilt_rad):

@@ -235,12 +235,15 @@ def _pixel_gaussian(u, x0, s, e, de_dx, de_ds):
 
 
 @numba.njit(**_JIT)
-def gaussian_fit(fg, bg, image, cx, cy, half, max_shift, iterations, out):
+def gaussian_fit(fg, bg, image, cx, cy, width, n_fit, half, max_shift, iterations, out):
     """Least-squares fit of a pixel-integrated Gaussian spot (centre, width, total and a
     constant) to each spot's ``fg - bg`` in the ``(2 half + 1)^2`` pixels about its start
-    ``(cx, cy)`` in frame ``image`` (Levenberg-Marquardt). A pixel is left out where it is
-    off the frame, saturated in either exposure, or nearer another spot of the same frame.
-    ``out`` rows: x, y, width, total, constant, converged (1) or not (0)."""
+    ``(cx, cy)`` in frame ``image`` (Levenberg-Marquardt). A spot's ``width`` > 0 holds its
+    width at that value (the centre, total and constant fitted); 0 fits it too. A pixel is
+    left out where it is off the frame, saturated in either exposure, or nearer another
+    spot of the same frame. Only the first ``n_fit`` spots are fitted; the others are
+    neighbours whose pixels are left out. ``out`` rows: x, y, width, total, constant,
+    converged (1) or not (0)."""
     n = cx.size
     h, w = fg.shape[1], fg.shape[2]
     m = 2 * half + 1
@@ -263,7 +266,7 @@ def gaussian_fit(fg, bg, image, cx, cy, half, max_shift, iterations, out):
     step = np.empty(5)
     p = np.empty(5)
     q = np.empty(5)
-    for s in range(n):
+    for s in range(n_fit):
         out[s, :] = np.nan
         out[s, 5] = 0.0
         f = image[s]
@@ -294,8 +297,10 @@ def gaussian_fit(fg, bg, image, cx, cy, half, max_shift, iterations, out):
         for i in range(m):
             u[i] = x0 + i
             v[i] = y0 + i
-        # the start: the given centre, a width of a pixel, the window's sum, no constant
-        p[0], p[1], p[2], p[3], p[4] = cx[s], cy[s], 1.0, total, 0.0
+        # the start: the given centre, the given width or a pixel, the window's sum, no
+        # constant
+        fixed = width[s] > 0.0
+        p[0], p[1], p[2], p[3], p[4] = cx[s], cy[s], width[s] if fixed else 1.0, total, 0.0
         lam = 1e-3
         chi2 = np.inf
         converged = False
@@ -313,7 +318,7 @@ def gaussian_fit(fg, bg, image, cx, cy, half, max_shift, iterations, out):
                     c2 += r * r
                     jt[0] = p[3] * ey[j] * dxx[i]
                     jt[1] = p[3] * dyy[j] * ex[i]
-                    jt[2] = p[3] * (dys[j] * ex[i] + ey[j] * dxs[i])
+                    jt[2] = 0.0 if fixed else p[3] * (dys[j] * ex[i] + ey[j] * dxs[i])
                     jt[3] = ey[j] * ex[i]
                     jt[4] = 1.0
                     for k in range(5):
@@ -323,6 +328,8 @@ def gaussian_fit(fg, bg, image, cx, cy, half, max_shift, iterations, out):
             for k in range(5):
                 for kk in range(k):
                     a[k, kk] = a[kk, k]
+            if fixed:  # the width's row and column: a unit diagonal, a zero step
+                a[2, 2] = 1.0
             if c2 > chi2:  # the step made it worse: back to the last point, damp harder
                 lam *= 10.0
                 if lam > 1e8:
@@ -345,7 +352,7 @@ def gaussian_fit(fg, bg, image, cx, cy, half, max_shift, iterations, out):
                 break
             for k in range(5):
                 p[k] = q[k] + step[k]
-            if p[2] < 0.2:
+            if p[2] < 0.2 and not fixed:
                 p[2] = 0.2
             if abs(step[0]) < 1e-6 and abs(step[1]) < 1e-6 and lam <= 1.0:
                 converged = True
@@ -356,7 +363,7 @@ def gaussian_fit(fg, bg, image, cx, cy, half, max_shift, iterations, out):
             abs(p[0] - cx[s]) > max_shift
             or abs(p[1] - cy[s]) > max_shift
             or not p[3] > 0.0
-            or not 0.2 < p[2] < half
+            or not (fixed or 0.2 < p[2] < half)
         ):
             continue
         for k in range(5):

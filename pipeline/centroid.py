@@ -17,6 +17,13 @@ at integers, docs/conventions.md),
 coefficients ``[c0, a_1, b_1, a_2, b_2, ...]`` in pixels, linear in range between rows
 (clamped at the ends, as the OCT). The corrected centroid is ``x - b_x(phi_x)``,
 ``y - b_y(phi_y)``.
+
+Where the spots are a few pixels across (far off), the harmonics cannot follow the bias of
+a thresholded moment (the LRT at 300 m: 0.068 px, 0.052 px after them). There a row may
+instead calibrate a width: the flight software then centres the target's small spots by a
+pixel-integrated Gaussian of that width fitted within the ROI, without the threshold
+(``gaussian_centroids(..., width=)``; 0.005 px of bias at 300 m). The width is the
+calibration's: a free width trades against the centre of an undersampled spot.
 """
 
 from dataclasses import dataclass
@@ -28,6 +35,7 @@ __all__ = [
     "FIT_HALF_WIDTH_PX",
     "FIT_MAX_SPAN_PX",
     "MAX_BIAS_PX",
+    "MAX_FIT_WIDTH_PX",
     "MAX_HARMONICS",
     "CentroidCorrection",
     "gaussian_centroids",
@@ -40,6 +48,9 @@ __all__ = [
 MAX_BIAS_PX = 1.0
 #: The most harmonics of the sub-pixel phase a correction holds.
 MAX_HARMONICS = 4
+#: The widest spot the fixed-width fit is calibrated for, pixels (sigma): wider spots keep
+#: eqs 1-2 (``FIT_MAX_SPAN_PX``).
+MAX_FIT_WIDTH_PX = 2.0
 
 
 def harmonic_basis(phase, harmonics):
@@ -76,6 +87,11 @@ class CentroidCorrection:
     x, y : (n, 1 + 2 h) array_like
         Each row's coefficients ``[c0, a_1, b_1, ...]`` of the bias along imager X and Y,
         pixels; ``h`` harmonics (0 to ``MAX_HARMONICS``), each at most ``MAX_BIAS_PX``.
+    fit_width_px : (n,) array_like, optional
+        Each row's calibrated spot width, pixels: where it is > 0 the flight software
+        centres the target's small spots there by a pixel-integrated Gaussian of that width
+        (``gaussian_centroids(..., width=)``) instead of eqs 1-2 and the harmonics
+        (``fit_width``); 0 (the default, every row) keeps eqs 1-2 with the correction.
 
     Examples
     --------
@@ -88,6 +104,7 @@ class CentroidCorrection:
     range_m: np.ndarray
     x: np.ndarray
     y: np.ndarray
+    fit_width_px: np.ndarray = None
 
     def __post_init__(self):
         r = np.array(self.range_m, np.float64)
@@ -125,6 +142,47 @@ class CentroidCorrection:
             )
         r.setflags(write=False)
         object.__setattr__(self, "range_m", r)
+        w = np.zeros(r.size) if self.fit_width_px is None else np.array(self.fit_width_px, float)
+        if w.shape != r.shape or not np.all(np.isfinite(w) & (w >= 0) & (w <= MAX_FIT_WIDTH_PX)):
+            raise ValueError(
+                f"CentroidCorrection(): fit_width_px has shape {w.shape}; expected ({r.size},) "
+                f"widths of 0 (eqs 1-2) or up to {MAX_FIT_WIDTH_PX} px"
+            )
+        w.setflags(write=False)
+        object.__setattr__(self, "fit_width_px", w)
+
+    @property
+    def fits(self):
+        """Whether any row centres its spots by the fixed-width fit."""
+        return bool(np.any(self.fit_width_px > 0))
+
+    def fit_width(self, range_m):
+        """The fixed-width fit's width at a range, pixels, or 0 where eqs 1-2 serve.
+
+        Between two rows that both fit, the width is linear in range; where either of
+        them keeps eqs 1-2, so does the range between them (no width is interpolated from
+        a row that has none). Clamped at the ends, as the coefficients.
+
+        Parameters
+        ----------
+        range_m : float
+            Range, metres.
+
+        Returns
+        -------
+        float
+        """
+        r, rows, w = float(range_m), self.range_m, self.fit_width_px
+        if r <= rows[0]:
+            return float(w[0])
+        if r >= rows[-1]:
+            return float(w[-1])
+        i = int(np.searchsorted(rows, r))  # rows[i - 1] < r <= rows[i]
+        if r == rows[i]:
+            return float(w[i])
+        if w[i - 1] <= 0 or w[i] <= 0:
+            return 0.0
+        return float(np.interp(r, rows[i - 1 : i + 1], w[i - 1 : i + 1]))
 
     @property
     def harmonics(self):
@@ -195,21 +253,24 @@ class CentroidCorrection:
         return all(
             getattr(self, k).shape == getattr(other, k).shape
             and np.array_equal(getattr(self, k), getattr(other, k))
-            for k in ("range_m", "x", "y")
+            for k in ("range_m", "x", "y", "fit_width_px")
         )
 
     __hash__ = None
 
     def __repr__(self):
+        fits = int(np.count_nonzero(self.fit_width_px))
         return (
             f"CentroidCorrection({self.range_m.size} ranges {self.range_m[0]:g}-"
-            f"{self.range_m[-1]:g} m, {self.harmonics} harmonics)"
+            f"{self.range_m[-1]:g} m, {self.harmonics} harmonics"
+            + (f", {fits} fitted rows)" if fits else ")")
         )
 
 
 #: The flight software's centroid estimators: ``"moments"``, seed 002's eqs 1-2 (the
-#: reference path, with the ILOAD's centroid correction), and ``"gaussian"``, a
-#: pixel-integrated Gaussian fitted about each small spot (``gaussian_centroids``).
+#: reference path, with the ILOAD's centroid correction and, at the ranges it calibrates
+#: one, its fixed-width fit of small spots), and ``"gaussian"``, a pixel-integrated
+#: Gaussian of free width fitted about each small spot (``gaussian_centroids``).
 CENTROID_ESTIMATORS = ("moments", "gaussian")
 #: The fit's window: ``2 FIT_HALF_WIDTH_PX + 1`` pixels square about the spot's eqs 1-2
 #: centroid (+-3 widths of the undersampled spots it is for).
@@ -246,12 +307,17 @@ def _stacked(func, fg, bg, centres, image):
     return fg, bg, c, f
 
 
-def gaussian_centroids(fg, bg, centres, image=None, half_width=FIT_HALF_WIDTH_PX):
+def gaussian_centroids(
+    fg, bg, centres, image=None, half_width=FIT_HALF_WIDTH_PX, *, width=None, neighbours=None
+):
     """Spot centres by a least-squares fit of a pixel-integrated Gaussian to ``fg - bg``.
 
     The model of a spot's pixel ``(i, j)`` is ``N E(i; x, s) E(j; y, s) + c``, ``E`` a
     unit Gaussian of centre ``x`` and width ``s`` integrated over the pixel (edges at
-    ``i +- 1/2``, docs/conventions.md), ``N`` the spot's total and ``c`` a constant; it is
+    ``i +- 1/2``, docs/conventions.md), ``N`` the spot's total and ``c`` a constant. The
+    width is fitted too, or held at a calibrated ``width``: an undersampled spot's free
+    width trades against its centre (a 2.6-px spot at 300 m: a width 10% off moves the
+    centre's RMS error from 0.02 to 0.03 px; docs/distortion.md). The model is
     fitted (Levenberg-Marquardt, unweighted) to the difference of the exposures in the
     ``(2 half_width + 1)^2`` pixels about the start, thresholded or not: the threshold that
     truncates eqs 1-2's pixels unevenly with the sub-pixel phase (their "S-curve") does not
@@ -269,13 +335,19 @@ def gaussian_centroids(fg, bg, centres, image=None, half_width=FIT_HALF_WIDTH_PX
         The frame of the stack each centre is in (default: all in frame 0).
     half_width : int
         The window's half width, pixels.
+    width : float or (n,) array_like, optional
+        Each spot's Gaussian width (sigma per axis, pixels, > 0), held fixed; ``None``
+        (default) fits it.
+    neighbours : (k, 2) array_like, optional
+        Centres (x, y) of other spots of the frame, not fitted: the pixels nearer them are
+        left out as those nearer another centre are (one frame pair only).
 
     Returns
     -------
     xy : (n, 2) float64 ndarray
         Fitted centres, pixels (NaN where the fit failed).
     width : (n,) float64 ndarray
-        Fitted Gaussian widths, pixels (NaN where the fit failed).
+        Fitted (or the given) Gaussian widths, pixels (NaN where the fit failed).
 
     Examples
     --------
@@ -294,18 +366,40 @@ def gaussian_centroids(fg, bg, centres, image=None, half_width=FIT_HALF_WIDTH_PX
             f"{bg.shape}; expected uint8 exposures of one shape"
         )
     fg, bg, c, f = _stacked("gaussian_centroids", fg, bg, centres, image)
+    n_fit = c.shape[0]
+    if neighbours is not None:
+        others = np.asarray(neighbours, np.float64).reshape(-1, 2)
+        if fg.shape[0] != 1 or not np.all(np.isfinite(others)):
+            raise ValueError(
+                f"gaussian_centroids(): neighbours go with one frame pair of finite centres; "
+                f"got {fg.shape[0]} frames"
+            )
+        c = np.concatenate([c, others])
+        f = np.concatenate([f, np.zeros(others.shape[0], np.int64)])
     half = int(half_width)
     if half < 1:
         raise ValueError(f"gaussian_centroids(): half_width is {half}; expected >= 1")
+    if width is None:
+        widths = np.zeros(c.shape[0])
+    else:
+        widths = np.asarray(width, np.float64)
+        if widths.ndim == 0:
+            widths = np.full(n_fit, float(widths))
+        if widths.shape != (n_fit,) or not np.all(np.isfinite(widths) & (widths > 0)):
+            raise ValueError(
+                f"gaussian_centroids(): width is {width!r}; expected widths > 0 px, one or "
+                f"one per centre"
+            )
+        widths = np.concatenate([widths, np.zeros(c.shape[0] - n_fit)])
     out = np.empty((c.shape[0], 6))
     from avgsim.pipeline import _kernels  # numba: compiled on the fit's first use
 
     _kernels.gaussian_fit(
         np.ascontiguousarray(fg), np.ascontiguousarray(bg), f,
-        np.ascontiguousarray(c[:, 0]), np.ascontiguousarray(c[:, 1]),
+        np.ascontiguousarray(c[:, 0]), np.ascontiguousarray(c[:, 1]), widths, n_fit,
         half, _FIT_MAX_SHIFT_PX, _FIT_ITERATIONS, out,
     )  # fmt: skip
-    return out[:, :2].copy(), out[:, 2].copy()
+    return out[:n_fit, :2].copy(), out[:n_fit, 2].copy()
 
 
 def peak_centroids(fg, bg, centres, image=None):

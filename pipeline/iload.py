@@ -430,6 +430,7 @@ class Iload(Replaceable):
             }
         centroid = {
             role: {"range_m": c.range_m.tolist(), "x": c.x.tolist(), "y": c.y.tolist()}
+            | ({"fit_width_px": c.fit_width_px.tolist()} if c.fits else {})
             for role, c in sorted(self.centroid.items())
         }
         return {
@@ -624,7 +625,7 @@ class Iload(Replaceable):
         out += struct.pack("<B", len(self.centroid))
         for role, c in sorted(self.centroid.items()):
             out += struct.pack("<BHB", _CENTROID_ROLES.index(role), *c.x.shape)
-            for a in (c.range_m, c.x, c.y):
+            for a in (c.range_m, c.x, c.y, c.fit_width_px):
                 out += a.astype("<f8").tobytes()
         out += struct.pack("<I", zlib.crc32(out) & 0xFFFFFFFF)
         return bytes(out)
@@ -691,11 +692,11 @@ _SCALARS = {
 _SCALARS_FORMAT = "<" + "".join("d" if f.kind is float else "q" for f in _SCALARS.values())
 
 _MAGIC = b"AVIL"
-_VERSION = 4  # 2: targets carry their solve triples and roll envelope; 3: and the
+_VERSION = 5  # 2: targets carry their solve triples and roll envelope; 3: and the
 # corner-cube correction (apparent depth, glass index); 4: eq 4's correction may be a grid
-# (its kind byte 2), and the centroid correction follows the OCT. Images of versions 2 and
-# 3 still load.
-_READS = (2, 3, 4)
+# (its kind byte 2), and the centroid correction follows the OCT; 5: each centroid row
+# carries its fixed-width fit's width. Images of versions 2 to 4 still load.
+_READS = (2, 3, 4, 5)
 
 
 def _decode_binary(body, where):
@@ -796,13 +797,16 @@ def _decode_binary(body, where):
         for _ in range(n_roles):
             role, n, width = struct.unpack_from("<BHB", body, pos)
             pos += 4
-            if role >= len(_CENTROID_ROLES) or len(body) - pos < 8 * n * (1 + 2 * width):
+            size = n * (1 + 2 * width + (version >= 5))
+            if role >= len(_CENTROID_ROLES) or len(body) - pos < 8 * size:
                 raise IloadError(where, ["malformed or truncated centroid correction"])
-            a = np.frombuffer(body, "<f8", n * (1 + 2 * width), pos).astype(np.float64)
+            a = np.frombuffer(body, "<f8", size, pos).astype(np.float64)
             pos += 8 * a.size
-            x, y = a[n : n + n * width].reshape(n, width), a[n + n * width :].reshape(n, width)
+            xy = a[n : n + 2 * n * width]
+            x, y = xy[: n * width].reshape(n, width), xy[n * width :].reshape(n, width)
+            fit = a[n + 2 * n * width :] if version >= 5 else None
             try:
-                centroid[_CENTROID_ROLES[role]] = CentroidCorrection(a[:n], x, y)
+                centroid[_CENTROID_ROLES[role]] = CentroidCorrection(a[:n], x, y, fit)
             except ValueError as e:
                 raise IloadError(where, [f"centroid.{_CENTROID_ROLES[role]}: {e}"]) from None
     if pos != len(body):
@@ -838,7 +842,8 @@ def _centroid_problems(centroid):
 
 
 def _centroid_from_dict(d):
-    """[centroid.srt], [centroid.lrt]: range_m, and x, y as rows of coefficients."""
+    """[centroid.srt], [centroid.lrt]: range_m, x, y as rows of coefficients, and
+    optionally fit_width_px (one width per row, 0 where eqs 1-2 serve)."""
     problems = []
     out = {}
     schema = {role: Field(dict, None) for role in _CENTROID_ROLES}
@@ -846,18 +851,19 @@ def _centroid_from_dict(d):
         if table is None:
             continue
         where = f"centroid.{role}"
-        read_table({}, table, problems, where, others=("range_m", "x", "y"))
+        read_table({}, table, problems, where, others=("range_m", "x", "y", "fit_width_px"))
         arrays = {}
-        for key, ndim in (("range_m", 1), ("x", 2), ("y", 2)):
+        for key, ndim in (("range_m", 1), ("x", 2), ("y", 2), ("fit_width_px", 1)):
             if key not in table:
-                problems.append(f"{where}.{key} is missing")
+                if key != "fit_width_px":  # optional: no row fits
+                    problems.append(f"{where}.{key} is missing")
                 continue
             problem = real_array_problem(table[key], ndim=ndim)
             if problem:
                 problems.append(f"{where}.{key} {problem}")
             else:
                 arrays[key] = np.asarray(table[key], np.float64)
-        if len(arrays) == 3:
+        if {"range_m", "x", "y"} <= arrays.keys():
             try:
                 out[role] = CentroidCorrection(**arrays)
             except ValueError as e:

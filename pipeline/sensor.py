@@ -134,11 +134,15 @@ class ImagingRequest:
 BLINDED_PIXELS = 3
 
 
+def _span(spots):
+    """Each spot's lit extent, pixels: the larger of its rectangle's sides."""
+    return np.maximum(spots["x_max"] - spots["x_min"], spots["y_max"] - spots["y_min"]) + 1
+
+
 def _fit_small_spots(spots, fg, bg):
     """Replace, in place, the eqs 1-2 centroids of the spots no wider than
     ``FIT_MAX_SPAN_PX`` by ``gaussian_centroids``' fit, where it converges."""
-    span = np.maximum(spots["x_max"] - spots["x_min"], spots["y_max"] - spots["y_min"]) + 1
-    small = np.flatnonzero(span <= FIT_MAX_SPAN_PX)
+    small = np.flatnonzero(_span(spots) <= FIT_MAX_SPAN_PX)
     if small.size == 0:
         return
     start = np.stack([spots["x_centroid"][small], spots["y_centroid"][small]], -1)
@@ -227,7 +231,9 @@ class Sensor:
     centroid : str
         The centroid estimator of Acquisition and Track (``CENTROID_ESTIMATORS``):
         ``"moments"``, seed 002's eqs 1-2 with the ILOAD's centroid correction (the
-        reference path), or ``"gaussian"``, a pixel-integrated Gaussian fitted to each
+        reference path; where the correction calibrates a fixed-width fit at a target's
+        range, its spots of at most ``FIT_MAX_SPAN_PX`` are centred by that fit), or
+        ``"gaussian"``, a pixel-integrated Gaussian fitted to each
         spot of at most ``FIT_MAX_SPAN_PX`` pixels across (``gaussian_centroids``; the
         ILOAD's correction, calibrated for eqs 1-2, is then not applied). Spot, Segment
         and Diagnostic modes always report eqs 1-2.
@@ -579,13 +585,27 @@ class Sensor:
             xy_to_azel(spots["x_centroid"], spots["y_centroid"], self._iload.imager), -1
         )
 
-    def _target_azel(self, spots, role, range_m):
+    def _target_azel(self, spots, role, range_m, fg, bg, cycle_spots):
         """Az/El of a target's spots, their centroids corrected for the ILOAD's centroid
-        bias of that target at the track's range (``Iload.centroid``; none: eqs 1-2's)."""
+        bias of that target at the track's range (``Iload.centroid``; none: eqs 1-2's).
+        Where the correction calibrates a fixed-width fit at that range
+        (``CentroidCorrection.fit_width``), the spots no wider than ``FIT_MAX_SPAN_PX`` are
+        centred by it instead (``gaussian_centroids(..., width=)``, each window's pixels
+        nearer another of the cycle's spots left out); a fit that fails keeps the corrected
+        eqs 1-2 centroid."""
         correction = self._iload.centroid.get(role)
         if correction is None or self._estimator != "moments":
             return self._spot_azel(spots)
         x, y = correction.apply(spots["x_centroid"], spots["y_centroid"], range_m)
+        width = correction.fit_width(range_m)
+        small = np.flatnonzero(_span(spots) <= FIT_MAX_SPAN_PX) if width > 0 else []
+        if len(small):
+            own = np.stack([spots["x_centroid"][small], spots["y_centroid"][small]], -1)
+            rest = np.stack([cycle_spots["x_centroid"], cycle_spots["y_centroid"]], -1)
+            rest = rest[np.all(np.abs(rest[:, None] - own[None]).max(-1) > 1e-9, axis=1)]
+            xy, _ = gaussian_centroids(fg, bg, own, width=width, neighbours=rest)
+            ok = np.isfinite(xy[:, 0])
+            x[small[ok]], y[small[ok]] = xy[ok, 0], xy[ok, 1]
         return np.stack(xy_to_azel(x, y, self._iload.imager), -1)
 
     def _cycle_spot(self, fg, bg, segments, spots, request):
@@ -733,19 +753,19 @@ class Sensor:
         if found:
             self._tracks = {}
             for role, rec in found.items():
-                self._tracks[role] = self._new_track(role, cand[rec.spot_index], rec)
+                self._tracks[role] = self._new_track(role, cand[rec.spot_index], rec, fg, bg, cand)
             self._enter(FOUND)  # Track from the next cycle on
             self._range_estimate = self._preferred_range(
                 {r: t.range for r, t in self._tracks.items()}
             )
         return [response]
 
-    def _new_track(self, role, s, rec):
+    def _new_track(self, role, s, rec, fg, bg, cycle_spots):
         """A track from an identification: its spots' Az/El with the ILOAD's centroid
         correction of that target, and, where it has one and all four reflectors are seen,
         the pose solved again from them (``solve_target``; the identification's pose where
         that finds none). Acquisition reports no pose; this one seeds Track."""
-        ae = self._target_azel(s, role, rec.range)
+        ae = self._target_azel(s, role, rec.range, fg, bg, cycle_spots)
         R, t = rec.R_sensor_target, rec.t_sensor
         if role in self._iload.centroid and s.size == 4 and np.all(rec.spot_index >= 0):
             sol = solve_target(self._iload, role, ae, rec.range)
@@ -804,7 +824,7 @@ class Sensor:
                     )
                 )
                 ae = np.full((n, 2), np.nan)
-                ae[present] = self._target_azel(s, role, tr.range)
+                ae[present] = self._target_azel(s, role, tr.range, fg, bg, spots)
                 rate = np.max(np.abs(ae[present] - tr.azel[present])) / dt
                 # a cycle without every reflector (no check) is tracked but does not count
                 # toward Pattern Confidence: three spots fix a pose without verifying it
@@ -838,7 +858,7 @@ class Sensor:
                 # The nearest-spot association failed (a glint in the ROI, a lost spot):
                 # run the pattern recognition on this cycle's spots in the ROIs before
                 # declaring the target lost.
-                tr, sol = self._reidentify(role, tr, spots, ae_all)
+                tr, sol = self._reidentify(role, tr, spots, ae_all, fg, bg)
             if sol is None:
                 lost.append(role)
                 continue
@@ -879,7 +899,7 @@ class Sensor:
         pickup = self._pickup()
         for role in lost:
             self._tracks.pop(role)
-        self._hand_over(pickup, spots, ae_all)
+        self._hand_over(pickup, spots, ae_all, fg, bg)
         response = msg.TrackResponse.of(self._time, vectors["srt"], vectors["lrt"])
         if not self._tracks:
             # Neither target found: Acquisition on the next cycle, from the last confident
@@ -902,7 +922,7 @@ class Sensor:
         Mode.TRACK: _cycle_track,
     }
 
-    def _hand_over(self, pickup, spots, ae_all):
+    def _hand_over(self, pickup, spots, ae_all, fg, bg):
         """Look for each untracked target of ``pickup`` where the tracked one says it must
         be: pattern recognition on the spots near the predicted boxes, the companion
         reflectors taken from every spot of the cycle (the tracked SRT's own included)."""
@@ -914,9 +934,11 @@ class Sensor:
             near = spots_near(spots, boxes, self._iload.roi_margin_px)
             rec = self._recognise(role, spots, ae_all, self._range_estimate, candidates=near)
             if rec.found:
-                self._tracks[role] = self._new_track(role, spots[rec.spot_index], rec)
+                self._tracks[role] = self._new_track(
+                    role, spots[rec.spot_index], rec, fg, bg, spots
+                )
 
-    def _reidentify(self, role, tr, spots, ae_all):
+    def _reidentify(self, role, tr, spots, ae_all, fg, bg):
         """Recognise a tracked target afresh among the spots of this cycle's ROIs:
         ``(track, solution)``, the new track in place of ``tr`` (a new identification
         earns its confidence again), or ``(tr, None)``."""
@@ -925,7 +947,7 @@ class Sensor:
         rec = self._recognise(role, spots, ae_all, tr.range)
         if not rec.found:
             return tr, None
-        new = self._new_track(role, spots[rec.spot_index], rec)
+        new = self._new_track(role, spots[rec.spot_index], rec, fg, bg, spots)
         self._tracks[role] = new
         return new, self._solve(role, new.azel, new)
 

@@ -284,6 +284,33 @@ def test_gaussian_fit_is_the_least_squares_optimum_scipy_finds(rng):
 
             ref = least_squares(residual, [*start, 1.0, d.sum(), 0.0], xtol=1e-12, ftol=1e-12)
             np.testing.assert_allclose(xy[0], ref.x[:2], atol=1e-5)
+            # the width held (a calibrated one, 10% off the spot's): the same optimum over
+            # the centre, total and constant alone
+            held = 1.1 * sigma
+            xy, w = gaussian_centroids(fg, bg, [start], width=held)
+            ref = least_squares(lambda p, f=residual, w=held: f([p[0], p[1], w, p[2], p[3]]),
+                                [*start, d.sum(), 0.0], xtol=1e-12, ftol=1e-12)  # fmt: skip
+            np.testing.assert_allclose(xy[0], ref.x[:2], atol=1e-5)
+            assert w[0] == held
+    with pytest.raises(ValueError, match=r"gaussian_centroids\(\): width is"):
+        gaussian_centroids(fg, bg, [start], width=0.0)
+    with pytest.raises(ValueError, match=r"gaussian_centroids\(\): width is"):
+        gaussian_centroids(fg, bg, [start, start], width=[0.5, 0.5, 0.5])
+
+
+def test_the_fit_width_holds_between_fitted_rows_only():
+    """CentroidCorrection.fit_width: linear between two rows that fit, 0 (eqs 1-2) between a
+    row that fits and one that does not, a row's own width at the row, clamped at the ends;
+    a table without widths fits nowhere."""
+    from avgsim.pipeline import CentroidCorrection
+
+    zero = [[0.0, 0.0, 0.0]] * 4
+    c = CentroidCorrection([10.0, 50.0, 100.0, 300.0], zero, zero, [0.0, 0.6, 0.5, 0.3])
+    got = [c.fit_width(r) for r in (5.0, 10.0, 30.0, 50.0, 75.0, 100.0, 200.0, 300.0, 900.0)]
+    np.testing.assert_allclose(got, [0.0, 0.0, 0.0, 0.6, 0.55, 0.5, 0.4, 0.3, 0.3], atol=1e-15)
+    assert c.fits and "3 fitted rows" in repr(c)
+    assert not CentroidCorrection([10.0, 50.0], zero[:2], zero[:2]).fits
+    assert CentroidCorrection([50.0], [[0.0]], [[0.0]], [0.4]).fit_width(3.0) == 0.4
 
 
 def test_gaussian_fit_has_no_s_curve_where_eqs_1_2_do(rng):
@@ -327,6 +354,11 @@ def test_gaussian_fit_leaves_out_neighbours_saturation_and_the_frame(rng):
     bg = np.full_like(fg, 8)
     xy, _ = gaussian_centroids(fg, bg, truth + 0.1)
     np.testing.assert_allclose(xy, truth, atol=0.03)
+    # the other spot as a neighbour only (not fitted): the same pixels, the same fit
+    one, _ = gaussian_centroids(fg, bg, truth[:1] + 0.1, neighbours=truth[1:] + 0.1)
+    np.testing.assert_array_equal(one, xy[:1])
+    with pytest.raises(ValueError, match=r"gaussian_centroids\(\): neighbours"):
+        gaussian_centroids(fg, bg, truth[:1], neighbours=[[np.nan, 1.0]])
     alone, _ = gaussian_centroids(fg, bg, truth[:1] + 0.1, half_width=4)
     assert np.isfinite(alone).all()
     # a core over full scale: its clipped pixels are not data
@@ -408,3 +440,44 @@ def test_the_gaussian_estimator_flies_closer_to_truth_on_undersampled_spots():
     assert rms["gaussian"][1] < 0.7 * rms["moments"][1], rms
     with pytest.raises(ValueError, match=r"Sensor.*centroid.*moments"):
         Sensor(il, centroid="median")
+
+
+def test_track_flies_the_calibrated_fit_where_the_correction_has_one():
+    """Drawn 0.45 px spots as in the test above: with the ILOAD's LRT correction calibrating
+    the fit at their width (the reference estimator, eqs 1-2, selected), Acquisition's pose
+    is as close to the truth as the fitted estimator makes it and closer than eqs 1-2's
+    (their S-curve, uncorrected: the table's harmonics are zero); the same table with its
+    widths at 0 flies eqs 1-2 exactly."""
+    from avgsim.pipeline import CentroidCorrection
+    from avgsim.pipeline import messages as msg
+    from avgsim.pipeline.attitude import matrix_from_euler_pyr, rotation_angle
+    from avgsim.pipeline.sensor import Sensor
+    from avgsim.pipeline.synthetic import SpotFrameSource
+    from helpers import spot_iload
+
+    il = spot_iload()
+    zero = [[0.0, 0.0, 0.0]] * 2
+    tables = {
+        "fit": CentroidCorrection([40.0, 300.0], zero, zero, [0.45, 0.45]),
+        "none": CentroidCorrection([40.0, 300.0], zero, zero),
+    }
+    rng = np.random.default_rng(4)
+    err = {"fit": [], "none": [], "plain": []}
+    for k in range(8):
+        R = matrix_from_euler_pyr(*rng.uniform(-0.15, 0.15, 3))
+        r = rng.uniform(45, 90)
+        t = np.array([r, *rng.uniform(-0.03, 0.03, 2) * r])
+        poses = {}
+        for name in err:
+            iload = il if name == "plain" else il.replace(centroid={"lrt": tables[name]})
+            s = Sensor(iload)
+            s.command(msg.AcquisitionCommand(range_estimate=r))
+            src = SpotFrameSource(il, sigma_px=0.45, total_dn=500.0, seed=k)
+            fg, bg = src(s.request(), (R, t))
+            s.step(fg, bg)
+            R_est, t_est = poses[name] = s.tracks["lrt"][:2]
+            err[name].append((np.linalg.norm(t_est - t), rotation_angle(R_est, R)))
+        np.testing.assert_allclose(poses["none"][1], poses["plain"][1], rtol=1e-12)
+    rms = {k: np.sqrt(np.mean(np.square(v), axis=0)) for k, v in err.items()}
+    assert rms["fit"][0] < 0.5 * rms["plain"][0], rms
+    assert rms["fit"][1] < 0.7 * rms["plain"][1], rms

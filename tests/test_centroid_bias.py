@@ -42,6 +42,54 @@ def test_the_correction_is_the_studys_rows():
     expected = basis[:, 1:] @ np.array([float(ds[n][1, 1]) for n in names[1:3]])
     np.testing.assert_allclose(lrt.bias(x, x, 50.0)[0], expected, atol=1e-15)
     assert np.all(lrt.x[:, 0] == 0.0) and np.all(lrt.y[:, 0] == 0.0)
+    assert not lrt.fits and not c["srt"].fits  # no fixed-width fit measured: none flown
+
+
+def test_a_row_flies_the_fixed_width_fit_where_it_beats_eqs_1_2_by_min_gain():
+    """The fit's width is flown at a row where its error per exposure (bias and noise in
+    quadrature) is at most 1 - MIN_GAIN of eqs 1-2's with the row's correction, no more
+    than theirs at the width a tilted reflector gives (interpolated toward the scan's 5%
+    neighbour), and it converged wherever eqs 1-2 found the spot; elsewhere, and at a row
+    between two that do not fit, the row keeps eqs 1-2 (width 0)."""
+    import xarray as xr
+
+    from avgsim.calibration.centroid_bias import FIT_MIN_FOUND, MIN_GAIN
+
+    names = centroid_outputs(1)
+    ranges = [100.0, 150.0, 200.0, 250.0, 300.0, 350.0, 400.0]
+    ds = xr.Dataset({n: (("range_m", "role"), np.zeros((7, 2))) for n in names},
+                    coords={"range_m": ranges, "role": ["srt", "lrt"]})  # fmt: skip
+    lrt = {"rms_before_px": 0.06, "rms_after_px": 0.03, "noise_px": 0.01, "found": 1.0,
+           "wfit_width_px": 0.3, "wfit_noise_px": 0.005, "wfit_found": 1.0}  # fmt: skip
+    for k, v in lrt.items():
+        ds[k][:, 1] = v
+    moments = np.hypot(0.03, 0.01)  # the flown harmonics' residual and the noise
+    gain = np.sqrt(((1 - MIN_GAIN) * moments) ** 2 - 0.005**2)  # the most bias flown
+    keep = np.sqrt(moments**2 - 0.005**2)  # the most bias flown at the tilted width
+    ds["wfit_rms_px"][:, 1] = 0.2 * moments
+    ds["wfit_rms_5pct_px"][:, 1] = 0.5 * moments
+    ds["wfit_tilt_rel"][:, 1] = 0.05  # the spot 5% narrower at the tilt envelope
+    ds["wfit_rms_px"][1, 1] = 0.999 * gain  # just enough gain
+    ds["wfit_rms_px"][2, 1] = 1.01 * gain  # just short
+    ds["wfit_found"][3, 1] = FIT_MIN_FOUND - 0.02  # failed on too many draws
+    ds["wfit_width_px"][4, 1] = 2.5  # wider than the flight software's fits
+    ds["wfit_rms_5pct_px"][5, 1] = 1.01 * keep  # worse than eqs 1-2 at the tilted width
+    # 5% off, three times too much; but the tilt narrows the spot by 1% only: a fifth of
+    # the way there (0.2 + 0.2 (3 - 0.2) = 0.76 of what eqs 1-2 leave)
+    ds["wfit_rms_px"][6, 1] = 0.2 * keep
+    ds["wfit_rms_5pct_px"][6, 1] = 3 * keep
+    ds["wfit_tilt_rel"][6, 1] = 0.01
+    widths = fit_centroid_correction(ds)["lrt"].fit_width_px
+    np.testing.assert_array_equal(widths, [0.3, 0.3, 0.0, 0.0, 0.0, 0.0, 0.3])
+    ds["wfit_tilt_rel"][6, 1] = 0.002  # less than FIT_MIN_WIDTH_REL: 1% is still borne
+    assert fit_centroid_correction(ds)["lrt"].fit_width_px[6] == 0.3
+    ds["wfit_tilt_rel"][6, 1] = 0.02  # 0.2 + 0.4 (3 - 0.2) > 1
+    assert fit_centroid_correction(ds)["lrt"].fit_width_px[6] == 0.0
+    # a row that fits alone between two that do not: the fit would serve that range only
+    ds["wfit_found"][1, 1] = 0.5
+    ds["wfit_rms_px"][2, 1] = 0.2 * moments
+    widths = fit_centroid_correction(ds)["lrt"].fit_width_px
+    np.testing.assert_array_equal(widths, [0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
 @pytest.mark.slow

@@ -44,7 +44,7 @@ def centroid_iload(seed=0):
     rng = np.random.default_rng(seed)
     corrections = {
         "srt": CentroidCorrection([1.5, 5.0, 10.0], *rng.normal(0, 0.02, (2, 3, 5))),
-        "lrt": CentroidCorrection([10.0, 300.0], *rng.normal(0, 0.02, (2, 2, 3))),
+        "lrt": CentroidCorrection([10.0, 300.0], *rng.normal(0, 0.02, (2, 2, 3)), [0.0, 0.3]),
     }
     return default_iload().replace(centroid=corrections)
 
@@ -93,9 +93,16 @@ def test_centroid_correction_round_trips_through_toml_and_binary():
     assert il != default_iload() and il != centroid_iload(seed=1)
     one = default_iload().replace(centroid={"lrt": il.centroid["lrt"]})
     assert Iload.from_bytes(one.to_bytes()) == one and one != il
-    # the image: a count byte, then per target its role, shape and float64 rows
+    # the image: a count byte, then per target its role, shape and float64 rows (range,
+    # coefficients, fit width)
     n = len(default_iload().replace(centroid={}).to_bytes())
-    assert len(il.to_bytes()) == n + 2 * 4 + 8 * (3 * 11 + 2 * 7)
+    assert len(il.to_bytes()) == n + 2 * 4 + 8 * (3 * 12 + 2 * 8)
+    assert Iload.from_toml(il.to_toml()).centroid["lrt"].fit_width_px.tolist() == [0.0, 0.3]
+    # a table without fit widths writes none: eqs 1-2 at every row
+    assert (
+        "fit_width_px" in il.to_toml()
+        and "fit_width_px" not in one.replace(centroid={"srt": il.centroid["srt"]}).to_toml()
+    )
 
 
 @pytest.mark.parametrize(
@@ -108,6 +115,9 @@ def test_centroid_correction_round_trips_through_toml_and_binary():
         (lambda c: c.update(pole={}), "unknown key 'pole' in \\[centroid\\]"),
         (lambda c: c["lrt"].update(z=1), "unknown key 'z' in \\[centroid.lrt\\]"),
         (lambda c: c["lrt"].update(x="table"), "centroid.lrt.x is str"),
+        (lambda c: c["lrt"].update(fit_width_px=[0.3]), "fit_width_px has shape \\(1,\\)"),
+        (lambda c: c["lrt"].update(fit_width_px=[0.3, -0.1]), "widths of 0 \\(eqs 1-2\\)"),
+        (lambda c: c["lrt"].update(fit_width_px=[0.3, 5.0]), "up to 2.0 px"),
     ],
 )
 def test_a_bad_centroid_correction_is_refused_with_its_reason(change, message):
@@ -125,6 +135,14 @@ def test_older_images_still_load():
         body = bytearray(il.to_bytes()[:-5])  # less the centroid corrections' count (0)
         body[4:6] = struct.pack("<H", 3)
         assert Iload.from_bytes(bytes(body) + struct.pack("<I", zlib.crc32(body))) == il
+    # version 4 has the centroid rows without their fit widths: eqs 1-2 at every row
+    il = centroid_iload().replace(centroid={"srt": centroid_iload().centroid["srt"]})
+    c = il.centroid["srt"]
+    body = bytearray(il.to_bytes()[:-4])
+    body[4:6] = struct.pack("<H", 4)
+    body = body[: len(body) - 8 * c.range_m.size]  # the widths are the image's last rows
+    back = Iload.from_bytes(bytes(body) + struct.pack("<I", zlib.crc32(body)))
+    assert back == il and not back.centroid["srt"].fits
     body = bytearray(grid_iload().to_bytes()[:-4])  # a grid needs version 4
     body[4:6] = struct.pack("<H", 3)
     with pytest.raises(IloadError, match="correction kind byte 2"):
@@ -399,10 +417,13 @@ def _accepts(cls, v):
 
 
 def _required(path):
-    """Whether deleting ``path`` of a shipped ILOAD must fail: a section, a target, an OCT
-    column or entry, a p_target, a reflector's entry of names/roles/p_target, one index of a
-    triple. (Parameters, imager values, a target's other keys and a whole triple have
-    defaults, or are one of several.)"""
+    """Whether deleting ``path`` of a shipped ILOAD must fail: a section (but the optional
+    centroid correction), a target, an OCT column or entry, a p_target, a reflector's entry
+    of names/roles/p_target, one index of a triple. (Parameters, imager values, a target's
+    other keys and a whole triple have defaults, or are one of several.)"""
+    if path[0] == "centroid":
+        # a table's rows or one entry of them; the fit widths as a whole are optional
+        return len(path) >= 4 or (len(path) == 3 and path[2] != "fit_width_px")
     if len(path) == 1 or (path[0] == "targets" and len(path) == 2):
         return True
     if path[0] == "oct":
