@@ -298,7 +298,9 @@ def run_approach(
                 # the noise of each spot in this pair, at the pose the frames were made at;
                 # a Track response averages its pair: the RMS of its two cycles' noise
                 t3 = time.perf_counter()
-                seen = cycle_sigmas(fg, bg, c.request, source, truth, *c.pose)
+                # the flown ILOAD's fixed-width fit, where the reference estimator flies it
+                flown = sensor.iload if sensor.centroid == "moments" else None
+                seen = cycle_sigmas(fg, bg, c.request, source, truth, *c.pose, flown)
                 timing["bound_s"] = timing.get("bound_s", 0.0) + time.perf_counter() - t3
                 frame, rendered = seen[role]
                 first = previous.get(role) if paired else None

@@ -13,6 +13,7 @@ import numpy as np
 
 from avgsim.pipeline import group_spots, line_segments
 from avgsim.pipeline.attitude import rotation_angle
+from avgsim.pipeline.centroid import FIT_MAX_SPAN_PX
 from avgsim.pipeline.pose import pose_crlb, predict_azel
 from avgsim.pipeline.spots import centroid_scatter
 from avgsim.pipeline.track import pair_average, solve_target
@@ -95,7 +96,18 @@ def pair_sigma(first, second):
 
 
 def spot_sigmas(
-    fg, bg, threshold, source, truth, role, R_sensor_target, t_sensor, *, rois=None, draws=None
+    fg,
+    bg,
+    threshold,
+    source,
+    truth,
+    role,
+    R_sensor_target,
+    t_sensor,
+    *,
+    rois=None,
+    draws=None,
+    fit_width=0.0,
 ):
     """Centroid noise of each of ``role``'s reflector spots in a frame pair, pixels per axis.
 
@@ -106,7 +118,9 @@ def spot_sigmas(
     (default NOISE_DRAWS) more read-outs of its rectangle and a 2 px border with the same
     mean electrons (``source.noise_draws``; ``pipeline.spots.centroid_scatter``), as the
     RMS of x and y. NaN for a reflector no spot holds, and for reflectors sharing one spot
-    (merged: no centroid of their own).
+    (merged: no centroid of their own). With ``fit_width`` > 0 (the ILOAD's calibrated
+    fixed-width fit at the range, ``CentroidCorrection.fit_width``), a spot the flight
+    software fits (at most ``FIT_MAX_SPAN_PX`` across) takes the fit's spread instead.
 
     Returns
     -------
@@ -139,21 +153,27 @@ def spot_sigmas(
             min(int(s["x_max"]) + 2, cols - 1),
             min(int(s["y_max"]) + 2, rows - 1),
         )
-        sigma, _ = centroid_scatter(*source.noise_draws(box, draws), threshold)
+        span = max(s["x_max"] - s["x_min"], s["y_max"] - s["y_min"]) + 1
+        width = fit_width if fit_width > 0 and span <= FIT_MAX_SPAN_PX else None
+        sigma, _ = centroid_scatter(*source.noise_draws(box, draws), threshold, width)
         out[match == m] = np.sqrt(np.mean(sigma**2))
     return out
 
 
-def cycle_sigmas(fg, bg, request, source, truth, R_sensor_target, t_sensor):
+def cycle_sigmas(fg, bg, request, source, truth, R_sensor_target, t_sensor, iload=None):
     """The centroid noise of every reflector spot of a frame pair, per axis and exposure:
     ``{role: (frame, render)}``, each (n,) pixels. ``frame`` is ``spot_sigmas``'s (photon,
-    dark and read noise, rounding, the threshold: the frame noise as the imager makes it);
+    dark and read noise, rounding, the threshold: the frame noise as the imager makes it;
+    with the flown ``iload``, of the fixed-width fit where its correction calibrates one at
+    the pose's range);
     ``render`` the render noise of a rendered source's spots (``centroid_render_sigma``;
     zeros for a source without one). NaN where a reflector has no spot of its own."""
 
     render = getattr(source, "centroid_render_sigma", None)
     out = {}
+    range_m = float(np.linalg.norm(t_sensor))
     for role in ("srt", "lrt"):
+        correction = None if iload is None else iload.centroid.get(role)
         frame = spot_sigmas(
             fg,
             bg,
@@ -164,6 +184,7 @@ def cycle_sigmas(fg, bg, request, source, truth, R_sensor_target, t_sensor):
             R_sensor_target,
             t_sensor,
             rois=request.rois,
+            fit_width=0.0 if correction is None else correction.fit_width(range_m),
         )
         x, y, _ = reflector_images(truth, role, R_sensor_target, t_sensor)
         rendered = np.zeros(x.shape) if render is None else render(x, y)

@@ -175,7 +175,7 @@ def acquire(
     errors = {role: pose_errors(*pose, R, t) for role, pose in sensor.tracks.items()}
     bounds, pixel_deg = {}, math.degrees(1.0 / il.imager.fl)
     sigmas = (
-        cycle_sigmas(fg, bg, request, src, desc, R, t)
+        cycle_sigmas(fg, bg, request, src, desc, R, t, il)
         if source == "render" and sensor.tracks
         else {}
     )

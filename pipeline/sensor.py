@@ -312,6 +312,11 @@ class Sensor:
         return self._iload
 
     @property
+    def centroid(self):
+        """The centroid estimator of Acquisition and Track (``CENTROID_ESTIMATORS``)."""
+        return self._estimator
+
+    @property
     def staged(self):
         """An uploaded ILOAD waiting for a Reset, or None."""
         return self._staged

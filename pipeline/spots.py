@@ -253,11 +253,13 @@ def window_centroids(fg, bg, threshold):
     return xy, n_pixels
 
 
-def centroid_scatter(fg, bg, threshold):
+def centroid_scatter(fg, bg, threshold, width=None):
     """Spread of a spot's centroid (eqs 1-2) over draws of the frame noise of its window.
 
     Each draw's brightest spot is taken (``window_centroids``); draws where nothing is lit
-    do not count.
+    do not count. With ``width``, the spread of the fixed-width fit started there
+    (``centroid.gaussian_centroids(..., width=)``, the flown centroid where the ILOAD's
+    correction calibrates it; draws where it fails do not count).
 
     Parameters
     ----------
@@ -265,6 +267,8 @@ def centroid_scatter(fg, bg, threshold):
         The draws (``ImagerModel.read_out_window``), DN.
     threshold : int
         The Pixel Intensity Threshold, DN.
+    width : float, optional
+        The fit's width, pixels (> 0).
 
     Returns
     -------
@@ -274,7 +278,13 @@ def centroid_scatter(fg, bg, threshold):
     found : int
         Draws with a spot.
     """
-    xy, _ = window_centroids(*_draws("centroid_scatter", fg, bg), threshold)
+    fg, bg = _draws("centroid_scatter", fg, bg)
+    xy, _ = window_centroids(fg, bg, threshold)
+    if width is not None:
+        from avgsim.pipeline.centroid import gaussian_centroids
+
+        lit = np.flatnonzero(np.isfinite(xy[:, 0]))
+        xy, _ = gaussian_centroids(fg, bg, xy[lit], image=lit, width=width)
     xy = xy[np.isfinite(xy[:, 0])]
     if xy.shape[0] < 2:
         return np.full(2, np.nan), int(xy.shape[0])

@@ -9,6 +9,7 @@ from avgsim.calibration.centroid_bias import (
     centroid_outputs,
     fit_centroid_correction,
 )
+from avgsim.calibration.envelope import spot_sigma_px
 from avgsim.pipeline.centroid import harmonic_basis
 from avgsim.sim.description import default_sensor
 
@@ -99,18 +100,34 @@ def test_the_lrt_at_90_m_has_an_s_curve_the_model_removes():
     standard error (a bias, not noise), it follows the phase (the fitted first harmonic
     carries most of it) and the model leaves less than half of it; eqs 1-2's noise is at
     the spot's Cramer-Rao bound, the bias above it."""
+    # at 0.2% render noise (the study's 0.1% takes twice as long): the same figures within
+    # 5% (before / standard error 13.7 against 14.9, after / before 0.41 both ways)
     out = centroid_bias_task(
-        90.0, "lrt", sensor=default_sensor().to_dict(), draws=16, renders=1, seed=2
+        90.0,
+        "lrt",
+        sensor=default_sensor().to_dict(),
+        draws=16,
+        renders=1,
+        seed=2,
+        spot_rel_error=0.002,
     )
     assert out["found"] == 1.0 and 3 < out["n_pixels"] < 8
     assert out["rms_before_px"] > 10 * out["se_px"]
     assert out["rms_after_px"] < 0.5 * out["rms_before_px"]
     amplitude = np.hypot(out["x_a1"], out["x_b1"])
     assert amplitude > out["rms_after_px"]
-    # eqs 1-2's noise is near the spot's Cramer-Rao bound (Mortensen's, measured 1.1-1.3 of
+    # eqs 1-2's noise is near the spot's Cramer-Rao bound (Mortensen's, measured 1.1-1.4 of
     # it at 80-104 m): what stands above the bound is the bias, not the noise
     assert 0.8 < out["noise_px"] / out["crlb_px"] < 1.6
     assert out["rms_before_px"] > 3 * out["crlb_px"]
+    # the Gaussian held at its calibrated width (within the scan, near the optics' second
+    # moment: 1.15 of it measured) has less bias than eqs 1-2 with the correction (0.0057
+    # against 0.0088 px), a quarter of theirs without (0.021); 5% off it, more (0.0098)
+    sigma = float(spot_sigma_px(default_sensor().camera, default_sensor().iload.lrt, 90.0))
+    assert 0.95 < out["wfit_width_px"] / sigma < 1.35
+    assert out["wfit_rms_px"] < min(out["rms_after_px"], 0.4 * out["rms_before_px"])
+    assert out["wfit_rms_5pct_px"] > out["wfit_rms_px"] and out["wfit_found"] == 1.0
+    assert 0.05 < out["wfit_tilt_rel"] < 0.2  # a 15 deg tilt's smaller aperture
     # a target the range rules do not search there: nothing measured
     assert np.isnan(centroid_bias_task(90.0, "srt", sensor=default_sensor().to_dict())["x_c0"])
 

@@ -72,6 +72,31 @@ def test_centroid_scatter_is_the_spread_of_the_pipelines_centroid(threshold):
     )
 
 
+def test_centroid_scatter_of_the_fixed_width_fit_is_the_fits_own_spread():
+    """With a width, the spread is that of gaussian_centroids held at it, started at each
+    draw's eqs 1-2 centroid of the pipeline (group_spots: a second path to the starts), to
+    round-off, and not eqs 1-2's."""
+    from avgsim.pipeline.centroid import gaussian_centroids
+
+    imager = ImagerModel(rows=16, cols=16)
+    e = gaussian_spots((16, 16), [7.3], [8.6], sigma=0.35, total=[9000.0]).astype(np.float32)
+    box = (0, 0, 15, 15)
+    fg = imager.read_out_window(e, 1e-3, [[k, 0] for k in range(120)], box)
+    bg = imager.read_out_window(np.zeros_like(e), 1e-3, [[k, 1] for k in range(120)], box)
+    sigma, found = centroid_scatter(fg, bg, 25, width=0.35)
+    fits = []
+    for f, b in zip(fg, bg, strict=True):
+        spots = group_spots(line_segments(f, b, 25))
+        best = spots[np.argmax(spots["sum_i"])]
+        xy, _ = gaussian_centroids(f, b, [[best["x_centroid"], best["y_centroid"]]], width=0.35)
+        fits.append(xy[0])
+    assert found == 120
+    np.testing.assert_allclose(
+        sigma, np.std(np.array(fits), axis=0, ddof=1), rtol=TOL["roundoff_amplified"]
+    )
+    assert not np.allclose(sigma, centroid_scatter(fg, bg, 25)[0], rtol=1e-3)
+
+
 def test_centroid_scatter_without_a_spot_and_bad_input():
     dark = np.zeros((5, 6, 6), np.uint8)
     sigma, found = centroid_scatter(dark, dark, 3)

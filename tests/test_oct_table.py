@@ -179,7 +179,9 @@ def test_the_companion_lifts_the_energy_where_the_srt_is_faint():
 # the signal stage renders it (its own 2 rays per pixel, spots to 2%); the size and
 # validation acquisitions at one ray per pixel off the spots and spot totals to 8% (the
 # tilt study's): the spot sizes they measure change 4-100x between the table's ranges. The
-# sizes at one tilt (12 deg, where a reflector's spots differ most), not also face on.
+# sizes at one tilt (12 deg, where a reflector's spots differ most), not also face on; the
+# scene's sun phase (45 deg) alone, not also the sun behind the sensor (half the signal and
+# validation renders).
 GENERATED = pytest.mark.xdist_group("oct_small_table")
 
 
@@ -189,7 +191,7 @@ def small(tmp_path_factory):
 
     crit = dataclasses.replace(
         OctCriteria(), size_tilts_deg=(12.0,), size_tilt_azimuths_deg=(45.0,),
-        signal_rel_error=0.08,
+        signal_rel_error=0.08, sun_phases_deg=(),
     )  # fmt: skip
     return generate_oct(
         tmp_path_factory.mktemp("oct"),
