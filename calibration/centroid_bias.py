@@ -46,6 +46,7 @@ from avgsim.sim.truth import reflector_images
 __all__ = [
     "CENTROID_RANGES_M",
     "FIT_WIDTH_SCALES",
+    "FIT_WIDTH_STEP",
     "STUDY_SPOT_REL_ERROR",
     "CentroidBiasResult",
     "centroid_bias_task",
@@ -74,12 +75,14 @@ STUDY_TILT_DEG = 3.0
 STUDY_SPOT_REL_ERROR = 0.001
 #: Window margin around the spot's predicted box, sensor pixels.
 _MARGIN_PX = 2
+#: The step of the fixed-width fit's width scan, a share of the optical width.
+FIT_WIDTH_STEP = 0.05
 #: The widths the study holds the fixed-width fit at, as multiples of the spot's optical
 #: width (``envelope.spot_sigma_px``), 5% apart: the one of least bias is the row's
 #: calibrated width. The fit's bias is steep in the width and its least sits at 1.0-1.2 of
 #: the optical width (the rendered spots' wings fall off faster than a Gaussian's): at 91 m
 #: 0.0055 px at 1.1, 0.011 and 0.0073 px at 1.05 and 1.15; at 300 m 0.005 px at 1.0.
-FIT_WIDTH_SCALES = np.round(np.arange(0.8, 1.501, 0.05), 2)
+FIT_WIDTH_SCALES = np.round(np.arange(0.8, 1.5 + FIT_WIDTH_STEP / 2, FIT_WIDTH_STEP), 2)
 
 
 def centroid_outputs(harmonics):
@@ -525,7 +528,7 @@ def _fit_widths(cell, ok, gain):
                                           "wfit_noise_px", "wfit_found",
                                           "wfit_rms_5pct_px", "wfit_tilt_rel")}  # fmt: skip
     moments = np.hypot(np.where(gain, v["rms_after_px"], v["rms_before_px"]), v["noise_px"])
-    share = np.clip(np.maximum(v["wfit_tilt_rel"], FIT_MIN_WIDTH_REL) / 0.05, 0.0, 1.0)
+    share = np.clip(np.maximum(v["wfit_tilt_rel"], FIT_MIN_WIDTH_REL) / FIT_WIDTH_STEP, 0, 1)
     off = v["wfit_rms_px"] + share * (v["wfit_rms_5pct_px"] - v["wfit_rms_px"])
     with np.errstate(invalid="ignore"):
         flown = (
