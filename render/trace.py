@@ -288,6 +288,11 @@ def _render_wavefront(scene, camera, pixels, *, R_world_sensor, t_world_sensor, 
     if box is not None:  # rectangles in raster order: coordinates by arithmetic, no gathers
         px, py = dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)
         start = 0
+        # the kernel unrolls one step per rectangle, so each count of rectangles is a kernel
+        # of its own (~0.2 s to compile, against ~0.03 s a launch from the cache): padded
+        # with empty ones (one pixel wide, none high: no division by zero) to a power of two,
+        # a few kernels serve every count
+        box = box + [(0, 0, 1, 0)] * ((1 << (len(box) - 1).bit_length()) - len(box))
         for x0, y0, bw, bh in box:
             s0, s1, w_ = opaque_u(start), opaque_u(start + bw * bh), opaque_u(bw)
             local = pix - s0  # wraps for pixels before this box; masked below
