@@ -116,6 +116,24 @@ def test_same_seed_same_render_and_roi_only():
     assert np.count_nonzero(a) == 10 * 5 and a[499, 499] == 0
 
 
+def test_rectangles_render_what_the_same_pixels_listed_do():
+    """Three rectangles (padded to four inside, with an empty one) and the same pixels as a
+    list, in the same raster order: the same rays, so the same radiance to the bit; and a
+    fourth rectangle (a count of its own) likewise."""
+    scene = plate_scene(0.5, 1.0)
+    cam = CameraModel.default()
+    for boxes in (
+        [(500, 500, 3, 2), (600, 610, 2, 2), (420, 400, 1, 3)],
+        [(500, 500, 3, 2), (600, 610, 2, 2), (420, 400, 1, 3), (10, 20, 2, 1)],
+    ):
+        listed = [(x, y) for x0, y0, w, h in boxes for y in range(y0, y0 + h)
+                  for x in range(x0, x0 + w)]  # fmt: skip
+        a = render_pixels(scene, cam, boxes, spp=2, seed=5, **ABOVE_PLATE)
+        b = render_pixels(scene, cam, np.array(listed), spp=2, seed=5, **ABOVE_PLATE)
+        assert a.shape == (len(listed),) and np.all(a > 0)
+        np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.slow
 def test_lambertian_plate_under_the_laser_has_the_closed_form_radiance():
     """A Lambertian disc of radiance L and radius a, seen on axis from distance R, gives the
