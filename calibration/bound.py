@@ -15,7 +15,7 @@ from avgsim.pipeline import group_spots, line_segments
 from avgsim.pipeline.attitude import rotation_angle
 from avgsim.pipeline.centroid import FIT_MAX_SPAN_PX
 from avgsim.pipeline.pose import pose_crlb, predict_azel
-from avgsim.pipeline.spots import centroid_scatter
+from avgsim.pipeline.spots import centroid_scatter, spot_span
 from avgsim.pipeline.track import pair_average, solve_target
 from avgsim.sim.truth import reflector_images
 
@@ -153,8 +153,7 @@ def spot_sigmas(
             min(int(s["x_max"]) + 2, cols - 1),
             min(int(s["y_max"]) + 2, rows - 1),
         )
-        span = max(s["x_max"] - s["x_min"], s["y_max"] - s["y_min"]) + 1
-        width = fit_width if fit_width > 0 and span <= FIT_MAX_SPAN_PX else None
+        width = fit_width if fit_width > 0 and spot_span(s) <= FIT_MAX_SPAN_PX else None
         sigma, _ = centroid_scatter(*source.noise_draws(box, draws), threshold, width)
         out[match == m] = np.sqrt(np.mean(sigma**2))
     return out

@@ -31,7 +31,7 @@ from avgsim.pipeline.centroid import CENTROID_ESTIMATORS, FIT_MAX_SPAN_PX, gauss
 from avgsim.pipeline.iload import Iload, IloadError
 from avgsim.pipeline.pattern import companions_seen, recognise
 from avgsim.pipeline.segments import line_segments
-from avgsim.pipeline.spots import cluster_centroid, group_spots
+from avgsim.pipeline.spots import cluster_centroid, group_spots, spot_span
 from avgsim.pipeline.track import (
     TargetTrack,
     associate,
@@ -134,15 +134,10 @@ class ImagingRequest:
 BLINDED_PIXELS = 3
 
 
-def _span(spots):
-    """Each spot's lit extent, pixels: the larger of its rectangle's sides."""
-    return np.maximum(spots["x_max"] - spots["x_min"], spots["y_max"] - spots["y_min"]) + 1
-
-
 def _fit_small_spots(spots, fg, bg):
     """Replace, in place, the eqs 1-2 centroids of the spots no wider than
     ``FIT_MAX_SPAN_PX`` by ``gaussian_centroids``' fit, where it converges."""
-    small = np.flatnonzero(_span(spots) <= FIT_MAX_SPAN_PX)
+    small = np.flatnonzero(spot_span(spots) <= FIT_MAX_SPAN_PX)
     if small.size == 0:
         return
     start = np.stack([spots["x_centroid"][small], spots["y_centroid"][small]], -1)
@@ -603,11 +598,12 @@ class Sensor:
             return self._spot_azel(spots)
         x, y = correction.apply(spots["x_centroid"], spots["y_centroid"], range_m)
         width = correction.fit_width(range_m)
-        small = np.flatnonzero(_span(spots) <= FIT_MAX_SPAN_PX) if width > 0 else []
+        small = np.flatnonzero(spot_span(spots) <= FIT_MAX_SPAN_PX) if width > 0 else []
         if len(small):
             own = np.stack([spots["x_centroid"][small], spots["y_centroid"][small]], -1)
+            # the cycle's spots, the target's own among them: a neighbour at a fitted
+            # centre is no nearer any pixel than that centre, so it leaves out nothing
             rest = np.stack([cycle_spots["x_centroid"], cycle_spots["y_centroid"]], -1)
-            rest = rest[np.all(np.abs(rest[:, None] - own[None]).max(-1) > 1e-9, axis=1)]
             xy, _ = gaussian_centroids(fg, bg, own, width=width, neighbours=rest)
             ok = np.isfinite(xy[:, 0])
             x[small[ok]], y[small[ok]] = xy[ok, 0], xy[ok, 1]

@@ -4,6 +4,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from avgsim.pipeline.centroid import gaussian_centroids
 from avgsim.pipeline.segments import SEGMENT_DTYPE
 
 __all__ = [
@@ -12,6 +13,7 @@ __all__ = [
     "centroid_scatter",
     "cluster_centroid",
     "group_spots",
+    "spot_span",
     "window_centroids",
 ]
 
@@ -253,6 +255,20 @@ def window_centroids(fg, bg, threshold):
     return xy, n_pixels
 
 
+def spot_span(spots):
+    """Each spot's lit extent, pixels: the larger side of its rectangle (``SPOT_DTYPE``).
+
+    Parameters
+    ----------
+    spots : (m,) SPOT_DTYPE ndarray, or one of its records
+
+    Returns
+    -------
+    (m,) int64 ndarray, or int
+    """
+    return np.maximum(spots["x_max"] - spots["x_min"], spots["y_max"] - spots["y_min"]) + 1
+
+
 def centroid_scatter(fg, bg, threshold, width=None):
     """Spread of a spot's centroid (eqs 1-2) over draws of the frame noise of its window.
 
@@ -281,8 +297,6 @@ def centroid_scatter(fg, bg, threshold, width=None):
     fg, bg = _draws("centroid_scatter", fg, bg)
     xy, _ = window_centroids(fg, bg, threshold)
     if width is not None:
-        from avgsim.pipeline.centroid import gaussian_centroids
-
         lit = np.flatnonzero(np.isfinite(xy[:, 0]))
         xy, _ = gaussian_centroids(fg, bg, xy[lit], image=lit, width=width)
     xy = xy[np.isfinite(xy[:, 0])]
