@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from avgsim.pipeline.attitude import euler_pyr_from_matrix
+from avgsim.pipeline.attitude import euler_pyr_from_matrix, rotation_angle
 from avgsim.pipeline.azel import azel_to_xy
 from avgsim.pipeline.pose import PoseStatus, inverse_perspective, predict_azel
 
@@ -49,6 +49,7 @@ __all__ = [
     "JUMP_PX",
     "MERGE_SIZE",
     "MERGE_SUM",
+    "ROOT_STEP_RAD",
     "TargetSolution",
     "TargetTrack",
     "associate",
@@ -73,6 +74,12 @@ MERGE_SIZE_SLACK = 3.0
 #: 10 Hz cycle, for spots of at least JUMP_MIN_PIXELS pixels.
 JUMP_PX = 0.3
 JUMP_MIN_PIXELS = 9
+
+#: A three-reflector target's pose continues its track when its attitude lies within this
+#: of the last pose's (``solve_target``). Its other root lies 120-180 deg away (3,000 poses
+#: of each DART target at 2-60 m, tilts to 25 deg, any roll: at least 119.8 deg); a pair's
+#: real change is a few tenths of a degree.
+ROOT_STEP_RAD = math.radians(30.0)
 
 
 @dataclass
@@ -414,6 +421,18 @@ def _pose(sol, tolerance=float("nan")):
     return sol.R_sensor_target, sol.t_sensor, sol.quaternion, tolerance
 
 
+def _continuous(sol, track):
+    """Whether a three-reflector solution continues ``track``: its attitude within
+    ``ROOT_STEP_RAD`` of the last pose's.
+
+    Not the virtual point's position, which this gate was before: that point lies ~0.9 m
+    off the target, so the approach's own motion moved its image by more than the ROI
+    margin (closing at 7.5% a pair, 20 px at 10 m and 66 px at 3 m from the range alone,
+    15-30 px from range and bearing together on the DART SRT at 3-12 m), and every pair was
+    refused and solved again from one exposure."""
+    return bool(rotation_angle(sol.R_sensor_target, track.R) <= ROOT_STEP_RAD)
+
+
 def solve_target(il, role, ae, range_estimate, track=None):
     """Pose of a tracked target from its identified spots.
 
@@ -503,7 +522,7 @@ def solve_target(il, role, ae, range_estimate, track=None):
         sol = inverse_perspective(ae, p, range_estimate=range_estimate, check=check)
         if sol.status != PoseStatus.OK:
             return None
-        if check is not None and not sol.tolerance_angle <= il.roi_margin_px / il.imager.fl:
+        if check is not None and not _continuous(sol, track):
             return None
         R_sensor_target, t_sensor, q, tol = _pose(sol)
 

@@ -137,3 +137,25 @@ def test_dart_outside_the_roll_envelope_is_refused_not_misread():
                     roll = euler_pyr_from_matrix(matrix_from_quaternion(row[5:9]))[2]
                     assert abs(roll - np.radians(150)) < np.radians(2)  # never the mirror
     assert s.mode == "acquisition"
+
+
+def test_dart_srt_closing_fast_stays_on_its_pairs():
+    """The DART SRT (three reflectors, no check) closing 12 -> 3 m in 4 s (7.5% a pair, the
+    demo's rate), aimed at: its Track reports solve their pairs of exposures and earn
+    Pattern Confidence, the range carrying only the pair's own motion
+    (``range_ideal_error_m``). The continuity gate once compared a virtual point 0.9 m off
+    the target with where the last pose put it, which the closing alone moved beyond the
+    ROI margin: every pair was refused and solved again from one exposure, never confident,
+    its range that of the exposure, k dt / 2 = 1.9% short of the pair's epoch."""
+    from avgsim.calibration.approach import run_approach
+    from avgsim.sim import approach, tracked_aim
+
+    tr = approach(12.0, 3.0, 4.0, seed=4, aim=tracked_aim(DART))
+    src = posed(SpotFrameSource(DART, sigma_px=1.5, seed=4), tr)
+    rows = run_approach(tr, src, Sensor(DART), centroid_sigma_px=0.02).rows
+    srt = [r for r in rows if r["target"] == "srt" and r["range_true_m"] < 9.0]
+    confident = [r for r in srt if r["confidence"]]
+    assert len(srt) >= 12 and len(confident) >= len(srt) // 2, (len(srt), len(confident))
+    for r in confident:
+        rel = abs(r["range_error_m"] - r["range_ideal_error_m"]) / r["range_true_m"]
+        assert rel < 0.005, (r["range_true_m"], rel)
