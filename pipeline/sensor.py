@@ -35,6 +35,7 @@ from avgsim.pipeline.spots import cluster_centroid, group_spots, spot_span
 from avgsim.pipeline.track import (
     TargetTrack,
     associate,
+    carried_pose,
     drop_merged,
     pair_average,
     predicted_boxes,
@@ -836,7 +837,10 @@ class Sensor:
                     # puts it, is the cycle's verification (``_witness``)
                     p_other, radius = witness
                     own = assigned[present]
-                    good = companions_seen(tr.R, tr.t, p_other, u_all, radius, own) >= 1
+                    R_now, t_now = carried_pose(
+                        tr.R, tr.t, getattr(il, role).p_target[present], u_all[own]
+                    )
+                    good = companions_seen(R_now, t_now, p_other, u_all, radius, own) >= 1
                 tr.good_cycles = tr.good_cycles + 1 if good else 0
                 tr.update(spots, assigned, ae, self._time)
                 tr.pending.append(ae)

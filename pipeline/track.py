@@ -53,6 +53,7 @@ __all__ = [
     "TargetSolution",
     "TargetTrack",
     "associate",
+    "carried_pose",
     "drop_merged",
     "pair_average",
     "predicted_boxes",
@@ -419,6 +420,51 @@ class TargetSolution:
 def _pose(sol, tolerance=float("nan")):
     """``(R_sensor_target, t_sensor, quaternion, tolerance)`` of one pose solution."""
     return sol.R_sensor_target, sol.t_sensor, sol.quaternion, tolerance
+
+
+def carried_pose(R_sensor_target, t_sensor, p_target, u_seen):
+    """A pose carried to where its target's spots are now.
+
+    The rotation that takes the directions ``R p + t`` of the reflectors onto their spots'
+    ``u_seen`` (least squares: a sensor slew, the line of sight's own turn), and the range
+    scaled by how their angular spread grew (the closing since the pose was solved). What
+    the pose says of another target (``pattern.companions_seen``) is then asked where that
+    target is now: a Track pose is 0.15-0.25 s old when the cycle's spots test it, and at
+    the demo's closing (3.8% a cycle) and slew that moved the DART SRT, seen beside the
+    LRT at 30-60 m, by more than its 3 px companion radius, so that no second cycle of a
+    pair counted toward Pattern Confidence.
+
+    Parameters
+    ----------
+    R_sensor_target, t_sensor : (3, 3) and (3,) array_like
+        The pose (docs/conventions.md).
+    p_target : (k, 3) array_like
+        The target's reflectors seen, target frame, metres (k >= 2).
+    u_seen : (k, 3) array_like
+        Unit sensor-frame directions of their spots, in the same order.
+
+    Returns
+    -------
+    R_sensor_target, t_sensor : (3, 3) and (3,) ndarray
+        The carried pose; the attitude of the target against the line of sight is kept.
+    """
+    R = np.asarray(R_sensor_target, np.float64)
+    t = np.asarray(t_sensor, np.float64)
+    v = np.asarray(p_target, np.float64) @ R.T + t
+    u_pred = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    u = np.asarray(u_seen, np.float64)
+    # Kabsch on the unit vectors: the rotation Q with Q u_pred ~ u
+    w, _, vt = np.linalg.svd(u.T @ u_pred)
+    d = np.sign(np.linalg.det(w @ vt))
+    Q = w @ np.diag([1.0, 1.0, d]) @ vt
+
+    def spread(x):
+        c = x.mean(axis=0)
+        c = c / np.linalg.norm(c)
+        return np.mean(np.linalg.norm(x - c, axis=-1))
+
+    scale = spread(u_pred) / spread(u)
+    return Q @ R, scale * (Q @ t)
 
 
 def _continuous(sol, track):

@@ -159,3 +159,47 @@ def test_dart_srt_closing_fast_stays_on_its_pairs():
     for r in confident:
         rel = abs(r["range_error_m"] - r["range_ideal_error_m"]) / r["range_true_m"]
         assert rel < 0.005, (r["range_true_m"], rel)
+
+
+def test_a_carried_pose_images_the_other_target_where_it_is_now():
+    """``carried_pose`` against the truth: a pose 0.2 s old at the demo's closing (7.5%)
+    and a 0.3 deg slew, carried by its own three spots, images the SRT within 0.2 px of
+    where the new pose does (measured: 0.003-0.08 px over these 20 poses; the old pose is
+    5-41 px off, and the companion radius is 3 px)."""
+    from avgsim.pipeline.attitude import matrix_from_euler_pyr
+    from avgsim.pipeline.pose import predict_azel
+    from avgsim.pipeline.track import carried_pose
+
+    lrt, srt = DART.lrt.p_target, DART.srt.p_target
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        r = rng.uniform(20.0, 80.0)
+        R0 = matrix_from_euler_pyr(*rng.uniform(-0.2, 0.2, 3))
+        t0 = np.array([r, *rng.uniform(-0.05, 0.05, 2) * r])
+        slew = matrix_from_euler_pyr(*rng.normal(0.0, np.radians(0.3), 3))
+        R1, t1 = slew @ R0, slew @ t0 * (1.0 - 0.075)
+        az, el = predict_azel(R1, t1, lrt)
+        u = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
+        Rc, tc = carried_pose(R0, t0, lrt, u)
+        now = np.stack(predict_azel(R1, t1, srt), -1)
+        carried = np.stack(predict_azel(Rc, tc, srt), -1)
+        old = np.stack(predict_azel(R0, t0, srt), -1)
+        fl = DART.imager.fl
+        assert np.max(np.abs(carried - now)) * fl < 0.2
+        assert np.max(np.abs(old - now)) * fl > 3.0  # beyond the companion radius
+
+
+def test_dart_lrt_closing_fast_earns_confidence():
+    """The DART LRT (verified by its SRT companion every cycle, ``Sensor._witness``)
+    closing 60 -> 25 m in 3 s aimed at: its Track cycles count toward Pattern Confidence
+    in both cycles of a pair, so it is confident, and no confident pose is wrong."""
+    from avgsim.calibration.approach import run_approach
+    from avgsim.sim import approach, tracked_aim
+
+    tr = approach(60.0, 25.0, 3.0, seed=6, aim=tracked_aim(DART))
+    src = posed(SpotFrameSource(DART, sigma_px=0.8, seed=6), tr)
+    rows = run_approach(tr, src, Sensor(DART), centroid_sigma_px=0.02).rows
+    lrt = [r for r in rows if r["target"] == "lrt"]
+    confident = [r for r in lrt if r["confidence"]]
+    assert len(lrt) >= 10 and len(confident) >= len(lrt) // 2, (len(lrt), len(confident))
+    assert not any(r["wrong_pose"] for r in confident)
