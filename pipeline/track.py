@@ -427,7 +427,10 @@ def carried_pose(R_sensor_target, t_sensor, p_target, u_seen):
 
     The rotation that takes the directions ``R p + t`` of the reflectors onto their spots'
     ``u_seen`` (least squares: a sensor slew, the line of sight's own turn), and the range
-    scaled by how their angular spread grew (the closing since the pose was solved). What
+    of their centre scaled by how their angular spread grew (the closing since the pose was
+    solved); scaled about their centre, not the target frame's origin, which for DART lies
+    at the LRT's base, 0.3-0.6 m from the SRT (scaled there, a 4% closing put the LRT 7 px
+    from where it is, seen from the SRT at 12 m). What
     the pose says of another target (``pattern.companions_seen``) is then asked where that
     target is now: a Track pose is 0.15-0.25 s old when the cycle's spots test it, and at
     the demo's closing (3.8% a cycle) and slew that moved the DART SRT, seen beside the
@@ -463,8 +466,12 @@ def carried_pose(R_sensor_target, t_sensor, p_target, u_seen):
         c = c / np.linalg.norm(c)
         return np.mean(np.linalg.norm(x - c, axis=-1))
 
-    scale = spread(u_pred) / spread(u)
-    return Q @ R, scale * (Q @ t)
+    # the target's own reflectors' centre moved to the range their spread says, the other
+    # target kept at its offset from them (its parallax at the new range)
+    p_mean = np.asarray(p_target, np.float64).mean(axis=0)
+    centre = R @ p_mean + t
+    R_now = Q @ R
+    return R_now, spread(u_pred) / spread(u) * (Q @ centre) - R_now @ p_mean
 
 
 def _continuous(sol, track):

@@ -162,31 +162,37 @@ def test_dart_srt_closing_fast_stays_on_its_pairs():
 
 
 def test_a_carried_pose_images_the_other_target_where_it_is_now():
-    """``carried_pose`` against the truth: a pose 0.2 s old at the demo's closing (7.5%)
-    and a 0.3 deg slew, carried by its own three spots, images the SRT within 0.2 px of
-    where the new pose does (measured: 0.003-0.08 px over these 20 poses; the old pose is
-    5-41 px off, and the companion radius is 3 px)."""
+    """``carried_pose`` against the truth, each DART target carried by its own spots and
+    asked where the other is: a pose 0.2 s old at 8-80 m, at the demo's closing (7.5%), a
+    0.3 deg slew and up to 5 cm of lateral motion, images the other target within 2.5 px
+    of where the new pose does, where the old pose is off by more than the companion radius
+    (3 px). What is left is motion the own spots cannot tell from a slew: a translation
+    across the line of sight, seen as a parallax between targets 0.3 m apart in depth
+    (measured over 300 such poses: at most 1.1 px carried by the LRT, 2.1 px by the SRT,
+    whose three spots lie within 8 cm; 99% within 0.8 and 1.7 px)."""
     from avgsim.pipeline.attitude import matrix_from_euler_pyr
     from avgsim.pipeline.pose import predict_azel
     from avgsim.pipeline.track import carried_pose
 
-    lrt, srt = DART.lrt.p_target, DART.srt.p_target
     rng = np.random.default_rng(8)
-    for _ in range(20):
-        r = rng.uniform(20.0, 80.0)
-        R0 = matrix_from_euler_pyr(*rng.uniform(-0.2, 0.2, 3))
-        t0 = np.array([r, *rng.uniform(-0.05, 0.05, 2) * r])
-        slew = matrix_from_euler_pyr(*rng.normal(0.0, np.radians(0.3), 3))
-        R1, t1 = slew @ R0, slew @ t0 * (1.0 - 0.075)
-        az, el = predict_azel(R1, t1, lrt)
-        u = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
-        Rc, tc = carried_pose(R0, t0, lrt, u)
-        now = np.stack(predict_azel(R1, t1, srt), -1)
-        carried = np.stack(predict_azel(Rc, tc, srt), -1)
-        old = np.stack(predict_azel(R0, t0, srt), -1)
-        fl = DART.imager.fl
-        assert np.max(np.abs(carried - now)) * fl < 0.2
-        assert np.max(np.abs(old - now)) * fl > 3.0  # beyond the companion radius
+    fl = DART.imager.fl
+    for own, other in (("lrt", "srt"), ("srt", "lrt")):
+        p_own, p_other = getattr(DART, own).p_target, getattr(DART, other).p_target
+        for _ in range(20):
+            r = rng.uniform(8.0, 80.0)
+            R0 = matrix_from_euler_pyr(*rng.uniform(-0.2, 0.2, 3))
+            t0 = np.array([r, *rng.uniform(-0.05, 0.05, 2) * r])
+            slew = matrix_from_euler_pyr(*rng.normal(0.0, np.radians(0.3), 3))
+            lateral = np.array([0.0, *rng.uniform(-0.05, 0.05, 2)])
+            R1, t1 = slew @ R0, slew @ (t0 * (1.0 - 0.075) + lateral)
+            az, el = predict_azel(R1, t1, p_own)
+            u = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
+            Rc, tc = carried_pose(R0, t0, p_own, u)
+            now = np.stack(predict_azel(R1, t1, p_other), -1)
+            carried = np.max(np.abs(np.stack(predict_azel(Rc, tc, p_other), -1) - now)) * fl
+            old = np.max(np.abs(np.stack(predict_azel(R0, t0, p_other), -1) - now)) * fl
+            assert carried < 2.5, (own, r, carried)
+            assert old > 3.0  # beyond the companion radius: the case is not trivial
 
 
 def test_dart_lrt_closing_fast_earns_confidence():
