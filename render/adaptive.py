@@ -32,18 +32,18 @@ class SpotRender(NamedTuple):
         Relative standard error of ``total`` (batch-to-batch spread); inf when unknown.
     spp : int
         Rays per pixel spent.
-    centroid_se : (float, float)
-        Standard error (x, y) of the radiance-weighted centroid of the box's pixels above
-        ``CENTROID_FLOOR`` of its peak, pixels (batch-to-batch spread); NaN with one batch.
+    centroid_se : (k, 4) ndarray
+        Per spot in the box (a connected region of the mean image above ``CENTROID_FLOOR``
+        of its peak): its centroid x, y and the standard errors of x and y, pixels (the
+        batch-to-batch spread of that spot's centroid); no rows with one batch.
     """
 
     image: np.ndarray  # (h, w) mean radiance over the batches, W m^-2 sr^-1
     total: float  # sum of image over the box
     rel_se: float  # relative standard error of total (batch-to-batch spread)
     spp: int  # rays per pixel spent
-    #: standard error (x, y) of the radiance-weighted centroid of the box's pixels above
-    #: CENTROID_FLOOR of its peak, pixels (batch-to-batch spread); NaN with one batch
-    centroid_se: tuple = (float("nan"), float("nan"))
+    #: per spot in the box: centroid x, y and its standard errors (x, y), pixels
+    centroid_se: np.ndarray = np.zeros((0, 4))
 
 
 def render_spot(scene, camera, box, **kwargs):
@@ -202,17 +202,34 @@ def render_spots(
 
 
 def _centroid_se(stack, xy):
-    """Standard error (x, y) of the mean image's centroid from the spread of the batches'
-    centroids, over the pixels above CENTROID_FLOOR of the mean image's peak."""
-    nan = (float("nan"), float("nan"))
+    """Each spot's centroid in a box and its standard error, from the spread of the
+    batches' centroids of that spot: ``(k, 4)`` rows of x, y, se_x, se_y (pixels).
+
+    A spot is a connected region (8-neighbour) of the mean image above ``CENTROID_FLOOR``
+    of its peak. Per spot, not over the box: at long range a box holds its neighbours'
+    spots or wings too, and the batch-to-batch shares of light between them move the box's
+    centroid by their separation times those shares' noise, which is no spot's centroid
+    noise (the OE LRT at 300 m: the boxes' centroids read 0.02-0.10 px, their spots' own
+    0.015-0.03)."""
+    from scipy import ndimage
+
     mean = stack.mean(axis=0)
     if stack.shape[0] < 2 or not mean.max() > 0:
-        return nan
-    keep = mean >= CENTROID_FLOOR * mean.max()
-    w = stack[:, keep]
-    totals = w.sum(axis=1)
-    if not np.all(totals > 0):
-        return nan
-    c = (w @ xy[keep].astype(float)) / totals[:, None]  # (batches, 2)
-    se = np.std(c, axis=0, ddof=1) / np.sqrt(stack.shape[0])
-    return (float(se[0]), float(se[1]))
+        return np.zeros((0, 4))
+    h = int(xy[:, 1].max() - xy[:, 1].min()) + 1
+    w = int(xy[:, 0].max() - xy[:, 0].min()) + 1
+    labels, n = ndimage.label(
+        (mean >= CENTROID_FLOOR * mean.max()).reshape(h, w), structure=np.ones((3, 3))
+    )
+    labels = labels.ravel()
+    rows = []
+    for k in range(1, n + 1):
+        keep = labels == k
+        wts = stack[:, keep]
+        totals = wts.sum(axis=1)
+        if not np.all(totals > 0):
+            continue
+        c = (wts @ xy[keep].astype(float)) / totals[:, None]  # (batches, 2)
+        se = np.std(c, axis=0, ddof=1) / np.sqrt(stack.shape[0])
+        rows.append((*c.mean(axis=0), *se))
+    return np.asarray(rows, float).reshape(-1, 4)

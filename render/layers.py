@@ -81,9 +81,9 @@ def render_layers(
     spot_batch_spp : int
         Rays per pixel in each adaptive batch over a spot.
     spot_noise : dict, optional
-        Filled with the render noise of the spots: ``{"laser.<band>": [(box,
-        (se_x, se_y)), ...]}``, the standard error of each box's centroid in pixels
-        (``SpotRender.centroid_se``).
+        Filled with the render noise of the spots: ``{"laser.<band>": [(box, rows),
+        ...]}``, per box its spots' centroids and their standard errors, ``(k, 4)`` rows of
+        x, y, se_x, se_y in pixels (``SpotRender.centroid_se``).
     scenes : LayerScenes, optional
         Scenes built by an earlier call, to reuse at this pose: they then give the geometry,
         the lasers, the sun and ``max_depth``, and those arguments are not used. None

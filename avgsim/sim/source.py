@@ -165,7 +165,8 @@ class RenderedFrameSource(_Composed):
         """The render noise of the spot centroids at image points in the last request.
 
         Read from the box of ``render_layers``'s adaptive sampling holding each point (the
-        one centred nearest, if several) in the ``band`` laser layer.
+        one centred nearest, if several) in the ``band`` laser layer: the noise of the
+        spot in it nearest the point (``SpotRender.centroid_se``).
 
         Parameters
         ----------
@@ -185,13 +186,16 @@ class RenderedFrameSource(_Composed):
         entries = self.spot_noise.get(f"laser.{band:g}", [])
         for k, (xi, yi) in enumerate(zip(x, y, strict=True)):
             best = None
-            for (x0, y0, x1, y1), se in entries:
-                if x0 <= xi <= x1 and y0 <= yi <= y1:
+            for (x0, y0, x1, y1), rows in entries:
+                if x0 <= xi <= x1 and y0 <= yi <= y1 and len(rows):
                     d = np.hypot(0.5 * (x0 + x1) - xi, 0.5 * (y0 + y1) - yi)
                     if best is None or d < best[0]:
-                        best = (d, se)
-            if best is not None and np.all(np.isfinite(best[1])):
-                out[k] = float(np.sqrt(0.5 * (best[1][0] ** 2 + best[1][1] ** 2)))
+                        best = (d, rows)
+            if best is not None:
+                rows = best[1]
+                se = rows[np.argmin(np.hypot(rows[:, 0] - xi, rows[:, 1] - yi)), 2:]
+                if np.all(np.isfinite(se)):
+                    out[k] = float(np.sqrt(0.5 * (se[0] ** 2 + se[1] ** 2)))
         return out
 
     def write_layers(self, path, pose, *, variant=None):
