@@ -45,6 +45,7 @@ from avgsim.pipeline.sensor import PERIOD, Mode
 from avgsim.scenes import MATERIALS, CornerCube, designed_cubes, effective_area_fraction
 from avgsim.scenes.cornercube import MOUNT_RADIUS
 from avgsim.scenes.spacecraft import material_bsdf, sun_emitter
+from avgsim.scenes.target import plate_extent
 from avgsim.sim.description import BANDS_NM, MAX_REFLECTOR_DIAMETER_M
 
 __all__ = [
@@ -586,7 +587,8 @@ def plate_edge_m(optics, R_sensor_target, range_m):
     lies behind it even where the image falls beyond the plate).
 
     The plate (``scenes.target_meshes``) covers the reflectors' extent across the
-    target's boresight plus a cube diameter and ``plate_margin_m`` on each side, behind the
+    target's boresight plus a cube diameter and ``plate_margin_m`` beyond (``plate_extent``: one
+    value, or per side), behind the
     deepest cube's vertex; a reflector standing in front of it (the Target Matrix's depth,
     plus its cube's) images off its place on the plate when the target is tilted, or off
     the boresight: a pole in front of the plate comes nearer one edge. The reflectors'
@@ -622,8 +624,7 @@ def plate_edge_m(optics, R_sensor_target, range_m):
     p = np.asarray(target.p_target, float)
     R = np.asarray(R_sensor_target, float)
     r = np.atleast_1d(np.asarray(range_m, float))
-    e = target.reflector_diameter + optics.plate_margin_m
-    (ylo, zlo), (yhi, zhi) = p[:, 1:].min(axis=0) - e, p[:, 1:].max(axis=0) + e
+    (ylo, zlo), (yhi, zhi) = plate_extent(target, optics.plate_margin_m)
     x_plate = p[:, 0].max() + CornerCube(0.5 * target.reflector_diameter, kind="solid_metal").depth
     corners = np.array([[x_plate, ylo, zlo], [x_plate, yhi, zlo], [x_plate, yhi, zhi],
                         [x_plate, ylo, zhi]]) @ R.T  # fmt: skip

@@ -19,6 +19,8 @@ __all__ = [
     "PLATE_MARGIN_M",
     "SHIPPED",
     "designed_cubes",
+    "plate_extent",
+    "plate_margins",
     "spacecraft_face",
     "target_design",
     "target_meshes",
@@ -167,10 +169,75 @@ def target_meshes(
     return out
 
 
+def plate_extent(target, margin=PLATE_MARGIN_M, diameter=None):
+    """The mounting plate's rectangle across the target's boresight, target frame.
+
+    It covers the reflectors' extent plus a cube diameter and the margin on each side.
+
+    Parameters
+    ----------
+    target : avgsim.pipeline.targets.Target
+        The reflectors (``p_target``, ``reflector_diameter``), metres.
+    margin : float or mapping
+        Metres beyond the cubes: one value for every side, or per side ``{"sides": m,
+        "top": m, "bottom": m}`` (top toward the target frame's -Z, which is up; sides
+        along +-Y; a side left out takes ``PLATE_MARGIN_M``).
+    diameter : float, optional
+        The cubes' diameter, metres (default the target's ``reflector_diameter``).
+
+    Returns
+    -------
+    lo, hi : (2,) ndarray
+        The (Y, Z) corners, metres.
+
+    Examples
+    --------
+    >>> from avgsim.pipeline import load_target
+    >>> lo, hi = plate_extent(load_target("dart_lrt"), {"sides": 0.3, "top": 0.04})
+    >>> np.round(lo, 4).tolist(), np.round(hi, 4).tolist()
+    ([-0.3254, -0.4211], [0.3254, 0.5311])
+    """
+    p = np.asarray(target.p_target, float)
+    side, top, bottom = plate_margins(margin)
+    d = float(target.reflector_diameter if diameter is None else diameter)
+    lo = p[:, 1:].min(axis=0) - d - np.array([side, top])
+    hi = p[:, 1:].max(axis=0) + d + np.array([side, bottom])
+    return lo, hi
+
+
+def plate_margins(margin):
+    """A plate margin's sides.
+
+    Parameters
+    ----------
+    margin : float or mapping
+        One value for every side, or ``{"sides": m, "top": m, "bottom": m}`` metres (a side
+        left out takes ``PLATE_MARGIN_M``; ``plate_extent``).
+
+    Returns
+    -------
+    (float, float, float)
+        ``(sides, top, bottom)``, metres.
+
+    Raises
+    ------
+    ValueError
+        For a side other than those three.
+    """
+    if isinstance(margin, dict):
+        unknown = set(margin) - {"sides", "top", "bottom"}
+        if unknown:
+            raise ValueError(
+                f"plate_margins(): unknown sides {sorted(unknown)}; expected sides, top, bottom"
+            )
+        return tuple(float(margin.get(k, PLATE_MARGIN_M)) for k in ("sides", "top", "bottom"))
+    return (float(margin),) * 3
+
+
 def _plate(target, cube, R, t, axis, material, margin):
     p = np.asarray(target.p_target, float)
-    lo, hi = p[:, 1:].min(axis=0), p[:, 1:].max(axis=0)
-    size = hi - lo + 2.0 * (cube.radius * 2.0 + margin)
+    lo, hi = plate_extent(target, margin, diameter=2.0 * cube.radius)
+    size = hi - lo
     mid = np.array([p[:, 0].max(), *(0.5 * (lo + hi))])
     # the plate sits a hair behind the deepest vertex so it never cuts a cube
     centre = R @ mid + t - axis * (cube.depth * 1.001 + 1e-5)

@@ -815,6 +815,7 @@ def test_the_second_example_generates_an_oct(tmp_path, monkeypatch):
     from avgsim.calibration.sweep import SweepError
     from avgsim.cli import app
     from avgsim.pipeline.iload import Iload
+    from avgsim.pipeline.targets import ROLL_EDGE_DEG
 
     seen = []
 
@@ -831,7 +832,12 @@ def test_the_second_example_generates_an_oct(tmp_path, monkeypatch):
     flown = Iload.from_toml(signal.settings["iload_toml"])
     assert (flown.cols, flown.rows) == (1280, 1024) and flown.lrt == load_target("dart_lrt")
     criteria = oct_table.sensor_criteria(DART, oct_table.OctCriteria())
-    assert (criteria.max_power_w, criteria.bg_max_power_w, criteria.max_roll_deg) == (2.0, 1.5, 90)
+    # the validation's rolls: DART's 90 deg envelope less the edge recognition leaves out
+    assert (criteria.max_power_w, criteria.bg_max_power_w, criteria.max_roll_deg) == (
+        2.0,
+        1.5,
+        90 - ROLL_EDGE_DEG,
+    )
 
 
 @pytest.mark.slow
@@ -869,3 +875,42 @@ def test_layer_files_keep_the_camera_and_refuse_another_imager(tmp_path):
     assert fg.shape == (1024, 1280)
     with pytest.raises(LayerFileError, match="rendered at 1280x1024; the imager is 1024x1024"):
         RecordedLayers(tmp_path, imager=OE.imager)(request)
+
+
+def test_a_plate_margin_may_differ_by_side():
+    """``plate_margin_m`` per side (DART's LRT stands before its SRT, so only its plate's
+    top is bound by the SRT's line of sight): the description round-trips it, the scene's
+    plate covers exactly the reflectors' extent plus a cube and each side's margin, the
+    envelope's plate edge sees the same rectangle, and bad sides are refused by name."""
+    from avgsim.calibration.envelope import plate_edge_m
+    from avgsim.scenes.target import plate_extent, target_meshes
+
+    margin = {"sides": 0.3, "top": 0.04, "bottom": 0.25}
+    d = DART.to_dict()
+    d["targets"]["lrt"]["plate_margin_m"] = margin
+    sensor = sensor_from_dict(d)
+    assert sensor.targets["lrt"].plate_margin_m == margin
+    assert sensor_from_dict(sensor.to_dict()).to_dict() == sensor.to_dict()
+    assert tomllib.loads(sensor.to_toml([]))["targets"]["lrt"]["plate_margin_m"] == margin
+    lrt = sensor.targets["lrt"].target
+    cube = CornerCube(0.5 * lrt.reflector_diameter, kind="solid_metal")
+    (plate,) = [m for m in target_meshes(lrt, cube, np.eye(3), np.zeros(3), plate="black",
+                                         margin=margin) if m.name == "plate"]  # fmt: skip
+    z, y = lrt.p_target[:, 2], lrt.p_target[:, 1]
+    dia = lrt.reflector_diameter
+    np.testing.assert_allclose(plate.vertices[:, 1].min(), y.min() - dia - 0.3, atol=1e-12)
+    np.testing.assert_allclose(plate.vertices[:, 1].max(), y.max() + dia + 0.3, atol=1e-12)
+    np.testing.assert_allclose(plate.vertices[:, 2].min(), z.min() - dia - 0.04, atol=1e-12)
+    np.testing.assert_allclose(plate.vertices[:, 2].max(), z.max() + dia + 0.25, atol=1e-12)
+    lo, hi = plate_extent(lrt, 0.1)  # one value: every side
+    np.testing.assert_allclose(hi - lo, [2 * (dia + 0.1), np.ptp(z) + 2 * (dia + 0.1)])
+    # far off and head-on, the nearest edge to a reflector is the top's 4 cm and a cube
+    far = plate_edge_m(sensor.targets["lrt"], np.eye(3), [1e6])
+    assert far[0] == pytest.approx(dia + 0.04, rel=1e-4)
+    for bad, match in (
+        ({"sides": 0.3, "left": 0.1}, r"unknown key 'left' in \[targets\.lrt\.plate_margin_m\]"),
+        ({"top": -0.1}, r"targets\.lrt\.plate_margin_m\.top"),
+    ):
+        d["targets"]["lrt"]["plate_margin_m"] = bad
+        with pytest.raises(SensorDescriptionError, match=match):
+            sensor_from_dict(d)

@@ -136,15 +136,16 @@ class TargetOptics:
     filter : dict or None
         The window's transmittance per band, ``{808.0: t, 850.0: t}`` (nm: fraction in
         [0, 1]); None for the shipped long-pass glass (optics.filter_transmittance).
-    plate_margin_m : float
-        How far the mounting plate extends beyond the cubes on each side, m
-        (scenes.target_meshes' ``margin``; default ``scenes.target.PLATE_MARGIN_M``).
+    plate_margin_m : float or dict
+        How far the mounting plate extends beyond the cubes, m: one value for every side,
+        or ``{"sides": m, "top": m, "bottom": m}`` (scenes.target.plate_extent;
+        scenes.target_meshes' ``margin``; default ``scenes.target.PLATE_MARGIN_M``).
     """
 
     target: object  # avgsim.pipeline.targets.Target
     design: dict | None = None
     filter: dict | None = None
-    plate_margin_m: float = PLATE_MARGIN_M  # the mounting plate beyond the cubes, each side
+    plate_margin_m: float | dict = PLATE_MARGIN_M  # the plate beyond the cubes (or per side)
 
     def window_transmittance(self, band):
         """The window's transmittance at a band.
@@ -278,7 +279,10 @@ class SensorDescription(Replaceable):
                 entry["divergence_rad"] = float(div) if div.ndim == 0 else div.tolist()
             if t.filter is not None:
                 entry["filter"] = {_band_key(b): float(v) for b, v in t.filter.items()}
-            entry["plate_margin_m"] = float(t.plate_margin_m)
+            m = t.plate_margin_m
+            entry["plate_margin_m"] = (
+                {k: float(v) for k, v in m.items()} if isinstance(m, dict) else float(m)
+            )
             targets[role] = entry
         return {
             "name": self.name,
@@ -432,6 +436,12 @@ _TARGET = {
     "plate_margin_m": Field(float, PLATE_MARGIN_M, low=0.0, high=2.0, unit="m"),
 }
 _TARGET_OTHERS = ("matrix", "divergence_rad", "filter")
+#: ``plate_margin_m`` per side (``scenes.target.plate_extent``): top toward the target
+#: frame's -Z (up), bottom toward +Z, sides along +-Y
+_PLATE_SIDES = {
+    side: Field(float, PLATE_MARGIN_M, low=0.0, high=2.0, unit="m")
+    for side in ("sides", "top", "bottom")
+}
 #: The largest imager side, pixels: that of the frames the flight software reads.
 _MAX_PIXELS = _frames.MAX_SIDE
 #: The largest corner-cube aperture a target may be built with, metres.
@@ -797,7 +807,13 @@ def _targets(d, base, problems, files):
     out = {}
     for role, t in read_table(_tables(("srt", "lrt")), d, problems, "targets").items():
         where = f"targets.{role}"
+        margin = t.get("plate_margin_m")
+        if isinstance(margin, dict):  # per side
+            t = {k: v for k, v in t.items() if k != "plate_margin_m"}
+            margin = read_table(_PLATE_SIDES, margin, problems, f"{where}.plate_margin_m")
         values = read_table(_TARGET, t, problems, where, others=_TARGET_OTHERS)
+        if isinstance(margin, dict):
+            values["plate_margin_m"] = margin
         if "matrix" not in t:
             problems.append(
                 f"{where}.matrix is missing; expected a shipped target name, a file or a table"
