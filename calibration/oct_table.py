@@ -483,10 +483,8 @@ def sensor_criteria(sensor, criteria, iload=None):
     for the background power; None where they are the foreground's), the exposure at most
     the shorter of their gates (``max_gate_s``, in place of the criteria's: 50 ms for a CW
     laser, 10 ms for the default's pulsed ones), and a validation roll
-    inside the roll envelope pattern recognition accepts for the Target Matrices flown
-    (``iload``, default the description's; ``Target.recognition_roll_deg``: DART's targets
-    look alike rolled by 180 deg, so 90 deg, less the 5 deg edge where the two read
-    alike)."""
+    inside the roll envelope of the Target Matrices flown (``iload``, default the
+    description's: DART's targets look alike rolled by 180 deg, so 90 deg)."""
     fg, bg = sensor.lasers[850.0], sensor.lasers[808.0]
     il = iload or sensor.iload
     return dataclasses.replace(
@@ -496,9 +494,7 @@ def sensor_criteria(sensor, criteria, iload=None):
         bg_max_power_w=None if bg.max_power_w == fg.max_power_w else bg.max_power_w,
         bg_min_power_w=None if bg.min_power_w == fg.min_power_w else bg.min_power_w,
         max_exposure_s=min(fg.max_gate_s, bg.max_gate_s),  # the lasers' gate, not the default's
-        max_roll_deg=min(
-            criteria.max_roll_deg, il.srt.recognition_roll_deg, il.lrt.recognition_roll_deg
-        ),
+        max_roll_deg=min(criteria.max_roll_deg, il.srt.max_roll_deg, il.lrt.max_roll_deg),
     )
 
 

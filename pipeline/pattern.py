@@ -216,11 +216,10 @@ def recognise(
         (``Target.triples``: every triple with the pole, seed 002's LRT rule 412, 413, 423;
         the OE-like SRT's ``[(0, 1, 3)]``, solve 1, 2, 4, check 3).
     max_roll : float, optional
-        Largest accepted |roll| (PYR), radians. Default: the target's roll envelope less
-        its edge (``Target.recognition_roll_rad``; None when unrestricted). A
-        three-reflector target symmetric about its post (DART) looks the same rolled by
-        180 degrees: only a roll envelope tells the two apart, and not at its edge, where
-        the noise decides which of the two lies inside.
+        Largest accepted |roll| (PYR), radians. Default: the target's roll envelope
+        (``Target.max_roll_rad``; None when unrestricted). A three-reflector target
+        symmetric about its post (DART) looks the same rolled by 180 degrees: only a roll
+        envelope tells the two apart.
     companion : (k, 3) array_like, optional
         Target-frame positions of reflectors that must also appear near their predicted
         place (the SRT for the LRT: seed 002's extra SRT spot). At least one spot, of any
@@ -241,7 +240,7 @@ def recognise(
     """
     n = target.n_reflectors
     triples = target.triples if triples is None else triples
-    max_roll = target.recognition_roll_rad if max_roll is None else max_roll
+    max_roll = target.max_roll_rad if max_roll is None else max_roll
     az_el = np.asarray(az_el, np.float64).reshape(-1, 2)
     sizes = np.asarray(sizes).reshape(-1)
     allowed = (sizes >= size_gate[0]) & (sizes <= size_gate[1])

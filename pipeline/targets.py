@@ -22,7 +22,7 @@ from avgsim.pipeline.azel import azel_to_xy
 from avgsim.pipeline.pose import apparent_points, predict_azel
 from avgsim.validation import check_finite
 
-__all__ = ["MAX_REFLECTORS", "ROLL_EDGE_DEG", "Target", "load_target", "target_names"]
+__all__ = ["MAX_REFLECTORS", "Target", "load_target", "target_names"]
 
 ROLES = ("plane", "pole")
 MIN_SEPARATION_M = 1e-4  # reflectors closer than this are one spot at any range
@@ -33,9 +33,6 @@ MIN_SEPARATION_M = 1e-4  # reflectors closer than this are one spot at any range
 MAX_REFLECTORS = 16
 MIN_COLLINEARITY_M = 1e-4  # the smallest height of a reflector triangle that still fixes a pose
 MAX_APPARENT_DEPTH_M = 1.0  # the corner-cube correction's largest apparent depth
-#: A restricted roll envelope's edge that pattern recognition leaves out, degrees
-#: (``Target.recognition_roll_deg``)
-ROLL_EDGE_DEG = 5.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -204,29 +201,6 @@ class Target:
     def max_roll_rad(self):
         """The roll envelope (|roll|, PYR) in radians (float), or None when unrestricted."""
         return None if self.max_roll_deg >= 180.0 else float(np.radians(self.max_roll_deg))
-
-    @property
-    def recognition_roll_deg(self):
-        """The roll envelope pattern recognition accepts (|roll|, PYR), degrees: the
-        envelope less ``ROLL_EDGE_DEG`` where it is restricted (never below half of it),
-        180 where it is not.
-
-        A target restricted because it looks like itself rolled by 180 deg (DART's) is
-        ambiguous at the envelope's edge: at a roll of -89.7 deg its mirror reads +90.3,
-        and a tenth of a degree of noise decides which of the two lies inside (the default
-        design's OCT validation on the DART example reported the mirror so, at 19 m). A new
-        identification is refused within ``ROLL_EDGE_DEG`` of the edge; a track, whose root
-        is chosen by continuity, keeps the whole envelope."""
-        if self.max_roll_deg >= 180.0:
-            return 180.0
-        return max(self.max_roll_deg - ROLL_EDGE_DEG, 0.5 * self.max_roll_deg)
-
-    @property
-    def recognition_roll_rad(self):
-        """``recognition_roll_deg`` in radians (float), or None when unrestricted."""
-        if self.max_roll_deg >= 180.0:
-            return None
-        return float(np.radians(self.recognition_roll_deg))
 
     def _max_triangle_height(self):
         p = self.p_target

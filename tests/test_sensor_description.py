@@ -815,7 +815,6 @@ def test_the_second_example_generates_an_oct(tmp_path, monkeypatch):
     from avgsim.calibration.sweep import SweepError
     from avgsim.cli import app
     from avgsim.pipeline.iload import Iload
-    from avgsim.pipeline.targets import ROLL_EDGE_DEG
 
     seen = []
 
@@ -832,12 +831,7 @@ def test_the_second_example_generates_an_oct(tmp_path, monkeypatch):
     flown = Iload.from_toml(signal.settings["iload_toml"])
     assert (flown.cols, flown.rows) == (1280, 1024) and flown.lrt == load_target("dart_lrt")
     criteria = oct_table.sensor_criteria(DART, oct_table.OctCriteria())
-    # the validation's rolls: DART's 90 deg envelope less the edge recognition leaves out
-    assert (criteria.max_power_w, criteria.bg_max_power_w, criteria.max_roll_deg) == (
-        2.0,
-        1.5,
-        90 - ROLL_EDGE_DEG,
-    )
+    assert (criteria.max_power_w, criteria.bg_max_power_w, criteria.max_roll_deg) == (2.0, 1.5, 90)
 
 
 @pytest.mark.slow

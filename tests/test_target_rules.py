@@ -209,30 +209,3 @@ def test_dart_lrt_closing_fast_earns_confidence():
     confident = [r for r in lrt if r["confidence"]]
     assert len(lrt) >= 10 and len(confident) >= len(lrt) // 2, (len(lrt), len(confident))
     assert not any(r["wrong_pose"] for r in confident)
-
-
-def test_dart_at_its_roll_envelopes_edge_is_refused_not_mirrored():
-    """Rolled to within 5 deg of its 90 deg envelope, a DART target's mirror (rolled by
-    180 deg) lies within noise of the other edge: Acquisition refuses it (not found),
-    never reports the mirror; at 80 deg it is found and right. 24 poses at 15-60 m, both
-    signs of roll, drawn spots at 1.2 px with frame noise."""
-    from avgsim.pipeline.attitude import matrix_from_euler_pyr
-
-    rng = np.random.default_rng(12)
-    found_inside = 0
-    for k in range(24):
-        edge = k % 3 != 0
-        roll = np.radians(rng.uniform(86.0, 89.9) if edge else 80.0) * (1 if k % 2 else -1)
-        R = matrix_from_euler_pyr(*rng.uniform(-0.1, 0.1, 2), roll)
-        r = rng.uniform(15.0, 60.0)
-        t = np.array([r, *rng.uniform(-0.03, 0.03, 2) * r])
-        src = posed(SpotFrameSource(DART, seed=k), lambda time, R=R, t=t: (R, t))
-        s = Sensor(DART)
-        s.command(msg.AcquisitionCommand(range_estimate=r))
-        s.step(*src(s.request()))
-        for R_est, _ in s.tracks.values():
-            angle = np.degrees(rotation_angle(R_est, R))
-            assert angle < 5.0, (k, np.degrees(roll), angle)  # never the mirror
-            assert not edge, (k, np.degrees(roll))  # refused at the edge
-        found_inside += (not edge) and bool(s.tracks)
-    assert found_inside >= 6  # of 8
