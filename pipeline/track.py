@@ -451,15 +451,15 @@ def carried_pose(R_sensor_target, t_sensor, p_target, u_seen):
     R_sensor_target, t_sensor : (3, 3) and (3,) ndarray
         The carried pose; the attitude of the target against the line of sight is kept.
     """
+    from scipy.spatial.transform import Rotation  # on first use: not at start-up
+
     R = np.asarray(R_sensor_target, np.float64)
     t = np.asarray(t_sensor, np.float64)
-    v = np.asarray(p_target, np.float64) @ R.T + t
+    p = np.asarray(p_target, np.float64)
+    v = p @ R.T + t
     u_pred = v / np.linalg.norm(v, axis=-1, keepdims=True)
     u = np.asarray(u_seen, np.float64)
-    # Kabsch on the unit vectors: the rotation Q with Q u_pred ~ u
-    w, _, vt = np.linalg.svd(u.T @ u_pred)
-    d = np.sign(np.linalg.det(w @ vt))
-    Q = w @ np.diag([1.0, 1.0, d]) @ vt
+    Q = Rotation.align_vectors(u, u_pred)[0].as_matrix()  # least squares: Q u_pred ~ u
 
     def spread(x):
         c = x.mean(axis=0)
@@ -468,10 +468,9 @@ def carried_pose(R_sensor_target, t_sensor, p_target, u_seen):
 
     # the target's own reflectors' centre moved to the range their spread says, the other
     # target kept at its offset from them (its parallax at the new range)
-    p_mean = np.asarray(p_target, np.float64).mean(axis=0)
-    centre = R @ p_mean + t
+    p_mean = p.mean(axis=0)
     R_now = Q @ R
-    return R_now, spread(u_pred) / spread(u) * (Q @ centre) - R_now @ p_mean
+    return R_now, spread(u_pred) / spread(u) * (Q @ (R @ p_mean + t)) - R_now @ p_mean
 
 
 def _continuous(sol, track):

@@ -20,7 +20,6 @@ __all__ = [
     "SHIPPED",
     "designed_cubes",
     "plate_extent",
-    "plate_margins",
     "spacecraft_face",
     "target_design",
     "target_meshes",
@@ -198,14 +197,14 @@ def plate_extent(target, margin=PLATE_MARGIN_M, diameter=None):
     ([-0.3254, -0.4211], [0.3254, 0.5311])
     """
     p = np.asarray(target.p_target, float)
-    side, top, bottom = plate_margins(margin)
+    side, top, bottom = _plate_margins(margin)
     d = float(target.reflector_diameter if diameter is None else diameter)
     lo = p[:, 1:].min(axis=0) - d - np.array([side, top])
     hi = p[:, 1:].max(axis=0) + d + np.array([side, bottom])
     return lo, hi
 
 
-def plate_margins(margin):
+def _plate_margins(margin):
     """A plate margin's sides.
 
     Parameters
@@ -228,7 +227,7 @@ def plate_margins(margin):
         unknown = set(margin) - {"sides", "top", "bottom"}
         if unknown:
             raise ValueError(
-                f"plate_margins(): unknown sides {sorted(unknown)}; expected sides, top, bottom"
+                f"plate_extent(): unknown sides {sorted(unknown)}; expected sides, top, bottom"
             )
         return tuple(float(margin.get(k, PLATE_MARGIN_M)) for k in ("sides", "top", "bottom"))
     return (float(margin),) * 3
